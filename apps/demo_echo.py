@@ -1,0 +1,21 @@
+"""Demo echo: sends every valid pose back on demo/echo, unchanged (same seq and stamp)."""
+
+from __future__ import annotations
+
+from blimp_core.bus import Node, app_main
+from blimp_core.messages import Pose
+
+
+def build(node: Node, cfg: dict) -> None:
+    echo = node.publisher("demo/echo", Pose)
+
+    def on_pose(pose: Pose) -> None:
+        echo.put(pose)
+        if node.recorder:
+            node.recorder.scalars(pose.stamp, **{"demo/echo_z": pose.z})
+
+    node.subscribe("pose", Pose, on_pose)
+
+
+if __name__ == "__main__":
+    app_main("demo_echo", build)

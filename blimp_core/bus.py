@@ -1,0 +1,344 @@
+"""The node layer every process stands on: a Zenoh session, typed inputs and outputs, one loop.
+
+A process is a `Node`: declare outputs (`publisher`) and inputs (`subscribe`, with a handler, a
+latest-value slot or a queue), optional timers (`every`), then `run()`. Zenoh callbacks only hand
+the raw payload to the node's own loop (a queue); decoding, validation and handlers run there, in
+one thread, so algorithms never see concurrency. A sample that fails validation is counted as
+rejected for its key and dropped, with its reason logged; it is never passed on.
+
+Each node holds a liveliness token `blimp/<v>/alive/<node>`, publishes `Health` at 1 Hz of wall
+time on `blimp/<v>/health/<node>` (and answers queries there, which `blimp status` uses), and
+stops cleanly on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+from collections import Counter, deque
+from typing import Any, Callable
+
+import zenoh
+
+from . import config as configmod
+from .messages import Clock, DecodeError, Health, Sample
+from .recording import Recorder, recorder_from_env
+from .timing import FixedRate, SimClock, WallClock
+
+log = logging.getLogger("blimp.bus")
+
+CLOCK_KEY = "blimp/clock"
+HEALTH_PERIOD = 1.0  # s of wall time
+REJECT_LOG_FIRST = 5  # rejected samples logged in full per key, then every REJECT_LOG_EVERY-th
+REJECT_LOG_EVERY = 100
+_TICK = "tick"  # loop events other than samples: (kind, payload)
+_REJECT = "reject"
+
+
+def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
+                 connect: list[str] | None = None, namespace: bool = True) -> zenoh.Config:
+    """A zenoh.Config from the deployment's [zenoh] section (values are JSON5 in Zenoh's API)."""
+    mode = mode or section["mode"]
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    if mode != "client":
+        cfg.insert_json5("listen/endpoints", json.dumps(section["listen"] if listen is None else listen))
+    cfg.insert_json5("connect/endpoints", json.dumps(section["connect"] if connect is None else connect))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(section["multicast_scouting"]))
+    cfg.insert_json5("transport/link/tx/lease", json.dumps(section["lease_ms"]))
+    if namespace and section["namespace"]:
+        cfg.insert_json5("namespace", json.dumps(section["namespace"]))
+    return cfg
+
+
+class Publisher:
+    """A typed output: `put(sample)` validates, encodes and publishes."""
+
+    def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool):
+        self.key = key
+        self.schema = schema
+        congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+        self._pub = session.declare_publisher(key, encoding="application/msgpack" if schema else None,
+                                              congestion_control=congestion)
+        self._seq = 0
+        self.sent = 0
+
+    def next_seq(self) -> int:
+        """A fresh sequence number for this output (0, 1, 2, ...)."""
+        seq = self._seq
+        self._seq += 1
+        return seq
+
+    def put(self, sample: Sample | bytes) -> None:
+        if self.schema is None:
+            payload = bytes(sample)  # raw output (radio frame bytes)
+        else:
+            if not isinstance(sample, self.schema):
+                raise TypeError(f"{self.key} publishes {self.schema.__name__}, not {type(sample).__name__}")
+            payload = sample.encode()
+        self._pub.put(payload)
+        self.sent += 1
+
+    @property
+    def matching(self) -> bool:
+        """True when at least one subscriber matches this output."""
+        return self._pub.matching_status.matching
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Input:
+    """A typed input. Holds the latest valid sample (and when it arrived, on the node's clock),
+    optionally a bounded queue of valid samples, and an optional handler run in the node loop."""
+
+    def __init__(self, key: str, schema: type[Sample] | None, handler: Callable | None, queue_len: int):
+        self.key = key
+        self.schema = schema
+        self.handler = handler
+        self.latest: Any = None
+        self.arrived: float | None = None
+        self.queue: deque | None = deque(maxlen=queue_len) if queue_len else None
+        self.subscriber = None
+
+    def age(self, now: float) -> float:
+        """Seconds since the latest valid sample arrived (inf if none yet)."""
+        return float("inf") if self.arrived is None else now - self.arrived
+
+    def drain(self) -> list:
+        items = list(self.queue or ())
+        if self.queue is not None:
+            self.queue.clear()
+        return items
+
+
+class Node:
+    """One process on the bus (see the module docstring)."""
+
+    def __init__(self, name: str, deployment: configmod.Deployment, vehicle: str | None = None,
+                 record: bool = True):
+        self.name = name
+        self.deployment = deployment
+        self.vehicle = vehicle or deployment.vehicles[0]
+        self.log = logging.getLogger(f"blimp.{name}")
+        self.stop_event = threading.Event()
+        self.exit_code = 0
+        self.wall = WallClock()
+        self._started_wall = self.wall.now()
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._inputs: list[Input] = []
+        self._publishers: list[Publisher] = []
+        self._timers: list[tuple[float, Callable[[], None], list, Any]] = []
+        self.received: Counter = Counter()
+        self.rejected: Counter = Counter()
+        self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
+        self._handled = 0
+        self._health_bytes = b""
+
+        self.session = zenoh.open(zenoh_config(deployment["zenoh"]))
+        self.sim_time = deployment["time"]["mode"] == "sim"
+        if self.sim_time:
+            self.clock: WallClock | SimClock = SimClock()
+            self.clock.add_listener(lambda t: self._events.put((_TICK, None)))  # wake the loop
+            self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
+        else:
+            self.clock = WallClock()
+        self._token = self.session.liveliness().declare_token(self.key(f"alive/{name}"))
+        self._health_pub = self.publisher(f"health/{name}", Health)
+        self._health_queryable = self.session.declare_queryable(self.key(f"health/{name}"), self._on_health_query)
+        rec = deployment["recording"]
+        self.recorder: Recorder | None = recorder_from_env(name, self.vehicle, rec["viewer"]) \
+            if record and rec["enabled"] else None
+
+    # ------------------------------------------------------------ keys, outputs, inputs
+
+    def key(self, rel: str) -> str:
+        """The key expression of `rel` for this node's vehicle: blimp/<vehicle>/<rel>."""
+        return f"blimp/{self.vehicle}/{rel}"
+
+    def publisher(self, rel: str, schema: type[Sample] | None, *, absolute: bool = False,
+                  reliable: bool = False) -> Publisher:
+        """Declare an output. reliable=True blocks instead of dropping under congestion (lockstep)."""
+        pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable)
+        self._publishers.append(pub)
+        return pub
+
+    def subscribe(self, rel: str, schema: type[Sample] | None, handler: Callable | None = None, *,
+                  queue_len: int = 0, absolute: bool = False) -> Input:
+        """Declare an input; handler(sample) runs in the node loop for each valid sample."""
+        inp = Input(rel if absolute else self.key(rel), schema, handler, queue_len)
+        events = self._events
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand over, nothing more
+            events.put((inp, sample.payload.to_bytes()))
+
+        inp.subscriber = self.session.declare_subscriber(inp.key, on_sample)
+        self._inputs.append(inp)
+        return inp
+
+    def every(self, period: float, handler: Callable[[], None], *, wall: bool = False) -> None:
+        """Run handler() every `period` seconds of the node's clock (of wall time if wall=True:
+        only the owner of simulated time paces itself on the wall), in the node loop."""
+        holder: list = [None]  # the FixedRate, created at the first clock reading
+        self._timers.append((period, handler, holder, self.wall if wall else self.clock))
+
+    @property
+    def deadline_misses(self) -> int:
+        return self.extra_deadline_misses + sum(t[2][0].misses for t in self._timers if t[2][0])
+
+    # ------------------------------------------------------------ the loop
+
+    def finish(self, exit_code: int = 0) -> None:
+        """Ask the loop to end; the process exits with exit_code."""
+        self.exit_code = exit_code
+        self.stop_event.set()
+
+    def run(self) -> int:
+        """Handle inputs and timers until stopped (SIGINT/SIGTERM or finish()); returns the exit code."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self.stop_event.set())
+        next_health = self.wall.now()
+        while not self.stop_event.is_set():
+            timeout = max(0.0, min(next_health - self.wall.now(), self._next_timer_wait(), 0.1))
+            try:
+                event = self._events.get(timeout=timeout)
+            except queue.Empty:
+                event = None
+            while event is not None and not self.stop_event.is_set():
+                self._dispatch(*event)
+                try:
+                    event = self._events.get_nowait()
+                except queue.Empty:
+                    event = None
+            self._run_timers()
+            if self.wall.now() >= next_health:
+                self.publish_health()
+                next_health += HEALTH_PERIOD
+        return self.exit_code
+
+    def _next_timer_wait(self) -> float:
+        """Wall seconds until the next wall-clock timer (simulated-time timers are woken by ticks)."""
+        waits = [holder[0].next_deadline - clock.now() for _, _, holder, clock in self._timers
+                 if holder[0] is not None and isinstance(clock, WallClock)]
+        return min(waits, default=0.1)
+
+    def _run_timers(self) -> None:
+        for period, handler, holder, clock in self._timers:
+            if isinstance(clock, SimClock) and not clock.started:
+                continue
+            now = clock.now()
+            if holder[0] is None:
+                holder[0] = FixedRate(period, now + period)
+            schedule = holder[0]
+            if schedule.due(now):
+                schedule.tick(now)
+                handler()
+
+    def _dispatch(self, inp: Input | str, payload: Any) -> None:
+        if inp is _TICK:  # simulated time moved: timers run after the batch
+            self.received[CLOCK_KEY] += 1
+            return
+        if inp is _REJECT:  # a bad clock sample, found on a Zenoh thread
+            self.reject(CLOCK_KEY, payload)
+            return
+        if inp.schema is None:
+            sample: Any = payload
+        else:
+            try:
+                sample = inp.schema.decode(payload)
+            except DecodeError as err:
+                self.reject(inp.key, str(err))
+                return
+        self.received[inp.key] += 1
+        self._handled += 1
+        inp.latest = sample
+        inp.arrived = self.clock.now()
+        if inp.queue is not None:
+            inp.queue.append(sample)
+        if inp.handler is not None:
+            inp.handler(sample)
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a rejected input for `key` (and log it, rate-limited)."""
+        self.rejected[key] += 1
+        n = self.rejected[key]
+        if n <= REJECT_LOG_FIRST or n % REJECT_LOG_EVERY == 0:
+            self.log.warning("rejected sample #%d on %s: %s", n, key, reason)
+
+    def _on_clock(self, sample: zenoh.Sample) -> None:  # Zenoh thread; cheap on purpose
+        try:
+            tick = Clock.decode(sample.payload.to_bytes())
+        except DecodeError as err:
+            self._events.put((_REJECT, str(err)))
+            return
+        self.clock.advance(tick.stamp)
+
+    # ------------------------------------------------------------ health
+
+    def health(self) -> Health:
+        uptime = self.wall.now() - self._started_wall
+        return Health(seq=self._health_pub.next_seq(), stamp=max(0.0, self.clock.now()), node=self.name,
+                      pid=os.getpid(), clock=max(0.0, self.clock.now()), uptime=uptime,
+                      rate_hz=self._handled / HEALTH_PERIOD, deadline_misses=self.deadline_misses,
+                      received=dict(self.received), rejected=dict(self.rejected))
+
+    def publish_health(self) -> None:
+        sample = self.health()
+        self._handled = 0
+        self._health_bytes = sample.encode()
+        self._health_pub.put(sample)
+
+    def _on_health_query(self, query: zenoh.Query) -> None:
+        with query:
+            payload = self._health_bytes or self.health().encode()
+            query.reply(self.key(f"health/{self.name}"), payload)
+
+    # ------------------------------------------------------------ shutdown
+
+    def close(self) -> None:
+        """Undeclare everything, flush the recording, close the session (idempotent)."""
+        if self.session is None:
+            return
+        self.stop_event.set()
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        try:
+            self.session.close()
+        finally:
+            self.session = None
+
+
+# ---------------------------------------------------------------- process entry point
+
+
+def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None) -> None:
+    """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
+    the deployment, make the node, let `build` declare its inputs/outputs, run, exit."""
+    parser = argparse.ArgumentParser(prog=f"python -m apps.{app}")
+    parser.add_argument("--config", required=True, help="deployment file (deploy/*.toml)")
+    parser.add_argument("--process", default=app, help="process name in the deployment's [processes]")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        deployment = configmod.load(args.config, args.set)
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    proc = deployment.processes.get(args.process)
+    vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
+    node = Node(args.process, deployment, vehicle)
+    try:
+        build(node, deployment[app])
+        code = node.run()
+    finally:
+        node.close()
+    sys.exit(code)

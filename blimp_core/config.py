@@ -1,0 +1,248 @@
+"""Deployment files: one TOML per deployment, read by the launcher and by every process.
+
+Every section and key is declared here, once, with its type, default and range. Loading fills the
+defaults and validates everything: an unknown section or key, or a bad value, raises ConfigError
+naming the file, the key and what was expected. `--set section.key=value` overrides a single value
+(the value is parsed as TOML, falling back to a plain string: `--set zenoh.mode=client`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+REQUIRED = object()
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")
+
+
+class ConfigError(ValueError):
+    """A deployment file (or an override) that must not start anything."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a section: its type, default and allowed values."""
+
+    type: type
+    default: Any = REQUIRED
+    choices: tuple = ()
+    lo: float | None = None
+    hi: float | None = None
+    item: type | None = None  # item type of a list
+    doc: str = ""
+
+    def expected(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        name = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
+                list: f"a list of {_TYPE_WORDS.get(self.item, 'values')}"}[self.type]
+        if self.lo is not None and self.hi is not None:
+            name += f" in [{self.lo}, {self.hi}]"
+        elif self.lo is not None:
+            name += f" >= {self.lo}"
+        return name
+
+    def check(self, value: Any) -> Any:
+        """The value, normalised (int -> float where a number is expected), or None if invalid."""
+        if self.type is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return None
+            value = float(value)
+        elif self.type is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                return None
+        elif self.type is list:
+            if not isinstance(value, list):
+                return None
+            items = []
+            for item in value:
+                item = Key(self.item).check(item) if self.item else item
+                if item is None:
+                    return None
+                items.append(item)
+            return items
+        elif not isinstance(value, self.type):
+            return None
+        if self.choices and value not in self.choices:
+            return None
+        if self.lo is not None and value < self.lo:
+            return None
+        if self.hi is not None and value > self.hi:
+            return None
+        return value
+
+
+_TYPE_WORDS = {str: "strings", float: "numbers", int: "integers", bool: "booleans"}
+
+# ---------------------------------------------------------------- the sections
+
+SECTIONS: dict[str, dict[str, Key]] = {
+    "deployment": {
+        "name": Key(str, doc="names the run directory and the launcher's keys"),
+        "vehicles": Key(list, ["v1"], item=str, doc="vehicle names; keys live under blimp/<vehicle>/"),
+        "run_root": Key(str, "runs", doc="run directories are created under this folder"),
+    },
+    "zenoh": {
+        "mode": Key(str, "peer", choices=("peer", "client")),
+        "listen": Key(list, ["tcp/127.0.0.1:0"], item=str, doc="endpoints each node listens on"),
+        "connect": Key(list, ["tcp/127.0.0.1:7447"], item=str, doc="endpoints each node connects to (the router)"),
+        "multicast_scouting": Key(bool, False, doc="off: loopback and configured endpoints only"),
+        "namespace": Key(str, "", doc="prefix of every key on the wire; isolates test runs"),
+        "lease_ms": Key(int, 10000, lo=500, hi=600000, doc="link lease: how fast a hung peer is seen dead"),
+    },
+    "router": {
+        "listen": Key(list, [], item=str, doc="endpoints of the router; empty: the zenoh.connect endpoints"),
+    },
+    "time": {
+        "mode": Key(str, "wall", choices=("wall", "sim"), doc="sim: time follows blimp/clock"),
+    },
+    "recording": {
+        "enabled": Key(bool, True),
+        "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
+        "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
+    },
+    "launcher": {
+        "backoff_initial": Key(float, 0.5, lo=0.0, hi=60.0, doc="s before the first restart"),
+        "backoff_max": Key(float, 8.0, lo=0.0, hi=600.0, doc="s, cap of the doubling backoff"),
+        "max_restarts": Key(int, 5, lo=0, hi=1000, doc="restarts of one process before it failed for good"),
+        "stable_after": Key(float, 10.0, lo=0.0, doc="s of running that reset the backoff and the count"),
+        "stop_timeout": Key(float, 5.0, lo=0.1, hi=120.0, doc="s between SIGTERM and SIGKILL at stop"),
+    },
+    "demo_source": {
+        "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),
+        "duration": Key(float, 0.0, lo=0.0, doc="s of samples before the source exits 0; 0: forever"),
+        "sim_speed": Key(float, 10.0, lo=0.1, hi=1e4, doc="in time.mode=sim: simulated s per wall s"),
+    },
+    "demo_echo": {},
+}
+
+PROCESS_KEYS: dict[str, Key] = {
+    "app": Key(str, doc="module apps.<app> that runs this process"),
+    "vehicle": Key(str, "", doc="the vehicle this process serves; empty: the first vehicle"),
+    "required": Key(bool, True, doc="failing for good stops the whole deployment"),
+    "restart": Key(bool, True, doc="restart with backoff when it dies"),
+    "main": Key(bool, False, doc="when it exits 0, the deployment has done its job and stops"),
+    "args": Key(list, [], item=str, doc="extra command-line arguments"),
+}
+
+
+# ---------------------------------------------------------------- loading
+
+
+class Deployment:
+    """A validated deployment: sections with every default filled, and the process table."""
+
+    def __init__(self, path: Path, sections: dict[str, dict[str, Any]], processes: dict[str, dict[str, Any]],
+                 overrides: tuple[str, ...]):
+        self.path = path
+        self.sections = sections
+        self.processes = processes
+        self.overrides = overrides
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.sections[section]
+
+    @property
+    def name(self) -> str:
+        return self.sections["deployment"]["name"]
+
+    @property
+    def vehicles(self) -> list[str]:
+        return self.sections["deployment"]["vehicles"]
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'section.key=value' -> (['section', 'key'], value); the value is TOML, else a plain string."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    dotted, raw = text.split("=", 1)
+    parts = dotted.strip().split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return parts, value
+
+
+def load(path: str | Path, overrides: Iterable[str] = ()) -> Deployment:
+    """Read, override and validate a deployment file (ConfigError names file, key and problem)."""
+    path = Path(path)
+    overrides = tuple(overrides)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such deployment file (the ones shipped are in deploy/)") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    for text in overrides:
+        parts, value = parse_override(text)
+        table = raw
+        for part in parts[:-1]:
+            table = table.setdefault(part, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"--set {text!r}: {part} is not a section")
+        table[parts[-1]] = value
+    return validate(raw, path, overrides)
+
+
+def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = ()) -> Deployment:
+    where = str(path)
+    sections: dict[str, dict[str, Any]] = {}
+    for name in raw:
+        if name not in SECTIONS and name != "processes":
+            raise ConfigError(f"{where}: unknown section [{name}] (known: {', '.join(sorted(SECTIONS))}, processes)")
+    for name, keys in SECTIONS.items():
+        table = raw.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{name}] must be a table")
+        sections[name] = _validate_table(table, keys, f"{where}: [{name}]")
+    vehicles = sections["deployment"]["vehicles"]
+    if not vehicles:
+        raise ConfigError(f"{where}: [deployment] vehicles: needs at least one vehicle")
+    for v in vehicles + [sections["deployment"]["name"]]:
+        if not NAME_RE.match(v):
+            raise ConfigError(f"{where}: [deployment] {v!r}: names are lower-case letters, digits, - and _ "
+                              "(at most 32), so they can be key-expression chunks")
+    procs_raw = raw.get("processes", {})
+    if not isinstance(procs_raw, dict):
+        raise ConfigError(f"{where}: [processes] must be a table of [processes.<name>] tables")
+    processes: dict[str, dict[str, Any]] = {}
+    for pname, table in procs_raw.items():
+        label = f"{where}: [processes.{pname}]"
+        if not NAME_RE.match(pname):
+            raise ConfigError(f"{label}: process names are lower-case letters, digits, - and _")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{label}: must be a table")
+        proc = _validate_table(table, PROCESS_KEYS, label)
+        if importlib.util.find_spec(f"apps.{proc['app']}") is None:
+            raise ConfigError(f"{label} app: no module apps/{proc['app']}.py")
+        proc["vehicle"] = proc["vehicle"] or vehicles[0]
+        if proc["vehicle"] not in vehicles:
+            raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")
+        processes[pname] = proc
+    return Deployment(path, sections, processes, overrides)
+
+
+def _validate_table(table: dict[str, Any], keys: dict[str, Key], label: str) -> dict[str, Any]:
+    for key in table:
+        if key not in keys:
+            known = ", ".join(sorted(keys)) or "none"
+            raise ConfigError(f"{label}: unknown key {key!r} (known: {known})")
+    out = {}
+    for key, spec in keys.items():
+        if key not in table:
+            if spec.default is REQUIRED:
+                raise ConfigError(f"{label} {key}: missing, expected {spec.expected()}")
+            out[key] = list(spec.default) if isinstance(spec.default, list) else spec.default
+            continue
+        value = spec.check(table[key])
+        if value is None:
+            raise ConfigError(f"{label} {key}: expected {spec.expected()}, got {table[key]!r}")
+        out[key] = value
+    return out

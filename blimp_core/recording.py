@@ -1,0 +1,94 @@
+"""Rerun logging shared by all nodes: one recording per run, one .rrd file per process.
+
+The launcher hands out the recording id and the run directory through the environment; every
+process logs into that recording with its own FileSink (`<run>/rrd/<process>.<pid>.rrd`, so a
+restarted process never overwrites its earlier file), and the launcher merges them into
+`<run>/recording.rrd` at stop. Time is set from sample stamps (source time), never from arrival.
+Entity paths are per vehicle: /<vehicle>/...
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import rerun as rr
+
+APPLICATION_ID = "blimp"
+TIMELINE = "source_time"
+ENV_RECORDING_ID = "BLIMP_RECORDING_ID"
+ENV_RUN_DIR = "BLIMP_RUN_DIR"
+
+log = logging.getLogger("blimp.recording")
+
+
+class Recorder:
+    """One process's view of the run's recording."""
+
+    def __init__(self, node: str, vehicle: str, run_dir: Path, recording_id: str, viewer_url: str = ""):
+        self.vehicle = vehicle
+        self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        rrd_dir = Path(run_dir) / "rrd"
+        rrd_dir.mkdir(parents=True, exist_ok=True)
+        self.path = rrd_dir / f"{node}.{os.getpid()}.rrd"
+        sinks = [rr.FileSink(str(self.path))]
+        if viewer_url:
+            sinks.append(rr.GrpcSink(viewer_url))
+        self.stream.set_sinks(*sinks)
+
+    def entity(self, path: str) -> str:
+        return f"/{self.vehicle}/{path.lstrip('/')}"
+
+    def scalars(self, stamp: float, **values: float) -> None:
+        """Log scalars under /<vehicle>/<name> at source time `stamp` (names may contain '/')."""
+        self.stream.set_time(TIMELINE, duration=stamp)
+        for name, value in values.items():
+            self.stream.log(self.entity(name), rr.Scalars(float(value)))
+
+    def log(self, stamp: float, path: str, archetype) -> None:
+        self.stream.set_time(TIMELINE, duration=stamp)
+        self.stream.log(self.entity(path), archetype)
+
+    def close(self) -> None:
+        self.stream.disconnect()  # flushes and writes the footer
+
+
+def recorder_from_env(node: str, vehicle: str, viewer_url: str = "") -> Recorder | None:
+    """The recorder the launcher asked for, or None when this process runs outside a launch."""
+    run_dir = os.environ.get(ENV_RUN_DIR)
+    recording_id = os.environ.get(ENV_RECORDING_ID)
+    if not run_dir or not recording_id:
+        log.info("not started by the launcher (no %s/%s): not recording", ENV_RUN_DIR, ENV_RECORDING_ID)
+        return None
+    return Recorder(node, vehicle, Path(run_dir), recording_id, viewer_url)
+
+
+def rerun_cli() -> str:
+    """The `rerun` executable that came with the rerun-sdk wheel."""
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+def merge(run_dir: Path) -> Path | None:
+    """Merge the per-process files into <run>/recording.rrd; None if there was nothing to merge."""
+    parts = sorted((Path(run_dir) / "rrd").glob("*.rrd"))
+    if not parts:
+        return None
+    out = Path(run_dir) / "recording.rrd"
+    result = subprocess.run([rerun_cli(), "rrd", "merge", *map(str, parts), "-o", str(out)],
+                            capture_output=True, text=True)
+    if result.returncode != 0:
+        log.error("merging %d recording files failed: %s", len(parts), result.stderr.strip()[-2000:])
+        return None
+    return out
+
+
+def entity_paths(rrd: Path) -> set[str]:
+    """Entity paths present in an .rrd file (reading it back, for checks and tests)."""
+    from rerun.chunk import RrdReader
+
+    return {str(chunk.entity_path) for chunk in RrdReader(str(rrd)).stream().to_chunks()}

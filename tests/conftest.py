@@ -1,0 +1,75 @@
+"""Shared test helpers: isolated Zenoh traffic (a free loopback port and a unique namespace per
+test), bounded waits for conditions, and a probe session that sees what is on the wire."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Callable
+
+import pytest
+import zenoh
+
+from blimp_core import config
+from blimp_core.bus import zenoh_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str, poll: float = 0.02) -> None:
+    """Wait until predicate() holds; fail the test naming `what` after `timeout` seconds."""
+    pause = threading.Event()
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        pause.wait(poll)
+
+
+class Isolation:
+    """Overrides that give a test its own router port, namespace and run directory."""
+
+    def __init__(self, tmp_path: Path):
+        self.port = free_port()
+        self.namespace = f"test-{uuid.uuid4().hex[:12]}"
+        self.tmp = tmp_path
+        self.overrides = [
+            f'zenoh.connect=["tcp/127.0.0.1:{self.port}"]',
+            f'zenoh.namespace="{self.namespace}"',
+            f'deployment.run_root="{tmp_path / "runs"}"',
+        ]
+
+    def sets(self, *extra: str) -> list[str]:
+        out = []
+        for item in self.overrides + list(extra):
+            out += ["--set", item]
+        return out
+
+    def deployment(self, path: str | Path, *extra: str) -> config.Deployment:
+        return config.load(ROOT / path, self.overrides + list(extra))
+
+    def session(self, path: str | Path = "deploy/demo.toml") -> zenoh.Session:
+        """A probe: a real Zenoh peer on the test's network and namespace."""
+        return zenoh.open(zenoh_config(self.deployment(path)["zenoh"]))
+
+
+@pytest.fixture
+def iso(tmp_path) -> Isolation:
+    return Isolation(tmp_path)
+
+
+def blimp(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:
+    """Run the `blimp` command as a user would (same interpreter, project root as cwd)."""
+    return subprocess.run([sys.executable, "-m", "apps.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, **kw)

@@ -1,0 +1,70 @@
+"""Deployment files: defaults, overrides, and errors that name the file, the key and the fix."""
+
+from __future__ import annotations
+
+import pytest
+
+from blimp_core import config
+from conftest import ROOT, blimp
+
+
+def write(tmp_path, text: str):
+    path = tmp_path / "dep.toml"
+    path.write_text(text)
+    return path
+
+
+MINIMAL = '[deployment]\nname = "t"\n[processes.echo]\napp = "demo_echo"\n'
+
+
+def test_demo_loads_with_defaults_filled():
+    dep = config.load(ROOT / "deploy/demo.toml")
+    assert dep.name == "demo" and dep.vehicles == ["v1"]
+    assert list(dep.processes) == ["router", "echo", "source"]
+    assert dep.processes["source"]["main"] is True and dep.processes["echo"]["main"] is False
+    assert dep.processes["echo"]["vehicle"] == "v1"
+    assert dep["zenoh"]["multicast_scouting"] is False
+    assert dep["launcher"]["stop_timeout"] == 5.0
+
+
+def test_overrides_parse_toml_values_and_plain_strings(tmp_path):
+    dep = config.load(write(tmp_path, MINIMAL), ["zenoh.mode=client", "demo_source.rate_hz=5",
+                                                 'zenoh.connect=["tcp/127.0.0.1:1"]', "processes.echo.required=false"])
+    assert dep["zenoh"]["mode"] == "client"
+    assert dep["demo_source"]["rate_hz"] == 5.0 and isinstance(dep["demo_source"]["rate_hz"], float)
+    assert dep["zenoh"]["connect"] == ["tcp/127.0.0.1:1"]
+    assert dep.processes["echo"]["required"] is False
+
+
+@pytest.mark.parametrize("text, overrides, message", [
+    (MINIMAL + "[zenoh]\nmde = 'peer'\n", [], "[zenoh]: unknown key 'mde'"),
+    (MINIMAL + "[zenohh]\n", [], "unknown section [zenohh]"),
+    (MINIMAL, ["zenoh.mode=pear"], "[zenoh] mode: expected one of 'peer', 'client', got 'pear'"),
+    (MINIMAL, ["demo_source.rate_hz=-1"], "[demo_source] rate_hz: expected a number in [0.1, 10000.0], got -1"),
+    (MINIMAL, ["zenoh.connect=[1, 2]"], "[zenoh] connect: expected a list of strings"),
+    (MINIMAL, ["launcher.max_restarts=true"], "[launcher] max_restarts: expected an integer"),
+    ('[processes.echo]\napp = "demo_echo"\n', [], "[deployment] name: missing, expected a string"),
+    ('[deployment]\nname = "t"\n[processes.x]\napp = "nope"\n', [], "[processes.x] app: no module apps/nope.py"),
+    (MINIMAL + '[processes.y]\napp = "demo_echo"\nvehicle = "v9"\n', [], "vehicle: 'v9' is not in"),
+    (MINIMAL, ["deployment.vehicles=[\"Bad Name\"]"], "names are lower-case"),
+    (MINIMAL, ["nodot"], "expected section.key=value"),
+    ("not = [toml", [], "not valid TOML"),
+])
+def test_errors_name_file_and_key(tmp_path, text, overrides, message):
+    path = write(tmp_path, text)
+    with pytest.raises(config.ConfigError) as info:
+        config.load(path, overrides)
+    assert message in str(info.value)
+    if "--set" not in str(info.value):
+        assert str(info.value).startswith(str(path))
+
+
+def test_missing_file_says_where_to_look(tmp_path):
+    with pytest.raises(config.ConfigError, match="no such deployment file"):
+        config.load(tmp_path / "nope.toml")
+
+
+def test_cli_stops_with_the_message_and_exit_2():
+    result = blimp("launch", "deploy/demo.toml", "--set", "zenoh.mode=pear", "--out", "/nonexistent/never")
+    assert result.returncode == 2
+    assert "deploy/demo.toml: [zenoh] mode: expected one of 'peer', 'client', got 'pear'" in result.stderr
