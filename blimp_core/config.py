@@ -112,6 +112,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "stable_after": Key(float, 10.0, lo=0.0, doc="s of running that reset the backoff and the count"),
         "stop_timeout": Key(float, 5.0, lo=0.1, hi=120.0, doc="s between SIGTERM and SIGKILL at stop"),
     },
+    "vehicle": {
+        "model": Key(str, "v2", choices=("prototype", "v2"), doc="the parameter sets of blimp_core/params.py"),
+        "params_file": Key(str, "", doc="TOML of identified values ([altitude], [planar]) on top of the model"),
+    },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),
         "duration": Key(float, 0.0, lo=0.0, doc="s of samples before the source exits 0; 0: forever"),

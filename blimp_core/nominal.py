@@ -79,21 +79,24 @@ class AltitudePlant:
     def d_z(self) -> float:
         return self.disturbances.value("d_z", self.t)
 
-    def _accel(self, t: float, z_dot: float) -> float:
-        return altitude_acceleration(self.model, z_dot, self.input_at(t), self.disturbances.value("d_z", t))
+    def _accel(self, t: float, z_dot: float, u_delayed: float) -> float:
+        return altitude_acceleration(self.model, z_dot, u_delayed, self.disturbances.value("d_z", t))
 
     def step(self, dt: float, u_z: float) -> tuple[float, float]:
         self.history.record(self.t, u_z)
         h = dt / self.substeps
-        z, v, t = self.z, self.z_dot, self.t
-        for _ in range(self.substeps):
-            k1z, k1v = v, self._accel(t, v)
-            k2z, k2v = v + 0.5 * h * k1v, self._accel(t + 0.5 * h, v + 0.5 * h * k1v)
-            k3z, k3v = v + 0.5 * h * k2v, self._accel(t + 0.5 * h, v + 0.5 * h * k2v)
-            k4z, k4v = v + h * k3v, self._accel(t + h, v + h * k3v)
+        z, v = self.z, self.z_dot
+        for i in range(self.substeps):
+            t = self.t + i * h
+            # the delayed input is held over each sub-step, read at its midpoint: a switch of the
+            # delayed command lands on a sub-step boundary, never inside an RK4 stage
+            u = self.input_at(t + 0.5 * h)
+            k1z, k1v = v, self._accel(t, v, u)
+            k2z, k2v = v + 0.5 * h * k1v, self._accel(t + 0.5 * h, v + 0.5 * h * k1v, u)
+            k3z, k3v = v + 0.5 * h * k2v, self._accel(t + 0.5 * h, v + 0.5 * h * k2v, u)
+            k4z, k4v = v + h * k3v, self._accel(t + h, v + h * k3v, u)
             z += h / 6 * (k1z + 2 * k2z + 2 * k3z + k4z)
             v += h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-            t += h
             if self.floor is not None and z < self.floor:
                 z, v = self.floor, max(v, 0.0)
         self.z, self.z_dot, self.t = z, v, self.t + dt

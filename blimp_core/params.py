@@ -225,3 +225,26 @@ def load_param_file(path: str | Path) -> dict[str, Any]:
         if name != "fit":  # fit quality, written by identification, informative only
             raise ParamError(f"{path}: unknown table [{name}] (known: altitude, planar, physical, fit)")
     return out
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """What a deployment flies: the nominal models the controllers use and, for simulation, the
+    physical set (None where the thesis gives none, e.g. the prototype's planar motion)."""
+
+    altitude: AltitudeModel
+    planar: PlanarModel | None
+    physical: BlimpPhysical | None
+
+
+def vehicle_params(section: dict[str, Any], base_dir: str | Path = ".") -> VehicleParams:
+    """The [vehicle] section of a deployment: a named model, then the params_file on top of it."""
+    model = section["model"]
+    sets = {"prototype": VehicleParams(PROTOTYPE_ALTITUDE, None, None),
+            "v2": VehicleParams(V2_ALTITUDE, V2_PLANAR, V2_PHYSICAL)}
+    chosen = sets[model]
+    if section["params_file"]:
+        path = Path(base_dir) / section["params_file"]
+        loaded = load_param_file(path)
+        chosen = replace(chosen, **loaded)
+    return chosen

@@ -66,7 +66,7 @@ class MocapSensor:
     def sample(self, truth: Truth) -> list[MocapMeasurement]:
         """Call once per plant step with the truth at truth.t; returns the frames delivered by then."""
         if truth.t + 1e-9 >= self._next_frame:
-            self._next_frame += self.period * max(1, math.floor((truth.t - self._next_frame) / self.period + 1e-9) + 1)
+            self._next_frame = (math.floor(truth.t / self.period + 1e-9) + 1) * self.period  # frames on a grid
             self._in_flight.append((truth.t + self.latency, self._measure(truth)))
         out = []
         while self._in_flight and self._in_flight[0][0] <= truth.t + 1e-9:
