@@ -39,6 +39,7 @@ REJECT_LOG_FIRST = 5  # rejected samples logged in full per key, then every REJE
 REJECT_LOG_EVERY = 100
 _TICK = "tick"  # loop events other than samples: (kind, payload)
 _REJECT = "reject"
+_QUERY = "query"
 
 
 def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
@@ -139,13 +140,11 @@ class Node:
         self.rejected: Counter = Counter()
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
-        self._health_bytes = b""
 
         self.session = zenoh.open(zenoh_config(deployment["zenoh"]))
         self.sim_time = deployment["time"]["mode"] == "sim"
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()
-            self.clock.add_listener(lambda t: self._events.put((_TICK, None)))  # wake the loop
             self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
         else:
             self.clock = WallClock()
@@ -242,11 +241,16 @@ class Node:
                 handler()
 
     def _dispatch(self, inp: Input | str, payload: Any) -> None:
-        if inp is _TICK:  # simulated time moved: timers run after the batch
+        if inp is _TICK:  # simulated time moves in the loop, tick by tick, so timers see every step
             self.received[CLOCK_KEY] += 1
+            self.clock.advance(payload)
+            self._run_timers()
             return
         if inp is _REJECT:  # a bad clock sample, found on a Zenoh thread
             self.reject(CLOCK_KEY, payload)
+            return
+        if inp is _QUERY:
+            self._answer_health_query(payload)
             return
         if inp.schema is None:
             sample: Any = payload
@@ -272,13 +276,13 @@ class Node:
         if n <= REJECT_LOG_FIRST or n % REJECT_LOG_EVERY == 0:
             self.log.warning("rejected sample #%d on %s: %s", n, key, reason)
 
-    def _on_clock(self, sample: zenoh.Sample) -> None:  # Zenoh thread; cheap on purpose
+    def _on_clock(self, sample: zenoh.Sample) -> None:  # Zenoh thread: decode (tiny), hand over
         try:
             tick = Clock.decode(sample.payload.to_bytes())
         except DecodeError as err:
             self._events.put((_REJECT, str(err)))
             return
-        self.clock.advance(tick.stamp)
+        self._events.put((_TICK, tick.stamp))
 
     # ------------------------------------------------------------ health
 
@@ -292,13 +296,14 @@ class Node:
     def publish_health(self) -> None:
         sample = self.health()
         self._handled = 0
-        self._health_bytes = sample.encode()
         self._health_pub.put(sample)
 
-    def _on_health_query(self, query: zenoh.Query) -> None:
-        with query:
-            payload = self._health_bytes or self.health().encode()
-            query.reply(self.key(f"health/{self.name}"), payload)
+    def _on_health_query(self, query: zenoh.Query) -> None:  # Zenoh thread: the loop answers
+        self._events.put((_QUERY, query))
+
+    def _answer_health_query(self, query: zenoh.Query) -> None:
+        with query:  # replies with the figures as of now, computed in the loop (no data race)
+            query.reply(self.key(f"health/{self.name}"), self.health().encode())
 
     # ------------------------------------------------------------ shutdown
 

@@ -12,7 +12,7 @@ import datetime
 import math
 import threading
 import time
-from typing import Callable, Protocol
+from typing import Protocol
 
 
 class Clock(Protocol):
@@ -43,23 +43,19 @@ class WallClock:
 class SimClock:
     """Simulated time: advanced by `blimp/clock` samples; now() is the latest simulated time.
 
-    `advance` is called from a Zenoh callback thread (it is cheap: a store and a notify); listeners
-    let a node's loop wake up when time moves, so timers fire on simulated time.
+    A node advances it in its own loop, tick by tick, so its handlers and timers see every step;
+    other threads may block in wait_until.
     """
 
     def __init__(self) -> None:
         self._t = 0.0
         self._started = False
         self._cond = threading.Condition()
-        self._listeners: list[Callable[[float], None]] = []
 
     @property
     def started(self) -> bool:
         """True once a clock sample has arrived."""
         return self._started
-
-    def add_listener(self, listener: Callable[[float], None]) -> None:
-        self._listeners.append(listener)
 
     def advance(self, t: float) -> None:
         """Move to time t (later samples only: a reordered older clock sample is ignored)."""
@@ -69,8 +65,6 @@ class SimClock:
             self._t = t
             self._started = True
             self._cond.notify_all()
-        for listener in self._listeners:
-            listener(t)
 
     def now(self) -> float:
         return self._t

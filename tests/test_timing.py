@@ -24,11 +24,9 @@ def test_fixed_rate_counts_late_and_skipped_ticks():
         FixedRate(0.0, start=0.0)
 
 
-def test_sim_clock_follows_samples_and_wakes_waiters():
+def test_sim_clock_advances_and_wakes_waiters():
     clock = SimClock()
     stop = threading.Event()
-    heard: list[float] = []
-    clock.add_listener(heard.append)
     assert not clock.started
     reached = []
     waiter = threading.Thread(target=lambda: reached.append(clock.wait_until(0.3, stop)))
@@ -39,7 +37,6 @@ def test_sim_clock_follows_samples_and_wakes_waiters():
     assert reached == [True]
     clock.advance(0.2)  # an older sample (reordered) does not move time back
     assert clock.now() == pytest.approx(0.4)
-    assert heard == pytest.approx([0.1, 0.2, 0.3, 0.4])
     stop.set()
     assert clock.wait_until(99.0, stop) is False
 

@@ -1,0 +1,88 @@
+"""The node layer in one process over real Zenoh sessions (a router and two peers): typed outputs,
+latest-value and queued inputs, rejection counting, health queries, simulated-time timers."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import zenoh
+
+from blimp_core import messages as m
+from blimp_core.bus import Node, zenoh_config
+from conftest import wait_for
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def network(iso):
+    dep = iso.deployment("deploy/demo.toml", "recording.enabled=false")
+    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
+                                     namespace=False))
+    yield iso, dep
+    router.close()
+
+
+def run_in_thread(node: Node) -> threading.Thread:
+    t = threading.Thread(target=node.run, daemon=True)
+    t.start()
+    return t
+
+
+def pose(seq: int, z: float = 1.0) -> m.Pose:
+    return m.Pose(seq=seq, stamp=0.01 * seq, x=0.0, y=0.0, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=True)
+
+
+def test_latest_queue_handler_and_rejections(network):
+    iso, dep = network
+    sender, receiver = Node("sender", dep), Node("receiver", dep)
+    handled: list[m.Pose] = []
+    latest = receiver.subscribe("pose", m.Pose, handled.append, queue_len=3)
+    threads = [run_in_thread(receiver)]
+    out = sender.publisher("pose", m.Pose)
+    try:
+        wait_for(lambda: out.matching, 10, "the receiver's subscription")
+        for k in range(5):
+            out.put(pose(k, z=1.0 + k))
+        sender.session.put("blimp/v1/pose", b"\x00garbage")
+        wait_for(lambda: len(handled) == 5 and receiver.rejected.get("blimp/v1/pose") == 1, 10, "5 poses, 1 reject")
+        assert latest.latest == pose(4, z=5.0)
+        assert latest.age(receiver.clock.now()) < 5.0
+        assert [p.seq for p in latest.drain()] == [2, 3, 4]  # bounded queue keeps the newest
+        assert latest.drain() == []
+        replies = [r.ok for r in sender.session.get("blimp/v1/health/receiver", timeout=2.0) if r.ok]
+        health = m.Health.decode(replies[0].payload.to_bytes())
+        assert health.node == "receiver" and health.received["blimp/v1/pose"] == 5
+        assert health.rejected["blimp/v1/pose"] == 1
+        with pytest.raises(TypeError, match="publishes Pose, not Clock"):
+            out.put(m.Clock(seq=0, stamp=0.0, step=0, dt=0.01))
+    finally:
+        receiver.finish()
+        for t in threads:
+            t.join(5)
+        receiver.close()
+        sender.close()
+
+
+def test_timers_run_on_simulated_time(network):
+    iso, dep = network
+    dep_sim = iso.deployment("deploy/demo.toml", "recording.enabled=false", "time.mode=sim")
+    node = Node("ticker", dep_sim)
+    owner = Node("owner", dep)
+    ticks: list[float] = []
+    node.every(0.5, lambda: ticks.append(node.clock.now()))
+    thread = run_in_thread(node)
+    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    try:
+        wait_for(lambda: clock.matching, 10, "the ticker's clock subscription")
+        for k in range(1, 41):  # 4 s of simulated time in 0.1 s steps, as fast as we can send
+            clock.put(m.Clock(seq=k, stamp=0.1 * k, step=k, dt=0.1))
+        wait_for(lambda: node.clock.now() == pytest.approx(4.0), 10, "simulated time to reach 4 s")
+        wait_for(lambda: len(ticks) >= 7, 10, "timer ticks")
+        assert ticks == pytest.approx([0.6, 1.1, 1.6, 2.1, 2.6, 3.1, 3.6][:len(ticks)], abs=0.051)
+    finally:
+        node.finish()
+        thread.join(5)
+        node.close()
+        owner.close()
