@@ -37,6 +37,65 @@ def cmd_status(args) -> int:
     return 0
 
 
+def cmd_gains(args) -> int:
+    from blimp_core import gains, params
+
+    model = params.ALTITUDE_SETS[args.vehicle]
+    try:
+        filt = gains.synthesize_filter_gain(model, decay=args.filter_decay)
+        ctrl = gains.synthesize_controller_gain(model, decay=args.controller_decay)
+    except RuntimeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"altitude gains for {args.vehicle} (cm units, as in the thesis)")
+    print(gains.format_result(f"filter L, LMI (3.29) with decay {args.filter_decay}", filt, ""))
+    print(gains.format_result(f"controller K_z, LMI (3.35) with decay {args.controller_decay}", ctrl, "per cm"))
+    print(f"  K_z in SI: [{ctrl.gain[0] * 100:.4g}, {ctrl.gain[1] * 100:.4g}] per m, per m/s")
+    checks = [filt, ctrl]
+    if args.vehicle == "prototype":
+        thesis_f = gains.check_filter(model, *gains.THESIS_FILTER)
+        thesis_c = gains.check_controller(model, *gains.THESIS_CONTROLLER)
+        print(gains.format_result("thesis (3.30)", thesis_f, ""))
+        print(gains.format_result("thesis (3.36)", thesis_c, "per cm"))
+        checks += [thesis_f, thesis_c]
+    return 0 if all(c.holds for c in checks) else 1
+
+
+def cmd_scenario(args) -> int:
+    from dataclasses import replace
+
+    from blimp_core import scenarios
+
+    try:
+        if args.file:
+            spec = scenarios.load_scenario_file(args.file)
+        elif args.name in scenarios.NAMED:
+            spec = scenarios.NAMED[args.name]
+        else:
+            known = ", ".join(scenarios.NAMED)
+            print(f"error: unknown scenario {args.name!r} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)
+            return 2
+        if args.no_compensation:
+            spec = replace(spec, compensation=False)
+        rows = scenarios.run_altitude(spec)
+        if args.csv:
+            scenarios.write_csv(rows, args.csv)
+        if args.plot:
+            scenarios.plot_altitude(rows, args.plot, f"{spec.name} ({'with' if spec.compensation else 'without'} "
+                                                      "disturbance compensation)")
+    except (scenarios.ScenarioError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tail = [r for r in rows if r["t"] >= rows[-1]["t"] - 50.0]
+    worst = max(abs(r["z"] - r["z_ref"]) for r in tail)
+    print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max |z - z_ref| over the last 50 s: "
+          f"{100 * worst:.2f} cm; final d_z_hat {rows[-1]['d_z_hat']:.2f} (true {rows[-1]['d_z']:.2f})")
+    for what, path in (("csv", args.csv), ("plot", args.plot)):
+        if path:
+            print(f"{what}: {path}")
+    return 0
+
+
 def cmd_version(args) -> int:
     import importlib.metadata as md
 
@@ -65,6 +124,18 @@ def parser() -> argparse.ArgumentParser:
     _with_config(p, "deploy/demo.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")
     p.set_defaults(func=cmd_status)
+    p = sub.add_parser("gains", help="synthesise the altitude gains from the LMIs of 3.4 and check them")
+    p.add_argument("--vehicle", choices=("prototype", "v2"), default="prototype")
+    p.add_argument("--filter-decay", type=float, default=0.3, help="decay rate asked of the filter (1/s)")
+    p.add_argument("--controller-decay", type=float, default=0.05, help="decay rate asked of the loop (1/s)")
+    p.set_defaults(func=cmd_gains)
+    p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1, -2, -3, -v2)")
+    p.add_argument("name", nargs="?", default="altitude-1")
+    p.add_argument("--file", help="a scenario TOML instead of a named scenario")
+    p.add_argument("--no-compensation", action="store_true", help="drop the disturbance compensation")
+    p.add_argument("--csv", help="write one row per control step")
+    p.add_argument("--plot", help="write the thesis-style figure (PNG)")
+    p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("version", help="print the versions")
     p.set_defaults(func=cmd_version)
     return top

@@ -12,7 +12,7 @@ stamp="$venv/.blimp-installed"
 want="$(sha256sum "$root/pyproject.toml" | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "blimp: installing the project and its dependencies (first run only)" >&2
-  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[test]"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[test,plot]"
   "$venv/bin/rerun" analytics disable >/dev/null 2>&1 || true
   echo "$want" > "$stamp"
 fi
