@@ -4,7 +4,7 @@ controller of 3.2.1 as the baseline. tau_nom = 0 gives the V2 controller (Remark
 
 Units: SI (m, s) and command units. The thesis's gains are per cm: K_z (per cm) x 100 per m; the
 filter gain L is in 1/s and 1/s^2, unit-free; the differentiators take the unit they were tuned in
-(`unit_scale` = 100: cm). Commands are saturated to the vehicle's range and rounded to integers.
+(`unit_scale` = 100: cm). Commands are saturated to the vehicle's range and made integers by `CommandQuantizer`.
 
 Order of one step at t_k: the observer and the filter advance over [t_(k-1), t_k] with the input that
 acted there (u_(k-1-N), N = tau_nom / T), then e_1 = y - y_fil is differentiated, d_z is estimated and
@@ -38,7 +38,7 @@ class AltitudeGains:
     alpha: float = 5 / 6
     unit_scale: float = CM_PER_M  # the differentiator gains were tuned in cm
     window: float = 6.0  # s, sliding window of the disturbance polynomial (3.5.1)
-    max_substep: float = 0.001  # s, differentiator and filter sub-steps
+    max_substep: float = 0.004  # s, differentiator and filter sub-steps (1 ms gives the same flights)
 
 
 def estimated_switching_signal(u_z: float, z_dot_hat: float) -> int:
@@ -185,6 +185,26 @@ def saturate(u: float, u_max: int) -> int:
     return int(max(-u_max, min(u_max, round(u))))
 
 
+class CommandQuantizer:
+    """Integer commands whose average is the computed command (first-order error feedback).
+
+    Plain rounding makes every altitude with |K_1 e| < 0.5 an equilibrium once u = -d exactly:
+    a dead band of 0.5 / 0.332 = 1.5 cm for the prototype. Carrying the rounding residue to the next
+    step keeps the commands integers (as the motors take them) and lets the slow plant (tau ~ 3 s)
+    see their mean. The residue is dropped when saturated, so it never winds up.
+    """
+
+    def __init__(self, u_max: int):
+        self.u_max = u_max
+        self.residue = 0.0
+
+    def __call__(self, u: float) -> int:
+        wanted = u + self.residue
+        out = saturate(wanted, self.u_max)
+        self.residue = wanted - out if abs(wanted) <= self.u_max else 0.0
+        return out
+
+
 @dataclass
 class AltitudeOutput:
     u_z: int
@@ -221,6 +241,7 @@ class AltitudeController:
         n = self.predictor.steps
         self.commands: deque[int] = deque([0] * (n + 1), maxlen=n + 1)  # u_(k-1), u_(k-2), ... most recent first
         self.sigma_hat = 1
+        self.quantize = CommandQuantizer(model.u_max)
 
     @property
     def delayed_command(self) -> int:
@@ -246,7 +267,7 @@ class AltitudeController:
         past = list(self.commands)[:self.predictor.steps]
         x_pred = self.predictor.predict(np.array([z_hat, z_dot_hat]), self.sigma_hat, past, use * c0, use * c1)
         u = control_law(x_pred, np.array([z_ref, z_dot_ref]), self.gains.K, use * d_pred)
-        u_z = saturate(u, self.model.u_max)
+        u_z = self.quantize(u)
         self.commands.appendleft(u_z)
         return AltitudeOutput(u_z, z_hat, z_dot_hat, self.sigma_hat, d_hat, d_pred, float(x_pred[0]), float(x_pred[1]))
 

@@ -6,8 +6,10 @@ HG: alpha = 1 (linear); HOSM: alpha = (n - 1)/n (Levant's exponents, the last on
 HOMD: alpha in ((n - 1)/n, 1), 5/6 in the thesis. x_1 estimates y, x_2 its derivative, and so on.
 
 Discretisation: explicit Euler sub-steps of at most `max_substep` seconds between samples, the
-measurement held over the sample period. The non-smooth right-hand side near e = 0 rules out
-higher-order schemes; with 1 ms sub-steps the thesis gains are stable at 10 Hz and at 100 Hz.
+measurement interpolated linearly from the previous sample to the new one (both known when the step
+runs, so it is causal; holding the new sample instead would lag a ramp by half a period, 5 cm at
+10 Hz and 1 m/s). The non-smooth right-hand side near e = 0 rules out higher-order schemes; with
+1 ms sub-steps the thesis gains are stable at 10 Hz and at 100 Hz.
 
 Units: homogeneous differentiators (alpha < 1) are not scale-invariant, and the thesis gains were
 tuned on centimetres. `unit_scale` is how many of the tuning unit make one unit of the input
@@ -50,23 +52,26 @@ class HomogeneousDifferentiator:
         self.scale = unit_scale
         self.max_substep = max_substep
         self.x: list[float] | None = None  # internal state, in the tuning unit
+        self.last_y = 0.0  # previous sample, in the tuning unit
 
     def reset(self, y: float) -> None:
         """Start at y with zero derivatives (avoids the transient of starting from 0)."""
         self.x = [y * self.scale] + [0.0] * (len(self.gains) - 1)
+        self.last_y = y * self.scale
 
     def step(self, dt: float, y: float) -> tuple[float, ...]:
-        """Advance by dt with the new sample y held over the interval; return the estimates."""
+        """Advance by dt to the new sample y (the interval just ended); return the estimates."""
         if self.x is None:
             self.reset(y)
             return self.estimates()
-        ys = y * self.scale
+        y0, y1 = self.last_y, y * self.scale
+        self.last_y = y1
         n_sub = max(1, math.ceil(dt / self.max_substep - 1e-9))
         h = dt / n_sub
         x, k, p = self.x, self.gains, self.exponents
         n = len(x)
-        for _ in range(n_sub):
-            e = x[0] - ys
+        for j in range(n_sub):
+            e = x[0] - (y0 + (y1 - y0) * (j / n_sub))  # the sample line at the sub-step's start
             # all derivatives from the same state (explicit Euler)
             dx = [-k[i] * signed_power(e, p[i]) + (x[i + 1] if i + 1 < n else 0.0) for i in range(n)]
             for i in range(n):

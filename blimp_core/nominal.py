@@ -12,11 +12,19 @@ from .disturbances import Disturbances
 from .params import AltitudeModel, DelaySpec, PlanarModel
 
 
+REST_VELOCITY = 1e-6  # m/s: below this a velocity is numerical noise around rest, i.e. z' = 0
+
+
 def switching_signal(u_z: float, z_dot: float) -> int:
-    """sigma of (3.3): 1: u >= 0, z' >= 0; 2: u >= 0, z' < 0; 3: u < 0, z' >= 0; 4: u < 0, z' < 0."""
+    """sigma of (3.3): 1: u >= 0, z' >= 0; 2: u >= 0, z' < 0; 3: u < 0, z' >= 0; 4: u < 0, z' < 0.
+
+    A z' of -1e-13 at rest is integration noise, not a descent: it counts as z' = 0 (the z' >= 0 modes),
+    so the plant and the estimate (3.24) agree on a blimp at rest.
+    """
+    moving_down = z_dot < -REST_VELOCITY
     if u_z >= 0:
-        return 1 if z_dot >= 0 else 2
-    return 3 if z_dot >= 0 else 4
+        return 2 if moving_down else 1
+    return 4 if moving_down else 3
 
 
 def altitude_acceleration(model: AltitudeModel, z_dot: float, u_delayed: float, d_z: float) -> float:

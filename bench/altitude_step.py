@@ -1,0 +1,47 @@
+"""Cost of one altitude controller step: observer + filter + disturbance estimate + prediction + law
+(target: < 200 us). Measured for V2 at 100 Hz (tau_nom = 0) and for the prototype at 10 Hz
+(tau_nom = 0.6 s: the Smith predictor runs; 100 differentiator sub-steps per sample).
+
+    python bench/altitude_step.py       prints the figures, writes bench/results/altitude_step.json
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from pathlib import Path
+
+from blimp_core.altitude import AltitudeController
+from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE
+from blimp_core.timing import elapsed
+
+
+def cost(model, rate: float, steps: int) -> float:
+    ctrl = AltitudeController(model, 1.0 / rate)
+    best = float("inf")
+    for _ in range(3):
+        start = elapsed()
+        for k in range(steps):
+            ctrl.step(1.0 / rate, 2.0 + 0.01 * math.sin(0.01 * k), 2.0)
+        best = min(best, (elapsed() - start) / steps)
+    return best
+
+
+def main() -> dict:
+    v2 = cost(V2_ALTITUDE, 100.0, 5000)
+    proto = cost(PROTOTYPE_ALTITUDE, 10.0, 1000)
+    result = {"name": "altitude_step", "target_us": 200.0,
+              "v2_100hz_us": round(v2 * 1e6, 1), "prototype_10hz_us": round(proto * 1e6, 1),
+              "note": "the prototype's cost is per 100 ms period: 1 ms differentiator sub-steps, 100 per sample",
+              "machine": platform.machine(), "node": platform.node()}
+    out = Path(__file__).parent / "results" / "altitude_step.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"altitude controller step: V2 at 100 Hz {result['v2_100hz_us']} us, prototype at 10 Hz "
+          f"{result['prototype_10hz_us']} us (target < {result['target_us']} us)")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""The altitude chain of chapter 3: equations, gains, and the thesis's simulations 3.5.2-3.5.4."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from blimp_core import gains, params
+from blimp_core.altitude import (AltitudeController, CommandQuantizer, SmithPredictor, control_law, disturbance_altitude,
+                                 mode_matrices, saturate)
+from blimp_core.differentiators import high_gain, homd, hosm, homogeneous_exponents, signed_power
+from blimp_core.nominal import AltitudePlant
+from blimp_core.params import DelaySpec
+from blimp_core.scenarios import NAMED, read_csv, run_altitude, write_csv
+from conftest import blimp
+
+
+# ---------------------------------------------------------------- differentiators
+
+
+def test_exponents_and_signed_power():
+    assert homogeneous_exponents(3, 5 / 6) == pytest.approx([5 / 6, 2 / 3, 1 / 2])
+    assert homogeneous_exponents(3, 2 / 3)[-1] == pytest.approx(0.0)  # HOSM: the last one is a sign
+    assert signed_power(-8.0, 1 / 3) == pytest.approx(-2.0) and signed_power(-3.0, 0.0) == -1.0
+    with pytest.raises(ValueError, match="HOMD needs alpha"):
+        homd((1, 2, 3), alpha=0.5)
+
+
+@pytest.mark.parametrize("make", [high_gain, hosm, homd], ids=["HG", "HOSM", "HOMD"])
+@pytest.mark.parametrize("rate", [10.0, 100.0])
+def test_differentiators_are_stable_and_exact_on_a_parabola(make, rate):
+    """Thesis gains (5, 10, 5), the signal in m and the gains in cm, sampled at 10 and 100 Hz."""
+    d = make((5.0, 10.0, 5.0), unit_scale=100.0)
+    T = 1.0 / rate
+    for k in range(int(40 * rate) + 1):
+        t = k * T
+        est = d.step(T, 0.01 * t * t + 0.2 * t + 1.0)  # 1 cm/s^2 of curvature
+    assert est[0] == pytest.approx(0.01 * t * t + 0.2 * t + 1.0, abs=2e-3)
+    assert est[1] == pytest.approx(0.02 * t + 0.2, abs=5e-3)
+    assert est[2] == pytest.approx(0.02, abs=5e-3)
+
+
+def test_same_answer_whatever_unit_the_signal_is_in():
+    metres = homd((10.0, 40.0, 80.0, 10.0), unit_scale=100.0)
+    centimetres = homd((10.0, 40.0, 80.0, 10.0), unit_scale=1.0)
+    rng = np.random.default_rng(1)
+    for k in range(500):
+        y = 0.3 * math.sin(0.01 * k) + 0.002 * rng.normal()
+        a, b = metres.step(0.01, y), centimetres.step(0.01, 100 * y)
+    assert np.allclose(np.array(a) * 100, b, rtol=1e-9, atol=1e-9)
+    unscaled = homd((10.0, 40.0, 80.0, 10.0), unit_scale=1.0)
+    for k in range(500):
+        c = unscaled.step(0.01, 0.3 * math.sin(0.01 * k))
+    assert not np.allclose(np.array(c), np.array(a), rtol=1e-3)  # alpha < 1: the unit matters
+
+
+def test_differentiator_comparison_of_3_3_4(capsys):
+    """3.3.4: the nominal model's step response at 100 Hz, measured with white noise at 25 dB SNR,
+    through HG, HOSM and HOMD with the same gains (5, 10, 5) (the thesis does not give its own).
+
+    The thesis reports that HG has the largest altitude error (holds here) and that the three
+    estimate the velocity alike with HOSM fluctuating most. Here HOSM fluctuates least and has the
+    smallest velocity error, HG the largest: with the (3.23) form of HOSM (not Levant's recursive
+    (3.13)) and cm-tuned gains, the sign term integrates the noise away. HOMD lies between the two on
+    both, which is the thesis's reason for choosing it (finite time, ISS, less chattering than HG).
+    """
+    plant = AltitudePlant(params.PROTOTYPE_ALTITUDE, DelaySpec(0.0), z0=0.0, floor=None)
+    truth = []
+    for _ in range(3000):
+        truth.append((plant.z, plant.z_dot))
+        plant.step(0.01, 100)
+    truth = np.array(truth)
+    noise_std = math.sqrt(np.mean(truth[:, 0] ** 2) / 10 ** (25 / 10))
+    y = truth[:, 0] + np.random.default_rng(0).normal(0, noise_std, len(truth))
+    rms = {}
+    for name, make in (("HG", high_gain), ("HOSM", hosm), ("HOMD", homd)):
+        d = make((5.0, 10.0, 5.0), unit_scale=100.0)
+        est = np.array([d.step(0.01, v)[:2] for v in y])[500:]
+        err = est - truth[500:]
+        rms[name] = (math.sqrt(np.mean(err[:, 0] ** 2)), math.sqrt(np.mean(err[:, 1] ** 2)))
+    with capsys.disabled():
+        print("\n3.3.4 differentiator comparison, RMS error after 5 s (noise std %.1f cm):" % (100 * noise_std))
+        for name, (ez, ev) in rms.items():
+            print(f"  {name:5s} z {100 * ez:6.2f} cm   z_dot {100 * ev:6.2f} cm/s")
+    assert rms["HG"][0] > max(rms["HOSM"][0], rms["HOMD"][0])  # the thesis's ranking for z
+    assert rms["HOSM"][1] < rms["HOMD"][1] < rms["HG"][1]  # differs from the thesis, see the docstring
+
+
+# ---------------------------------------------------------------- equations
+
+
+def test_disturbance_estimate_3_27_by_hand():
+    assert disturbance_altitude(0.01, 0.02, 0.03, 0.653, 1.059, -0.3, 0.0006) == pytest.approx(
+        (0.03 + (0.653 + 0.3) * 0.02 + (1.059 + 0.3 * 0.653) * 0.01) / 0.0006)
+
+
+def test_control_law_and_saturation():
+    assert control_law(np.array([2.1, 0.05]), np.array([2.0, 0.0]), (33.2, 154.0), 3.0) == pytest.approx(
+        -(33.2 * 0.1 + 154.0 * 0.05) - 3.0)
+    assert saturate(300.4, 255) == 255 and saturate(-12.6, 255) == -13 and isinstance(saturate(1.2, 255), int)
+
+
+def test_quantized_commands_average_to_the_computed_command():
+    quantize = CommandQuantizer(255)
+    out = [quantize(-5.4) for _ in range(1000)]
+    assert all(isinstance(u, int) for u in out) and set(out) == {-5, -6}
+    assert np.mean(out) == pytest.approx(-5.4, abs=1e-3)  # rounding alone would give -5: a dead band
+    assert [quantize(400.0) for _ in range(3)] == [255, 255, 255] and quantize.residue == 0.0
+
+
+def test_smith_predictor_is_exact_for_held_commands_and_a_linear_disturbance():
+    model = params.PROTOTYPE_ALTITUDE
+    T = 0.1
+    predictor = SmithPredictor(model, T)
+    assert predictor.steps == 6
+    sigma = 3
+    A, B = mode_matrices(model, sigma)
+    commands = [40, -20, 10, 0, 55, 30]  # u_(k-1) ... u_(k-6)
+    c0, c1 = 2.0, -0.5  # d(t + s) = c0 + c1 s
+    x0 = np.array([1.5, 0.1])
+    predicted = predictor.predict(x0, sigma, commands, c0, c1)
+    # integrate X' = A X + B (u(t + s - tau) + d(t + s)) over [0, tau] with fine RK4 steps
+    x, h = x0.copy(), 1e-4
+    for i in range(int(round(0.6 / h))):
+        s = i * h
+        u = commands[5 - int((s + h / 2) // T)]  # held over the sub-step; the oldest command acts first
+
+        def f(xx, ss):
+            return A @ xx + B * (u + c0 + c1 * ss)
+        k1 = f(x, s)
+        k2 = f(x + h / 2 * k1, s + h / 2)
+        k3 = f(x + h / 2 * k2, s + h / 2)
+        k4 = f(x + h * k3, s + h)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    assert predicted == pytest.approx(x, abs=1e-9)
+    with pytest.raises(ValueError, match="not a whole number of control periods"):
+        SmithPredictor(model, 0.07)
+
+
+def test_v2_controller_has_no_prediction():
+    ctrl = AltitudeController(params.V2_ALTITUDE, 0.01)
+    assert ctrl.predictor.steps == 0 and ctrl.predictor.tau == 0.0
+    out = ctrl.step(0.01, 1.0, 1.0)
+    assert out.z_pred == pytest.approx(out.z_hat) and out.u_z == 0
+
+
+# ---------------------------------------------------------------- gains
+
+
+@pytest.mark.parametrize("vehicle", ["prototype", "v2"])
+def test_lmi_solutions_satisfy_their_inequalities_in_every_mode(vehicle):
+    model = params.ALTITUDE_SETS[vehicle]
+    filt = gains.synthesize_filter_gain(model)
+    ctrl = gains.synthesize_controller_gain(model)
+    for result in (filt, ctrl):
+        assert result.holds
+        assert np.all(np.linalg.eigvalsh(result.P) > 0) and max(result.max_eigenvalues) < 0
+        assert all(np.all(p.real < 0) for p in result.poles)
+    # what a designer means: the asked decay, and gains that do not saturate on a 2 m error
+    assert all(np.all(p.real <= -0.05 + 1e-6) for p in ctrl.poles)
+    assert 200 * ctrl.gain[0] < model.u_max
+
+
+def test_the_thesis_printed_gains_pass_the_same_check():
+    model = params.PROTOTYPE_ALTITUDE
+    assert gains.check_filter(model, *gains.THESIS_FILTER).holds  # (3.30)
+    assert gains.check_controller(model, *gains.THESIS_CONTROLLER).holds  # (3.36)
+    assert not gains.check_controller(model, *gains.THESIS_CONTROLLER[:1], [-0.332, 1.540]).holds
+
+
+def test_blimp_gains_command():
+    result = blimp("gains", "--vehicle", "prototype", timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "thesis (3.36): holds" in result.stdout and "controller K_z" in result.stdout
+
+
+# ---------------------------------------------------------------- scenarios, from the CSV
+
+
+def scenario_csv(tmp_path, name, **changes):
+    path = tmp_path / f"{name}-{'-'.join(f'{k}{v}' for k, v in changes.items())}.csv"
+    write_csv(run_altitude(replace(NAMED[name], **changes)), path)
+    return read_csv(path)
+
+
+def max_error(data, since):
+    sel = data["t"] >= since
+    return float(np.max(np.abs(data["z"][sel] - data["z_ref"][sel])))
+
+
+def test_altitude_1_static_error(tmp_path):
+    comp = scenario_csv(tmp_path, "altitude-1")
+    nocomp = scenario_csv(tmp_path, "altitude-1", compensation=False)
+    assert max_error(comp, 150.0) < 0.01
+    tail = nocomp["t"] >= 150.0
+    static = float(np.mean(np.abs(nocomp["z"][tail] - nocomp["z_ref"][tail])))
+    assert 0.12 < static < 0.20  # the thesis: about 15 cm
+    assert np.mean(comp["sigma_hat"] == comp["sigma"]) >= 0.95
+    assert set(np.unique(comp["u_z"])) <= set(range(-255, 256))
+
+
+def test_altitude_2_recovers_from_the_step(tmp_path):
+    data = scenario_csv(tmp_path, "altitude-2")
+    err = np.abs(data["z"] - data["z_ref"])
+    after = data["t"] > 100.0
+    assert np.max(err[after]) > 0.01  # the step did push it off
+    outside = data["t"][after & (err >= 0.01)]
+    assert outside.max() < 150.0  # back within 1 cm before t = 150 s, for good
+    assert max_error(data, 150.0) < 0.01
+
+
+def test_altitude_3_time_varying_disturbance(tmp_path):
+    comp = max_error(scenario_csv(tmp_path, "altitude-3"), 100.0)
+    nocomp = max_error(scenario_csv(tmp_path, "altitude-3", compensation=False), 100.0)
+    integral = max_error(scenario_csv(tmp_path, "altitude-3", controller="integral"), 100.0)
+    assert comp < 0.08
+    assert comp * 2.5 <= nocomp
+    assert comp < integral
+
+
+def test_scenario_command_writes_csv_and_plot(tmp_path):
+    csv_path, png = tmp_path / "a1.csv", tmp_path / "a1.png"
+    result = blimp("scenario", "altitude-1", "--csv", str(csv_path), "--plot", str(png), timeout=120)
+    assert result.returncode == 0, result.stderr
+    header = csv_path.read_text().splitlines()[0]
+    assert header == "t,z,z_ref,z_dot_hat,sigma,sigma_hat,d_z,d_z_hat,d_z_pred,u_z"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_scenario_file_and_its_errors(tmp_path):
+    good = tmp_path / "mine.toml"
+    good.write_text('[scenario]\nvehicle = "v2"\nplant = "v2"\nrate = 100.0\nduration = 20.0\nz0 = 1.0\n'
+                    'z_ref = 1.5\n[disturbance]\nd_z = [{type = "constant", value = 10.0}]\n')
+    result = blimp("scenario", "--file", str(good), timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("mine: 2001 steps")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[scenario]\nrte = 10.0\n')
+    result = blimp("scenario", "--file", str(bad), timeout=60)
+    assert result.returncode == 2 and "[scenario] unknown key 'rte'" in result.stderr
+    bad.write_text('[scenario]\n[disturbance]\nd_z = [{type = "sin"}]\n')
+    result = blimp("scenario", "--file", str(bad), timeout=60)
+    assert result.returncode == 2 and "disturbance.d_z[0]: unknown type 'sin'" in result.stderr
