@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from blimp_core import __version__
@@ -77,19 +78,24 @@ def cmd_scenario(args) -> int:
             return 2
         if args.no_compensation:
             spec = replace(spec, compensation=False)
-        rows = scenarios.run_altitude(spec)
+        rows, columns = scenarios.run(spec)
         if args.csv:
-            scenarios.write_csv(rows, args.csv)
+            scenarios.write_csv(rows, args.csv, columns)
         if args.plot:
-            scenarios.plot_altitude(rows, args.plot, f"{spec.name} ({'with' if spec.compensation else 'without'} "
-                                                      "disturbance compensation)")
+            plot = scenarios.plot_planar if isinstance(spec, scenarios.PlanarScenario) else scenarios.plot_altitude
+            plot(rows, args.plot, f"{spec.name} ({'with' if spec.compensation else 'without'} disturbance compensation)")
     except (scenarios.ScenarioError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tail = [r for r in rows if r["t"] >= rows[-1]["t"] - 50.0]
-    worst = max(abs(r["z"] - r["z_ref"]) for r in tail)
-    print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max |z - z_ref| over the last 50 s: "
-          f"{100 * worst:.2f} cm; final d_z_hat {rows[-1]['d_z_hat']:.2f} (true {rows[-1]['d_z']:.2f})")
+    if isinstance(spec, scenarios.PlanarScenario):
+        worst = max(math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in tail)
+        print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max Q error over the last 50 s: "
+              f"{100 * worst:.2f} cm")
+    else:
+        worst = max(abs(r["z"] - r["z_ref"]) for r in tail)
+        print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max |z - z_ref| over the last 50 s: "
+              f"{100 * worst:.2f} cm; final d_z_hat {rows[-1]['d_z_hat']:.2f} (true {rows[-1]['d_z']:.2f})")
     for what, path in (("csv", args.csv), ("plot", args.plot)):
         if path:
             print(f"{what}: {path}")
@@ -129,7 +135,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--filter-decay", type=float, default=0.3, help="decay rate asked of the filter (1/s)")
     p.add_argument("--controller-decay", type=float, default=0.05, help="decay rate asked of the loop (1/s)")
     p.set_defaults(func=cmd_gains)
-    p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1, -2, -3, -v2)")
+    p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1..3, altitude-v2, "
+                       "planar-1..3, tracking)")
     p.add_argument("name", nargs="?", default="altitude-1")
     p.add_argument("--file", help="a scenario TOML instead of a named scenario")
     p.add_argument("--no-compensation", action="store_true", help="drop the disturbance compensation")

@@ -7,7 +7,7 @@ from blimp_core.messages import Pose
 
 
 def build(node: Node, cfg: dict) -> None:
-    echo = node.publisher("demo/echo", Pose)
+    echo = node.publisher("demo/echo", Pose, reliable=True)
 
     def on_pose(pose: Pose) -> None:
         echo.put(pose)

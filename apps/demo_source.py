@@ -27,7 +27,7 @@ def percentile(values: list[float], q: float) -> float:
 
 def build(node: Node, cfg: dict) -> None:
     period = 1.0 / cfg["rate_hz"]
-    poses = node.publisher("pose", Pose)
+    poses = node.publisher("pose", Pose, reliable=True)  # the demo counts losses: block, never drop
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True, reliable=True) if node.sim_time else None
     pending: dict[int, Pose] = {}
     counts = {"sent": 0, "intact": 0, "mismatched": 0}
@@ -41,7 +41,7 @@ def build(node: Node, cfg: dict) -> None:
                 return  # wait until the echo is connected, so no sample is lost to routing set-up
             start.append(node.clock.now())
         if done["at"] is not None:
-            if node.wall.now() - done["at"] > 0.5:  # let the last echoes come back
+            if not pending or node.wall.now() - done["at"] > 3.0:  # let the last echoes come back
                 report()
                 node.finish(0)
             return
@@ -53,7 +53,7 @@ def build(node: Node, cfg: dict) -> None:
             t = node.clock.now()
         pose = demo_pose(seq, t)
         pending[seq] = pose
-        pending.pop(seq - 1000, None)
+        pending.pop(seq - 10_000, None)  # bounded: a pose not back after 10 000 more is lost
         poses.put(pose)
         counts["sent"] += 1
         if node.recorder:

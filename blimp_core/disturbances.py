@@ -9,6 +9,7 @@ scenario and by the plant simulator.
 Terms: constant(value); step(time, value): adds value from `time` on; sine(amplitude, omega, phase);
 noise(std, seed, period=0.01): white Gaussian, held over `period`, the same sequence for the same
 seed whatever the query pattern; impulse(time, value, duration): value during [time, time+duration).
+Any term may carry `start` and/or `end` (s): it acts only on [start, end), for piecewise signals.
 Channels of the nominal plants: d_z (command units), d_x, d_y (m/s^2), d_psi (rad/s^2). Channels of the
 6-DOF plant (world frame, z up): force_x, force_y, force_z (N), torque_z (N m), buoyancy (N of lift in
 excess of neutral; negative: heavier than air).
@@ -31,6 +32,8 @@ class DisturbanceError(ValueError):
     """A disturbance description that cannot be used (names the channel, term and field)."""
 
 
+WINDOW = {"start": -math.inf, "end": math.inf}  # optional on every term
+
 TERM_FIELDS: dict[str, dict[str, Any]] = {
     # field -> default (None: required)
     "constant": {"value": None},
@@ -50,6 +53,8 @@ class Term:
 
     def value(self, t: float) -> float:
         p = self.params
+        if not p["start"] <= t < p["end"]:
+            return 0.0
         if self.type == "constant":
             return p["value"]
         if self.type == "step":
@@ -99,12 +104,13 @@ def parse_terms(items: Any, where: str) -> Signal:
         for key, value in item.items():
             if key == "type":
                 continue
-            if key not in spec:
-                raise DisturbanceError(f"{label}: {kind} has no field {key!r} (fields: {', '.join(spec)})")
+            if key not in spec and key not in WINDOW:
+                raise DisturbanceError(f"{label}: {kind} has no field {key!r} "
+                                       f"(fields: {', '.join([*spec, *WINDOW])})")
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise DisturbanceError(f"{label} {key}: expected a finite number, got {value!r}")
             params[key] = float(value)
-        for key, default in spec.items():
+        for key, default in {**spec, **WINDOW}.items():
             if key not in params:
                 if default is None:
                     raise DisturbanceError(f"{label}: {kind} needs {key!r}")

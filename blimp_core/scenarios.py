@@ -216,3 +216,147 @@ def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) ->
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------- planar (chapter 4)
+
+PLANAR_COLUMNS = ("t", "s", "r", "s_ref", "r_ref", "d_s", "d_r", "d_s_hat", "d_r_hat", "psi", "u", "v")
+CM_S2 = 0.01  # m/s^2 per cm/s^2
+NOISE_STD = math.sqrt(0.001) * CM_S2  # "variance 0.001" (cm/s^2)^2 on d_x, d_y (4.5.2)
+
+
+@dataclass
+class PlanarScenario:
+    name: str
+    vehicle: str = "v2"
+    plant: str = "v2"
+    rate: float = 100.0
+    duration: float = 150.0
+    start: tuple[float, float, float] = (0.0, 0.0, -math.pi / 4)  # Q at (s, r), yaw psi
+    target: tuple[float, float] = (2.0, 2.0)
+    trajectory_end: float | None = None  # cubic (4.19) to the target, ending at this time
+    compensation: bool = True
+    disturbances: Disturbances = field(default_factory=Disturbances)
+
+
+def _cm(terms: list[dict]) -> list[dict]:
+    """Terms written in the thesis's cm/s^2, converted to m/s^2."""
+    return [{k: (v * CM_S2 if k in ("value", "amplitude", "std") else v) for k, v in t.items()} for t in terms]
+
+
+def _noise(seed: int) -> dict:
+    return {"type": "noise", "std": math.sqrt(0.001), "seed": seed, "period": 0.01}  # cm/s^2, via _cm
+
+
+def _piecewise_sine(switch: float, before: tuple[float, float, float], after: tuple[float, float, float]) -> list[dict]:
+    """A sin(w t) + c before `switch`, then A' sin(w' t) + c' (4.5.2.2), with windowed terms."""
+    (a0, w0, c0), (a1, w1, c1) = before, after
+    return [{"type": "sine", "amplitude": a0, "omega": w0, "end": switch}, {"type": "constant", "value": c0, "end": switch},
+            {"type": "sine", "amplitude": a1, "omega": w1, "start": switch}, {"type": "constant", "value": c1, "start": switch}]
+
+
+DEG = math.pi / 180
+
+
+def _planar_named() -> dict[str, PlanarScenario]:
+    d = parse_disturbances
+    test2_x = _piecewise_sine(150.0, (2.0, 0.2, 1.0), (-4.0, 0.1, -2.0))
+    test2_y = _piecewise_sine(100.0, (-4.0, 0.1, -2.0), (2.0, 0.2, 1.0))
+    return {
+        # 4.5.2.1: d_x = 2, then -1 from 100 s; d_y = -1, then 2 from 50 s (cm/s^2); white noise on both
+        "planar-1": PlanarScenario("planar-1", duration=150.0, disturbances=d({
+            "d_x": _cm([{"type": "constant", "value": 2.0}, {"type": "step", "time": 100.0, "value": -3.0}, _noise(1)]),
+            "d_y": _cm([{"type": "constant", "value": -1.0}, {"type": "step", "time": 50.0, "value": 3.0}, _noise(2)])})),
+        # 4.5.2.2: slowly varying sines that switch at 150 s (d_x) and 100 s (d_y)
+        "planar-2": PlanarScenario("planar-2", duration=200.0, disturbances=d({
+            "d_x": _cm(test2_x + [_noise(1)]), "d_y": _cm(test2_y + [_noise(2)])})),
+        # 4.5.2.3: test 2 against the mismatched "real system"
+        "planar-3": PlanarScenario("planar-3", plant="v2-real", duration=200.0, disturbances=d({
+            "d_x": _cm(test2_x + [_noise(1)]), "d_y": _cm(test2_y + [_noise(2)])})),
+        # 4.5.3: cubic (4.19) to (-2, 2) m at t_f = 30 s; d_x = -1, d_y = 2 cm/s^2; d_psi = -0.2, read in
+        # the unit b_psi is read in (deg/s^2); white noise on all three
+        "tracking": PlanarScenario("tracking", duration=60.0, target=(-2.0, 2.0), trajectory_end=30.0, disturbances=d({
+            "d_x": _cm([{"type": "constant", "value": -1.0}, _noise(1)]),
+            "d_y": _cm([{"type": "constant", "value": 2.0}, _noise(2)]),
+            "d_psi": [{"type": "constant", "value": -0.2 * DEG},
+                      {"type": "noise", "std": math.sqrt(0.001) * DEG, "seed": 3, "period": 0.01}]})),
+    }
+
+
+NAMED.update(_planar_named())
+
+
+def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
+    """Fly a planar scenario on the nominal plant (4.1); one row per step (PLANAR_COLUMNS)."""
+    from .nominal import PlanarPlant, PlanarState
+    from .params import PLANAR_SETS
+    from .planar import CubicTrajectory, PlanarController, PlanarReference, Q_DISTANCE
+
+    model, plant_model = PLANAR_SETS[spec.vehicle], PLANAR_SETS[spec.plant]
+    s0, r0, psi0 = spec.start
+    plant = PlanarPlant(plant_model, spec.disturbances,
+                        PlanarState(x=s0 - Q_DISTANCE * math.cos(psi0), y=r0 - Q_DISTANCE * math.sin(psi0), psi=psi0))
+    controller = PlanarController(model, compensation=spec.compensation)
+    period = 1.0 / spec.rate
+    if spec.trajectory_end is not None:
+        paths = (CubicTrajectory(0.0, spec.trajectory_end, s0, spec.target[0]),
+                 CubicTrajectory(0.0, spec.trajectory_end, r0, spec.target[1]))
+    rows = []
+    for k in range(int(round(spec.duration * spec.rate)) + 1):
+        t = k * period
+        if spec.trajectory_end is not None:
+            (sr, sd, sdd), (rr, rd, rdd) = paths[0].sample(t), paths[1].sample(t)
+            ref = PlanarReference(sr, rr, sd, rd, sdd, rdd)
+        else:
+            ref = PlanarReference(*spec.target)
+        st = plant.state
+        out = controller.step(period, st.x, st.y, st.psi, ref)
+        d_x, d_y, d_psi = plant.disturbance(t)
+        rows.append({"t": t, "s": out.s, "r": out.r, "s_ref": ref.s, "r_ref": ref.r,
+                     "d_s": d_x - Q_DISTANCE * math.sin(st.psi) * d_psi,  # (4.11)
+                     "d_r": d_y + Q_DISTANCE * math.cos(st.psi) * d_psi,
+                     "d_s_hat": out.d_s_hat, "d_r_hat": out.d_r_hat, "psi": st.psi, "u": out.u, "v": out.v})
+        plant.step(period, out.u, out.v)
+    return rows
+
+
+def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
+    """Run any scenario; returns its rows and its CSV columns."""
+    if isinstance(spec, PlanarScenario):
+        return run_planar(spec), PLANAR_COLUMNS
+    return run_altitude(spec), ALTITUDE_COLUMNS
+
+
+def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
+    """The panels of Figures 4.3-4.14: Q position and reference, disturbances and estimates, yaw, inputs."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ScenarioError("--plot needs matplotlib: pip install 'blimp[plot]'") from None
+    data = {c: np.array([r[c] for r in rows]) for c in PLANAR_COLUMNS}
+    t = data["t"]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for name, ref in (("s", "s_ref"), ("r", "r_ref")):
+        axes[0].plot(t, 100 * data[name], label=name)
+        axes[0].plot(t, 100 * data[ref], "--", label=ref)
+    axes[0].set_ylabel("Q (cm)")
+    for name in ("d_s", "d_r"):
+        axes[1].plot(t, 100 * data[name], alpha=0.5, label=name)
+        axes[1].plot(t, 100 * data[name + "_hat"], label=name + "_hat")
+    axes[1].set_ylabel("disturbance (cm/s^2)")
+    axes[2].plot(t, data["psi"], label="psi")
+    axes[2].set_ylabel("yaw (rad)")
+    axes[3].plot(t, data["u"], label="u")
+    axes[3].plot(t, data["v"], label="v")
+    axes[3].set_ylabel("command")
+    axes[3].set_xlabel("t (s)")
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
