@@ -77,18 +77,25 @@ def cmd_scenario(args) -> int:
             print(f"error: unknown scenario {args.name!r} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)
             return 2
         if args.no_compensation:
+            if not hasattr(spec, "compensation"):
+                print(f"error: --no-compensation does not apply to {spec.name}", file=sys.stderr)
+                return 2
             spec = replace(spec, compensation=False)
         rows, columns = scenarios.run(spec)
         if args.csv:
             scenarios.write_csv(rows, args.csv, columns)
         if args.plot:
-            plot = scenarios.plot_planar if isinstance(spec, scenarios.PlanarScenario) else scenarios.plot_altitude
-            plot(rows, args.plot, f"{spec.name} ({'with' if spec.compensation else 'without'} disturbance compensation)")
+            plot = scenarios.plot_altitude if isinstance(spec, scenarios.AltitudeScenario) else scenarios.plot_planar
+            comp = getattr(spec, "compensation", True)
+            plot(rows, args.plot, f"{spec.name} ({'with' if comp else 'without'} disturbance compensation)")
     except (scenarios.ScenarioError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tail = [r for r in rows if r["t"] >= rows[-1]["t"] - 50.0]
-    if isinstance(spec, scenarios.PlanarScenario):
+    if isinstance(spec, scenarios.FlightScenario):
+        reached = sorted({int(r["waypoint"]) for r in rows if r["waypoint"] >= 0})
+        print(f"{spec.name}: {rows[-1]['t']:.1f} s simulated; waypoints visited {[i + 1 for i in reached]}")
+    elif isinstance(spec, scenarios.PlanarScenario):
         worst = max(math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in tail)
         print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max Q error over the last 50 s: "
               f"{100 * worst:.2f} cm")

@@ -271,6 +271,12 @@ class AltitudeController:
         self.commands.appendleft(u_z)
         return AltitudeOutput(u_z, z_hat, z_dot_hat, self.sigma_hat, d_hat, d_pred, float(x_pred[0]), float(x_pred[1]))
 
+    def record_applied(self, u_z: int) -> None:
+        """The command actually sent (0 when the motors are off): the history of (3.25) and (3.31)."""
+        if u_z != self.commands[0]:
+            self.commands[0] = u_z
+            self.quantize.residue = 0.0
+
 
 @dataclass
 class IntegralController:

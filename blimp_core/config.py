@@ -116,6 +116,11 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "model": Key(str, "v2", choices=("prototype", "v2"), doc="the parameter sets of blimp_core/params.py"),
         "params_file": Key(str, "", doc="TOML of identified values ([altitude], [planar]) on top of the model"),
     },
+    "flight": {
+        "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m"),
+        "volume_max": Key(list, [3.0, 3.0, 3.5], item=float, doc="opposite corner, m"),
+        "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
+    },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),
         "duration": Key(float, 0.0, lo=0.0, doc="s of samples before the source exits 0; 0: forever"),

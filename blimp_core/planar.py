@@ -90,6 +90,19 @@ def planar_control(dc: tuple[float, float], d_hat: tuple[float, float], e: tuple
     return tuple(-dc[i] - d_hat[i] - K_p * e[i] - K_d * e_dot[i] + ref_ddot[i] for i in range(2))
 
 
+def fit_to_motors(u: float, v: float, u_max: int) -> tuple[float, float]:
+    """Scale (u, v) down together until both motors are within [-u_max, u_max].
+
+    Clipping each motor alone changes the direction of the demanded acceleration of Q (Theta mixes
+    u and v), and a clipped spin then winds the yaw up; scaling keeps the direction, only slower.
+    """
+    worst = max(abs(u + v), abs(u - v)) / 2
+    if worst <= u_max:
+        return u, v
+    k = u_max / worst
+    return u * k, v * k
+
+
 def split_motors(u: float, v: float, u_max: int) -> tuple[int, int]:
     """u_left = (u + v)/2, u_right = (u - v)/2, each rounded and saturated to [-u_max, u_max]."""
     def clip(x: float) -> int:
@@ -225,9 +238,16 @@ class PlanarController:
         U = planar_control(delta_c(m, psi, x_dot, y_dot, psi_dot, g.q), use, (s - ref.s, r - ref.r),
                            (s_dot - ref.s_dot, r_dot - ref.r_dot), (ref.s_ddot, ref.r_ddot), g.K_p, g.K_d)
         u, v = inputs_from_virtual(m, psi, U, g.q)
+        u, v = fit_to_motors(u, v, m.u_max)
         u_left, u_right = split_motors(u, v, m.u_max)
         u_applied, v_applied = u_left + u_right, u_left - u_right
-        U_applied = virtual_input(m, psi, u_applied, v_applied, g.q)
-        dl = delta(m, psi, psi_dot, g.q)
-        self.applied_forcing = (U_applied[0] + dl[0], U_applied[1] + dl[1])
+        self.record_applied(psi, u_applied, v_applied, psi_dot)
         return PlanarOutput(u_applied, v_applied, u_left, u_right, s, r, d_hat[0], d_hat[1], psi_dot)
+
+    def record_applied(self, psi: float, u: float, v: float, psi_dot: float) -> None:
+        """The inputs actually sent (after saturation, or from another controller): what the filter
+        (4.13) integrates over the next period, as U + Delta."""
+        m, g = self.model, self.gains
+        U = virtual_input(m, psi, u, v, g.q)
+        dl = delta(m, psi, psi_dot, g.q)
+        self.applied_forcing = (U[0] + dl[0], U[1] + dl[1])

@@ -322,6 +322,8 @@ def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
 
 def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
     """Run any scenario; returns its rows and its CSV columns."""
+    if isinstance(spec, FlightScenario):
+        return run_flight(spec)[0], FLIGHT_COLUMNS
     if isinstance(spec, PlanarScenario):
         return run_planar(spec), PLANAR_COLUMNS
     return run_altitude(spec), ALTITUDE_COLUMNS
@@ -360,3 +362,93 @@ def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> N
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------- 3D flights on the 6-DOF plant (5.5)
+
+FLIGHT_COLUMNS = PLANAR_COLUMNS + ("x", "y", "z", "z_ref", "d_z_hat", "u_z", "waypoint")
+MISSIONS = Path(__file__).resolve().parents[1] / "deploy" / "missions"
+DEFAULT_VOLUME = ((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)  # the [flight] defaults of the deployment
+
+
+@dataclass
+class FlightScenario:
+    name: str
+    mission: str  # a file under deploy/missions/ or a path
+    start: tuple[float, float, float, float] = (0.0, 0.0, 1.5, 0.0)  # x, y, z, yaw of the body centre
+    duration: float = 120.0
+    rate: float = 100.0
+    mocap_noise: float = 0.001
+    seed: int = 0
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    stop_when_done: bool = True
+
+
+def _flight_named() -> dict[str, FlightScenario]:
+    d = parse_disturbances
+    return {
+        # 5.5 first test: from rest at (0, 0, 2.50) m hold (0.60, -0.50, 3.00) m, lighter than air
+        # (+0.01 N of lift) and pushed horizontally at 50 s and 110 s (0.1 N for 0.5 s each)
+        "hold": FlightScenario("hold", "hold.toml", start=(0.0, 0.0, 2.5, 0.0), duration=150.0, stop_when_done=False,
+                               disturbances=d({
+                                   "buoyancy": [{"type": "constant", "value": 0.01}],
+                                   "force_x": [{"type": "impulse", "time": 50.0, "value": 0.1, "duration": 0.5}],
+                                   "force_y": [{"type": "impulse", "time": 110.0, "value": -0.1, "duration": 0.5}]})),
+        # 5.5 second test: from rest at (0, 0, 1.50) m through W1..W6
+        "waypoints": FlightScenario("waypoints", "waypoints.toml", start=(0.0, 0.0, 1.5, 0.0), duration=120.0),
+    }
+
+
+NAMED.update(_flight_named())
+
+
+def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer"]:
+    """Fly a mission on the 6-DOF V2 plant with mocap noise, composed controller at `rate`."""
+    from .flight import FlightController, yaw_from_quaternion
+    from .mission import Sequencer, Volume, load_mission
+    from .params import V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR
+    from .planar import Q_DISTANCE
+    from .sensors import MocapSensor
+    from .sixdof import SixDofPlant
+
+    volume = Volume(*DEFAULT_VOLUME)
+    path = Path(spec.mission)
+    mission = load_mission(path if path.is_absolute() or path.exists() else MISSIONS / path, volume)
+    x0, y0, z0, yaw0 = spec.start
+    plant = SixDofPlant(V2_PHYSICAL, spec.disturbances, position=(x0, y0, z0), yaw=yaw0, floor=0.0)
+    mocap = MocapSensor(rate=spec.rate, noise_std=spec.mocap_noise, yaw_noise_std=spec.mocap_noise, seed=spec.seed)
+    period = 1.0 / spec.rate
+    controller = FlightController(V2_ALTITUDE, V2_PLANAR, period)
+    sequencer = Sequencer(mission, volume)
+    truth = plant.truth()
+    frame = mocap.sample(truth)[-1]
+    sequencer.start(0.0, (*point_q_of(frame), frame.position[2]))
+    rows = []
+    for k in range(int(round(spec.duration * spec.rate)) + 1):
+        t = k * period
+        x, y, z = frame.position
+        yaw = yaw_from_quaternion(*frame.quaternion)
+        ref = sequencer.step(t, (*point_q_of(frame), z), yaw)
+        out = controller.step(period, x, y, z, yaw, ref)
+        tx, ty, tz = truth.position
+        tpsi = truth.euler[2]
+        rows.append({"t": t, "s": tx + Q_DISTANCE * math.cos(tpsi), "r": ty + Q_DISTANCE * math.sin(tpsi),
+                     "s_ref": ref.s, "r_ref": ref.r, "d_s": float("nan"), "d_r": float("nan"),
+                     "d_s_hat": out.d_s_hat, "d_r_hat": out.d_r_hat, "psi": tpsi, "u": out.u, "v": out.v,
+                     "x": tx, "y": ty, "z": tz, "z_ref": ref.z, "d_z_hat": out.d_z_hat, "u_z": out.u_z,
+                     "waypoint": sequencer.index if sequencer.waypoint is not None else -1})
+        if spec.stop_when_done and sequencer.completed:
+            break
+        for _ in range(int(round(period / 0.01))):
+            truth = plant.step(0.01, out.motors)
+        frames = mocap.sample(truth)
+        if frames:
+            frame = frames[-1]
+    return rows, sequencer
+
+
+def point_q_of(frame) -> tuple[float, float]:
+    from .flight import yaw_from_quaternion
+    from .planar import point_q
+
+    return point_q(frame.position[0], frame.position[1], yaw_from_quaternion(*frame.quaternion))

@@ -1,0 +1,47 @@
+"""Cost of one composed 3D control step (altitude + planar + yaw + mixing), and of one in-process
+step of the whole flight (sequencer, controller, 6-DOF plant, mocap). Target: < 500 us per control step.
+
+    python bench/flight_step.py        prints the figures, writes bench/results/flight_step.json
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from pathlib import Path
+
+from blimp_core.flight import FlightController
+from blimp_core.mission import Reference
+from blimp_core.params import V2_ALTITUDE, V2_PLANAR
+from blimp_core.scenarios import NAMED, run_flight
+from blimp_core.timing import elapsed
+
+
+def main() -> dict:
+    ctrl = FlightController(V2_ALTITUDE, V2_PLANAR, 0.01)
+    ref = Reference("position", 0.6, -0.5, 3.0)
+    steps = 5000
+    best = float("inf")
+    for _ in range(3):
+        start = elapsed()
+        for k in range(steps):
+            ctrl.step(0.01, 0.6 + 0.001 * math.sin(k), -0.55, 3.0, 1.5, ref)
+        best = min(best, (elapsed() - start) / steps)
+    start = elapsed()
+    rows, _ = run_flight(NAMED["waypoints"])
+    wall = elapsed() - start
+    result = {"name": "flight_step", "target_us": 500.0, "control_step_us": round(best * 1e6, 1),
+              "waypoints_simulated_s": rows[-1]["t"], "waypoints_wall_s": round(wall, 2),
+              "waypoints_times_real_time": round(rows[-1]["t"] / wall, 1),
+              "machine": platform.machine(), "node": platform.node()}
+    out = Path(__file__).parent / "results" / "flight_step.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"composed 3D control step: {result['control_step_us']} us (target < {result['target_us']} us); "
+          f"in-process waypoints flight: {result['waypoints_times_real_time']}x real time")
+    return result
+
+
+if __name__ == "__main__":
+    main()

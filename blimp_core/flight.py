@@ -1,0 +1,160 @@
+"""The composed 3D controller of 5.5: the V2 altitude chain (tau_nom = 0), the planar chain on Q, a
+yaw-hold controller for the alternation of 5.5, and the motor mixing (2.4.3, 5.2.4):
+M2 = M4 = u_z, M3 = u_left = (u + v)/2, M1 = u_right = (u - v)/2.
+
+It works in the world frame of the bus (z up, yaw counter-clockwise), where a positive spin
+v = u_left - u_right turns the yaw negative: the planar and yaw chains are given b_psi < 0
+(`world_planar_model`); everything else is the thesis's, unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from .altitude import AltitudeController, AltitudeGains, DisturbanceFilter, disturbance_altitude
+from .differentiators import homd
+from .mission import Reference, wrap_angle
+from .params import AltitudeModel, PlanarModel
+from .planar import PlanarController, PlanarGains, PlanarReference, point_q, split_motors
+
+# V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
+# `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles
+# -0.20 +- 0.19j in all four modes (the prototype's gains would be 5 times slower on V2's b_z).
+V2_ALTITUDE_GAINS = AltitudeGains(K=(178.5, 861.7))
+
+
+def time_scaled(gains: tuple[float, ...], factor: float) -> tuple[float, ...]:
+    """Differentiator gains k_i factor^i: the same differentiator, `factor` times slower."""
+    return tuple(k * factor ** (i + 1) for i, k in enumerate(gains))
+
+
+# Planar gains for flights on mocap data. The thesis's differentiator gains (50, 400, 200[, 10] on
+# cm) were tuned on noise-free simulations; fed 1 mm of white position noise at 100 Hz they turn it
+# into spin commands of +-600 (std), and a turn then saturates and spins the blimp away. Half the
+# bandwidth (factor 0.5) brings that to +-225 and holds the point as well (2 cm on the 6-DOF plant).
+FLIGHT_PLANAR_GAINS = PlanarGains(disturbance_gains=time_scaled((50.0, 400.0, 200.0, 10.0), 0.5),
+                                  rate_gains=time_scaled((50.0, 400.0, 200.0), 0.5))
+
+
+def world_planar_model(model: PlanarModel) -> PlanarModel:
+    """The planar model as seen in the world frame (z up): the spin acts with -b_psi."""
+    return replace(model, b_psi=-abs(model.b_psi))
+
+
+def mix_motors(u_z: int, u_left: int, u_right: int) -> tuple[int, int, int, int]:
+    """(M1, M2, M3, M4) = (u_right, u_z, u_left, u_z) (2.4.3, 5.2.4)."""
+    return (u_right, u_z, u_left, u_z)
+
+
+class YawUnwrapper:
+    """Continuous yaw from angles in (-pi, pi] (mocap), for the differentiators."""
+
+    def __init__(self):
+        self.last: float | None = None
+        self.turns = 0.0
+
+    def __call__(self, yaw: float) -> float:
+        if self.last is not None:
+            jump = yaw - self.last
+            if jump > math.pi:
+                self.turns -= 2 * math.pi
+            elif jump < -math.pi:
+                self.turns += 2 * math.pi
+        self.last = yaw
+        return yaw + self.turns
+
+
+def yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
+    """Yaw of the z-y'-x'' rotation given by a quaternion (x, y, z, w)."""
+    return math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+
+@dataclass(frozen=True)
+class YawGains:
+    K_p: float = 0.3
+    K_d: float = 1.1  # poles -0.37, -0.73 for psi'' = v' (after the model's a_psi is cancelled)
+    L: tuple[float, float] = (4.0, 4.0)  # filter poles near -2, as the planar filter's
+    disturbance_gains: tuple[float, ...] = (50.0, 400.0, 200.0, 10.0)
+    alpha: float = 5 / 6
+    unit_scale: float = 100.0
+    max_substep: float = 0.002
+
+
+class YawController:
+    """Yaw hold with disturbance compensation on psi'' = b_psi v + a_psi psi' + d_psi (4.1):
+    a filter like (3.25) on the yaw, d_psi-hat as (3.27) (the disturbance enters without b, so b = 1
+    there), and v = (psi_ref'' - K_p e - K_d e' - a_psi psi' - d_psi-hat) / b_psi."""
+
+    def __init__(self, model: PlanarModel, gains: YawGains = YawGains()):
+        self.model = model
+        self.gains = gains
+        # the filter of (3.25) for one mode: a = a_psi, and b_psi v as its input
+        yaw_model = AltitudeModel(a=(model.a_psi,) * 4, b=(model.b_psi,) * 4, tau_nom=0.0, u_max=2 * model.u_max)
+        self.filter = DisturbanceFilter(yaw_model, gains.L, gains.max_substep)
+        self.diff = homd(gains.disturbance_gains, gains.alpha, unit_scale=gains.unit_scale,
+                         max_substep=gains.max_substep)
+        self.last_v = 0.0
+        self.d_hat = 0.0
+
+    def step(self, dt: float, psi: float, psi_dot: float, psi_ref: float) -> float:
+        g, m = self.gains, self.model
+        e1 = self.filter.step(dt, psi, self.last_v, 1)
+        e, e_dot, e_ddot, _ = self.diff.step(dt, e1)
+        self.d_hat = disturbance_altitude(e, e_dot, e_ddot, g.L[0], g.L[1], m.a_psi, 1.0)
+        error = wrap_angle(psi - psi_ref)
+        v = (-g.K_p * error - g.K_d * psi_dot - m.a_psi * psi_dot - self.d_hat) / m.b_psi
+        return v
+
+    def applied(self, v: float) -> None:
+        self.last_v = v
+
+
+@dataclass
+class FlightOutput:
+    motors: tuple[int, int, int, int]
+    u_z: int
+    u: float
+    v: float
+    s: float
+    r: float
+    d_z_hat: float
+    d_s_hat: float
+    d_r_hat: float
+    d_psi_hat: float
+
+
+class FlightController:
+    """Altitude + planar + yaw, switched by the sequencer's reference mode; step(dt, x, y, z, psi, ref)."""
+
+    def __init__(self, altitude_model: AltitudeModel, planar_model: PlanarModel, period: float,
+                 altitude_gains: AltitudeGains = V2_ALTITUDE_GAINS, planar_gains: PlanarGains = FLIGHT_PLANAR_GAINS,
+                 yaw_gains: YawGains = YawGains()):
+        self.planar_model = world_planar_model(planar_model)
+        self.altitude = AltitudeController(altitude_model, period, altitude_gains)
+        self.planar = PlanarController(self.planar_model, planar_gains)
+        self.yaw = YawController(self.planar_model, yaw_gains)
+        self.unwrap = YawUnwrapper()
+        self.q = planar_gains.q
+
+    def step(self, dt: float, x: float, y: float, z: float, yaw: float, ref: Reference) -> FlightOutput:
+        psi = self.unwrap(yaw)
+        alt = self.altitude.step(dt, z, ref.z, ref.z_dot)
+        pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
+        planar = self.planar.step(dt, x, y, psi, pref)
+        v_yaw = self.yaw.step(dt, psi, planar.psi_dot_hat, ref.psi)
+        if ref.mode == "off":
+            motors, u_z, u, v = (0, 0, 0, 0), 0, 0.0, 0.0
+        else:
+            u_z = alt.u_z
+            if ref.mode == "yaw":  # turn on the spot: no thrust, the spin from the yaw controller
+                u_left, u_right = split_motors(0.0, v_yaw, self.planar_model.u_max)
+            else:
+                u_left, u_right = planar.u_left, planar.u_right
+            u, v = float(u_left + u_right), float(u_left - u_right)
+            motors = mix_motors(u_z, u_left, u_right)
+        self.planar.record_applied(psi, u, v, planar.psi_dot_hat)
+        self.yaw.applied(v)
+        self.altitude.record_applied(u_z)
+        return FlightOutput(motors, u_z, u, v, planar.s, planar.r, alt.d_z_hat, planar.d_s_hat, planar.d_r_hat,
+                            self.yaw.d_hat)

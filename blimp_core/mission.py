@@ -1,0 +1,315 @@
+"""Missions and the waypoint sequencer (thesis 5.5), as a pure state machine.
+
+A mission file (deploy/missions/*.toml):
+
+    [mission]
+    name = "waypoints"
+    loop = false               # once, or around again
+    speed = 0.15               # m/s: the legs are cubic time polynomials (4.19) of this mean speed
+    yaw_tolerance = 0.1        # rad
+    [[waypoint]]
+    name = "W1"
+    position = [0.30, 0.0, 1.80]   # of the point Q: s, r, z (m, world frame)
+    threshold = 0.10           # m, arrival
+    hold = 0.0                 # s to stay once arrived (and aligned)
+    yaw = 1.57                 # optional, rad: align before going on
+
+The flight volume (the room, a box shrunk by a margin) comes from the deployment. A mission with a
+bad waypoint is refused at load with the waypoint and the problem named; no set point outside the
+volume is ever produced (legs between two points inside a box stay inside it, and operator targets
+are checked the same way).
+
+States: idle -> (takeoff) -> goto -> [align_yaw] -> hold -> goto ... -> done (holding the last
+point); land (-> done, motors off); abort (motors off).
+In goto and hold the planar chain regulates Q ("position"); in align_yaw the yaw controller turns
+the blimp while the altitude is held ("yaw"), and it falls back to "position" when Q drifts out of
+the threshold (the alternation of 5.5).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .planar import CubicTrajectory
+
+
+class MissionError(ValueError):
+    """A mission (or an operator target) that must not be flown; names the waypoint and the problem."""
+
+
+@dataclass(frozen=True)
+class Volume:
+    """The flight volume: a box [lo, hi] shrunk by `margin` on every side."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+    margin: float = 0.0
+
+    def problem(self, p) -> str | None:
+        """Why p is not inside the volume, or None."""
+        for axis, value, lo, hi in zip("xyz", p, self.lo, self.hi):
+            if not lo + self.margin <= value <= hi - self.margin:
+                return (f"{axis} = {value:g} m is outside the flight volume "
+                        f"[{lo + self.margin:g}, {hi - self.margin:g}] (room minus a {self.margin:g} m margin)")
+        return None
+
+    def clamp(self, p) -> tuple[float, float, float]:
+        return tuple(min(hi - self.margin, max(lo + self.margin, v)) for v, lo, hi in zip(p, self.lo, self.hi))
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    name: str
+    position: tuple[float, float, float]
+    threshold: float = 0.10
+    hold: float = 0.0
+    yaw: float | None = None
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    waypoints: tuple[Waypoint, ...]
+    loop: bool = False
+    speed: float = 0.15
+    yaw_tolerance: float = 0.1
+    takeoff_altitude: float | None = None
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MissionError(f"{where}: expected a number, got {value!r}")
+    return float(value)
+
+
+def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
+    head = raw.get("mission", {})
+    if not isinstance(head, dict):
+        raise MissionError(f"{where}: [mission] must be a table")
+    for key in head:
+        if key not in ("name", "loop", "speed", "yaw_tolerance", "takeoff_altitude"):
+            raise MissionError(f"{where}: [mission] unknown key {key!r}")
+    for key in raw:
+        if key not in ("mission", "waypoint"):
+            raise MissionError(f"{where}: unknown table [{key}] (known: mission, waypoint)")
+    items = raw.get("waypoint", [])
+    if not isinstance(items, list) or not items:
+        raise MissionError(f"{where}: needs at least one [[waypoint]]")
+    waypoints = []
+    for i, item in enumerate(items, 1):
+        name = str(item.get("name", f"#{i}")) if isinstance(item, dict) else f"#{i}"
+        label = f"{where}: waypoint {name}"
+        if not isinstance(item, dict):
+            raise MissionError(f"{label}: must be a table")
+        for key in item:
+            if key not in ("name", "position", "threshold", "hold", "yaw"):
+                raise MissionError(f"{label}: unknown key {key!r} (known: name, position, threshold, hold, yaw)")
+        pos = item.get("position")
+        if not isinstance(pos, list) or len(pos) != 3:
+            got = "nothing" if pos is None else (f"{len(pos)} coordinates" if isinstance(pos, list) else repr(pos))
+            raise MissionError(f"{label}: position needs 3 coordinates [s, r, z] in m, got {got}")
+        position = tuple(_number(v, f"{label} position") for v in pos)
+        threshold = _number(item.get("threshold", 0.10), f"{label} threshold")
+        if threshold <= 0:
+            raise MissionError(f"{label}: threshold must be > 0, got {threshold:g}")
+        hold = _number(item.get("hold", 0.0), f"{label} hold")
+        if hold < 0:
+            raise MissionError(f"{label}: hold must be >= 0, got {hold:g}")
+        yaw = _number(item["yaw"], f"{label} yaw") if "yaw" in item else None
+        problem = volume.problem(position)
+        if problem:
+            raise MissionError(f"{label}: {problem}")
+        waypoints.append(Waypoint(name, position, threshold, hold, yaw))
+    speed = _number(head.get("speed", 0.15), f"{where}: [mission] speed")
+    if speed <= 0:
+        raise MissionError(f"{where}: [mission] speed must be > 0")
+    takeoff = head.get("takeoff_altitude")
+    if takeoff is not None:
+        takeoff = _number(takeoff, f"{where}: [mission] takeoff_altitude")
+    return Mission(str(head.get("name", where)), tuple(waypoints), bool(head.get("loop", False)), speed,
+                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff)
+
+
+def load_mission(path: str | Path, volume: Volume) -> Mission:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise MissionError(f"{path}: no such mission file (the ones shipped are in deploy/missions/)") from None
+    except tomllib.TOMLDecodeError as err:
+        raise MissionError(f"{path}: not valid TOML: {err}") from None
+    return parse_mission(raw, volume, str(path))
+
+
+def wrap_angle(a: float) -> float:
+    """a in (-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@dataclass
+class Reference:
+    """What the sequencer asks of the controllers at one step."""
+
+    mode: str  # off | position | yaw
+    s: float = 0.0
+    r: float = 0.0
+    z: float = 0.0
+    s_dot: float = 0.0
+    r_dot: float = 0.0
+    z_dot: float = 0.0
+    s_ddot: float = 0.0
+    r_ddot: float = 0.0
+    z_ddot: float = 0.0
+    psi: float = 0.0
+
+
+@dataclass
+class Arrival:
+    waypoint: str
+    time: float
+    error: float  # m, distance of Q at arrival
+    left_at: float | None = None  # s, when the sequencer moved on (after alignment and hold)
+    yaw_when_left: float | None = None
+
+
+@dataclass
+class Sequencer:
+    """The mission state machine: step(t, s, r, z, psi) -> Reference."""
+
+    mission: Mission
+    volume: Volume
+    min_leg_time: float = 4.0
+    state: str = "idle"
+    index: int = 0
+    arrivals: list[Arrival] = field(default_factory=list)
+    _legs: tuple | None = None
+    _hold_since: float | None = None
+    _target: tuple[float, float, float] | None = None
+    _yaw_target: float | None = None
+    message: str = ""
+
+    @property
+    def completed(self) -> bool:
+        return self.state == "done"
+
+    @property
+    def waypoint(self) -> Waypoint | None:
+        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints):
+            return self.mission.waypoints[self.index]
+        return None
+
+    def start(self, t: float, q: tuple[float, float, float]) -> None:
+        if self.mission.takeoff_altitude is not None and q[2] < self.mission.takeoff_altitude:
+            self.state = "takeoff"
+            self._leg(t, q, self.volume.clamp((q[0], q[1], self.mission.takeoff_altitude)))
+        else:
+            self._go(t, q, 0)
+
+    def _leg(self, t: float, q, target) -> None:
+        distance = math.dist(q, target)
+        duration = max(self.min_leg_time, distance / self.mission.speed)
+        self._legs = tuple(CubicTrajectory(t, t + duration, a, b) for a, b in zip(q, target))
+        self._target = tuple(target)
+
+    def _go(self, t: float, q, index: int) -> None:
+        self.index = index
+        self.state = "goto"
+        self._hold_since = None
+        self._yaw_target = None
+        self._leg(t, q, self.mission.waypoints[index].position)
+
+    def hold_here(self, t: float, q) -> None:
+        self.state = "hold"
+        self._legs, self._target, self._hold_since = None, tuple(self.volume.clamp(q)), None
+        self.message = "holding (operator)"
+
+    def goto(self, t: float, q, target) -> None:
+        problem = self.volume.problem(target)
+        if problem:
+            raise MissionError(f"goto {tuple(target)}: {problem}")
+        self.state = "goto"
+        self.index = len(self.mission.waypoints)  # an operator target is not a mission waypoint
+        self._leg(t, q, target)
+
+    def land(self, t: float, q) -> None:
+        self.state = "land"
+        floor = self.volume.lo[2] + self.volume.margin
+        self._leg(t, q, (q[0], q[1], floor))
+
+    def abort(self) -> None:
+        self.state = "abort"
+        self.message = "aborted: motors off"
+
+    def _reference(self, t: float, mode: str, psi: float) -> Reference:
+        if self._legs is None:
+            s, r, z = self._target
+            return Reference(mode, s, r, z, psi=psi)
+        (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in self._legs)
+        return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
+
+    def step(self, t: float, q: tuple[float, float, float], psi: float) -> Reference:
+        """Advance the state machine with Q = (s, r, z) and the yaw; return the reference."""
+        if self.state in ("idle", "abort"):
+            return Reference("off")
+        if self.state == "done":  # completed: keep holding the last point; landed: motors off
+            return Reference("off") if self._target is None else self._reference(t, "position", psi)
+        if self.state == "land":
+            ref = self._reference(t, "position", psi)
+            if q[2] <= self.volume.lo[2] + self.volume.margin + 0.05:
+                self.state, self.message = "done", "landed"
+                self._legs, self._target = None, None
+                return Reference("off")
+            return ref
+        if self.state == "takeoff":
+            if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
+                self._go(t, q, 0)
+            return self._reference(t, "position", psi)
+        if self.index >= len(self.mission.waypoints):  # an operator goto: hold there once arrived
+            return self._reference(t, "position", psi)
+        wp = self.mission.waypoints[self.index]
+        distance = math.dist(q, wp.position)
+        arrived = distance <= wp.threshold
+        if self.state == "goto" and arrived:
+            self.arrivals.append(Arrival(wp.name, t, distance))
+            self.state = "align_yaw" if wp.yaw is not None else "hold"
+            self._hold_since = None
+        if self.state == "align_yaw":
+            if not arrived:  # drifted away while turning: regulate the position again (5.5)
+                return self._reference(t, "position", psi)
+            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance:
+                self.state = "hold"
+            else:
+                return self._reference(t, "yaw", wp.yaw)
+        if self.state == "hold":
+            if self._hold_since is None:
+                self._hold_since = t
+            if t - self._hold_since >= wp.hold:
+                return self._next(t, q, psi)
+            # 5.5: close to the point the yaw controller holds the heading (Q control alone lets the
+            # body swing round Q after a sideways push); drifted out of the threshold, the position
+            # controller takes over again, well inside the threshold (hysteresis: 0.3 in, 0.6 out).
+            if self._yaw_target is None and distance < 0.3 * wp.threshold:
+                self._yaw_target = psi if wp.yaw is None else wp.yaw
+            elif self._yaw_target is not None and distance > 0.6 * wp.threshold:
+                self._yaw_target = None
+            if self._yaw_target is not None:
+                return self._reference(t, "yaw", self._yaw_target)
+            return self._reference(t, "position", psi)
+        return self._reference(t, "position", psi)
+
+    def _next(self, t: float, q, psi: float) -> Reference:
+        if self.arrivals:
+            self.arrivals[-1].left_at, self.arrivals[-1].yaw_when_left = t, psi
+        nxt = self.index + 1
+        if nxt >= len(self.mission.waypoints):
+            if not self.mission.loop:
+                self.state, self.message = "done", "mission completed"
+                self._legs, self._target = None, self.mission.waypoints[-1].position
+                return self._reference(t, "position", psi)
+            nxt = 0
+        self._go(t, q, nxt)
+        return self._reference(t, "position", psi)

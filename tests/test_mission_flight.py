@@ -1,0 +1,137 @@
+"""Missions, the sequencer, and the composed 3D flights of 5.5 on the 6-DOF plant (from the CSV)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from blimp_core.flight import YawUnwrapper, mix_motors, yaw_from_quaternion
+from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, run_flight, write_csv
+from blimp_core.sixdof import quaternion_from_euler
+from conftest import blimp
+
+ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
+
+
+def mission_text(waypoints: str) -> dict:
+    import tomllib
+
+    return tomllib.loads('[mission]\nname = "m"\n' + waypoints)
+
+
+@pytest.mark.parametrize("waypoints, message", [
+    ('[[waypoint]]\nname = "A"\nposition = [1.0, 2.0]\n', "waypoint A: position needs 3 coordinates [s, r, z] in m, got 2"),
+    ('[[waypoint]]\nname = "B"\n', "waypoint B: position needs 3 coordinates [s, r, z] in m, got nothing"),
+    ('[[waypoint]]\nname = "C"\nposition = [0, 0, 1]\nthreshold = 0\n', "waypoint C: threshold must be > 0"),
+    ('[[waypoint]]\nname = "D"\nposition = [0, 0, 3.4]\n', "waypoint D: z = 3.4 m is outside the flight volume [0.3, 3.2]"),
+    ('[[waypoint]]\nname = "E"\nposition = [0, "x", 1]\n', "waypoint E position: expected a number"),
+    ('[[waypoint]]\nname = "F"\nposition = [0, 0, 1]\nhieght = 2\n', "waypoint F: unknown key 'hieght'"),
+    ('', "needs at least one [[waypoint]]"),
+])
+def test_bad_missions_are_refused_naming_the_waypoint(waypoints, message):
+    with pytest.raises(MissionError) as info:
+        parse_mission(mission_text(waypoints), ROOM)
+    assert message in str(info.value)
+
+
+def test_shipped_missions_load():
+    for name in ("waypoints", "hold", "patrol"):
+        mission = load_mission(MISSIONS / f"{name}.toml", ROOM)
+        assert mission.waypoints
+    wps = load_mission(MISSIONS / "waypoints.toml", ROOM).waypoints
+    assert [w.name for w in wps] == ["W1", "W2", "W3", "W4", "W5", "W6"]
+    assert wps[1].position == (0.30, 0.0, 3.10) and all(w.threshold == 0.10 for w in wps)
+
+
+@given(st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-1, 5)), min_size=1, max_size=30))
+@settings(max_examples=60, deadline=None)
+def test_no_set_point_outside_the_volume(positions):
+    """Whatever the blimp does (here: wherever it is measured), and whatever an operator asks,
+    the sequencer's references stay inside the flight volume."""
+    seq = Sequencer(load_mission(MISSIONS / "patrol.toml", ROOM), ROOM)
+    seq.start(0.0, ROOM.clamp(positions[0]))
+    for k, q in enumerate(positions):
+        t = 3.0 * k
+        ref = seq.step(t, q, 0.0)
+        if ref.mode != "off":
+            assert ROOM.problem((ref.s, ref.r, ref.z)) is None, (ref, q)
+        if k % 7 == 3:
+            target = (q[0], q[1], q[2])
+            if ROOM.problem(target):
+                with pytest.raises(MissionError, match="outside the flight volume"):
+                    seq.goto(t, ROOM.clamp(q), target)
+            else:
+                seq.goto(t, ROOM.clamp(q), target)
+
+
+def test_sequencer_states_and_operator_commands():
+    seq = Sequencer(load_mission(MISSIONS / "waypoints.toml", ROOM), ROOM)
+    assert seq.step(0.0, (0, 0, 1.5), 0.0).mode == "off" and seq.state == "idle"
+    seq.start(0.0, (0.05, 0.0, 1.5))
+    assert seq.state == "goto" and seq.waypoint.name == "W1"
+    ref = seq.step(100.0, (0.30, 0.0, 1.80), 0.0)  # arrived at W1 (no yaw): hold 0 s, then W2
+    assert seq.arrivals[0].waypoint == "W1" and seq.waypoint.name == "W2" and ref.mode == "position"
+    seq.hold_here(101.0, (0.3, 0.0, 2.0))
+    assert seq.state == "hold"
+    seq.land(102.0, (0.3, 0.0, 2.0))
+    assert seq.step(200.0, (0.3, 0.0, 2.0), 0.0).z == pytest.approx(0.3)  # down to the floor margin
+    assert seq.step(201.0, (0.3, 0.0, 0.33), 0.0).mode == "off" and seq.state == "done"
+    seq.abort()
+    assert seq.step(202.0, (0.3, 0.0, 0.33), 0.0).mode == "off"
+
+
+def test_mixing_and_yaw_helpers():
+    assert mix_motors(120, 300, -50) == (-50, 120, 300, 120)  # (M1 = u_right, M2 = u_z, M3 = u_left, M4 = u_z)
+    assert yaw_from_quaternion(*quaternion_from_euler(0.1, -0.05, 2.5)) == pytest.approx(2.5)
+    unwrap = YawUnwrapper()
+    assert [round(unwrap(a), 3) for a in (3.0, -3.1, -2.9, 3.1)] == [3.0, 3.183, 3.383, 3.1]
+
+
+def flight_csv(tmp_path, name):
+    rows, seq = run_flight(NAMED[name])
+    path = tmp_path / f"{name}.csv"
+    write_csv(rows, path, FLIGHT_COLUMNS)
+    return read_csv(path), seq
+
+
+def test_waypoints_flight(tmp_path):
+    """5.5: from rest at (0, 0, 1.50) m, W1..W6 in order with a 10 cm threshold, on the 6-DOF plant
+    with 1 mm mocap noise; Q checked from the true pose (the CSV's s, r, z)."""
+    data, seq = flight_csv(tmp_path, "waypoints")
+    mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
+    assert seq.completed
+    assert [a.waypoint for a in seq.arrivals] == ["W1", "W2", "W3", "W4", "W5", "W6"]
+    for arrival, wp in zip(seq.arrivals, mission.waypoints):
+        k = int(np.searchsorted(data["t"], arrival.time))
+        true_q = (data["s"][k], data["r"][k], data["z"][k])
+        assert math.dist(true_q, wp.position) <= wp.threshold + 0.005, wp.name  # 5 mm: mocap noise
+        if wp.yaw is not None:
+            assert abs(math.remainder(arrival.yaw_when_left - wp.yaw, 2 * math.pi)) <= mission.yaw_tolerance
+    assert seq.arrivals[-1].time < 120.0
+    assert list(np.unique(data["waypoint"][data["waypoint"] >= 0]).astype(int)) == [0, 1, 2, 3, 4, 5]
+
+
+def test_hold_flight_with_buoyancy_and_pushes(tmp_path):
+    """5.5 first test: hold (0.60, -0.50, 3.00) m, lighter than air, pushed at 50 s and 110 s."""
+    data, _ = flight_csv(tmp_path, "hold")
+    t = data["t"]
+    err = np.sqrt((data["s"] - 0.6) ** 2 + (data["r"] + 0.5) ** 2 + (data["z"] - 3.0) ** 2)
+    assert t[np.argmax(err < 0.10)] <= 20.0
+    assert np.all(err[(t >= 20.0) & (t < 50.0)] < 0.10)
+    for push in (50.0, 110.0):  # pushed off (or not), and back within 10 cm for good within 20 s
+        outside = t[(t > push) & (t < push + 40.0) & (err >= 0.10)]
+        assert outside.size == 0 or outside.max() < push + 20.0, push
+    assert np.all(np.abs(data["z"][t >= 30.0] - 3.0) < 0.05)  # altitude held against the excess lift
+    assert np.mean(data["u_z"][t >= 30.0]) < 0  # pushing down: the buoyancy excess is compensated
+
+
+def test_scenario_command_flies_a_3d_scenario(tmp_path):
+    result = blimp("scenario", "waypoints", "--csv", str(tmp_path / "w.csv"), timeout=180)
+    assert result.returncode == 0, result.stderr
+    assert "waypoints visited [1, 2, 3, 4, 5, 6]" in result.stdout
+    assert (tmp_path / "w.csv").read_text().splitlines()[0] == ",".join(FLIGHT_COLUMNS)
