@@ -49,6 +49,17 @@ class Volume:
     hi: tuple[float, float, float]
     margin: float = 0.0
 
+    @classmethod
+    def from_section(cls, section: dict) -> "Volume":
+        """From a deployment's [flight] section (volume_min, volume_max, margin)."""
+        lo, hi = tuple(section["volume_min"]), tuple(section["volume_max"])
+        if len(lo) != 3 or len(hi) != 3 or any(a >= b for a, b in zip(lo, hi)):
+            raise MissionError(f"[flight] volume_min {list(lo)} and volume_max {list(hi)} must be 3 coordinates, "
+                               "min < max on every axis")
+        if any(b - a <= 2 * section["margin"] for a, b in zip(lo, hi)):
+            raise MissionError(f"[flight] margin {section['margin']} leaves no room to fly")
+        return cls(lo, hi, section["margin"])
+
     def problem(self, p) -> str | None:
         """Why p is not inside the volume, or None."""
         for axis, value, lo, hi in zip("xyz", p, self.lo, self.hi):

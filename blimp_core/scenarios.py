@@ -4,7 +4,7 @@ A scenario file (`blimp scenario --file F.toml`) gives everything; the named sce
 data, written here:
 
     [scenario]
-    kind = "altitude"           # the chain under test
+    kind = "altitude"           # the chain under test: altitude | planar | flight
     vehicle = "prototype"        # the nominal model the controller uses: prototype | v2
     plant = "prototype-real"     # the "real system": prototype | prototype-real | v2
     delay = {mean = 0.6, amplitude = 0.2, omega = 1.0}    # tau_r(t); default: the vehicle's tau_nom
@@ -18,6 +18,12 @@ data, written here:
     seed = 0
     [disturbance]
     d_z = [{type = "constant", value = 5.0}]
+
+kind = "planar" takes vehicle, plant (v2 | v2-real), rate, duration, start = [s, r, psi],
+target = [s, r], trajectory_end (s: a cubic (4.19) to the target), compensation; disturbances
+d_x, d_y, d_psi. kind = "flight" (the composed controller on the 6-DOF plant) takes mission (a file
+of deploy/missions/ or a path), start = [x, y, z, yaw], duration, rate, mocap_noise, seed;
+disturbances force_x/y/z, torque_z, buoyancy.
 """
 
 from __future__ import annotations
@@ -82,11 +88,23 @@ def _altitude_named() -> dict[str, AltitudeScenario]:
 
 NAMED = _altitude_named()
 
-SCENARIO_KEYS = {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
-                 "compensation", "noise_std", "seed"}
+SCENARIO_KEYS = {
+    "altitude": {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
+                 "compensation", "noise_std", "seed"},
+    "planar": {"kind", "vehicle", "plant", "rate", "duration", "start", "target", "trajectory_end", "compensation"},
+    "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed"},
+}
 
 
-def load_scenario_file(path: str | Path) -> AltitudeScenario:
+def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        raise ScenarioError(f"{where}: expected a list of {n} numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def load_scenario_file(path: str | Path):
+    """A scenario file of any kind (altitude, planar, flight); ScenarioError names the key."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -95,50 +113,70 @@ def load_scenario_file(path: str | Path) -> AltitudeScenario:
     table = raw.get("scenario")
     if not isinstance(table, dict):
         raise ScenarioError(f"{path}: needs a [scenario] table")
-    for key in table:
-        if key not in SCENARIO_KEYS:
-            raise ScenarioError(f"{path}: [scenario] unknown key {key!r} (known: {', '.join(sorted(SCENARIO_KEYS))})")
     for key in raw:
         if key not in ("scenario", "disturbance"):
             raise ScenarioError(f"{path}: unknown table [{key}] (known: scenario, disturbance)")
     kind = table.get("kind", "altitude")
-    if kind != "altitude":
-        raise ScenarioError(f"{path}: [scenario] kind: {kind!r} is not known (known: altitude)")
-    spec = AltitudeScenario(name=path.stem)
+    if kind not in SCENARIO_KEYS:
+        raise ScenarioError(f"{path}: [scenario] kind: {kind!r} is not known (known: {', '.join(SCENARIO_KEYS)})")
+    for key in table:
+        if key not in SCENARIO_KEYS[kind]:
+            raise ScenarioError(f"{path}: [scenario] unknown key {key!r} for kind {kind!r} "
+                                f"(known: {', '.join(sorted(SCENARIO_KEYS[kind]))})")
+    where = f"{path}: [scenario]"
     values: dict[str, Any] = {}
-    for key in ("vehicle", "plant"):
-        if key in table:
-            if table[key] not in ALTITUDE_SETS:
-                raise ScenarioError(f"{path}: [scenario] {key}: {table[key]!r} is not one of {', '.join(ALTITUDE_SETS)}")
-            values[key] = table[key]
-    if "controller" in table:
-        if table["controller"] not in ("thesis", "integral"):
-            raise ScenarioError(f"{path}: [scenario] controller: expected 'thesis' or 'integral'")
-        values["controller"] = table["controller"]
-    for key in ("rate", "duration", "z0", "z_ref", "noise_std"):
+    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise"):
         if key in table:
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ScenarioError(f"{path}: [scenario] {key}: expected a number, got {value!r}")
+                raise ScenarioError(f"{where} {key}: expected a number, got {value!r}")
             values[key] = float(value)
     if values.get("rate", 1.0) <= 0 or values.get("duration", 1.0) <= 0:
-        raise ScenarioError(f"{path}: [scenario] rate and duration must be > 0")
+        raise ScenarioError(f"{where} rate and duration must be > 0")
     if "compensation" in table:
         if not isinstance(table["compensation"], bool):
-            raise ScenarioError(f"{path}: [scenario] compensation: expected true or false")
+            raise ScenarioError(f"{where} compensation: expected true or false")
         values["compensation"] = table["compensation"]
     if "seed" in table:
         values["seed"] = int(table["seed"])
+    values["disturbances"] = parse_disturbances(raw.get("disturbance"), f"{path}: disturbance")
+    if kind == "flight":
+        if "mission" in table:
+            values["mission"] = str(table["mission"])
+        if "start" in table:
+            values["start"] = _numbers(table["start"], 4, f"{where} start [x, y, z, yaw]")
+        return replace(FlightScenario(name=path.stem, mission="waypoints.toml"), **values)
+    if kind == "planar":
+        from .params import PLANAR_SETS
+
+        for key in ("vehicle", "plant"):
+            if key in table:
+                if table[key] not in PLANAR_SETS:
+                    raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(PLANAR_SETS)}")
+                values[key] = table[key]
+        if "start" in table:
+            values["start"] = _numbers(table["start"], 3, f"{where} start [s, r, psi]")
+        if "target" in table:
+            values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
+        return replace(PlanarScenario(name=path.stem), **values)
+    for key in ("vehicle", "plant"):
+        if key in table:
+            if table[key] not in ALTITUDE_SETS:
+                raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(ALTITUDE_SETS)}")
+            values[key] = table[key]
+    if "controller" in table:
+        if table["controller"] not in ("thesis", "integral"):
+            raise ScenarioError(f"{where} controller: expected 'thesis' or 'integral'")
+        values["controller"] = table["controller"]
     if "delay" in table:
         delay = table["delay"]
         try:
             values["delay"] = DelaySpec(**delay) if isinstance(delay, dict) else DelaySpec(float(delay))
         except (TypeError, ValueError):
-            raise ScenarioError(f"{path}: [scenario] delay: expected a number or {{mean, amplitude, omega}}") from None
+            raise ScenarioError(f"{where} delay: expected a number or {{mean, amplitude, omega}}") from None
     elif "plant" in values:
         values["delay"] = None
-    values["disturbances"] = parse_disturbances(raw.get("disturbance"), f"{path}: disturbance")
-    return replace(spec, **values)
+    return replace(AltitudeScenario(name=path.stem), **values)
 
 
 def run_altitude(spec: AltitudeScenario) -> list[dict[str, float]]:
@@ -368,7 +406,12 @@ def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> N
 
 FLIGHT_COLUMNS = PLANAR_COLUMNS + ("x", "y", "z", "z_ref", "d_z_hat", "u_z", "waypoint")
 MISSIONS = Path(__file__).resolve().parents[1] / "deploy" / "missions"
-DEFAULT_VOLUME = ((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)  # the [flight] defaults of the deployment
+def default_volume():
+    """The flight volume of a deployment that keeps the [flight] defaults (a 6 x 6 x 3.5 m room)."""
+    from .config import SECTIONS
+    from .mission import Volume
+
+    return Volume.from_section({key: spec.default for key, spec in SECTIONS["flight"].items()})
 
 
 @dataclass
@@ -411,7 +454,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     from .sensors import MocapSensor
     from .sixdof import SixDofPlant
 
-    volume = Volume(*DEFAULT_VOLUME)
+    volume = default_volume()
     path = Path(spec.mission)
     mission = load_mission(path if path.is_absolute() or path.exists() else MISSIONS / path, volume)
     x0, y0, z0, yaw0 = spec.start

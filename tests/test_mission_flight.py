@@ -13,7 +13,7 @@ from blimp_core.flight import YawUnwrapper, mix_motors, yaw_from_quaternion
 from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
 from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, run_flight, write_csv
 from blimp_core.sixdof import quaternion_from_euler
-from conftest import blimp
+from conftest import ROOT, blimp
 
 ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
 
@@ -135,3 +135,32 @@ def test_scenario_command_flies_a_3d_scenario(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "waypoints visited [1, 2, 3, 4, 5, 6]" in result.stdout
     assert (tmp_path / "w.csv").read_text().splitlines()[0] == ",".join(FLIGHT_COLUMNS)
+
+
+def test_flight_and_planar_scenario_files(tmp_path):
+    flight = tmp_path / "short.toml"
+    flight.write_text('[scenario]\nkind = "flight"\nmission = "hold.toml"\nstart = [0.5, -0.5, 2.9, 0.0]\n'
+                      'duration = 15.0\n[disturbance]\nbuoyancy = [{type = "constant", value = 0.005}]\n')
+    result = blimp("scenario", "--file", str(flight), timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("short: 15.0 s simulated; waypoints visited [1]")
+    planar = tmp_path / "p.toml"
+    planar.write_text('[scenario]\nkind = "planar"\ntarget = [1.0, -1.0]\nduration = 120.0\n'
+                      '[disturbance]\nd_x = [{type = "constant", value = 0.01}]\n')
+    result = blimp("scenario", "--file", str(planar), timeout=120)
+    assert result.returncode == 0, result.stderr
+    worst_cm = float(result.stdout.split("last 50 s: ")[1].split(" cm")[0])
+    assert worst_cm < 5.0
+    planar.write_text('[scenario]\nkind = "planar"\nz_ref = 1.0\n')
+    result = blimp("scenario", "--file", str(planar), timeout=60)
+    assert result.returncode == 2 and "unknown key 'z_ref' for kind 'planar'" in result.stderr
+
+
+def test_flight_volume_from_the_deployment():
+    from blimp_core import config
+
+    dep = config.load(ROOT / "deploy/demo.toml", ["flight.volume_max=[2.0, 2.0, 2.5]"])
+    room = Volume.from_section(dep["flight"])
+    assert room.problem((0.0, 0.0, 2.3)) and room.problem((0.0, 0.0, 2.1)) is None
+    with pytest.raises(MissionError, match="min < max"):
+        Volume.from_section({"volume_min": [0, 0, 3], "volume_max": [1, 1, 2], "margin": 0.1})
