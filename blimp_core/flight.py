@@ -124,37 +124,58 @@ class FlightOutput:
     d_psi_hat: float
 
 
+class AltitudeChannel:
+    """The altitude controller process's core: the chain of chapter 3, motors off in mode "off"."""
+
+    def __init__(self, model: AltitudeModel, period: float, gains: AltitudeGains = V2_ALTITUDE_GAINS):
+        self.controller = AltitudeController(model, period, gains)
+
+    def step(self, dt: float, z: float, ref: Reference):
+        out = self.controller.step(dt, z, ref.z, ref.z_dot)
+        u_z = 0 if ref.mode == "off" else out.u_z
+        self.controller.record_applied(u_z)
+        return u_z, out
+
+
+class PlanarChannel:
+    """The planar controller process's core: Q control (chapter 4) or yaw hold, by the reference mode;
+    returns the two horizontal motors (u_left, u_right), zero in mode "off"."""
+
+    def __init__(self, model: PlanarModel, gains: PlanarGains = FLIGHT_PLANAR_GAINS, yaw_gains: YawGains = YawGains()):
+        self.model = world_planar_model(model)
+        self.planar = PlanarController(self.model, gains)
+        self.yaw = YawController(self.model, yaw_gains)
+        self.unwrap = YawUnwrapper()
+
+    def step(self, dt: float, x: float, y: float, yaw: float, ref: Reference):
+        psi = self.unwrap(yaw)
+        pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
+        out = self.planar.step(dt, x, y, psi, pref)
+        v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
+        if ref.mode == "off":
+            u_left = u_right = 0
+        elif ref.mode == "yaw":  # turn on the spot: no thrust, the spin from the yaw controller
+            u_left, u_right = split_motors(0.0, v_yaw, self.model.u_max)
+        else:
+            u_left, u_right = out.u_left, out.u_right
+        u, v = float(u_left + u_right), float(u_left - u_right)
+        self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent
+        self.yaw.applied(v)
+        return u_left, u_right, out
+
+
 class FlightController:
-    """Altitude + planar + yaw, switched by the sequencer's reference mode; step(dt, x, y, z, psi, ref)."""
+    """Altitude + planar channels and the mixing, in one process (scenarios, benchmarks); the
+    multi-process stack runs the same two channels in two processes and mixes in the radio bridge."""
 
     def __init__(self, altitude_model: AltitudeModel, planar_model: PlanarModel, period: float,
                  altitude_gains: AltitudeGains = V2_ALTITUDE_GAINS, planar_gains: PlanarGains = FLIGHT_PLANAR_GAINS,
                  yaw_gains: YawGains = YawGains()):
-        self.planar_model = world_planar_model(planar_model)
-        self.altitude = AltitudeController(altitude_model, period, altitude_gains)
-        self.planar = PlanarController(self.planar_model, planar_gains)
-        self.yaw = YawController(self.planar_model, yaw_gains)
-        self.unwrap = YawUnwrapper()
-        self.q = planar_gains.q
+        self.altitude = AltitudeChannel(altitude_model, period, altitude_gains)
+        self.planar = PlanarChannel(planar_model, planar_gains, yaw_gains)
 
     def step(self, dt: float, x: float, y: float, z: float, yaw: float, ref: Reference) -> FlightOutput:
-        psi = self.unwrap(yaw)
-        alt = self.altitude.step(dt, z, ref.z, ref.z_dot)
-        pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
-        planar = self.planar.step(dt, x, y, psi, pref)
-        v_yaw = self.yaw.step(dt, psi, planar.psi_dot_hat, ref.psi)
-        if ref.mode == "off":
-            motors, u_z, u, v = (0, 0, 0, 0), 0, 0.0, 0.0
-        else:
-            u_z = alt.u_z
-            if ref.mode == "yaw":  # turn on the spot: no thrust, the spin from the yaw controller
-                u_left, u_right = split_motors(0.0, v_yaw, self.planar_model.u_max)
-            else:
-                u_left, u_right = planar.u_left, planar.u_right
-            u, v = float(u_left + u_right), float(u_left - u_right)
-            motors = mix_motors(u_z, u_left, u_right)
-        self.planar.record_applied(psi, u, v, planar.psi_dot_hat)
-        self.yaw.applied(v)
-        self.altitude.record_applied(u_z)
-        return FlightOutput(motors, u_z, u, v, planar.s, planar.r, alt.d_z_hat, planar.d_s_hat, planar.d_r_hat,
-                            self.yaw.d_hat)
+        u_z, alt = self.altitude.step(dt, z, ref)
+        u_left, u_right, planar = self.planar.step(dt, x, y, yaw, ref)
+        return FlightOutput(mix_motors(u_z, u_left, u_right), u_z, float(u_left + u_right), float(u_left - u_right),
+                            planar.s, planar.r, alt.d_z_hat, planar.d_s_hat, planar.d_r_hat, self.planar.yaw.d_hat)

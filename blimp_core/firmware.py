@@ -1,0 +1,87 @@
+"""The board's firmware, emulated: what the STM32 of the V2 blimp does with the radio frames (5.2,
+Appendix B). Used by the plant simulator (and, over a pseudo-terminal, by the hardware tests).
+
+- A frame that fails any check (framing, checksum, type, payload CRC, version, flags) is rejected
+  and counted by reason; so is a frame whose seq is not newer than the last accepted one.
+- No valid frame for `link_timeout` seconds: all motors to zero (the blimp's failsafe, thesis 1.1).
+- Disarmed or estop: all motors to zero.
+- Each command becomes a PWM duty and two direction bits, as in Table B.1 (INH = |cmd|/u_max PWM,
+  IN1/IN2 = 1/0 forward, 0/1 backward); the motor sees (IN1 - IN2) x duty x u_max.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+from .radio import FrameError, MotorPayload, parse_motor_frame
+
+
+@dataclass(frozen=True)
+class MotorDrive:
+    """One full bridge of Table B.1."""
+
+    duty: float  # 0..1 on INH
+    in1: int
+    in2: int
+
+    def command(self, u_max: int) -> float:
+        return (self.in1 - self.in2) * self.duty * u_max
+
+
+def drive_of(command: int, u_max: int, resolution: int = 1000) -> MotorDrive:
+    """Table B.1: the timer's duty (in `resolution` steps) and the direction pair for a command."""
+    magnitude = min(abs(command), u_max)
+    duty = round(magnitude / u_max * resolution) / resolution
+    if command > 0:
+        return MotorDrive(duty, 1, 0)
+    if command < 0:
+        return MotorDrive(duty, 0, 1)
+    return MotorDrive(0.0, 0, 0)
+
+
+@dataclass
+class Firmware:
+    u_max: int = 1000
+    link_timeout: float = 0.3  # s
+    escaped: bool = False  # API mode of the board's XBee
+    last_seq: int | None = None
+    last_valid_at: float | None = None
+    payload: MotorPayload | None = None
+    accepted: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    last_rejection: str = ""
+
+    def receive(self, t: float, raw: bytes) -> bool:
+        """Handle one frame at time t; True if it was accepted."""
+        try:
+            payload = parse_motor_frame(raw, self.escaped)
+        except FrameError as err:
+            self.rejected[str(err).split(":")[0]] += 1  # "frame" or "payload"
+            self.last_rejection = str(err)
+            return False
+        if self.last_seq is not None and payload.seq <= self.last_seq:
+            self.rejected["stale seq"] += 1
+            return False
+        self.last_seq = payload.seq
+        self.last_valid_at = t
+        self.payload = payload
+        self.accepted += 1
+        return True
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def link_up(self, t: float) -> bool:
+        return self.last_valid_at is not None and t - self.last_valid_at <= self.link_timeout + 1e-9
+
+    def drives(self, t: float) -> tuple[MotorDrive, ...]:
+        p = self.payload
+        if p is None or not self.link_up(t) or not p.armed or p.estop:
+            return (MotorDrive(0.0, 0, 0),) * 4
+        return tuple(drive_of(c, self.u_max) for c in p.motors)
+
+    def motors(self, t: float) -> tuple[float, float, float, float]:
+        """What the four motors get at time t, in command units."""
+        return tuple(d.command(self.u_max) for d in self.drives(t))
