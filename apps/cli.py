@@ -26,6 +26,12 @@ def cmd_launch(args) -> int:
     return Launcher(deployment, run_dir).run()
 
 
+def cmd_sim(args) -> int:
+    from apps.simrun import run_sim
+
+    return run_sim(args.config, args.mission, args.set, args.out, args.realtime, args.viewer)
+
+
 def cmd_status(args) -> int:
     from apps.status import NoStack, collect, format_table
 
@@ -133,6 +139,13 @@ def parser() -> argparse.ArgumentParser:
     _with_config(p, None)
     p.add_argument("--out", help="run directory (default: a new one under [deployment] run_root)")
     p.set_defaults(func=cmd_launch)
+    p = sub.add_parser("sim", help="fly a mission on the simulated stack (the main command)")
+    _with_config(p, "deploy/sim.toml")
+    p.add_argument("--mission", help="mission file (default: the config's [sequencer] mission)")
+    p.add_argument("--realtime", action="store_true", help="free-running at wall-clock speed instead of lockstep")
+    p.add_argument("--viewer", action="store_true", help="stream to a Rerun viewer when one can be shown")
+    p.add_argument("--out", help="run directory (default: a new one under runs/)")
+    p.set_defaults(func=cmd_sim)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment")
     _with_config(p, "deploy/demo.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")

@@ -79,7 +79,8 @@ def new_run_dir(deployment: Deployment, out: str | None) -> Path:
 
 class Launcher:
     def __init__(self, deployment: Deployment, run_dir: Path, echo_logs: bool = True,
-                 recording_id: str | None = None):
+                 recording_id: str | None = None, quiet: bool = False):
+        self.quiet = quiet  # only failures on the terminal (blimp sim prints its own progress)
         self.deployment = deployment
         self.run_dir = run_dir
         self.echo_logs = echo_logs
@@ -128,8 +129,10 @@ class Launcher:
                     sys.stdout.write(f"{child.name:>12} | {line}")
                     sys.stdout.flush()
 
-    def _say(self, text: str) -> None:
+    def _say(self, text: str, important: bool = False) -> None:
         log.info(text)
+        if self.quiet and not important:
+            return
         with self._print_lock:
             print(f"{'launcher':>12} | {text}", flush=True)
 
@@ -156,12 +159,13 @@ class Launcher:
             child.state = "backoff"
             child.next_start = self.clock.now() + delay
             self._say(f"{child.name} died ({how}); restart {child.restarts}/{self.cfg['max_restarts']} "
-                      f"in {delay:.1f} s")
+                      f"in {delay:.1f} s", important=True)
             return
         child.state = "failed"
-        self._say(f"{child.name} died ({how}) and will not be restarted")
+        self._say(f"{child.name} died ({how}) and will not be restarted; its log: "
+                  f"{self.run_dir / 'logs' / (child.name + '.log')}", important=True)
         if child.spec["required"]:
-            self._say(f"{child.name} is required: stopping the deployment")
+            self._say(f"{child.name} is required: stopping the deployment", important=True)
             self.exit_code = 1
             self.stop_event.set()
 

@@ -22,13 +22,14 @@ import signal
 import sys
 import threading
 from collections import Counter, deque
+from pathlib import Path
 from typing import Any, Callable
 
 import zenoh
 
 from . import config as configmod
 from .messages import Clock, DecodeError, Health, Sample
-from .recording import Recorder, recorder_from_env
+from .recording import ENV_RUN_DIR, Recorder, recorder_from_env
 from .timing import FixedRate, SimClock, WallClock
 
 log = logging.getLogger("blimp.bus")
@@ -119,6 +120,32 @@ class Input:
         return items
 
 
+class Pair:
+    """Joins two inputs by a key (the state seq a sample answers): put_left/put_right return the pair
+    once both halves of one key are in. Bounded: keys older than the newest `keep` are forgotten."""
+
+    def __init__(self, keep: int = 64):
+        self.keep = keep
+        self.left: dict[int, Any] = {}
+        self.right: dict[int, Any] = {}
+
+    def _put(self, mine: dict, other: dict, key: int, value: Any, left: bool):
+        if key in other:
+            partner = other.pop(key)
+            return (value, partner) if left else (partner, value)
+        mine[key] = value
+        for book in (mine, other):
+            while len(book) > self.keep:
+                del book[min(book)]
+        return None
+
+    def put_left(self, key: int, value: Any):
+        return self._put(self.left, self.right, key, value, True)
+
+    def put_right(self, key: int, value: Any):
+        return self._put(self.right, self.left, key, value, False)
+
+
 class Node:
     """One process on the bus (see the module docstring)."""
 
@@ -140,6 +167,7 @@ class Node:
         self.rejected: Counter = Counter()
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
+        self._next_health = 0.0
 
         self.session = zenoh.open(zenoh_config(deployment["zenoh"]))
         self.sim_time = deployment["time"]["mode"] == "sim"
@@ -148,7 +176,7 @@ class Node:
             self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
         else:
             self.clock = WallClock()
-        self._token = self.session.liveliness().declare_token(self.key(f"alive/{name}"))
+        self._token = None  # declared when run() starts: alive means every input and output is declared
         self._health_pub = self.publisher(f"health/{name}", Health)
         self._health_queryable = self.session.declare_queryable(self.key(f"health/{name}"), self._on_health_query)
         rec = deployment["recording"]
@@ -162,8 +190,11 @@ class Node:
         return f"blimp/{self.vehicle}/{rel}"
 
     def publisher(self, rel: str, schema: type[Sample] | None, *, absolute: bool = False,
-                  reliable: bool = False) -> Publisher:
-        """Declare an output. reliable=True blocks instead of dropping under congestion (lockstep)."""
+                  reliable: bool | None = None) -> Publisher:
+        """Declare an output. reliable=True blocks instead of dropping under congestion; the default
+        is reliable on simulated time (a lockstep run must lose nothing) and dropping on the wall
+        clock (a late control sample is worse than none)."""
+        reliable = self.sim_time if reliable is None else reliable
         pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable)
         self._publishers.append(pub)
         return pub
@@ -198,29 +229,40 @@ class Node:
         self.exit_code = exit_code
         self.stop_event.set()
 
+    def announce(self) -> None:
+        """Declare the liveliness token (once): the node is ready, its inputs and outputs declared."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.name}"))
+            self._next_health = self.wall.now()
+
     def run(self) -> int:
         """Handle inputs and timers until stopped (SIGINT/SIGTERM or finish()); returns the exit code."""
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, lambda *_: self.stop_event.set())
-        next_health = self.wall.now()
+        self.announce()
         while not self.stop_event.is_set():
-            timeout = max(0.0, min(next_health - self.wall.now(), self._next_timer_wait(), 0.1))
+            self.poll(max(0.0, min(self._next_health - self.wall.now(), self._next_timer_wait(), 0.1)))
+        return self.exit_code
+
+    def poll(self, timeout: float) -> None:
+        """One turn of the loop: wait up to `timeout` s for events, handle all that are queued, run
+        due timers, publish health when due. A node with its own main loop (the simulator) calls it."""
+        self.announce()
+        try:
+            event = self._events.get(timeout=timeout)
+        except queue.Empty:
+            event = None
+        while event is not None and not self.stop_event.is_set():
+            self._dispatch(*event)
             try:
-                event = self._events.get(timeout=timeout)
+                event = self._events.get_nowait()
             except queue.Empty:
                 event = None
-            while event is not None and not self.stop_event.is_set():
-                self._dispatch(*event)
-                try:
-                    event = self._events.get_nowait()
-                except queue.Empty:
-                    event = None
-            self._run_timers()
-            if self.wall.now() >= next_health:
-                self.publish_health()
-                next_health += HEALTH_PERIOD
-        return self.exit_code
+        self._run_timers()
+        if self.wall.now() >= self._next_health:
+            self.publish_health()
+            self._next_health += HEALTH_PERIOD
 
     def _next_timer_wait(self) -> float:
         """Wall seconds until the next wall-clock timer (simulated-time timers are woken by ticks)."""
@@ -312,6 +354,11 @@ class Node:
         if self.session is None:
             return
         self.stop_event.set()
+        run_dir = os.environ.get(ENV_RUN_DIR)
+        if run_dir:  # the last figures, for the run's summary
+            path = Path(run_dir) / "health" / f"{self.name}.{os.getpid()}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({**self.health().to_map(), "vehicle": self.vehicle}, indent=1))
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
@@ -342,7 +389,7 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
     vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
     node = Node(args.process, deployment, vehicle)
     try:
-        build(node, deployment[app])
+        build(node, deployment.sections.get(app, {}))
         code = node.run()
     finally:
         node.close()

@@ -39,7 +39,7 @@ class Key:
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         name = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
-                list: f"a list of {_TYPE_WORDS.get(self.item, 'values')}"}[self.type]
+                list: f"a list of {_TYPE_WORDS.get(self.item, 'values')}", dict: "a table"}[self.type]
         if self.lo is not None and self.hi is not None:
             name += f" in [{self.lo}, {self.hi}]"
         elif self.lo is not None:
@@ -120,6 +120,38 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m"),
         "volume_max": Key(list, [3.0, 3.0, 3.5], item=float, doc="opposite corner, m"),
         "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
+    },
+    "sim": {
+        "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: plant steps and mocap frames"),
+        "lockstep": Key(bool, True, doc="step k+1 only when the radio frame answering pose k has come"),
+        "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted)"),
+        "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),
+        "duration": Key(float, 300.0, lo=0.1, doc="simulated s; the run fails if a mission is not done by then"),
+        "start": Key(list, [0.0, 0.0, 1.5, 0.0], item=float, doc="x, y, z, yaw of each vehicle at rest"),
+        "spacing": Key(float, 2.0, lo=0.0, doc="m between vehicles' starts along y"),
+        "mocap_noise": Key(float, 0.001, lo=0.0, hi=0.1, doc="m (and rad) of white noise on the poses"),
+        "seed": Key(int, 0, lo=0),
+        "link_timeout": Key(float, 0.3, lo=0.01, hi=10.0, doc="firmware: s without a valid frame -> motors 0"),
+        "disturbance": Key(dict, {}, doc="channels of blimp_core/disturbances.py, for every vehicle"),
+    },
+    "mocap_bridge": {
+        "source": Key(str, "sim", choices=("sim",), doc="where poses come from"),
+        "max_speed": Key(float, 5.0, lo=0.1, doc="m/s: a pose implying more is a false detection"),
+    },
+    "estimator": {
+        "gains": Key(list, [25.0, 100.0, 25.0], item=float, doc="2nd-order HOMD for the rates (cm-tuned)"),
+    },
+    "sequencer": {
+        "mission": Key(str, "deploy/missions/waypoints.toml", doc="mission file"),
+        "autostart": Key(bool, True, doc="start the mission at the first state"),
+    },
+    "radio_bridge": {
+        "transport": Key(str, "sim", choices=("sim",), doc="sim: frames on blimp/<v>/radio/frame"),
+        "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
+        "api_mode": Key(int, 1, lo=1, hi=2, doc="XBee API mode: 2 escapes"),
+    },
+    "controllers": {
+        "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: the period the chains are discretised for"),
     },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),

@@ -17,27 +17,33 @@ from dataclasses import dataclass, field
 from .radio import FrameError, MotorPayload, parse_motor_frame
 
 
+PWM_RESOLUTION = 1000  # timer counts per PWM period
+
+
 @dataclass(frozen=True)
 class MotorDrive:
-    """One full bridge of Table B.1."""
+    """One full bridge of Table B.1: INH gets `counts` of PWM_RESOLUTION, IN1/IN2 the direction."""
 
-    duty: float  # 0..1 on INH
+    counts: int
     in1: int
     in2: int
 
+    @property
+    def duty(self) -> float:
+        return self.counts / PWM_RESOLUTION
+
     def command(self, u_max: int) -> float:
-        return (self.in1 - self.in2) * self.duty * u_max
+        return (self.in1 - self.in2) * self.counts * u_max / PWM_RESOLUTION  # exact when u_max = resolution
 
 
-def drive_of(command: int, u_max: int, resolution: int = 1000) -> MotorDrive:
-    """Table B.1: the timer's duty (in `resolution` steps) and the direction pair for a command."""
-    magnitude = min(abs(command), u_max)
-    duty = round(magnitude / u_max * resolution) / resolution
+def drive_of(command: int, u_max: int) -> MotorDrive:
+    """Table B.1: the duty (in timer counts) and the direction pair for a command."""
+    counts = round(min(abs(command), u_max) * PWM_RESOLUTION / u_max)
     if command > 0:
-        return MotorDrive(duty, 1, 0)
+        return MotorDrive(counts, 1, 0)
     if command < 0:
-        return MotorDrive(duty, 0, 1)
-    return MotorDrive(0.0, 0, 0)
+        return MotorDrive(counts, 0, 1)
+    return MotorDrive(0, 0, 0)
 
 
 @dataclass
@@ -79,7 +85,7 @@ class Firmware:
     def drives(self, t: float) -> tuple[MotorDrive, ...]:
         p = self.payload
         if p is None or not self.link_up(t) or not p.armed or p.estop:
-            return (MotorDrive(0.0, 0, 0),) * 4
+            return (MotorDrive(0, 0, 0),) * 4
         return tuple(drive_of(c, self.u_max) for c in p.motors)
 
     def motors(self, t: float) -> tuple[float, float, float, float]:

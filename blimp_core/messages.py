@@ -324,7 +324,10 @@ class Pose(Sample):
 
 @dataclass(frozen=True)
 class State(Sample):
-    """blimp/<v>/state: estimated pose, rates and the control point Q (4.5) = (s, r)."""
+    """blimp/<v>/state: estimated pose, rates and the control point Q (4.5) = (s, r).
+
+    x, y, z, psi are the measured pose (psi in (-pi, pi], as measured); the rates are estimates.
+    """
 
     pose_seq: int = count()
     x: float = position()
@@ -350,8 +353,10 @@ class Setpoint(Sample):
     """blimp/<v>/setpoint: reference for Q (s, r, z) with feed-forward rates, and the yaw reference.
 
     mode: off = motors to zero; position = regulate Q; yaw = hold position, align psi (thesis 5.5).
+    state_seq: the State (by its pose_seq) this set point answers, so controllers pair them exactly.
     """
 
+    state_seq: int = count()
     mode: str = text(16, SETPOINT_MODES)
     s: float = position()
     r: float = position()

@@ -13,6 +13,7 @@ A mission file (deploy/missions/*.toml):
     threshold = 0.10           # m, arrival
     hold = 0.0                 # s to stay once arrived (and aligned)
     yaw = 1.57                 # optional, rad: align before going on
+    # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
 
 The flight volume (the room, a box shrunk by a margin) comes from the deployment. A mission with a
 bad waypoint is refused at load with the waypoint and the problem named; no set point outside the
@@ -89,6 +90,8 @@ class Mission:
     speed: float = 0.15
     yaw_tolerance: float = 0.1
     takeoff_altitude: float | None = None
+    arrival_margin: float = 0.005  # m: arrival needs the measured Q within threshold - margin (3 sigma
+    # of 1 mm mocap noise on three axes), so that the true Q is within the threshold
 
 
 def _number(value: Any, where: str) -> float:
@@ -102,7 +105,7 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     if not isinstance(head, dict):
         raise MissionError(f"{where}: [mission] must be a table")
     for key in head:
-        if key not in ("name", "loop", "speed", "yaw_tolerance", "takeoff_altitude"):
+        if key not in ("name", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin"):
             raise MissionError(f"{where}: [mission] unknown key {key!r}")
     for key in raw:
         if key not in ("mission", "waypoint"):
@@ -141,8 +144,11 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     takeoff = head.get("takeoff_altitude")
     if takeoff is not None:
         takeoff = _number(takeoff, f"{where}: [mission] takeoff_altitude")
+    margin = _number(head.get("arrival_margin", 0.005), f"{where}: [mission] arrival_margin")
+    if not 0 <= margin < min(w.threshold for w in waypoints):
+        raise MissionError(f"{where}: [mission] arrival_margin must be >= 0 and below every threshold")
     return Mission(str(head.get("name", where)), tuple(waypoints), bool(head.get("loop", False)), speed,
-                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff)
+                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff, margin)
 
 
 def load_mission(path: str | Path, volume: Volume) -> Mission:
@@ -283,7 +289,7 @@ class Sequencer:
             return self._reference(t, "position", psi)
         wp = self.mission.waypoints[self.index]
         distance = math.dist(q, wp.position)
-        arrived = distance <= wp.threshold
+        arrived = distance <= wp.threshold - self.mission.arrival_margin
         if self.state == "goto" and arrived:
             self.arrivals.append(Arrival(wp.name, t, distance))
             self.state = "align_yaw" if wp.yaw is not None else "hold"

@@ -73,10 +73,31 @@ def rerun_cli() -> str:
     return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
 
 
+def write_blueprint(run_dir: Path, vehicles: list[str]) -> Path:
+    """<run>/blueprint.rbl: per vehicle what the thesis figures show - z vs z_ref, Q vs reference,
+    disturbance estimates, motor commands, the 3D path with the waypoints. merge() folds it in."""
+    import rerun.blueprint as rrb
+
+    tabs = []
+    for v in vehicles:
+        tabs.append(rrb.Horizontal(
+            rrb.Vertical(rrb.TimeSeriesView(origin=f"/{v}/altitude", name=f"{v}: z vs z_ref"),
+                         rrb.TimeSeriesView(origin=f"/{v}/planar", name=f"{v}: Q (s, r) vs reference, d_s, d_r"),
+                         rrb.TimeSeriesView(origin=f"/{v}/motors", name=f"{v}: motor commands")),
+            rrb.Spatial3DView(origin=f"/{v}", contents=[f"/{v}/truth/path", f"/{v}/mission/**"],
+                              name=f"{v}: 3D path and waypoints"),
+            name=v))
+    path = Path(run_dir) / "blueprint.rbl"
+    rrb.Blueprint(rrb.Tabs(*tabs) if len(tabs) > 1 else tabs[0], collapse_panels=True).save(APPLICATION_ID, str(path))
+    return path
+
+
 def merge(run_dir: Path) -> Path | None:
-    """Merge the per-process files into <run>/recording.rrd; None if there was nothing to merge."""
+    """Merge the per-process files (and the blueprint) into <run>/recording.rrd; None if nothing to merge."""
     parts = sorted((Path(run_dir) / "rrd").glob("*.rrd"))
-    if not parts:
+    if (Path(run_dir) / "blueprint.rbl").exists():
+        parts.append(Path(run_dir) / "blueprint.rbl")
+    if not any(p.suffix == ".rrd" for p in parts):
         return None
     out = Path(run_dir) / "recording.rrd"
     result = subprocess.run([rerun_cli(), "rrd", "merge", *map(str, parts), "-o", str(out)],

@@ -109,7 +109,7 @@ def test_waypoints_flight(tmp_path):
     for arrival, wp in zip(seq.arrivals, mission.waypoints):
         k = int(np.searchsorted(data["t"], arrival.time))
         true_q = (data["s"][k], data["r"][k], data["z"][k])
-        assert math.dist(true_q, wp.position) <= wp.threshold + 0.005, wp.name  # 5 mm: mocap noise
+        assert math.dist(true_q, wp.position) <= wp.threshold, wp.name
         if wp.yaw is not None:
             assert abs(math.remainder(arrival.yaw_when_left - wp.yaw, 2 * math.pi)) <= mission.yaw_tolerance
     assert seq.arrivals[-1].time < 120.0

@@ -1,0 +1,47 @@
+"""Altitude controller: state + setpoint (paired by the state's pose_seq) -> cmd/altitude, with the
+chain of chapter 3 (V2: tau_nom = 0, Remark 3.1; the vehicle's model from [vehicle])."""
+
+from __future__ import annotations
+
+from blimp_core.bus import Node, Pair, app_main
+from blimp_core.flight import AltitudeChannel
+from blimp_core.messages import AltitudeCommand, Setpoint, State
+from blimp_core.mission import Reference
+from blimp_core.params import vehicle_params
+
+
+def reference_of(sp: Setpoint) -> Reference:
+    return Reference(sp.mode, sp.s, sp.r, sp.z, sp.s_dot, sp.r_dot, sp.z_dot, sp.s_ddot, sp.r_ddot, sp.z_ddot, sp.psi)
+
+
+def build(node: Node, cfg: dict) -> None:
+    params = vehicle_params(node.deployment["vehicle"])
+    period = 1.0 / node.deployment["controllers"]["rate"]
+    channel = AltitudeChannel(params.altitude, period)
+    out = node.publisher("cmd/altitude", AltitudeCommand)
+    pairs = Pair()
+
+    def run(state: State, sp: Setpoint) -> None:
+        u_z, est = channel.step(period, state.z, reference_of(sp))
+        out.put(AltitudeCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, u_z=float(u_z),
+                                z_hat=est.z_hat, z_dot_hat=est.z_dot_hat, d_z_hat=est.d_z_hat, d_z_pred=est.d_z_pred,
+                                sigma_hat=est.sigma_hat))
+        if node.recorder:
+            node.recorder.scalars(state.stamp, **{"altitude/d_z_hat": est.d_z_hat, "altitude/u_z": u_z})
+
+    def on_state(state: State) -> None:
+        joined = pairs.put_left(state.pose_seq, state)
+        if joined:
+            run(*joined)
+
+    def on_setpoint(sp: Setpoint) -> None:
+        joined = pairs.put_right(sp.state_seq, sp)
+        if joined:
+            run(*joined)
+
+    node.subscribe("state", State, on_state)
+    node.subscribe("setpoint", Setpoint, on_setpoint)
+
+
+if __name__ == "__main__":
+    app_main("altitude_controller", build)

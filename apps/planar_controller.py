@@ -1,0 +1,43 @@
+"""Planar controller: state + setpoint (paired by pose_seq) -> cmd/planar. Q control of chapter 4, or
+the yaw hold of 5.5 when the set point asks for "yaw"; the chain works in the world frame."""
+
+from __future__ import annotations
+
+from apps.altitude_controller import reference_of
+from blimp_core.bus import Node, Pair, app_main
+from blimp_core.flight import PlanarChannel
+from blimp_core.messages import PlanarCommand, Setpoint, State
+from blimp_core.params import vehicle_params
+
+
+def build(node: Node, cfg: dict) -> None:
+    params = vehicle_params(node.deployment["vehicle"])
+    period = 1.0 / node.deployment["controllers"]["rate"]
+    channel = PlanarChannel(params.planar)
+    out = node.publisher("cmd/planar", PlanarCommand)
+    pairs = Pair()
+
+    def run(state: State, sp: Setpoint) -> None:
+        u_left, u_right, est = channel.step(period, state.x, state.y, state.psi, reference_of(sp))
+        out.put(PlanarCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=sp.mode,
+                              u=float(u_left + u_right), v_spin=float(u_left - u_right), d_s_hat=est.d_s_hat,
+                              d_r_hat=est.d_r_hat, d_psi_hat=channel.yaw.d_hat))
+        if node.recorder:
+            node.recorder.scalars(state.stamp, **{"planar/d_s_hat": est.d_s_hat, "planar/d_r_hat": est.d_r_hat})
+
+    def on_state(state: State) -> None:
+        joined = pairs.put_left(state.pose_seq, state)
+        if joined:
+            run(*joined)
+
+    def on_setpoint(sp: Setpoint) -> None:
+        joined = pairs.put_right(sp.state_seq, sp)
+        if joined:
+            run(*joined)
+
+    node.subscribe("state", State, on_state)
+    node.subscribe("setpoint", Setpoint, on_setpoint)
+
+
+if __name__ == "__main__":
+    app_main("planar_controller", build)

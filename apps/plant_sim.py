@@ -1,0 +1,183 @@
+"""Plant simulator: the 6-DOF V2 blimp(s), their mocap and the board's firmware; owner of time.
+
+Each step k (t = k / rate): publish blimp/clock, then per vehicle the mocap frame (seq k) on
+blimp/<v>/sim/mocap and the truth on blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait
+until the radio frame answering pose k has come for every vehicle (or step_timeout, counted); hand the
+frames to the firmware emulator, which drives the motors (Table B.1, link timeout); step the plant.
+Free-running (lockstep = false) paces to the wall clock at [sim] speed instead.
+
+It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
+mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+from pathlib import Path
+
+import rerun as rr
+
+from blimp_core.bus import CLOCK_KEY, Node, app_main
+from blimp_core.disturbances import parse_disturbances
+from blimp_core.firmware import Firmware
+from blimp_core.messages import Clock, MissionStatus, Pose, Truth
+from blimp_core.params import vehicle_params
+from blimp_core.recording import ENV_RUN_DIR
+from blimp_core.sensors import MocapSensor
+from blimp_core.sixdof import SixDofPlant
+from blimp_core.timing import elapsed
+
+READY_TIMEOUT = 60.0  # wall s for the chain to come up
+
+
+class Vehicle:
+    def __init__(self, node: Node, name: str, index: int, cfg: dict):
+        params = vehicle_params(node.deployment["vehicle"])
+        x, y, z, yaw = cfg["start"]
+        self.name = name
+        self.plant = SixDofPlant(params.physical, parse_disturbances(cfg["disturbance"], "[sim] disturbance"),
+                                 position=(x, y + index * cfg["spacing"], z), yaw=yaw, floor=0.0)
+        self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
+                                 seed=cfg["seed"] + index)
+        self.firmware = Firmware(u_max=params.physical.u_max, link_timeout=cfg["link_timeout"])
+        self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
+        self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
+        self.frames: list[tuple[int, bytes]] = []
+        self.completed = False
+        self.truth = self.plant.truth()
+        self.pending = self.mocap.sample(self.truth)
+
+        def on_frame(raw: bytes) -> None:
+            self.frames.append((seq_of(raw), raw))
+
+        def on_status(status: MissionStatus) -> None:
+            self.completed = status.completed
+
+        node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
+        node.subscribe(f"blimp/{name}/mission/status", MissionStatus, on_status, absolute=True)
+
+
+def seq_of(raw: bytes) -> int:
+    """The payload seq of a frame, or -1 when it does not parse (the firmware will count it)."""
+    from blimp_core.radio import FrameError, parse_motor_frame
+
+    try:
+        return parse_motor_frame(raw).seq
+    except FrameError:
+        try:
+            return parse_motor_frame(raw, escaped=True).seq
+        except FrameError:
+            return -1
+
+
+def chain_nodes(node: Node) -> list[str]:
+    """Key expressions of the liveliness tokens the simulator waits for."""
+    return [f"blimp/{p['vehicle']}/alive/{name}" for name, p in node.deployment.processes.items()
+            if p["app"] not in ("router", "plant_sim")]
+
+
+def wait_ready(node: Node, wanted: list[str]) -> bool:
+    start = elapsed()
+    while not node.stop_event.is_set() and elapsed() - start < READY_TIMEOUT:
+        alive = {str(r.ok.key_expr) for r in node.session.liveliness().get("blimp/*/alive/*", timeout=1.0) if r.ok}
+        if set(wanted) <= alive:
+            return True
+        node.poll(0.2)
+    return False
+
+
+def main_loop(node: Node, cfg: dict) -> int:
+    vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
+    clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
+    period = 1.0 / cfg["rate"]
+    run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
+    single = len(vehicles) == 1
+    files = {v.name: open(run_dir / ("truth.csv" if single else f"truth-{v.name}.csv"), "w", newline="")
+             for v in vehicles}
+    writers = {name: csv.writer(f) for name, f in files.items()}
+    for w in writers.values():
+        w.writerow(["t", "x", "y", "z", "psi"])
+    figures = {"steps": 0, "lockstep_timeouts": 0, "completed": False}
+    if not wait_ready(node, chain_nodes(node)):
+        node.log.error("the chain did not come up within %.0f s", READY_TIMEOUT)
+        return 4
+    node.log.info("chain ready: %d vehicle(s), lockstep %s", len(vehicles), cfg["lockstep"])
+    start_wall = elapsed()
+    k, code = 0, 3
+    try:
+        while not node.stop_event.is_set():
+            t = k * period
+            clock.put(Clock(seq=k, stamp=t, step=k, dt=period))
+            for v in vehicles:
+                tr = v.truth
+                writers[v.name].writerow([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
+                                          repr(tr.euler[2])])
+                v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
+                                      angular_velocity=tr.angular_velocity, motors=tr.motors))
+                if v.pending:
+                    f = v.pending[-1]
+                    qx, qy, qz, qw = f.quaternion
+                    v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
+                                         qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid))
+                if node.recorder and k % 10 == 0:  # the 3D path at 10 Hz: logging costs ~0.1 ms
+                    node.recorder.log(t, "truth/path", rr.Points3D([tr.position]))
+                    node.recorder.scalars(t, **{"truth/z": tr.position[2]})
+            if cfg["lockstep"]:
+                waited = elapsed()
+                while not all(any(s == k for s, _ in v.frames) for v in vehicles):
+                    if node.stop_event.is_set():
+                        break
+                    if elapsed() - waited > cfg["step_timeout"]:
+                        figures["lockstep_timeouts"] += 1
+                        node.log.warning("step %d: no answering frame within %.1f s", k, cfg["step_timeout"])
+                        break
+                    node.poll(0.05)
+            else:
+                target = start_wall + (t + period) / cfg["speed"]
+                while elapsed() < target and not node.stop_event.is_set():
+                    node.poll(min(0.05, max(0.0, target - elapsed())))
+            node.poll(0.0)
+            for v in vehicles:
+                for _, raw in v.frames:
+                    v.firmware.receive(t, raw)
+                v.frames.clear()
+                motors = v.firmware.motors(t)
+                v.truth = v.plant.step(period, motors)
+                v.pending = v.mocap.sample(v.truth)
+            figures["steps"] = k + 1
+            if all(v.completed for v in vehicles):
+                figures["completed"] = True
+                code = 0
+                break
+            if t >= cfg["duration"]:
+                node.log.error("the mission did not complete within %.0f s of simulated time", cfg["duration"])
+                break
+            k += 1
+    finally:
+        for f in files.values():
+            f.close()
+        wall = elapsed() - start_wall
+        figures.update({"simulated_s": figures["steps"] * period, "wall_s": wall,
+                        "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
+                        "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
+                                              "frames_rejected": v.firmware.rejected_total,
+                                              "completed": v.completed} for v in vehicles}})
+        (run_dir / "sim.json").write_text(json.dumps(figures, indent=1))
+    return code
+
+
+def build(node: Node, cfg: dict) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):  # stop between steps, write the files
+        signal.signal(sig, lambda *_: node.stop_event.set())
+    node.finish(main_loop(node, cfg))  # the simulator's own loop; node.run() then returns at once
+
+
+def main() -> None:
+    app_main("sim", build)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""Mission sequencer: state -> setpoint (paired with the state by its pose_seq) and mission/status.
+Operator commands on mission/command: start, hold, goto, land, abort, estop, load. Arrivals are
+written to <run>/mission-<vehicle>.json as they happen."""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from pathlib import Path
+
+import rerun as rr
+
+from blimp_core.bus import Node, app_main
+from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.messages import MissionCommand, MissionStatus, Setpoint, State
+from blimp_core.recording import ENV_RUN_DIR
+
+
+def build(node: Node, cfg: dict) -> None:
+    volume = Volume.from_section(node.deployment["flight"])
+    seq = Sequencer(load_mission(cfg["mission"], volume), volume)
+    setpoints = node.publisher("setpoint", Setpoint)
+    status = node.publisher("mission/status", MissionStatus)
+    run_dir = os.environ.get(ENV_RUN_DIR)
+    latest: dict = {"state": None, "written": (0, False)}
+
+    def write_arrivals() -> None:
+        if run_dir:
+            rows = [a.__dict__ for a in seq.arrivals]
+            Path(run_dir, f"mission-{node.vehicle}.json").write_text(json.dumps(
+                {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows},
+                indent=1))
+
+    def on_state(state: State) -> None:
+        q = (state.s, state.r, state.z)
+        if seq.state == "idle" and cfg["autostart"] and latest["state"] is None:
+            seq.start(state.stamp, q)
+            if node.recorder:
+                node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
+                    [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
+                    radii=[w.threshold for w in seq.mission.waypoints]))
+        latest["state"] = state
+        ref = seq.step(state.stamp, q, state.psi)
+        setpoints.put(Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode,
+                               s=ref.s, r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot,
+                               z_dot=ref.z_dot, s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot))
+        progress = (len(seq.arrivals), seq.completed)
+        if progress != latest["written"]:
+            latest["written"] = progress
+            write_arrivals()
+        publish_status(state.stamp, q)
+        if node.recorder:
+            node.recorder.scalars(state.stamp, **{"altitude/z_ref": ref.z, "planar/s_ref": ref.s,
+                                                  "planar/r_ref": ref.r})
+
+    def publish_status(stamp: float, q) -> None:
+        wp = seq.waypoint
+        target = wp.position if wp else (0.0, 0.0, 0.0)
+        distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if wp else 0.0
+        status.put(MissionStatus(seq=status.next_seq(), stamp=stamp, state=seq.state,
+                                 waypoint=seq.index if wp else -1, waypoints=len(seq.mission.waypoints),
+                                 target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,
+                                 message=(wp.name if wp else seq.message)[:256]))
+
+    def on_command(cmd: MissionCommand) -> None:
+        state = latest["state"]
+        t = state.stamp if state else 0.0
+        q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
+        try:
+            if cmd.command == "start":
+                seq.start(t, q)
+            elif cmd.command == "hold":
+                seq.hold_here(t, q)
+            elif cmd.command == "goto":
+                seq.goto(t, q, cmd.target)
+            elif cmd.command == "land":
+                seq.land(t, q)
+            elif cmd.command in ("abort", "estop"):
+                seq.abort()
+            elif cmd.command == "load":
+                new = parse_mission(tomllib.loads(cmd.mission), volume, "loaded mission")
+                seq.__init__(new, volume)
+                seq.start(t, q)
+        except (MissionError, tomllib.TOMLDecodeError) as err:
+            node.reject(node.key("mission/command"), str(err))
+            return
+        node.log.info("operator: %s", cmd.command)
+
+    node.subscribe("state", State, on_state)
+    node.subscribe("mission/command", MissionCommand, on_command)
+
+
+if __name__ == "__main__":
+    app_main("sequencer", build)

@@ -1,0 +1,166 @@
+"""`blimp sim`: fly a mission on the simulated stack through the launcher, show progress, summarise.
+
+The run directory gets: recording.rrd (all nodes, one recording), logs/, truth.csv (t, x, y, z, psi
+of the simulator, every step), summary.json (mission completed, per-waypoint arrival time and true
+error of Q, deadline misses, rejected samples, frames rejected by the firmware, durations).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import threading
+from pathlib import Path
+
+import zenoh
+
+from apps.launcher import Launcher, new_run_dir
+from blimp_core import config as configmod
+from blimp_core.bus import zenoh_config
+from blimp_core.messages import Clock, DecodeError, MissionStatus
+from blimp_core.planar import Q_DISTANCE
+from blimp_core.recording import write_blueprint
+from blimp_core.timing import WallClock, elapsed
+
+
+class Progress:
+    """Prints one line a second: simulated time, each vehicle's waypoint and distance to it."""
+
+    def __init__(self, deployment: configmod.Deployment, stream=sys.stdout):
+        self.deployment = deployment
+        self.stream = stream
+        self.status: dict[str, MissionStatus] = {}
+        self.sim_time = 0.0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        session = zenoh.open(zenoh_config(self.deployment["zenoh"]))
+        subs = [session.declare_subscriber("blimp/*/mission/status", self._on_status),
+                session.declare_subscriber("blimp/clock", self._on_clock)]
+        wall = WallClock()
+        next_line = wall.now() + 1.0
+        try:
+            while not self.stop.wait(0.1):
+                if wall.now() >= next_line:
+                    next_line += 1.0
+                    self.print_line()
+        finally:
+            del subs
+            session.close()
+
+    def _on_status(self, sample) -> None:
+        try:
+            status = MissionStatus.decode(sample.payload.to_bytes())
+        except DecodeError:
+            return
+        self.status[str(sample.key_expr).split("/")[1]] = status
+
+    def _on_clock(self, sample) -> None:
+        try:
+            self.sim_time = Clock.decode(sample.payload.to_bytes()).stamp
+        except DecodeError:
+            pass
+
+    def print_line(self) -> None:
+        parts = [f"t = {self.sim_time:6.1f} s"]
+        for vehicle in self.deployment.vehicles:
+            st = self.status.get(vehicle)
+            if st is None:
+                parts.append(f"{vehicle}: starting")
+            elif st.waypoint >= 0:
+                parts.append(f"{vehicle}: {st.state} {st.message} ({st.waypoint + 1}/{st.waypoints}), "
+                             f"{st.distance:.2f} m to go")
+            else:
+                parts.append(f"{vehicle}: {st.state}")
+        print("  ".join(parts), file=self.stream, flush=True)
+
+
+def read_truth(path: Path) -> dict[str, list[float]]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {key: [float(r[key]) for r in rows] for key in ("t", "x", "y", "z", "psi")}
+
+
+def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> dict:
+    sim = json.loads((run_dir / "sim.json").read_text()) if (run_dir / "sim.json").exists() else {}
+    vehicles = {}
+    for vehicle in deployment.vehicles:
+        truth_path = run_dir / ("truth.csv" if len(deployment.vehicles) == 1 else f"truth-{vehicle}.csv")
+        mission_path = run_dir / f"mission-{vehicle}.json"
+        mission = json.loads(mission_path.read_text()) if mission_path.exists() else {"arrivals": []}
+        truth = read_truth(truth_path) if truth_path.exists() else None
+        arrivals = []
+        for a in mission["arrivals"]:
+            entry = {"waypoint": a["waypoint"], "time": a["time"], "error_measured": a["error"]}
+            if truth:
+                k = min(range(len(truth["t"])), key=lambda i: abs(truth["t"][i] - a["time"]))
+                psi = truth["psi"][k]
+                entry["true_q"] = [truth["x"][k] + Q_DISTANCE * math.cos(psi),
+                                   truth["y"][k] + Q_DISTANCE * math.sin(psi), truth["z"][k]]
+            arrivals.append(entry)
+        vehicles[vehicle] = {"mission": mission.get("mission"), "completed": bool(mission.get("completed")),
+                             "arrivals": arrivals, **sim.get("vehicles", {}).get(vehicle, {})}
+    health = [json.loads(p.read_text()) for p in sorted((run_dir / "health").glob("*.json"))]
+    return {
+        "completed": bool(sim.get("completed")) and all(v["completed"] for v in vehicles.values()),
+        "vehicles": vehicles,
+        "lockstep_timeouts": sim.get("lockstep_timeouts"),
+        "steps": sim.get("steps"),
+        "simulated_s": sim.get("simulated_s"),
+        "wall_s": wall,
+        "sim_per_wall": sim.get("sim_per_wall"),
+        "deadline_misses": sum(h["deadline_misses"] for h in health),
+        "rejected_samples": sum(sum(h["rejected"].values()) for h in health),
+        "rejected_by_node": {f"{h['vehicle']}/{h['node']}": h["rejected"] for h in health if h["rejected"]},
+    }
+
+
+def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
+            viewer: bool) -> int:
+    sets = list(overrides)
+    if mission:
+        sets.append(f'sequencer.mission="{mission}"')
+    if realtime:
+        sets.append("sim.lockstep=false")
+    try:
+        deployment = configmod.load(config_path, sets)
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from blimp_core.mission import MissionError, Volume, load_mission
+
+    try:
+        load_mission(deployment["sequencer"]["mission"], Volume.from_section(deployment["flight"]))
+    except MissionError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    run_dir = new_run_dir(deployment, out)
+    write_blueprint(run_dir, deployment.vehicles)
+    if viewer:
+        print("blimp: --viewer: a Rerun viewer needs a display; this run is recorded to "
+              f"{run_dir / 'recording.rrd'} and can be opened later with: rerun {run_dir / 'recording.rrd'}")
+    print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
+    progress = Progress(deployment)
+    progress.thread.start()
+    start = elapsed()
+    try:
+        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True).run()
+    finally:
+        progress.stop.set()
+        progress.thread.join(5)
+    summary = summarise(deployment, run_dir, elapsed() - start)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    progress.print_line()
+    if summary["completed"]:
+        print(f"mission completed: {summary['simulated_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
+              f"({summary['sim_per_wall']:.1f}x real time); lockstep timeouts {summary['lockstep_timeouts']}, "
+              f"rejected samples {summary['rejected_samples']}")
+    else:
+        print(f"mission NOT completed (launcher exit {code}); see {run_dir / 'logs'} and {run_dir / 'summary.json'}")
+    rrd = run_dir / "recording.rrd"
+    if rrd.exists():
+        print(f"recording: {rrd}   open it with: rerun {rrd}")
+    return 0 if summary["completed"] and code == 0 else 1
