@@ -46,7 +46,8 @@ class Vehicle:
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
-        self.completed = False
+        self.completed_at: float | None = None  # stamp of the first "completed" status
+        self.rows: list[list[str]] = []
         self.truth = self.plant.truth()
         self.pending = self.mocap.sample(self.truth)
 
@@ -54,7 +55,8 @@ class Vehicle:
             self.frames.append((seq_of(raw), raw))
 
         def on_status(status: MissionStatus) -> None:
-            self.completed = status.completed
+            if status.completed and self.completed_at is None:
+                self.completed_at = status.stamp
 
         node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
         node.subscribe(f"blimp/{name}/mission/status", MissionStatus, on_status, absolute=True)
@@ -94,12 +96,6 @@ def main_loop(node: Node, cfg: dict) -> int:
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
     period = 1.0 / cfg["rate"]
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
-    single = len(vehicles) == 1
-    files = {v.name: open(run_dir / ("truth.csv" if single else f"truth-{v.name}.csv"), "w", newline="")
-             for v in vehicles}
-    writers = {name: csv.writer(f) for name, f in files.items()}
-    for w in writers.values():
-        w.writerow(["t", "x", "y", "z", "psi"])
     figures = {"steps": 0, "lockstep_timeouts": 0, "completed": False}
     if not wait_ready(node, chain_nodes(node)):
         node.log.error("the chain did not come up within %.0f s", READY_TIMEOUT)
@@ -113,8 +109,8 @@ def main_loop(node: Node, cfg: dict) -> int:
             clock.put(Clock(seq=k, stamp=t, step=k, dt=period))
             for v in vehicles:
                 tr = v.truth
-                writers[v.name].writerow([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
-                                          repr(tr.euler[2])])
+                v.rows.append([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
+                               repr(tr.euler[2])])
                 v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                       angular_velocity=tr.angular_velocity, motors=tr.motors))
                 if v.pending:
@@ -148,7 +144,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                 v.truth = v.plant.step(period, motors)
                 v.pending = v.mocap.sample(v.truth)
             figures["steps"] = k + 1
-            if all(v.completed for v in vehicles):
+            if all(v.completed_at is not None for v in vehicles):
                 figures["completed"] = True
                 code = 0
                 break
@@ -157,14 +153,23 @@ def main_loop(node: Node, cfg: dict) -> int:
                 break
             k += 1
     finally:
-        for f in files.values():
-            f.close()
+        # the run ends at the step where the last mission completed: which step the status reached
+        # us in depends on timing, the step it answers does not (deterministic files)
+        end = max((v.completed_at for v in vehicles), default=None) if figures["completed"] else None
+        if end is not None:
+            figures["steps"] = round(end / period) + 1
+        for v in vehicles:
+            path = run_dir / ("truth.csv" if len(vehicles) == 1 else f"truth-{v.name}.csv")
+            with open(path, "w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(["t", "x", "y", "z", "psi"])
+                writer.writerows(v.rows[:figures["steps"]] if end is not None else v.rows)
         wall = elapsed() - start_wall
         figures.update({"simulated_s": figures["steps"] * period, "wall_s": wall,
                         "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
                         "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
                                               "frames_rejected": v.firmware.rejected_total,
-                                              "completed": v.completed} for v in vehicles}})
+                                              "completed": v.completed_at is not None} for v in vehicles}})
         (run_dir / "sim.json").write_text(json.dumps(figures, indent=1))
     return code
 

@@ -47,7 +47,7 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] and summary["lockstep_timeouts"] == 0 and summary["rejected_samples"] == 0
     v1 = summary["vehicles"]["v1"]
-    assert v1["frames_rejected"] == 0 and v1["frames_accepted"] == summary["steps"]
+    assert v1["frames_rejected"] == 0 and v1["frames_accepted"] >= summary["steps"]
     mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
     assert [a["waypoint"] for a in v1["arrivals"]] == [w.name for w in mission.waypoints]
     rows = truth(out / "truth.csv")
