@@ -32,6 +32,46 @@ def cmd_sim(args) -> int:
     return run_sim(args.config, args.mission, args.set, args.out, args.realtime, args.viewer)
 
 
+def cmd_mission(args) -> int:
+    import tomllib
+
+    import zenoh
+
+    from blimp_core.bus import zenoh_config
+    from blimp_core.messages import MissionCommand
+
+    deployment = _load(args)
+    vehicle = args.vehicle or deployment.vehicles[0]
+    if vehicle not in deployment.vehicles:
+        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
+        return 2
+    target = mission = None
+    if args.action == "goto":
+        if len(args.values) != 3:
+            print("error: goto needs X Y Z (m, the point Q), e.g. blimp mission goto 0.6 -0.5 3.0", file=sys.stderr)
+            return 2
+        target = tuple(args.values)
+    if args.action == "load":
+        try:
+            mission = open(args.file).read()
+            tomllib.loads(mission)
+        except (OSError, tomllib.TOMLDecodeError, TypeError) as err:
+            print(f"error: load needs a readable mission TOML file: {err}", file=sys.stderr)
+            return 2
+    sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
+    try:
+        session = zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
+    except zenoh.ZError as err:
+        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+        return 1
+    try:
+        session.put(f"blimp/{vehicle}/mission/command", sample.encode())
+    finally:
+        session.close()
+    print(f"sent {args.action} to {vehicle}")
+    return 0
+
+
 def cmd_status(args) -> int:
     from apps.status import NoStack, collect, format_table
 
@@ -146,6 +186,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="stream to a Rerun viewer when one can be shown")
     p.add_argument("--out", help="run directory (default: a new one under runs/)")
     p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
+                                       "estop, start, load FILE")
+    p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "load"))
+    p.add_argument("values", nargs="*", type=float, help="goto: X Y Z of the point Q (m)")
+    p.add_argument("--file", help="load: the mission file")
+    p.add_argument("--vehicle", help="default: the deployment's first vehicle")
+    _with_config(p, "deploy/sim.toml")
+    p.set_defaults(func=cmd_mission)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment")
     _with_config(p, "deploy/demo.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")

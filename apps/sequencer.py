@@ -56,8 +56,8 @@ def build(node: Node, cfg: dict) -> None:
 
     def publish_status(stamp: float, q) -> None:
         wp = seq.waypoint
-        target = wp.position if wp else (0.0, 0.0, 0.0)
-        distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if wp else 0.0
+        target = seq.target or (0.0, 0.0, 0.0)
+        distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if seq.target else 0.0
         status.put(MissionStatus(seq=status.next_seq(), stamp=stamp, state=seq.state,
                                  waypoint=seq.index if wp else -1, waypoints=len(seq.mission.waypoints),
                                  target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,

@@ -118,6 +118,26 @@ def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> d
     }
 
 
+VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def start_viewer(config_path: str, sets: list[str], run_dir: Path, blueprint: Path):
+    """Spawn a Rerun viewer and stream every node to it, when this machine can show one; otherwise
+    say so plainly (rr.spawn on a headless machine blocks ~6 s and only warns)."""
+    import os
+    import subprocess
+
+    from blimp_core.recording import rerun_cli
+
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print(f"blimp: --viewer: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no viewer is "
+              f"started; the run is recorded, open it afterwards with: rerun {run_dir / 'recording.rrd'}")
+        return configmod.load(config_path, sets), None
+    process = subprocess.Popen([rerun_cli(), str(blueprint)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    print(f"blimp: --viewer: started a Rerun viewer (pid {process.pid}); every node streams to {VIEWER_URL}")
+    return configmod.load(config_path, sets + [f'recording.viewer="{VIEWER_URL}"']), process
+
+
 def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
             viewer: bool) -> int:
     sets = list(overrides)
@@ -138,10 +158,10 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         print(f"error: {err}", file=sys.stderr)
         return 2
     run_dir = new_run_dir(deployment, out)
-    write_blueprint(run_dir, deployment.vehicles)
+    blueprint = write_blueprint(run_dir, deployment.vehicles)
+    viewer_process = None
     if viewer:
-        print("blimp: --viewer: a Rerun viewer needs a display; this run is recorded to "
-              f"{run_dir / 'recording.rrd'} and can be opened later with: rerun {run_dir / 'recording.rrd'}")
+        deployment, viewer_process = start_viewer(config_path, sets, run_dir, blueprint)
     print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
     progress = Progress(deployment)
     progress.thread.start()
@@ -160,6 +180,8 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
               f"rejected samples {summary['rejected_samples']}")
     else:
         print(f"mission NOT completed (launcher exit {code}); see {run_dir / 'logs'} and {run_dir / 'summary.json'}")
+    if viewer_process is not None:
+        print("the viewer stays open; close its window when done")
     rrd = run_dir / "recording.rrd"
     if rrd.exists():
         print(f"recording: {rrd}   open it with: rerun {rrd}")

@@ -219,6 +219,11 @@ class Sequencer:
             return self.mission.waypoints[self.index]
         return None
 
+    @property
+    def target(self) -> tuple[float, float, float] | None:
+        """Where the sequencer is taking Q now (a waypoint, an operator's goto, the landing spot)."""
+        return self._target if self.state not in ("idle", "abort") else None
+
     def start(self, t: float, q: tuple[float, float, float]) -> None:
         if self.mission.takeoff_altitude is not None and q[2] < self.mission.takeoff_altitude:
             self.state = "takeoff"

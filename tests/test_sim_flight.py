@@ -111,3 +111,78 @@ def test_bad_mission_is_refused_before_anything_starts(tmp_path, iso):
     assert result.returncode == 2
     assert "waypoint X: z = 9 m is outside the flight volume" in result.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_operator_commands_and_status_on_a_running_stack(iso):
+    """blimp mission goto/land/abort reach the sequencer of a running stack; a goto outside the
+    flight volume is refused and counted; blimp status lists every node."""
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    from blimp_core import messages as m
+    from conftest import ROOT, wait_for
+
+    out = open(iso.tmp / "launch.out", "w")
+    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", "deploy/sim.toml", "--out",
+                                 str(iso.tmp / "run"), *iso.sets('sequencer.mission="deploy/missions/hold.toml"')],
+                                cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    session = iso.session("deploy/sim.toml")
+    lock = threading.Lock()
+    seen: dict = {}
+
+    def on_status(s):
+        st = m.MissionStatus.decode(s.payload.to_bytes())
+        with lock:
+            seen["status"] = st
+
+    def on_motors(s):
+        with lock:
+            seen["motors"] = m.Motors.decode(s.payload.to_bytes())
+
+    subs = [session.declare_subscriber("blimp/v1/mission/status", on_status),
+            session.declare_subscriber("blimp/v1/motors", on_motors)]
+
+    def status():
+        with lock:
+            return seen.get("status")
+
+    def mission(*args):
+        result = blimp("mission", *args, "--config", "deploy/sim.toml", *iso.sets(), timeout=60)
+        assert result.returncode == 0, result.stderr
+
+    try:
+        wait_for(lambda: status() is not None and status().state in ("goto", "hold"), 90, "the hold mission")
+        rows = {}
+        wait_for(lambda: len(rows.update(_status_rows(iso)) or rows) >= 8, 30, "every node in blimp status")
+        assert all(rows[n]["alive"] == "yes" for n in ("router", "sim", "mocap", "estimator", "sequencer", "altitude",
+                                                        "planar", "radio"))
+        mission("goto", "1.0", "0.5", "2.0")
+        wait_for(lambda: status().state == "goto" and status().target == (1.0, 0.5, 2.0), 30, "the goto")
+        bad = blimp("mission", "goto", "0", "0", "9", "--config", "deploy/sim.toml", *iso.sets(), timeout=60)
+        assert bad.returncode == 0  # sent; the sequencer refuses it
+        health = lambda: m.Health.decode([r.ok for r in session.get("blimp/v1/health/sequencer", timeout=2.0)
+                                          if r.ok][0].payload.to_bytes())
+        wait_for(lambda: health().rejected.get("blimp/v1/mission/command", 0) == 1, 30, "the refused goto")
+        assert status().target == (1.0, 0.5, 2.0)
+        mission("land")
+        wait_for(lambda: status().state == "land", 30, "landing")
+        mission("abort")
+        wait_for(lambda: status().state == "abort", 30, "the abort")
+        wait_for(lambda: seen.get("motors") is not None and seen["motors"].commands == (0, 0, 0, 0)
+                 and not seen["motors"].armed, 30, "motors off after the abort")
+    finally:
+        del subs
+        session.close()
+        launcher.send_signal(signal.SIGTERM)
+        launcher.wait(timeout=60)
+
+
+def _status_rows(iso) -> dict:
+    result = blimp("status", "--config", "deploy/sim.toml", *iso.sets(), timeout=30)
+    if result.returncode != 0:
+        return {}
+    lines = result.stdout.strip().splitlines()
+    header = lines[0].split()
+    return {r["node"]: r for r in (dict(zip(header, line.split())) for line in lines[1:])}
