@@ -3,7 +3,7 @@ chain of chapter 3 (V2: tau_nom = 0, Remark 3.1; the vehicle's model from [vehic
 
 from __future__ import annotations
 
-from blimp_core.bus import Node, Pair, app_main
+from blimp_core.bus import Node, app_main
 from blimp_core.flight import AltitudeChannel
 from blimp_core.messages import AltitudeCommand, Setpoint, State
 from blimp_core.mission import Reference
@@ -19,7 +19,6 @@ def build(node: Node, cfg: dict) -> None:
     period = 1.0 / node.deployment["controllers"]["rate"]
     channel = AltitudeChannel(params.altitude, period)
     out = node.publisher("cmd/altitude", AltitudeCommand)
-    pairs = Pair()
 
     def run(state: State, sp: Setpoint) -> None:
         u_z, est = channel.step(period, state.z, reference_of(sp))
@@ -29,18 +28,7 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"altitude/d_z_hat": est.d_z_hat, "altitude/u_z": u_z})
 
-    def on_state(state: State) -> None:
-        joined = pairs.put_left(state.pose_seq, state)
-        if joined:
-            run(*joined)
-
-    def on_setpoint(sp: Setpoint) -> None:
-        joined = pairs.put_right(sp.state_seq, sp)
-        if joined:
-            run(*joined)
-
-    node.subscribe("state", State, on_state)
-    node.subscribe("setpoint", Setpoint, on_setpoint)
+    node.subscribe_pair("state", State, lambda s: s.pose_seq, "setpoint", Setpoint, lambda s: s.state_seq, run)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ the yaw hold of 5.5 when the set point asks for "yaw"; the chain works in the wo
 from __future__ import annotations
 
 from apps.altitude_controller import reference_of
-from blimp_core.bus import Node, Pair, app_main
+from blimp_core.bus import Node, app_main
 from blimp_core.flight import PlanarChannel
 from blimp_core.messages import PlanarCommand, Setpoint, State
 from blimp_core.params import vehicle_params
@@ -15,7 +15,6 @@ def build(node: Node, cfg: dict) -> None:
     period = 1.0 / node.deployment["controllers"]["rate"]
     channel = PlanarChannel(params.planar)
     out = node.publisher("cmd/planar", PlanarCommand)
-    pairs = Pair()
 
     def run(state: State, sp: Setpoint) -> None:
         u_left, u_right, est = channel.step(period, state.x, state.y, state.psi, reference_of(sp))
@@ -25,18 +24,7 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"planar/d_s_hat": est.d_s_hat, "planar/d_r_hat": est.d_r_hat})
 
-    def on_state(state: State) -> None:
-        joined = pairs.put_left(state.pose_seq, state)
-        if joined:
-            run(*joined)
-
-    def on_setpoint(sp: Setpoint) -> None:
-        joined = pairs.put_right(sp.state_seq, sp)
-        if joined:
-            run(*joined)
-
-    node.subscribe("state", State, on_state)
-    node.subscribe("setpoint", Setpoint, on_setpoint)
+    node.subscribe_pair("state", State, lambda s: s.pose_seq, "setpoint", Setpoint, lambda s: s.state_seq, run)
 
 
 if __name__ == "__main__":

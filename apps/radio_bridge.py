@@ -4,7 +4,7 @@ sent. Transport "sim": the frame bytes on blimp/<v>/radio/frame, for the simulat
 
 from __future__ import annotations
 
-from blimp_core.bus import Node, Pair, app_main
+from blimp_core.bus import Node, app_main
 from blimp_core.flight import mix_motors
 from blimp_core.messages import AltitudeCommand, Motors, PlanarCommand, RadioStatus
 from blimp_core.params import vehicle_params
@@ -18,7 +18,6 @@ def build(node: Node, cfg: dict) -> None:
     frames = node.publisher("radio/frame", None)
     motors_out = node.publisher("motors", Motors)
     status = node.publisher("radio/status", RadioStatus, reliable=False)
-    pairs = Pair()
 
     def clip(x: float) -> int:
         return int(max(-u_max, min(u_max, round(x))))
@@ -34,22 +33,12 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder:
             node.recorder.scalars(alt.stamp, **{f"motors/M{i + 1}": m for i, m in enumerate(motors)})
 
-    def on_altitude(cmd: AltitudeCommand) -> None:
-        joined = pairs.put_left(cmd.state_seq, cmd)
-        if joined:
-            send(*joined)
-
-    def on_planar(cmd: PlanarCommand) -> None:
-        joined = pairs.put_right(cmd.state_seq, cmd)
-        if joined:
-            send(*joined)
-
     def publish_status() -> None:
         status.put(RadioStatus(seq=status.next_seq(), stamp=max(0.0, node.clock.now()), link_up=True,
                                sent=frames.sent, acked=0, failed=0, rejected=sum(node.rejected.values())))
 
-    node.subscribe("cmd/altitude", AltitudeCommand, on_altitude)
-    node.subscribe("cmd/planar", PlanarCommand, on_planar)
+    node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
+                        lambda c: c.state_seq, send)
     node.every(1.0, publish_status, wall=True)
 
 

@@ -212,6 +212,25 @@ class Node:
         self._inputs.append(inp)
         return inp
 
+    def subscribe_pair(self, rel_a: str, schema_a: type[Sample], key_a: Callable[[Any], int], rel_b: str,
+                       schema_b: type[Sample], key_b: Callable[[Any], int], handler: Callable[[Any, Any], None]) -> None:
+        """Two inputs joined by a key (the state seq both answer): handler(a, b) runs once per key,
+        when its second half arrives, whichever comes first (the bus does not order two publishers)."""
+        pairs = Pair()
+
+        def on_a(sample) -> None:
+            joined = pairs.put_left(key_a(sample), sample)
+            if joined:
+                handler(*joined)
+
+        def on_b(sample) -> None:
+            joined = pairs.put_right(key_b(sample), sample)
+            if joined:
+                handler(*joined)
+
+        self.subscribe(rel_a, schema_a, on_a)
+        self.subscribe(rel_b, schema_b, on_b)
+
     def every(self, period: float, handler: Callable[[], None], *, wall: bool = False) -> None:
         """Run handler() every `period` seconds of the node's clock (of wall time if wall=True:
         only the owner of simulated time paces itself on the wall), in the node loop."""

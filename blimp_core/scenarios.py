@@ -220,18 +220,33 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
     return {name: np.array(values) for name, values in data.items()}
 
 
-def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
-    """The panels of Figures 3.4-3.13: altitude, velocity estimate, switching signal, disturbance, command."""
+def _panels(n: int, height: float):
+    """A figure of n panels sharing the time axis (matplotlib, without a display)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise ScenarioError("--plot needs matplotlib: pip install 'blimp[plot]' (or ./scripts/run installs it)") from None
+        raise ScenarioError("--plot needs matplotlib: pip install 'blimp[plot]' (./scripts/run installs it)") from None
+    return plt, *plt.subplots(n, 1, figsize=(9, height), sharex=True)
+
+
+def _finish(plt, fig, axes, path: str | Path, title: str) -> None:
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
+    """The panels of Figures 3.4-3.13: altitude, velocity estimate, switching signal, disturbance, command."""
     data = {c: np.array([r[c] for r in rows]) for c in ALTITUDE_COLUMNS}
     t = data["t"]
-    fig, axes = plt.subplots(5, 1, figsize=(9, 12), sharex=True)
+    plt, fig, axes = _panels(5, 12)
     axes[0].plot(t, 100 * data["z"], label="z")
     axes[0].plot(t, 100 * data["z_ref"], "--", label="z_ref")
     axes[0].set_ylabel("altitude (cm)")
@@ -247,13 +262,7 @@ def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) ->
     axes[4].plot(t, data["u_z"], label="u_z")
     axes[4].set_ylabel("command")
     axes[4].set_xlabel("t (s)")
-    for ax in axes:
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _finish(plt, fig, axes, path, title)
 
 
 # ---------------------------------------------------------------- planar (chapter 4)
@@ -369,16 +378,9 @@ def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
 
 def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
     """The panels of Figures 4.3-4.14: Q position and reference, disturbances and estimates, yaw, inputs."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ScenarioError("--plot needs matplotlib: pip install 'blimp[plot]'") from None
     data = {c: np.array([r[c] for r in rows]) for c in PLANAR_COLUMNS}
     t = data["t"]
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    plt, fig, axes = _panels(4, 10)
     for name, ref in (("s", "s_ref"), ("r", "r_ref")):
         axes[0].plot(t, 100 * data[name], label=name)
         axes[0].plot(t, 100 * data[ref], "--", label=ref)
@@ -393,13 +395,7 @@ def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> N
     axes[3].plot(t, data["v"], label="v")
     axes[3].set_ylabel("command")
     axes[3].set_xlabel("t (s)")
-    for ax in axes:
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _finish(plt, fig, axes, path, title)
 
 
 # ---------------------------------------------------------------- 3D flights on the 6-DOF plant (5.5)
