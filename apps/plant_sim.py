@@ -24,6 +24,7 @@ from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
 from blimp_core.firmware import Firmware
 from blimp_core.messages import Clock, MissionStatus, Pose, Truth
+from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import MocapSensor
@@ -38,11 +39,15 @@ class Vehicle:
         params = vehicle_params(node.deployment["vehicle"])
         x, y, z, yaw = cfg["start"]
         self.name = name
-        self.plant = SixDofPlant(params.physical, parse_disturbances(cfg["disturbance"], "[sim] disturbance"),
-                                 position=(x, y + index * cfg["spacing"], z), yaw=yaw, floor=0.0)
+        disturbances = parse_disturbances(cfg["disturbance"], "[sim] disturbance")
+        start = (x, y + index * cfg["spacing"], z)
+        if cfg["plant"] == "nominal":
+            self.plant = NominalPlant3D(params.altitude, params.planar, disturbances, position=start, yaw=yaw)
+        else:
+            self.plant = SixDofPlant(params.physical, disturbances, position=start, yaw=yaw, floor=0.0)
         self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
                                  seed=cfg["seed"] + index)
-        self.firmware = Firmware(u_max=params.physical.u_max, link_timeout=cfg["link_timeout"])
+        self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"])
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []

@@ -32,6 +32,7 @@ class Progress:
         self.deployment = deployment
         self.stream = stream
         self.status: dict[str, MissionStatus] = {}
+        self.alive: set[str] = set()
         self.sim_time = 0.0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -39,7 +40,8 @@ class Progress:
     def _run(self) -> None:
         session = zenoh.open(zenoh_config(self.deployment["zenoh"]))
         subs = [session.declare_subscriber("blimp/*/mission/status", self._on_status),
-                session.declare_subscriber("blimp/clock", self._on_clock)]
+                session.declare_subscriber("blimp/clock", self._on_clock),
+                session.liveliness().declare_subscriber("blimp/*/alive/*", self._on_alive, history=True)]
         wall = WallClock()
         next_line = wall.now() + 1.0
         try:
@@ -58,14 +60,22 @@ class Progress:
             return
         self.status[str(sample.key_expr).split("/")[1]] = status
 
+    def _on_alive(self, sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.alive.add(key)
+        else:
+            self.alive.discard(key)
+
     def _on_clock(self, sample) -> None:
         try:
             self.sim_time = Clock.decode(sample.payload.to_bytes()).stamp
         except DecodeError:
             pass
 
-    def print_line(self) -> None:
-        parts = [f"t = {self.sim_time:6.1f} s"]
+    def print_line(self, final: bool = False) -> None:
+        expected = sum(1 for p in self.deployment.processes.values() if p["app"] != "router")
+        parts = [f"t = {self.sim_time:6.1f} s"] + ([] if final else [f"nodes {len(self.alive)}/{expected} alive"])
         for vehicle in self.deployment.vehicles:
             st = self.status.get(vehicle)
             if st is None:
@@ -100,6 +110,8 @@ def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> d
                 psi = truth["psi"][k]
                 entry["true_q"] = [truth["x"][k] + Q_DISTANCE * math.cos(psi),
                                    truth["y"][k] + Q_DISTANCE * math.sin(psi), truth["z"][k]]
+                if a.get("target"):
+                    entry["error_true"] = math.dist(entry["true_q"], a["target"])
             arrivals.append(entry)
         vehicles[vehicle] = {"mission": mission.get("mission"), "completed": bool(mission.get("completed")),
                              "arrivals": arrivals, **sim.get("vehicles", {}).get(vehicle, {})}
@@ -173,7 +185,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         progress.thread.join(5)
     summary = summarise(deployment, run_dir, elapsed() - start)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    progress.print_line()
+    progress.print_line(final=True)
     if summary["completed"]:
         print(f"mission completed: {summary['simulated_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
               f"({summary['sim_per_wall']:.1f}x real time); lockstep timeouts {summary['lockstep_timeouts']}, "

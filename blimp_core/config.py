@@ -122,6 +122,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
     },
     "sim": {
+        "plant": Key(str, "6dof", choices=("6dof", "nominal"), doc="the 6-DOF model or the nominal models"),
         "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: plant steps and mocap frames"),
         "lockstep": Key(bool, True, doc="step k+1 only when the radio frame answering pose k has come"),
         "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted)"),

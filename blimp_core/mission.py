@@ -191,6 +191,7 @@ class Arrival:
     error: float  # m, distance of Q at arrival
     left_at: float | None = None  # s, when the sequencer moved on (after alignment and hold)
     yaw_when_left: float | None = None
+    target: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -296,32 +297,39 @@ class Sequencer:
         distance = math.dist(q, wp.position)
         arrived = distance <= wp.threshold - self.mission.arrival_margin
         if self.state == "goto" and arrived:
-            self.arrivals.append(Arrival(wp.name, t, distance))
+            self.arrivals.append(Arrival(wp.name, t, distance, target=wp.position))
             self.state = "align_yaw" if wp.yaw is not None else "hold"
             self._hold_since = None
         if self.state == "align_yaw":
-            if not arrived:  # drifted away while turning: regulate the position again (5.5)
-                return self._reference(t, "position", psi)
-            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance:
+            # 5.5: turn with the yaw controller well inside the threshold; turning swings Q round the
+            # centre (by up to q sqrt 2), so when it drifts out the position controller brings it back
+            # first (hysteresis: 0.3 of the threshold in, 0.6 out), and the two alternate until both hold
+            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and arrived:
                 self.state = "hold"
+                self._yaw_target = None
             else:
-                return self._reference(t, "yaw", wp.yaw)
+                self._alternate(distance, wp.threshold, wp.yaw)
+                mode = "yaw" if self._yaw_target is not None else "position"
+                return self._reference(t, mode, wp.yaw if mode == "yaw" else psi)
         if self.state == "hold":
             if self._hold_since is None:
                 self._hold_since = t
             if t - self._hold_since >= wp.hold:
                 return self._next(t, q, psi)
             # 5.5: close to the point the yaw controller holds the heading (Q control alone lets the
-            # body swing round Q after a sideways push); drifted out of the threshold, the position
-            # controller takes over again, well inside the threshold (hysteresis: 0.3 in, 0.6 out).
-            if self._yaw_target is None and distance < 0.3 * wp.threshold:
-                self._yaw_target = psi if wp.yaw is None else wp.yaw
-            elif self._yaw_target is not None and distance > 0.6 * wp.threshold:
-                self._yaw_target = None
+            # body swing round Q after a sideways push); drifted out, the position controller takes over
+            self._alternate(distance, wp.threshold, psi if wp.yaw is None else wp.yaw)
             if self._yaw_target is not None:
                 return self._reference(t, "yaw", self._yaw_target)
             return self._reference(t, "position", psi)
         return self._reference(t, "position", psi)
+
+    def _alternate(self, distance: float, threshold: float, yaw: float) -> None:
+        """Yaw control on within 0.3 of the threshold (holding `yaw`), off beyond 0.6 of it."""
+        if self._yaw_target is None and distance < 0.3 * threshold:
+            self._yaw_target = yaw
+        elif self._yaw_target is not None and distance > 0.6 * threshold:
+            self._yaw_target = None
 
     def _next(self, t: float, q, psi: float) -> Reference:
         if self.arrivals:

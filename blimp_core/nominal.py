@@ -182,3 +182,36 @@ class PlanarPlant:
         self.t += dt
         self.state = PlanarState(*s)
         return self.state
+
+
+class NominalPlant3D:
+    """The nominal models as a plant that takes the four motor commands, for the simulator's
+    `plant = "nominal"`: altitude (3.1) with u_z = M2 (= M4), planar (4.1) with u = M1 + M3 and
+    v = M3 - M1 (u_left on M3). World frame (z up, yaw counter-clockwise): the spin acts with -b_psi.
+    step(dt, motors) returns a Truth like the 6-DOF plant's (level attitude, body rates = yaw rate)."""
+
+    def __init__(self, altitude: AltitudeModel, planar: PlanarModel, disturbances: Disturbances | None = None,
+                 position=(0.0, 0.0, 1.5), yaw: float = 0.0):
+        from dataclasses import replace
+
+        self.altitude = AltitudePlant(altitude, disturbances=disturbances, z0=position[2])
+        self.planar = PlanarPlant(replace(planar, b_psi=-abs(planar.b_psi)), disturbances,
+                                  PlanarState(x=position[0], y=position[1], psi=yaw))
+        self.t = 0.0
+        self.motors = (0.0, 0.0, 0.0, 0.0)
+
+    def step(self, dt: float, motors):
+        m1, m2, m3, _ = motors
+        self.altitude.step(dt, m2)
+        self.planar.step(dt, m1 + m3, m3 - m1)
+        self.t += dt
+        self.motors = tuple(float(m) for m in motors)
+        return self.truth()
+
+    def truth(self):
+        from .sixdof import Truth
+
+        st = self.planar.state
+        return Truth(t=self.t, position=(st.x, st.y, self.altitude.z), euler=(0.0, 0.0, st.psi),
+                     velocity=(st.x_dot, st.y_dot, self.altitude.z_dot), angular_velocity=(0.0, 0.0, st.psi_dot),
+                     motors=self.motors)

@@ -186,3 +186,19 @@ def _status_rows(iso) -> dict:
     lines = result.stdout.strip().splitlines()
     header = lines[0].split()
     return {r["node"]: r for r in (dict(zip(header, line.split())) for line in lines[1:])}
+
+
+def test_free_running_on_the_nominal_plant(tmp_path, iso):
+    """sim-realtime.toml paces to the wall clock instead of lockstep; [sim] plant = "nominal" flies the
+    nominal models (3.1), (4.1) instead of the 6-DOF model."""
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('[mission]\nname = "tiny"\nspeed = 0.08\n[[waypoint]]\nname = "A"\nposition = [0.2, 0.0, 1.7]\n')
+    result = blimp("sim", "--config", "deploy/sim-realtime.toml", "--mission", str(tiny), "--out",
+                   str(tmp_path / "run"), *iso.sets("sim.plant=nominal", "sim.speed=2.0"), timeout=200)
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["completed"] and [a["waypoint"] for a in summary["vehicles"]["v1"]["arrivals"]] == ["A"]
+    assert summary["vehicles"]["v1"]["arrivals"][0]["error_true"] <= 0.10
+    assert summary["wall_s"] >= summary["simulated_s"] / 2.0 * 0.9  # paced: not faster than asked
+    rows = truth(tmp_path / "run" / "truth.csv")
+    assert all(abs(b[0] - a[0] - 0.01) < 1e-6 for a, b in zip(rows, rows[1:]))
