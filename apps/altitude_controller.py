@@ -4,7 +4,7 @@ chain of chapter 3 (V2: tau_nom = 0, Remark 3.1; the vehicle's model from [vehic
 from __future__ import annotations
 
 from blimp_core.bus import Node, app_main
-from blimp_core.flight import AltitudeChannel
+from blimp_core.flight import AltitudeChannel, gains_from_config
 from blimp_core.messages import AltitudeCommand, Setpoint, State
 from blimp_core.mission import Reference
 from blimp_core.params import vehicle_params
@@ -17,7 +17,8 @@ def reference_of(sp: Setpoint) -> Reference:
 def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
-    channel = AltitudeChannel(params.altitude, period)
+    altitude_gains, _ = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
+    channel = AltitudeChannel(params.altitude, period, altitude_gains)
     out = node.publisher("cmd/altitude", AltitudeCommand)
 
     def run(state: State, sp: Setpoint) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from apps.altitude_controller import reference_of
 from blimp_core.bus import Node, app_main
-from blimp_core.flight import PlanarChannel
+from blimp_core.flight import PlanarChannel, gains_from_config
 from blimp_core.messages import PlanarCommand, Setpoint, State
 from blimp_core.params import vehicle_params
 
@@ -13,7 +13,8 @@ from blimp_core.params import vehicle_params
 def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
-    channel = PlanarChannel(params.planar)
+    _, planar_gains = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
+    channel = PlanarChannel(params.planar, planar_gains)
     out = node.publisher("cmd/planar", PlanarCommand)
 
     def run(state: State, sp: Setpoint) -> None:

@@ -153,6 +153,11 @@ SECTIONS: dict[str, dict[str, Key]] = {
     },
     "controllers": {
         "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: the period the chains are discretised for"),
+        "altitude_K": Key(list, [], item=float, doc="K_z per m, per m/s (blimp gains prints them); empty: "
+                          "the vehicle's default (prototype: thesis (3.36); v2: blimp_core/flight.py)"),
+        "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
+        "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
+        "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
     },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),

@@ -24,6 +24,19 @@ from .planar import PlanarController, PlanarGains, PlanarReference, point_q, spl
 V2_ALTITUDE_GAINS = AltitudeGains(K=(178.5, 861.7))
 
 
+def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, PlanarGains]:
+    """The controllers' gains from a deployment's [controllers] section (synthesised offline)."""
+    altitude = V2_ALTITUDE_GAINS if model_name == "v2" else AltitudeGains()
+    for key, field_name in (("altitude_K", "K"), ("altitude_L", "L")):
+        value = section[key]
+        if value:
+            if len(value) != 2:
+                raise ValueError(f"[controllers] {key}: expected 2 numbers, got {value}")
+            altitude = replace(altitude, **{field_name: tuple(value)})
+    planar = replace(FLIGHT_PLANAR_GAINS, K_p=section["planar_Kp"], K_d=section["planar_Kd"])
+    return altitude, planar
+
+
 def time_scaled(gains: tuple[float, ...], factor: float) -> tuple[float, ...]:
     """Differentiator gains k_i factor^i: the same differentiator, `factor` times slower."""
     return tuple(k * factor ** (i + 1) for i, k in enumerate(gains))

@@ -157,8 +157,10 @@ class BlimpPhysical:
 # m'_x = 0.3265, m'_z = 0.4279 kg and I'_z = 0.01889 kg m^2 from Lamb's k-factors,
 #   k_vertical = b_z m'_z / 2, k_horizontal = b(sign) m'_x, D_vx = a_x m'_x, D_vy = a_y m'_y,
 #   D_vz = mean(a_z) m'_z, I'_z = (k+ + k-)/2 l / b_psi, D_wz = a_psi I'_z.
-# Quadratic damping is small (a few % at 0.5 m/s), roll/pitch terms are plausible for a gondola
-# 0.4 m under the hull; neither is identified by the thesis.
+# Quadratic damping is small (a few % at 0.5 m/s). Roll/pitch: CG 0.18 m under the CB, rotational
+# damping -0.08 N m s (pendulum ~3.5 rad/s, damping ratio ~0.3; with -0.01 the forward thrust of the
+# gondola motors pumped the pitch swing until the planar controller lost the blimp). Neither is
+# identified by the thesis.
 V2_PHYSICAL = BlimpPhysical(
     semi_axis_long=0.525,
     semi_axis_short=0.31245,

@@ -164,3 +164,17 @@ def test_flight_volume_from_the_deployment():
     assert room.problem((0.0, 0.0, 2.3)) and room.problem((0.0, 0.0, 2.1)) is None
     with pytest.raises(MissionError, match="min < max"):
         Volume.from_section({"volume_min": [0, 0, 3], "volume_max": [1, 1, 2], "margin": 0.1})
+
+
+def test_controller_gains_come_from_the_deployment():
+    from blimp_core import config
+    from blimp_core.flight import V2_ALTITUDE_GAINS, gains_from_config
+
+    dep = config.load(ROOT / "deploy/sim.toml")
+    altitude, planar = gains_from_config(dep["controllers"], "v2")
+    assert altitude == V2_ALTITUDE_GAINS and (planar.K_p, planar.K_d) == (0.1, 0.7)
+    dep = config.load(ROOT / "deploy/sim.toml", ["controllers.altitude_K=[33.2, 154.0]", "controllers.planar_Kp=0.2"])
+    altitude, planar = gains_from_config(dep["controllers"], "v2")
+    assert altitude.K == (33.2, 154.0) and planar.K_p == 0.2
+    proto, _ = gains_from_config(config.load(ROOT / "deploy/sim.toml")["controllers"], "prototype")
+    assert proto.K == (33.2, 154.0)  # the thesis's (3.36), per m
