@@ -80,7 +80,7 @@ def build(node: Node, cfg: dict) -> None:
                 seq.abort()
             elif cmd.command == "load":
                 new = parse_mission(tomllib.loads(cmd.mission), volume, "loaded mission")
-                seq.__init__(new, volume)
+                seq.__init__(new, volume)  # a fresh state machine on the same object the handlers hold
                 seq.start(t, q)
         except (MissionError, tomllib.TOMLDecodeError) as err:
             node.reject(node.key("mission/command"), str(err))

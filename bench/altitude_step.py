@@ -7,10 +7,8 @@
 
 from __future__ import annotations
 
-import json
 import math
-import platform
-from pathlib import Path
+from results_io import save
 
 from blimp_core.altitude import AltitudeController
 from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE
@@ -33,11 +31,8 @@ def main() -> dict:
     proto = cost(PROTOTYPE_ALTITUDE, 10.0, 1000)
     result = {"name": "altitude_step", "target_us": 200.0,
               "v2_100hz_us": round(v2 * 1e6, 1), "prototype_10hz_us": round(proto * 1e6, 1),
-              "note": "the prototype's cost is per 100 ms period: 1 ms differentiator sub-steps, 100 per sample",
-              "machine": platform.machine(), "node": platform.node()}
-    out = Path(__file__).parent / "results" / "altitude_step.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+              "note": "the prototype's cost is per 100 ms period: 4 ms differentiator sub-steps, 25 per sample"}
+    result = save(result)
     print(f"altitude controller step: V2 at 100 Hz {result['v2_100hz_us']} us, prototype at 10 Hz "
           f"{result['prototype_10hz_us']} us (target < {result['target_us']} us)")
     return result

@@ -6,10 +6,8 @@ step of the whole flight (sequencer, controller, 6-DOF plant, mocap). Target: < 
 
 from __future__ import annotations
 
-import json
 import math
-import platform
-from pathlib import Path
+from results_io import save
 
 from blimp_core.flight import FlightController
 from blimp_core.mission import Reference
@@ -33,11 +31,8 @@ def main() -> dict:
     wall = elapsed() - start
     result = {"name": "flight_step", "target_us": 500.0, "control_step_us": round(best * 1e6, 1),
               "waypoints_simulated_s": rows[-1]["t"], "waypoints_wall_s": round(wall, 2),
-              "waypoints_times_real_time": round(rows[-1]["t"] / wall, 1),
-              "machine": platform.machine(), "node": platform.node()}
-    out = Path(__file__).parent / "results" / "flight_step.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+              "waypoints_times_real_time": round(rows[-1]["t"] / wall, 1)}
+    result = save(result)
     print(f"composed 3D control step: {result['control_step_us']} us (target < {result['target_us']} us); "
           f"in-process waypoints flight: {result['waypoints_times_real_time']}x real time")
     return result

@@ -7,11 +7,12 @@ beside the same flight composed in one process (target: >= 10x real time for one
 from __future__ import annotations
 
 import json
-import platform
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from results_io import save
 
 from blimp_core.scenarios import NAMED, run_flight
 from blimp_core.timing import elapsed
@@ -32,11 +33,8 @@ def main() -> dict:
               "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
               "where_the_time_goes": "each 10 ms step crosses six process hops (sim -> mocap -> estimator -> "
                                      "sequencer -> 2 controllers -> radio -> sim), each a Zenoh delivery and a thread "
-                                     "wake-up (~0.3-1 ms on this machine, NOTES-zenoh-rerun.md); issue 10 profiles it",
-              "machine": platform.machine(), "node": platform.node()}
-    out = Path(__file__).parent / "results" / "lockstep_speed.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+                                     "wake-up (~0.3-1 ms on this machine, NOTES-zenoh-rerun.md); issue 10 profiles it"}
+    result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
           f"the same flight in one process: {result['in_process_x']}x")
     return result

@@ -5,10 +5,7 @@
 
 from __future__ import annotations
 
-import json
-import platform
-import sys
-from pathlib import Path
+from results_io import save
 
 from blimp_core.params import V2_PHYSICAL
 from blimp_core.sixdof import SixDofPlant
@@ -28,11 +25,8 @@ def main() -> dict:
             plant.step(DT, commands)
         best = min(best, (elapsed() - start) / STEPS)
     result = {"name": "plant_step", "us_per_step": round(best * 1e6, 2), "dt_s": DT,
-              "times_real_time": round(DT / best, 1), "target_us": 100.0,
-              "python": sys.version.split()[0], "machine": platform.machine(), "node": platform.node()}
-    out = Path(__file__).parent / "results" / "plant_step.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+              "times_real_time": round(DT / best, 1), "target_us": 100.0}
+    result = save(result)
     print(f"6-DOF plant: {result['us_per_step']} us per {DT * 1e3:.0f} ms step "
           f"({result['times_real_time']}x real time; target < {result['target_us']} us)")
     return result

@@ -46,21 +46,20 @@ def test_rate_loop_on_simulated_time_counts_misses():
     clock.advance(0.0)
     stop = threading.Event()
     loop = RateLoop(clock, 0.01, stop)
-    ticks = []
+    ticks: list[float] = []
+    woke = threading.Semaphore(0)
 
     def body():
-        while loop.sleep():
+        while len(ticks) < 3 and loop.sleep():
             ticks.append(clock.now())
-            if len(ticks) == 3:
-                return
+            woke.release()
 
-    t = threading.Thread(target=body)
-    t.start()
-    for t_sim in (0.01, 0.02, 0.05):  # the third tick comes 2 periods late
+    thread = threading.Thread(target=body)
+    thread.start()
+    for t_sim in (0.01, 0.02, 0.05):  # the third tick comes two periods late
         clock.advance(t_sim)
-        while len(ticks) < [0.01, 0.02, 0.05].index(t_sim) + 1 and t.is_alive():
-            stop.wait(0.001)
-    t.join(5)
+        assert woke.acquire(timeout=5), f"no tick at {t_sim}"
+    thread.join(5)
     assert ticks == pytest.approx([0.01, 0.02, 0.05])
     assert loop.misses == 2
 
