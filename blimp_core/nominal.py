@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .disturbances import Disturbances
 from .params import AltitudeModel, DelaySpec, PlanarModel
+from .sixdof import Truth
 
 
 REST_VELOCITY = 1e-6  # m/s: below this a velocity is numerical noise around rest, i.e. z' = 0
@@ -192,8 +193,6 @@ class NominalPlant3D:
 
     def __init__(self, altitude: AltitudeModel, planar: PlanarModel, disturbances: Disturbances | None = None,
                  position=(0.0, 0.0, 1.5), yaw: float = 0.0):
-        from dataclasses import replace
-
         self.altitude = AltitudePlant(altitude, disturbances=disturbances, z0=position[2])
         self.planar = PlanarPlant(replace(planar, b_psi=-abs(planar.b_psi)), disturbances,
                                   PlanarState(x=position[0], y=position[1], psi=yaw))
@@ -208,9 +207,7 @@ class NominalPlant3D:
         self.motors = tuple(float(m) for m in motors)
         return self.truth()
 
-    def truth(self):
-        from .sixdof import Truth
-
+    def truth(self) -> Truth:
         st = self.planar.state
         return Truth(t=self.t, position=(st.x, st.y, self.altitude.z), euler=(0.0, 0.0, st.psi),
                      velocity=(st.x_dot, st.y_dot, self.altitude.z_dot), angular_velocity=(0.0, 0.0, st.psi_dot),
