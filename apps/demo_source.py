@@ -32,19 +32,16 @@ def build(node: Node, cfg: dict) -> None:
     pending: dict[int, Pose] = {}
     counts = {"sent": 0, "intact": 0, "mismatched": 0}
     round_trips: list[float] = []
-    done = {"at": None}
-    start: list[float] = []
+    phase = {"connected": False, "start": None, "done_at": None}
 
     def tick() -> None:
-        if not start:
-            if not poses.matching:
-                return  # wait until the echo is connected, so no sample is lost to routing set-up
-            start.append(node.clock.now())
-        if done["at"] is not None:
-            if not pending or node.wall.now() - done["at"] > 3.0:  # let the last echoes come back
+        if phase["done_at"] is not None:
+            if not pending or node.wall.now() - phase["done_at"] > 10.0:  # let the last echoes come back
                 report()
                 node.finish(0)
             return
+        if not poses.matching:
+            return  # the echo is not subscribed yet
         seq = poses.next_seq()
         if clock is not None:
             t = (seq + 1) * period
@@ -52,16 +49,21 @@ def build(node: Node, cfg: dict) -> None:
         else:
             t = node.clock.now()
         pose = demo_pose(seq, t)
-        pending[seq] = pose
-        pending.pop(seq - 10_000, None)  # bounded: a pose not back after 10 000 more is lost
+        # until the first echo is back, poses are probes of the route (both ways), not counted
+        if phase["connected"]:
+            if phase["start"] is None:
+                phase["start"] = t - period
+            pending[seq] = pose
+            pending.pop(seq - 10_000, None)  # bounded: a pose not back after 10 000 more is lost
+            counts["sent"] += 1
         poses.put(pose)
-        counts["sent"] += 1
         if node.recorder:
             node.recorder.scalars(t, **{"demo/z": pose.z})
-        if cfg["duration"] and t - start[0] >= cfg["duration"]:
-            done["at"] = node.wall.now()
+        if phase["start"] is not None and cfg["duration"] and t - phase["start"] >= cfg["duration"] - 1e-9:
+            phase["done_at"] = node.wall.now()
 
     def on_echo(echo: Pose) -> None:
+        phase["connected"] = True
         original = pending.pop(echo.seq, None)
         if original is None:
             return
