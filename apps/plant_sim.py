@@ -53,6 +53,7 @@ class Vehicle:
         self.frames: list[tuple[int, bytes]] = []
         self.completed_at: float | None = None  # stamp of the first "completed" status
         self.rows: list[list[str]] = []
+        self.path: list[tuple[float, float, float]] = []
         self.truth = self.plant.truth()
         self.pending = self.mocap.sample(self.truth)
 
@@ -123,9 +124,11 @@ def main_loop(node: Node, cfg: dict) -> int:
                     qx, qy, qz, qw = f.quaternion
                     v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
                                          qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid))
-                if node.recorder and k % 10 == 0:  # the 3D path at 10 Hz: logging costs ~0.1 ms
-                    node.recorder.log(t, "truth/path", rr.Points3D([tr.position]))
+                if node.recorder and k % 10 == 0:  # 10 Hz: logging costs ~0.1 ms
+                    v.path.append(tr.position)
                     node.recorder.scalars(t, **{"truth/z": tr.position[2]})
+                    if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
+                        node.recorder.log(t, "truth/path", rr.LineStrips3D([v.path]))
             if cfg["lockstep"]:
                 waited = elapsed()
                 while not all(any(s == k for s, _ in v.frames) for v in vehicles):
