@@ -195,7 +195,7 @@ def parser() -> argparse.ArgumentParser:
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_mission)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment")
-    _with_config(p, "deploy/demo.toml")
+    _with_config(p, "deploy/sim.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")
     p.set_defaults(func=cmd_status)
     p = sub.add_parser("gains", help="synthesise the altitude gains from the LMIs of 3.4 and check them")
@@ -204,7 +204,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--controller-decay", type=float, default=0.05, help="decay rate asked of the loop (1/s)")
     p.set_defaults(func=cmd_gains)
     p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1..3, altitude-v2, "
-                       "planar-1..3, tracking)")
+                       "planar-1..3, tracking, hold, waypoints)")
     p.add_argument("name", nargs="?", default="altitude-1")
     p.add_argument("--file", help="a scenario TOML instead of a named scenario")
     p.add_argument("--no-compensation", action="store_true", help="drop the disturbance compensation")
