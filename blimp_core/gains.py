@@ -41,28 +41,27 @@ class LmiResult:
         return bool(np.all(np.linalg.eigvalsh(self.P) > 0) and all(e < 0 for e in self.max_eigenvalues))
 
 
+def _check_modes(model: AltitudeModel, P, gain: np.ndarray, closed_loop) -> LmiResult:
+    """P > 0 and M^T P + P M < 0 for M = closed_loop(A_sigma, B_sigma) in every mode."""
+    P = np.asarray(P, float)
+    eigs, poles = [], []
+    for sigma in (1, 2, 3, 4):
+        M = closed_loop(*mode_matrices_cm(model, sigma))
+        eigs.append(float(np.linalg.eigvalsh(M.T @ P + P @ M).max()))
+        poles.append(np.linalg.eigvals(M))
+    return LmiResult(P, gain.ravel(), eigs, poles)
+
+
 def check_filter(model: AltitudeModel, P: np.ndarray, L) -> LmiResult:
     """Evaluate (3.28): P > 0 and (A - L C)^T P + P (A - L C) < 0 for every mode."""
     L = np.asarray(L, float).reshape(2, 1)
-    eigs, poles = [], []
-    for sigma in (1, 2, 3, 4):
-        A, _ = mode_matrices_cm(model, sigma)
-        Af = A - L @ C
-        eigs.append(float(np.linalg.eigvalsh(Af.T @ P + P @ Af).max()))
-        poles.append(np.linalg.eigvals(Af))
-    return LmiResult(np.asarray(P, float), L.ravel(), eigs, poles)
+    return _check_modes(model, P, L, lambda A, B: A - L @ C)
 
 
 def check_controller(model: AltitudeModel, P: np.ndarray, K) -> LmiResult:
     """Evaluate (3.33): P > 0 and (A - B K)^T P + P (A - B K) < 0 for every mode (K per cm)."""
     K = np.asarray(K, float).reshape(1, 2)
-    eigs, poles = [], []
-    for sigma in (1, 2, 3, 4):
-        A, B = mode_matrices_cm(model, sigma)
-        Acl = A - B @ K
-        eigs.append(float(np.linalg.eigvalsh(Acl.T @ P + P @ Acl).max()))
-        poles.append(np.linalg.eigvals(Acl))
-    return LmiResult(np.asarray(P, float), K.ravel(), eigs, poles)
+    return _check_modes(model, P, K, lambda A, B: A - B @ K)
 
 
 def _solve(problem) -> None:
