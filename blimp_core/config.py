@@ -217,16 +217,24 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
+def read_toml(path: Path, error: type[Exception], what: str) -> dict[str, Any]:
+    """One TOML file of the project (deployment, mission, parameters, scenario); `error` (naming the
+    file and the problem) when it is missing, unreadable or not TOML."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what}") from None
+    except OSError as err:
+        raise error(f"{path}: cannot read it ({err.strerror})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{path}: not valid TOML: {err}") from None
+
+
 def load(path: str | Path, overrides: Iterable[str] = ()) -> Deployment:
     """Read, override and validate a deployment file (ConfigError names file, key and problem)."""
     path = Path(path)
     overrides = tuple(overrides)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such deployment file (the ones shipped are in deploy/)") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    raw = read_toml(path, ConfigError, "deployment file (the ones shipped are in deploy/)")
     for text in overrides:
         parts, value = parse_override(text)
         table = raw

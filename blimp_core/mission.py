@@ -30,11 +30,11 @@ the threshold (the alternation of 5.5).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .config import read_toml
 from .planar import CubicTrajectory
 
 
@@ -153,12 +153,7 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
 
 def load_mission(path: str | Path, volume: Volume) -> Mission:
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise MissionError(f"{path}: no such mission file (the ones shipped are in deploy/missions/)") from None
-    except tomllib.TOMLDecodeError as err:
-        raise MissionError(f"{path}: not valid TOML: {err}") from None
+    raw = read_toml(path, MissionError, "mission file (the ones shipped are in deploy/missions/)")
     return parse_mission(raw, volume, str(path))
 
 

@@ -13,10 +13,11 @@ Switching index sigma of (3.3): 1: u_z >= 0, z_dot >= 0; 2: u_z >= 0, z_dot < 0;
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
+
+from .config import read_toml
 
 CM = 0.01  # m per cm
 DEG = math.pi / 180.0
@@ -209,10 +210,7 @@ def load_param_file(path: str | Path) -> dict[str, Any]:
     """A parameter file (e.g. from `blimp identify`): [altitude], [planar] tables, each optionally
     starting from a named set (`base = "v2"`) and overriding single values."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ParamError(f"{path}: {err}") from None
+    raw = read_toml(path, ParamError, "parameter file")
     out: dict[str, Any] = {}
     for name, cls, sets in (("altitude", AltitudeModel, ALTITUDE_SETS), ("planar", PlanarModel, PLANAR_SETS),
                             ("physical", BlimpPhysical, PHYSICAL_SETS)):

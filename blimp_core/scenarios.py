@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import csv
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from .altitude import AltitudeController, AltitudeGains, IntegralController
+from .config import read_toml
 from .disturbances import Disturbances, parse_disturbances
 from .nominal import AltitudePlant
 from .params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
@@ -106,10 +106,7 @@ def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
 def load_scenario_file(path: str | Path):
     """A scenario file of any kind (altitude, planar, flight); ScenarioError names the key."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ScenarioError(f"{path}: {err}") from None
+    raw = read_toml(path, ScenarioError, "scenario file")
     table = raw.get("scenario")
     if not isinstance(table, dict):
         raise ScenarioError(f"{path}: needs a [scenario] table")
