@@ -8,22 +8,15 @@
 from __future__ import annotations
 
 import math
-from results_io import save
+from results_io import save, seconds_per_call
 
 from blimp_core.altitude import AltitudeController
 from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE
-from blimp_core.timing import elapsed
 
 
 def cost(model, rate: float, steps: int) -> float:
     ctrl = AltitudeController(model, 1.0 / rate)
-    best = float("inf")
-    for _ in range(3):
-        start = elapsed()
-        for k in range(steps):
-            ctrl.step(1.0 / rate, 2.0 + 0.01 * math.sin(0.01 * k), 2.0)
-        best = min(best, (elapsed() - start) / steps)
-    return best
+    return seconds_per_call(lambda k: ctrl.step(1.0 / rate, 2.0 + 0.01 * math.sin(0.01 * k), 2.0), steps)
 
 
 def main() -> dict:

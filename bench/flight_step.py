@@ -7,7 +7,7 @@ step of the whole flight (sequencer, controller, 6-DOF plant, mocap). Target: < 
 from __future__ import annotations
 
 import math
-from results_io import save
+from results_io import save, seconds_per_call
 
 from blimp_core.flight import FlightController
 from blimp_core.mission import Reference
@@ -20,12 +20,7 @@ def main() -> dict:
     ctrl = FlightController(V2_ALTITUDE, V2_PLANAR, 0.01)
     ref = Reference("position", 0.6, -0.5, 3.0)
     steps = 5000
-    best = float("inf")
-    for _ in range(3):
-        start = elapsed()
-        for k in range(steps):
-            ctrl.step(0.01, 0.6 + 0.001 * math.sin(k), -0.55, 3.0, 1.5, ref)
-        best = min(best, (elapsed() - start) / steps)
+    best = seconds_per_call(lambda k: ctrl.step(0.01, 0.6 + 0.001 * math.sin(k), -0.55, 3.0, 1.5, ref), steps)
     start = elapsed()
     rows, _ = run_flight(NAMED["waypoints"])
     wall = elapsed() - start

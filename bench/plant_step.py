@@ -5,11 +5,10 @@
 
 from __future__ import annotations
 
-from results_io import save
+from results_io import save, seconds_per_call
 
 from blimp_core.params import V2_PHYSICAL
 from blimp_core.sixdof import SixDofPlant
-from blimp_core.timing import elapsed
 
 STEPS = 20_000
 DT = 0.01
@@ -18,12 +17,7 @@ DT = 0.01
 def main() -> dict:
     plant = SixDofPlant(V2_PHYSICAL, position=(0.0, 0.0, 2.0))
     commands = (120.0, 80.0, 150.0, 80.0)
-    best = float("inf")
-    for _ in range(3):  # best of three: the least disturbed by the other core's load
-        start = elapsed()
-        for _ in range(STEPS):
-            plant.step(DT, commands)
-        best = min(best, (elapsed() - start) / STEPS)
+    best = seconds_per_call(lambda k: plant.step(DT, commands), STEPS)
     result = {"name": "plant_step", "us_per_step": round(best * 1e6, 2), "dt_s": DT,
               "times_real_time": round(DT / best, 1), "target_us": 100.0}
     result = save(result)
