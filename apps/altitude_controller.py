@@ -18,10 +18,19 @@ def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
     altitude_gains, _ = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
-    channel = AltitudeChannel(params.altitude, period, altitude_gains)
+    max_age = node.deployment["controllers"]["max_state_age"]
+    chain: list = [None]  # made at the first flown state, and again after a gap
     out = node.publisher("cmd/altitude", AltitudeCommand)
 
     def run(state: State, sp: Setpoint) -> None:
+        if state.age > max_age:  # not flown on; the chain starts afresh when measurements return
+            out.put(AltitudeCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, u_z=0.0,
+                                    z_hat=0.0, z_dot_hat=0.0, d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1))
+            chain[0] = None
+            return
+        if chain[0] is None:
+            chain[0] = AltitudeChannel(params.altitude, period, altitude_gains)
+        channel = chain[0]
         u_z, est = channel.step(period, state.z, reference_of(sp))
         out.put(AltitudeCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, u_z=float(u_z),
                                 z_hat=est.z_hat, z_dot_hat=est.z_dot_hat, d_z_hat=est.d_z_hat, d_z_pred=est.d_z_pred,

@@ -29,7 +29,14 @@ def cmd_launch(args) -> int:
 def cmd_sim(args) -> int:
     from apps.simrun import run_sim
 
-    return run_sim(args.config, args.mission, args.set, args.out, args.realtime, args.viewer)
+    sets = list(args.set)
+    if args.mocap == "natnet":  # the simulator plays Motive; the bridge is the lab's NatNet client
+        sets += ['sim.mocap="natnet"', 'mocap_bridge.source="natnet"']
+    if args.radio == "serial":  # the simulator plays the XBee + board on a pty; the bridge opens it
+        sets += ['sim.radio="serial"', 'radio_bridge.transport="serial"']
+        if not any(s.startswith("radio_bridge.serial_port") for s in args.set):
+            sets.append('radio_bridge.serial_port="xbee"')  # in the run directory
+    return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer)
 
 
 def cmd_mission(args) -> int:
@@ -184,6 +191,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mission", help="mission file (default: the config's [sequencer] mission)")
     p.add_argument("--realtime", action="store_true", help="free-running at wall-clock speed instead of lockstep")
     p.add_argument("--viewer", action="store_true", help="stream to a Rerun viewer when one can be shown")
+    p.add_argument("--mocap", choices=("zenoh", "natnet"), default="zenoh",
+                   help="natnet: poses go through real NatNet frames (an emulated Motive on loopback)")
+    p.add_argument("--radio", choices=("zenoh", "serial"), default="zenoh",
+                   help="serial: frames go through an emulated XBee on a pseudo-terminal")
     p.add_argument("--out", help="run directory (default: a new one under runs/)")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "

@@ -1,40 +1,44 @@
-"""Estimator: pose -> state. HOMD differentiators (3.23) for the rates of x, y, z and yaw, the point
-Q (4.5) and its rates. The pose itself is passed on as measured (yaw in (-pi, pi]); the controllers
-run their own observers on it, as in the thesis's diagram."""
+"""Estimator: pose -> state (blimp_core/estimator.py: HOMD rates (3.23), the point Q (4.5), coasting
+over invalid frames). The pose is passed on as measured (yaw in (-pi, pi]); the controllers run
+their own observers on it, as in the thesis's diagram. Every pose is answered by one state, so the
+chain answers every frame; before the first measurement (or after a gap of reset_after s) the state
+is a placeholder at the origin, stale, with the age since the last measurement (or 1e9 if none):
+the controllers do not fly on it."""
 
 from __future__ import annotations
 
-import math
-
 from blimp_core.bus import Node, app_main
-from blimp_core.differentiators import homd
-from blimp_core.flight import YawUnwrapper, yaw_from_quaternion
+from blimp_core.estimator import PoseEstimator
 from blimp_core.messages import Pose, State
-from blimp_core.planar import point_q
+
+NEVER = 1e9  # the age of a state when there has been no measurement
 
 
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("state", State)
-    gains = tuple(cfg["gains"])
-    diffs = {name: homd(gains, unit_scale=100.0, max_substep=0.002) for name in ("x", "y", "z", "psi", "s", "r")}
-    unwrap = YawUnwrapper()
-    last = {"stamp": None, "seq": -1}
+    estimator = PoseEstimator(cfg["gains"], cfg["reset_after"])
+    last = {"seq": -1, "measured": None}
 
     def on_pose(pose: Pose) -> None:
         if pose.seq <= last["seq"]:
             return  # a repeated or reordered frame: already answered
-        dt = 0.0 if last["stamp"] is None else pose.stamp - last["stamp"]
-        last["stamp"], last["seq"] = pose.stamp, pose.seq
-        yaw = yaw_from_quaternion(pose.qx, pose.qy, pose.qz, pose.qw)
-        s, r = point_q(pose.x, pose.y, yaw)
-        rate = {}
-        for name, value in (("x", pose.x), ("y", pose.y), ("z", pose.z), ("psi", unwrap(yaw)), ("s", s), ("r", r)):
-            rate[name] = diffs[name].step(dt, value)[1] if dt > 0 else diffs[name].step(0.0, value)[1]
-        out.put(State(seq=out.next_seq(), stamp=pose.stamp, pose_seq=pose.seq, x=pose.x, y=pose.y, z=pose.z,
-                      psi=yaw, x_dot=rate["x"], y_dot=rate["y"], z_dot=rate["z"], psi_dot=rate["psi"], s=s, r=r,
-                      s_dot=rate["s"], r_dot=rate["r"], stale=not pose.valid))
+        last["seq"] = pose.seq
+        measured = (pose.x, pose.y, pose.z, pose.qx, pose.qy, pose.qz, pose.qw) if pose.valid else None
+        e = estimator.step(pose.stamp, measured)
+        if e is None:
+            age = NEVER if last["measured"] is None else pose.stamp - last["measured"]
+            out.put(State(seq=out.next_seq(), stamp=pose.stamp, pose_seq=pose.seq, x=0.0, y=0.0, z=0.0, psi=0.0,
+                          x_dot=0.0, y_dot=0.0, z_dot=0.0, psi_dot=0.0, s=0.0, r=0.0, s_dot=0.0, r_dot=0.0,
+                          stale=True, age=max(0.0, age)))
+            return
+        if not e.stale:
+            last["measured"] = pose.stamp
+        out.put(State(seq=out.next_seq(), stamp=pose.stamp, pose_seq=pose.seq, x=e.x, y=e.y, z=e.z, psi=e.psi,
+                      x_dot=e.rates["x"], y_dot=e.rates["y"], z_dot=e.rates["z"], psi_dot=e.rates["psi"], s=e.s,
+                      r=e.r, s_dot=e.rates["s"], r_dot=e.rates["r"], stale=e.stale, age=e.age))
         if node.recorder:
-            node.recorder.scalars(pose.stamp, **{"altitude/z": pose.z, "planar/s": s, "planar/r": r, "yaw/psi": yaw})
+            node.recorder.scalars(pose.stamp, **{"altitude/z": e.z, "planar/s": e.s, "planar/r": e.r,
+                                                 "yaw/psi": e.psi, "estimator/age": e.age})
 
     node.subscribe("pose", Pose, on_pose)
 

@@ -1,33 +1,115 @@
-"""Mocap bridge: one pose per mocap frame on blimp/<v>/pose. Source "sim": the simulator's
-blimp/<v>/sim/mocap. False detections (reflections on the balloon, 5.4.1.1) are gated: a pose that
-implies a speed above [mocap_bridge] max_speed from the last accepted one is rejected and counted,
-never published."""
+"""Mocap bridge: one pose per mocap frame on blimp/<v>/pose.
+
+Sources: "sim" (the simulator's blimp/<v>/sim/mocap over Zenoh) or "natnet" (an OptiTrack Motive
+server, or the emulator of apps/natnet_server.py; the rigid body by id or name, Motive's axes mapped
+to the world by up_axis, the pose stamped with the frame's camera time, tracking-valid honoured).
+
+Every frame gives exactly one pose, so the chain answers every frame (and a lockstep run never
+waits): a measurement the gate accepts is published valid; one it rejects (false detection:
+blimp_core/mocap.py), or an untracked body, is published valid=False, without its position (the
+gate's prediction is put there instead, for the record), and counted. The estimator coasts on
+invalid poses. A dropout (no accepted pose for dropout_timeout) and the recovery are logged and
+counted in the health figures.
+"""
 
 from __future__ import annotations
 
-import math
-
 from blimp_core.bus import Node, app_main
 from blimp_core.messages import Pose
+from blimp_core.mocap import PoseGate
+from blimp_core.natnet import Frame, to_world
+
+
+def rigid_body_of(node: Node, cfg: dict) -> int | str:
+    """The configured rigid body of this vehicle (id or name); default: its place in the vehicle list."""
+    chosen = cfg["rigid_body"].get(node.vehicle, node.deployment.vehicles.index(node.vehicle) + 1)
+    return int(chosen) if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen)
 
 
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("pose", Pose)
-    last: list[Pose] = []
+    gate = PoseGate(cfg["max_speed"], cfg["max_acceleration"], cfg["gate_distance"], cfg["dropout_timeout"])
+    source_key = node.key("sim/mocap") if cfg["source"] == "sim" else f"natnet:{cfg['server'] or 'discovered'}"
+    tracking = [False]
 
-    def on_frame(pose: Pose) -> None:
-        if pose.valid and last:
-            prev = last[-1]
-            dt = pose.stamp - prev.stamp
-            jump = math.dist((pose.x, pose.y, pose.z), (prev.x, prev.y, prev.z))
-            if dt > 0 and jump / dt > cfg["max_speed"]:
-                node.reject(node.key("sim/mocap"), f"false detection: {jump:.3f} m in {dt:.3f} s")
-                return
-        if pose.valid:
-            last[:] = [pose]
-        out.put(pose)
+    def report() -> None:
+        """Log and count the track's transitions (lost after dropout_timeout, re-acquired)."""
+        if tracking[0] == (not gate.lost):
+            return
+        tracking[0] = not gate.lost
+        if gate.lost:
+            node.events["mocap_dropouts"] += 1
+            node.log.warning("mocap dropout: no accepted pose for %.2f s", cfg["dropout_timeout"])
+        else:
+            node.log.info("mocap tracking acquired")
 
-    node.subscribe("sim/mocap", Pose, on_frame)
+    def on_measurement(seq: int, stamp: float, position, quaternion) -> None:
+        """position None: not tracked in this frame."""
+        result = gate.step(stamp, position)
+        report()
+        if result.accepted:
+            qx, qy, qz, qw = quaternion
+            out.put(Pose(seq=seq, stamp=stamp, x=position[0], y=position[1], z=position[2], qx=qx, qy=qy, qz=qz,
+                         qw=qw, valid=True))
+            return
+        if position is not None and not result.acquiring:
+            node.reject(source_key, f"frame {seq}: {result.reason}")
+        x, y, z = result.predicted or (0.0, 0.0, 0.0)
+        out.put(Pose(seq=seq, stamp=stamp, x=x, y=y, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=False))
+
+    if cfg["source"] == "sim":
+        def on_sim_frame(pose: Pose) -> None:
+            on_measurement(pose.seq, pose.stamp, (pose.x, pose.y, pose.z) if pose.valid else None,
+                           (pose.qx, pose.qy, pose.qz, pose.qw))
+
+        node.subscribe("sim/mocap", Pose, on_sim_frame)
+        on_clock = True
+    else:
+        on_clock = start_natnet(node, cfg, source_key, on_measurement)
+
+    def check_silence() -> None:  # frames that stop coming at all are a dropout too
+        gate.check_dropout(node.clock.now())
+        report()
+
+    if on_clock:  # stamps on the node's clock: silence can be measured against it
+        node.every(0.05, check_silence)
+
+
+def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> bool:
+    """Start the NatNet client; True when the pose stamps are on the node's clock."""
+    from apps.natnet_client import NatNetClient
+
+    wanted = rigid_body_of(node, cfg)
+    stamps = cfg["stamps"] if cfg["stamps"] != "auto" else ("camera" if node.sim_time else "local")
+    offset: list[float] = []  # local clock - camera clock, the smallest seen (the least delayed frame)
+
+    def on_frame(frame: Frame) -> None:  # node loop
+        node.events["natnet_frames"] += 1
+        body_id = wanted if isinstance(wanted, int) else client.body_id(wanted)
+        body = next((b for b in frame.rigid_bodies if b.id == body_id), None)
+        if body is None:
+            node.reject(source_key, f"frame {frame.number}: rigid body {wanted!r} is not in the stream "
+                                    f"(ids {[b.id for b in frame.rigid_bodies]})")
+            return
+        stamp = frame.timestamp
+        if stamps == "local":
+            lag = node.clock.now() - frame.timestamp
+            offset[:] = [min(offset[0], lag) if offset else lag]
+            stamp = frame.timestamp + offset[0]
+        position, quaternion = to_world(body.position, body.quaternion, cfg["up_axis"])
+        on_measurement(frame.number, stamp, position if body.tracking_valid else None, quaternion)
+
+    def on_info(info, addr) -> None:
+        node.log.info("NatNet server %s:%d: %s, NatNet %s, %s", addr[0], addr[1], info.app_name,
+                      ".".join(map(str, info.natnet_version)), "multicast" if info.multicast else "unicast")
+
+    client = NatNetClient(cfg["server"], cfg["command_port"], cfg["multicast"], cfg["interface"],
+                          cfg["discovery_address"], on_frame=lambda f: node.inject(on_frame, f),
+                          on_reject=lambda reason: node.inject(lambda r: node.reject(source_key, r), reason),
+                          on_info=lambda info, addr: node.inject(lambda a: on_info(*a), (info, addr)))
+    client.start()
+    node.on_close(client.stop)
+    return stamps == "local" or node.sim_time
 
 
 if __name__ == "__main__":

@@ -20,10 +20,11 @@ from pathlib import Path
 
 import rerun as rr
 
+from blimp_core import natnet
 from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
 from blimp_core.firmware import Firmware
-from blimp_core.messages import Clock, MissionStatus, Pose, Truth
+from blimp_core.messages import Clock, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
 from blimp_core.recording import ENV_RUN_DIR
@@ -46,7 +47,11 @@ class Vehicle:
         else:
             self.plant = SixDofPlant(params.physical, disturbances, position=start, yaw=yaw, floor=0.0)
         self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
+                                 outlier_rate=cfg["outlier_rate"], outlier_distance=cfg["outlier_distance"],
                                  seed=cfg["seed"] + index)
+        chosen = node.deployment["mocap_bridge"]["rigid_body"].get(name, index + 1)  # as the bridge will look
+        self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen),
+                                        int(chosen) if str(chosen).isdigit() else index + 1)
         self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"])
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
@@ -56,6 +61,14 @@ class Vehicle:
         self.path: list[tuple[float, float, float]] = []
         self.truth = self.plant.truth()
         self.pending = self.mocap.sample(self.truth)
+
+        self.board = None  # the emulated XBee + board on a pty, when [sim] radio = "serial"
+        self.link_up = False  # as the radio bridge last said
+
+        def on_radio_status(status: RadioStatus) -> None:
+            self.link_up = status.link_up
+
+        node.subscribe(f"blimp/{name}/radio/status", RadioStatus, on_radio_status, absolute=True)
 
         def on_frame(raw: bytes) -> None:
             self.frames.append((seq_of(raw), raw))
@@ -81,6 +94,17 @@ def seq_of(raw: bytes) -> int:
             return -1
 
 
+def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
+    """Has the frame answering pose k come? Over the emulated serial line the board takes it
+    (and it cannot come while the cable is pulled)."""
+    if v.board is None:
+        return any(s == k for s, _ in v.frames)
+    if not v.board.plugged:
+        return True
+    v.board.poll(t)
+    return v.firmware.last_seq is not None and v.firmware.last_seq >= k
+
+
 def chain_nodes(node: Node) -> list[str]:
     """Key expressions of the liveliness tokens the simulator waits for."""
     return [f"blimp/{p['vehicle']}/alive/{name}" for name, p in node.deployment.processes.items()
@@ -97,15 +121,90 @@ def wait_ready(node: Node, wanted: list[str]) -> bool:
     return False
 
 
+def start_natnet(node: Node, vehicles: list[Vehicle]):
+    """The emulated Motive the mocap bridges connect to, once each of them has asked for the model."""
+    from apps.natnet_server import NatNetServer
+
+    bridge = node.deployment["mocap_bridge"]
+    server = NatNetServer([v.body for v in vehicles], bridge["server"] or "127.0.0.1", bridge["command_port"],
+                          multicast=bridge["multicast"], up_axis=bridge["up_axis"])
+    node.on_close(server.close)
+    start = elapsed()
+    while len(server.modeldef_clients) < len(vehicles):
+        if node.stop_event.is_set() or elapsed() - start > READY_TIMEOUT:
+            return None
+        server.serve()
+        node.poll(0.02)
+    node.log.info("NatNet emulator on %s:%d, %d client(s)", server.host, server.command_port,
+                  len(server.modeldef_clients))
+    return server
+
+
+def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict, run_dir: Path) -> None:
+    """[sim] radio = "serial": the vehicle's board answers on a pty linked at [radio_bridge] serial_port."""
+    from apps.board_emulator import BoardEmulator
+    from apps.radio_bridge import serial_port_path
+
+    if len(vehicles) != 1:
+        raise SystemExit("error: [sim] radio = \"serial\" emulates one board; fly one vehicle")
+    for outage in cfg["serial_outages"]:
+        if not (isinstance(outage, list) and len(outage) == 2 and all(isinstance(x, (int, float)) and x >= 0
+                                                                      for x in outage)):
+            raise SystemExit(f"error: [sim] serial_outages: {outage!r} is not [start, duration] in seconds")
+    v = vehicles[0]
+    v.firmware.escaped = node.deployment["radio_bridge"]["api_mode"] == 2
+    v.board = BoardEmulator(v.firmware, serial_port_path(node, node.deployment["radio_bridge"]), cfg["telemetry"])
+    node.on_close(v.board.close)
+
+
+def wait_radio_links(node: Node, vehicles: list[Vehicle]) -> bool:
+    """Until each radio bridge says it has the emulated serial link open."""
+    start = elapsed()
+    while not all(v.board is None or v.link_up for v in vehicles):
+        if node.stop_event.is_set() or elapsed() - start > READY_TIMEOUT:
+            return False
+        for v in vehicles:
+            if v.board is not None:
+                v.board.poll(0.0)
+        node.poll(0.01)
+    return True
+
+
+def pulled(cfg: dict, t: float) -> bool:
+    return any(start <= t < start + duration for start, duration in cfg["serial_outages"])
+
+
+def natnet_frame(server, k: int, vehicles: list[Vehicle]) -> None:
+    """One NatNet frame with every vehicle's body (its latest mocap sample, or untracked)."""
+    poses, stamp = {}, None
+    for v in vehicles:
+        f = v.pending[-1] if v.pending else None
+        stamp = f.stamp if f is not None else stamp
+        poses[v.body.id] = (f.position, f.quaternion) if f is not None and f.valid else None
+    if stamp is not None:
+        server.send_frame(k, stamp, poses)
+
+
 def main_loop(node: Node, cfg: dict) -> int:
     vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
     period = 1.0 / cfg["rate"]
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
     figures = {"steps": 0, "lockstep_timeouts": 0, "completed": False}
+    if cfg["radio"] == "serial":
+        start_boards(node, vehicles, cfg, run_dir)
     if not wait_ready(node, chain_nodes(node)):
         node.log.error("the chain did not come up within %.0f s", READY_TIMEOUT)
         return 4
+    if not wait_radio_links(node, vehicles):
+        node.log.error("no radio bridge opened the emulated serial link within %.0f s", READY_TIMEOUT)
+        return 4
+    server = None
+    if cfg["mocap"] == "natnet":
+        server = start_natnet(node, vehicles)
+        if server is None:
+            node.log.error("no mocap bridge connected to the NatNet emulator within %.0f s", READY_TIMEOUT)
+            return 4
     node.log.info("chain ready: %d vehicle(s), lockstep %s", len(vehicles), cfg["lockstep"])
     start_wall = elapsed()
     k, code = 0, 3
@@ -119,7 +218,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                                repr(tr.euler[2])])
                 v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                       angular_velocity=tr.angular_velocity, motors=tr.motors))
-                if v.pending:
+                if v.pending and server is None:
                     f = v.pending[-1]
                     qx, qy, qz, qw = f.quaternion
                     v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
@@ -129,26 +228,37 @@ def main_loop(node: Node, cfg: dict) -> int:
                     node.recorder.scalars(t, **{"truth/z": tr.position[2]})
                     if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
                         node.recorder.log(t, "truth/path", rr.LineStrips3D([v.path]))
+            if server is not None:
+                natnet_frame(server, k, vehicles)
+            for v in vehicles:
+                if v.board is not None:
+                    if pulled(cfg, t) == v.board.plugged:
+                        v.board.unplug() if v.board.plugged else v.board.plug()
+                        node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
+                                         "plugged back", t)
             if cfg["lockstep"]:
                 waited = elapsed()
-                while not all(any(s == k for s, _ in v.frames) for v in vehicles):
+                while not all(answered(v, k, t, cfg) for v in vehicles):
                     if node.stop_event.is_set():
                         break
                     if elapsed() - waited > cfg["step_timeout"]:
                         figures["lockstep_timeouts"] += 1
                         node.log.warning("step %d: no answering frame within %.1f s", k, cfg["step_timeout"])
                         break
-                    node.poll(0.05)
+                    node.poll(0.05 if all(v.board is None for v in vehicles) else 0.0005)
             else:
                 target = start_wall + (t + period) / cfg["speed"]
                 while elapsed() < target and not node.stop_event.is_set():
                     node.poll(min(0.05, max(0.0, target - elapsed())))
             node.poll(0.0)
             for v in vehicles:
+                if v.board is not None:
+                    v.board.poll(t)
                 for _, raw in v.frames:
                     v.firmware.receive(t, raw)
                 v.frames.clear()
                 motors = v.firmware.motors(t)
+                v.rows[-1].extend(repr(m) for m in motors)
                 v.truth = v.plant.step(period, motors)
                 v.pending = v.mocap.sample(v.truth)
             figures["steps"] = k + 1
@@ -170,9 +280,14 @@ def main_loop(node: Node, cfg: dict) -> int:
             path = run_dir / ("truth.csv" if len(vehicles) == 1 else f"truth-{v.name}.csv")
             with open(path, "w", newline="") as f:
                 writer = csv.writer(f)
-                writer.writerow(["t", "x", "y", "z", "psi"])
+                writer.writerow(["t", "x", "y", "z", "psi", "m1", "m2", "m3", "m4"])  # m: what the board drives
                 writer.writerows(v.rows[:figures["steps"]] if end is not None else v.rows)
         wall = elapsed() - start_wall
+        if server is not None:
+            figures["natnet_frames_sent"] = server.frames_sent
+        for v in vehicles:
+            if v.board is not None:  # bytes on the serial line that made no valid frame
+                figures["serial_bytes_discarded"] = v.board.reader.discarded
         figures.update({"simulated_s": figures["steps"] * period, "wall_s": wall,
                         "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
                         "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import rerun as rr
@@ -34,6 +35,13 @@ def build(node: Node, cfg: dict) -> None:
 
     def on_state(state: State) -> None:
         q = (state.s, state.r, state.z)
+        if state.stale:  # a prediction, not a measurement: no start, no arrival; the reference holds
+            ref = latest.get("ref")
+            setpoints.put(Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq,
+                                   mode="off", s=0.0, r=0.0, z=0.0, psi=0.0, s_dot=0.0, r_dot=0.0, z_dot=0.0,
+                                   s_ddot=0.0, r_ddot=0.0, z_ddot=0.0) if ref is None else
+                          replace(ref, seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq))
+            return
         if seq.state == "idle" and cfg["autostart"] and latest["state"] is None:
             seq.start(state.stamp, q)
             if node.recorder:
@@ -42,9 +50,10 @@ def build(node: Node, cfg: dict) -> None:
                     radii=[w.threshold for w in seq.mission.waypoints]))
         latest["state"] = state
         ref = seq.step(state.stamp, q, state.psi)
-        setpoints.put(Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode,
-                               s=ref.s, r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot,
-                               z_dot=ref.z_dot, s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot))
+        latest["ref"] = Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode,
+                                 s=ref.s, r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot,
+                                 z_dot=ref.z_dot, s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
+        setpoints.put(latest["ref"])
         progress = (len(seq.arrivals), seq.completed)
         if progress != latest["written"]:
             latest["written"] = progress

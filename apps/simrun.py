@@ -1,7 +1,7 @@
 """`blimp sim`: fly a mission on the simulated stack through the launcher, show progress, summarise.
 
 The run directory gets: recording.rrd (all nodes, one recording), logs/, truth.csv (t, x, y, z, psi
-of the simulator, every step), summary.json (mission completed, per-waypoint arrival time and true
+of the simulator and the motors m1..m4 its board drove, every step), summary.json (mission completed, per-waypoint arrival time and true
 error of Q, deadline misses, rejected samples, frames rejected by the firmware, durations).
 """
 

@@ -41,6 +41,7 @@ REJECT_LOG_EVERY = 100
 _TICK = "tick"  # loop events other than samples: (kind, payload)
 _REJECT = "reject"
 _QUERY = "query"
+_CALL = "call"
 
 
 def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
@@ -165,6 +166,8 @@ class Node:
         self._timers: list[tuple[float, Callable[[], None], list, Any]] = []
         self.received: Counter = Counter()
         self.rejected: Counter = Counter()
+        self.events: Counter = Counter()  # named things the node counts of itself (in Health)
+        self._on_close: list[Callable[[], None]] = []
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
         self._next_health = 0.0
@@ -236,6 +239,15 @@ class Node:
         only the owner of simulated time paces itself on the wall), in the node loop."""
         holder: list = [None]  # the FixedRate, created at the first clock reading
         self._timers.append((period, handler, holder, self.wall if wall else self.clock))
+
+    def inject(self, handler: Callable[[Any], None], value: Any) -> None:
+        """From any thread (a socket or serial reader): run handler(value) in the node loop, in
+        order with the samples, like a Zenoh input."""
+        self._events.put((_CALL, (handler, value)))
+
+    def on_close(self, release: Callable[[], None]) -> None:
+        """Run release() when the node closes (before the session does)."""
+        self._on_close.append(release)
 
     @property
     def deadline_misses(self) -> int:
@@ -313,6 +325,9 @@ class Node:
         if inp is _QUERY:
             self._answer_health_query(payload)
             return
+        if inp is _CALL:
+            payload[0](payload[1])
+            return
         if inp.schema is None:
             sample: Any = payload
         else:
@@ -352,7 +367,7 @@ class Node:
         return Health(seq=self._health_pub.next_seq(), stamp=max(0.0, self.clock.now()), node=self.name,
                       pid=os.getpid(), clock=max(0.0, self.clock.now()), uptime=uptime,
                       rate_hz=self._handled / HEALTH_PERIOD, deadline_misses=self.deadline_misses,
-                      received=dict(self.received), rejected=dict(self.rejected))
+                      received=dict(self.received), rejected=dict(self.rejected), events=dict(self.events))
 
     def publish_health(self) -> None:
         sample = self.health()
@@ -373,6 +388,8 @@ class Node:
         if self.session is None:
             return
         self.stop_event.set()
+        for release in self._on_close:  # sockets, serial ports, reader threads
+            release()
         run_dir = os.environ.get(ENV_RUN_DIR)
         if run_dir:  # the last figures, for the run's summary
             path = Path(run_dir) / "health" / f"{self.name}.{os.getpid()}.json"

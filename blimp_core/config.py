@@ -133,21 +133,52 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "mocap_noise": Key(float, 0.001, lo=0.0, hi=0.1, doc="m (and rad) of white noise on the poses"),
         "seed": Key(int, 0, lo=0),
         "link_timeout": Key(float, 0.3, lo=0.01, hi=10.0, doc="firmware: s without a valid frame -> motors 0"),
+        "mocap": Key(str, "zenoh", choices=("zenoh", "natnet"), doc="how the poses leave the simulator: on "
+                     "blimp/<v>/sim/mocap, or as NatNet frames from an emulated Motive at [mocap_bridge] "
+                     "server:command_port"),
+        "radio": Key(str, "zenoh", choices=("zenoh", "serial"), doc="how frames reach the simulated board: on "
+                     "blimp/<v>/radio/frame, or through an emulated XBee on a pty linked at [radio_bridge] serial_port"),
+        "serial_outages": Key(list, [], doc="[[start, duration], ...] simulated s: the serial link is pulled"),
+        "telemetry": Key(bool, True, doc="the emulated board answers each accepted frame with its last seq"),
+        "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
+        "outlier_distance": Key(float, 0.5, lo=0.0, hi=10.0, doc="m, how far a false detection is displaced"),
         "disturbance": Key(dict, {}, doc="channels of blimp_core/disturbances.py, for every vehicle"),
     },
     "mocap_bridge": {
-        "source": Key(str, "sim", choices=("sim",), doc="where poses come from"),
+        "source": Key(str, "sim", choices=("sim", "natnet"), doc="sim: the simulator's blimp/<v>/sim/mocap; "
+                      "natnet: an OptiTrack Motive server (or the simulator's NatNet emulator)"),
         "max_speed": Key(float, 5.0, lo=0.1, doc="m/s: a pose implying more is a false detection"),
+        "max_acceleration": Key(float, 5.0, lo=0.01, doc="m/s^2: widens the gate with the time since the last pose"),
+        "gate_distance": Key(float, 0.1, lo=0.001, hi=10.0, doc="m from the constant-velocity prediction"),
+        "dropout_timeout": Key(float, 0.5, lo=0.01, hi=60.0, doc="s without an accepted pose: the track is lost"),
+        "server": Key(str, "127.0.0.1", doc="Motive host (IP literal); empty: discover it by broadcast"),
+        "command_port": Key(int, 1510, lo=1, hi=65535, doc="Motive's command port"),
+        "multicast": Key(bool, False, doc="Motive streams multicast (group and data port come from it)"),
+        "interface": Key(str, "0.0.0.0", doc="local address to receive on (multicast: the joining interface)"),
+        "discovery_address": Key(str, "255.255.255.255", doc="where the discovery CONNECT is broadcast"),
+        "rigid_body": Key(dict, {}, doc="vehicle -> rigid body id or name in Motive; default: the vehicle's "
+                          "place in [deployment] vehicles, from 1"),
+        "up_axis": Key(str, "y", choices=("y", "z"), doc="Motive's streaming up axis (Y-up is its default)"),
+        "stamps": Key(str, "auto", choices=("auto", "camera", "local"), doc="camera: Motive's frame time; "
+                      "local: that time moved onto this host's clock; auto: camera on simulated time"),
     },
     "estimator": {
         "gains": Key(list, [25.0, 100.0, 25.0], item=float, doc="2nd-order HOMD for the rates (cm-tuned)"),
+        "reset_after": Key(float, 0.5, lo=0.01, hi=60.0, doc="s without a measurement: stop predicting, "
+                           "restart the filters at the next one"),
     },
     "sequencer": {
         "mission": Key(str, "deploy/missions/waypoints.toml", doc="mission file"),
         "autostart": Key(bool, True, doc="start the mission at the first state"),
     },
     "radio_bridge": {
-        "transport": Key(str, "sim", choices=("sim",), doc="sim: frames on blimp/<v>/radio/frame"),
+        "transport": Key(str, "sim", choices=("sim", "serial"), doc="sim: frames on blimp/<v>/radio/frame; "
+                         "serial: the host's XBee on serial_port"),
+        "serial_port": Key(str, "/dev/ttyUSB0", doc="the XBee's serial device; a relative path is taken in the "
+                           "run directory (the simulator's emulated board links its pty there)"),
+        "baud": Key(int, 115200, choices=(9600, 19200, 38400, 57600, 115200, 230400), doc="the XBee's BD rate"),
+        "command_timeout": Key(float, 0.2, lo=0.01, hi=10.0, doc="s without a command pair: disarmed frames"),
+        "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between failsafe (disarmed) frames"),
         "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
         "api_mode": Key(int, 1, lo=1, hi=2, doc="XBee API mode: 2 escapes"),
     },
@@ -158,6 +189,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
+        "max_state_age": Key(float, 0.25, lo=0.0, hi=10.0, doc="s: a state predicted over a longer mocap gap is "
+                             "not flown on (commands zero, disarmed); the chains restart when measurements return"),
     },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),

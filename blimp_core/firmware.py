@@ -2,7 +2,8 @@
 Appendix B). Used by the plant simulator (and, over a pseudo-terminal, by the hardware tests).
 
 - A frame that fails any check (framing, checksum, type, payload CRC, version, flags) is rejected
-  and counted by reason; so is a frame whose seq is not newer than the last accepted one.
+  and counted by reason; so is an armed frame whose seq is not newer than the last accepted one
+  (a disarmed or estop frame is taken whatever its seq: it can only stop the motors).
 - No valid frame for `link_timeout` seconds: all motors to zero (the blimp's failsafe, thesis 1.1).
 - Disarmed or estop: all motors to zero.
 - Each command becomes a PWM duty and two direction bits, as in Table B.1 (INH = |cmd|/u_max PWM,
@@ -67,9 +68,12 @@ class Firmware:
             self.last_rejection = str(err)
             return False
         if self.last_seq is not None and payload.seq <= self.last_seq:
-            self.rejected["stale seq"] += 1
-            return False
-        self.last_seq = payload.seq
+            if payload.armed and not payload.estop:  # an old command must not drive the motors...
+                self.rejected["stale seq"] += 1
+                return False
+            # ...but a disarm always may (the host's failsafe repeats the last seq): it only stops them
+        else:
+            self.last_seq = payload.seq
         self.last_valid_at = t
         self.payload = payload
         self.accepted += 1

@@ -327,6 +327,8 @@ class State(Sample):
     """blimp/<v>/state: estimated pose, rates and the control point Q (4.5) = (s, r).
 
     x, y, z, psi are the measured pose (psi in (-pi, pi], as measured); the rates are estimates.
+    stale: not measured in this frame (the pose was rejected or missing): x..r_dot are the estimator's
+    prediction, `age` s after the last valid measurement (0 when measured).
     """
 
     pose_seq: int = count()
@@ -343,6 +345,7 @@ class State(Sample):
     s_dot: float = rate()
     r_dot: float = rate()
     stale: bool = flag()
+    age: float = real(0.0, MAX_STAMP)
 
 
 SETPOINT_MODES = ("off", "position", "yaw")
@@ -466,6 +469,7 @@ class Health(Sample):
     deadline_misses: int = count()
     received: dict = _f(Counts())
     rejected: dict = _f(Counts())
+    events: dict = _f(Counts())  # what the node counts of itself: mocap dropouts, radio link losses, ...
 
 
 @dataclass(frozen=True)

@@ -148,3 +148,105 @@ def motor_frame(payload: MotorPayload, dest64: int = BROADCAST64, frame_id: int 
 def parse_motor_frame(raw: bytes, escaped: bool = False) -> MotorPayload:
     _, _, data = parse_transmit_request(parse_api_frame(raw, escaped))
     return MotorPayload.decode(data)
+
+
+MAX_FRAME_DATA = 512  # longer length fields are noise: resynchronise on the next start byte
+
+
+class FrameReader:
+    """Splits a serial byte stream into whole API frames (raw, as on the wire: escaped in API 2),
+    resynchronising on the start byte. A candidate whose checksum fails is not a frame (in API 1 a
+    0x7E may sit inside data): the scan goes on from the byte after its start. Bytes that belong to
+    no frame are counted in `discarded`."""
+
+    def __init__(self, escaped: bool = False):
+        self.escaped = escaped
+        self.buffer = bytearray()
+        self.discarded = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        self.buffer += data
+        frames = []
+        while True:
+            start = self.buffer.find(bytes((START,)))
+            if start < 0:
+                self.discarded += len(self.buffer)
+                self.buffer.clear()
+                return frames
+            if start:
+                self.discarded += start
+                del self.buffer[:start]
+            end = self._frame_end()
+            if end is None:
+                return frames  # incomplete: wait for more bytes
+            if end < 0:  # broken frame: drop its start byte and look again
+                self.discarded += 1
+                del self.buffer[:1]
+                continue
+            raw = bytes(self.buffer[:end])
+            try:
+                parse_api_frame(raw, self.escaped)
+            except FrameError:  # a start byte inside data (API 1) or a damaged frame: look again after it
+                self.discarded += 1
+                del self.buffer[:1]
+                continue
+            frames.append(raw)
+            del self.buffer[:end]
+
+    def _frame_end(self) -> int | None:
+        """Index after the frame that starts at 0; None if incomplete, -1 if it cannot be a frame."""
+        out = bytearray()
+        i, n = 1, len(self.buffer)
+        needed = None
+        while needed is None or len(out) < needed:
+            if i >= n:
+                return None
+            b = self.buffer[i]
+            if b == START and self.escaped:
+                return -1  # API 2 escapes 0x7E everywhere else: a new frame began inside this one
+            if self.escaped and b == ESCAPE:
+                if i + 1 >= n:
+                    return None
+                b = self.buffer[i + 1] ^ 0x20
+                i += 1
+            out.append(b)
+            i += 1
+            if needed is None and len(out) == 2:
+                length = int.from_bytes(out, "big")
+                if length == 0 or length > MAX_FRAME_DATA:
+                    return -1
+                needed = 2 + length + 1
+        return i
+
+
+AT_COMMAND, AT_COMMAND_QUEUE, AT_RESPONSE = 0x08, 0x09, 0x88
+TELEMETRY = struct.Struct(">BIIH")  # 'T', last seq accepted, frames accepted, frames rejected (u16, saturating)
+
+
+def transmit_status(frame_id: int, delivery: int = 0, retries: int = 0, escaped: bool = False) -> bytes:
+    """A 0x8B Transmit Status: delivery 0x00 ok, 0x21 no ACK, 0x24 address not found."""
+    return api_frame(bytes((TRANSMIT_STATUS, frame_id, 0xFF, 0xFE, retries, delivery, 0)), escaped)
+
+
+def parse_transmit_status(frame_data: bytes) -> tuple[int, int]:
+    """(frame id, delivery status) of a 0x8B frame's data."""
+    if len(frame_data) != 7 or frame_data[0] != TRANSMIT_STATUS:
+        raise FrameError("frame: not a transmit status (0x8b, 7 bytes)")
+    return frame_data[1], frame_data[5]
+
+
+def at_response(frame_id: int, command: bytes, value: bytes = b"", status: int = 0, escaped: bool = False) -> bytes:
+    """A 0x88 AT Command Response."""
+    return api_frame(bytes((AT_RESPONSE, frame_id)) + command[:2] + bytes((status,)) + value, escaped)
+
+
+def receive_packet(source64: int, payload: bytes, escaped: bool = False) -> bytes:
+    """A 0x90 Receive Packet, as the host's XBee hands over what the board sent (acknowledged)."""
+    return api_frame(bytes((RECEIVE_PACKET,)) + source64.to_bytes(8, "big") + b"\xff\xfe\x01" + payload, escaped)
+
+
+def parse_receive_packet(frame_data: bytes) -> tuple[int, bytes]:
+    """(source64, RF data) of a 0x90 frame's data."""
+    if len(frame_data) < 12 or frame_data[0] != RECEIVE_PACKET:
+        raise FrameError("frame: not a receive packet (0x90)")
+    return int.from_bytes(frame_data[1:9], "big"), bytes(frame_data[12:])

@@ -418,6 +418,9 @@ class FlightScenario:
     seed: int = 0
     disturbances: Disturbances = field(default_factory=Disturbances)
     stop_when_done: bool = True
+    outlier_rate: float = 0.0  # share of mocap frames displaced by outlier_distance (false detections)
+    outlier_distance: float = 0.5
+    max_state_age: float = 0.25  # as [controllers] max_state_age: older predictions are not flown on
 
 
 def _flight_named() -> dict[str, FlightScenario]:
@@ -439,9 +442,12 @@ NAMED.update(_flight_named())
 
 
 def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer"]:
-    """Fly a mission on the 6-DOF V2 plant with mocap noise, composed controller at `rate`."""
-    from .flight import FlightController, yaw_from_quaternion
+    """Fly a mission on the 6-DOF V2 plant, composed in-process from the pieces the processes run:
+    mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
+    from .estimator import PoseEstimator
+    from .flight import FlightController
     from .mission import Sequencer, Volume, load_mission
+    from .mocap import PoseGate
     from .params import V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR
     from .planar import Q_DISTANCE
     from .sensors import MocapSensor
@@ -452,39 +458,44 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     mission = load_mission(path if path.is_absolute() or path.exists() else MISSIONS / path, volume)
     x0, y0, z0, yaw0 = spec.start
     plant = SixDofPlant(V2_PHYSICAL, spec.disturbances, position=(x0, y0, z0), yaw=yaw0, floor=0.0)
-    mocap = MocapSensor(rate=spec.rate, noise_std=spec.mocap_noise, yaw_noise_std=spec.mocap_noise, seed=spec.seed)
+    mocap = MocapSensor(rate=spec.rate, noise_std=spec.mocap_noise, yaw_noise_std=spec.mocap_noise,
+                        outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
     period = 1.0 / spec.rate
-    controller = FlightController(V2_ALTITUDE, V2_PLANAR, period)
+    gate, estimator = PoseGate(), PoseEstimator()
+    controller = None  # made at the first flown state, and again after a gap (as the controllers do)
     sequencer = Sequencer(mission, volume)
     truth = plant.truth()
     frame = mocap.sample(truth)[-1]
-    sequencer.start(0.0, (*point_q_of(frame), frame.position[2]))
-    rows = []
+    rows, ref = [], None
     for k in range(int(round(spec.duration * spec.rate)) + 1):
         t = k * period
-        x, y, z = frame.position
-        yaw = yaw_from_quaternion(*frame.quaternion)
-        ref = sequencer.step(t, (*point_q_of(frame), z), yaw)
-        out = controller.step(period, x, y, z, yaw, ref)
+        accepted = gate.step(frame.stamp, frame.position if frame.valid else None).accepted
+        e = estimator.step(frame.stamp, (*frame.position, *frame.quaternion) if accepted else None)
+        if e is not None and not e.stale:
+            if sequencer.state == "idle":
+                sequencer.start(t, (e.s, e.r, e.z))
+            ref = sequencer.step(t, (e.s, e.r, e.z), e.psi)
+        if e is None or e.age > spec.max_state_age or ref is None:
+            controller, motors, out = None, (0.0, 0.0, 0.0, 0.0), None
+        else:
+            controller = controller or FlightController(V2_ALTITUDE, V2_PLANAR, period)
+            out = controller.step(period, e.x, e.y, e.z, e.psi, ref)
+            motors = out.motors
         tx, ty, tz = truth.position
         tpsi = truth.euler[2]
+        nan = float("nan")
         rows.append({"t": t, "s": tx + Q_DISTANCE * math.cos(tpsi), "r": ty + Q_DISTANCE * math.sin(tpsi),
-                     "s_ref": ref.s, "r_ref": ref.r, "d_s": float("nan"), "d_r": float("nan"),
-                     "d_s_hat": out.d_s_hat, "d_r_hat": out.d_r_hat, "psi": tpsi, "u": out.u, "v": out.v,
-                     "x": tx, "y": ty, "z": tz, "z_ref": ref.z, "d_z_hat": out.d_z_hat, "u_z": out.u_z,
+                     "s_ref": ref.s if ref else nan, "r_ref": ref.r if ref else nan, "d_s": nan, "d_r": nan,
+                     "d_s_hat": out.d_s_hat if out else nan, "d_r_hat": out.d_r_hat if out else nan, "psi": tpsi,
+                     "u": out.u if out else 0.0, "v": out.v if out else 0.0, "x": tx, "y": ty, "z": tz,
+                     "z_ref": ref.z if ref else nan, "d_z_hat": out.d_z_hat if out else nan,
+                     "u_z": out.u_z if out else 0.0, "stale": bool(e is None or e.stale),
                      "waypoint": sequencer.index if sequencer.waypoint is not None else -1})
         if spec.stop_when_done and sequencer.completed:
             break
         for _ in range(int(round(period / 0.01))):
-            truth = plant.step(0.01, out.motors)
+            truth = plant.step(0.01, motors)
         frames = mocap.sample(truth)
         if frames:
             frame = frames[-1]
     return rows, sequencer
-
-
-def point_q_of(frame) -> tuple[float, float]:
-    from .flight import yaw_from_quaternion
-    from .planar import point_q
-
-    return point_q(frame.position[0], frame.position[1], yaw_from_quaternion(*frame.quaternion))

@@ -1,0 +1,103 @@
+"""Mocap frames -> poses worth publishing: false detections (reflections on the balloon, thesis
+5.4.1.1) and dropouts.
+
+The gate predicts each pose from the last accepted ones with a constant-velocity model (the model the
+estimator's differentiators assume between frames) and accepts a measurement when it is within
+`gate_distance` of the prediction, the distance allowed to grow by what `max_acceleration` permits
+over the time since the last accepted pose, and when the speed it implies is below `max_speed`.
+The prediction is the bridge's own and not the estimator's state: that keeps the gate a function of
+the frames alone, so a lockstep run stays deterministic whatever the order messages arrive in.
+
+After `dropout_timeout` without an accepted pose the track is lost: the next pose is accepted when
+two consecutive frames agree within the speed limit (re-acquisition), since the prediction is
+meaningless by then.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class GateResult:
+    accepted: bool
+    reason: str  # why a measurement was rejected ("" when accepted)
+    predicted: tuple[float, float, float] | None  # where the gate expected the body
+    acquiring: bool = False  # rejected only because the track is being (re-)acquired
+
+
+class PoseGate:
+    def __init__(self, max_speed: float = 5.0, max_acceleration: float = 5.0, gate_distance: float = 0.1,
+                 dropout_timeout: float = 0.5):
+        self.max_speed = max_speed
+        self.max_acceleration = max_acceleration
+        self.gate_distance = gate_distance
+        self.dropout_timeout = dropout_timeout
+        self.last: tuple[float, tuple[float, float, float]] | None = None  # (stamp, position) accepted
+        self.velocity = (0.0, 0.0, 0.0)
+        self.candidate: tuple[float, tuple[float, float, float]] | None = None  # re-acquisition
+        self.accepted = 0
+        self.rejected = 0
+        self.dropouts = 0  # times the track was lost
+        self.lost = True  # no track yet
+
+    def predict(self, stamp: float) -> tuple[float, float, float] | None:
+        if self.last is None:
+            return None
+        t0, p0 = self.last
+        return tuple(p + v * (stamp - t0) for p, v in zip(p0, self.velocity))
+
+    def check_dropout(self, now: float) -> bool:
+        """True once when the track is lost (no accepted pose for dropout_timeout at time `now`)."""
+        if not self.lost and self.last is not None and now - self.last[0] > self.dropout_timeout:
+            self.lost = True
+            self.dropouts += 1
+            self.candidate = None
+            return True
+        return False
+
+    def step(self, stamp: float, position: tuple[float, float, float] | None) -> GateResult:
+        """One frame at `stamp`; position None: the body was not tracked in this frame."""
+        self.check_dropout(stamp)
+        predicted = None if self.lost else self.predict(stamp)
+        if position is None:
+            return GateResult(False, "not tracked", predicted)
+        if self.lost:
+            return self._reacquire(stamp, position)
+        t0, p0 = self.last
+        dt = stamp - t0
+        if dt <= 0:
+            return self._reject(f"frame time {stamp:.6f} s is not after the last accepted {t0:.6f} s", predicted)
+        jump = math.dist(position, p0)
+        if jump / dt > self.max_speed:
+            return self._reject(f"{jump:.3f} m in {dt:.3f} s is faster than {self.max_speed} m/s", predicted)
+        allowed = self.gate_distance + 0.5 * self.max_acceleration * dt * dt
+        miss = math.dist(position, predicted)
+        if miss > allowed:
+            return self._reject(f"{miss:.3f} m from the prediction (gate {allowed:.3f} m)", predicted)
+        self._accept(stamp, position)
+        return GateResult(True, "", predicted)
+
+    def _reacquire(self, stamp: float, position) -> GateResult:
+        cand, self.candidate = self.candidate, (stamp, position)
+        if cand is not None and stamp > cand[0] and math.dist(position, cand[1]) / (stamp - cand[0]) <= self.max_speed:
+            self.last = cand
+            self.velocity = (0.0, 0.0, 0.0)
+            self.lost = False
+            self._accept(stamp, position)
+            return GateResult(True, "", None)
+        self.rejected += 1
+        return GateResult(False, "acquiring the track: waiting for two frames that agree", None, True)
+
+    def _accept(self, stamp: float, position) -> None:
+        t0, p0 = self.last if self.last is not None else (stamp, position)
+        if stamp > t0:
+            measured = tuple((p - q) / (stamp - t0) for p, q in zip(position, p0))
+            self.velocity = tuple(0.5 * v + 0.5 * m for v, m in zip(self.velocity, measured))  # light smoothing
+        self.last = (stamp, tuple(position))
+        self.accepted += 1
+
+    def _reject(self, reason: str, predicted) -> GateResult:
+        self.rejected += 1
+        return GateResult(False, reason, predicted)

@@ -1,0 +1,145 @@
+"""The serial radio path without a radio: the board emulator on a pseudo-terminal against
+digi-xbee's XBeeDevice (API 1 and 2), our serial link against the emulator, the byte-stream
+splitter, and the firmware's rule for stale frames."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+from digi.xbee.devices import RemoteXBeeDevice, XBeeDevice
+from digi.xbee.models.address import XBee64BitAddress
+from digi.xbee.models.mode import OperatingMode
+from digi.xbee.models.status import TransmitStatus
+from digi.xbee.packets.base import XBeePacket
+from digi.xbee.packets.common import TransmitPacket
+from digi.xbee.models.address import XBee16BitAddress
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from apps.board_emulator import BOARD64, HOST64, BoardEmulator
+from apps.serial_link import SerialLink
+from blimp_core import radio
+from blimp_core.firmware import Firmware
+from blimp_core.radio import MotorPayload, motor_frame
+from conftest import wait_for
+
+pytestmark = pytest.mark.timeout(120)
+
+
+class Board:
+    """The emulator polled from a thread, as the simulator polls it every step."""
+
+    def __init__(self, path, escaped: bool, telemetry: bool = True):
+        self.firmware = Firmware(escaped=escaped)
+        self.emulator = BoardEmulator(self.firmware, path, telemetry)
+        self.t = 0.0
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        while not self.stop.wait(0.001):
+            with self.lock:
+                self.emulator.poll(self.t)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        self.emulator.close()
+
+
+@pytest.mark.parametrize("escaped", [False, True])
+def test_digi_xbee_device_opens_on_the_emulator_and_exchanges_data(tmp_path, escaped):
+    board = Board(tmp_path / "xbee", escaped)
+    device = XBeeDevice(str(tmp_path / "xbee"), 115200)
+    try:
+        device.open()  # its AT queries (AP, HV, VR, SH, SL, NI, ...) answered like a DigiMesh module
+        assert device.operating_mode == (OperatingMode.ESCAPED_API_MODE if escaped else OperatingMode.API_MODE)
+        assert device.get_64bit_addr() == XBee64BitAddress.from_hex_string(f"{HOST64:016X}")
+        remote = RemoteXBeeDevice(device, XBee64BitAddress.from_hex_string(f"{BOARD64:016X}"))
+        payload = MotorPayload(41, True, False, (100, -200, 300, -32768))
+        report = device.send_data(remote, payload.encode())  # waits for our transmit status
+        assert report.transmit_status == TransmitStatus.SUCCESS
+        assert board.firmware.accepted == 1 and board.firmware.payload == payload
+        message = device.read_data(5)  # the board's telemetry: 'T', last seq, accepted, rejected
+        assert message is not None and str(message.remote_device.get_64bit_addr()) == f"{BOARD64:016X}"
+        assert radio.TELEMETRY.unpack(bytes(message.data)) == (ord("T"), 41, 1, 0)
+        device.send_data(remote, b"not a motor payload")  # delivered by the radio, refused by the board
+        assert board.firmware.rejected["payload"] == 1 and board.firmware.accepted == 1
+    finally:
+        if device.is_open():
+            device.close()
+        board.close()
+
+
+@pytest.mark.parametrize("escaped", [False, True])
+def test_our_serial_link_to_the_emulator_statuses_loss_and_recovery(tmp_path, escaped):
+    board = Board(tmp_path / "xbee", escaped, telemetry=False)
+    statuses, states = [], []
+    link = SerialLink(str(tmp_path / "xbee"), escaped=escaped, on_frame=statuses.append,
+                      on_state=lambda up, why: states.append(up), retry_period=0.05).start()
+    try:
+        wait_for(lambda: link.up, 5, "the link open")
+        for seq in range(1, 301):  # seq and frame ids cover every byte that API 2 escapes
+            assert link.send(motor_frame(MotorPayload(seq, True, False, (seq, 0x7E, 0x7D, 0x1113)), BOARD64,
+                                         seq % 255 + 1, escaped))
+        wait_for(lambda: board.firmware.accepted == 300 and len(statuses) == 300, 10, "300 frames and statuses")
+        assert board.firmware.rejected_total == 0
+        assert [radio.parse_transmit_status(s) for s in statuses] == [(seq % 255 + 1, 0) for seq in range(1, 301)]
+        with board.lock:
+            board.emulator.unplug()  # the USB radio pulled out
+        wait_for(lambda: not link.up, 5, "the loss seen")
+        assert not link.send(motor_frame(MotorPayload(301, True, False, (0, 0, 0, 0)), BOARD64, 1, escaped))
+        board.t = 1.0
+        assert board.firmware.motors(board.t) == (0, 0, 0, 0)  # the board's link timeout
+        with board.lock:
+            board.emulator.plug()
+        wait_for(lambda: link.up, 5, "the link back")
+        assert link.send(motor_frame(MotorPayload(302, True, False, (5, 6, 7, 8)), BOARD64, 9, escaped))
+        wait_for(lambda: board.firmware.last_seq == 302, 5, "a frame after the recovery")
+        assert states == [True, False, True] and link.losses == 1
+    finally:
+        link.stop()
+        board.close()
+
+
+@pytest.mark.parametrize("escaped", [False, True])
+def test_digi_xbee_built_frames_drive_the_firmware_through_the_splitter(escaped):
+    fw = Firmware(escaped=escaped)
+    reader = radio.FrameReader(escaped)
+    stream = b"\x00garbage\x7e\x00\x05noise"  # a false start: its checksum fails, the scan goes on
+    for seq in (1, 2, 3):
+        packet = TransmitPacket(seq, XBee64BitAddress.from_hex_string(f"{BOARD64:016X}"),
+                                XBee16BitAddress.UNKNOWN_ADDRESS, 0, 0,
+                                rf_data=bytearray(MotorPayload(seq, True, False, (seq, 0, 0, 0)).encode()))
+        stream += bytes(packet.output(escaped=escaped))
+    frames = reader.feed(stream)
+    assert [fw.receive(0.0, f) for f in frames] == [True, True, True] and fw.payload.motors == (3, 0, 0, 0)
+    assert reader.discarded > 0
+    back = XBeePacket.unescape_data(bytearray(frames[0])) if escaped else bytearray(frames[0])
+    assert TransmitPacket.create_packet(back, OperatingMode.API_MODE).frame_id == 1
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.integers(0, 2**32 - 1), min_size=1, max_size=8), st.binary(max_size=30), st.data(),
+       st.booleans())
+def test_splitter_finds_every_frame_however_the_bytes_are_cut(seqs, junk, data, escaped):
+    frames = [motor_frame(MotorPayload(s, True, False, (1, 2, 3, 4)), BOARD64, s % 256, escaped) for s in seqs]
+    stream = junk.replace(b"\x7e", b"") + b"".join(frames)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=6)))
+    reader, got = radio.FrameReader(escaped), []
+    for a, b in zip([0] + cuts, cuts + [len(stream)]):
+        got += reader.feed(stream[a:b])
+    assert got == frames
+
+
+def test_a_stale_disarm_is_taken_a_stale_command_is_not():
+    fw = Firmware()
+    fw.receive(0.0, motor_frame(MotorPayload(10, True, False, (500, 0, 0, 0))))
+    assert fw.motors(0.0)[0] == 500
+    assert not fw.receive(0.01, motor_frame(MotorPayload(10, True, False, (900, 0, 0, 0))))
+    assert fw.receive(0.02, motor_frame(MotorPayload(10, False, False, (0, 0, 0, 0))))  # the host's failsafe
+    assert fw.motors(0.02) == (0, 0, 0, 0) and fw.last_seq == 10
+    assert fw.receive(0.03, motor_frame(MotorPayload(11, True, False, (100, 0, 0, 0)))) and fw.motors(0.03)[0] == 100

@@ -1,0 +1,86 @@
+"""The lab's path, flown whole on the simulator: poses as NatNet frames from an emulated Motive
+(5 % of them false detections, displaced 0.5 m), commands through the radio bridge's serial
+transport to an emulated XBee + board on a pseudo-terminal, which is pulled out for 1.5 s mid-flight.
+Assertions come from truth.csv (with the motors the board drove) and the nodes' final health."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from blimp_core.mission import Volume, load_mission
+from blimp_core.scenarios import MISSIONS
+from conftest import blimp, free_port
+
+pytestmark = pytest.mark.timeout(600)
+
+PULL, OUTAGE, LINK_TIMEOUT = 20.0, 1.5, 0.3
+ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
+
+
+@pytest.fixture(scope="module")
+def lab_run(tmp_path_factory):
+    from conftest import Isolation
+
+    tmp = tmp_path_factory.mktemp("lab")
+    iso = Isolation(tmp)
+    out = tmp / "run"
+    result = blimp("sim", "--mocap", "natnet", "--radio", "serial", "--out", str(out),
+                   *iso.sets(f"mocap_bridge.command_port={free_port()}", "sim.outlier_rate=0.05",
+                             f"sim.serial_outages=[[{PULL}, {OUTAGE}]]"), timeout=580)
+    return result, out
+
+
+def rows(out):
+    with open(out / "truth.csv") as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def health(out, node):
+    return next(json.loads(p.read_text()) for p in (out / "health").glob(f"{node}.*.json"))
+
+
+def test_the_mission_completes_through_natnet_and_serial(lab_run):
+    result, out = lab_run
+    assert result.returncode == 0, result.stdout + result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    v1 = summary["vehicles"]["v1"]
+    mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
+    assert [a["waypoint"] for a in v1["arrivals"]] == [w.name for w in mission.waypoints]
+    for arrival, wp in zip(v1["arrivals"], mission.waypoints):  # judged on the TRUE pose
+        assert arrival["error_true"] <= wp.threshold, wp.name
+    sim = json.loads((out / "sim.json").read_text())
+    mocap = health(out, "mocap")
+    assert sim["natnet_frames_sent"] >= sim["steps"] - 1
+    assert mocap["events"]["natnet_frames"] >= sim["steps"] - 1  # every pose came over NatNet
+    assert "blimp/v1/sim/mocap" not in mocap["received"]
+
+
+def test_false_detections_are_rejected_not_flown(lab_run):
+    result, out = lab_run
+    assert result.returncode == 0
+    mocap = health(out, "mocap")
+    rejected = sum(n for key, n in mocap["rejected"].items() if key.startswith("natnet:"))
+    frames = mocap["events"]["natnet_frames"]
+    assert 0.03 * frames < rejected < 0.07 * frames  # the 5 % displaced, no more, no fewer
+    assert mocap["events"].get("mocap_dropouts", 0) == 0
+
+
+def test_pulled_serial_link_zeroes_the_motors_and_recovers(lab_run):
+    result, out = lab_run
+    assert result.returncode == 0
+    table = rows(out)
+    motors = lambda r: (r["m1"], r["m2"], r["m3"], r["m4"])
+    before = [r for r in table if PULL - 1.0 <= r["t"] < PULL]
+    cut = [r for r in table if PULL + LINK_TIMEOUT + 0.011 <= r["t"] < PULL + OUTAGE]
+    after = [r for r in table if PULL + OUTAGE + 1.0 <= r["t"] < PULL + OUTAGE + 3.0]
+    assert any(any(motors(r)) for r in before)
+    assert cut and all(motors(r) == (0.0, 0.0, 0.0, 0.0) for r in cut)  # the board's link timeout acted
+    assert any(any(motors(r)) for r in after)  # the bridge reopened the port by itself
+    log = [line for line in (out / "logs" / "radio.log").read_text().splitlines() if "radio link" in line]
+    assert "radio link up" in log[0] and "radio link LOST" in log[1] and "radio link up" in log[2]  # reported, reopened
+    assert health(out, "radio")["events"]["radio_link_losses"] >= 1  # (the simulator's exit is one more)
+    assert math.isfinite(table[-1]["z"])

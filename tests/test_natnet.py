@@ -1,0 +1,274 @@
+"""NatNet: our codec and emulator against the two third-party clients (`natnet`, `motioncapture`),
+our client in unicast and multicast, the pose gate, and the mocap bridge process reading the
+emulator's stream over real UDP, publishing on real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+import sys
+import threading
+
+import natnet as natnet_pkg
+import numpy as np
+import pytest
+import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from apps.natnet_client import NatNetClient
+from apps.natnet_server import NatNetServer
+from blimp_core import natnet
+from blimp_core.bus import zenoh_config
+from blimp_core.flight import yaw_from_quaternion
+from blimp_core.messages import Pose
+from blimp_core.mocap import PoseGate
+from blimp_core.sixdof import quaternion_from_euler
+from conftest import ROOT, free_port, wait_for
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def f32(v):
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
+def world_pose(k: int):
+    """A distinct pose per frame: a slow helix, yawing."""
+    t = 0.01 * k
+    return (0.5 * math.cos(t), 0.5 * math.sin(t), 1.0 + 0.1 * t), quaternion_from_euler(0.0, 0.0, 0.3 * t)
+
+
+class Streamer:
+    """The emulator in a thread, streaming world_pose(k) at 100 Hz (camera time 0.01 k + 12.345)."""
+
+    def __init__(self, host: str = "127.0.0.1", **kw):
+        kw.setdefault("data_port", free_port())  # where libmotioncapture listens in unicast
+        self.server = NatNetServer([natnet.RigidBodyDef("blimp", 7)], host, 0, **kw)
+        self.sent: dict[int, tuple] = {}
+        self.stop = threading.Event()
+        self.displace: set[int] = set()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def stamp(self, k: int) -> float:
+        return 12.345 + 0.01 * k
+
+    def run(self):
+        k = 0
+        while not self.stop.wait(0.01):
+            position, q = world_pose(k)
+            if k in self.displace:
+                position = (position[0] + 0.5, position[1], position[2])
+            self.server.send_frame(k, self.stamp(k), {7: (position, q)})
+            self.sent[k] = natnet.from_world(position, q, self.server.up_axis)
+            k += 1
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        self.server.close()
+
+
+@pytest.fixture
+def streamer():
+    s = Streamer()
+    yield s
+    s.close()
+
+
+# ---------------------------------------------------------------- codec
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(-10, 10), st.floats(-10, 10), st.floats(0, 5), st.floats(-3, 3),
+       st.floats(0, 1e6), st.booleans())
+def test_frame_round_trip(number, x, y, z, yaw, stamp, valid):
+    q = quaternion_from_euler(0.0, 0.0, yaw)
+    frame = natnet.Frame(number, (natnet.RigidBody(3, (x, y, z), q, 0.001, valid),), stamp, 5, 6, 7)
+    message_id, payload = natnet.split_message(natnet.encode_frame(frame))
+    back = natnet.decode_frame(payload)
+    assert message_id == natnet.FRAMEOFDATA and back.number == number and back.timestamp == stamp
+    body = back.rigid_bodies[0]
+    assert body.tracking_valid == valid and body.position == tuple(f32(v) for v in (x, y, z))
+    assert (back.mid_exposure, back.received, back.transmit) == (5, 6, 7)
+
+
+def test_decode_errors_name_the_field():
+    raw = natnet.encode_frame(natnet.Frame(1, (natnet.RigidBody(1, (0, 0, 1), (0, 0, 0, 1)),), 1.0))
+    _, payload = natnet.split_message(raw)
+    with pytest.raises(natnet.NatNetError, match=r"frame\.suffix: truncated"):
+        natnet.decode_frame(payload[:-8])
+    with pytest.raises(natnet.NatNetError, match="length field"):
+        natnet.split_message(raw[:-1])
+    bad = bytearray(payload)
+    struct.pack_into("<4f", bad, 16 + 12, 0.0, 0.0, 0.0, 0.5)  # the quaternion of body 0
+    with pytest.raises(natnet.NatNetError, match=r"rigid_body\[0\]\.quaternion: norm"):
+        natnet.decode_frame(bytes(bad))
+    with pytest.raises(natnet.NatNetError, match="rigid_bodies: count -1"):
+        natnet.decode_frame(payload[:12] + struct.pack("<i", -1) + payload[16:])
+    info = natnet.ServerInfo("x", (4, 1, 0, 0), (4, 1, 0, 0), 1, 1511, False, "239.255.42.99")
+    with pytest.raises(natnet.NatNetError, match="natnet_version: 4.1.0.0"):
+        natnet.decode_serverinfo(natnet.split_message(natnet.encode_serverinfo(info))[1])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0, 4), st.floats(-3.1, 3.1))
+def test_axis_mapping_keeps_the_pose(x, y, z, yaw):
+    q = quaternion_from_euler(0.0, 0.0, yaw)
+    for up in ("y", "z"):
+        mp, mq = natnet.from_world((x, y, z), q, up)
+        wp, wq = natnet.to_world(mp, mq, up)
+        assert np.allclose(wp, (x, y, z)) and np.allclose(wq, q)
+    mp, mq = natnet.from_world((x, y, z), q, "y")
+    assert mp[1] == z  # Motive's Y is up
+    assert math.isclose(yaw_from_quaternion(*natnet.to_world(mp, mq, "y")[1]), yaw, abs_tol=1e-9)
+
+
+# ---------------------------------------------------------------- third-party clients and ours
+
+
+def test_natnet_package_motioncapture_and_our_client_read_the_same_stream(streamer):
+    port = streamer.server.command_port
+    theirs: list = []
+    pkg = natnet_pkg.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1", use_multicast=False,
+                                  command_port=port)
+    pkg.on_data_frame_received_event.handlers.append(theirs.append)
+    pkg.connect(timeout=5.0)
+    pkg.run_async()
+    ours: list = []
+    client = NatNetClient("127.0.0.1", port, on_frame=ours.append).start()
+    # libmotioncapture blocks holding the GIL while it waits: a child process, bounded by a timeout
+    script = ("import json, motioncapture\n"
+              f"mc = motioncapture.connect('optitrack', {{'hostname': '127.0.0.1', 'port_command': '{port}'}})\n"
+              "for _ in range(20):\n"
+              "    mc.waitForNextFrame()\n"
+              "    for name, b in mc.rigidBodies.items():\n"
+              "        r = b.rotation\n"
+              "        print(json.dumps([name, [float(v) for v in b.position], [r.x, r.y, r.z, r.w]]), flush=True)\n")
+    mc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=30)
+    try:
+        wait_for(lambda: len(theirs) > 20 and len(ours) > 20, 10, "frames at both Python clients")
+    finally:
+        pkg.shutdown()
+        client.stop()
+    assert mc.returncode == 0, mc.stderr
+    sent = {k: (tuple(map(f32, p)), tuple(map(f32, q))) for k, (p, q) in dict(streamer.sent).items()}
+    for frame in theirs[-10:]:  # natnet: same frame number, body, pose, camera time
+        k = frame.prefix.frame_number
+        body = frame.rigid_bodies[0]
+        assert body.id_num == 7 and body.tracking_valid and (tuple(body.pos), tuple(body.rot)) == sent[k]
+        assert frame.suffix.timestamp == streamer.stamp(k)
+    for frame in ours[-10:]:
+        body = frame.rigid_bodies[0]
+        assert (body.position, body.quaternion) == sent[frame.number] and frame.timestamp == streamer.stamp(frame.number)
+    lines = [json.loads(line) for line in mc.stdout.splitlines() if line.startswith("[")]
+    assert len(lines) == 20 and all(name == "blimp" for name, _, _ in lines)  # the name from MODELDEF
+    poses = set(sent.values())
+    for _, position, rotation in lines:  # libmotioncapture: no frame numbers, so: one of the frames sent
+        assert (tuple(map(f32, position)), tuple(map(f32, rotation))) in poses
+
+
+def test_multicast_reaches_the_natnet_package_and_our_client():
+    data_port = free_port()
+    s = Streamer(multicast=True, data_port=data_port, multicast_group="239.255.42.117")
+    try:
+        ours: list = []
+        client = NatNetClient("127.0.0.1", s.server.command_port, multicast=True, interface="127.0.0.1",
+                              on_frame=ours.append).start()
+        theirs: list = []
+        pkg = natnet_pkg.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1",
+                                      multicast_address="239.255.42.117", use_multicast=True,
+                                      command_port=s.server.command_port, data_port=data_port)
+        pkg.on_data_frame_received_event.handlers.append(theirs.append)
+        pkg.connect(timeout=5.0)
+        pkg.run_async()
+        try:
+            wait_for(lambda: len(theirs) > 10 and len(ours) > 10, 10, "multicast frames at both clients")
+        finally:
+            pkg.shutdown()
+            client.stop()
+        assert client.info.multicast and client.info.data_port == data_port
+        assert {f.number for f in ours[-5:]} <= set(s.sent)
+        assert theirs[-1].suffix.timestamp == s.stamp(theirs[-1].prefix.frame_number)
+    finally:
+        s.close()
+
+
+def test_server_discovery_by_broadcast_on_the_command_port():
+    streamer = Streamer(host="0.0.0.0")  # as Motive: listening on every interface, broadcasts included
+    infos: list = []
+    client = NatNetClient("", streamer.server.command_port, discovery_address="127.255.255.255",
+                          on_info=lambda info, addr: infos.append(addr)).start()
+    try:
+        wait_for(lambda: infos and client.frames > 5, 10, "a discovered server streaming")
+    finally:
+        client.stop()
+        streamer.close()
+    assert infos[0] == ("127.0.0.1", streamer.server.command_port)
+
+
+# ---------------------------------------------------------------- the gate
+
+
+def test_gate_rejects_false_detections_and_reports_dropouts():
+    rng = np.random.default_rng(3)
+    gate = PoseGate(max_speed=5.0, max_acceleration=5.0, gate_distance=0.1, dropout_timeout=0.5)
+    outliers = set(int(k) for k in rng.choice(np.arange(5, 1000), 50, replace=False))  # 5 %
+    wrong = 0
+    for k in range(1000):
+        t = 0.01 * k
+        p = (0.1 * t, 0.0, 1.5 + 0.001 * rng.normal())
+        if k in outliers:
+            d = rng.normal(size=3)
+            p = tuple(a + 0.5 * b / np.linalg.norm(d) for a, b in zip(p, d))
+        accepted = gate.step(t, p).accepted
+        wrong += accepted == (k in outliers) and k > 1  # frames 0, 1: acquisition
+    assert wrong == 0 and gate.dropouts == 0
+    for k in range(1000, 1100):  # 1 s untracked: lost once, after 0.5 s
+        gate.step(0.01 * k, None)
+        if k == 1049:
+            assert not gate.lost
+    assert gate.lost and gate.dropouts == 1
+    assert not gate.step(11.0, (1.1, 0.0, 1.5)).accepted  # re-acquisition needs two agreeing frames
+    assert gate.step(11.01, (1.101, 0.0, 1.5)).accepted and not gate.lost
+
+
+# ---------------------------------------------------------------- the bridge process
+
+
+def test_mocap_bridge_publishes_the_emulated_camera_time_and_gates_outliers(iso, streamer):
+    streamer.displace = set(range(0, 100000, 23))
+    dep = iso.deployment("deploy/sim.toml")
+    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
+                                     namespace=False))
+    poses: list[Pose] = []
+    session = zenoh.open(zenoh_config(dep["zenoh"]))
+    sub = session.declare_subscriber("blimp/v1/pose", lambda s: poses.append(Pose.decode(s.payload.to_bytes())))
+    sets = iso.sets('time.mode="wall"', 'mocap_bridge.source="natnet"', 'mocap_bridge.stamps="camera"',
+                    f"mocap_bridge.command_port={streamer.server.command_port}", 'mocap_bridge.rigid_body={v1="blimp"}',
+                    "recording.enabled=false")
+    bridge = subprocess.Popen([sys.executable, "-m", "apps.mocap_bridge", "--config", "deploy/sim.toml",
+                               "--process", "mocap", *sets], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: len(poses) > 300, 30, "300 poses from the bridge")
+    finally:
+        bridge.terminate()
+        _, err = bridge.communicate(timeout=10)
+        sub.undeclare()
+        session.close()
+        router.close()
+    assert bridge.returncode == 0, err
+    assert "NatNet server 127.0.0.1" in err
+    for pose in poses[5:]:
+        k = pose.seq
+        assert pose.stamp == streamer.stamp(k)  # the camera time, not the arrival time
+        assert pose.valid == (k not in streamer.displace), k
+        if pose.valid:
+            position, q = world_pose(k)
+            assert math.dist((pose.x, pose.y, pose.z), position) < 1e-6  # Y-up mapped back to the world
+            assert math.isclose(yaw_from_quaternion(pose.qx, pose.qy, pose.qz, pose.qw),
+                                yaw_from_quaternion(*q), abs_tol=1e-6)
+    assert sum(not p.valid for p in poses[5:]) >= 5
