@@ -39,6 +39,12 @@ def cmd_sim(args) -> int:
     return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer)
 
 
+def cmd_doctor(args) -> int:
+    from apps.doctor import run_doctor
+
+    return run_doctor(args.config, args.set)
+
+
 def cmd_mission(args) -> int:
     import tomllib
 
@@ -205,6 +211,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_mission)
+    p = sub.add_parser("doctor", help="check the lab's links (NatNet stream, rigid bodies, serial port, radio), "
+                                      "one line each, with what to fix")
+    _with_config(p, "deploy/lab.toml")
+    p.set_defaults(func=cmd_doctor)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment")
     _with_config(p, "deploy/sim.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")

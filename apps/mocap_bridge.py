@@ -20,9 +20,9 @@ from blimp_core.mocap import PoseGate
 from blimp_core.natnet import Frame, to_world
 
 
-def rigid_body_of(node: Node, cfg: dict) -> int | str:
-    """The configured rigid body of this vehicle (id or name); default: its place in the vehicle list."""
-    chosen = cfg["rigid_body"].get(node.vehicle, node.deployment.vehicles.index(node.vehicle) + 1)
+def rigid_body_of(deployment, vehicle: str) -> int | str:
+    """The configured rigid body of a vehicle (id or name); default: its place in the vehicle list."""
+    chosen = deployment["mocap_bridge"]["rigid_body"].get(vehicle, deployment.vehicles.index(vehicle) + 1)
     return int(chosen) if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen)
 
 
@@ -79,7 +79,7 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> bool
     """Start the NatNet client; True when the pose stamps are on the node's clock."""
     from apps.natnet_client import NatNetClient
 
-    wanted = rigid_body_of(node, cfg)
+    wanted = rigid_body_of(node.deployment, node.vehicle)
     stamps = cfg["stamps"] if cfg["stamps"] != "auto" else ("camera" if node.sim_time else "local")
     offset: list[float] = []  # local clock - camera clock, the smallest seen (the least delayed frame)
 

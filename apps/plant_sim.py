@@ -20,6 +20,7 @@ from pathlib import Path
 
 import rerun as rr
 
+from apps.mocap_bridge import rigid_body_of
 from blimp_core import natnet
 from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
@@ -49,9 +50,9 @@ class Vehicle:
         self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
                                  outlier_rate=cfg["outlier_rate"], outlier_distance=cfg["outlier_distance"],
                                  seed=cfg["seed"] + index)
-        chosen = node.deployment["mocap_bridge"]["rigid_body"].get(name, index + 1)  # as the bridge will look
-        self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen),
-                                        int(chosen) if str(chosen).isdigit() else index + 1)
+        chosen = rigid_body_of(node.deployment, name)  # what the bridge will look for
+        self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) else chosen,
+                                        chosen if isinstance(chosen, int) else index + 1)
         self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"])
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)

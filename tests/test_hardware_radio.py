@@ -143,3 +143,47 @@ def test_a_stale_disarm_is_taken_a_stale_command_is_not():
     assert fw.receive(0.02, motor_frame(MotorPayload(10, False, False, (0, 0, 0, 0))))  # the host's failsafe
     assert fw.motors(0.02) == (0, 0, 0, 0) and fw.last_seq == 10
     assert fw.receive(0.03, motor_frame(MotorPayload(11, True, False, (100, 0, 0, 0)))) and fw.motors(0.03)[0] == 100
+
+
+def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):
+    from apps.natnet_server import NatNetServer
+    from blimp_core import natnet
+    from conftest import blimp, free_port
+    from blimp_core.sixdof import quaternion_from_euler
+
+    server = NatNetServer([natnet.RigidBodyDef("blimp", 1)], "127.0.0.1", 0, data_port=free_port())
+    stop = threading.Event()
+
+    def stream():
+        k = 0
+        while not stop.wait(0.01):
+            server.send_frame(k, 0.01 * k, {1: ((0.0, 0.0, 1.5), quaternion_from_euler(0.0, 0.0, 0.0))})
+            k += 1
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    board = Board(tmp_path / "xbee", escaped=True)
+    sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={server.command_port}",
+            "--set", f'radio_bridge.serial_port="{tmp_path / "xbee"}"']
+    try:
+        good = blimp("doctor", "--config", "deploy/lab.toml", *sets, timeout=60)
+        wrong = blimp("doctor", "--config", "deploy/lab.toml", *sets, "--set", "mocap_bridge.rigid_body={v1=4}",
+                      "--set", "radio_bridge.api_mode=1", timeout=60)
+    finally:
+        stop.set()
+        streamer.join(2)
+        server.close()
+        board.close()
+    assert good.returncode == 0, good.stdout + good.stderr
+    lines = good.stdout.splitlines()
+    assert any(line.startswith("ok") and "natnet stream" in line and "frames/s" in line for line in lines)
+    assert any(line.startswith("ok") and "blimp radio" in line and "acknowledged" in line for line in lines)
+    assert board.firmware.accepted >= 1 and board.firmware.motors(0.0) == (0, 0, 0, 0)  # a disarmed frame
+    assert wrong.returncode == 1
+    assert "FAIL  rigid body of v1: 4 is not in the stream (bodies: [1]" in wrong.stdout
+    assert "fix: set [mocap_bridge] rigid_body" in wrong.stdout
+    assert "FAIL  xbee module: answers, AP = 2" in wrong.stdout and "set [radio_bridge] api_mode = 2" in wrong.stdout
+    missing = blimp("doctor", "--config", "deploy/lab.toml", "--set", f'radio_bridge.serial_port="{tmp_path / "no"}"',
+                    "--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={free_port()}",
+                    timeout=60)
+    assert missing.returncode == 1 and "does not exist" in missing.stdout and "no answer from" in missing.stdout
