@@ -191,7 +191,7 @@ def main_loop(node: Node, cfg: dict) -> int:
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
     period = 1.0 / cfg["rate"]
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
-    figures = {"steps": 0, "lockstep_timeouts": 0, "completed": False}
+    figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "completed": False}
     if cfg["radio"] == "serial":
         start_boards(node, vehicles, cfg, run_dir)
     if not wait_ready(node, chain_nodes(node)):
@@ -251,6 +251,9 @@ def main_loop(node: Node, cfg: dict) -> int:
                 target = start_wall + (t + period) / cfg["speed"]
                 while elapsed() < target and not node.stop_event.is_set():
                     node.poll(min(0.05, max(0.0, target - elapsed())))
+                node.poll(0.0)
+                if not all(answered(v, k, t, cfg) for v in vehicles):
+                    figures["late_steps"] += 1  # the answer to pose k missed the next step: a deadline miss
             node.poll(0.0)
             for v in vehicles:
                 if v.board is not None:

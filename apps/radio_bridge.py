@@ -121,6 +121,7 @@ def build(node: Node, cfg: dict) -> None:
             last["failsafe"] = False
             node.log.info("commands back: failsafe ended")
         send_frame(MotorPayload(alt.state_seq, armed, False, motors))
+        node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
         motors_out.put(Motors(seq=motors_out.next_seq(), stamp=alt.stamp, state_seq=alt.state_seq, commands=motors,
                               armed=armed, failsafe=""))
         if node.recorder:

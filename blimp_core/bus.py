@@ -30,7 +30,7 @@ import zenoh
 from . import config as configmod
 from .messages import Clock, DecodeError, Health, Sample
 from .recording import ENV_RUN_DIR, Recorder, recorder_from_env
-from .timing import FixedRate, SimClock, WallClock
+from .timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
 
@@ -42,6 +42,7 @@ _TICK = "tick"  # loop events other than samples: (kind, payload)
 _REJECT = "reject"
 _QUERY = "query"
 _CALL = "call"
+ENV_TRACE = "BLIMP_TRACE"
 
 
 def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
@@ -63,8 +64,10 @@ def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: li
 class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
-    def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool):
+    def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool,
+                 tracer: Callable[[str, Any], None] | None = None):
         self.key = key
+        self.tracer = tracer  # BLIMP_TRACE=1: (key, sample) after each put, for bench/pipeline_latency.py
         self.schema = schema
         congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, encoding="application/msgpack" if schema else None,
@@ -87,6 +90,8 @@ class Publisher:
             payload = sample.encode()
         self._pub.put(payload)
         self.sent += 1
+        if self.tracer is not None:
+            self.tracer(self.key, sample)
 
     @property
     def matching(self) -> bool:
@@ -168,6 +173,8 @@ class Node:
         self.rejected: Counter = Counter()
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
         self._on_close: list[Callable[[], None]] = []
+        # BLIMP_TRACE=1: (monotonic s, event, pose seq) of every output, written at close for the benchmarks
+        self.traces: list[tuple[float, str, int]] | None = [] if os.environ.get(ENV_TRACE) == "1" else None
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
         self._next_health = 0.0
@@ -198,7 +205,8 @@ class Node:
         is reliable on simulated time (a lockstep run must lose nothing) and dropping on the wall
         clock (a late control sample is worse than none)."""
         reliable = self.sim_time if reliable is None else reliable
-        pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable)
+        pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable,
+                        self._trace_sample if self.traces is not None else None)
         self._publishers.append(pub)
         return pub
 
@@ -244,6 +252,17 @@ class Node:
         """From any thread (a socket or serial reader): run handler(value) in the node loop, in
         order with the samples, like a Zenoh input."""
         self._events.put((_CALL, (handler, value)))
+
+    def trace(self, event: str, pose_seq: int) -> None:
+        """Record that `event` happened now for the frame `pose_seq` (when tracing)."""
+        if self.traces is not None:
+            self.traces.append((elapsed(), event, pose_seq))
+
+    def _trace_sample(self, key: str, sample: Any) -> None:
+        frame = getattr(sample, "pose_seq", None)
+        if frame is None:
+            frame = getattr(sample, "state_seq", getattr(sample, "seq", -1))
+        self.traces.append((elapsed(), key.rsplit("/", 1)[-1] if key.startswith("blimp/") else key, frame))
 
     def on_close(self, release: Callable[[], None]) -> None:
         """Run release() when the node closes (before the session does)."""
@@ -395,6 +414,10 @@ class Node:
             path = Path(run_dir) / "health" / f"{self.name}.{os.getpid()}.json"
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({**self.health().to_map(), "vehicle": self.vehicle}, indent=1))
+            if self.traces is not None:
+                path = Path(run_dir) / "trace" / f"{self.name}.{os.getpid()}.json"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps({"node": self.name, "vehicle": self.vehicle, "events": self.traces}))
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None

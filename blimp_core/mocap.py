@@ -10,7 +10,7 @@ the frames alone, so a lockstep run stays deterministic whatever the order messa
 
 After `dropout_timeout` without an accepted pose the track is lost: the next pose is accepted when
 two consecutive frames agree within the speed limit (re-acquisition), since the prediction is
-meaningless by then.
+meaningless by then. The very first pose is taken as it is (see step()).
 """
 
 from __future__ import annotations
@@ -63,6 +63,10 @@ class PoseGate:
         predicted = None if self.lost else self.predict(stamp)
         if position is None:
             return GateResult(False, "not tracked", predicted)
+        if self.last is None:  # the first pose ever: nothing to check it against. Were it a reflection,
+            self.lost = False  # the true poses after it fail the gate, the track is lost after
+            self._accept(stamp, position)  # dropout_timeout and re-acquired on two agreeing frames
+            return GateResult(True, "", None)
         if self.lost:
             return self._reacquire(stamp, position)
         t0, p0 = self.last

@@ -225,7 +225,7 @@ def test_gate_rejects_false_detections_and_reports_dropouts():
             d = rng.normal(size=3)
             p = tuple(a + 0.5 * b / np.linalg.norm(d) for a, b in zip(p, d))
         accepted = gate.step(t, p).accepted
-        wrong += accepted == (k in outliers) and k > 1  # frames 0, 1: acquisition
+        wrong += accepted == (k in outliers)
     assert wrong == 0 and gate.dropouts == 0
     for k in range(1000, 1100):  # 1 s untracked: lost once, after 0.5 s
         gate.step(0.01 * k, None)

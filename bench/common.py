@@ -1,0 +1,75 @@
+"""What the multi-process benchmarks share: an isolated `blimp sim` run (own router port, Zenoh
+namespace and run directory), its traces (BLIMP_TRACE=1: every node's outputs, stamped with the
+system-wide monotonic clock), and percentiles."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def isolation(run_root: Path) -> list[str]:
+    return [f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]', f'zenoh.namespace="bench-{uuid.uuid4().hex[:10]}"',
+            f'deployment.run_root="{run_root}"']
+
+
+def sim(out: Path, *sets: str, config: str = "deploy/sim.toml", mission: str | None = None, realtime: bool = False,
+        trace: bool = True, timeout: float = 1800) -> dict:
+    """Run `blimp sim` (its exit code is not checked: a timed hold ends by [sim] duration) and return
+    its summary.json with the run directory."""
+    args = [sys.executable, "-m", "apps.cli", "sim", "--config", config, "--out", str(out)]
+    if mission:
+        args += ["--mission", mission]
+    if realtime:
+        args.append("--realtime")
+    for item in isolation(out.parent / "runs") + list(sets):
+        args += ["--set", item]
+    env = {**os.environ, "BLIMP_TRACE": "1" if trace else "0"}
+    subprocess.run(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["sim"] = json.loads((out / "sim.json").read_text()) if (out / "sim.json").exists() else {}
+    return summary
+
+
+def traces(run_dir: Path) -> dict[str, dict[int, float]]:
+    """event -> {pose seq: monotonic s of its first occurrence}, over all nodes of a run (events are
+    named by the output's last key part: pose, state, setpoint, altitude, planar, handoff, clock, ...)."""
+    out: dict[str, dict[int, float]] = {}
+    for path in sorted((run_dir / "trace").glob("*.json")):
+        data = json.loads(path.read_text())
+        for t, event, seq in data["events"]:
+            out.setdefault(event, {}).setdefault(seq, t)
+    return out
+
+
+def percentiles(values: list[float]) -> dict:
+    import numpy as np
+
+    if not values:
+        return {"n": 0}
+    a = np.asarray(values)
+    return {"n": len(values), "p50_ms": round(float(np.percentile(a, 50)) * 1e3, 3),
+            "p99_ms": round(float(np.percentile(a, 99)) * 1e3, 3), "max_ms": round(float(a.max()) * 1e3, 3),
+            "mean_ms": round(float(a.mean()) * 1e3, 3)}
+
+
+def stage_delays(tr: dict[str, dict[int, float]], chain: list[tuple[str, str]], skip: int = 100) -> dict:
+    """Per link (from event, to event): the delay percentiles over the frames both saw."""
+    result = {}
+    for a, b in chain:
+        common = sorted(set(tr.get(a, {})) & set(tr.get(b, {})))[skip:]
+        result[f"{a}->{b}"] = percentiles([tr[b][k] - tr[a][k] for k in common])
+    return result
