@@ -103,30 +103,62 @@ class DisturbanceFilter:
 
 
 class DisturbancePredictor:
-    """First-order time polynomial fitted on a sliding window of d_z-hat (3.4.2), evaluated ahead."""
+    """First-order time polynomial fitted on a sliding window of d_z-hat (3.4.2), evaluated ahead.
+
+    The least-squares line comes from running sums over the window (O(1) a step, whatever the rate:
+    the sums over the whole window made a 1 kHz controller spend most of its time here). The sums
+    are rebuilt from the window every REBUILD samples, about a fresh origin, so neither rounding
+    drift nor the size of t (hours of flight) erodes the fit."""
+
+    REBUILD = 1000
 
     def __init__(self, window: float):
         self.window = window
         self.times: deque[float] = deque()
         self.values: deque[float] = deque()
+        self._rebuild(0.0)
+
+    def _rebuild(self, origin: float) -> None:
+        self.origin = origin
+        ts = [t - origin for t in self.times]
+        self.s1, self.s2 = sum(ts), sum(x * x for x in ts)
+        self.sd, self.std = sum(self.values), sum(x * d for x, d in zip(ts, self.values))
+        self.since_rebuild = 0
 
     def add(self, t: float, d: float) -> None:
+        if self.since_rebuild >= self.REBUILD or not self.times:
+            self.times.append(t)
+            self.values.append(d)
+            self._drop_old(t)
+            self._rebuild(self.times[0])
+            return
         self.times.append(t)
         self.values.append(d)
+        x = t - self.origin
+        self.s1 += x
+        self.s2 += x * x
+        self.sd += d
+        self.std += x * d
+        self.since_rebuild += 1
+        self._drop_old(t)
+
+    def _drop_old(self, t: float) -> None:
         while self.times and self.times[0] < t - self.window - 1e-9:
-            self.times.popleft()
-            self.values.popleft()
+            x, d = self.times.popleft() - self.origin, self.values.popleft()
+            self.s1 -= x
+            self.s2 -= x * x
+            self.sd -= d
+            self.std -= x * d
 
     def line(self, t: float) -> tuple[float, float]:
         """(c0, c1): the fit is c0 + c1 (t' - t)."""
-        if len(self.times) < 2:
+        n = len(self.times)
+        if n < 2:
             return (self.values[-1] if self.values else 0.0), 0.0
-        ts = np.fromiter(self.times, float, len(self.times)) - t
-        ds = np.fromiter(self.values, float, len(self.values))
-        tm, dm = ts.mean(), ds.mean()
-        var = ((ts - tm) ** 2).sum()
-        c1 = ((ts - tm) * (ds - dm)).sum() / var if var > 0 else 0.0
-        return dm - c1 * tm, c1
+        tm, dm = self.s1 / n, self.sd / n
+        var = self.s2 - self.s1 * tm
+        c1 = (self.std - self.s1 * dm) / var if var > 1e-12 * max(1.0, self.s2) else 0.0
+        return dm - c1 * (tm - (t - self.origin)), c1
 
 
 class SmithPredictor:
