@@ -39,6 +39,15 @@ def cmd_sim(args) -> int:
     return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer)
 
 
+def cmd_bench(args) -> int:
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "bench" / "run_all.py"
+    return subprocess.run([sys.executable, str(script)] + (["--quick"] if args.quick else []) +
+                          (["--table"] if args.table else [])).returncode
+
+
 def cmd_doctor(args) -> int:
     from apps.doctor import run_doctor
 
@@ -215,6 +224,10 @@ def parser() -> argparse.ArgumentParser:
                                       "one line each, with what to fix")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_doctor)
+    p = sub.add_parser("bench", help="run the benchmarks (bench/), save bench/results/*.json, print the table")
+    p.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
+    p.add_argument("--table", action="store_true", help="only print the table of the saved figures")
+    p.set_defaults(func=cmd_bench)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment")
     _with_config(p, "deploy/sim.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")

@@ -1,9 +1,11 @@
 """Plant simulator: the 6-DOF V2 blimp(s), their mocap and the board's firmware; owner of time.
 
-Each step k (t = k / rate): publish blimp/clock, then per vehicle the mocap frame (seq k) on
-blimp/<v>/sim/mocap and the truth on blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait
-until the radio frame answering pose k has come for every vehicle (or step_timeout, counted); hand the
-frames to the firmware emulator, which drives the motors (Table B.1, link timeout); step the plant.
+Each step k (t = k / rate): publish blimp/clock (at most [sim] clock_rate Hz), then per vehicle the
+mocap frame (seq k) on blimp/<v>/sim/mocap (or in a NatNet frame, [sim] mocap) and the truth on
+blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait until the radio frame answering pose k
+has come for every vehicle (or step_timeout, counted); hand the frames to the firmware emulator
+(or the emulated XBee on a pty, [sim] radio), which drives the motors (Table B.1, link timeout);
+step the plant.
 Free-running (lockstep = false) paces to the wall clock at [sim] speed instead.
 
 It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
@@ -190,6 +192,7 @@ def main_loop(node: Node, cfg: dict) -> int:
     vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
     period = 1.0 / cfg["rate"]
+    clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
     figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "completed": False}
     if cfg["radio"] == "serial":
@@ -212,7 +215,8 @@ def main_loop(node: Node, cfg: dict) -> int:
     try:
         while not node.stop_event.is_set():
             t = k * period
-            clock.put(Clock(seq=k, stamp=t, step=k, dt=period))
+            if k % clock_every == 0:  # every node follows this; more than clock_rate Hz is wasted on it
+                clock.put(Clock(seq=k, stamp=t, step=k, dt=period * clock_every))
             for v in vehicles:
                 tr = v.truth
                 v.rows.append([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),

@@ -104,6 +104,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True),
         "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
         "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
+        "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
+                           "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
     },
     "launcher": {
         "backoff_initial": Key(float, 0.5, lo=0.0, hi=60.0, doc="s before the first restart"),
@@ -124,6 +126,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
     "sim": {
         "plant": Key(str, "6dof", choices=("6dof", "nominal"), doc="the 6-DOF model or the nominal models"),
         "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: plant steps and mocap frames"),
+        "clock_rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz at most of blimp/clock: the nodes' timers "
+                          "need no finer time, and each tick costs every node a message"),
         "lockstep": Key(bool, True, doc="step k+1 only when the radio frame answering pose k has come"),
         "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted)"),
         "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),

@@ -29,8 +29,13 @@ log = logging.getLogger("blimp.recording")
 class Recorder:
     """One process's view of the run's recording."""
 
-    def __init__(self, node: str, vehicle: str, run_dir: Path, recording_id: str, viewer_url: str = ""):
+    def __init__(self, node: str, vehicle: str, run_dir: Path, recording_id: str, viewer_url: str = "",
+                 scalar_rate: float = 0.0):
         self.vehicle = vehicle
+        # scalars at most scalar_rate Hz per call site (0: all): a 1 kHz loop need not record at 1 kHz,
+        # and Rerun logging costs ~20 us a scalar, more than the control step itself
+        self.scalar_period = 1.0 / scalar_rate if scalar_rate > 0 else 0.0
+        self._last_logged: dict[tuple, float] = {}
         self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         rrd_dir = Path(run_dir) / "rrd"
         rrd_dir.mkdir(parents=True, exist_ok=True)
@@ -45,6 +50,12 @@ class Recorder:
 
     def scalars(self, stamp: float, **values: float) -> None:
         """Log scalars under /<vehicle>/<name> at source time `stamp` (names may contain '/')."""
+        if self.scalar_period:
+            site = tuple(values)
+            last = self._last_logged.get(site)
+            if last is not None and stamp - last < self.scalar_period - 1e-6:
+                return
+            self._last_logged[site] = stamp
         self.stream.set_time(TIMELINE, duration=stamp)
         for name, value in values.items():
             self.stream.log(self.entity(name), rr.Scalars(float(value)))
@@ -57,14 +68,14 @@ class Recorder:
         self.stream.disconnect()  # flushes and writes the footer
 
 
-def recorder_from_env(node: str, vehicle: str, viewer_url: str = "") -> Recorder | None:
+def recorder_from_env(node: str, vehicle: str, viewer_url: str = "", scalar_rate: float = 0.0) -> Recorder | None:
     """The recorder the launcher asked for, or None when this process runs outside a launch."""
     run_dir = os.environ.get(ENV_RUN_DIR)
     recording_id = os.environ.get(ENV_RECORDING_ID)
     if not run_dir or not recording_id:
         log.info("not started by the launcher (no %s/%s): not recording", ENV_RUN_DIR, ENV_RECORDING_ID)
         return None
-    return Recorder(node, vehicle, Path(run_dir), recording_id, viewer_url)
+    return Recorder(node, vehicle, Path(run_dir), recording_id, viewer_url, scalar_rate)
 
 
 def rerun_cli() -> str:

@@ -1,0 +1,87 @@
+"""Every benchmark, one after the other (`blimp bench [--quick]`), then the table of the latest
+figures from bench/results/*.json. Each script also runs alone: `python bench/NAME.py --help`.
+
+--quick shortens the multi-process runs (10 s instead of 30 s of pipeline, fewer rates, 1-2 vehicles)
+for a look in about five minutes (the saved files hold the shorter runs' figures until the next full run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+
+FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
+        ["lockstep_speed.py"], ["fleet.py"]]
+QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
+         ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
+         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"]]
+
+
+def load(name: str) -> dict:
+    path = RESULTS / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def table() -> str:
+    """Markdown rows: what, figure, target."""
+    rows = []
+    p = load("plant_step")
+    if p:
+        rows.append(("one 10 ms step of the 6-DOF plant", f"{p['us_per_step']} us ({p['times_real_time']}x real time)",
+                     "< 100 us"))
+    a = load("altitude_step")
+    if a:
+        rows.append(("one altitude chain step", f"{a['v2_100hz_us']} us V2 at 100 Hz, {a['prototype_10hz_us']} us "
+                     "prototype at 10 Hz", "< 200 us"))
+    f = load("flight_step")
+    if f:
+        rows.append(("one planar chain step / composed 3D step", f"{f.get('planar_step_us')} us / "
+                     f"{f['control_step_us']} us; in-process waypoints {f['waypoints_times_real_time']}x", "< 500 us"))
+    pl = load("pipeline_latency")
+    for run in pl.get("runs", []):
+        e, hop = run["pose_to_radio"], run["raw_hop"]
+        rows.append((f"pose -> radio frame, free-running {run['rate_hz']:.0f} Hz",
+                     f"p50 {e.get('p50_ms')} ms, p99 {e.get('p99_ms')} ms, max {e.get('max_ms')} ms; raw hop p50 "
+                     f"{hop.get('p50_ms')} / p99 {hop.get('p99_ms')} ms; ratio to 4 hops {run.get('ratio_p50')}",
+                     "p50 < 2 ms, p99 < 5 ms, ratio < 1.5" if run["rate_hz"] == 100 else "sustained"))
+    r = load("rate_limit")
+    if r:
+        rows.append(("highest rate, < 0.1 % misses", f"pipelined {r.get('sustained_pipelined_hz')} Hz; answer within "
+                     f"one period: {r.get('sustained_hz')} Hz", ">= 1000 Hz"))
+    ls = load("lockstep_speed")
+    if ls:
+        rows.append(("lockstep `blimp sim`, waypoints", f"{ls['multi_process_x']}x real time (in one process "
+                     f"{ls['in_process_x']}x, ratio {ls['ratio']})", ">= 10x"))
+    fl = load("fleet")
+    if fl:
+        rows.append(("fleet, lockstep", ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} "
+                                                  f"CPU s/vehicle)" for x in fl["runs"]), ">= 2x for 10"))
+    lines = ["| what | figure | target |", "|---|---|---|"] + [f"| {w} | {fig} | {t} |" for w, fig, t in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="blimp bench")
+    parser.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
+    parser.add_argument("--table", action="store_true", help="only print the table of the saved figures")
+    args = parser.parse_args(argv)
+    failed = []
+    if not args.table:
+        for script in QUICK if args.quick else FULL:
+            print(f"== {' '.join(script)}", flush=True)
+            if subprocess.run([sys.executable, str(HERE / script[0]), *script[1:]], cwd=HERE).returncode:
+                failed.append(script[0])
+    print(table())
+    if failed:
+        print(f"failed: {', '.join(failed)}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
