@@ -38,7 +38,9 @@ def sim(out: Path, *sets: str, config: str = "deploy/sim.toml", mission: str | N
     for item in isolation(out.parent / "runs") + list(sets):
         args += ["--set", item]
     env = {**os.environ, "BLIMP_TRACE": "1" if trace else "0"}
-    subprocess.run(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=timeout)
+    run = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    if not (out / "summary.json").exists():
+        raise SystemExit(f"blimp sim did not run (exit {run.returncode}): {run.stderr.strip()[-500:]}")
     summary = json.loads((out / "summary.json").read_text())
     summary["sim"] = json.loads((out / "sim.json").read_text()) if (out / "sim.json").exists() else {}
     return summary

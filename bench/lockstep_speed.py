@@ -1,42 +1,60 @@
 """Lockstep speed: simulated seconds per wall second of `blimp sim` (seven processes, waypoints),
-beside the same flight composed in one process (target: >= 10x real time for one vehicle).
+beside the same flight composed in one process, and where each step's wall time goes (per link,
+from the nodes' traces). Target: >= 10x real time for one vehicle.
 
     python bench/lockstep_speed.py      prints the figures, writes bench/results/lockstep_speed.json
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
+from common import percentiles, sim, stage_delays, traces
 from results_io import save
 
 from blimp_core.scenarios import NAMED, run_flight
 from blimp_core.timing import elapsed
 
-ROOT = Path(__file__).resolve().parents[1]
+# one step: the simulator's clock and pose, then the chain, then the frame back to the simulator
+CHAIN = [("clock", "mocap"), ("mocap", "pose"), ("pose", "state"), ("state", "setpoint"), ("setpoint", "altitude"),
+         ("setpoint", "planar"), ("altitude", "handoff"), ("planar", "handoff")]
+CRITICAL = ["clock->mocap", "mocap->pose", "pose->state", "state->setpoint", "setpoint->altitude", "altitude->handoff",
+            "handoff->next clock"]
 
 
 def main() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        subprocess.run([sys.executable, "-m", "apps.cli", "sim", "--out", f"{tmp}/run"], cwd=ROOT, check=True,
-                       stdout=subprocess.DEVNULL)
-        summary = json.loads(Path(tmp, "run", "summary.json").read_text())
+        out = Path(tmp) / "run"
+        summary = sim(out)
+        tr = traces(out)
+    links = stage_delays(tr, CHAIN)
+    following = {k - 1: t for k, t in tr.get("clock", {}).items()}
+    common = sorted(set(tr.get("handoff", {})) & set(following))[100:]
+    links["handoff->next clock"] = percentiles([following[k] - tr["handoff"][k] for k in common])
+    critical_ms = round(sum(links[name].get("mean_ms", 0.0) for name in CRITICAL), 3)
     start = elapsed()
     rows, _ = run_flight(NAMED["waypoints"])
     in_process = rows[-1]["t"] / (elapsed() - start)
     result = {"name": "lockstep_speed", "target_x": 10.0, "multi_process_x": round(summary["sim_per_wall"], 2),
               "in_process_x": round(in_process, 1), "ratio": round(in_process / summary["sim_per_wall"], 1),
               "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
-              "where_the_time_goes": "each 10 ms step crosses six process hops (sim -> mocap -> estimator -> "
-                                     "sequencer -> 2 controllers -> radio -> sim), each a Zenoh delivery and a thread "
-                                     "wake-up (~0.3-1 ms on this machine, NOTES-zenoh-rerun.md); issue 10 profiles it"}
+              "links_ms": links, "critical_path_mean_ms": critical_ms,
+              "where_the_time_goes": "a 10 ms step is a chain of seven links (the means in links_ms add up to "
+                                     "critical_path_mean_ms); each is one Zenoh delivery (raw hop ~0.2-0.5 ms p50, "
+                                     "bench/raw_hop.py) plus the receiving node's thread wake-ups, decode + "
+                                     "validation, step, encode + put (~0.4-0.9 ms of CPU a message per node: "
+                                     "bench/profile_nodes.py); the controllers' and the radio's links are the longest "
+                                     "because they wait for both of their inputs",
+              "what_would_fix_it": "(1) in simulation, compose the middle of the chain (estimator, sequencer, "
+                                   "controllers) in one process per vehicle, as ROS 2 composable nodes do, keeping the "
+                                   "process boundary where the lab has it (mocap bridge, radio bridge): 4 of 7 links "
+                                   "go; (2) msgspec Structs for the schemas (decode + encode + validation is ~30 % of "
+                                   "a node's Python time); (3) run handlers on the Zenoh callback thread in lockstep "
+                                   "(one thread wake-up less per link)"}
     result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
-          f"the same flight in one process: {result['in_process_x']}x")
+          f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step")
     return result
 
 

@@ -6,7 +6,7 @@ misses, by two readings of "deadline":
   `PIPELINE_PERIODS` periods late: every stage keeps up, the latency stays bounded.
 Rates are tried upwards; each run holds a point for --seconds.
 
-    python bench/rate_limit.py [--seconds 10] [--rates 100 200 500 1000 2000]
+    python bench/rate_limit.py [--seconds 10] [--rates 100 200 500 1000]   ([sim] rate goes to 1000 Hz)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ PIPELINE_PERIODS = 10
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--rates", type=float, nargs="+", default=[100.0, 200.0, 500.0, 1000.0, 2000.0])
+    parser.add_argument("--rates", type=float, nargs="+", default=[100.0, 200.0, 500.0, 1000.0])
     args = parser.parse_args(argv)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -16,7 +16,7 @@ from .altitude import AltitudeController, AltitudeGains, DisturbanceFilter, dist
 from .differentiators import homd
 from .mission import Reference, wrap_angle
 from .params import AltitudeModel, PlanarModel
-from .planar import PlanarController, PlanarGains, PlanarReference, point_q, split_motors
+from .planar import PlanarController, PlanarGains, PlanarReference, split_motors
 
 # V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
 # `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles

@@ -13,7 +13,7 @@ a model with b_psi < 0; nothing else changes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .differentiators import homd
 from .nominal import kappa_1, kappa_2, kappa_3

@@ -244,3 +244,28 @@ def test_scenario_file_and_its_errors(tmp_path):
     bad.write_text('[scenario]\n[disturbance]\nd_z = [{type = "sin"}]\n')
     result = blimp("scenario", "--file", str(bad), timeout=60)
     assert result.returncode == 2 and "disturbance.d_z[0]: unknown type 'sin'" in result.stderr
+
+
+def test_disturbance_predictor_running_sums_equal_the_direct_fit_over_hours():
+    from collections import deque
+
+    from blimp_core.altitude import DisturbancePredictor
+
+    rng = np.random.default_rng(5)
+    predictor, times, values = DisturbancePredictor(1.0), deque(), deque()
+    worst = 0.0
+    for k in range(30_000):  # 1 kHz, starting 3 h into a flight: large t, many rebuilds
+        t = 10_800.0 + 0.001 * k
+        d = 0.3 * math.sin(t) + 0.01 * rng.normal()
+        predictor.add(t, d)
+        times.append(t)
+        values.append(d)
+        while times[0] < t - 1.0 - 1e-9:
+            times.popleft()
+            values.popleft()
+        if k % 499 == 1:
+            ts, ds = np.array(times) - t, np.array(values)
+            c1 = ((ts - ts.mean()) * (ds - ds.mean())).sum() / ((ts - ts.mean()) ** 2).sum()
+            c0 = ds.mean() - c1 * ts.mean()
+            worst = max(worst, *np.abs(np.subtract(predictor.line(t), (c0, c1))))
+    assert worst < 1e-9

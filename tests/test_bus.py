@@ -86,3 +86,19 @@ def test_timers_run_on_simulated_time(network):
         thread.join(5)
         node.close()
         owner.close()
+
+
+def test_recorder_keeps_scalars_to_its_rate(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from blimp_core.recording import Recorder
+
+    rec = Recorder("node", "v1", tmp_path, "rec-id", scalar_rate=100.0)
+    for k in range(1000):  # 1 s of a 1 kHz loop
+        rec.scalars(0.001 * k, **{"altitude/z": float(k)})
+        rec.scalars(0.001 * k, **{"altitude/u": 1.0}) if k % 2 else None
+    rec.close()
+    rows = {}
+    for chunk in RrdReader(str(rec.path)).stream().to_chunks():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    assert rows["/v1/altitude/z"] == 100 and rows["/v1/altitude/u"] == 100  # each series on its own

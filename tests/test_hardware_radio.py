@@ -187,3 +187,62 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
                     "--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={free_port()}",
                     timeout=60)
     assert missing.returncode == 1 and "does not exist" in missing.stdout and "no answer from" in missing.stdout
+
+
+def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(tmp_path, iso):
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from blimp_core.bus import zenoh_config
+    from blimp_core.messages import AltitudeCommand, PlanarCommand, RadioStatus
+    from conftest import ROOT
+
+    board = Board(tmp_path / "xbee", escaped=True, telemetry=False)
+    frames: list[MotorPayload] = []
+    receive = board.firmware.receive
+
+    def spy(t, raw):  # what reached the board, in order
+        ok = receive(t, raw)
+        if ok:
+            frames.append(board.firmware.payload)
+        return ok
+
+    board.firmware.receive = spy
+    dep = iso.deployment("deploy/lab.toml")
+    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
+                                     namespace=False))
+    session = zenoh.open(zenoh_config(dep["zenoh"]))
+    statuses: list[RadioStatus] = []
+    sub = session.declare_subscriber("blimp/v1/radio/status",
+                                     lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))
+    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml", "--process",
+                               "radio", *iso.sets(f'radio_bridge.serial_port="{tmp_path / "xbee"}"',
+                                                  "recording.enabled=false")],
+                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        alt = session.declare_publisher("blimp/v1/cmd/altitude")
+        planar = session.declare_publisher("blimp/v1/cmd/planar")
+        wait_for(lambda: statuses and statuses[-1].link_up, 15, "the bridge's link up")
+        for k in range(1, 51):  # 0.5 s of commands at 100 Hz, then silence
+            alt.put(AltitudeCommand(seq=k, stamp=0.01 * k, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
+                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1).encode())
+            planar.put(PlanarCommand(seq=k, stamp=0.01 * k, state_seq=k, mode="position", u=100.0, v_spin=20.0,
+                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0).encode())
+            threading.Event().wait(0.01)
+        wait_for(lambda: any(f.seq == 50 and f.armed for f in frames), 5, "the last command at the board")
+        wait_for(lambda: frames[-1].seq == 50 and not frames[-1].armed, 2, "a disarmed frame after the commands stop")
+        wait_for(lambda: statuses[-1].acked >= 50, 5, "the transmit statuses counted")
+    finally:
+        bridge.terminate()
+        _, err = bridge.communicate(timeout=10)
+        sub.undeclare()
+        session.close()
+        router.close()
+        board.close()
+    armed = [f for f in frames if f.armed]
+    assert [f.motors for f in armed][-1] == (40, 300, 60, 300)  # M1 = (u - v)/2, M2 = M4 = u_z, M3 = (u + v)/2
+    assert board.firmware.motors(board.t) == (0, 0, 0, 0)
+    assert "no command for" in err and "failsafe" in err
+    assert statuses[-1].failed == 0
