@@ -75,3 +75,13 @@ def stage_delays(tr: dict[str, dict[int, float]], chain: list[tuple[str, str]], 
         common = sorted(set(tr.get(a, {})) & set(tr.get(b, {})))[skip:]
         result[f"{a}->{b}"] = percentiles([tr[b][k] - tr[a][k] for k in common])
     return result
+
+
+WHERE_THE_TIME_GOES = ("every link of the chain is a Zenoh hop (bench/raw_hop.py: ~0.2-0.5 ms p50, and a p99 of "
+                       "10-45 ms at 100 Hz on this VM, where a sleeping thread wakes slowly) plus the receiving "
+                       "node's thread wake-ups, decode + validation, step, encode + put: ~0.4-0.9 ms of CPU a message "
+                       "per node (bench/profile_nodes.py), so near 500 Hz the seven processes fill both cores")
+WHAT_WOULD_FIX_IT = ("compose the middle of the chain (estimator, sequencer, controllers) in one process per vehicle "
+                     "where no hardware boundary needs a process (4 of 7 links go); msgspec Structs for the schemas "
+                     "(~30 % of a node's Python time is decode/encode/validation); handlers on the Zenoh callback "
+                     "thread (one wake-up less per link); a machine whose idle cores wake promptly")

@@ -12,7 +12,7 @@ import resource
 import tempfile
 from pathlib import Path
 
-from common import ROOT, sim
+from common import ROOT, WHAT_WOULD_FIX_IT, WHERE_THE_TIME_GOES, sim
 from results_io import save
 
 CHAIN = (("mocap", "mocap_bridge"), ("estimator", "estimator"), ("sequencer", "sequencer"),
@@ -54,7 +54,10 @@ def main(argv: list[str] | None = None) -> dict:
                          "cpu_s_per_vehicle": round(cpu / n, 1)})
             print(f"  {n:2d} vehicle(s): {runs[-1]['sim_per_wall']}x real time, {runs[-1]['cpu_s_per_vehicle']} CPU s "
                   f"per vehicle", flush=True)
-    result = save({"name": "fleet", "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0}, "runs": runs})
+    result = save({"name": "fleet", "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0}, "runs": runs,
+                   "where_the_time_goes": "a lockstep step waits for every vehicle's chain, and each vehicle adds six "
+                                          "processes' CPU a step to two cores: " + WHERE_THE_TIME_GOES,
+                   "what_would_fix_it": WHAT_WOULD_FIX_IT})
     return result
 
 

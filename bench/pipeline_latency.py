@@ -14,7 +14,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from common import percentiles, sim, stage_delays, traces
+from common import WHAT_WOULD_FIX_IT, WHERE_THE_TIME_GOES, percentiles, sim, stage_delays, traces
 from raw_hop import measure
 from results_io import save
 
@@ -56,8 +56,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = save({"name": "pipeline_latency", "targets": {"p50_ms_at_100hz": 2.0, "p99_ms_at_100hz": 5.0,
                                                            "ratio_to_raw_hops": 1.5},
                    "hops_on_the_critical_path": HOPS, "runs": runs,
-                   "where_the_time_goes": "see runs[].links: each link is one Zenoh delivery plus the receiving "
-                                          "node's wake-up, decode, step and encode"})
+                   "where_the_time_goes": "runs[].links gives each link; " + WHERE_THE_TIME_GOES,
+                   "what_would_fix_it": WHAT_WOULD_FIX_IT})
     for run in runs:
         e = run["pose_to_radio"]
         print(f"pipeline at {run['rate_hz']:.0f} Hz: p50 {e.get('p50_ms')} ms, p99 {e.get('p99_ms')} ms, max "

@@ -15,7 +15,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from common import percentiles, sim, traces
+from common import WHAT_WOULD_FIX_IT, WHERE_THE_TIME_GOES, percentiles, sim, traces
 from results_io import save
 
 LIMIT = 0.001
@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = save({"name": "rate_limit", "target_hz": 1000.0, "miss_limit": LIMIT, "runs": runs,
                    "sustained_hz": max(sustained) if sustained else None,
                    "sustained_pipelined_hz": max(pipelined) if pipelined else None,
+                   "where_the_time_goes": WHERE_THE_TIME_GOES, "what_would_fix_it": WHAT_WOULD_FIX_IT,
                    "note": "recording off (its cost is the recording's, not the loop's); a miss is counted by the "
                            "simulator, which owns the clock"})
     print(f"highest rate with < {100 * LIMIT:.1f} % misses: strict {result['sustained_hz']} Hz, pipelined "

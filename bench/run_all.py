@@ -52,8 +52,12 @@ def table() -> str:
                      "p50 < 2 ms, p99 < 5 ms, ratio < 1.5" if run["rate_hz"] == 100 else "sustained"))
     r = load("rate_limit")
     if r:
-        rows.append(("highest rate, < 0.1 % misses", f"pipelined {r.get('sustained_pipelined_hz')} Hz; answer within "
-                     f"one period: {r.get('sustained_hz')} Hz", ">= 1000 Hz"))
+        def rate(hz):
+            return f"{hz:.0f} Hz" if hz else "none of " + "/".join(f"{x['rate_hz']:.0f}" for x in r["runs"]) + " Hz"
+
+        shares = ", ".join(f"{x['rate_hz']:.0f} Hz {100 * (x['pipelined_share'] or 0):.1f} %" for x in r["runs"])
+        rows.append(("highest rate, < 0.1 % misses", f"pipelined: {rate(r.get('sustained_pipelined_hz'))} "
+                     f"(misses {shares}); answer within one period: {rate(r.get('sustained_hz'))}", ">= 1000 Hz"))
     ls = load("lockstep_speed")
     if ls:
         rows.append(("lockstep `blimp sim`, waypoints", f"{ls['multi_process_x']}x real time (in one process "

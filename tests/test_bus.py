@@ -102,3 +102,21 @@ def test_recorder_keeps_scalars_to_its_rate(tmp_path):
     for chunk in RrdReader(str(rec.path)).stream().to_chunks():
         rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
     assert rows["/v1/altitude/z"] == 100 and rows["/v1/altitude/u"] == 100  # each series on its own
+
+
+def test_tracing_writes_every_output_with_its_frame(network, tmp_path, monkeypatch):
+    import json
+
+    iso, dep = network
+    monkeypatch.setenv("BLIMP_TRACE", "1")
+    monkeypatch.setenv("BLIMP_RUN_DIR", str(tmp_path))
+    node = Node("tracer", dep, record=False)
+    poses = node.publisher("pose", m.Pose)
+    for k in range(5):
+        poses.put(pose(k))
+        node.trace("handoff", k)
+    node.close()
+    (trace,) = (tmp_path / "trace").glob("tracer.*.json")
+    events = json.loads(trace.read_text())["events"]
+    assert [(e, k) for _, e, k in events] == [(e, k) for k in range(5) for e in ("pose", "handoff")]
+    assert all(a[0] <= b[0] for a, b in zip(events, events[1:]))  # one monotonic clock

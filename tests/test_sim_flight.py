@@ -54,7 +54,7 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     times = [r[0] for r in rows]
     for arrival, wp in zip(v1["arrivals"], mission.waypoints):  # Q from the TRUE pose, at arrival
         k = min(range(len(times)), key=lambda i: abs(times[i] - arrival["time"]))
-        t, x, y, z, psi = rows[k]
+        t, x, y, z, psi = rows[k][:5]
         q = (x + 0.05 * math.cos(psi), y + 0.05 * math.sin(psi), z)
         assert math.dist(q, wp.position) <= wp.threshold, wp.name
     paths = recording.entity_paths(out / "recording.rrd")
