@@ -31,7 +31,7 @@ from blimp_core.messages import Clock, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
 from blimp_core.recording import ENV_RUN_DIR
-from blimp_core.sensors import MocapSensor
+from blimp_core.sensors import Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
 from blimp_core.timing import elapsed
 
@@ -51,11 +51,14 @@ class Vehicle:
             self.plant = SixDofPlant(params.physical, disturbances, position=start, yaw=yaw, floor=0.0)
         self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
                                  outlier_rate=cfg["outlier_rate"], outlier_distance=cfg["outlier_distance"],
+                                 dropouts=tuple(Dropout(a, b) for a, b in windows(cfg, "mocap_dropouts")),
                                  seed=cfg["seed"] + index)
+        self.faults = RadioFaults(cfg, index)
         chosen = rigid_body_of(node.deployment, name)  # what the bridge will look for
         self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) else chosen,
                                         chosen if isinstance(chosen, int) else index + 1)
-        self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"])
+        self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"],
+                                 address64=int(node.deployment["radio_bridge"]["dest64"], 16))
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
@@ -150,10 +153,6 @@ def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict, run_dir: Path) 
 
     if len(vehicles) != 1:
         raise SystemExit("error: [sim] radio = \"serial\" emulates one board; fly one vehicle")
-    for outage in cfg["serial_outages"]:
-        if not (isinstance(outage, list) and len(outage) == 2 and all(isinstance(x, (int, float)) and x >= 0
-                                                                      for x in outage)):
-            raise SystemExit(f"error: [sim] serial_outages: {outage!r} is not [start, duration] in seconds")
     v = vehicles[0]
     v.firmware.escaped = node.deployment["radio_bridge"]["api_mode"] == 2
     v.board = BoardEmulator(v.firmware, serial_port_path(node, node.deployment["radio_bridge"]), cfg["telemetry"])
@@ -173,8 +172,58 @@ def wait_radio_links(node: Node, vehicles: list[Vehicle]) -> bool:
     return True
 
 
+def windows(cfg: dict, key: str) -> list[tuple[float, float]]:
+    """[sim] <key> = [[start, duration], ...] in simulated seconds, checked."""
+    out = []
+    for w in cfg[key]:
+        if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and x >= 0 for x in w)):
+            raise SystemExit(f"error: [sim] {key}: {w!r} is not [start, duration] in seconds")
+        out.append((float(w[0]), float(w[1])))
+    return out
+
+
+def inside(spans: list[tuple[float, float]], t: float) -> bool:
+    return any(start <= t < start + duration for start, duration in spans)
+
+
 def pulled(cfg: dict, t: float) -> bool:
-    return any(start <= t < start + duration for start, duration in cfg["serial_outages"])
+    return inside(windows(cfg, "serial_outages"), t)
+
+
+class RadioFaults:
+    """Injected on the simulated radio, after lockstep has seen the frame arrive (so the run goes on):
+    outages drop every frame, and a share of frames get one to three bits flipped."""
+
+    def __init__(self, cfg: dict, index: int):
+        import numpy as np
+
+        self.outages = windows(cfg, "radio_outages")
+        self.corruption = cfg["frame_corruption"]
+        self.rng = np.random.default_rng(cfg["seed"] + 1000 + index)
+        self.dropped = self.corrupted = 0
+        self.accepted_intact = self.accepted_altered = 0  # corrupted frames the board took anyway
+
+    def check_accepted(self, original: bytes, taken, escaped: bool) -> None:
+        """A corrupted frame passed every check: were its motor commands still the ones sent?"""
+        from blimp_core.radio import parse_motor_frame
+
+        if parse_motor_frame(original, escaped) == taken:
+            self.accepted_intact += 1
+        else:
+            self.accepted_altered += 1
+
+    def apply(self, t: float, raw: bytes) -> bytes | None:
+        if inside(self.outages, t):
+            self.dropped += 1
+            return None
+        if self.corruption and self.rng.random() < self.corruption:
+            self.corrupted += 1
+            data = bytearray(raw)
+            for _ in range(int(self.rng.integers(1, 4))):
+                bit = int(self.rng.integers(0, 8 * len(data)))
+                data[bit // 8] ^= 1 << (bit % 8)
+            return bytes(data)
+        return raw
 
 
 def natnet_frame(server, k: int, vehicles: list[Vehicle]) -> None:
@@ -263,7 +312,9 @@ def main_loop(node: Node, cfg: dict) -> int:
                 if v.board is not None:
                     v.board.poll(t)
                 for _, raw in v.frames:
-                    v.firmware.receive(t, raw)
+                    received = v.faults.apply(t, raw)
+                    if received is not None and v.firmware.receive(t, received) and received != raw:
+                        v.faults.check_accepted(raw, v.firmware.payload, v.firmware.escaped)
                 v.frames.clear()
                 motors = v.firmware.motors(t)
                 v.rows[-1].extend(repr(m) for m in motors)
@@ -300,6 +351,10 @@ def main_loop(node: Node, cfg: dict) -> int:
                         "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
                         "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
                                               "frames_rejected": v.firmware.rejected_total,
+                                              "frames_dropped_injected": v.faults.dropped,
+                                              "frames_corrupted_injected": v.faults.corrupted,
+                                              "corrupted_accepted_intact": v.faults.accepted_intact,
+                                              "corrupted_accepted_altered": v.faults.accepted_altered,
                                               "completed": v.completed_at is not None} for v in vehicles}})
         (run_dir / "sim.json").write_text(json.dumps(figures, indent=1))
     return code

@@ -143,6 +143,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "radio": Key(str, "zenoh", choices=("zenoh", "serial"), doc="how frames reach the simulated board: on "
                      "blimp/<v>/radio/frame, or through an emulated XBee on a pty linked at [radio_bridge] serial_port"),
         "serial_outages": Key(list, [], doc="[[start, duration], ...] simulated s: the serial link is pulled"),
+        "mocap_dropouts": Key(list, [], doc="[[start, duration], ...] simulated s: the body is not tracked"),
+        "radio_outages": Key(list, [], doc="[[start, duration], ...] simulated s: no frame reaches the board"),
+        "frame_corruption": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames with 1-3 bits flipped"),
         "telemetry": Key(bool, True, doc="the emulated board answers each accepted frame with its last seq"),
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
         "outlier_distance": Key(float, 0.5, lo=0.0, hi=10.0, doc="m, how far a false detection is displaced"),

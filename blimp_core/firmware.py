@@ -1,8 +1,8 @@
 """The board's firmware, emulated: what the STM32 of the V2 blimp does with the radio frames (5.2,
 Appendix B). Used by the plant simulator (and, over a pseudo-terminal, by the hardware tests).
 
-- A frame that fails any check (framing, checksum, type, payload CRC, version, flags) is rejected
-  and counted by reason; so is an armed frame whose seq is not newer than the last accepted one
+- A frame that fails any check (framing, checksum, type, address, payload CRC, version, flags) is
+  rejected and counted by reason; so is an armed frame whose seq is not newer than the last accepted one
   (a disarmed or estop frame is taken whatever its seq: it can only stop the motors).
 - No valid frame for `link_timeout` seconds: all motors to zero (the blimp's failsafe, thesis 1.1).
 - Disarmed or estop: all motors to zero.
@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-from .radio import FrameError, MotorPayload, parse_motor_frame
+from .radio import BROADCAST64, FrameError, MotorPayload, parse_api_frame, parse_transmit_request
 
 
 PWM_RESOLUTION = 1000  # timer counts per PWM period
@@ -52,6 +52,7 @@ class Firmware:
     u_max: int = 1000
     link_timeout: float = 0.3  # s
     escaped: bool = False  # API mode of the board's XBee
+    address64: int | None = None  # the board's XBee: frames for another address are not its (None: any)
     last_seq: int | None = None
     last_valid_at: float | None = None
     payload: MotorPayload | None = None
@@ -62,9 +63,12 @@ class Firmware:
     def receive(self, t: float, raw: bytes) -> bool:
         """Handle one frame at time t; True if it was accepted."""
         try:
-            payload = parse_motor_frame(raw, self.escaped)
+            _, dest64, data = parse_transmit_request(parse_api_frame(raw, self.escaped))
+            if self.address64 is not None and dest64 not in (self.address64, BROADCAST64):
+                raise FrameError(f"address: frame for {dest64:016X}, this board is {self.address64:016X}")
+            payload = MotorPayload.decode(data)
         except FrameError as err:
-            self.rejected[str(err).split(":")[0]] += 1  # "frame" or "payload"
+            self.rejected[str(err).split(":")[0]] += 1  # "frame", "address" or "payload"
             self.last_rejection = str(err)
             return False
         if self.last_seq is not None and payload.seq <= self.last_seq:
