@@ -33,15 +33,13 @@ def build(node: Node, cfg: dict) -> None:
     tracking = [False]
 
     def report() -> None:
-        """Log and count the track's transitions (lost after dropout_timeout, re-acquired)."""
-        if tracking[0] == (not gate.lost):
-            return
-        tracking[0] = not gate.lost
-        if gate.lost:
-            node.events["mocap_dropouts"] += 1
+        """Log and count the track's transitions (lost after dropout_timeout, (re-)acquired)."""
+        if gate.dropouts > node.events["mocap_dropouts"]:
+            node.events["mocap_dropouts"] = gate.dropouts
             node.log.warning("mocap dropout: no accepted pose for %.2f s", cfg["dropout_timeout"])
-        else:
-            node.log.info("mocap tracking acquired")
+        if tracking[0] != (not gate.lost):
+            tracking[0] = not gate.lost
+            node.log.info("mocap tracking %s", "acquired" if tracking[0] else "dropped")
 
     def on_measurement(seq: int, stamp: float, position, quaternion) -> None:
         """position None: not tracked in this frame."""
@@ -87,15 +85,16 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> bool
         node.events["natnet_frames"] += 1
         body_id = wanted if isinstance(wanted, int) else client.body_id(wanted)
         body = next((b for b in frame.rigid_bodies if b.id == body_id), None)
-        if body is None:
-            node.reject(source_key, f"frame {frame.number}: rigid body {wanted!r} is not in the stream "
-                                    f"(ids {[b.id for b in frame.rigid_bodies]})")
-            return
         stamp = frame.timestamp
         if stamps == "local":
             lag = node.clock.now() - frame.timestamp
             offset[:] = [min(offset[0], lag) if offset else lag]
             stamp = frame.timestamp + offset[0]
+        if body is None:  # not in this frame: untracked, as far as the chain is concerned (it still answers)
+            node.reject(source_key, f"frame {frame.number}: rigid body {wanted!r} is not in the stream "
+                                    f"(ids {[b.id for b in frame.rigid_bodies]})")
+            on_measurement(frame.number, stamp, None, (0.0, 0.0, 0.0, 1.0))
+            return
         position, quaternion = to_world(body.position, body.quaternion, cfg["up_axis"])
         on_measurement(frame.number, stamp, position if body.tracking_valid else None, quaternion)
 

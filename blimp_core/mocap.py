@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+CONFIRM = 3  # poses that make a track more than tentative
+
 
 @dataclass(frozen=True)
 class GateResult:
@@ -41,6 +43,7 @@ class PoseGate:
         self.rejected = 0
         self.dropouts = 0  # times the track was lost
         self.lost = True  # no track yet
+        self.track_length = 0  # poses accepted since the track was (re-)acquired
 
     def predict(self, stamp: float) -> tuple[float, float, float] | None:
         if self.last is None:
@@ -63,9 +66,9 @@ class PoseGate:
         predicted = None if self.lost else self.predict(stamp)
         if position is None:
             return GateResult(False, "not tracked", predicted)
-        if self.last is None:  # the first pose ever: nothing to check it against. Were it a reflection,
-            self.lost = False  # the true poses after it fail the gate, the track is lost after
-            self._accept(stamp, position)  # dropout_timeout and re-acquired on two agreeing frames
+        if self.last is None:  # the first pose ever: nothing to check it against; the track is tentative
+            self.lost = False  # until CONFIRM poses agree, and a reflection taken here is dropped at the next
+            self._accept(stamp, position)  # frame (see _reject)
             return GateResult(True, "", None)
         if self.lost:
             return self._reacquire(stamp, position)
@@ -75,11 +78,12 @@ class PoseGate:
             return self._reject(f"frame time {stamp:.6f} s is not after the last accepted {t0:.6f} s", predicted)
         jump = math.dist(position, p0)
         if jump / dt > self.max_speed:
-            return self._reject(f"{jump:.3f} m in {dt:.3f} s is faster than {self.max_speed} m/s", predicted)
+            return self._reject(f"{jump:.3f} m in {dt:.3f} s is faster than {self.max_speed} m/s", predicted, position,
+                                stamp)
         allowed = self.gate_distance + 0.5 * self.max_acceleration * dt * dt
         miss = math.dist(position, predicted)
         if miss > allowed:
-            return self._reject(f"{miss:.3f} m from the prediction (gate {allowed:.3f} m)", predicted)
+            return self._reject(f"{miss:.3f} m from the prediction (gate {allowed:.3f} m)", predicted, position, stamp)
         self._accept(stamp, position)
         return GateResult(True, "", predicted)
 
@@ -89,12 +93,14 @@ class PoseGate:
             self.last = cand
             self.velocity = (0.0, 0.0, 0.0)
             self.lost = False
+            self.track_length = 1  # the candidate, and this frame below
             self._accept(stamp, position)
             return GateResult(True, "", None)
         self.rejected += 1
         return GateResult(False, "acquiring the track: waiting for two frames that agree", None, True)
 
     def _accept(self, stamp: float, position) -> None:
+        self.track_length += 1
         t0, p0 = self.last if self.last is not None else (stamp, position)
         if stamp > t0:
             measured = tuple((p - q) / (stamp - t0) for p, q in zip(position, p0))
@@ -102,6 +108,9 @@ class PoseGate:
         self.last = (stamp, tuple(position))
         self.accepted += 1
 
-    def _reject(self, reason: str, predicted) -> GateResult:
+    def _reject(self, reason: str, predicted, position=None, stamp: float = 0.0) -> GateResult:
         self.rejected += 1
+        if position is not None and self.track_length < CONFIRM:  # a tentative track: it may be the reflection
+            self.lost, self.candidate = True, (stamp, tuple(position))  # start over from this frame
+            return GateResult(False, f"{reason}; the tentative track is dropped", predicted, True)
         return GateResult(False, reason, predicted)

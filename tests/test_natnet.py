@@ -62,8 +62,8 @@ class Streamer:
             position, q = world_pose(k)
             if k in self.displace:
                 position = (position[0] + 0.5, position[1], position[2])
+            self.sent[k] = natnet.from_world(position, q, self.server.up_axis)  # before a client can see it
             self.server.send_frame(k, self.stamp(k), {7: (position, q)})
-            self.sent[k] = natnet.from_world(position, q, self.server.up_axis)
             k += 1
 
     def close(self):
@@ -234,6 +234,15 @@ def test_gate_rejects_false_detections_and_reports_dropouts():
     assert gate.lost and gate.dropouts == 1
     assert not gate.step(11.0, (1.1, 0.0, 1.5)).accepted  # re-acquisition needs two agreeing frames
     assert gate.step(11.01, (1.101, 0.0, 1.5)).accepted and not gate.lost
+
+
+def test_a_reflection_in_the_first_frame_is_dropped_at_once():
+    gate = PoseGate()
+    assert gate.step(0.0, (0.5, 0.0, 2.0)).accepted  # the first pose: nothing to check it against
+    truth = [(0.0, 0.0, 1.5 + 0.001 * k) for k in range(1, 10)]
+    results = [gate.step(0.01 * k, p) for k, p in enumerate(truth, start=1)]
+    assert [r.accepted for r in results] == [False, True] + [True] * 7  # one frame to see it was the reflection
+    assert gate.dropouts == 0 and not gate.lost
 
 
 # ---------------------------------------------------------------- the bridge process
