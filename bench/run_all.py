@@ -17,10 +17,10 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["fleet.py"]]
+        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"]]
 QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
-         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"]]
+         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"]]
 
 
 def load(name: str) -> dict:
