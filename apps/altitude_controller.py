@@ -4,7 +4,7 @@ chain of chapter 3 (V2: tau_nom = 0, Remark 3.1; the vehicle's model from [vehic
 from __future__ import annotations
 
 from blimp_core.bus import Node, app_main
-from blimp_core.flight import AltitudeChannel, gains_from_config
+from blimp_core.flight import AltitudeChannel, FreshChain, gains_from_config
 from blimp_core.messages import AltitudeCommand, Setpoint, State
 from blimp_core.mission import Reference
 from blimp_core.params import vehicle_params
@@ -18,19 +18,16 @@ def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
     altitude_gains, _ = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
-    max_age = node.deployment["controllers"]["max_state_age"]
-    chain: list = [None]  # made at the first flown state, and again after a gap
+    chain = FreshChain(lambda: AltitudeChannel(params.altitude, period, altitude_gains),
+                       node.deployment["controllers"]["max_state_age"])
     out = node.publisher("cmd/altitude", AltitudeCommand)
 
     def run(state: State, sp: Setpoint) -> None:
-        if state.age > max_age:  # not flown on; the chain starts afresh when measurements return
+        channel = chain.get(state.age)
+        if channel is None:  # a prediction too old to fly on: zero
             out.put(AltitudeCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, u_z=0.0,
                                     z_hat=0.0, z_dot_hat=0.0, d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1))
-            chain[0] = None
             return
-        if chain[0] is None:
-            chain[0] = AltitudeChannel(params.altitude, period, altitude_gains)
-        channel = chain[0]
         u_z, est = channel.step(period, state.z, reference_of(sp))
         out.put(AltitudeCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, u_z=float(u_z),
                                 z_hat=est.z_hat, z_dot_hat=est.z_dot_hat, d_z_hat=est.d_z_hat, d_z_pred=est.d_z_pred,

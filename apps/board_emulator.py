@@ -7,6 +7,7 @@ On the slave side of the pty (linked at `link_path`, which is what the radio bri
   replies wait REPLY_DELAY first, since digi-xbee 1.5.0 misses a reply that comes before it waits.
 - Transmit requests (0x10) go to the firmware emulator (rejected and counted, or accepted), and get a
   transmit status (0x8B) when their frame id is not 0: delivered, as a radio in range would say.
+  Bytes that make no whole, checksummed frame are counted by the reader (`reader.discarded`).
 - With telemetry on, every accepted motor frame is answered by a receive packet (0x90) from the
   board carrying 'T', the last seq accepted, and the accepted / rejected counts.
 `unplug()` closes the pty and removes the link (a USB radio pulled out); `plug()` makes a new one.
@@ -108,10 +109,7 @@ class BoardEmulator:
         self.replies.append((elapsed() + REPLY_DELAY, raw))
 
     def _handle(self, t: float, raw: bytes) -> int:
-        try:
-            data = radio.parse_api_frame(raw, self.escaped)
-        except radio.FrameError:
-            return int(self.firmware.receive(t, raw))  # the firmware counts the defect
+        data = radio.parse_api_frame(raw, self.escaped)  # whole and checksummed: the reader saw to it
         kind = data[0]
         if kind in (radio.AT_COMMAND, radio.AT_COMMAND_QUEUE) and len(data) >= 4:
             self.at_commands += 1

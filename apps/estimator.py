@@ -17,7 +17,7 @@ NEVER = 1e9  # the age of a state when there has been no measurement
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("state", State)
     estimator = PoseEstimator(cfg["gains"], cfg["reset_after"])
-    last = {"seq": -1, "measured": None}
+    last = {"seq": -1}
 
     def on_pose(pose: Pose) -> None:
         if pose.seq <= last["seq"]:
@@ -26,13 +26,11 @@ def build(node: Node, cfg: dict) -> None:
         measured = (pose.x, pose.y, pose.z, pose.qx, pose.qy, pose.qz, pose.qw) if pose.valid else None
         e = estimator.step(pose.stamp, measured)
         if e is None:
-            age = NEVER if last["measured"] is None else pose.stamp - last["measured"]
+            age = NEVER if estimator.last is None else pose.stamp - estimator.last.stamp  # the last measurement
             out.put(State(seq=out.next_seq(), stamp=pose.stamp, pose_seq=pose.seq, x=0.0, y=0.0, z=0.0, psi=0.0,
                           x_dot=0.0, y_dot=0.0, z_dot=0.0, psi_dot=0.0, s=0.0, r=0.0, s_dot=0.0, r_dot=0.0,
                           stale=True, age=max(0.0, age)))
             return
-        if not e.stale:
-            last["measured"] = pose.stamp
         out.put(State(seq=out.next_seq(), stamp=pose.stamp, pose_seq=pose.seq, x=e.x, y=e.y, z=e.z, psi=e.psi,
                       x_dot=e.rates["x"], y_dot=e.rates["y"], z_dot=e.rates["z"], psi_dot=e.rates["psi"], s=e.s,
                       r=e.r, s_dot=e.rates["s"], r_dot=e.rates["r"], stale=e.stale, age=e.age))

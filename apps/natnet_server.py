@@ -38,11 +38,12 @@ class NatNetServer:
         self.command.bind((host, command_port))
         self.command.setblocking(False)
         self.command_port = self.command.getsockname()[1]
-        self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.data: socket.socket | None = None  # multicast only: unicast frames leave from the command socket
         if multicast:
+            self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(host))
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-        self.data.bind((host, 0))
+            self.data.bind((host, 0))
         self.data_port = data_port
         self.info = natnet.ServerInfo("Motive (blimp emulator)", (3, 1, 0, 0), natnet.NATNET_VERSION,
                                       clock_frequency, data_port, multicast, multicast_group)
@@ -98,18 +99,22 @@ class NatNetServer:
         for addr, heard in list(self.keepalive_clients.items()):
             if now - heard > CLIENT_TIMEOUT:
                 del self.keepalive_clients[addr]
-        targets = [(self.multicast_group, self.data_port)] if self.multicast else \
-            list(self.keepalive_clients) + sorted({(ip, self.data_port) for ip, _ in self.dataport_clients})
+        if self.data is not None:
+            sock, targets = self.data, [(self.multicast_group, self.data_port)]
+        else:
+            sock = self.command
+            targets = list(self.keepalive_clients) + sorted({(ip, self.data_port) for ip, _ in self.dataport_clients})
         for addr in targets:
             try:
-                self.data.sendto(raw, addr) if self.multicast else self.command.sendto(raw, addr)
+                sock.sendto(raw, addr)
             except OSError:
                 pass  # a client gone away: UDP has nobody to tell
         self.frames_sent += 1
 
     def close(self) -> None:
         self.command.close()
-        self.data.close()
+        if self.data is not None:
+            self.data.close()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from apps.altitude_controller import reference_of
 from blimp_core.bus import Node, app_main
-from blimp_core.flight import PlanarChannel, gains_from_config
+from blimp_core.flight import FreshChain, PlanarChannel, gains_from_config
 from blimp_core.messages import PlanarCommand, Setpoint, State
 from blimp_core.params import vehicle_params
 
@@ -14,19 +14,16 @@ def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
     _, planar_gains = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
-    max_age = node.deployment["controllers"]["max_state_age"]
-    chain: list = [None]  # made at the first flown state, and again after a gap
+    chain = FreshChain(lambda: PlanarChannel(params.planar, planar_gains),
+                       node.deployment["controllers"]["max_state_age"])
     out = node.publisher("cmd/planar", PlanarCommand)
 
     def run(state: State, sp: Setpoint) -> None:
-        if state.age > max_age:  # not flown on: disarmed, and a fresh chain when measurements return
+        channel = chain.get(state.age)
+        if channel is None:  # a prediction too old to fly on: disarmed
             out.put(PlanarCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode="off", u=0.0,
                                   v_spin=0.0, d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0))
-            chain[0] = None
             return
-        if chain[0] is None:
-            chain[0] = PlanarChannel(params.planar, planar_gains)
-        channel = chain[0]
         u_left, u_right, est = channel.step(period, state.x, state.y, state.psi, reference_of(sp))
         out.put(PlanarCommand(seq=out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=sp.mode,
                               u=float(u_left + u_right), v_spin=float(u_left - u_right), d_s_hat=est.d_s_hat,

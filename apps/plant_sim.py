@@ -69,6 +69,7 @@ class Vehicle:
         self.pending = self.mocap.sample(self.truth)
 
         self.board = None  # the emulated XBee + board on a pty, when [sim] radio = "serial"
+        self.serial_outages: list[tuple[float, float]] = []
         self.link_up = False  # as the radio bridge last said
 
         def on_radio_status(status: RadioStatus) -> None:
@@ -146,7 +147,7 @@ def start_natnet(node: Node, vehicles: list[Vehicle]):
     return server
 
 
-def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict, run_dir: Path) -> None:
+def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict) -> None:
     """[sim] radio = "serial": the vehicle's board answers on a pty linked at [radio_bridge] serial_port."""
     from apps.board_emulator import BoardEmulator
     from apps.radio_bridge import serial_port_path
@@ -156,6 +157,7 @@ def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict, run_dir: Path) 
     v = vehicles[0]
     v.firmware.escaped = node.deployment["radio_bridge"]["api_mode"] == 2
     v.board = BoardEmulator(v.firmware, serial_port_path(node, node.deployment["radio_bridge"]), cfg["telemetry"])
+    v.serial_outages = windows(cfg, "serial_outages")
     node.on_close(v.board.close)
 
 
@@ -184,10 +186,6 @@ def windows(cfg: dict, key: str) -> list[tuple[float, float]]:
 
 def inside(spans: list[tuple[float, float]], t: float) -> bool:
     return any(start <= t < start + duration for start, duration in spans)
-
-
-def pulled(cfg: dict, t: float) -> bool:
-    return inside(windows(cfg, "serial_outages"), t)
 
 
 class RadioFaults:
@@ -245,7 +243,7 @@ def main_loop(node: Node, cfg: dict) -> int:
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
     figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "completed": False}
     if cfg["radio"] == "serial":
-        start_boards(node, vehicles, cfg, run_dir)
+        start_boards(node, vehicles, cfg)
     if not wait_ready(node, chain_nodes(node)):
         node.log.error("the chain did not come up within %.0f s", READY_TIMEOUT)
         return 4
@@ -286,7 +284,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                 natnet_frame(server, k, vehicles)
             for v in vehicles:
                 if v.board is not None:
-                    if pulled(cfg, t) == v.board.plugged:
+                    if inside(v.serial_outages, t) == v.board.plugged:  # the cable pulled, or back
                         v.board.unplug() if v.board.plugged else v.board.plug()
                         node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
                                          "plugged back", t)

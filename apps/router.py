@@ -9,10 +9,8 @@ import signal
 import sys
 import threading
 
-import zenoh
-
 from blimp_core import config as configmod
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import open_router
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -31,8 +29,7 @@ def main(argv: list[str] | None = None) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = zenoh.open(zenoh_config(deployment["zenoh"], mode="router", listen=listen, connect=[],
-                                      namespace=False))
+    session = open_router(deployment["zenoh"], listen)
     logging.getLogger("blimp.router").info("router listening on %s", ", ".join(listen))
     try:
         while not stop.wait(0.5):  # a timeout keeps signal delivery prompt

@@ -33,7 +33,6 @@ class SerialLink:
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.reader = radio.FrameReader(escaped)
-        self.bad_frames = 0
         self.losses = 0
         self.thread = threading.Thread(target=self._run, name="serial", daemon=True)
 
@@ -108,8 +107,5 @@ class SerialLink:
             except (serial.SerialException, OSError, TypeError) as err:  # TypeError: closed under us
                 self._lost(f"read failed: {err}")
                 continue
-            for raw in self.reader.feed(data):
-                try:
-                    self.on_frame(radio.parse_api_frame(raw, self.escaped))
-                except radio.FrameError:
-                    self.bad_frames += 1
+            for raw in self.reader.feed(data):  # whole frames, checksums checked (damaged bytes: reader.discarded)
+                self.on_frame(radio.parse_api_frame(raw, self.escaped))

@@ -18,7 +18,7 @@ from common import ROOT, free_port
 from results_io import save
 
 from blimp_core import config
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import open_router, zenoh_config
 from blimp_core.messages import State
 from blimp_core.timing import elapsed
 
@@ -35,8 +35,7 @@ def measure(rate: float, seconds: float) -> dict:
 
     sets = [f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]', 'zenoh.namespace="rawhop"']
     dep = config.load(ROOT / "deploy/sim.toml", sets)
-    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
-                                     namespace=False))
+    router = open_router(dep["zenoh"])
     session = zenoh.open(zenoh_config(dep["zenoh"]))
     size = payload_size()
     delays: list[float] = []

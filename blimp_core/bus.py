@@ -61,6 +61,13 @@ def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: li
     return cfg
 
 
+def open_router(section: dict[str, Any], listen: list[str] | None = None) -> zenoh.Session:
+    """A Zenoh router session for the deployment's [zenoh] section: listening where the nodes connect
+    (or on `listen`), connecting nowhere, without a namespace of its own (it routes the nodes')."""
+    return zenoh.open(zenoh_config(section, mode="router", listen=listen or section["connect"], connect=[],
+                                   namespace=False))
+
+
 class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
@@ -262,7 +269,7 @@ class Node:
         frame = getattr(sample, "pose_seq", None)
         if frame is None:
             frame = getattr(sample, "state_seq", getattr(sample, "seq", -1))
-        self.traces.append((elapsed(), key.rsplit("/", 1)[-1] if key.startswith("blimp/") else key, frame))
+        self.traces.append((elapsed(), key.rsplit("/", 1)[-1], frame))
 
     def on_close(self, release: Callable[[], None]) -> None:
         """Run release() when the node closes (before the session does)."""

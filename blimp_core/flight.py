@@ -137,6 +137,24 @@ class FlightOutput:
     d_psi_hat: float
 
 
+class FreshChain:
+    """A control chain flown only on states at most `max_age` s after their measurement: made at the
+    first such state, dropped at an older one, so it starts afresh (no stale observer or filter state)
+    when measurements return. get() gives None when the state must not be flown on."""
+
+    def __init__(self, make, max_age: float):
+        self.make = make
+        self.max_age = max_age
+        self.chain = None
+
+    def get(self, age: float):
+        if age > self.max_age:
+            self.chain = None
+        elif self.chain is None:
+            self.chain = self.make()
+        return self.chain
+
+
 class AltitudeChannel:
     """The altitude controller process's core: the chain of chapter 3, motors off in mode "off"."""
 

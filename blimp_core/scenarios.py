@@ -103,6 +103,15 @@ def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
     return tuple(float(v) for v in value)
 
 
+def _parameter_sets(table: dict, values: dict, sets, where: str) -> None:
+    """[scenario] vehicle / plant: the parameter set the controller is designed for / the plant runs."""
+    for key in ("vehicle", "plant"):
+        if key in table:
+            if table[key] not in sets:
+                raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(sets)}")
+            values[key] = table[key]
+
+
 def load_scenario_file(path: str | Path):
     """A scenario file of any kind (altitude, planar, flight); ScenarioError names the key."""
     path = Path(path)
@@ -146,21 +155,13 @@ def load_scenario_file(path: str | Path):
     if kind == "planar":
         from .params import PLANAR_SETS
 
-        for key in ("vehicle", "plant"):
-            if key in table:
-                if table[key] not in PLANAR_SETS:
-                    raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(PLANAR_SETS)}")
-                values[key] = table[key]
+        _parameter_sets(table, values, PLANAR_SETS, where)
         if "start" in table:
             values["start"] = _numbers(table["start"], 3, f"{where} start [s, r, psi]")
         if "target" in table:
             values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
         return replace(PlanarScenario(name=path.stem), **values)
-    for key in ("vehicle", "plant"):
-        if key in table:
-            if table[key] not in ALTITUDE_SETS:
-                raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(ALTITUDE_SETS)}")
-            values[key] = table[key]
+    _parameter_sets(table, values, ALTITUDE_SETS, where)
     if "controller" in table:
         if table["controller"] not in ("thesis", "integral"):
             raise ScenarioError(f"{where} controller: expected 'thesis' or 'integral'")
@@ -445,7 +446,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     """Fly a mission on the 6-DOF V2 plant, composed in-process from the pieces the processes run:
     mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
     from .estimator import PoseEstimator
-    from .flight import FlightController
+    from .flight import FlightController, FreshChain
     from .mission import Sequencer, Volume, load_mission
     from .mocap import PoseGate
     from .params import V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR
@@ -462,7 +463,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
                         outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
-    controller = None  # made at the first flown state, and again after a gap (as the controllers do)
+    controller = FreshChain(lambda: FlightController(V2_ALTITUDE, V2_PLANAR, period), spec.max_state_age)
     sequencer = Sequencer(mission, volume)
     truth = plant.truth()
     frame = mocap.sample(truth)[-1]
@@ -475,11 +476,11 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
             if sequencer.state == "idle":
                 sequencer.start(t, (e.s, e.r, e.z))
             ref = sequencer.step(t, (e.s, e.r, e.z), e.psi)
-        if e is None or e.age > spec.max_state_age or ref is None:
-            controller, motors, out = None, (0.0, 0.0, 0.0, 0.0), None
+        flown = controller.get(e.age if e is not None and ref is not None else math.inf)
+        if flown is None:
+            motors, out = (0.0, 0.0, 0.0, 0.0), None
         else:
-            controller = controller or FlightController(V2_ALTITUDE, V2_PLANAR, period)
-            out = controller.step(period, e.x, e.y, e.z, e.psi, ref)
+            out = flown.step(period, e.x, e.y, e.z, e.psi, ref)
             motors = out.motors
         tx, ty, tz = truth.position
         tpsi = truth.euler[2]

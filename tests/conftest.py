@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from blimp_core import config
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import open_router, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,6 +58,10 @@ class Isolation:
 
     def deployment(self, path: str | Path, *extra: str) -> config.Deployment:
         return config.load(ROOT / path, self.overrides + list(extra))
+
+    def router(self, path: str | Path = "deploy/demo.toml") -> zenoh.Session:
+        """A Zenoh router in the test process where the deployment's nodes connect (as apps/router.py)."""
+        return open_router(self.deployment(path)["zenoh"])
 
     def session(self, path: str | Path = "deploy/demo.toml") -> zenoh.Session:
         """A probe: a real Zenoh peer on the test's network and namespace."""

@@ -6,10 +6,9 @@ from __future__ import annotations
 import threading
 
 import pytest
-import zenoh
 
 from blimp_core import messages as m
-from blimp_core.bus import Node, zenoh_config
+from blimp_core.bus import Node
 from conftest import wait_for
 
 pytestmark = pytest.mark.timeout(60)
@@ -18,8 +17,7 @@ pytestmark = pytest.mark.timeout(60)
 @pytest.fixture
 def network(iso):
     dep = iso.deployment("deploy/demo.toml", "recording.enabled=false")
-    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
-                                     namespace=False))
+    router = iso.router("deploy/demo.toml")
     yield iso, dep
     router.close()
 

@@ -193,9 +193,7 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
     import subprocess
     import sys
 
-    import zenoh
 
-    from blimp_core.bus import zenoh_config
     from blimp_core.messages import AltitudeCommand, PlanarCommand, RadioStatus
     from conftest import ROOT
 
@@ -210,10 +208,8 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
         return ok
 
     board.firmware.receive = spy
-    dep = iso.deployment("deploy/lab.toml")
-    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
-                                     namespace=False))
-    session = zenoh.open(zenoh_config(dep["zenoh"]))
+    router = iso.router("deploy/lab.toml")
+    session = iso.session("deploy/lab.toml")
     statuses: list[RadioStatus] = []
     sub = session.declare_subscriber("blimp/v1/radio/status",
                                      lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))

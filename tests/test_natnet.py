@@ -14,14 +14,12 @@ import threading
 import natnet as natnet_pkg
 import numpy as np
 import pytest
-import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apps.natnet_client import NatNetClient
 from apps.natnet_server import NatNetServer
 from blimp_core import natnet
-from blimp_core.bus import zenoh_config
 from blimp_core.flight import yaw_from_quaternion
 from blimp_core.messages import Pose
 from blimp_core.mocap import PoseGate
@@ -250,11 +248,9 @@ def test_a_reflection_in_the_first_frame_is_dropped_at_once():
 
 def test_mocap_bridge_publishes_the_emulated_camera_time_and_gates_outliers(iso, streamer):
     streamer.displace = set(range(0, 100000, 23))
-    dep = iso.deployment("deploy/sim.toml")
-    router = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
-                                     namespace=False))
+    router = iso.router("deploy/sim.toml")
     poses: list[Pose] = []
-    session = zenoh.open(zenoh_config(dep["zenoh"]))
+    session = iso.session("deploy/sim.toml")
     sub = session.declare_subscriber("blimp/v1/pose", lambda s: poses.append(Pose.decode(s.payload.to_bytes())))
     sets = iso.sets('time.mode="wall"', 'mocap_bridge.source="natnet"', 'mocap_bridge.stamps="camera"',
                     f"mocap_bridge.command_port={streamer.server.command_port}", 'mocap_bridge.rigid_body={v1="blimp"}',
