@@ -94,6 +94,57 @@ def cmd_mission(args) -> int:
     return 0
 
 
+FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corruption")
+
+
+def cmd_fault(args) -> int:
+    """Inject a fault into a running stack: kill a process (the launcher does it), or start a fault in
+    the simulator for --duration simulated seconds."""
+    import zenoh
+
+    from blimp_core.bus import zenoh_config
+    from blimp_core.messages import FaultCommand, ProcessStatus
+
+    deployment = _load(args)
+    vehicle = args.vehicle or deployment.vehicles[0]
+    if vehicle not in deployment.vehicles:
+        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
+        return 2
+    if args.kind == "kill" and args.process not in deployment.processes:
+        print(f"error: kill needs a process of {deployment.path}: {', '.join(deployment.processes)}", file=sys.stderr)
+        return 2
+    if args.kind in ("latency", "outliers", "corruption") and args.value is None:
+        print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
+              file=sys.stderr)
+        return 2
+    try:
+        session = zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
+    except zenoh.ZError as err:
+        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+        return 1
+    try:
+        if args.kind == "kill":
+            for reply in session.get(f"blimp/launcher/{deployment.name}/kill/{args.process}", timeout=args.timeout):
+                if reply.ok is None:
+                    print(f"error: {reply.err.payload.to_string()}", file=sys.stderr)
+                    return 1
+                status = ProcessStatus.decode(reply.ok.payload.to_bytes())
+                print(f"killed {status.name} (pid {status.pid}); the launcher restarts it")
+                return 0
+            print(f"error: no launcher of deployment {deployment.name!r} answered; is it running?", file=sys.stderr)
+            return 1
+        sample = FaultCommand(seq=0, stamp=0.0, kind=args.kind.replace("-", "_"), duration=args.duration,
+                              value=args.value or 0.0)
+        session.put(f"blimp/{vehicle}/sim/fault", sample.encode())
+        print(f"sent {args.kind} for {args.duration:g} s to the simulator of {vehicle}")
+        return 0
+    except ValueError as err:  # FaultCommand's checks: a duration or value out of range
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        session.close()
+
+
 def cmd_status(args) -> int:
     from apps.status import NoStack, collect, format_table
 
@@ -213,13 +264,23 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default: a new one under runs/)")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
-                                       "estop, start, load FILE")
-    p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "load"))
+                                       "estop, arm (after an estop or a latched failsafe), start, load FILE")
+    p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))
     p.add_argument("values", nargs="*", type=float, help="goto: X Y Z of the point Q (m)")
     p.add_argument("--file", help="load: the mission file")
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_mission)
+    p = sub.add_parser("fault", help="inject a fault into a running stack: kill PROCESS, or mocap-dropout, "
+                                     "latency, outliers, radio-outage, corruption in the simulator")
+    p.add_argument("kind", choices=FAULTS)
+    p.add_argument("process", nargs="?", help="kill: the process (a name of [processes])")
+    p.add_argument("--duration", type=float, default=1.0, help="simulated s the fault lasts (default 1)")
+    p.add_argument("--value", type=float, help="latency: the delay (s); outliers, corruption: the share of frames")
+    p.add_argument("--vehicle", help="default: the deployment's first vehicle")
+    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the launcher (kill)")
+    _with_config(p, "deploy/sim.toml")
+    p.set_defaults(func=cmd_fault)
     p = sub.add_parser("doctor", help="check the lab's links (NatNet stream, rigid bodies, serial port, radio), "
                                       "one line each, with what to fix")
     _with_config(p, "deploy/lab.toml")

@@ -11,7 +11,9 @@ order (SIGTERM, then SIGKILL after stop_timeout). Children get PR_SET_PDEATHSIG,
 SIGKILLed launcher leaves no process behind.
 
 The launcher answers queries on blimp/launcher/<deployment>/<process> with a ProcessStatus each,
-which `blimp status` shows beside the nodes' liveliness and health.
+which `blimp status` shows beside the nodes' liveliness and health. A query on
+blimp/launcher/<deployment>/kill/<process> SIGKILLs that process (fault injection: `blimp fault kill`);
+it is then restarted like any process that died. The ACL of deploy/zenoh/ gives that key to operators.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from typing import IO
 import zenoh
 
 from blimp_core import recording
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import ROUTER_WAIT, zenoh_config
 from blimp_core.config import Deployment
 from blimp_core.messages import ProcessStatus
 from blimp_core.timing import WallClock, calendar_stamp
@@ -92,7 +94,7 @@ class Launcher:
         self.exit_code = 0
         self._print_lock = threading.Lock()
         self._session: zenoh.Session | None = None
-        self._queryable = None
+        self._queryables: list = []
         self._seq = 0
 
     # ------------------------------------------------------------ children
@@ -109,6 +111,7 @@ class Launcher:
         env[recording.ENV_RUN_DIR] = str(self.run_dir.resolve())
         env[recording.ENV_RECORDING_ID] = self.recording_id
         env["PYTHONUNBUFFERED"] = "1"
+        env[recording.ENV_RESTARTS] = str(child.total_restarts)  # > 0: a restart; the sequencer then resumes its mission
         if child.log_file is None:
             child.log_file = open(self.run_dir / "logs" / f"{child.name}.log", "a", buffering=1)
         child.popen = subprocess.Popen(self._command(child), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -183,10 +186,27 @@ class Launcher:
             for child in list(self.children):
                 query.reply(f"blimp/launcher/{self.deployment.name}/{child.name}", self._status(child).encode())
 
+    def _on_kill(self, query: zenoh.Query) -> None:
+        name = str(query.key_expr).rsplit("/", 1)[-1]
+        with query:
+            child = next((c for c in self.children if c.name == name), None)
+            if child is None:
+                query.reply_err(f"no process {name!r} (processes: {', '.join(c.name for c in self.children)})".encode())
+                return
+            popen = child.popen
+            if popen is None or popen.poll() is not None:
+                query.reply_err(f"{name} is not running ({child.state})".encode())
+                return
+            self._say(f"killing {name} (pid {popen.pid}) on request: fault injection", important=True)
+            popen.kill()
+            query.reply(str(query.key_expr), self._status(child).encode())
+
     def _open_session(self) -> None:
-        self._session = zenoh.open(zenoh_config(self.deployment["zenoh"]))
-        self._queryable = self._session.declare_queryable(f"blimp/launcher/{self.deployment.name}/*",
-                                                          self._on_query)
+        self._session = zenoh.open(zenoh_config(self.deployment["zenoh"], identity="launcher",
+                                                    wait_for_router=ROUTER_WAIT))
+        prefix = f"blimp/launcher/{self.deployment.name}"
+        self._queryables = [self._session.declare_queryable(f"{prefix}/*", self._on_query),
+                            self._session.declare_queryable(f"{prefix}/kill/*", self._on_kill)]
 
     # ------------------------------------------------------------ run and stop
 

@@ -9,7 +9,9 @@ waits): a measurement the gate accepts is published valid; one it rejects (false
 blimp_core/mocap.py), or an untracked body, is published valid=False, without its position (the
 gate's prediction is put there instead, for the record), and counted. The estimator coasts on
 invalid poses. A dropout (no accepted pose for dropout_timeout) and the recovery are logged and
-counted in the health figures.
+counted in the health figures. Where the stamps are on the node's clock (simulated time, or
+stamps = "local"), a frame older than max_latency when it arrives (a latency spike) is not used
+either: it is published invalid and counted as late.
 """
 
 from __future__ import annotations
@@ -26,11 +28,24 @@ def rigid_body_of(deployment, vehicle: str) -> int | str:
     return int(chosen) if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen)
 
 
+def natnet_stamps(deployment) -> str:
+    """"camera" or "local": [mocap_bridge] stamps, auto being camera on simulated time."""
+    stamps = deployment["mocap_bridge"]["stamps"]
+    return stamps if stamps != "auto" else ("camera" if deployment["time"]["mode"] == "sim" else "local")
+
+
+def stamps_on_clock(deployment) -> bool:
+    """Are the pose stamps on the nodes' clock (so a pose's age is now - stamp)? On simulated time,
+    and with NatNet stamps moved onto the local clock; not with Motive's camera time on the wall."""
+    return deployment["time"]["mode"] == "sim" or natnet_stamps(deployment) == "local"
+
+
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("pose", Pose)
     gate = PoseGate(cfg["max_speed"], cfg["max_acceleration"], cfg["gate_distance"], cfg["dropout_timeout"])
     source_key = node.key("sim/mocap") if cfg["source"] == "sim" else f"natnet:{cfg['server'] or 'discovered'}"
     tracking = [False]
+    on_clock = stamps_on_clock(node.deployment)
 
     def report() -> None:
         """Log and count the track's transitions (lost after dropout_timeout, (re-)acquired)."""
@@ -43,6 +58,12 @@ def build(node: Node, cfg: dict) -> None:
 
     def on_measurement(seq: int, stamp: float, position, quaternion) -> None:
         """position None: not tracked in this frame."""
+        late = on_clock and node.clock.now() - stamp > cfg["max_latency"]
+        if late and position is not None:
+            node.events["late_frames"] += 1
+            node.reject(source_key, f"frame {seq}: {node.clock.now() - stamp:.3f} s late (max_latency "
+                                    f"{cfg['max_latency']:g} s)")
+            position = None
         result = gate.step(stamp, position)
         report()
         if result.accepted:
@@ -61,9 +82,8 @@ def build(node: Node, cfg: dict) -> None:
                            (pose.qx, pose.qy, pose.qz, pose.qw))
 
         node.subscribe("sim/mocap", Pose, on_sim_frame)
-        on_clock = True
     else:
-        on_clock = start_natnet(node, cfg, source_key, on_measurement)
+        start_natnet(node, cfg, source_key, on_measurement)
 
     def check_silence() -> None:  # frames that stop coming at all are a dropout too
         gate.check_dropout(node.clock.now())
@@ -73,12 +93,12 @@ def build(node: Node, cfg: dict) -> None:
         node.every(0.05, check_silence)
 
 
-def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> bool:
-    """Start the NatNet client; True when the pose stamps are on the node's clock."""
+def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None:
+    """Start the NatNet client."""
     from apps.natnet_client import NatNetClient
 
     wanted = rigid_body_of(node.deployment, node.vehicle)
-    stamps = cfg["stamps"] if cfg["stamps"] != "auto" else ("camera" if node.sim_time else "local")
+    stamps = natnet_stamps(node.deployment)
     offset: list[float] = []  # local clock - camera clock, the smallest seen (the least delayed frame)
 
     def on_frame(frame: Frame) -> None:  # node loop
@@ -108,7 +128,6 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> bool
                           on_info=lambda info, addr: node.inject(lambda a: on_info(*a), (info, addr)))
     client.start()
     node.on_close(client.stop)
-    return stamps == "local" or node.sim_time
 
 
 if __name__ == "__main__":

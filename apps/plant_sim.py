@@ -6,7 +6,11 @@ blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait until the radio f
 has come for every vehicle (or step_timeout, counted); hand the frames to the firmware emulator
 (or the emulated XBee on a pty, [sim] radio), which drives the motors (Table B.1, link timeout);
 step the plant.
-Free-running (lockstep = false) paces to the wall clock at [sim] speed instead.
+Free-running (lockstep = false) paces to the wall clock at [sim] speed instead. While a node of the
+chain is dead (its liveliness token gone: killed, crashed, being restarted by the launcher), or no
+pose goes out (a latency spike holds them back), a lockstep run paces to the wall clock in real
+time, so the outage lasts as long in simulated time as it does on the wall and the failsafe is
+exercised as on the real blimp (counted: degraded_steps).
 
 It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
 mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures.
@@ -27,11 +31,11 @@ from blimp_core import natnet
 from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
 from blimp_core.firmware import Firmware
-from blimp_core.messages import Clock, MissionStatus, Pose, RadioStatus, Truth
+from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
 from blimp_core.recording import ENV_RUN_DIR
-from blimp_core.sensors import Dropout, MocapSensor
+from blimp_core.sensors import Burst, Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
 from blimp_core.timing import elapsed
 
@@ -52,6 +56,7 @@ class Vehicle:
         self.mocap = MocapSensor(rate=cfg["rate"], noise_std=cfg["mocap_noise"], yaw_noise_std=cfg["mocap_noise"],
                                  outlier_rate=cfg["outlier_rate"], outlier_distance=cfg["outlier_distance"],
                                  dropouts=tuple(Dropout(a, b) for a, b in windows(cfg, "mocap_dropouts")),
+                                 latency_spikes=tuple(Burst(*w) for w in windows(cfg, "latency_spikes", 3)),
                                  seed=cfg["seed"] + index)
         self.faults = RadioFaults(cfg, index)
         chosen = rigid_body_of(node.deployment, name)  # what the bridge will look for
@@ -62,6 +67,8 @@ class Vehicle:
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
+        self.published = False  # a pose went out at this step (so its answer is awaited)
+        self.injected: list[FaultCommand] = []  # faults injected at run time (blimp fault), applied at a step
         self.completed_at: float | None = None  # stamp of the first "completed" status
         self.rows: list[list[str]] = []
         self.path: list[tuple[float, float, float]] = []
@@ -85,6 +92,7 @@ class Vehicle:
                 self.completed_at = status.stamp
 
         node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
+        node.subscribe(f"blimp/{name}/sim/fault", FaultCommand, self.injected.append, absolute=True)
         node.subscribe(f"blimp/{name}/mission/status", MissionStatus, on_status, absolute=True)
 
 
@@ -103,7 +111,9 @@ def seq_of(raw: bytes) -> int:
 
 def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
     """Has the frame answering pose k come? Over the emulated serial line the board takes it
-    (and it cannot come while the cable is pulled)."""
+    (and it cannot come while the cable is pulled). No pose went out (a latency spike): nothing to await."""
+    if not v.published:
+        return True
     if v.board is None:
         return any(s == k for s, _ in v.frames)
     if not v.board.plugged:
@@ -116,6 +126,30 @@ def chain_nodes(node: Node) -> list[str]:
     """Key expressions of the liveliness tokens the simulator waits for."""
     return [f"blimp/{p['vehicle']}/alive/{name}" for name, p in node.deployment.processes.items()
             if p["app"] not in ("router", "plant_sim")]
+
+
+def watch_chain(node: Node, now, losses: list[dict]) -> set[str]:
+    """The names of the chain's nodes alive now, kept up to date in the node loop; each loss and
+    return is logged with the simulated time now() into `losses` (sim.json)."""
+    alive: set[str] = set()
+    wanted = {key.rsplit("/", 1)[-1] for key in chain_nodes(node)}
+
+    def on_alive(name: str, up: bool) -> None:
+        if name not in wanted:
+            return
+        if up:
+            alive.add(name)
+            lost = next((x for x in losses if x["node"] == name and x["back"] is None), None)
+            if lost is not None:
+                lost["back"] = now()
+                node.log.info("chain node %s back at t = %.2f s", name, now())
+        elif name in alive:
+            alive.discard(name)
+            losses.append({"node": name, "lost": now(), "back": None})
+            node.log.warning("chain node %s lost at t = %.2f s: real-time pacing until it is back", name, now())
+
+    node.watch_alive("blimp/*/alive/*", on_alive)
+    return alive
 
 
 def wait_ready(node: Node, wanted: list[str]) -> bool:
@@ -174,14 +208,33 @@ def wait_radio_links(node: Node, vehicles: list[Vehicle]) -> bool:
     return True
 
 
-def windows(cfg: dict, key: str) -> list[tuple[float, float]]:
-    """[sim] <key> = [[start, duration], ...] in simulated seconds, checked."""
+def windows(cfg: dict, key: str, size: int = 2) -> list[tuple[float, ...]]:
+    """[sim] <key> = [[start, duration(, value)], ...] in simulated seconds, checked."""
     out = []
     for w in cfg[key]:
-        if not (isinstance(w, list) and len(w) == 2 and all(isinstance(x, (int, float)) and x >= 0 for x in w)):
-            raise SystemExit(f"error: [sim] {key}: {w!r} is not [start, duration] in seconds")
-        out.append((float(w[0]), float(w[1])))
+        if not (isinstance(w, list) and len(w) == size and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                               and x >= 0 for x in w)):
+            shape = "[start, duration]" if size == 2 else "[start, duration, delay]"
+            raise SystemExit(f"error: [sim] {key}: {w!r} is not {shape} in seconds")
+        out.append(tuple(float(x) for x in w))
     return out
+
+
+def apply_faults(v: Vehicle, t: float, log: list[dict]) -> None:
+    """The faults injected at run time (blimp fault) start now, at step time t."""
+    for f in v.injected:
+        if f.kind == "mocap_dropout":
+            v.mocap.dropouts.append(Dropout(t, f.duration))
+        elif f.kind == "latency":
+            v.mocap.latency_spikes.append(Burst(t, f.duration, f.value))
+        elif f.kind == "outliers":
+            v.mocap.outlier_bursts.append(Burst(t, f.duration, min(1.0, f.value)))
+        elif f.kind == "radio_outage":
+            v.faults.outages.append((t, f.duration))
+        elif f.kind == "corruption":
+            v.faults.bursts.append(Burst(t, f.duration, min(1.0, f.value)))
+        log.append({"vehicle": v.name, "kind": f.kind, "t": t, "duration": f.duration, "value": f.value})
+    v.injected.clear()
 
 
 def inside(spans: list[tuple[float, float]], t: float) -> bool:
@@ -197,6 +250,7 @@ class RadioFaults:
 
         self.outages = windows(cfg, "radio_outages")
         self.corruption = cfg["frame_corruption"]
+        self.bursts: list = []  # of corruption, injected at run time (sensors.Burst)
         self.rng = np.random.default_rng(cfg["seed"] + 1000 + index)
         self.dropped = self.corrupted = 0
         self.accepted_intact = self.accepted_altered = 0  # corrupted frames the board took anyway
@@ -214,7 +268,8 @@ class RadioFaults:
         if inside(self.outages, t):
             self.dropped += 1
             return None
-        if self.corruption and self.rng.random() < self.corruption:
+        corruption = max([self.corruption] + [b.at(t) for b in self.bursts])
+        if corruption and self.rng.random() < corruption:
             self.corrupted += 1
             data = bytearray(raw)
             for _ in range(int(self.rng.integers(1, 4))):
@@ -241,7 +296,11 @@ def main_loop(node: Node, cfg: dict) -> int:
     period = 1.0 / cfg["rate"]
     clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
-    figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "completed": False}
+    figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "degraded_steps": 0, "completed": False,
+               "faults_injected": [], "chain_losses": []}
+    step = [0]
+    alive = watch_chain(node, lambda: step[0] * period, figures["chain_losses"])
+    chain_size = len(chain_nodes(node))
     if cfg["radio"] == "serial":
         start_boards(node, vehicles, cfg)
     if not wait_ready(node, chain_nodes(node)):
@@ -262,14 +321,17 @@ def main_loop(node: Node, cfg: dict) -> int:
     try:
         while not node.stop_event.is_set():
             t = k * period
+            step[0] = k
             if k % clock_every == 0:  # every node follows this; more than clock_rate Hz is wasted on it
                 clock.put(Clock(seq=k, stamp=t, step=k, dt=period * clock_every))
             for v in vehicles:
+                apply_faults(v, t, figures["faults_injected"])
                 tr = v.truth
                 v.rows.append([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
                                repr(tr.euler[2])])
                 v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                       angular_velocity=tr.angular_velocity, motors=tr.motors))
+                v.published = bool(v.pending)
                 if v.pending and server is None:
                     f = v.pending[-1]
                     qx, qy, qz, qw = f.quaternion
@@ -288,10 +350,17 @@ def main_loop(node: Node, cfg: dict) -> int:
                         v.board.unplug() if v.board.plugged else v.board.plug()
                         node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
                                          "plugged back", t)
-            if cfg["lockstep"]:
+            # a node is down, or a latency spike holds the poses back: real time, answers or not
+            degraded = cfg["lockstep"] and (len(alive) < chain_size or not all(v.published for v in vehicles))
+            if degraded:
+                figures["degraded_steps"] += 1
+                target = elapsed() + period
+                while elapsed() < target and not node.stop_event.is_set():
+                    node.poll(max(0.0, target - elapsed()))
+            elif cfg["lockstep"]:
                 waited = elapsed()
                 while not all(answered(v, k, t, cfg) for v in vehicles):
-                    if node.stop_event.is_set():
+                    if node.stop_event.is_set() or len(alive) < chain_size:
                         break
                     if elapsed() - waited > cfg["step_timeout"]:
                         figures["lockstep_timeouts"] += 1

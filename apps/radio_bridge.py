@@ -1,24 +1,34 @@
-"""Radio bridge: cmd/altitude + cmd/planar (paired by state_seq) -> mixing (M2 = M4 = u_z,
-M3 = (u + v)/2, M1 = (u - v)/2), saturation, the XBee frame, sent; blimp/<v>/motors says what was
-sent, blimp/<v>/radio/status how the link is.
+"""Radio bridge: cmd/altitude + cmd/planar (paired by state_seq) -> the failsafe -> mixing (M2 = M4 =
+u_z, M3 = (u + v)/2, M1 = (u - v)/2), saturation, the XBee frame, sent; blimp/<v>/motors says what
+was sent, blimp/<v>/radio/status how the link is, blimp/<v>/failsafe the failsafe's mode.
 
 Transports: "sim" puts the frame bytes on blimp/<v>/radio/frame for the simulator's firmware;
 "serial" writes them to the host's XBee (apps/serial_link.py; API 1 or 2, to dest64), with a frame
 id per frame so every transmit status (0x8B) is counted as acked or failed; the port is reopened when
 it comes back after a loss, and each loss is logged, counted (events.radio_link_losses) and published.
 
-Failsafe: when the link comes back up, the first frame is a disarm. When no command pair has come for command_timeout s, disarmed frames (motors zero) go out
-every failsafe_period s until commands return: the board zeroes its motors at once instead of after
-its own link timeout. A disarmed frame is accepted by the firmware even when its seq is not newer.
+Failsafe: the state machine of blimp_core/failsafe.py, here because this is the last process before
+the motors and it sees every trigger: the commands' state age (mocap stale), the states (estimator
+stale), the command pairs (command stale), the serial link, the required nodes' liveliness and the
+operator's estop/arm on mission/command. Every command pair is answered by one frame (so a lockstep
+simulation goes on): the command when armed, the held one in hold, a disarmed one otherwise; while no
+pair comes, disarmed frames go out every failsafe_period once the hold is over. Every transition is logged,
+published on blimp/<v>/failsafe and recorded. A disarmed frame is accepted by the firmware even when
+its seq is not newer (it can only stop the motors).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import rerun as rr
+
+from apps.mocap_bridge import stamps_on_clock
 from blimp_core.bus import Node, app_main
+from blimp_core.failsafe import Failsafe, FailsafeConfig
 from blimp_core.flight import mix_motors
-from blimp_core.messages import AltitudeCommand, Motors, PlanarCommand, RadioStatus
+from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
+    State
 from blimp_core.params import vehicle_params
 from blimp_core.radio import RECEIVE_PACKET, TRANSMIT_STATUS, FrameError, MotorPayload, motor_frame, \
     parse_transmit_status
@@ -39,6 +49,15 @@ def serial_port_path(node: Node, cfg: dict) -> str:
     return str(Path(os.environ[ENV_RUN_DIR]) / port)
 
 
+def required_nodes(node: Node) -> list[str]:
+    """[failsafe] required, or every process of this vehicle but the router, the simulator and us."""
+    listed = node.deployment["failsafe"]["required"]
+    if listed:
+        return listed
+    return [name for name, p in node.deployment.processes.items() if p["vehicle"] == node.vehicle
+            and p["app"] not in ("router", "plant_sim", "radio_bridge")]
+
+
 def build(node: Node, cfg: dict) -> None:
     u_max = vehicle_params(node.deployment["vehicle"]).altitude.u_max
     dest64 = int(cfg["dest64"], 16)
@@ -47,7 +66,13 @@ def build(node: Node, cfg: dict) -> None:
     status = node.publisher("radio/status", RadioStatus, reliable=False)
     counts = {"sent": 0, "acked": 0, "failed": 0}
     outstanding: dict[int, float] = {}  # frame id -> wall time sent
-    last = {"seq": 0, "command_at": None, "failsafe": False, "frame_id": 0}
+    # held: the last motors passed while armed; out_at: when the last frame went out (node clock)
+    last = {"seq": 0, "frame_id": 0, "held": ((0, 0, 0, 0), False), "out_at": -1.0}
+    failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
+    failsafe_out = node.publisher("failsafe", FailsafeStatus)
+    required = set(required_nodes(node))
+    on_clock = stamps_on_clock(node.deployment)
+    seen: set[str] = set()
 
     if cfg["transport"] == "sim":
         frames = node.publisher("radio/frame", None)
@@ -73,19 +98,21 @@ def build(node: Node, cfg: dict) -> None:
             elif data[0] == RECEIVE_PACKET:
                 node.events["telemetry"] += 1
 
-        def on_state(up: bool, why: str) -> None:  # node loop
+        def on_link(up: bool, why: str) -> None:  # node loop
+            failsafe.on_link(up)
             if up:
                 node.log.info("radio link up: %s", why)
-                if last["command_at"] is not None:  # back after a loss: whatever the board last got is old
+                if last["seq"]:  # back after a loss: whatever the board last got is old
                     send_frame(MotorPayload(last["seq"], False, False, (0, 0, 0, 0)))
             else:
                 node.events["radio_link_losses"] += 1
                 node.log.warning("radio link LOST: %s (reopening every %.1f s)", why, link.retry_period)
+            advance()
             publish_status()
 
         link = SerialLink(serial_port_path(node, cfg), cfg["baud"], escaped,
                           on_frame=lambda d: node.inject(on_frame, d),
-                          on_state=lambda up, why: node.inject(lambda a: on_state(*a), (up, why)))
+                          on_state=lambda up, why: node.inject(lambda a: on_link(*a), (up, why)))
         link.start()
         node.on_close(link.stop)
 
@@ -111,34 +138,90 @@ def build(node: Node, cfg: dict) -> None:
     def clip(x: float) -> int:
         return int(max(-u_max, min(u_max, round(x))))
 
+    def advance() -> str:
+        """Step the failsafe now; publish, log and record its transitions."""
+        now = node.clock.now()
+        mode = failsafe.step(now)
+        for tr in failsafe.transitions:
+            (node.log.info if tr.after == "armed" else node.log.warning)(
+                "failsafe %s -> %s at %.2f s [%s]: %s", tr.before, tr.after, tr.t, ",".join(tr.triggers), tr.why)
+            node.events[f"failsafe_{tr.after}"] += 1
+            failsafe_out.put(FailsafeStatus(seq=failsafe_out.next_seq(), stamp=max(0.0, tr.t), mode=tr.after,
+                                            previous=tr.before, triggers=",".join(tr.triggers), why=tr.why))
+            if node.recorder:
+                node.recorder.log(max(0.0, tr.t), "failsafe", rr.TextLog(
+                    f"{tr.before} -> {tr.after} [{','.join(tr.triggers)}]: {tr.why}",
+                    level="INFO" if tr.after == "armed" else "WARN"))
+        failsafe.transitions.clear()
+        return mode
+
+    def out(seq: int, stamp: float, motors: tuple, armed: bool, mode: str) -> None:
+        """One frame to the board and its Motors sample."""
+        send_frame(MotorPayload(seq, armed, False, motors))
+        last["out_at"] = node.clock.now()
+        why = "" if mode == "armed" else f"{mode}: {','.join(failsafe.triggers(node.clock.now()))}"[:64]
+        motors_out.put(Motors(seq=motors_out.next_seq(), stamp=max(0.0, stamp), state_seq=seq, commands=motors,
+                              armed=armed, failsafe=why))
+        if node.recorder:
+            node.recorder.scalars(stamp, **{f"motors/M{i + 1}": m for i, m in enumerate(motors)})
+
     def send(alt: AltitudeCommand, planar: PlanarCommand) -> None:
         u_left = clip((planar.u + planar.v_spin) / 2)
         u_right = clip((planar.u - planar.v_spin) / 2)
         motors = mix_motors(clip(alt.u_z), u_left, u_right)
         armed = planar.mode != "off"
-        last["seq"], last["command_at"] = alt.state_seq, node.clock.now()
-        if last["failsafe"]:
-            last["failsafe"] = False
-            node.log.info("commands back: failsafe ended")
-        send_frame(MotorPayload(alt.state_seq, armed, False, motors))
-        node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
-        motors_out.put(Motors(seq=motors_out.next_seq(), stamp=alt.stamp, state_seq=alt.state_seq, commands=motors,
-                              armed=armed, failsafe=""))
-        if node.recorder:
-            node.recorder.scalars(alt.stamp, **{f"motors/M{i + 1}": m for i, m in enumerate(motors)})
-
-    def check_commands() -> None:
-        """Failsafe: disarmed frames while the commands are stale."""
         now = node.clock.now()
-        if last["command_at"] is None or now - last["command_at"] <= cfg["command_timeout"]:
+        # the age of the measurement flown on: its age in the state, plus how late the pose came (a
+        # latency spike) where the stamps are on our clock
+        late = max(0.0, now - alt.stamp) if on_clock else 0.0
+        failsafe.on_command(now, max(alt.state_age, planar.state_age) + late)
+        mode = advance()
+        last["seq"] = alt.state_seq
+        if mode == "armed":
+            last["held"] = (motors, armed)
+        elif mode == "hold":
+            motors, armed = last["held"]
+        else:
+            motors, armed = (0, 0, 0, 0), False
+        out(alt.state_seq, alt.stamp, motors, armed, mode)
+        node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
+
+    def check() -> None:
+        """Disarmed frames every failsafe_period while the machine says zero and no pair is answered
+        (a pair in zero is answered by one). During a hold nothing is sent: the board keeps the last
+        frame's motors (for at most its link_timeout), and a repeat would be refused as a replay."""
+        mode = advance()
+        now = node.clock.now()
+        if mode in ("zero", "latched") and now - last["out_at"] >= cfg["failsafe_period"] - 1e-9:
+            out(last["seq"], now, (0, 0, 0, 0), False, mode)
+
+    def on_state(state: State) -> None:
+        failsafe.on_state(node.clock.now())
+
+    def on_alive(name: str, alive: bool) -> None:
+        if name not in required:
             return
-        if not last["failsafe"]:
-            last["failsafe"] = True
-            node.events["command_stale"] += 1
-            node.log.warning("no command for %.2f s: failsafe, motors zero", now - last["command_at"])
-        send_frame(MotorPayload(last["seq"], False, False, (0, 0, 0, 0)))
-        motors_out.put(Motors(seq=motors_out.next_seq(), stamp=max(0.0, now), state_seq=last["seq"],
-                              commands=(0, 0, 0, 0), armed=False, failsafe="command stale"))
+        if alive:
+            seen.add(name)
+        elif name in seen:  # a node that died; one not yet started is no trigger (nothing comes from it)
+            node.log.warning("required node %s lost", name)
+        failsafe.on_node(name, alive or name not in seen)
+        advance()
+
+    def on_operator(cmd: MissionCommand) -> None:
+        if cmd.command == "estop":
+            failsafe.estop()
+        elif cmd.command == "arm":
+            failsafe.arm()
+        else:
+            return
+        node.log.warning("operator: %s", cmd.command)
+        advance()
+
+    def publish_failsafe() -> None:  # the mode every second (a controller that started late learns it)
+        failsafe_out.put(FailsafeStatus(seq=failsafe_out.next_seq(), stamp=max(0.0, node.clock.now()),
+                                        mode=failsafe.mode, previous=failsafe.mode,
+                                        triggers=",".join(failsafe.triggers(node.clock.now())), why="periodic"))
 
     def publish_status() -> None:
         now = elapsed()
@@ -152,8 +235,12 @@ def build(node: Node, cfg: dict) -> None:
 
     node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
                         lambda c: c.state_seq, send)
-    node.every(cfg["failsafe_period"], check_commands)
+    node.subscribe("state", State, on_state)
+    node.subscribe("mission/command", MissionCommand, on_operator)
+    node.watch_alive(node.key("alive/*"), on_alive)
+    node.every(cfg["failsafe_period"], check)
     node.every(1.0, publish_status, wall=True)
+    node.every(1.0, publish_failsafe, wall=True)
 
 
 if __name__ == "__main__":

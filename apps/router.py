@@ -29,8 +29,14 @@ def main(argv: list[str] | None = None) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = open_router(deployment["zenoh"], listen)
-    logging.getLogger("blimp.router").info("router listening on %s", ", ".join(listen))
+    try:
+        session = open_router(deployment["zenoh"], listen, deployment["router"]["acl"])
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    logging.getLogger("blimp.router").info("router listening on %s%s", ", ".join(listen),
+                                           f", access control {deployment['router']['acl']}"
+                                           if deployment["router"]["acl"] else "")
     try:
         while not stop.wait(0.5):  # a timeout keeps signal delivery prompt
             pass

@@ -1,6 +1,7 @@
 """Mission sequencer: state -> setpoint (paired with the state by its pose_seq) and mission/status.
-Operator commands on mission/command: start, hold, goto, land, abort, estop, load. Arrivals are
-written to <run>/mission-<vehicle>.json as they happen."""
+Operator commands on mission/command: start, hold, goto, land, abort, estop, load (arm is the radio
+bridge's failsafe). Arrivals are written to <run>/mission-<vehicle>.json as they happen; a sequencer
+restarted by the launcher reads them back and carries the mission on (Sequencer.resume)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ from pathlib import Path
 import rerun as rr
 
 from blimp_core.bus import Node, app_main
-from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, load_mission, parse_mission
 from blimp_core.messages import MissionCommand, MissionStatus, Setpoint, State
-from blimp_core.recording import ENV_RUN_DIR
+from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -24,12 +25,15 @@ def build(node: Node, cfg: dict) -> None:
     setpoints = node.publisher("setpoint", Setpoint)
     status = node.publisher("mission/status", MissionStatus)
     run_dir = os.environ.get(ENV_RUN_DIR)
-    latest: dict = {"state": None, "written": (0, False)}
+    progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
+    restarted = int(os.environ.get(ENV_RESTARTS, "0")) > 0
+    latest: dict = {"state": None, "written": (0, 0, False),
+                    "resume": earlier_progress(progress_file, seq) if restarted else None}
 
     def write_arrivals() -> None:
-        if run_dir:
+        if progress_file:
             rows = [a.__dict__ for a in seq.arrivals]
-            Path(run_dir, f"mission-{node.vehicle}.json").write_text(json.dumps(
+            progress_file.write_text(json.dumps(
                 {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows},
                 indent=1))
 
@@ -42,7 +46,11 @@ def build(node: Node, cfg: dict) -> None:
                                    s_ddot=0.0, r_ddot=0.0, z_ddot=0.0) if ref is None else
                           replace(ref, seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq))
             return
-        if seq.state == "idle" and cfg["autostart"] and latest["state"] is None:
+        if latest["resume"] is not None and latest["state"] is None:
+            arrivals, completed = latest["resume"]
+            seq.resume(state.stamp, q, arrivals, completed)
+            node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(seq.arrivals))
+        elif seq.state == "idle" and cfg["autostart"] and latest["state"] is None:
             seq.start(state.stamp, q)
             if node.recorder:
                 node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
@@ -54,7 +62,7 @@ def build(node: Node, cfg: dict) -> None:
                                  s=ref.s, r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot,
                                  z_dot=ref.z_dot, s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
         setpoints.put(latest["ref"])
-        progress = (len(seq.arrivals), seq.completed)
+        progress = (len(seq.arrivals), seq.index, seq.completed)  # the index: a waypoint left is written
         if progress != latest["written"]:
             latest["written"] = progress
             write_arrivals()
@@ -98,6 +106,21 @@ def build(node: Node, cfg: dict) -> None:
 
     node.subscribe("state", State, on_state)
     node.subscribe("mission/command", MissionCommand, on_command)
+
+
+def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], bool] | None:
+    """What a sequencer of this run wrote before it died (arrivals, completed), if it flew this mission."""
+    if path is None or not path.exists():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        if saved["mission"] != seq.mission.name:
+            return None
+        arrivals = [Arrival(**{**a, "target": tuple(a["target"]) if a.get("target") else None})
+                    for a in saved["arrivals"]]
+        return arrivals, bool(saved["completed"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise SystemExit(f"error: {path}: not a progress file of this sequencer ({err}); remove it to start afresh")
 
 
 if __name__ == "__main__":

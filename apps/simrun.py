@@ -18,7 +18,7 @@ import zenoh
 
 from apps.launcher import Launcher, new_run_dir
 from blimp_core import config as configmod
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import ROUTER_WAIT, zenoh_config
 from blimp_core.messages import Clock, DecodeError, MissionStatus
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import write_blueprint
@@ -38,7 +38,7 @@ class Progress:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        session = zenoh.open(zenoh_config(self.deployment["zenoh"]))
+        session = zenoh.open(zenoh_config(self.deployment["zenoh"], identity="observer", wait_for_router=ROUTER_WAIT))
         subs = [session.declare_subscriber("blimp/*/mission/status", self._on_status),
                 session.declare_subscriber("blimp/clock", self._on_clock),
                 session.liveliness().declare_subscriber("blimp/*/alive/*", self._on_alive, history=True)]

@@ -46,26 +46,60 @@ ENV_TRACE = "BLIMP_TRACE"
 
 
 def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
-                 connect: list[str] | None = None, namespace: bool = True) -> zenoh.Config:
-    """A zenoh.Config from the deployment's [zenoh] section (values are JSON5 in Zenoh's API)."""
+                 connect: list[str] | None = None, namespace: bool = True, identity: str = "operator",
+                 wait_for_router: float = 0.0) -> zenoh.Config:
+    """A zenoh.Config from the deployment's [zenoh] section (values are JSON5 in Zenoh's API). With
+    tls_root_ca set, every link is mutual TLS with the certificate of `identity` (the common name
+    the router's access control knows it by). A client waits up to `wait_for_router` s for the
+    router (processes started with it); 0: fails at once (a CLI asking a stack that is not there)."""
     mode = mode or section["mode"]
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     if mode != "client":
         cfg.insert_json5("listen/endpoints", json.dumps(section["listen"] if listen is None else listen))
     cfg.insert_json5("connect/endpoints", json.dumps(section["connect"] if connect is None else connect))
+    if mode == "client" and wait_for_router > 0:
+        cfg.insert_json5("connect/timeout_ms", json.dumps(int(wait_for_router * 1000)))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(section["multicast_scouting"]))
     cfg.insert_json5("transport/link/tx/lease", json.dumps(section["lease_ms"]))
     if namespace and section["namespace"]:
         cfg.insert_json5("namespace", json.dumps(section["namespace"]))
+    if section["tls_root_ca"]:
+        tls = "transport/link/tls/"
+        cfg.insert_json5(tls + "root_ca_certificate", json.dumps(_tls_file(section["tls_root_ca"], "tls_root_ca")))
+        cfg.insert_json5(tls + "enable_mtls", "true")
+        folder = Path(section["tls_identity_dir"] or ".")
+        cert = _tls_file(str(folder / f"{identity}.pem"), "tls_identity_dir")
+        key = _tls_file(str(folder / f"{identity}.key"), "tls_identity_dir")
+        for side in ("connect", "listen") if mode != "client" else ("connect",):
+            cfg.insert_json5(tls + f"{side}_certificate", json.dumps(cert))
+            cfg.insert_json5(tls + f"{side}_private_key", json.dumps(key))
     return cfg
 
 
-def open_router(section: dict[str, Any], listen: list[str] | None = None) -> zenoh.Session:
+def _tls_file(path: str, key: str) -> str:
+    if not Path(path).is_file():
+        raise configmod.ConfigError(f"[zenoh] {key}: no file {path} (make the certificates with deploy/make-certs.sh)")
+    return str(Path(path).resolve())
+
+
+def open_router(section: dict[str, Any], listen: list[str] | None = None, acl: str = "") -> zenoh.Session:
     """A Zenoh router session for the deployment's [zenoh] section: listening where the nodes connect
-    (or on `listen`), connecting nowhere, without a namespace of its own (it routes the nodes')."""
-    return zenoh.open(zenoh_config(section, mode="router", listen=listen or section["connect"], connect=[],
-                                   namespace=False))
+    (or on `listen`), connecting nowhere, without a namespace of its own (it routes the nodes'); with
+    `acl`, a JSON5 file of Zenoh's access_control block, enforced on every message through it."""
+    cfg = zenoh_config(section, mode="router", listen=listen or section["connect"], connect=[], namespace=False,
+                       identity="router")
+    if acl:
+        try:
+            cfg.insert_json5("access_control", Path(acl).read_text())
+        except OSError as err:
+            raise configmod.ConfigError(f"[router] acl: cannot read {acl} ({err.strerror})") from None
+        except zenoh.ZError as err:
+            raise configmod.ConfigError(f"[router] acl: {acl} is not a valid access_control block: {err}") from None
+    return zenoh.open(cfg)
+
+
+ROUTER_WAIT = 15.0  # s a client node or the launcher waits for the router started just before it
 
 
 class Publisher:
@@ -180,13 +214,15 @@ class Node:
         self.rejected: Counter = Counter()
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
         self._on_close: list[Callable[[], None]] = []
+        self._liveliness_subs: list = []  # kept: an undeclared subscriber would stop reporting
         # BLIMP_TRACE=1: (monotonic s, event, pose seq) of every output, written at close for the benchmarks
         self.traces: list[tuple[float, str, int]] | None = [] if os.environ.get(ENV_TRACE) == "1" else None
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
         self._next_health = 0.0
 
-        self.session = zenoh.open(zenoh_config(deployment["zenoh"]))
+        app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
+        self.session = zenoh.open(zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
         self.sim_time = deployment["time"]["mode"] == "sim"
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()
@@ -254,6 +290,17 @@ class Node:
         only the owner of simulated time paces itself on the wall), in the node loop."""
         holder: list = [None]  # the FixedRate, created at the first clock reading
         self._timers.append((period, handler, holder, self.wall if wall else self.clock))
+
+    def watch_alive(self, pattern: str, handler: Callable[[str, bool], None]) -> None:
+        """handler(node, alive) in the node loop for each liveliness token matching `pattern`
+        (absolute, e.g. blimp/v1/alive/*): alive=True when it appears (also for those already there),
+        False when it goes (its node died or stopped; ~2 ms after a SIGKILL, a lease after a hang)."""
+
+        def on_token(sample: zenoh.Sample) -> None:  # Zenoh thread
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            self.inject(lambda a: handler(*a), (name, sample.kind != zenoh.SampleKind.DELETE))
+
+        self._liveliness_subs.append(self.session.liveliness().declare_subscriber(pattern, on_token, history=True))
 
     def inject(self, handler: Callable[[Any], None], value: Any) -> None:
         """From any thread (a socket or serial reader): run handler(value) in the node loop, in
@@ -453,7 +500,11 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
         sys.exit(2)
     proc = deployment.processes.get(args.process)
     vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
-    node = Node(args.process, deployment, vehicle)
+    try:
+        node = Node(args.process, deployment, vehicle)
+    except configmod.ConfigError as err:  # e.g. a TLS certificate missing
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     try:
         build(node, deployment.sections.get(app, {}))
         code = node.run()

@@ -93,9 +93,15 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "multicast_scouting": Key(bool, False, doc="off: loopback and configured endpoints only"),
         "namespace": Key(str, "", doc="prefix of every key on the wire; isolates test runs"),
         "lease_ms": Key(int, 10000, lo=500, hi=600000, doc="link lease: how fast a hung peer is seen dead"),
+        "tls_root_ca": Key(str, "", doc="CA certificate: every link is mutual TLS (tls/ endpoints) with certificates "
+                           "it signed; empty: no TLS. deploy/make-certs.sh makes them"),
+        "tls_identity_dir": Key(str, "", doc="directory of <identity>.pem/.key: a node's identity is its app "
+                                "(radio_bridge, ...), the launcher's 'launcher', the blimp CLI's 'operator'"),
     },
     "router": {
         "listen": Key(list, [], item=str, doc="endpoints of the router; empty: the zenoh.connect endpoints"),
+        "acl": Key(str, "", doc="JSON5 file with Zenoh's access_control block (deploy/zenoh/acl.json5): who may "
+                   "put what, by certificate common name; empty: no access control"),
     },
     "time": {
         "mode": Key(str, "wall", choices=("wall", "sim"), doc="sim: time follows blimp/clock"),
@@ -145,6 +151,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "serial_outages": Key(list, [], doc="[[start, duration], ...] simulated s: the serial link is pulled"),
         "mocap_dropouts": Key(list, [], doc="[[start, duration], ...] simulated s: the body is not tracked"),
         "radio_outages": Key(list, [], doc="[[start, duration], ...] simulated s: no frame reaches the board"),
+        "latency_spikes": Key(list, [], doc="[[start, duration, delay], ...] simulated s: the mocap frames "
+                              "captured in the window arrive `delay` s late (in order)"),
         "frame_corruption": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames with 1-3 bits flipped"),
         "telemetry": Key(bool, True, doc="the emulated board answers each accepted frame with its last seq"),
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
@@ -166,6 +174,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "rigid_body": Key(dict, {}, doc="vehicle -> rigid body id or name in Motive; default: the vehicle's "
                           "place in [deployment] vehicles, from 1"),
         "up_axis": Key(str, "y", choices=("y", "z"), doc="Motive's streaming up axis (Y-up is its default)"),
+        "max_latency": Key(float, 0.1, lo=0.001, hi=10.0, doc="s: a frame stamped longer ago than this is not "
+                           "used (published invalid, counted); checked where the stamps are on the node's clock "
+                           "(simulated time, or stamps = local)"),
         "stamps": Key(str, "auto", choices=("auto", "camera", "local"), doc="camera: Motive's frame time; "
                       "local: that time moved onto this host's clock; auto: camera on simulated time"),
     },
@@ -184,8 +195,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "serial_port": Key(str, "/dev/ttyUSB0", doc="the XBee's serial device; a relative path is taken in the "
                            "run directory (the simulator's emulated board links its pty there)"),
         "baud": Key(int, 115200, choices=(9600, 19200, 38400, 57600, 115200, 230400), doc="the XBee's BD rate"),
-        "command_timeout": Key(float, 0.2, lo=0.01, hi=10.0, doc="s without a command pair: disarmed frames"),
-        "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between failsafe (disarmed) frames"),
+        "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between frames sent by the failsafe (held "
+                               "or disarmed) while no command pair comes"),
         "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
         "api_mode": Key(int, 1, lo=1, hi=2, doc="XBee API mode: 2 escapes"),
     },
@@ -196,8 +207,18 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
-        "max_state_age": Key(float, 0.25, lo=0.0, hi=10.0, doc="s: a state predicted over a longer mocap gap is "
-                             "not flown on (commands zero, disarmed); the chains restart when measurements return"),
+    },
+    "failsafe": {  # blimp_core/failsafe.py: the state machine, run by the radio bridge
+        "mocap_timeout": Key(float, 0.25, lo=0.0, hi=10.0, doc="s: commands from a pose older than this (the "
+                             "estimator coasted) trigger mocap_stale; the controllers restart their chains then"),
+        "estimator_timeout": Key(float, 0.2, lo=0.01, hi=10.0, doc="s without a state: estimator_stale"),
+        "command_timeout": Key(float, 0.2, lo=0.01, hi=10.0, doc="s without a command pair: command_stale"),
+        "hold_time": Key(float, 0.1, lo=0.0, hi=5.0, doc="s the last good command is held after a trigger, "
+                         "then motors zero; 0: zero at once"),
+        "latch": Key(bool, False, doc="true: after a failsafe the motors stay zero until the operator re-arms "
+                     "(blimp mission arm); false: flight resumes when every trigger has cleared"),
+        "required": Key(list, [], item=str, doc="processes whose death (liveliness lost) triggers node_lost; "
+                        "empty: every process of the vehicle but the router, the simulator and the radio bridge"),
     },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),

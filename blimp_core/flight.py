@@ -139,18 +139,36 @@ class FlightOutput:
 
 class FreshChain:
     """A control chain flown only on states at most `max_age` s after their measurement: made at the
-    first such state, dropped at an older one, so it starts afresh (no stale observer or filter state)
-    when measurements return. get() gives None when the state must not be flown on."""
+    first such state, dropped at an older one or after a gap of more than `max_age` between states
+    (the estimator was restarted, the link was down), so it starts afresh (no stale observer or
+    filter state) when measurements return. get() gives None when the state must not be flown on.
+    Suspended (the failsafe has the motors at zero, or nothing reaches them), it gives None too and
+    keeps no chain: one running meanwhile would integrate commands the blimp never got."""
 
     def __init__(self, make, max_age: float):
         self.make = make
         self.max_age = max_age
         self.chain = None
+        self.last_stamp: float | None = None
+        self.suspended = False
 
-    def get(self, age: float):
-        if age > self.max_age:
+    def suspend(self, suspended: bool) -> None:
+        self.suspended = suspended
+        if suspended:
             self.chain = None
-        elif self.chain is None:
+
+    def follows(self, failsafe_mode: str) -> None:
+        """Suspended while the failsafe's motors are zero (zero, latched); a hold keeps the chain."""
+        self.suspend(failsafe_mode in ("zero", "latched"))
+
+    def get(self, age: float, stamp: float | None = None):
+        gap = stamp is not None and self.last_stamp is not None and stamp - self.last_stamp > self.max_age
+        if stamp is not None:
+            self.last_stamp = stamp
+        if age > self.max_age or self.suspended:
+            self.chain = None
+            return None
+        if gap or self.chain is None:  # after a gap the state is good, the chain's memory is not
             self.chain = self.make()
         return self.chain
 

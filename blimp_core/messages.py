@@ -384,6 +384,7 @@ class AltitudeCommand(Sample):
     d_z_hat: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
     d_z_pred: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
     sigma_hat: int = integer(1, 4)
+    state_age: float = real(0.0, MAX_STAMP)  # s from the measurement to the state flown on (the failsafe's input)
 
 
 @dataclass(frozen=True)
@@ -400,6 +401,7 @@ class PlanarCommand(Sample):
     d_s_hat: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
     d_r_hat: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
     d_psi_hat: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
+    state_age: float = real(0.0, MAX_STAMP)
 
 
 @dataclass(frozen=True)
@@ -421,6 +423,32 @@ class RadioStatus(Sample):
     acked: int = count()
     failed: int = count()
     rejected: int = count()
+
+
+FAILSAFE_MODES = ("armed", "hold", "zero", "latched")  # blimp_core/failsafe.py
+
+
+@dataclass(frozen=True)
+class FailsafeStatus(Sample):
+    """blimp/<v>/failsafe: the failsafe machine's mode, at each transition and every second."""
+
+    mode: str = text(16, FAILSAFE_MODES)
+    previous: str = text(16, FAILSAFE_MODES)
+    triggers: str = text(128)  # the active triggers, comma-separated ("" when none)
+    why: str = text(128)
+
+
+FAULT_KINDS = ("mocap_dropout", "latency", "outliers", "radio_outage", "corruption")
+
+
+@dataclass(frozen=True)
+class FaultCommand(Sample):
+    """blimp/<v>/sim/fault: a fault the simulator injects from now for `duration` simulated s (blimp
+    fault). value: latency, the delay (s); outliers and corruption, the share of frames."""
+
+    kind: str = text(16, FAULT_KINDS)
+    duration: float = real(0.0, 3600.0)
+    value: float = real(0.0, 60.0)
 
 
 MISSION_STATES = ("idle", "takeoff", "goto", "hold", "align_yaw", "land", "abort", "done")
@@ -517,14 +545,16 @@ VEHICLE_KEYS: dict[str, type[Sample]] = {
     "cmd/planar": PlanarCommand,
     "motors": Motors,
     "radio/status": RadioStatus,
+    "failsafe": FailsafeStatus,
     "mission/status": MissionStatus,
     "mission/command": MissionCommand,
     "sim/mocap": Pose,
     "sim/truth": Truth,
+    "sim/fault": FaultCommand,
     "health": Health,
 }
 
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
-    Pose, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus,
-    MissionStatus, MissionCommand, Health, Clock, Truth, ProcessStatus,
+    Pose, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
+    FaultCommand, MissionStatus, MissionCommand, Health, Clock, Truth, ProcessStatus,
 )

@@ -227,6 +227,20 @@ class Sequencer:
         else:
             self._go(t, q, 0)
 
+    def resume(self, t: float, q: tuple[float, float, float], arrivals: list[Arrival], completed: bool) -> None:
+        """Carry on after a restart of the sequencer, from the arrivals it had written: the waypoints
+        left are done; the one it was at or flying to is flown to again, from where Q is now."""
+        left = [a for a in arrivals if a.left_at is not None]
+        self.arrivals = left
+        if completed:
+            self.arrivals = list(arrivals)
+            self.state, self.message = "done", "mission completed"
+            self._legs, self._target = None, self.mission.waypoints[-1].position
+        elif not left:
+            self.start(t, q)
+        else:
+            self._go(t, q, len(left) % len(self.mission.waypoints))
+
     def _leg(self, t: float, q, target) -> None:
         distance = math.dist(q, target)
         duration = max(self.min_leg_time, distance / self.mission.speed)

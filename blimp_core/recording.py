@@ -21,6 +21,7 @@ import rerun as rr
 APPLICATION_ID = "blimp"
 TIMELINE = "source_time"
 ENV_RECORDING_ID = "BLIMP_RECORDING_ID"
+ENV_RESTARTS = "BLIMP_RESTARTS"  # set by the launcher: how often this process was restarted
 ENV_RUN_DIR = "BLIMP_RUN_DIR"
 
 log = logging.getLogger("blimp.recording")

@@ -39,6 +39,7 @@ import numpy as np
 from .altitude import AltitudeController, AltitudeGains, IntegralController
 from .config import read_toml
 from .disturbances import Disturbances, parse_disturbances
+from .failsafe import Failsafe, FailsafeConfig
 from .nominal import AltitudePlant
 from .params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
 
@@ -421,7 +422,7 @@ class FlightScenario:
     stop_when_done: bool = True
     outlier_rate: float = 0.0  # share of mocap frames displaced by outlier_distance (false detections)
     outlier_distance: float = 0.5
-    max_state_age: float = 0.25  # as [controllers] max_state_age: older predictions are not flown on
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
 
 
 def _flight_named() -> dict[str, FlightScenario]:
@@ -463,7 +464,8 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
                         outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
-    controller = FreshChain(lambda: FlightController(V2_ALTITUDE, V2_PLANAR, period), spec.max_state_age)
+    controller = FreshChain(lambda: FlightController(V2_ALTITUDE, V2_PLANAR, period), spec.failsafe.mocap_timeout)
+    failsafe, held = Failsafe(spec.failsafe), (0.0, 0.0, 0.0, 0.0)
     sequencer = Sequencer(mission, volume)
     truth = plant.truth()
     frame = mocap.sample(truth)[-1]
@@ -476,12 +478,19 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
             if sequencer.state == "idle":
                 sequencer.start(t, (e.s, e.r, e.z))
             ref = sequencer.step(t, (e.s, e.r, e.z), e.psi)
-        flown = controller.get(e.age if e is not None and ref is not None else math.inf)
+        commanded = e is not None and ref is not None  # the processes would answer this frame
+        controller.follows(failsafe.mode)  # as the controllers follow the radio bridge's failsafe status
+        flown = controller.get(e.age, t) if commanded else None
         if flown is None:
             motors, out = (0.0, 0.0, 0.0, 0.0), None
         else:
             out = flown.step(period, e.x, e.y, e.z, e.psi, ref)
             motors = out.motors
+        if commanded:  # as the radio bridge: armed passes, hold repeats the last passed, else zero
+            failsafe.on_command(t, e.age)
+            mode = failsafe.step(t)
+            held = motors if mode == "armed" else held
+            motors = motors if mode == "armed" else held if mode == "hold" else (0.0, 0.0, 0.0, 0.0)
         tx, ty, tz = truth.position
         tpsi = truth.euler[2]
         nan = float("nan")

@@ -28,21 +28,40 @@ class Dropout:
     duration: float
 
 
+@dataclass(frozen=True)
+class Burst:
+    """A window of simulated time in which a fault has a value (a latency spike's delay in s, a
+    share of false detections)."""
+
+    start: float
+    duration: float
+    value: float
+
+    def at(self, t: float) -> float:
+        return self.value if self.start <= t < self.start + self.duration else 0.0
+
+
 class MocapSensor:
     """Poses at `rate` Hz with position noise (1 mm std by default), yaw noise, a delivery latency,
     scheduled dropouts and false detections: with probability `outlier_rate` a frame's position is
-    displaced by `outlier_distance` in a random direction (reflections on the balloon, 5.4.1.1)."""
+    displaced by `outlier_distance` in a random direction (reflections on the balloon, 5.4.1.1).
+    Latency spikes delay the frames captured in their window (delivery stays in order, so the
+    frames after a spike come in a burst, as over a congested link); outlier bursts raise the rate
+    of false detections for a while. Both lists may grow during a run (faults injected at run time)."""
 
     def __init__(self, rate: float = 100.0, noise_std: float = 0.001, yaw_noise_std: float = 0.001,
                  latency: float = 0.0, dropouts: tuple[Dropout, ...] = (), outlier_rate: float = 0.0,
-                 outlier_distance: float = 0.5, seed: int = 0):
+                 outlier_distance: float = 0.5, seed: int = 0, latency_spikes: tuple[Burst, ...] = (),
+                 outlier_bursts: tuple[Burst, ...] = ()):
         self.period = 1.0 / rate
         self.noise_std = noise_std
         self.yaw_noise_std = yaw_noise_std
         self.latency = latency
-        self.dropouts = dropouts
+        self.dropouts = list(dropouts)
         self.outlier_rate = outlier_rate
         self.outlier_distance = outlier_distance
+        self.latency_spikes = list(latency_spikes)
+        self.outlier_bursts = list(outlier_bursts)
         self.rng = np.random.default_rng(seed)
         self._next_frame = 0.0
         self._in_flight: deque[tuple[float, MocapMeasurement]] = deque()
@@ -54,7 +73,8 @@ class MocapSensor:
         noise = self.rng.normal(0.0, self.noise_std, 3)
         yaw_noise = self.rng.normal(0.0, self.yaw_noise_std)
         position = [p + n for p, n in zip(truth.position, noise)]
-        if self.outlier_rate and self.rng.random() < self.outlier_rate:
+        outlier_rate = max([self.outlier_rate] + [b.at(truth.t) for b in self.outlier_bursts])
+        if outlier_rate and self.rng.random() < outlier_rate:
             direction = self.rng.normal(size=3)
             direction /= np.linalg.norm(direction)
             position = [p + self.outlier_distance * d for p, d in zip(position, direction)]
@@ -67,7 +87,8 @@ class MocapSensor:
         """Call once per plant step with the truth at truth.t; returns the frames delivered by then."""
         if truth.t + 1e-9 >= self._next_frame:
             self._next_frame = (math.floor(truth.t / self.period + 1e-9) + 1) * self.period  # frames on a grid
-            self._in_flight.append((truth.t + self.latency, self._measure(truth)))
+            spike = max([0.0] + [b.at(truth.t) for b in self.latency_spikes])
+            self._in_flight.append((truth.t + self.latency + spike, self._measure(truth)))
         out = []
         while self._in_flight and self._in_flight[0][0] <= truth.t + 1e-9:
             out.append(self._in_flight.popleft()[1])

@@ -25,9 +25,10 @@ pytestmark = pytest.mark.timeout(300)
 INPUTS = {
     "blimp/v1/sim/mocap": (m.Pose, ["mocap"]),
     "blimp/v1/pose": (m.Pose, ["estimator"]),
-    "blimp/v1/state": (m.State, ["sequencer", "altitude", "planar"]),
+    "blimp/v1/state": (m.State, ["sequencer", "altitude", "planar", "radio"]),
     "blimp/v1/setpoint": (m.Setpoint, ["altitude", "planar"]),
-    "blimp/v1/mission/command": (m.MissionCommand, ["sequencer"]),
+    "blimp/v1/mission/command": (m.MissionCommand, ["sequencer", "radio"]),
+    "blimp/v1/failsafe": (m.FailsafeStatus, ["altitude", "planar"]),
     "blimp/v1/cmd/altitude": (m.AltitudeCommand, ["radio"]),
     "blimp/v1/cmd/planar": (m.PlanarCommand, ["radio"]),
 }
@@ -42,10 +43,11 @@ VALID = {
     m.Setpoint: m.Setpoint(seq=1, stamp=1.0, state_seq=1, mode="position", s=0.0, r=0.0, z=1.0, psi=0.0, s_dot=0.0,
                            r_dot=0.0, z_dot=0.0, s_ddot=0.0, r_ddot=0.0, z_ddot=0.0),
     m.MissionCommand: None,
+    m.FailsafeStatus: m.FailsafeStatus(seq=1, stamp=1.0, mode="armed", previous="armed", triggers="", why=""),
     m.AltitudeCommand: m.AltitudeCommand(seq=1, stamp=1.0, state_seq=1, u_z=10.0, z_hat=1.0, z_dot_hat=0.0, d_z_hat=0.0,
-                                         d_z_pred=0.0, sigma_hat=1),
+                                         d_z_pred=0.0, sigma_hat=1, state_age=0.0),
     m.PlanarCommand: m.PlanarCommand(seq=1, stamp=1.0, state_seq=1, mode="position", u=0.0, v_spin=0.0, d_s_hat=0.0,
-                                     d_r_hat=0.0, d_psi_hat=0.0),
+                                     d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0),
 }
 BAD_VALUES = [float("nan"), float("inf"), -1e300, None, "text", b"\x00", [1, 2], {"a": 1}, 2**64 - 1, -2**63, -1, True]
 sent: Counter = Counter()  # malformed samples put on each key

@@ -5,6 +5,7 @@ splitter, and the firmware's rule for stale frames."""
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 from digi.xbee.devices import RemoteXBeeDevice, XBeeDevice
@@ -222,10 +223,11 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
         planar = session.declare_publisher("blimp/v1/cmd/planar")
         wait_for(lambda: statuses and statuses[-1].link_up, 15, "the bridge's link up")
         for k in range(1, 51):  # 0.5 s of commands at 100 Hz, then silence
-            alt.put(AltitudeCommand(seq=k, stamp=0.01 * k, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
-                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1).encode())
-            planar.put(PlanarCommand(seq=k, stamp=0.01 * k, state_seq=k, mode="position", u=100.0, v_spin=20.0,
-                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0).encode())
+            stamp = time.monotonic()  # fresh poses on the bridge's clock (the lab's local stamps)
+            alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
+                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
+            planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=100.0, v_spin=20.0,
+                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
             threading.Event().wait(0.01)
         wait_for(lambda: any(f.seq == 50 and f.armed for f in frames), 5, "the last command at the board")
         wait_for(lambda: frames[-1].seq == 50 and not frames[-1].armed, 2, "a disarmed frame after the commands stop")
@@ -240,5 +242,5 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
     armed = [f for f in frames if f.armed]
     assert [f.motors for f in armed][-1] == (40, 300, 60, 300)  # M1 = (u - v)/2, M2 = M4 = u_z, M3 = (u + v)/2
     assert board.firmware.motors(board.t) == (0, 0, 0, 0)
-    assert "no command for" in err and "failsafe" in err
+    assert "failsafe armed -> hold" in err and "command_stale" in err and "-> zero" in err
     assert statuses[-1].failed == 0

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from blimp_core.flight import YawUnwrapper, mix_motors, yaw_from_quaternion
+from blimp_core.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
 from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
 from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, run_flight, write_csv
 from blimp_core.sixdof import quaternion_from_euler
@@ -83,6 +83,44 @@ def test_sequencer_states_and_operator_commands():
     assert seq.step(201.0, (0.3, 0.0, 0.33), 0.0).mode == "off" and seq.state == "done"
     seq.abort()
     assert seq.step(202.0, (0.3, 0.0, 0.33), 0.0).mode == "off"
+
+
+def test_a_restarted_sequencer_resumes_from_its_arrivals():
+    first = Sequencer(load_mission(MISSIONS / "waypoints.toml", ROOM), ROOM)
+    first.start(0.0, (0.05, 0.0, 1.5))
+    first.step(100.0, (0.30, 0.0, 1.80), 0.0)  # W1 reached and left: flying to W2
+    assert first.waypoint.name == "W2" and first.arrivals[0].left_at == 100.0
+    again = Sequencer(first.mission, ROOM)
+    again.resume(120.0, (0.4, 0.1, 1.9), list(first.arrivals), completed=False)
+    assert again.state == "goto" and again.waypoint.name == "W2" and [a.waypoint for a in again.arrivals] == ["W1"]
+    assert again.target == again.waypoint.position
+    # reached but not yet left (holding, aligning): that waypoint is flown to again, its arrival dropped
+    held = Sequencer(first.mission, ROOM)
+    held.resume(0.0, (0.0, 0.0, 1.5), [*first.arrivals, type(first.arrivals[0])("W2", 130.0, 0.05)], False)
+    assert held.waypoint.name == "W2" and len(held.arrivals) == 1
+    done = Sequencer(first.mission, ROOM)
+    done.resume(0.0, (0.0, 0.0, 1.5), list(first.arrivals), completed=True)
+    assert done.completed and done.step(1.0, (0.0, 0.0, 1.5), 0.0).mode == "position"
+    fresh = Sequencer(first.mission, ROOM)
+    fresh.resume(0.0, (0.05, 0.0, 1.5), [], completed=False)  # nothing reached: the mission from its start
+    assert fresh.waypoint.name == "W1"
+
+
+def test_fresh_chain_restarts_after_a_gap_and_while_suspended():
+    made = []
+    chain = FreshChain(lambda: made.append(object()) or made[-1], max_age=0.25)
+    a = chain.get(0.0, 1.0)
+    assert chain.get(0.2, 1.2) is a  # a young prediction: the same chain
+    assert chain.get(0.3, 1.3) is None  # too old: not flown on
+    b = chain.get(0.0, 1.31)
+    assert b is not a
+    assert chain.get(0.0, 2.0) is not b and len(made) == 3  # 0.69 s without a state: afresh
+    chain.follows("hold")
+    assert chain.get(0.0, 2.01) is made[-1]  # a hold keeps the chain
+    chain.follows("zero")
+    assert chain.get(0.0, 2.02) is None and chain.chain is None
+    chain.follows("armed")
+    assert chain.get(0.0, 2.03) is made[-1] and len(made) == 4
 
 
 def test_mixing_and_yaw_helpers():

@@ -1,0 +1,111 @@
+"""Process supervision in flight (issue 8): during one waypoints flight each of the six processes
+between the simulator and the motors is SIGKILLed in turn with `blimp fault kill` (the launcher kills
+it and restarts it); meanwhile the failsafe has the motors at zero within its bound, the restarted
+node starts afresh and the mission carries on to completion. A run-time latency spike (`blimp fault
+latency`) is injected in the same flight: the late frames are not flown on. Asserted from truth.csv
+(the motors the board drove) and the simulator's sim.json."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from blimp_core.messages import Clock
+from conftest import ROOT, Isolation, blimp, wait_for
+
+pytestmark = pytest.mark.timeout(600)
+
+KILLS = ["mocap", "estimator", "sequencer", "altitude", "planar", "radio"]
+FIRST_KILL, SPACING = 6.0, 8.0  # simulated s
+SPIKE = (2.0, 0.5)  # duration, delay (s)
+# [failsafe] hold_time + [radio_bridge] failsafe_period (the machine is stepped on that timer while no
+# commands come) + two plant steps for the frame to reach the board
+NODE_LOST_BOUND = 0.1 + 0.05 + 0.02
+LINK_TIMEOUT = 0.3  # the board's own bound when the radio bridge itself is gone
+
+
+@pytest.fixture(scope="module")
+def supervised_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("supervision")
+    iso = Isolation(tmp)
+    run = tmp / "run"
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(run), *iso.sets()], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    session = iso.session("deploy/sim.toml")
+    now = [0.0]
+    sub = session.declare_subscriber("blimp/clock", lambda s: now.__setitem__(0, Clock.decode(s.payload.to_bytes()).stamp))
+    answers = []
+    try:
+        for i, name in enumerate(KILLS):
+            wait_for(lambda: now[0] >= FIRST_KILL + i * SPACING, 240, f"simulated t = {FIRST_KILL + i * SPACING} s")
+            answers.append(blimp("fault", "kill", name, *iso.sets()))
+        wait_for(lambda: now[0] >= FIRST_KILL + len(KILLS) * SPACING, 240, "the time of the latency spike")
+        answers.append(blimp("fault", "latency", "--duration", str(SPIKE[0]), "--value", str(SPIKE[1]), *iso.sets()))
+        out, _ = sim.communicate(timeout=400)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.communicate()
+        sub.undeclare()
+        session.close()
+    with open(run / "truth.csv") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    return sim.returncode, out, answers, json.loads((run / "sim.json").read_text()), rows, run
+
+
+def zero_motors(r) -> bool:
+    return r["m1"] == r["m2"] == r["m3"] == r["m4"] == 0.0
+
+
+def between(rows, a, b):
+    return [r for r in rows if a <= r["t"] < b]
+
+
+def test_the_mission_completes_with_every_process_killed_once(supervised_run):
+    code, out, answers, figures, rows, run = supervised_run
+    assert code == 0, out
+    for answer in answers:
+        assert answer.returncode == 0, answer.stdout + answer.stderr
+    assert figures["completed"] and json.loads((run / "summary.json").read_text())["completed"]
+    assert [x["node"] for x in figures["chain_losses"]] == KILLS
+    assert all(x["back"] is not None and x["back"] > x["lost"] for x in figures["chain_losses"])
+    for name in KILLS:
+        assert f"{name} died (signal 9); restart 1/" in out
+    assert figures["degraded_steps"] > 0  # real-time pacing while a node was down
+
+
+def test_the_motors_are_zero_while_a_process_is_down(supervised_run):
+    _, _, _, figures, rows, _ = supervised_run
+    for loss in figures["chain_losses"]:
+        bound = LINK_TIMEOUT + 0.02 if loss["node"] == "radio" else NODE_LOST_BOUND
+        before = between(rows, loss["lost"] - 1.0, loss["lost"] - 0.05)
+        down = between(rows, loss["lost"] + bound, loss["back"])
+        assert any(not zero_motors(r) for r in before), f"{loss['node']}: not flying before the kill"
+        assert down and all(zero_motors(r) for r in down), \
+            f"{loss['node']}: motors not zero from {bound} s after the kill until it was back"
+
+
+def test_the_flight_resumes_after_each_restart(supervised_run):
+    _, _, _, figures, rows, _ = supervised_run
+    for loss in figures["chain_losses"]:
+        after = between(rows, loss["back"], loss["back"] + 5.0)
+        assert any(not zero_motors(r) for r in after), f"{loss['node']}: still zero 5 s after its restart"
+        # fresh state, no jump: the first commands after the restart are not saturated
+        first = next(r for r in after if not zero_motors(r))
+        assert max(abs(first[m]) for m in ("m1", "m2", "m3", "m4")) < 1000, (loss["node"], first)
+
+
+def test_a_latency_spike_is_not_flown_on(supervised_run):
+    _, _, _, figures, rows, _ = supervised_run
+    (spike,) = [f for f in figures["faults_injected"] if f["kind"] == "latency"]
+    assert (spike["duration"], spike["value"]) == SPIKE
+    start = spike["t"]
+    # no frame for `delay`, then frames `delay` old: command stale, then mocap stale; zero within the bound
+    during = between(rows, start + 0.2 + NODE_LOST_BOUND, start + spike["duration"])
+    assert during and all(zero_motors(r) for r in during)
+    assert any(not zero_motors(r) for r in between(rows, start + spike["duration"] + spike["value"],
+                                                   start + spike["duration"] + 5.0))
