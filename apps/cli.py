@@ -22,8 +22,12 @@ def cmd_launch(args) -> int:
     from apps.launcher import Launcher, new_run_dir
 
     deployment = _load(args)
-    run_dir = new_run_dir(deployment, args.out)
-    return Launcher(deployment, run_dir).run()
+    try:
+        launcher = Launcher(deployment, new_run_dir(deployment, args.out), host=args.host)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return launcher.run()
 
 
 def cmd_sim(args) -> int:
@@ -251,6 +255,8 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("launch", help="start a deployment's processes and supervise them")
     _with_config(p, None)
     p.add_argument("--out", help="run directory (default: a new one under [deployment] run_root)")
+    p.add_argument("--host", help="start only the processes of this host ([processes.*] host), one launcher "
+                                  "per machine of a multi-host deployment")
     p.set_defaults(func=cmd_launch)
     p = sub.add_parser("sim", help="fly a mission on the simulated stack (the main command)")
     _with_config(p, "deploy/sim.toml")

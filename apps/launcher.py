@@ -81,7 +81,7 @@ def new_run_dir(deployment: Deployment, out: str | None) -> Path:
 
 class Launcher:
     def __init__(self, deployment: Deployment, run_dir: Path, echo_logs: bool = True,
-                 recording_id: str | None = None, quiet: bool = False):
+                 recording_id: str | None = None, quiet: bool = False, host: str | None = None):
         self.quiet = quiet  # only failures on the terminal (blimp sim prints its own progress)
         self.deployment = deployment
         self.run_dir = run_dir
@@ -90,7 +90,12 @@ class Launcher:
         self.cfg = deployment["launcher"]
         self.clock = WallClock()
         self.stop_event = threading.Event()
-        self.children = [Child(name, spec) for name, spec in deployment.processes.items()]
+        # a deployment over several machines: one launcher per machine, each starting its own processes
+        self.children = [Child(name, spec) for name, spec in deployment.processes.items()
+                         if host is None or spec["host"] == host]
+        if not self.children:
+            hosts = sorted({p["host"] for p in deployment.processes.values()})
+            raise ValueError(f"{deployment.path}: no process on host {host!r} (hosts: {', '.join(map(repr, hosts))})")
         self.exit_code = 0
         self._print_lock = threading.Lock()
         self._session: zenoh.Session | None = None
@@ -224,7 +229,8 @@ class Launcher:
             for child in self.children:
                 self._spawn(child)
                 if child is self.children[0]:
-                    self._open_session()  # the first process is the router: join it for status queries
+                    self._open_session()  # the first process is the router (or, on a second machine, the
+                    # first that needs it): join it for status queries
             while not self.stop_event.wait(POLL):
                 self._supervise()
         finally:

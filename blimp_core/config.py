@@ -234,6 +234,8 @@ PROCESS_KEYS: dict[str, Key] = {
     "required": Key(bool, True, doc="failing for good stops the whole deployment"),
     "restart": Key(bool, True, doc="restart with backoff when it dies"),
     "main": Key(bool, False, doc="when it exits 0, the deployment has done its job and stops"),
+    "host": Key(str, "", doc="the machine it runs on when the deployment spans several: `blimp launch F "
+                "--host NAME` starts only the processes of NAME (deploy/multihost.toml)"),
     "args": Key(list, [], item=str, doc="extra command-line arguments"),
 }
 

@@ -17,6 +17,7 @@ pytestmark = pytest.mark.timeout(600)
 P = (0.60, -0.50, 3.00)
 SHORT, LONG, RADIO = (40.0, 0.2), (60.0, 2.0), (85.0, 1.0)
 LINK_TIMEOUT = 0.3
+FAILSAFE_BOUND = 0.25 + 0.1 + 0.011
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +64,9 @@ def test_a_short_mocap_dropout_is_ridden_through(faulty_run):
 def test_a_long_mocap_dropout_zeroes_the_motors_within_half_a_second_and_the_flight_resumes(faulty_run):
     _, run, rows = faulty_run
     start, duration = LONG
-    assert all(motors(r) == (0.0, 0.0, 0.0, 0.0) for r in between(rows, start + 0.5, start + duration))
+    # the failsafe's bound: mocap_timeout 0.25 s + hold_time 0.1 s (+ a step), inside the 0.5 s
+    assert all(motors(r) == (0.0, 0.0, 0.0, 0.0) for r in between(rows, start + FAILSAFE_BOUND, start + duration))
+    assert any(motors(r) != (0.0, 0.0, 0.0, 0.0) for r in between(rows, start, start + 0.25))  # the prediction flown
     assert any(any(motors(r)) for r in between(rows, start + duration, start + duration + 1.0))  # resumed
     assert all(error(r) < 0.10 for r in between(rows, start + duration + 10.0, RADIO[0]))  # and back on P
     mocap = next(json.loads(p.read_text()) for p in (run / "health").glob("mocap.*.json"))

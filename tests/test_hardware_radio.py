@@ -190,12 +190,11 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
     assert missing.returncode == 1 and "does not exist" in missing.stdout and "no answer from" in missing.stdout
 
 
-def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(tmp_path, iso):
+def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_statuses(tmp_path, iso):
     import subprocess
     import sys
 
-
-    from blimp_core.messages import AltitudeCommand, PlanarCommand, RadioStatus
+    from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand, RadioStatus
     from conftest import ROOT
 
     board = Board(tmp_path / "xbee", escaped=True, telemetry=False)
@@ -222,16 +221,32 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
         alt = session.declare_publisher("blimp/v1/cmd/altitude")
         planar = session.declare_publisher("blimp/v1/cmd/planar")
         wait_for(lambda: statuses and statuses[-1].link_up, 15, "the bridge's link up")
-        for k in range(1, 51):  # 0.5 s of commands at 100 Hz, then silence
-            stamp = time.monotonic()  # fresh poses on the bridge's clock (the lab's local stamps)
-            alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
-                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
-            planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=100.0, v_spin=20.0,
-                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
-            threading.Event().wait(0.01)
+        def commands(first: int, last: int) -> None:  # at 100 Hz, fresh poses on the bridge's clock
+            for k in range(first, last + 1):
+                stamp = time.monotonic()  # (the lab's local stamps)
+                alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
+                                        d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
+                planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=100.0, v_spin=20.0,
+                                         d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
+                threading.Event().wait(0.01)
+
+        commands(1, 50)  # 0.5 s, then silence
         wait_for(lambda: any(f.seq == 50 and f.armed for f in frames), 5, "the last command at the board")
         wait_for(lambda: frames[-1].seq == 50 and not frames[-1].armed, 2, "a disarmed frame after the commands stop")
         wait_for(lambda: statuses[-1].acked >= 50, 5, "the transmit statuses counted")
+        # the lab latches ([failsafe] latch = true): commands again, still zero until the operator re-arms
+        commands(51, 80)
+        wait_for(lambda: any(f.seq == 80 for f in frames), 5, "the answer to command 80")
+        assert not any(f.armed for f in frames if f.seq > 50)
+        operator = session.declare_publisher("blimp/v1/mission/command")
+        operator.put(MissionCommand(seq=1, stamp=0.0, command="arm").encode())
+        commands(81, 110)
+        wait_for(lambda: any(f.seq > 81 and f.armed for f in frames), 5, "armed commands after the re-arm")
+        operator.put(MissionCommand(seq=2, stamp=0.0, command="estop").encode())
+        commands(111, 140)
+        wait_for(lambda: frames[-1].seq == 140 and not frames[-1].armed, 5, "zero at the estop")
+        estopped = next(i for i, f in enumerate(frames) if f.seq > 111)
+        assert not any(f.armed for f in frames[estopped:])  # latched: every frame after it disarmed
     finally:
         bridge.terminate()
         _, err = bridge.communicate(timeout=10)
@@ -243,4 +258,5 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_and_counts_statuses(
     assert [f.motors for f in armed][-1] == (40, 300, 60, 300)  # M1 = (u - v)/2, M2 = M4 = u_z, M3 = (u + v)/2
     assert board.firmware.motors(board.t) == (0, 0, 0, 0)
     assert "failsafe armed -> hold" in err and "command_stale" in err and "-> zero" in err
+    assert "zero -> latched" in err and "latched -> armed" in err and "-> latched at" in err
     assert statuses[-1].failed == 0

@@ -14,7 +14,8 @@ import sys
 
 import pytest
 
-from blimp_core.messages import Clock
+from blimp_core import recording
+from blimp_core.messages import Clock, FailsafeStatus
 from conftest import ROOT, Isolation, blimp, wait_for
 
 pytestmark = pytest.mark.timeout(600)
@@ -38,6 +39,9 @@ def supervised_run(tmp_path_factory):
     session = iso.session("deploy/sim.toml")
     now = [0.0]
     sub = session.declare_subscriber("blimp/clock", lambda s: now.__setitem__(0, Clock.decode(s.payload.to_bytes()).stamp))
+    statuses: list[FailsafeStatus] = []
+    fs_sub = session.declare_subscriber("blimp/v1/failsafe",
+                                        lambda s: statuses.append(FailsafeStatus.decode(s.payload.to_bytes())))
     answers = []
     try:
         for i, name in enumerate(KILLS):
@@ -51,10 +55,11 @@ def supervised_run(tmp_path_factory):
             sim.kill()
             sim.communicate()
         sub.undeclare()
+        fs_sub.undeclare()
         session.close()
     with open(run / "truth.csv") as f:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    return sim.returncode, out, answers, json.loads((run / "sim.json").read_text()), rows, run
+    return sim.returncode, out, answers, json.loads((run / "sim.json").read_text()), rows, run, statuses
 
 
 def zero_motors(r) -> bool:
@@ -66,7 +71,7 @@ def between(rows, a, b):
 
 
 def test_the_mission_completes_with_every_process_killed_once(supervised_run):
-    code, out, answers, figures, rows, run = supervised_run
+    code, out, answers, figures, rows, run, _ = supervised_run
     assert code == 0, out
     for answer in answers:
         assert answer.returncode == 0, answer.stdout + answer.stderr
@@ -79,7 +84,7 @@ def test_the_mission_completes_with_every_process_killed_once(supervised_run):
 
 
 def test_the_motors_are_zero_while_a_process_is_down(supervised_run):
-    _, _, _, figures, rows, _ = supervised_run
+    _, _, _, figures, rows, _, _ = supervised_run
     for loss in figures["chain_losses"]:
         bound = LINK_TIMEOUT + 0.02 if loss["node"] == "radio" else NODE_LOST_BOUND
         before = between(rows, loss["lost"] - 1.0, loss["lost"] - 0.05)
@@ -90,7 +95,7 @@ def test_the_motors_are_zero_while_a_process_is_down(supervised_run):
 
 
 def test_the_flight_resumes_after_each_restart(supervised_run):
-    _, _, _, figures, rows, _ = supervised_run
+    _, _, _, figures, rows, _, _ = supervised_run
     for loss in figures["chain_losses"]:
         after = between(rows, loss["back"], loss["back"] + 5.0)
         assert any(not zero_motors(r) for r in after), f"{loss['node']}: still zero 5 s after its restart"
@@ -99,8 +104,17 @@ def test_the_flight_resumes_after_each_restart(supervised_run):
         assert max(abs(first[m]) for m in ("m1", "m2", "m3", "m4")) < 1000, (loss["node"], first)
 
 
+def test_every_failsafe_transition_is_published_and_recorded(supervised_run):
+    _, out, _, figures, _, run, statuses = supervised_run
+    transitions = [s for s in statuses if s.why != "periodic"]
+    lost = [s for s in transitions if s.mode == "hold" and "node_lost" in s.triggers.split(",")]
+    assert len(lost) == len(KILLS) - 1  # each kill but the radio bridge's own (the board's timeout acts then)
+    assert {(s.previous, s.mode) for s in transitions} >= {("armed", "hold"), ("hold", "zero"), ("zero", "armed")}
+    assert "/v1/failsafe" in recording.entity_paths(run / "recording.rrd")
+
+
 def test_a_latency_spike_is_not_flown_on(supervised_run):
-    _, _, _, figures, rows, _ = supervised_run
+    _, _, _, figures, rows, _, _ = supervised_run
     (spike,) = [f for f in figures["faults_injected"] if f["kind"] == "latency"]
     assert (spike["duration"], spike["value"]) == SPIKE
     start = spike["t"]
