@@ -43,6 +43,19 @@ def cmd_sim(args) -> int:
     return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer)
 
 
+def cmd_experiment(args) -> int:
+    from apps.simrun import run_experiment
+
+    sets = list(args.set) + ([f"experiment.values={list(args.values)}"] if args.values else [])
+    return run_experiment(args.config, args.kind, sets, args.out)
+
+
+def cmd_identify(args) -> int:
+    from apps.identify_cmd import identify
+
+    return identify(args.kind, args.run_dirs, args.output, args.plots)
+
+
 def cmd_bench(args) -> int:
     import subprocess
     from pathlib import Path
@@ -98,7 +111,7 @@ def cmd_mission(args) -> int:
     return 0
 
 
-FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corruption")
+FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corruption", "frame-loss")
 
 
 def cmd_fault(args) -> int:
@@ -117,7 +130,7 @@ def cmd_fault(args) -> int:
     if args.kind == "kill" and args.process not in deployment.processes:
         print(f"error: kill needs a process of {deployment.path}: {', '.join(deployment.processes)}", file=sys.stderr)
         return 2
-    if args.kind in ("latency", "outliers", "corruption") and args.value is None:
+    if args.kind in ("latency", "outliers", "corruption", "frame-loss") and args.value is None:
         print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
               file=sys.stderr)
         return 2
@@ -269,6 +282,19 @@ def parser() -> argparse.ArgumentParser:
                    help="serial: frames go through an emulated XBee on a pseudo-terminal")
     p.add_argument("--out", help="run directory (default: a new one under runs/)")
     p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("experiment", help="an identification test of thesis 2.6 on whatever the config drives: "
+                                          "altitude-steps, forward, spin")
+    p.add_argument("kind", choices=("altitude-steps", "forward", "spin"))
+    _with_config(p, "deploy/sim.toml")
+    p.add_argument("--values", type=float, nargs="+", help="the commands of the constant runs (N, u or v)")
+    p.add_argument("--out", help="run directory (default: a new one under runs/)")
+    p.set_defaults(func=cmd_experiment)
+    p = sub.add_parser("identify", help="fit the nominal models (thesis 2.6) to experiment runs; write a parameter file")
+    p.add_argument("kind", choices=("altitude", "planar", "yaw"))
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories of blimp experiment")
+    p.add_argument("-o", "--output", help="parameter file to write (merged into it if it exists)")
+    p.add_argument("--plots", help="folder for the figures (measured vs model)")
+    p.set_defaults(func=cmd_identify)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")
     p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))
@@ -278,11 +304,12 @@ def parser() -> argparse.ArgumentParser:
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_mission)
     p = sub.add_parser("fault", help="inject a fault into a running stack: kill PROCESS, or mocap-dropout, "
-                                     "latency, outliers, radio-outage, corruption in the simulator")
+                                     "latency, outliers, radio-outage, corruption, frame-loss in the simulator")
     p.add_argument("kind", choices=FAULTS)
     p.add_argument("process", nargs="?", help="kill: the process (a name of [processes])")
     p.add_argument("--duration", type=float, default=1.0, help="simulated s the fault lasts (default 1)")
-    p.add_argument("--value", type=float, help="latency: the delay (s); outliers, corruption: the share of frames")
+    p.add_argument("--value", type=float, help="latency: the delay (s); outliers, corruption, frame-loss: the share "
+                                               "of frames")
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")
     p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the launcher (kill)")
     _with_config(p, "deploy/sim.toml")

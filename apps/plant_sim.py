@@ -233,6 +233,8 @@ def apply_faults(v: Vehicle, t: float, log: list[dict]) -> None:
             v.faults.outages.append((t, f.duration))
         elif f.kind == "corruption":
             v.faults.bursts.append(Burst(t, f.duration, min(1.0, f.value)))
+        elif f.kind == "frame_loss":
+            v.faults.loss_bursts.append(Burst(t, f.duration, min(1.0, f.value)))
         log.append({"vehicle": v.name, "kind": f.kind, "t": t, "duration": f.duration, "value": f.value})
     v.injected.clear()
 
@@ -243,14 +245,17 @@ def inside(spans: list[tuple[float, float]], t: float) -> bool:
 
 class RadioFaults:
     """Injected on the simulated radio, after lockstep has seen the frame arrive (so the run goes on):
-    outages drop every frame, and a share of frames get one to three bits flipped."""
+    outages drop every frame, a share of frames is lost, a share gets one to three bits flipped."""
 
     def __init__(self, cfg: dict, index: int):
         import numpy as np
 
         self.outages = windows(cfg, "radio_outages")
         self.corruption = cfg["frame_corruption"]
+        self.loss = cfg["frame_loss"]
         self.bursts: list = []  # of corruption, injected at run time (sensors.Burst)
+        self.loss_bursts: list = []  # of frame loss, likewise
+        self.lost = 0
         self.rng = np.random.default_rng(cfg["seed"] + 1000 + index)
         self.dropped = self.corrupted = 0
         self.accepted_intact = self.accepted_altered = 0  # corrupted frames the board took anyway
@@ -267,6 +272,10 @@ class RadioFaults:
     def apply(self, t: float, raw: bytes) -> bytes | None:
         if inside(self.outages, t):
             self.dropped += 1
+            return None
+        loss = max([self.loss] + [b.at(t) for b in self.loss_bursts])
+        if loss and self.rng.random() < loss:
+            self.lost += 1
             return None
         corruption = max([self.corruption] + [b.at(t) for b in self.bursts])
         if corruption and self.rng.random() < corruption:
@@ -419,6 +428,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                         "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
                                               "frames_rejected": v.firmware.rejected_total,
                                               "frames_dropped_injected": v.faults.dropped,
+                                              "frames_lost_injected": v.faults.lost,
                                               "frames_corrupted_injected": v.faults.corrupted,
                                               "corrupted_accepted_intact": v.faults.accepted_intact,
                                               "corrupted_accepted_altered": v.faults.accepted_altered,

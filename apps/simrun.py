@@ -80,6 +80,10 @@ class Progress:
             st = self.status.get(vehicle)
             if st is None:
                 parts.append(f"{vehicle}: starting")
+            elif st.message.startswith("experiment "):
+                done = st.waypoints if st.completed else st.waypoint
+                bar = "#" * round(20 * done / max(st.waypoints, 1))
+                parts.append(f"{vehicle}: [{bar:<20}] {st.message[len('experiment '):]}")
             elif st.waypoint >= 0:
                 parts.append(f"{vehicle}: {st.state} {st.message} ({st.waypoint + 1}/{st.waypoints}), "
                              f"{st.distance:.2f} m to go")
@@ -150,6 +154,19 @@ def start_viewer(config_path: str, sets: list[str], run_dir: Path, blueprint: Pa
     return configmod.load(config_path, sets + [f'recording.viewer="{VIEWER_URL}"']), process
 
 
+def launch_with_progress(deployment: configmod.Deployment, run_dir: Path) -> tuple[int, Progress, float]:
+    """Run the deployment through the launcher with the progress lines; (exit code, progress, wall s)."""
+    progress = Progress(deployment)
+    progress.thread.start()
+    start = elapsed()
+    try:
+        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True).run()
+    finally:
+        progress.stop.set()
+        progress.thread.join(5)
+    return code, progress, elapsed() - start
+
+
 def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
             viewer: bool) -> int:
     sets = list(overrides)
@@ -175,15 +192,8 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     if viewer:
         deployment, viewer_process = start_viewer(config_path, sets, run_dir, blueprint)
     print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
-    progress = Progress(deployment)
-    progress.thread.start()
-    start = elapsed()
-    try:
-        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True).run()
-    finally:
-        progress.stop.set()
-        progress.thread.join(5)
-    summary = summarise(deployment, run_dir, elapsed() - start)
+    code, progress, wall = launch_with_progress(deployment, run_dir)
+    summary = summarise(deployment, run_dir, wall)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)
     if summary["completed"]:
@@ -198,3 +208,36 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     if rrd.exists():
         print(f"recording: {rrd}   open it with: rerun {rrd}")
     return 0 if summary["completed"] and code == 0 else 1
+
+
+STAND_INS = ("sequencer", "altitude_controller", "planar_controller")  # what an experiment replaces
+
+
+def run_experiment(config_path: str, kind: str, overrides: list[str], out: str | None) -> int:
+    """`blimp experiment KIND`: the deployment with apps/experiment.py in place of the sequencer and
+    the controllers (simulated or real: whatever the config drives), with progress, then what next."""
+    try:
+        base = configmod.load(config_path, overrides)
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    sets = list(overrides) + [f'experiment.kind="{kind}"', 'processes.experiment.app="experiment"',
+                              "processes.experiment.main=true"]
+    sets += [f"processes.{name}.enabled=false" for name, p in base.processes.items() if p["app"] in STAND_INS]
+    deployment = configmod.load(config_path, sets)
+    run_dir = new_run_dir(deployment, out)
+    print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}")
+    code, progress, wall = launch_with_progress(deployment, run_dir)
+    record = run_dir / "experiment.csv"
+    rows = max(0, sum(1 for _ in open(record)) - 1) if record.exists() else 0
+    done = progress.status.get(deployment.vehicles[0])
+    completed = code == 0 and done is not None and done.completed
+    (run_dir / "summary.json").write_text(json.dumps({"experiment": kind, "completed": completed, "rows": rows,
+                                                      "wall_s": wall}, indent=1))
+    progress.print_line(final=True)
+    if not completed:
+        print(f"experiment NOT completed (launcher exit {code}); see {run_dir / 'logs'}")
+        return 1
+    what = {"altitude-steps": "altitude", "forward": "planar", "spin": "yaw"}[kind]
+    print(f"experiment completed: {rows} rows in {record}\nnext: blimp identify {what} {run_dir} -o params.toml")
+    return 0

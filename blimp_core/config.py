@@ -154,6 +154,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "latency_spikes": Key(list, [], doc="[[start, duration, delay], ...] simulated s: the mocap frames "
                               "captured in the window arrive `delay` s late (in order)"),
         "frame_corruption": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames with 1-3 bits flipped"),
+        "frame_loss": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames lost on the way to the board"),
         "telemetry": Key(bool, True, doc="the emulated board answers each accepted frame with its last seq"),
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
         "outlier_distance": Key(float, 0.5, lo=0.0, hi=10.0, doc="m, how far a false detection is displaced"),
@@ -220,6 +221,14 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "required": Key(list, [], item=str, doc="processes whose death (liveliness lost) triggers node_lost; "
                         "empty: every process of the vehicle but the router, the simulator and the radio bridge"),
     },
+    "experiment": {  # blimp_core/experiments.py; `blimp experiment KIND` sets kind and runs apps/experiment.py
+        "kind": Key(str, "altitude-steps", choices=("altitude-steps", "forward", "spin")),
+        "values": Key(list, [], item=float, doc="the commands of the constant runs (N, u or v); empty: the "
+                      "experiment's own (scaled to the vehicle's u_max)"),
+        "home": Key(list, [0.05, 0.0, 1.7], item=float, doc="point Q (s, r, z) each run starts from, m"),
+        "heading": Key(float, 0.0, lo=-4.0, hi=4.0, doc="rad: the yaw each run starts with (forward runs go along it)"),
+        "settle": Key(float, 8.0, lo=0.0, hi=120.0, doc="s held still at home before each run"),
+    },
     "demo_source": {
         "rate_hz": Key(float, 50.0, lo=0.1, hi=10000.0),
         "duration": Key(float, 0.0, lo=0.0, doc="s of samples before the source exits 0; 0: forever"),
@@ -234,6 +243,8 @@ PROCESS_KEYS: dict[str, Key] = {
     "required": Key(bool, True, doc="failing for good stops the whole deployment"),
     "restart": Key(bool, True, doc="restart with backoff when it dies"),
     "main": Key(bool, False, doc="when it exits 0, the deployment has done its job and stops"),
+    "enabled": Key(bool, True, doc="false: not part of this deployment (blimp experiment disables the sequencer "
+                   "and the controllers this way)"),
     "host": Key(str, "", doc="the machine it runs on when the deployment spans several: `blimp launch F "
                 "--host NAME` starts only the processes of NAME (deploy/multihost.toml)"),
     "args": Key(list, [], item=str, doc="extra command-line arguments"),
@@ -343,7 +354,8 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = ()) -
         proc["vehicle"] = proc["vehicle"] or vehicles[0]
         if proc["vehicle"] not in vehicles:
             raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")
-        processes[pname] = proc
+        if proc["enabled"]:
+            processes[pname] = proc
     return Deployment(path, sections, processes, overrides)
 
 

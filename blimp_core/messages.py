@@ -438,13 +438,13 @@ class FailsafeStatus(Sample):
     why: str = text(128)
 
 
-FAULT_KINDS = ("mocap_dropout", "latency", "outliers", "radio_outage", "corruption")
+FAULT_KINDS = ("mocap_dropout", "latency", "outliers", "radio_outage", "corruption", "frame_loss")
 
 
 @dataclass(frozen=True)
 class FaultCommand(Sample):
     """blimp/<v>/sim/fault: a fault the simulator injects from now for `duration` simulated s (blimp
-    fault). value: latency, the delay (s); outliers and corruption, the share of frames."""
+    fault). value: latency, the delay (s); outliers, corruption and frame_loss, the share of frames."""
 
     kind: str = text(16, FAULT_KINDS)
     duration: float = real(0.0, 3600.0)

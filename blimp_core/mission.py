@@ -215,6 +215,10 @@ class Sequencer:
             return self.mission.waypoints[self.index]
         return None
 
+    def held_for(self, t: float) -> float:
+        """s the sequencer has been holding its waypoint at time t (0 when not holding)."""
+        return t - self._hold_since if self.state == "hold" and self._hold_since is not None else 0.0
+
     @property
     def target(self) -> tuple[float, float, float] | None:
         """Where the sequencer is taking Q now (a waypoint, an operator's goto, the landing spot)."""

@@ -423,6 +423,7 @@ class FlightScenario:
     outlier_rate: float = 0.0  # share of mocap frames displaced by outlier_distance (false detections)
     outlier_distance: float = 0.5
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
+    params_file: str = ""  # as [vehicle] params_file: the models the controllers use (e.g. from blimp identify)
 
 
 def _flight_named() -> dict[str, FlightScenario]:
@@ -450,7 +451,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     from .flight import FlightController, FreshChain
     from .mission import Sequencer, Volume, load_mission
     from .mocap import PoseGate
-    from .params import V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR
+    from .params import V2_PHYSICAL, vehicle_params
     from .planar import Q_DISTANCE
     from .sensors import MocapSensor
     from .sixdof import SixDofPlant
@@ -464,7 +465,8 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
                         outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
-    controller = FreshChain(lambda: FlightController(V2_ALTITUDE, V2_PLANAR, period), spec.failsafe.mocap_timeout)
+    models = vehicle_params({"model": "v2", "params_file": spec.params_file})  # the plant stays the V2's
+    controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period), spec.failsafe.mocap_timeout)
     failsafe, held = Failsafe(spec.failsafe), (0.0, 0.0, 0.0, 0.0)
     sequencer = Sequencer(mission, volume)
     truth = plant.truth()

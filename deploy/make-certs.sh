@@ -24,7 +24,7 @@ done
 command -v openssl >/dev/null || { echo "error: openssl is needed (apt install openssl)" >&2; exit 1; }
 
 identities=(router launcher operator observer plant_sim mocap_bridge estimator sequencer
-            altitude_controller planar_controller radio_bridge)
+            altitude_controller planar_controller radio_bridge experiment)
 mkdir -p "$out"
 if [[ -n "$ca_from" ]]; then
   cp "$ca_from/ca.pem" "$ca_from/ca.key" "$out/"

@@ -1,6 +1,7 @@
 """Faults injected in a simulated flight (issue 8's first bounds), asserted from truth.csv (with the
 motors the board drove) and the simulator's figures: a hold of P = (0.60, -0.50, 3.00) m for 100 s
-through a 0.2 s mocap dropout, a 2 s mocap dropout, a 1 s radio outage and 1 % corrupted frames."""
+through a 0.2 s mocap dropout, a 2 s mocap dropout, a 1 s radio outage, 1 % corrupted frames and 2 %
+lost ones."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def faulty_run(tmp_path_factory):
     result = blimp("sim", "--mission", str(mission), "--out", str(tmp / "run"),
                    *iso.sets("sim.start=[0.0, 0.0, 2.5, 0.0]", f"sim.mocap_dropouts=[[{SHORT[0]}, {SHORT[1]}], "
                              f"[{LONG[0]}, {LONG[1]}]]", f"sim.radio_outages=[[{RADIO[0]}, {RADIO[1]}]]",
-                             "sim.frame_corruption=0.01"), timeout=580)
+                             "sim.frame_corruption=0.01", "sim.frame_loss=0.02"), timeout=580)
     with open(tmp / "run" / "truth.csv") as f:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
     return result, tmp / "run", rows
@@ -87,3 +88,12 @@ def test_corrupted_frames_never_reach_the_motors(faulty_run):
     assert v1["corrupted_accepted_altered"] == 0  # no altered command was ever taken
     # each one refused by the board, or taken with its commands intact (flips that cancel in the checksum)
     assert v1["frames_rejected"] + v1["corrupted_accepted_intact"] == v1["frames_corrupted_injected"]
+
+
+def test_lost_frames_are_ridden_through(faulty_run):
+    """2 % of the frames never reach the board: it keeps the last command for that step (well inside its
+    link timeout), so the hold stays within its tolerance away from the other faults."""
+    _, run, rows = faulty_run
+    v1 = json.loads((run / "sim.json").read_text())["vehicles"]["v1"]
+    assert 0.01 * len(rows) < v1["frames_lost_injected"] < 0.03 * len(rows)
+    assert all(error(r) < 0.10 for r in between(rows, 30.0, SHORT[0]))

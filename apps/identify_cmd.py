@@ -1,0 +1,174 @@
+"""`blimp identify altitude|planar|yaw RUN_DIR... [-o params.toml] [--plots DIR]`: the fits of
+blimp_core/identify.py on the experiment.csv of `blimp experiment` runs (simulated or real), written
+as a parameter file the controllers load directly ([vehicle] params_file), with the fit quality in
+its [fit] table, and a figure per fit (measured vs model, as thesis Figure 2.7)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+from blimp_core.experiments import COLUMNS
+from blimp_core.identify import BEFORE, identify_altitude, identify_planar, spread, step_model
+
+EXPERIMENT_OF = {"altitude": "altitude-steps", "planar": "forward", "yaw": "spin"}
+
+
+class IdentifyError(ValueError):
+    pass
+
+
+def read_record(run_dir: Path, offset: int) -> tuple[list[dict], dict]:
+    """experiment.csv as rows (numbers parsed; run ids moved by `offset` so several runs do not mix)."""
+    path = run_dir / "experiment.csv"
+    if not path.exists():
+        raise IdentifyError(f"{run_dir}: no experiment.csv (make one with: blimp experiment ... --out {run_dir})")
+    meta = json.loads((run_dir / "experiment.json").read_text()) if (run_dir / "experiment.json").exists() else {}
+    rows = []
+    with open(path) as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames != list(COLUMNS):
+            raise IdentifyError(f"{path}: expected the columns {', '.join(COLUMNS)}, got {reader.fieldnames}")
+        for line, raw in enumerate(reader, start=2):
+            try:
+                row = {k: (raw[k] if k in ("phase", "kind") else float(raw[k])) for k in COLUMNS}
+            except (TypeError, ValueError):
+                raise IdentifyError(f"{path}:{line}: a value that is not a number") from None
+            row["run"] = int(row["run"]) + offset if row["run"] >= 0 else -1
+            rows.append(row)
+    return rows, meta
+
+
+def toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def write_params(path: Path, tables: dict[str, dict]) -> None:
+    """Merge `tables` into the parameter file at `path` (kept: what other fits wrote)."""
+    existing = tomllib.loads(path.read_text()) if path.exists() else {}
+    for name, table in tables.items():
+        existing.setdefault(name, {}).update(table)
+    lines = ["# identified by blimp identify (thesis 2.6); load it with [vehicle] params_file", ""]
+    for name in ("altitude", "planar", "fit"):
+        if name in existing:
+            lines.append(f"[{name}]")
+            lines += [f"{k} = {toml_value(v)}" for k, v in existing[name].items()]
+            lines.append("")
+    path.write_text("\n".join(lines))
+
+
+def identify(kind: str, run_dirs: list[str], out: str | None, plots: str | None) -> int:
+    try:
+        rows, metas = [], []
+        for i, d in enumerate(run_dirs):
+            r, meta = read_record(Path(d), 1000 * i)
+            rows += r
+            metas.append(meta)
+        tables, report = fit(kind, rows, metas)
+    except (IdentifyError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(report)
+    if out:
+        write_params(Path(out), tables)
+        print(f"written: {out} (fly it with --set vehicle.params_file=\"{out}\")")
+    if plots:
+        made = plot(kind, rows, tables, Path(plots))
+        print(f"figures: {', '.join(str(p) for p in made)}" if made else "figures: matplotlib is not installed "
+              "(pip install -e \".[plot]\")")
+    return 0
+
+
+def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict], str]:
+    """The parameter-file tables for `kind`, and a report of the fits."""
+    expected = EXPERIMENT_OF[kind]
+    for meta in metas:
+        if meta.get("kind") not in (None, expected):
+            raise IdentifyError(f"identify {kind} needs `blimp experiment {expected}` runs, got a {meta['kind']} run")
+    model = metas[0].get("model", "v2") if metas else "v2"
+    if kind == "altitude":
+        r = identify_altitude(rows)
+        u_max = int(metas[0].get("u_max", 1000)) if metas else 1000
+        period = float(metas[0].get("period", 0.01)) if metas else 0.01
+        quality = {"altitude_runs": len(r.fits), "altitude_rms_m": max(f.rms for f in r.fits), "tau_fitted_s": r.tau,
+                   "altitude_b_spread": max(spread([f.b for f in r.fits if f.n > 0]),
+                                            spread([f.b for f in r.fits if f.n < 0]))}
+        lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} 1/s, b = {f.b:.4e} m/s^2, tau = {f.tau:.3f} s, "
+                 f"rms {1000 * f.rms:.2f} mm ({f.samples} samples)" for f in r.fits]
+        report = "\n".join([f"altitude (2.31), {len(r.fits)} steps:"] + lines + [
+            f"  a(z' >= 0) = {r.a_up:+.5f}, a(z' < 0) = {r.a_down:+.5f} 1/s; b(u >= 0) = {r.b_pos:.4e}, "
+            f"b(u < 0) = {r.b_neg:.4e} m/s^2; tau = {r.tau:.3f} s"])
+        return {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}, report
+    r = identify_planar(rows, "forward" if kind == "planar" else "spin")
+    gains = "\n".join(f"  {'u' if kind == 'planar' else 'v'} = {g.value:+6.0f}: {g.gain.value:.4e} "
+                      f"(rms {1000 * g.gain.rms:.2f} {'mm' if kind == 'planar' else 'mrad'})" for g in r.gains)
+    decays = ", ".join(f"{d.value:+.4f}" for d in r.decays)
+    if kind == "planar":
+        table = {"base": "v2", "a_x": r.a, "a_y": r.a, "b_pos": r.b_pos, "b_neg": r.b_neg}
+        report = (f"planar (2.32): a_x = a_y = {r.a:+.4f} 1/s (decays {decays}); b(u >= 0) = {r.b_pos:.4e}, "
+                  f"b(u < 0) = {r.b_neg:.4e} m/s^2 per unit\n{gains}")
+        quality = {"planar_runs": len(r.gains), "planar_b_spread": max(
+            spread([g.gain.value for g in r.gains if g.value > 0]), spread([g.gain.value for g in r.gains if g.value < 0]))}
+    else:
+        b_psi = (r.b_pos + r.b_neg) / 2  # the two signs averaged, as (2.33)
+        table = {"base": "v2", "a_psi": r.a, "b_psi": b_psi}
+        report = (f"yaw (2.33): a_psi = {r.a:+.4f} 1/s (decays {decays}); b_psi = {b_psi:.4e} rad/s^2 per unit "
+                  f"(v > 0: {r.b_pos:.4e}, v < 0: {r.b_neg:.4e})\n{gains}")
+        quality = {"yaw_runs": len(r.gains), "yaw_b_spread": spread([g.gain.value for g in r.gains])}
+    return {"planar": table, "fit": quality}, report
+
+
+def plot(kind: str, rows: list[dict], tables: dict, folder: Path) -> list[Path]:
+    """Measured vs model per run (Figure 2.7 for the altitude steps)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    from blimp_core.identify import column, recorded_runs
+
+    folder.mkdir(parents=True, exist_ok=True)
+    made = []
+    if kind == "altitude":
+        r = identify_altitude(rows)
+        runs = recorded_runs(rows, "altitude")
+        fig, axes = plt.subplots((len(runs) + 1) // 2, 2, figsize=(10, 2.6 * ((len(runs) + 1) // 2)), squeeze=False)
+        for ax, run, f in zip(axes.flat, runs, r.fits):
+            seg = run.before + run.rows
+            t = column(seg, "t") - run.rows[0]["t"]  # 0 at the step
+            z = column(seg, "z")
+            ax.plot(t, z - z[0], label="z_meas")
+            ax.plot(t, step_model(f, t, column(seg, "u_z")) - z[0], "--", label="z_nom (2.30)")
+            ax.axvline(0.0, color="grey", linewidth=0.5)
+            ax.set_xlim(-BEFORE, t[-1])
+            ax.set_title(f"N = {f.n:+.0f}: a {f.a:+.4f}, b {f.b:.2e}, tau {f.tau:.2f} s", fontsize=9)
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel("z - z(0) (m)")
+            ax.legend(fontsize=8)
+        path = folder / "identify-altitude.png"
+    else:
+        r = identify_planar(rows, "forward" if kind == "planar" else "spin")
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.bar([f"{g.value:+.0f}" for g in r.gains], [g.gain.value for g in r.gains])
+        for level in (r.b_pos, r.b_neg):
+            ax.axhline(level, linestyle="--", color="k")
+        ax.set_xlabel("u" if kind == "planar" else "v")
+        ax.set_ylabel("b" if kind == "planar" else "b_psi")
+        ax.set_title(f"{kind}: gain per run (Tables 2.3, 2.4); a = {r.a:+.4f} 1/s")
+        path = folder / f"identify-{kind}.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    made.append(path)
+    return made

@@ -1,0 +1,326 @@
+"""Parameter identification of thesis 2.6 from experiment records (blimp_core/experiments.py).
+
+Altitude (2.6.1): each step of N is fitted with the step response (2.31) by Levenberg-Marquardt (the
+thesis used MATLAB's nlinfit, the same algorithm), the delay tau fitted with a_z and b_z instead of
+read off by hand. A step up (N >= 0, z' >= 0) gives a_z for z' >= 0 and b_z for u_z >= 0; a step
+down the other two: the four values of Table 2.1.
+
+Planar (2.6.2), with a_x = a_y: the free decay y'' = a y' gives a, runs at constant u give b(sign u)
+from x'' = cos(psi) b u + a x' (and y with sin psi), a free spin gives a_psi, spins at constant v
+give b_psi. The thesis fitted these equations by least squares on HOMD derivatives; here they are
+fitted through their solutions, as 2.6.1 does for the altitude: y = y0 + y'0 (e^{at} - 1)/a
+(+ c b u (e^{at} - 1 - at)/a^2), by Levenberg-Marquardt for a, by linear least squares for b.
+Why: on the 6-DOF V2 plant (tests/test_identify.py) least squares on HOMD derivatives of the same
+records came out 6.6 % (a_x) and 9.7 % (a_psi) too large, the closed-form fits 1.6 % and 3.5 %
+(what the plant's small quadratic damping adds to its linear part): the HOMD (gains of 3.3.4)
+overestimates a derivative's amplitude by 1-5 % at these slow, small signals, and a ratio of two
+such estimates compounds it.
+
+Everything is pure: arrays in, dataclasses out (the `blimp identify` command reads and writes files).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+
+def step_response(t: np.ndarray, z0: float, n: float, a: float, b: float, tau: float) -> np.ndarray:
+    """(2.31) z(t) = z(0) + N (b/a^2 e^{a(t - tau)} - b/a^2 - b/a (t - tau)), z(0) until tau.
+
+    Written N b (e^{as} - 1 - as)/a^2 with s = t - tau, and its series where a s is small, so the
+    fit can cross a = 0 smoothly (a slow blimp's step is nearly a parabola)."""
+    s = np.maximum(np.asarray(t, float) - tau, 0.0)
+    x = a * s
+    small = np.abs(x) < 1e-3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exact = (np.expm1(x) - x) / (a * a) if a != 0 else np.zeros_like(s)
+    series = s * s * (0.5 + x / 6.0 + x * x / 24.0)
+    return z0 + n * b * np.where(small, series, exact)
+
+
+def _ramp(a: float, t: np.ndarray) -> np.ndarray:
+    """(e^{at} - 1)/a: the displacement of a unit initial rate under y'' = a y'."""
+    return t.copy() if a == 0 else np.expm1(a * t) / a
+
+
+TAU_STARTS = (0.05, 0.6)  # s: where the delay's search starts (the V2's ~0, the prototype's 0.6)
+
+
+@dataclass(frozen=True)
+class StepFit:
+    n: float  # the step's command
+    a: float  # 1/s
+    b: float  # m/s^2 per command unit
+    tau: float  # s
+    rms: float  # m, residual
+    samples: int
+    z0: float = 0.0  # m, z at the record's start
+    v0: float = 0.0  # m/s, z' there
+    other: tuple[float, float] | None = None  # (a, b) of the opposite mode, as fitted with
+
+
+def altitude_response(t: np.ndarray, u: np.ndarray, z0: float, v0: float, a: tuple[float, float],
+                      b: tuple[float, float], tau: float) -> np.ndarray:
+    """(2.30) with c_z = 0, z'' = a_sigma z' + b_sigma u(t - tau): a = (a for z' >= 0, for z' < 0),
+    b = (b for u >= 0, for u < 0) as in Table 2.1; integrated exactly over the recorded commands u[k]
+    (held from t[k] to t[k+1]; before t[0], u[0]) from z(t0) = z0, z'(t0) = v0. For u = N from rest
+    this is (2.31)."""
+    n = len(t)
+    z = np.empty(n)
+    z[0], pos, vel = z0, z0, v0
+    breaks = np.asarray(t, float) + tau  # the delayed input changes at t[k] + tau, to u[k]
+    j = -1  # the last break passed: the input in force is u[max(j, 0)]
+    for k in range(n - 1):
+        t0, t1 = t[k], t[k + 1]
+        while j + 1 < n and breaks[j + 1] <= t0:
+            j += 1
+        c0 = t0
+        while True:
+            c1 = min(t1, breaks[j + 1]) if j + 1 < n else t1
+            uk = u[max(j, 0)]
+            ak = a[0] if vel >= 0 else a[1]
+            bk = b[0] if uk >= 0 else b[1]
+            h = c1 - c0
+            e = math.expm1(ak * h)
+            ramp = e / ak if ak != 0 else h
+            pos += ramp * vel + bk * uk * ((e - ak * h) / (ak * ak) if abs(ak * h) > 1e-6 else h * h / 2)
+            vel = (e + 1.0) * vel + ramp * bk * uk
+            if c1 >= t1:
+                break
+            c0, j = c1, j + 1
+        z[k + 1] = pos
+    return z
+
+
+def fit_altitude_step(t: np.ndarray, z: np.ndarray, u: np.ndarray, n: float,
+                      other: tuple[float, float] | None = None, unfitted: float = 0.0) -> StepFit:
+    """Fit one step by Levenberg-Marquardt (the thesis: MATLAB's nlinfit): a and b of the step's
+    mode (z' and u of N's sign) and tau, with z and z' at the record's start: the record (a second
+    before the step, in closed loop, then the step of N) against (2.30) driven by the commands it
+    recorded. A step from rest is (2.31); a real blimp is never quite still when the step begins,
+    and a free initial rate would trade against tau ((t - tau)^2 = t^2 - 2 tau t + ...), the
+    recorded commands before the step do not. `other` = (a, b) of the opposite mode, for the part
+    of the record in it (None: the same as the step's). The first `unfitted` s are integrated but
+    not fitted: the commands from before the record act in them, through the delay."""
+    t = np.asarray(t, float) - float(t[0])
+    z, u = np.asarray(z, float), np.asarray(u, float)
+    if len(t) < 20 or n == 0:
+        raise ValueError(f"a step fit needs a non-zero N and at least 20 samples (N = {n}, {len(t)} samples)")
+    z0 = float(np.mean(z[:3]))
+    v0 = float(np.polyfit(t[:50], z[:50], 1)[0]) if len(t) > 50 else 0.0
+    b0 = 5e-4
+    scale = np.array([0.01, 0.01, 0.1, b0, 0.1])  # z0, z'0, a, b, tau
+    up = n > 0
+    fitted = t >= unfitted
+
+    def residual(p):
+        z_0, v_0, a, b, tau = p * scale
+        a_other, b_other = other if other is not None else (a, b)
+        a_pair = (a, a_other) if up else (a_other, a)
+        b_pair = (b, b_other) if up else (b_other, b)
+        return (altitude_response(t, u, z_0, v_0, a_pair, b_pair, abs(tau)) - z)[fitted]
+
+    # from several delays, each first held while the rest settles (from a poor a and b the free
+    # delay runs off to 0), then free; the best
+    fits = []
+    for tau0 in TAU_STARTS:
+        held = least_squares(lambda p: residual(np.append(p, tau0 / scale[4])), np.array([z0, v0, -0.05, b0]) / scale[:4],
+                             method="lm", xtol=1e-8, ftol=1e-8, max_nfev=200)
+        fits.append(least_squares(residual, np.append(held.x, tau0 / scale[4]), method="lm", xtol=1e-10,
+                                  ftol=1e-10, max_nfev=600))
+    fit = min(fits, key=lambda f: f.cost)
+    z_0, v_0, a, b, tau = fit.x * scale
+    return StepFit(float(n), float(a), float(b), float(abs(tau)), float(np.sqrt(np.mean(fit.fun**2))), len(t),
+                   float(z_0), float(v_0), other)
+
+
+def step_model(fit: StepFit, t: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The fitted (2.30) over a record (t, u): what a figure of the fit shows beside the measured z."""
+    t = np.asarray(t, float) - float(t[0])
+    a_other, b_other = fit.other if fit.other is not None else (fit.a, fit.b)
+    a_pair = (fit.a, a_other) if fit.n > 0 else (a_other, fit.a)
+    b_pair = (fit.b, b_other) if fit.n > 0 else (b_other, fit.b)
+    return altitude_response(t, np.asarray(u, float), fit.z0, fit.v0, a_pair, b_pair, fit.tau)
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    value: float
+    rms: float  # of the position residual (m or rad)
+    samples: int
+
+
+def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
+    """a of y'' = a y' (2.6.2, free decay; several series, e.g. x and y, share a): Levenberg-Marquardt
+    on y = y0 + y'0 (e^{at} - 1)/a, each series with its own y0 and y'0."""
+    t = np.asarray(t, float) - float(t[0])
+    ys = [np.asarray(y, float) for y in series]
+    rates = [float((y[min(len(y) - 1, 20)] - y[0]) / max(t[min(len(t) - 1, 20)], 1e-6)) for y in ys]
+    x0 = np.array([-0.1] + [v for y, r in zip(ys, rates) for v in (y[0], r)])
+
+    def residual(p):
+        ramp = _ramp(p[0], t)
+        return np.concatenate([p[1 + 2 * i] + p[2 + 2 * i] * ramp - y for i, y in enumerate(ys)])
+
+    fit = least_squares(residual, x0, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=2000)
+    return LinearFit(float(fit.x[0]), float(np.sqrt(np.mean(fit.fun**2))), len(fit.fun))
+
+
+def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarray, float]]) -> LinearFit:
+    """b of y'' = c b command + a y' at a constant command from the record's start, for each (y, c)
+    pair (2.6.2: (x, cos psi) and (y, sin psi) for b(sign u); (psi, -1) for b_psi in the world frame,
+    where a positive spin turns clockwise): linear least squares on y = y0 + y'0 (e^{at} - 1)/a +
+    c b command (e^{at} - 1 - at)/a^2, each series with its own y0 and y'0."""
+    t = np.asarray(t, float) - float(t[0])
+    ramp = _ramp(a, t)
+    push = step_response(t, 0.0, 1.0, a, 1.0, 0.0)  # (e^{at} - 1 - at)/a^2
+    columns, target = [], []
+    for i, (y, c) in enumerate(pairs):
+        block = np.zeros((len(t), 1 + 2 * len(pairs)))
+        block[:, 0] = c * command * push
+        block[:, 1 + 2 * i] = 1.0
+        block[:, 2 + 2 * i] = ramp
+        columns.append(block)
+        target.append(np.asarray(y, float))
+    A, y = np.vstack(columns), np.concatenate(target)
+    if not np.any(A[:, 0]):
+        raise ValueError("a gain fit needs a non-zero command (and, for b, a heading that projects on x or y)")
+    p, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return LinearFit(float(p[0]), float(np.sqrt(np.mean((A @ p - y) ** 2))), len(y))
+
+
+def spread(values: list[float]) -> float:
+    """Relative spread (max - min) / |mean| across runs, as the thesis shows in Tables 2.3 and 2.4."""
+    mean = sum(values) / len(values)
+    return (max(values) - min(values)) / abs(mean) if mean else math.inf
+
+
+# ---------------------------------------------------------------- from experiment records
+
+# s of closed-loop record kept before each step (where the blimp was going when it began), of which
+# the last FITTED_BEFORE are fitted: the commands of the rest act in them through the delay
+BEFORE, FITTED_BEFORE = 2.0, 1.0
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    """One run of an experiment record: its rows, and the rows of the second before it."""
+
+    kind: str
+    value: float
+    rows: list[dict]
+    before: list[dict]
+
+
+def recorded_runs(rows: list[dict], kind: str) -> list[RecordedRun]:
+    """The runs of `kind` in a record (blimp_core/experiments.py COLUMNS), in order, each with the
+    BEFORE s of rows that precede it."""
+    runs, by_index = [], {}
+    for i, row in enumerate(rows):
+        if row["run"] >= 0 and row["kind"] == kind:
+            by_index.setdefault(row["run"], []).append(i)
+    for index, positions in sorted(by_index.items()):
+        first = positions[0]
+        before = [r for r in rows[max(0, first - 1000):first] if rows[first]["t"] - r["t"] <= BEFORE]
+        runs.append(RecordedRun(kind, rows[first]["value"], [rows[i] for i in positions], before))
+    return runs
+
+
+def column(rows: list[dict], name: str) -> np.ndarray:
+    return np.array([float(r[name]) for r in rows])
+
+
+@dataclass(frozen=True)
+class AltitudeResult:
+    """Table 2.1 from the steps: a for z' >= 0 and < 0, b for u_z >= 0 and < 0, the delay."""
+
+    a_up: float
+    a_down: float
+    b_pos: float
+    b_neg: float
+    tau: float
+    fits: tuple[StepFit, ...]
+
+    def model_table(self, u_max: int, period: float) -> dict:
+        """[altitude] of a parameter file, in the sigma order of blimp_core/params.py; the delay to
+        a whole number of control periods (the predictor of (3.24) runs on those)."""
+        return {"a": [self.a_up, self.a_down, self.a_up, self.a_down],
+                "b": [self.b_pos, self.b_pos, self.b_neg, self.b_neg],
+                "tau_nom": round(round(self.tau / period) * period, 9), "u_max": u_max}
+
+
+def identify_altitude(rows: list[dict]) -> AltitudeResult:
+    """Every step of the record fitted (fit_altitude_step), then averaged by sign as the thesis does;
+    the delay weighted by N^2 (a big step shows where the delay ends far more sharply)."""
+    segments = [(run.value, run.before + run.rows) for run in recorded_runs(rows, "altitude")]
+    if not any(n > 0 for n, _ in segments) or not any(n < 0 for n, _ in segments):
+        raise ValueError(f"the altitude fit needs steps of both signs (got N = {[n for n, _ in segments]})")
+
+    def fit_all(other_of):
+        return [fit_altitude_step(column(seg, "t"), column(seg, "z"), column(seg, "u_z"), n, other_of(n),
+                                  unfitted=BEFORE - FITTED_BEFORE) for n, seg in segments]
+
+    def combine(fits):
+        mean = lambda xs: float(sum(xs) / len(xs))  # noqa: E731
+        up, down = [f for f in fits if f.n > 0], [f for f in fits if f.n < 0]
+        tau = sum(f.n**2 * f.tau for f in fits) / sum(f.n**2 for f in fits)
+        return AltitudeResult(mean([f.a for f in up]), mean([f.a for f in down]), mean([f.b for f in up]),
+                              mean([f.b for f in down]), float(tau), tuple(fits))
+
+    # twice: the second time the part of each record in the other mode (the closed-loop second before
+    # a step often moves the other way) is driven by that mode's values from the first pass
+    first = combine(fit_all(lambda n: None))
+    return combine(fit_all(lambda n: (first.a_down, first.b_neg) if n > 0 else (first.a_up, first.b_pos)))
+
+
+@dataclass(frozen=True)
+class GainFit:
+    value: float  # the command of the run
+    gain: LinearFit
+
+
+@dataclass(frozen=True)
+class PlanarResult:
+    """(2.32) from the forward experiment: a_x = a_y and b(sign u); or (2.33) from the spin one."""
+
+    a: float
+    b_pos: float
+    b_neg: float
+    decays: tuple[LinearFit, ...]
+    gains: tuple[GainFit, ...]
+
+
+def identify_planar(rows: list[dict], kind: str = "forward") -> PlanarResult:
+    """forward: a from the free decays (x and y), then b(sign u) from the constant-u runs with the
+    heading they started on; spin: a_psi from the free spin decays, b_psi from the constant-v runs
+    (b_pos and b_neg then say how close the two signs are, Table 2.4)."""
+    runs = recorded_runs(rows, kind)
+    decays, gains = [], []
+    for run in runs:
+        coast = [r for r in run.rows if r["phase"] == "coast"]
+        if len(coast) > 100:
+            t = column(coast, "t")
+            decays.append(fit_decay(t, column(coast, "x"), column(coast, "y")) if kind == "forward"
+                          else fit_decay(t, column(coast, "psi")))
+    if not decays:
+        raise ValueError(f"the {kind} fit needs a free decay (a run with a coast) in the record")
+    a = float(sum(d.value for d in decays) / len(decays))
+    for run in runs:
+        if any(r["phase"] == "coast" for r in run.rows):
+            continue
+        t, psi = column(run.rows, "t"), column(run.rows, "psi")
+        if kind == "forward":
+            heading = float(np.mean(psi[:20]))
+            pairs = [(column(run.rows, "x"), math.cos(heading)), (column(run.rows, "y"), math.sin(heading))]
+        else:
+            pairs = [(psi, -1.0)]  # world frame: a positive spin turns clockwise
+        gains.append(GainFit(run.value, fit_gain(t, a, run.value, pairs)))
+    pos = [g.gain.value for g in gains if g.value > 0]
+    neg = [g.gain.value for g in gains if g.value < 0]
+    if not pos or not neg:
+        raise ValueError(f"the {kind} fit needs constant runs of both signs (got {[g.value for g in gains]})")
+    return PlanarResult(a, float(np.mean(pos)), float(np.mean(neg)), tuple(decays), tuple(gains))
