@@ -56,6 +56,12 @@ def cmd_identify(args) -> int:
     return identify(args.kind, args.run_dirs, args.output, args.plots)
 
 
+def cmd_replay(args) -> int:
+    from apps.replay_cmd import run_replay
+
+    return run_replay(args.run_dir, args.config, args.set, args.json)
+
+
 def cmd_bench(args) -> int:
     import subprocess
     from pathlib import Path
@@ -295,6 +301,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="parameter file to write (merged into it if it exists)")
     p.add_argument("--plots", help="folder for the figures (measured vs model)")
     p.set_defaults(func=cmd_identify)
+    p = sub.add_parser("replay", help="a run's recorded poses through the estimator, sequencer and controllers "
+                                      "again: how the commands differ")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--config", help="deployment file (default: the run's own, from its launch.json)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="change one value for the replay (repeatable), e.g. controllers.planar_Kp=0.2")
+    p.add_argument("--json", help="also write the figures to this file")
+    p.set_defaults(func=cmd_replay)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")
     p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))

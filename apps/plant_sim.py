@@ -7,10 +7,10 @@ has come for every vehicle (or step_timeout, counted); hand the frames to the fi
 (or the emulated XBee on a pty, [sim] radio), which drives the motors (Table B.1, link timeout);
 step the plant.
 Free-running (lockstep = false) paces to the wall clock at [sim] speed instead. While a node of the
-chain is dead (its liveliness token gone: killed, crashed, being restarted by the launcher), or no
-pose goes out (a latency spike holds them back), a lockstep run paces to the wall clock in real
-time, so the outage lasts as long in simulated time as it does on the wall and the failsafe is
-exercised as on the real blimp (counted: degraded_steps).
+chain is dead (its liveliness token gone: killed, crashed, being restarted by the launcher), no
+pose goes out (a latency spike holds them back) or the emulated serial cable is pulled, a lockstep
+run paces to the wall clock in real time, so the outage lasts as long in simulated time as it does
+on the wall and the failsafe is exercised as on the real blimp (counted: degraded_steps).
 
 It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
 mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures.
@@ -359,8 +359,10 @@ def main_loop(node: Node, cfg: dict) -> int:
                         v.board.unplug() if v.board.plugged else v.board.plug()
                         node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
                                          "plugged back", t)
-            # a node is down, or a latency spike holds the poses back: real time, answers or not
-            degraded = cfg["lockstep"] and (len(alive) < chain_size or not all(v.published for v in vehicles))
+            # a node is down, a latency spike holds the poses back or the serial cable is out: real time,
+            # answers or not (racing ahead, the clock would make every NatNet frame look late)
+            degraded = cfg["lockstep"] and (len(alive) < chain_size or not all(v.published for v in vehicles)
+                                            or any(v.board is not None and not v.board.plugged for v in vehicles))
             if degraded:
                 figures["degraded_steps"] += 1
                 target = elapsed() + period

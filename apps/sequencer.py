@@ -8,27 +8,29 @@ from __future__ import annotations
 import json
 import os
 import tomllib
-from dataclasses import replace
 from pathlib import Path
 
 import rerun as rr
 
 from blimp_core.bus import Node, app_main
-from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.chain import sequencer_stage
+from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
 from blimp_core.messages import MissionCommand, MissionStatus, Setpoint, State
 from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
 
 
 def build(node: Node, cfg: dict) -> None:
-    volume = Volume.from_section(node.deployment["flight"])
-    seq = Sequencer(load_mission(cfg["mission"], volume), volume)
+    volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
     setpoints = node.publisher("setpoint", Setpoint)
     status = node.publisher("mission/status", MissionStatus)
     run_dir = os.environ.get(ENV_RUN_DIR)
     progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
     restarted = int(os.environ.get(ENV_RESTARTS, "0")) > 0
-    latest: dict = {"state": None, "written": (0, 0, False),
-                    "resume": earlier_progress(progress_file, seq) if restarted else None}
+    stage = sequencer_stage(node.deployment)
+    seq = stage.sequencer
+    if restarted:
+        stage.resume = earlier_progress(progress_file, seq)
+    written = [(0, 0, False)]
 
     def write_arrivals() -> None:
         if progress_file:
@@ -38,38 +40,23 @@ def build(node: Node, cfg: dict) -> None:
                 indent=1))
 
     def on_state(state: State) -> None:
-        q = (state.s, state.r, state.z)
-        if state.stale:  # a prediction, not a measurement: no start, no arrival; the reference holds
-            ref = latest.get("ref")
-            setpoints.put(Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq,
-                                   mode="off", s=0.0, r=0.0, z=0.0, psi=0.0, s_dot=0.0, r_dot=0.0, z_dot=0.0,
-                                   s_ddot=0.0, r_ddot=0.0, z_ddot=0.0) if ref is None else
-                          replace(ref, seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq))
+        sp = stage.on_state(state)
+        setpoints.put(sp)
+        if state.stale:
             return
-        if latest["resume"] is not None and latest["state"] is None:
-            arrivals, completed = latest["resume"]
-            seq.resume(state.stamp, q, arrivals, completed)
+        if stage.resumed:
             node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(seq.arrivals))
-        elif seq.state == "idle" and cfg["autostart"] and latest["state"] is None:
-            seq.start(state.stamp, q)
-            if node.recorder:
-                node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
-                    [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
-                    radii=[w.threshold for w in seq.mission.waypoints]))
-        latest["state"] = state
-        ref = seq.step(state.stamp, q, state.psi)
-        latest["ref"] = Setpoint(seq=setpoints.next_seq(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode,
-                                 s=ref.s, r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot,
-                                 z_dot=ref.z_dot, s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
-        setpoints.put(latest["ref"])
+        if stage.started and node.recorder:
+            node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
+                [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
+                radii=[w.threshold for w in seq.mission.waypoints]))
         progress = (len(seq.arrivals), seq.index, seq.completed)  # the index: a waypoint left is written
-        if progress != latest["written"]:
-            latest["written"] = progress
+        if progress != written[0]:
+            written[0] = progress
             write_arrivals()
-        publish_status(state.stamp, q)
+        publish_status(state.stamp, (state.s, state.r, state.z))
         if node.recorder:
-            node.recorder.scalars(state.stamp, **{"altitude/z_ref": ref.z, "planar/s_ref": ref.s,
-                                                  "planar/r_ref": ref.r})
+            node.recorder.scalars(state.stamp, **{"altitude/z_ref": sp.z, "planar/s_ref": sp.s, "planar/r_ref": sp.r})
 
     def publish_status(stamp: float, q) -> None:
         wp = seq.waypoint
@@ -81,7 +68,7 @@ def build(node: Node, cfg: dict) -> None:
                                  message=(wp.name if wp else seq.message)[:256]))
 
     def on_command(cmd: MissionCommand) -> None:
-        state = latest["state"]
+        state = stage.latest
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
         try:

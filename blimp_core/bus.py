@@ -29,7 +29,7 @@ import zenoh
 
 from . import config as configmod
 from .messages import Clock, DecodeError, Health, Sample
-from .recording import ENV_RUN_DIR, Recorder, recorder_from_env
+from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path
 from .timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
@@ -106,8 +106,9 @@ class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
     def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool,
-                 tracer: Callable[[str, Any], None] | None = None):
+                 tracer: Callable[[str, Any], None] | None = None, log=None):
         self.key = key
+        self.log = log  # a recording.SampleLog: every payload also written there
         self.tracer = tracer  # BLIMP_TRACE=1: (key, sample) after each put, for bench/pipeline_latency.py
         self.schema = schema
         congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
@@ -131,6 +132,8 @@ class Publisher:
             payload = sample.encode()
         self._pub.put(payload)
         self.sent += 1
+        if self.log is not None:
+            self.log.write(payload)
         if self.tracer is not None:
             self.tracer(self.key, sample)
 
@@ -248,8 +251,13 @@ class Node:
         is reliable on simulated time (a lockstep run must lose nothing) and dropping on the wall
         clock (a late control sample is worse than none)."""
         reliable = self.sim_time if reliable is None else reliable
+        log = None
+        run_dir = os.environ.get(ENV_RUN_DIR)
+        if run_dir and not absolute and rel in self.deployment["recording"]["samples"]:
+            log = SampleLog(sample_log_path(run_dir, self.vehicle, rel))
+            self.on_close(log.close)
         pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable,
-                        self._trace_sample if self.traces is not None else None)
+                        self._trace_sample if self.traces is not None else None, log)
         self._publishers.append(pub)
         return pub
 

@@ -110,6 +110,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True),
         "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
         "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
+        "samples": Key(list, ["pose", "cmd/altitude", "cmd/planar", "failsafe"], item=str,
+                       doc="outputs whose every sample is also written to <run>/samples/ (blimp replay "
+                       "reads them); [] for none"),
         "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
                            "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
     },

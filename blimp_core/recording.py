@@ -125,3 +125,41 @@ def entity_paths(rrd: Path) -> set[str]:
     from rerun.chunk import RrdReader
 
     return {str(chunk.entity_path) for chunk in RrdReader(str(rrd)).stream().to_chunks()}
+
+
+# ---------------------------------------------------------------- sample logs (blimp replay)
+
+SAMPLES_DIR = "samples"
+
+
+def sample_log_path(run_dir: str | Path, vehicle: str, rel: str) -> Path:
+    """<run>/samples/<vehicle>.<rel with / as _>.msgpack: every sample one output published."""
+    return Path(run_dir) / SAMPLES_DIR / f"{vehicle}.{rel.replace('/', '_')}.msgpack"
+
+
+class SampleLog:
+    """Appends each payload, length-prefixed (4 bytes, big-endian), to a file; a restarted process
+    appends to its predecessor's."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.file = open(path, "ab")
+
+    def write(self, payload: bytes) -> None:
+        self.file.write(len(payload).to_bytes(4, "big") + payload)
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def read_sample_log(path: Path) -> list[bytes]:
+    """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped)."""
+    data = Path(path).read_bytes()
+    out, i = [], 0
+    while i + 4 <= len(data):
+        n = int.from_bytes(data[i:i + 4], "big")
+        if i + 4 + n > len(data):
+            break
+        out.append(data[i + 4:i + 4 + n])
+        i += 4 + n
+    return out

@@ -1,0 +1,69 @@
+"""`blimp replay RUN_DIR [--config F] [--set ...]`: a run's recorded pose stream through the estimator,
+the sequencer and the controllers again (blimp_core/chain.py, open loop, on the poses' stamps), and
+how the commands differ from the recorded ones. Unchanged code and config give no difference; a
+changed gain (--set controllers.planar_Kp=0.2) or changed code shows where and how much.
+
+It needs the sample logs the run wrote ([recording] samples: pose, cmd/altitude, cmd/planar,
+failsafe). The failsafe's recorded modes are applied to the controllers as they came; a run in which
+a process restarted is replayed as if it had not (the restarted process began afresh)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from blimp_core import config as configmod
+from blimp_core.chain import altitude_stage, difference, estimator_stage, planar_stage, replay, sequencer_stage
+from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, PlanarCommand, Pose
+from blimp_core.recording import read_sample_log, sample_log_path
+
+
+def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -> list:
+    path = sample_log_path(run_dir, vehicle, rel)
+    if not path.exists():
+        if not required:
+            return []
+        raise FileNotFoundError(f"{path}: no sample log of {rel} (the run needs [recording] samples with "
+                                f"\"{rel}\"; runs before this feature have none)")
+    try:
+        return [schema.decode(p) for p in read_sample_log(path)]
+    except DecodeError as err:
+        raise FileNotFoundError(f"{path}: a sample that does not decode ({err})") from None
+
+
+def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str | None) -> int:
+    run = Path(run_dir)
+    launch_path = run / "launch.json"
+    if not launch_path.exists():
+        print(f"error: {run}: no launch.json: not a run directory of blimp sim or blimp launch", file=sys.stderr)
+        return 2
+    launch = json.loads(launch_path.read_text())
+    try:
+        deployment = configmod.load(config or launch["config"], list(launch["overrides"]) + list(sets))
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    vehicle = deployment.vehicles[0]
+    try:
+        poses = load(run, vehicle, "pose", Pose)
+        recorded_alt = load(run, vehicle, "cmd/altitude", AltitudeCommand)
+        recorded_planar = load(run, vehicle, "cmd/planar", PlanarCommand)
+        statuses = load(run, vehicle, "failsafe", FailsafeStatus, required=False)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    recomputed = replay(poses, statuses, estimator_stage(deployment), sequencer_stage(deployment),
+                        altitude_stage(deployment), planar_stage(deployment))
+    diff = difference(recorded_alt, recorded_planar, recomputed)
+    changed = f" with {' '.join(sets)}" if sets else ""
+    print(f"replay of {run} ({len(poses)} poses of {vehicle}){changed}: {diff.compared} command pairs compared, "
+          f"{diff.differing} differ, {diff.missing} answered only once")
+    if diff.differing:
+        print(f"  largest differences: u_z {diff.max_u_z:.3f}, u {diff.max_u:.3f}, v {diff.max_v:.3f} (command units); "
+              f"first at pose {diff.first_differing}")
+    else:
+        print("  identical: the commands recomputed are the ones that flew")
+    if as_json:
+        Path(as_json).write_text(json.dumps(diff.__dict__, indent=1))
+    return 0
