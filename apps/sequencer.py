@@ -26,7 +26,10 @@ def build(node: Node, cfg: dict) -> None:
     run_dir = os.environ.get(ENV_RUN_DIR)
     progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
     restarted = int(os.environ.get(ENV_RESTARTS, "0")) > 0
-    stage = sequencer_stage(node.deployment)
+    try:
+        stage = sequencer_stage(node.deployment)
+    except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
+        raise SystemExit(f"error: {err}") from None
     seq = stage.sequencer
     if restarted:
         stage.resume = earlier_progress(progress_file, seq)

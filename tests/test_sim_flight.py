@@ -6,6 +6,7 @@ at once without crosstalk."""
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 import json
 import math
 
@@ -79,28 +80,30 @@ def test_same_seed_same_flight_and_equal_to_the_in_process_flight(waypoints_run)
 
 
 def test_two_vehicles_fly_their_own_missions(tmp_path, iso):
-    mission2 = tmp_path / "short.toml"
-    mission2.write_text('[mission]\nname = "short"\nspeed = 0.08\n'
-                        '[[waypoint]]\nname = "A"\nposition = [0.3, 2.0, 1.8]\n'
-                        '[[waypoint]]\nname = "B"\nposition = [0.8, 2.0, 2.1]\n')
-    config = tmp_path / "two.toml"
+    missions = {}
+    for vehicle, name, points in (("v1", "one", ((0.3, -0.3, 1.8), (0.6, -0.3, 2.0))),
+                                  ("v2", "two", ((0.3, 2.0, 1.8), (0.8, 2.0, 2.1)))):
+        missions[vehicle] = tmp_path / f"{name}.toml"
+        missions[vehicle].write_text(f'[mission]\nname = "{name}"\nspeed = 0.08\n' + "".join(
+            f'[[waypoint]]\nname = "{name}{i}"\nposition = {list(p)}\n' for i, p in enumerate(points, 1)))
+    config = tmp_path / "fleet.toml"
     text = (MISSIONS.parent / "sim.toml").read_text().replace('vehicles = ["v1"]', 'vehicles = ["v1", "v2"]')
     for name, app in (("mocap", "mocap_bridge"), ("estimator", "estimator"), ("sequencer", "sequencer"),
                       ("altitude", "altitude_controller"), ("planar", "planar_controller"), ("radio", "radio_bridge")):
         text += f'\n[processes.{name}-2]\napp = "{app}"\nvehicle = "v2"\n'
         if name == "sequencer":
-            text += f'args = ["--set", "sequencer.mission=\\"{mission2}\\""]\n'
-    config.write_text(text.replace('mission = "deploy/missions/waypoints.toml"',
-                                   f'mission = "{MISSIONS / "waypoints.toml"}"'))
+            text += f'args = ["--set", "sequencer.mission=\\"{missions["v2"]}\\""]\n'
+    config.write_text(text.replace('mission = "deploy/missions/waypoints.toml"', f'mission = "{missions["v1"]}"'))
     result = blimp("sim", "--config", str(config), "--out", str(tmp_path / "run"), *iso.sets(), timeout=500)
     assert result.returncode == 0, result.stdout + result.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert [a["waypoint"] for a in summary["vehicles"]["v1"]["arrivals"]] == ["W1", "W2", "W3", "W4", "W5", "W6"]
-    assert [a["waypoint"] for a in summary["vehicles"]["v2"]["arrivals"]] == ["A", "B"]
+    assert [a["waypoint"] for a in summary["vehicles"]["v1"]["arrivals"]] == ["one1", "one2"]
+    assert [a["waypoint"] for a in summary["vehicles"]["v2"]["arrivals"]] == ["two1", "two2"]
     assert summary["rejected_samples"] == 0 and summary["lockstep_timeouts"] == 0
     v1 = truth(tmp_path / "run" / "truth-v1.csv")
-    solo, _ = run_flight(NAMED["waypoints"])
+    solo, _ = run_flight(replace(NAMED["waypoints"], mission=str(missions["v1"])))
     # no crosstalk: v1 flies exactly as it does alone, although v2 shares the network and the simulator
+    assert len(solo) > 1000
     assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, v1)) < 0.001
 
 
