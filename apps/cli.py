@@ -18,6 +18,28 @@ def _load(args) -> configmod.Deployment:
         sys.exit(2)
 
 
+def _vehicle(args, deployment: configmod.Deployment) -> str | None:
+    """--vehicle, or the deployment's first; None (said why) when the deployment has no such vehicle."""
+    vehicle = args.vehicle or deployment.vehicles[0]
+    if vehicle not in deployment.vehicles:
+        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
+        return None
+    return vehicle
+
+
+def _client_session(deployment: configmod.Deployment):
+    """A Zenoh client of the running stack's router, as the operator; None (said why) when there is none."""
+    import zenoh
+
+    from blimp_core.bus import zenoh_config
+
+    try:
+        return zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
+    except zenoh.ZError as err:
+        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+        return None
+
+
 def cmd_launch(args) -> int:
     from apps.launcher import Launcher, new_run_dir
 
@@ -80,15 +102,11 @@ def cmd_doctor(args) -> int:
 def cmd_mission(args) -> int:
     import tomllib
 
-    import zenoh
-
-    from blimp_core.bus import zenoh_config
     from blimp_core.messages import MissionCommand
 
     deployment = _load(args)
-    vehicle = args.vehicle or deployment.vehicles[0]
-    if vehicle not in deployment.vehicles:
-        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
+    vehicle = _vehicle(args, deployment)
+    if vehicle is None:
         return 2
     target = mission = None
     if args.action == "goto":
@@ -104,10 +122,8 @@ def cmd_mission(args) -> int:
             print(f"error: load needs a readable mission TOML file: {err}", file=sys.stderr)
             return 2
     sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
-    try:
-        session = zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
-    except zenoh.ZError as err:
-        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+    session = _client_session(deployment)
+    if session is None:
         return 1
     try:
         session.put(f"blimp/{vehicle}/mission/command", sample.encode())
@@ -123,15 +139,11 @@ FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corru
 def cmd_fault(args) -> int:
     """Inject a fault into a running stack: kill a process (the launcher does it), or start a fault in
     the simulator for --duration simulated seconds."""
-    import zenoh
-
-    from blimp_core.bus import zenoh_config
     from blimp_core.messages import FaultCommand, ProcessStatus
 
     deployment = _load(args)
-    vehicle = args.vehicle or deployment.vehicles[0]
-    if vehicle not in deployment.vehicles:
-        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
+    vehicle = _vehicle(args, deployment)
+    if vehicle is None:
         return 2
     if args.kind == "kill" and args.process not in deployment.processes:
         print(f"error: kill needs a process of {deployment.path}: {', '.join(deployment.processes)}", file=sys.stderr)
@@ -140,10 +152,8 @@ def cmd_fault(args) -> int:
         print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
               file=sys.stderr)
         return 2
-    try:
-        session = zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
-    except zenoh.ZError as err:
-        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+    session = _client_session(deployment)
+    if session is None:
         return 1
     try:
         if args.kind == "kill":

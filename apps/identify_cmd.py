@@ -73,7 +73,7 @@ def identify(kind: str, run_dirs: list[str], out: str | None, plots: str | None)
             r, meta = read_record(Path(d), 1000 * i)
             rows += r
             metas.append(meta)
-        tables, report = fit(kind, rows, metas)
+        tables, report, result = fit(kind, rows, metas)
     except (IdentifyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
@@ -82,14 +82,14 @@ def identify(kind: str, run_dirs: list[str], out: str | None, plots: str | None)
         write_params(Path(out), tables)
         print(f"written: {out} (fly it with --set vehicle.params_file=\"{out}\")")
     if plots:
-        made = plot(kind, rows, tables, Path(plots))
+        made = plot(kind, rows, result, Path(plots))
         print(f"figures: {', '.join(str(p) for p in made)}" if made else "figures: matplotlib is not installed "
               "(pip install -e \".[plot]\")")
     return 0
 
 
-def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict], str]:
-    """The parameter-file tables for `kind`, and a report of the fits."""
+def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict], str, object]:
+    """The parameter-file tables for `kind`, a report of the fits, and the fits (for the figures)."""
     expected = EXPERIMENT_OF[kind]
     for meta in metas:
         if meta.get("kind") not in (None, expected):
@@ -107,7 +107,7 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         report = "\n".join([f"altitude (2.31), {len(r.fits)} steps:"] + lines + [
             f"  a(z' >= 0) = {r.a_up:+.5f}, a(z' < 0) = {r.a_down:+.5f} 1/s; b(u >= 0) = {r.b_pos:.4e}, "
             f"b(u < 0) = {r.b_neg:.4e} m/s^2; tau = {r.tau:.3f} s"])
-        return {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}, report
+        return {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}, report, r
     r = identify_planar(rows, "forward" if kind == "planar" else "spin")
     gains = "\n".join(f"  {'u' if kind == 'planar' else 'v'} = {g.value:+6.0f}: {g.gain.value:.4e} "
                       f"(rms {1000 * g.gain.rms:.2f} {'mm' if kind == 'planar' else 'mrad'})" for g in r.gains)
@@ -124,11 +124,11 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         report = (f"yaw (2.33): a_psi = {r.a:+.4f} 1/s (decays {decays}); b_psi = {b_psi:.4e} rad/s^2 per unit "
                   f"(v > 0: {r.b_pos:.4e}, v < 0: {r.b_neg:.4e})\n{gains}")
         quality = {"yaw_runs": len(r.gains), "yaw_b_spread": spread([g.gain.value for g in r.gains])}
-    return {"planar": table, "fit": quality}, report
+    return {"planar": table, "fit": quality}, report, r
 
 
-def plot(kind: str, rows: list[dict], tables: dict, folder: Path) -> list[Path]:
-    """Measured vs model per run (Figure 2.7 for the altitude steps)."""
+def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:
+    """Measured vs model per run (Figure 2.7 for the altitude steps), from the fits `r` of fit()."""
     try:
         import matplotlib
 
@@ -141,7 +141,6 @@ def plot(kind: str, rows: list[dict], tables: dict, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     made = []
     if kind == "altitude":
-        r = identify_altitude(rows)
         runs = recorded_runs(rows, "altitude")
         fig, axes = plt.subplots((len(runs) + 1) // 2, 2, figsize=(10, 2.6 * ((len(runs) + 1) // 2)), squeeze=False)
         for ax, run, f in zip(axes.flat, runs, r.fits):
@@ -158,7 +157,6 @@ def plot(kind: str, rows: list[dict], tables: dict, folder: Path) -> list[Path]:
             ax.legend(fontsize=8)
         path = folder / "identify-altitude.png"
     else:
-        r = identify_planar(rows, "forward" if kind == "planar" else "spin")
         fig, ax = plt.subplots(figsize=(7, 4))
         ax.bar([f"{g.value:+.0f}" for g in r.gains], [g.gain.value for g in r.gains])
         for level in (r.b_pos, r.b_neg):

@@ -130,15 +130,16 @@ class Experiment:
 
     def still(self) -> bool:
         """Q moved less than 1 cm sideways and 2 mm up or down, and the yaw less than 0.02 rad, over the
-        last STILL_WINDOW s (means
-        of its first and last fifths, so that the mocap noise does not count as motion). A real
-        blimp is never stiller (air currents; on the 6-DOF plant, the yaw corrections of unequal
-        forward and reverse motors push it along): the fits take the rate a run starts with."""
+        last STILL_WINDOW s (means of its first and last fifths, so that the mocap noise does not
+        count as motion). A real blimp is never stiller (air currents; on the 6-DOF plant, the yaw
+        corrections of unequal forward and reverse motors push it along): the fits take the rate a
+        run starts with."""
         if not self.recent or self.recent[-1][0] - self.recent[0][0] < STILL_WINDOW - 1e-6:
             return False
-        n = max(1, len(self.recent) // 5)
-        first = [sum(p[i] for p in list(self.recent)[:n]) / n for i in range(1, 5)]
-        last = [sum(p[i] for p in list(self.recent)[-n:]) / n for i in range(1, 5)]
+        window = list(self.recent)
+        n = max(1, len(window) // 5)
+        first = [sum(p[i] for p in window[:n]) / n for i in range(1, 5)]
+        last = [sum(p[i] for p in window[-n:]) / n for i in range(1, 5)]
         return (math.dist(first[:2], last[:2]) < 0.01 and abs(last[2] - first[2]) < 0.002
                 and abs(last[3] - first[3]) < 0.02)
 
@@ -171,13 +172,13 @@ class Experiment:
                 self._brake(t, z, then="position", at_least=0.0)
             elif elapsed >= run.duration:
                 self.phase = "coast"
-        ref = self.sequencer.step(t, q, psi)
         if self.phase == "brake":  # no thrust, the yaw held: the blimp coasts to rest, then flies home
             ref = Reference("yaw", s, r, self.brake_z, psi=self.heading)
             u_z, _ = self.altitude.step(self.period, z, ref)
             u_left, u_right, _ = self.planar.step(self.period, x, y, psi, ref)
             step = Step(int(u_z), int(u_left), int(u_right), "yaw")
-        elif self.phase in ("position", "done"):
+        elif self.phase in ("position", "done"):  # the sequencer's leg home, or its hold there
+            ref = self.sequencer.step(t, q, psi)
             u_z, _ = self.altitude.step(self.period, z, ref)
             u_left, u_right, _ = self.planar.step(self.period, x, y, psi, ref)
             step = Step(int(u_z), int(u_left), int(u_right), ref.mode)
