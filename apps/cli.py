@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from blimp_core import __version__
@@ -82,6 +81,12 @@ def cmd_replay(args) -> int:
     from apps.replay_cmd import run_replay
 
     return run_replay(args.run_dir, args.config, args.set, args.json)
+
+
+def cmd_report(args) -> int:
+    from apps.report_cmd import main
+
+    return main(args)
 
 
 def cmd_bench(args) -> int:
@@ -243,16 +248,14 @@ def cmd_scenario(args) -> int:
     except (scenarios.ScenarioError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    tail = [r for r in rows if r["t"] >= rows[-1]["t"] - 50.0]
     if isinstance(spec, scenarios.FlightScenario):
         reached = sorted({int(r["waypoint"]) for r in rows if r["waypoint"] >= 0})
         print(f"{spec.name}: {rows[-1]['t']:.1f} s simulated; waypoints visited {[i + 1 for i in reached]}")
     elif isinstance(spec, scenarios.PlanarScenario):
-        worst = max(math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in tail)
         print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max Q error over the last 50 s: "
-              f"{100 * worst:.2f} cm")
+              f"{100 * scenarios.settled_error(spec, rows):.2f} cm")
     else:
-        worst = max(abs(r["z"] - r["z_ref"]) for r in tail)
+        worst = scenarios.settled_error(spec, rows)
         print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max |z - z_ref| over the last 50 s: "
               f"{100 * worst:.2f} cm; final d_z_hat {rows[-1]['d_z_hat']:.2f} (true {rows[-1]['d_z']:.2f})")
     for what, path in (("csv", args.csv), ("plot", args.plot)):
@@ -319,6 +322,14 @@ def parser() -> argparse.ArgumentParser:
                    help="change one value for the replay (repeatable), e.g. controllers.planar_Kp=0.2")
     p.add_argument("--json", help="also write the figures to this file")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("report", help="figures and an HTML page of a run (z, Q, disturbances, commands, path, "
+                                      "arrivals), or of the thesis's chapter 3 and 4 simulations")
+    p.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="a run directory of blimp sim or blimp launch")
+    p.add_argument("--scenarios", nargs="*", metavar="NAME",
+                   help="instead: the thesis figures of chapters 3 and 4 (all, or the scenarios named)")
+    p.add_argument("-o", "--out", help="folder for the page and figures (default: RUN_DIR/report, "
+                                       "runs/scenarios-report)")
+    p.set_defaults(func=cmd_report)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")
     p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))

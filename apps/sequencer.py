@@ -33,14 +33,16 @@ def build(node: Node, cfg: dict) -> None:
     seq = stage.sequencer
     if restarted:
         stage.resume = earlier_progress(progress_file, seq)
-    written = [(0, 0, False)]
+    written = [None]  # the file exists from the first state on, even if no waypoint is ever reached
 
     def write_arrivals() -> None:
         if progress_file:
             rows = [a.__dict__ for a in seq.arrivals]
+            waypoints = [{"name": w.name, "position": w.position, "threshold": w.threshold}
+                         for w in seq.mission.waypoints]  # for blimp report's path figure
             progress_file.write_text(json.dumps(
-                {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows},
-                indent=1))
+                {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows,
+                 "waypoints": waypoints}, indent=1))
 
     def on_state(state: State) -> None:
         sp = stage.on_state(state)
@@ -104,7 +106,7 @@ def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], 
         return None
     try:
         saved = json.loads(path.read_text())
-        if saved["mission"] != seq.mission.name:
+        if saved["mission"] != seq.mission.name or saved["state"] == "idle":  # idle: nothing to carry on
             return None
         arrivals = [Arrival(**{**a, "target": tuple(a["target"]) if a.get("target") else None})
                     for a in saved["arrivals"]]

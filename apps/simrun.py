@@ -207,6 +207,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     rrd = run_dir / "recording.rrd"
     if rrd.exists():
         print(f"recording: {rrd}   open it with: rerun {rrd}")
+    print(f"figures and tables: blimp report {run_dir}")
     return 0 if summary["completed"] and code == 0 else 1
 
 

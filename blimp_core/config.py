@@ -37,7 +37,8 @@ class Key:
 
     def expected(self) -> str:
         if self.choices:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
+            one_of = "one of " + ", ".join(repr(c) for c in self.choices)
+            return f"a list, each item {one_of}" if self.type is list else one_of
         name = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
                 list: f"a list of {_TYPE_WORDS.get(self.item, 'values')}", dict: "a table"}[self.type]
         if self.lo is not None and self.hi is not None:
@@ -60,7 +61,7 @@ class Key:
                 return None
             items = []
             for item in value:
-                item = Key(self.item).check(item) if self.item else item
+                item = Key(self.item, choices=self.choices).check(item) if self.item else item
                 if item is None:
                     return None
                 items.append(item)
@@ -77,6 +78,9 @@ class Key:
 
 
 _TYPE_WORDS = {str: "strings", float: "numbers", int: "integers", bool: "booleans"}
+# the per-vehicle outputs a run can log sample by sample ([recording] samples)
+SAMPLE_OUTPUTS = ("pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe", "mission/status",
+                  "radio/status")
 
 # ---------------------------------------------------------------- the sections
 
@@ -110,9 +114,11 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True),
         "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
         "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
-        "samples": Key(list, ["pose", "cmd/altitude", "cmd/planar", "failsafe"], item=str,
-                       doc="outputs whose every sample is also written to <run>/samples/ (blimp replay "
-                       "reads them); [] for none"),
+        "samples": Key(list, ["pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe"],
+                       item=str, choices=SAMPLE_OUTPUTS,
+                       doc="outputs whose every sample is also written to <run>/samples/ (blimp replay reads "
+                       "pose, the commands and failsafe; blimp report state, setpoint, the commands, motors "
+                       "and failsafe); [] for none"),
         "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
                            "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
     },

@@ -241,6 +241,14 @@ def _finish(plt, fig, axes, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
+def settled_error(spec, rows: list[dict[str, float]], window: float = 50.0) -> float:
+    """The largest error over the last `window` s: |z - z_ref| (altitude), |Q - Q_ref| (planar), in m."""
+    tail = [r for r in rows if r["t"] >= rows[-1]["t"] - window]
+    if isinstance(spec, AltitudeScenario):
+        return max(abs(r["z"] - r["z_ref"]) for r in tail)
+    return max(math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in tail)
+
+
 def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
     """The panels of Figures 3.4-3.13: altitude, velocity estimate, switching signal, disturbance, command."""
     data = {c: np.array([r[c] for r in rows]) for c in ALTITUDE_COLUMNS}

@@ -106,6 +106,29 @@ def test_a_restarted_sequencer_resumes_from_its_arrivals():
     assert fresh.waypoint.name == "W1"
 
 
+def test_progress_file_read_back_by_a_restarted_sequencer(tmp_path):
+    import json
+
+    from apps.sequencer import earlier_progress
+
+    seq = Sequencer(load_mission(MISSIONS / "waypoints.toml", ROOM), ROOM)
+    path = tmp_path / "mission-v1.json"
+    arrival = {"waypoint": "W1", "time": 5.0, "error": 0.09, "left_at": 5.0, "yaw_when_left": 0.0,
+               "target": [0.3, 0.0, 1.8]}
+    path.write_text(json.dumps({"mission": "waypoints", "state": "goto", "completed": False, "arrivals": [arrival],
+                                "waypoints": []}))
+    arrivals, completed = earlier_progress(path, seq)
+    assert [a.waypoint for a in arrivals] == ["W1"] and arrivals[0].target == (0.3, 0.0, 1.8) and not completed
+    # never started (an operator's start pending), another mission, no file: nothing to carry on
+    path.write_text(json.dumps({"mission": "waypoints", "state": "idle", "completed": False, "arrivals": []}))
+    assert earlier_progress(path, seq) is None
+    path.write_text(json.dumps({"mission": "patrol", "state": "goto", "completed": False, "arrivals": []}))
+    assert earlier_progress(path, seq) is None and earlier_progress(tmp_path / "none.json", seq) is None
+    path.write_text("{")
+    with pytest.raises(SystemExit, match="not a progress file"):
+        earlier_progress(path, seq)
+
+
 def test_fresh_chain_restarts_after_a_gap_and_while_suspended():
     made = []
     chain = FreshChain(lambda: made.append(object()) or made[-1], max_age=0.25)

@@ -66,6 +66,31 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     assert (out / "blueprint.rbl").exists() and (out / "logs" / "sim.log").exists()
 
 
+def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoints_run, tmp_path):
+    from browser import png_size, rendered
+
+    iso, result, out = waypoints_run
+    assert result.returncode == 0
+    mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
+    progress = json.loads((out / "mission-v1.json").read_text())  # the waypoints the path figure draws
+    assert [(w["name"], tuple(w["position"])) for w in progress["waypoints"]] == \
+        [(w.name, w.position) for w in mission.waypoints]
+    report = blimp("report", str(out), "-o", str(tmp_path / "report"), timeout=120)
+    assert report.returncode == 0, report.stdout + report.stderr
+    folder = tmp_path / "report"
+    pngs = sorted(p.name for p in folder.glob("*.png"))
+    assert pngs == [f"v1-{f}.png" for f in ("altitude", "commands", "disturbances", "path", "planar")]
+    seen = rendered(folder / "index.html")
+    assert seen["title"] == f"blimp report: {out.name}" and seen["tables"] >= 3  # facts, vehicle facts, arrivals
+    assert sorted(i["src"] for i in seen["images"]) == pngs
+    for image in seen["images"]:  # drawn, at the size of the file (0 x 0: Chromium could not decode it)
+        assert image["complete"] and (image["width"], image["height"]) == png_size(folder / image["src"]), image
+    page = (folder / "index.html").read_text()
+    for w in mission.waypoints:  # the arrival table, one row per waypoint
+        assert f"<tr><td>{w.name}</td>" in page, w.name
+    assert "mission completed" in page and "none (armed throughout)" in page
+
+
 def test_same_seed_same_flight_and_equal_to_the_in_process_flight(waypoints_run):
     iso, result, out = waypoints_run
     assert result.returncode == 0

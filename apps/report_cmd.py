@@ -1,0 +1,342 @@
+"""`blimp report RUN_DIR [-o DIR]`: a run as the thesis shows a flight - PNG figures and one HTML page
+(index.html): altitude z against z_ref, Q against its reference, the disturbance estimates, the
+commands and motors, the 3D path of Q with the waypoints, the arrival and failsafe tables.
+`blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
+in-process scenarios, with and without disturbance compensation.
+
+A run is read from its sample logs ([recording] samples; state is needed, the others add their
+figures), mission-<v>.json (the sequencer's arrivals and waypoints), launch.json, summary.json and
+truth*.csv (the simulator's, drawn where present): the same on simulated and on real flights."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from blimp_core import report, scenarios
+from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
+from blimp_core.planar import Q_DISTANCE
+from blimp_core.recording import SAMPLES_DIR, read_sample_log, sample_log_path
+
+LOGS = {"state": State, "setpoint": Setpoint, "cmd/altitude": AltitudeCommand, "cmd/planar": PlanarCommand,
+        "motors": Motors, "failsafe": FailsafeStatus}
+
+
+class ReportError(ValueError):
+    pass
+
+
+def pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ReportError("blimp report needs matplotlib: pip install 'blimp[plot]' (./scripts/run installs it)") from None
+    return plt
+
+
+def load_logs(run: Path, vehicle: str) -> dict[str, list]:
+    """The decoded sample logs of one vehicle (a log not written is absent from the result)."""
+    out = {}
+    for rel, schema in LOGS.items():
+        path = sample_log_path(run, vehicle, rel)
+        if path.exists():
+            try:
+                out[rel] = [schema.decode(p) for p in read_sample_log(path)]
+            except DecodeError as err:
+                raise ReportError(f"{path}: a sample that does not decode ({err})") from None
+    if not out.get("state"):
+        raise ReportError(f"{sample_log_path(run, vehicle, 'state')}: no states of {vehicle} (the run needs "
+                          f"[recording] samples with \"state\", the default since blimp report exists)")
+    return out
+
+
+def vehicles_of(run: Path) -> list[str]:
+    """The vehicles with a state log, in the deployment's order when launch.json names the config."""
+    found = sorted(p.name.split(".")[0] for p in (run / SAMPLES_DIR).glob("*.state.msgpack"))
+    if not found:
+        raise ReportError(f"{run}: no sample logs of states in {run / SAMPLES_DIR} (a run of blimp sim or blimp "
+                          f"launch with [recording] samples including \"state\")")
+    return found
+
+
+def read_json(path: Path) -> dict:
+    if not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except ValueError as err:
+        raise ReportError(f"{path}: not JSON ({err})") from None
+
+
+def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] | None:
+    path = run / ("truth.csv" if single else f"truth-{vehicle}.csv")
+    if not path.exists():
+        return None
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    truth = {k: np.array([float(r[k]) for r in rows]) for k in ("t", "x", "y", "z", "psi")}
+    truth["s"] = truth["x"] + Q_DISTANCE * np.cos(truth["psi"])
+    truth["r"] = truth["y"] + Q_DISTANCE * np.sin(truth["psi"])
+    return truth
+
+
+def _marks(axes, transitions: list[dict]) -> None:
+    """The failsafe's transitions as vertical lines on every panel (red: to zero or latched)."""
+    for tr in transitions:
+        for ax in axes:
+            ax.axvline(tr["time"], color="red" if tr["to"] in ("zero", "latched") else "orange", lw=0.8, alpha=0.6)
+
+
+def _save(plt, fig, axes, path: Path, title: str) -> None:
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: float,
+                 transitions: list[dict]) -> list[report.Figure]:
+    """The figures of one vehicle, drawn into out/<v>-*.png."""
+    st = report.columns([s for s in logs["state"] if not s.stale], ("pose_seq", "x", "y", "z", "s", "r", "psi"))
+    st["t"] = st["t"] - t0
+    sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None
+    if sp is not None:
+        sp["t"] = sp["t"] - t0
+        ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z", "psi")}
+    figures = []
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    axes[0].plot(st["t"], st["z"], label="z (measured)")
+    if truth is not None:
+        axes[0].plot(truth["t"] - t0, truth["z"], lw=0.8, alpha=0.7, label="z (true)")
+    if sp is not None:
+        axes[0].plot(sp["t"], ref["z"], "--", label="z_ref")
+        err = report.tracking_errors(st, sp)
+        axes[1].plot(err["t"], 100 * err["z"], label="z - z_ref")
+    axes[0].set_ylabel("altitude (m)")
+    axes[1].set_ylabel("error (cm)")
+    _marks(axes, transitions)
+    path = out / f"{v}-altitude.png"
+    _save(plt, fig, axes, path, f"{v}: altitude z and its reference")
+    figures.append(report.Figure(path.name, f"{v}: altitude z (measured, and true where simulated) against z_ref; "
+                                 "the tracking error (as Figures 5.12 and 5.14)"))
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for ax, name in zip(axes, ("s", "r")):
+        ax.plot(st["t"], st[name], label=f"{name} (measured)")
+        if truth is not None:
+            ax.plot(truth["t"] - t0, truth[name], lw=0.8, alpha=0.7, label=f"{name} (true)")
+        if sp is not None:
+            ax.plot(sp["t"], ref[name], "--", label=f"{name}_ref")
+        ax.set_ylabel(f"Q {name} (m)")
+    if sp is not None:
+        axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
+    axes[2].set_ylabel("error (cm)")
+    _marks(axes, transitions)
+    path = out / f"{v}-planar.png"
+    _save(plt, fig, axes, path, f"{v}: the point Q and its reference")
+    figures.append(report.Figure(path.name, f"{v}: Q = (s, r) against its reference, and the planar distance "
+                                 "between them (as Figure 5.16)"))
+
+    alt, pl = logs.get("cmd/altitude"), logs.get("cmd/planar")
+    if alt or pl:
+        a = report.columns(alt or [], ("u_z", "d_z_hat", "d_z_pred"))
+        p = report.columns(pl or [], ("u", "v_spin", "d_s_hat", "d_r_hat", "d_psi_hat"))
+        a["t"], p["t"] = a["t"] - t0, p["t"] - t0
+        fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        axes[0].plot(a["t"], a["d_z_hat"], label="d_z_hat")
+        axes[0].plot(a["t"], a["d_z_pred"], alpha=0.7, label="d_z_hat(t + tau)")
+        axes[0].set_ylabel("altitude")
+        axes[1].plot(p["t"], p["d_s_hat"], label="d_s_hat")
+        axes[1].plot(p["t"], p["d_r_hat"], label="d_r_hat")
+        axes[1].set_ylabel("planar (m/s^2)")
+        axes[2].plot(p["t"], p["d_psi_hat"], label="d_psi_hat")
+        axes[2].set_ylabel("yaw (rad/s^2)")
+        _marks(axes, transitions)
+        path = out / f"{v}-disturbances.png"
+        _save(plt, fig, axes, path, f"{v}: disturbance estimates")
+        figures.append(report.Figure(path.name, f"{v}: the controllers' disturbance estimates (as Figures 5.15 and "
+                                     "5.17)"))
+
+        motors = logs.get("motors")
+        fig, axes = plt.subplots(3 if motors else 2, 1, figsize=(9, 8 if motors else 6), sharex=True)
+        axes[0].plot(a["t"], a["u_z"], label="u_z")
+        axes[0].set_ylabel("altitude command")
+        axes[1].plot(p["t"], p["u"], label="u")
+        axes[1].plot(p["t"], p["v_spin"], label="v (spin)")
+        axes[1].set_ylabel("planar commands")
+        if motors:
+            t = np.array([m.stamp for m in motors]) - t0
+            m = np.array([m.commands for m in motors], dtype=float)
+            for i in range(4):
+                axes[2].plot(t, m[:, i], lw=0.8, label=f"M{i + 1}")
+            axes[2].set_ylabel("motors sent")
+        _marks(axes, transitions)
+        path = out / f"{v}-commands.png"
+        _save(plt, fig, axes, path, f"{v}: commands")
+        figures.append(report.Figure(path.name, f"{v}: the controllers' commands and the four motor commands the "
+                                     "radio bridge sent (as Figure 5.13; red lines: the failsafe zeroed the motors)"))
+
+    waypoints = report.mission_waypoints(progress)
+    fig = plt.figure(figsize=(11, 5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
+    ax3.plot(st["s"], st["r"], st["z"], lw=1.0, label="Q (measured)")
+    top.plot(st["s"], st["r"], lw=1.0, label="Q (measured)")
+    if len(st["t"]):
+        ax3.scatter([st["s"][0]], [st["r"][0]], [st["z"][0]], marker="^", color="k", label="start")
+        top.plot([st["s"][0]], [st["r"][0]], "k^", label="start")
+    for w in waypoints:
+        x, y, z = w["position"]
+        ax3.scatter([x], [y], [z], color="red", s=25)
+        ax3.text(x, y, z, " " + w["name"], fontsize=8)
+        top.plot([x], [y], "r.", ms=8)
+        top.annotate(w["name"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        if w.get("threshold"):
+            top.add_patch(plt.Circle((x, y), w["threshold"], fill=False, color="red", lw=0.6))
+    ax3.set_xlabel("s (m)")
+    ax3.set_ylabel("r (m)")
+    ax3.set_zlabel("z (m)")
+    top.set_xlabel("s (m)")
+    top.set_ylabel("r (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(alpha=0.3)
+    top.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{v}: path of Q with the waypoints ({len(waypoints)})")
+    fig.tight_layout()
+    path = out / f"{v}-path.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    figures.append(report.Figure(path.name, f"{v}: the path of Q in 3D and seen from above, with the mission's "
+                                 "waypoints and their arrival thresholds (as Figure 5.18)"))
+    return figures
+
+
+def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
+    logs = load_logs(run, v)
+    progress = read_json(run / f"mission-{v}.json")
+    t0 = logs["state"][0].stamp  # simulated runs start at 0; real ones on the lab's clock
+    transitions = report.failsafe_transitions(logs.get("failsafe", []), t0)
+    truth = read_truth(run, v, single)
+    sv = summary.get("vehicles", {}).get(v)
+    states = logs["state"]
+    facts = [("mission", f"{progress.get('mission', '-')}: {progress.get('state', 'no progress file')}"
+              + (", completed" if progress.get("completed") else "")),
+             ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
+             ("sample logs", ", ".join(sorted(logs)))]
+    missing = [rel for rel in LOGS if rel not in logs]
+    notes = [f"Not recorded in this run, so not drawn: {', '.join(missing)} ([recording] samples)."] if missing else []
+    arrivals = report.arrival_rows(progress, sv, t0)
+    tables = [
+        report.Table("Arrivals", ("waypoint", "target (m)", "time (s)", "error measured (m)", "error true (m)",
+                                  "yaw when left (rad)"),
+                     [(a["waypoint"], a["target"], a["time"], a["error"], a["error_true"], a["yaw_when_left"])
+                      for a in arrivals], empty="no waypoint reached"),
+        report.Table("Failsafe transitions", ("time (s)", "from", "to", "triggers", "why"),
+                     [(f["time"], f["from"], f["to"], f["triggers"], f["why"]) for f in transitions],
+                     empty="none (armed throughout)"),
+    ]
+    figures = draw_vehicle(plt, out, v, logs, truth, progress, t0, transitions)
+    return report.Section(f"Vehicle {v}", facts, tables, figures, notes)
+
+
+def run_report(run_dir: str, out_dir: str | None) -> Path:
+    """Write the report of a run; the page's path."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ReportError(f"{run}: no such run directory")
+    vehicles = vehicles_of(run)
+    out = Path(out_dir) if out_dir else run / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    plt = pyplot()
+    launch, summary = read_json(run / "launch.json"), read_json(run / "summary.json")
+    facts = [("run", str(run)), ("deployment", launch.get("deployment", "-")), ("config", launch.get("config", "-")),
+             ("overrides", " ".join(launch.get("overrides", [])) or "none")]
+    if summary:
+        facts += [("result", "mission completed" if summary.get("completed") else "mission NOT completed"),
+                  ("simulated", f"{summary.get('simulated_s', 0.0):.1f} s in {summary.get('wall_s', 0.0):.1f} s of "
+                                f"wall time, {summary.get('lockstep_timeouts', 0)} lockstep timeouts")]
+    sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
+    page = out / "index.html"
+    page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
+    return page
+
+
+# ---------------------------------------------------------------- the thesis figures (chapters 3 and 4)
+
+THESIS_FIGURES = {  # scenario: (thesis section, the figures it reproduces)
+    "altitude-1": ("3.5.2, d_z = 5", "3.4-3.8"),
+    "altitude-2": ("3.5.3, d_z 5 -> -10 at 100 s", "3.9-3.11"),
+    "altitude-3": ("3.5.4, d_z = 2 + 8 sin 0.1t", "3.12-3.13"),
+    "planar-1": ("4.5.2.1, wind steps at 50/100 s", "4.3-4.6"),
+    "planar-2": ("4.5.2.2, switching sines", "4.7-4.9"),
+    "planar-3": ("4.5.2.3, as 2 on the mismatched plant", "4.10-4.12"),
+    "tracking": ("4.5.3, cubic to (-2, 2) m at 30 s", "4.13-4.14"),
+}
+
+
+def scenario_report(names: list[str], out_dir: str | None) -> Path:
+    """Run each scenario with and without compensation, draw both, write the page; its path."""
+    from dataclasses import replace
+
+    unknown = [n for n in names if n not in THESIS_FIGURES]
+    if unknown:
+        raise ReportError(f"unknown scenario {', '.join(unknown)} for --scenarios (known: {', '.join(THESIS_FIGURES)})")
+    out = Path(out_dir or "runs/scenarios-report")
+    out.mkdir(parents=True, exist_ok=True)
+    pyplot()
+    rows_of_table, figures = [], []
+    for name in names or list(THESIS_FIGURES):
+        spec = scenarios.NAMED[name]
+        section, thesis = THESIS_FIGURES[name]
+        results = []
+        for comp in (True, False):
+            rows, _ = scenarios.run(replace(spec, compensation=comp))
+            path = out / f"{name}{'' if comp else '-without'}.png"
+            plot = scenarios.plot_altitude if isinstance(spec, scenarios.AltitudeScenario) else scenarios.plot_planar
+            plot(rows, path, f"{name} ({'with' if comp else 'without'} disturbance compensation)")
+            figures.append(report.Figure(path.name, f"{name}, {section}, {'with' if comp else 'without'} "
+                                         f"disturbance compensation (thesis Figures {thesis})"))
+            results.append(scenarios.settled_error(spec, rows))
+        rows_of_table.append((name, section, thesis, 100 * results[0], 100 * results[1]))
+        print(f"  {name}: {100 * results[0]:.2f} cm with compensation, {100 * results[1]:.2f} cm without")
+    table = report.Table("Largest error over the last 50 s (cm): |z - z_ref| for altitude, |Q - Q_ref| for planar",
+                         ("scenario", "thesis", "figures", "with compensation", "without"), rows_of_table)
+    section = report.Section("Chapters 3 and 4", tables=[table], figures=figures)
+    page = out / "index.html"
+    page.write_text(report.page("blimp report: the thesis's simulations", [("scenarios", ", ".join(
+        names or THESIS_FIGURES))], [section]))
+    return page
+
+
+def main(args) -> int:
+    try:
+        if args.scenarios is not None:
+            if args.run_dir:
+                raise ReportError("give a RUN_DIR or --scenarios, not both")
+            page = scenario_report(args.scenarios, args.out)
+        elif args.run_dir:
+            page = run_report(args.run_dir, args.out)
+        else:
+            raise ReportError("give a RUN_DIR (e.g. the runs/<time>-sim of blimp sim) or --scenarios")
+    except (ReportError, scenarios.ScenarioError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"report: {page} ({page.read_text().count('<img ')} figures); open it in a browser")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit("run it as: blimp report RUN_DIR | blimp report --scenarios")

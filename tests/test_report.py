@@ -1,0 +1,107 @@
+"""blimp report: the pure tables and series of blimp_core/report.py, the errors of a run directory that
+cannot be reported, and the thesis-figure page of --scenarios opened in headless Chromium (the report
+of a blimp sim run is checked beside that flight, in test_sim_flight.py)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from blimp_core import report
+from blimp_core.messages import FailsafeStatus, State
+from blimp_core.recording import SampleLog, sample_log_path
+from browser import png_size, rendered
+from conftest import blimp
+
+
+def test_states_and_set_points_pair_by_the_pose_seq_and_off_is_not_tracked():
+    state = {"t": np.array([0.0, 0.1, 0.2, 0.3]), "pose_seq": np.array([5, 6, 7, 8]), "z": np.array([1.0, 1.1, 1.2, 1.3]),
+             "s": np.zeros(4), "r": np.array([0.0, 0.3, 0.0, 0.0])}
+    # set points answer 6, 7 (twice: the first counts), 8 (off) and 9 (no state)
+    setpoint = {"t": np.zeros(5), "state_seq": np.array([6, 7, 7, 8, 9]), "z": np.array([1.0, 1.0, 5.0, 1.0, 1.0]),
+                "s": np.zeros(5), "r": np.zeros(5), "flying": np.array([True, True, True, False, True])}
+    err = report.tracking_errors(state, setpoint)
+    assert err["t"].tolist() == [0.1, 0.2]
+    assert np.allclose(err["z"], [0.1, 0.2]) and np.allclose(err["q"], [0.3, 0.0])
+
+
+def test_arrivals_take_the_true_error_of_the_simulator_and_times_from_the_first_state():
+    progress = {"arrivals": [{"waypoint": "W1", "time": 105.0, "error": 0.09, "target": [1, 2, 3], "yaw_when_left": 0.1},
+                             {"waypoint": "W2", "time": 110.0, "error": 0.08, "target": [1, 2, 2]}]}
+    summary = {"arrivals": [{"waypoint": "W1", "time": 105.0, "error_true": 0.093}]}
+    rows = report.arrival_rows(progress, summary, t0=100.0)
+    assert [(r["waypoint"], r["time"], r["error_true"]) for r in rows] == [("W1", 5.0, 0.093), ("W2", 10.0, None)]
+    assert report.arrival_rows(progress, None, 0.0)[0]["error_true"] is None
+    # an older progress file without the waypoint list: the arrivals' targets stand in
+    assert [w["name"] for w in report.mission_waypoints(progress)] == ["W1", "W2"]
+    assert report.mission_waypoints({"waypoints": [{"name": "A", "position": [0, 0, 1], "threshold": 0.1}]})[0]["name"] == "A"
+
+
+def test_failsafe_table_lists_transitions_not_the_periodic_status():
+    def status(seq, stamp, mode, previous, triggers=""):
+        return FailsafeStatus(seq=seq, stamp=stamp, mode=mode, previous=previous, triggers=triggers, why="")
+
+    statuses = [status(0, 1.0, "armed", "armed"), status(1, 2.0, "hold", "armed", "mocap_stale"),
+                status(2, 2.1, "zero", "hold", "mocap_stale"), status(3, 3.0, "zero", "zero")]
+    rows = report.failsafe_transitions(statuses, t0=1.0)
+    assert [(r["time"], r["from"], r["to"]) for r in rows] == [(1.0, "armed", "hold"), (1.1, "hold", "zero")]
+
+
+def test_page_escapes_what_it_shows():
+    section = report.Section("<v1>", [("mission", "a & b")], [report.Table("T", ("x",), [("<script>",)])],
+                             [report.Figure("v1-z.png", "z < 1")])
+    page = report.page("run <1>", [], [section])
+    assert "<script>" not in page and "&lt;script&gt;" in page and "a &amp; b" in page
+    assert '<img src="v1-z.png" alt="z &lt; 1">' in page
+    assert report.fmt(None) == "-" and report.fmt(float("nan")) == "-" and report.fmt([1.0, 2.5]) == "(1.00, 2.50)"
+
+
+def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    result = blimp("report", str(run))
+    assert result.returncode == 2 and "samples" in result.stderr and "state" in result.stderr, result.stderr
+    result = blimp("report", str(tmp_path / "nowhere"))
+    assert result.returncode == 2 and "no such run directory" in result.stderr
+    result = blimp("report")
+    assert result.returncode == 2 and "RUN_DIR" in result.stderr and "--scenarios" in result.stderr
+    # a sample log with a sample that does not decode: the file is named, nothing is drawn
+    log = SampleLog(sample_log_path(run, "v1", "state"))
+    log.write(State(seq=0, stamp=0.0, pose_seq=0, x=0.0, y=0.0, z=1.0, psi=0.0, x_dot=0.0, y_dot=0.0, z_dot=0.0,
+                    psi_dot=0.0, s=0.05, r=0.0, s_dot=0.0, r_dot=0.0, stale=False, age=0.0).encode())
+    log.write(b"\x93\x01\x02")
+    log.close()
+    result = blimp("report", str(run))
+    assert result.returncode == 2 and "v1.state.msgpack" in result.stderr and "does not decode" in result.stderr
+    assert not (run / "report" / "index.html").exists()
+
+
+def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
+    out = tmp_path / "thesis"
+    result = blimp("report", "--scenarios", "altitude-1", "tracking", "-o", str(out), timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == ["altitude-1-without.png", "altitude-1.png", "tracking-without.png", "tracking.png"]
+    seen = rendered(out / "index.html")
+    assert sorted(i["src"] for i in seen["images"]) == pngs
+    for image in seen["images"]:
+        assert image["complete"] and (image["width"], image["height"]) == png_size(out / image["src"]), image
+    # the table: compensation beats none (the thesis's point), both scenarios listed
+    rows = re.findall(r"<tr><td>([\w-]+)</td>.*?<td>([\d.]+)</td><td>([\d.]+)</td></tr>", (out / "index.html").read_text())
+    assert [r[0] for r in rows] == ["altitude-1", "tracking"]
+    for name, with_comp, without in rows:
+        assert float(with_comp) < float(without) / 2, name
+    assert blimp("report", "--scenarios", "altitude-9").returncode == 2
+
+
+def test_sample_outputs_are_checked_by_name(tmp_path):
+    from blimp_core import config
+
+    try:
+        config.load("deploy/sim.toml", ['recording.samples=["pose", "stat"]'])
+    except config.ConfigError as err:
+        assert "[recording] samples" in str(err) and "'state'" in str(err) and "stat" in str(err)
+    else:
+        raise AssertionError("a misspelt output was accepted")
+    assert "state" in config.load("deploy/sim.toml", [])["recording"]["samples"]
