@@ -4,8 +4,10 @@ how the commands differ from the recorded ones. Unchanged code and config give n
 changed gain (--set controllers.planar_Kp=0.2) or changed code shows where and how much.
 
 It needs the sample logs the run wrote ([recording] samples: pose, cmd/altitude, cmd/planar,
-failsafe). The failsafe's recorded modes are applied to the controllers as they came; a run in which
-a process restarted is replayed as if it had not (the restarted process began afresh)."""
+failsafe; state and setpoint where recorded). The failsafe's recorded modes are applied to the
+controllers as they came; each stage starts at the first sample its process answered (a process
+whose subscription was routed after the first sample went out began one later); a run in which a
+process restarted is replayed as if it had not (the restarted process began afresh)."""
 
 from __future__ import annotations
 
@@ -14,8 +16,9 @@ import sys
 from pathlib import Path
 
 from blimp_core import config as configmod
-from blimp_core.chain import altitude_stage, difference, estimator_stage, planar_stage, replay, sequencer_stage
-from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, PlanarCommand, Pose
+from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
+                              sequencer_stage)
+from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, PlanarCommand, Pose, Setpoint, State
 from blimp_core.recording import read_sample_log, sample_log_path
 
 
@@ -30,6 +33,11 @@ def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -
         return [schema.decode(p) for p in read_sample_log(path)]
     except DecodeError as err:
         raise FileNotFoundError(f"{path}: a sample that does not decode ({err})") from None
+
+
+def first_answered(outputs: list, field: str) -> int:
+    """The pose seq of a stage's first recorded output (0 where the run did not log that stage)."""
+    return getattr(outputs[0], field) if outputs else 0
 
 
 def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str | None) -> int:
@@ -50,11 +58,15 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         recorded_alt = load(run, vehicle, "cmd/altitude", AltitudeCommand)
         recorded_planar = load(run, vehicle, "cmd/planar", PlanarCommand)
         statuses = load(run, vehicle, "failsafe", FailsafeStatus, required=False)
+        states = load(run, vehicle, "state", State, required=False)
+        setpoints = load(run, vehicle, "setpoint", Setpoint, required=False)
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    starts = Starts(first_answered(states, "pose_seq"), first_answered(setpoints, "state_seq"),
+                    first_answered(recorded_alt, "state_seq"), first_answered(recorded_planar, "state_seq"))
     recomputed = replay(poses, statuses, estimator_stage(deployment), sequencer_stage(deployment),
-                        altitude_stage(deployment), planar_stage(deployment))
+                        altitude_stage(deployment), planar_stage(deployment), starts)
     diff = difference(recorded_alt, recorded_planar, recomputed)
     changed = f" with {' '.join(sets)}" if sets else ""
     print(f"replay of {run} ({len(poses)} poses of {vehicle}){changed}: {diff.compared} command pairs compared, "

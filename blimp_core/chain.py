@@ -185,11 +185,22 @@ class Difference:
     first_differing: int | None  # the pose seq of the first difference
 
 
+@dataclass(frozen=True)
+class Starts:
+    """The pose seq from which each stage of the run answered (each answers every input): a stage
+    whose process was not yet routed the first sample began later, and replay begins it there too."""
+
+    estimator: int = 0
+    sequencer: int = 0
+    altitude: int = 0
+    planar: int = 0
+
+
 def replay(poses, statuses, estimator: EstimatorStage, sequencer: SequencerStage, altitude: AltitudeStage,
-           planar: PlanarStage) -> dict[int, tuple[AltitudeCommand, PlanarCommand]]:
+           planar: PlanarStage, starts: Starts = Starts()) -> dict[int, tuple[AltitudeCommand, PlanarCommand]]:
     """The chain over a recorded pose stream (open loop, on its stamps), the failsafe's recorded modes
-    applied to the controllers as they came (before the first pose stamped after them): the commands
-    it computes, by pose seq."""
+    applied to the controllers as they came (before the first pose stamped after them), each stage
+    from its start: the commands it computes, by pose seq (where both controllers answered)."""
     statuses = sorted(statuses, key=lambda s: s.stamp)
     out, i = {}, 0
     for pose in poses:
@@ -197,13 +208,14 @@ def replay(poses, statuses, estimator: EstimatorStage, sequencer: SequencerStage
             altitude.chain.follows(statuses[i].mode)
             planar.chain.follows(statuses[i].mode)
             i += 1
-        state = estimator.on_pose(pose)
-        if state is None:
+        state = estimator.on_pose(pose) if pose.seq >= starts.estimator else None
+        if state is None or state.pose_seq < starts.sequencer:
             continue
         sp = sequencer.on_state(state)
-        alt, _ = altitude.on(state, sp)
-        pl, _ = planar.on(state, sp)
-        out[state.pose_seq] = (alt, pl)
+        alt = altitude.on(state, sp)[0] if state.pose_seq >= starts.altitude else None
+        pl = planar.on(state, sp)[0] if state.pose_seq >= starts.planar else None
+        if alt is not None and pl is not None:
+            out[state.pose_seq] = (alt, pl)
     return out
 
 
