@@ -58,7 +58,7 @@ def load_logs(run: Path, vehicle: str) -> dict[str, list]:
 
 
 def vehicles_of(run: Path) -> list[str]:
-    """The vehicles with a state log, in the deployment's order when launch.json names the config."""
+    """The vehicles with a state log, by name."""
     found = sorted(p.name.split(".")[0] for p in (run / SAMPLES_DIR).glob("*.state.msgpack"))
     if not found:
         raise ReportError(f"{run}: no sample logs of states in {run / SAMPLES_DIR} (a run of blimp sim or blimp "
@@ -76,9 +76,12 @@ def read_json(path: Path) -> dict:
 
 
 def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] | None:
-    path = run / ("truth.csv" if single else f"truth-{vehicle}.csv")
+    """The simulator's true pose of the vehicle (truth-<v>.csv when it flew several, else truth.csv)."""
+    path = run / f"truth-{vehicle}.csv"
     if not path.exists():
-        return None
+        path = run / "truth.csv"
+        if not (single and path.exists()):
+            return None
     with open(path) as f:
         rows = list(csv.DictReader(f))
     truth = {k: np.array([float(r[k]) for r in rows]) for k in ("t", "x", "y", "z", "psi")}

@@ -130,6 +130,13 @@ def test_two_vehicles_fly_their_own_missions(tmp_path, iso):
     # no crosstalk: v1 flies exactly as it does alone, although v2 shares the network and the simulator
     assert len(solo) > 1000
     assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, v1)) < 0.001
+    # the report has a section per vehicle, each with its own arrivals and figures
+    report = blimp("report", str(tmp_path / "run"), timeout=120)
+    assert report.returncode == 0, report.stdout + report.stderr
+    page = (tmp_path / "run" / "report" / "index.html").read_text()
+    assert "Vehicle v1" in page and "Vehicle v2" in page and "<td>one2</td>" in page and "<td>two2</td>" in page
+    assert {p.name for p in (tmp_path / "run" / "report").glob("v2-*.png")} == \
+        {f"v2-{f}.png" for f in ("altitude", "commands", "disturbances", "path", "planar")}
 
 
 def test_bad_mission_is_refused_before_anything_starts(tmp_path, iso):
