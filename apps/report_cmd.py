@@ -2,7 +2,7 @@
 (index.html): altitude z against z_ref, Q against its reference, the disturbance estimates, the
 commands and motors, the 3D path of Q with the waypoints, the arrival and failsafe tables.
 `blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
-in-process scenarios, with and without disturbance compensation.
+in-process scenarios, with and without disturbance compensation, and the differentiators of 3.3.4.
 
 A run is read from its sample logs ([recording] samples; state is needed, the others add their
 figures), mission-<v>.json (the sequencer's arrivals and waypoints), launch.json, summary.json and
@@ -279,6 +279,7 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
 
 # ---------------------------------------------------------------- the thesis figures (chapters 3 and 4)
 
+COMPARISON = "differentiators"  # 3.3.4, Figures 3.1-3.2: not a closed loop, drawn once
 THESIS_FIGURES = {  # scenario: (thesis section, the figures it reproduces)
     "altitude-1": ("3.5.2, d_z = 5", "3.4-3.8"),
     "altitude-2": ("3.5.3, d_z 5 -> -10 at 100 s", "3.9-3.11"),
@@ -290,18 +291,37 @@ THESIS_FIGURES = {  # scenario: (thesis section, the figures it reproduces)
 }
 
 
+def differentiator_section(out: Path) -> tuple[report.Table, report.Figure]:
+    data = scenarios.differentiator_comparison()
+    path = out / f"{COMPARISON}.png"
+    scenarios.plot_differentiators(data, path, "3.3.4: HG, HOSM and HOMD on a noisy step response (25 dB SNR)")
+    errors = scenarios.differentiator_errors(data)
+    print("  differentiators: RMS velocity error " + ", ".join(f"{n} {100 * e[1]:.2f} cm/s" for n, e in errors.items()))
+    table = report.Table("3.3.4: RMS error after 5 s of the three differentiators, same gains (5, 10, 5)",
+                         ("differentiator", "altitude (cm)", "velocity (cm/s)"),
+                         [(n, 100 * ez, 100 * ev) for n, (ez, ev) in errors.items()])
+    return table, report.Figure(path.name, "3.3.4: altitude and velocity estimated by HG, HOSM and HOMD from the "
+                                           "same noisy measurement (thesis Figures 3.1-3.2)")
+
+
 def scenario_report(names: list[str], out_dir: str | None) -> Path:
     """Run each scenario with and without compensation, draw both, write the page; its path."""
     from dataclasses import replace
 
-    unknown = [n for n in names if n not in THESIS_FIGURES]
+    unknown = [n for n in names if n not in THESIS_FIGURES and n != COMPARISON]
     if unknown:
-        raise ReportError(f"unknown scenario {', '.join(unknown)} for --scenarios (known: {', '.join(THESIS_FIGURES)})")
+        raise ReportError(f"unknown scenario {', '.join(unknown)} for --scenarios (known: {COMPARISON}, "
+                          f"{', '.join(THESIS_FIGURES)})")
+    names = names or [COMPARISON, *THESIS_FIGURES]
     out = Path(out_dir or "runs/scenarios-report")
     out.mkdir(parents=True, exist_ok=True)
     pyplot()
-    rows_of_table, figures = [], []
-    for name in names or list(THESIS_FIGURES):
+    tables, rows_of_table, figures = [], [], []
+    if COMPARISON in names:
+        table, figure = differentiator_section(out)
+        tables.append(table)
+        figures.append(figure)
+    for name in (n for n in names if n in THESIS_FIGURES):
         spec = scenarios.NAMED[name]
         section, thesis = THESIS_FIGURES[name]
         results = []
@@ -315,12 +335,13 @@ def scenario_report(names: list[str], out_dir: str | None) -> Path:
             results.append(scenarios.settled_error(spec, rows))
         rows_of_table.append((name, section, thesis, 100 * results[0], 100 * results[1]))
         print(f"  {name}: {100 * results[0]:.2f} cm with compensation, {100 * results[1]:.2f} cm without")
-    table = report.Table("Largest error over the last 50 s (cm): |z - z_ref| for altitude, |Q - Q_ref| for planar",
-                         ("scenario", "thesis", "figures", "with compensation", "without"), rows_of_table)
-    section = report.Section("Chapters 3 and 4", tables=[table], figures=figures)
+    if rows_of_table:
+        tables.append(report.Table("Largest error over the last 50 s (cm): |z - z_ref| for altitude, |Q - Q_ref| "
+                                   "for planar", ("scenario", "thesis", "figures", "with compensation", "without"),
+                                   rows_of_table))
+    section = report.Section("Chapters 3 and 4", tables=tables, figures=figures)
     page = out / "index.html"
-    page.write_text(report.page("blimp report: the thesis's simulations", [("scenarios", ", ".join(
-        names or THESIS_FIGURES))], [section]))
+    page.write_text(report.page("blimp report: the thesis's simulations", [("scenarios", ", ".join(names))], [section]))
     return page
 
 

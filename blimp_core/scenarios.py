@@ -241,6 +241,62 @@ def _finish(plt, fig, axes, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
+DIFFERENTIATORS = ("HG", "HOSM", "HOMD")
+
+
+def differentiator_comparison(seed: int = 0, gains=(5.0, 10.0, 5.0), duration: float = 30.0) -> dict[str, np.ndarray]:
+    """3.3.4 (Figures 3.1, 3.2): the prototype's nominal step response (N = 100, from rest, at 100 Hz)
+    measured with white noise at 25 dB SNR, through HG, HOSM and HOMD with the same gains (the thesis
+    gives none of its own): t, the true z and z_dot, the measurement y, and <name>_z, <name>_z_dot."""
+    from .differentiators import high_gain, homd, hosm
+    from .params import PROTOTYPE_ALTITUDE
+
+    plant = AltitudePlant(PROTOTYPE_ALTITUDE, DelaySpec(0.0), z0=0.0, floor=None)
+    truth = []
+    for _ in range(int(round(duration / 0.01))):
+        truth.append((plant.z, plant.z_dot))
+        plant.step(0.01, 100)
+    truth = np.array(truth)
+    noise_std = math.sqrt(np.mean(truth[:, 0] ** 2) / 10 ** (25 / 10))
+    y = truth[:, 0] + np.random.default_rng(seed).normal(0, noise_std, len(truth))
+    out = {"t": 0.01 * np.arange(len(truth)), "z": truth[:, 0], "z_dot": truth[:, 1], "y": y,
+           "noise_std": np.array(noise_std)}
+    for name, make in zip(DIFFERENTIATORS, (high_gain, hosm, homd)):
+        d = make(gains, unit_scale=100.0)  # gains tuned in cm, as the thesis's
+        est = np.array([d.step(0.01, v)[:2] for v in y])
+        out[f"{name}_z"], out[f"{name}_z_dot"] = est[:, 0], est[:, 1]
+    return out
+
+
+def differentiator_errors(data: dict[str, np.ndarray], after: float = 5.0) -> dict[str, tuple[float, float]]:
+    """RMS error of each differentiator's z and z_dot after `after` s (m, m/s)."""
+    keep = data["t"] >= after
+    return {name: (math.sqrt(np.mean((data[f"{name}_z"][keep] - data["z"][keep]) ** 2)),
+                   math.sqrt(np.mean((data[f"{name}_z_dot"][keep] - data["z_dot"][keep]) ** 2)))
+            for name in DIFFERENTIATORS}
+
+
+def plot_differentiators(data: dict[str, np.ndarray], path: str | Path, title: str) -> None:
+    """Figures 3.1 (altitude estimation) and 3.2 (velocity estimation), and each one's error."""
+    t = data["t"]
+    plt, fig, axes = _panels(3, 10)
+    axes[0].plot(t, 100 * data["y"], ".", ms=1, color="0.7", label="measurement")
+    axes[0].plot(t, 100 * data["z"], "k", lw=1.2, label="real")
+    axes[1].plot(t, 100 * data["z_dot"], "k", lw=1.2, label="real")
+    for name in DIFFERENTIATORS:
+        axes[0].plot(t, 100 * data[f"{name}_z"], lw=0.8, label=name)
+        axes[1].plot(t, 100 * data[f"{name}_z_dot"], lw=0.8, label=name)
+        axes[2].plot(t, 100 * (data[f"{name}_z_dot"] - data["z_dot"]), lw=0.8, label=f"{name} velocity error")
+    axes[0].set_ylabel("altitude (cm)")
+    axes[1].set_ylabel("velocity (cm/s)")
+    axes[2].set_ylabel("error (cm/s)")
+    axes[2].set_xlabel("t (s)")
+    for ax in axes[1:]:
+        ax.set_ylim(*np.percentile(100 * data["z_dot"], [0, 100]) + np.array([-15.0, 15.0]))
+    axes[2].set_ylim(-15.0, 15.0)
+    _finish(plt, fig, axes, path, title)
+
+
 def settled_error(spec, rows: list[dict[str, float]], window: float = 50.0) -> float:
     """The largest error over the last `window` s: |z - z_ref| (altitude), |Q - Q_ref| (planar), in m."""
     tail = [r for r in rows if r["t"] >= rows[-1]["t"] - window]

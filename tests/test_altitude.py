@@ -12,9 +12,8 @@ from blimp_core import gains, params
 from blimp_core.altitude import (AltitudeController, CommandQuantizer, SmithPredictor, control_law, disturbance_altitude,
                                  mode_matrices, saturate)
 from blimp_core.differentiators import high_gain, homd, hosm, homogeneous_exponents, signed_power
-from blimp_core.nominal import AltitudePlant
-from blimp_core.params import DelaySpec
-from blimp_core.scenarios import NAMED, read_csv, run_altitude, write_csv
+from blimp_core.scenarios import (NAMED, differentiator_comparison, differentiator_errors, read_csv, run_altitude,
+                                  write_csv)
 from conftest import blimp
 
 
@@ -67,20 +66,9 @@ def test_differentiator_comparison_of_3_3_4(capsys):
     (3.13)) and cm-tuned gains, the sign term integrates the noise away. HOMD lies between the two on
     both, which is the thesis's reason for choosing it (finite time, ISS, less chattering than HG).
     """
-    plant = AltitudePlant(params.PROTOTYPE_ALTITUDE, DelaySpec(0.0), z0=0.0, floor=None)
-    truth = []
-    for _ in range(3000):
-        truth.append((plant.z, plant.z_dot))
-        plant.step(0.01, 100)
-    truth = np.array(truth)
-    noise_std = math.sqrt(np.mean(truth[:, 0] ** 2) / 10 ** (25 / 10))
-    y = truth[:, 0] + np.random.default_rng(0).normal(0, noise_std, len(truth))
-    rms = {}
-    for name, make in (("HG", high_gain), ("HOSM", hosm), ("HOMD", homd)):
-        d = make((5.0, 10.0, 5.0), unit_scale=100.0)
-        est = np.array([d.step(0.01, v)[:2] for v in y])[500:]
-        err = est - truth[500:]
-        rms[name] = (math.sqrt(np.mean(err[:, 0] ** 2)), math.sqrt(np.mean(err[:, 1] ** 2)))
+    data = differentiator_comparison(seed=0)
+    rms = differentiator_errors(data, after=5.0)
+    noise_std = float(data["noise_std"])
     with capsys.disabled():
         print("\n3.3.4 differentiator comparison, RMS error after 5 s (noise std %.1f cm):" % (100 * noise_std))
         for name, (ez, ev) in rms.items():

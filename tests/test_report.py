@@ -79,19 +79,27 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
 
 def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
     out = tmp_path / "thesis"
-    result = blimp("report", "--scenarios", "altitude-1", "tracking", "-o", str(out), timeout=180)
+    result = blimp("report", "--scenarios", "differentiators", "altitude-1", "tracking", "-o", str(out), timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["altitude-1-without.png", "altitude-1.png", "tracking-without.png", "tracking.png"]
+    assert pngs == ["altitude-1-without.png", "altitude-1.png", "differentiators.png", "tracking-without.png",
+                    "tracking.png"]
     seen = rendered(out / "index.html")
     assert sorted(i["src"] for i in seen["images"]) == pngs
     for image in seen["images"]:
         assert image["complete"] and (image["width"], image["height"]) == png_size(out / image["src"]), image
-    # the table: compensation beats none (the thesis's point), both scenarios listed
-    rows = re.findall(r"<tr><td>([\w-]+)</td>.*?<td>([\d.]+)</td><td>([\d.]+)</td></tr>", (out / "index.html").read_text())
+    tables = {t.split("</caption>")[0]: t for t in (out / "index.html").read_text().split("<caption>")[1:]}
+    cell = r"<td>([^<]*)</td>"
+    # compensation beats none (the thesis's point), both scenarios listed
+    closed = next(t for c, t in tables.items() if c.startswith("Largest error"))
+    rows = re.findall(f"<tr>{cell * 5}</tr>", closed)
     assert [r[0] for r in rows] == ["altitude-1", "tracking"]
-    for name, with_comp, without in rows:
+    for name, _, _, with_comp, without in rows:
         assert float(with_comp) < float(without) / 2, name
+    # 3.3.4: HG the noisiest velocity of the three, as in the thesis
+    comparison = dict((r[0], float(r[2])) for r in re.findall(f"<tr>{cell * 3}</tr>",
+                                                              next(t for c, t in tables.items() if c.startswith("3.3.4"))))
+    assert set(comparison) == {"HG", "HOSM", "HOMD"} and comparison["HG"] == max(comparison.values())
     assert blimp("report", "--scenarios", "altitude-9").returncode == 2
 
 
