@@ -114,29 +114,32 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: 
     """The figures of one vehicle, drawn into out/<v>-*.png."""
     st = report.columns([s for s in logs["state"] if not s.stale], ("pose_seq", "x", "y", "z", "s", "r", "psi"))
     st["t"] = st["t"] - t0
-    sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None
+    sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None  # none: no references
     if sp is not None:
         sp["t"] = sp["t"] - t0
         ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z", "psi")}
+        err = report.tracking_errors(st, sp)
     figures = []
 
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    panels = 1 if sp is None else 2
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 3 * panels + 0.5), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     axes[0].plot(st["t"], st["z"], label="z (measured)")
     if truth is not None:
         axes[0].plot(truth["t"] - t0, truth["z"], lw=0.8, alpha=0.7, label="z (true)")
+    axes[0].set_ylabel("altitude (m)")
     if sp is not None:
         axes[0].plot(sp["t"], ref["z"], "--", label="z_ref")
-        err = report.tracking_errors(st, sp)
         axes[1].plot(err["t"], 100 * err["z"], label="z - z_ref")
-    axes[0].set_ylabel("altitude (m)")
-    axes[1].set_ylabel("error (cm)")
+        axes[1].set_ylabel("error (cm)")
     _marks(axes, transitions)
     path = out / f"{v}-altitude.png"
     _save(plt, fig, axes, path, f"{v}: altitude z and its reference")
     figures.append(report.Figure(path.name, f"{v}: altitude z (measured, and true where simulated) against z_ref; "
                                  "the tracking error (as Figures 5.12 and 5.14)"))
 
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    panels = 2 if sp is None else 3
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 2.7 * panels), sharex=True)
     for ax, name in zip(axes, ("s", "r")):
         ax.plot(st["t"], st[name], label=f"{name} (measured)")
         if truth is not None:
@@ -146,7 +149,7 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: 
         ax.set_ylabel(f"Q {name} (m)")
     if sp is not None:
         axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
-    axes[2].set_ylabel("error (cm)")
+        axes[2].set_ylabel("error (cm)")
     _marks(axes, transitions)
     path = out / f"{v}-planar.png"
     _save(plt, fig, axes, path, f"{v}: the point Q and its reference")
@@ -235,8 +238,9 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
     truth = read_truth(run, v, single)
     sv = summary.get("vehicles", {}).get(v)
     states = logs["state"]
-    facts = [("mission", f"{progress.get('mission', '-')}: {progress.get('state', 'no progress file')}"
-              + (", completed" if progress.get("completed") else "")),
+    flown = (f"{progress['mission']}: {progress['state']}" + (", completed" if progress["completed"] else "")
+             if progress else "no mission (no mission-<v>.json: not run by the sequencer)")
+    facts = [("mission", flown),
              ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
              ("sample logs", ", ".join(sorted(logs)))]
     missing = [rel for rel in LOGS if rel not in logs]
@@ -268,9 +272,11 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     facts = [("run", str(run)), ("deployment", launch.get("deployment", "-")), ("config", launch.get("config", "-")),
              ("overrides", " ".join(launch.get("overrides", [])) or "none")]
     if summary:
-        facts += [("result", "mission completed" if summary.get("completed") else "mission NOT completed"),
-                  ("simulated", f"{summary.get('simulated_s', 0.0):.1f} s in {summary.get('wall_s', 0.0):.1f} s of "
-                                f"wall time, {summary.get('lockstep_timeouts', 0)} lockstep timeouts")]
+        what = f"experiment {summary['experiment']}" if "experiment" in summary else "mission"
+        facts.append(("result", f"{what} completed" if summary.get("completed") else f"{what} NOT completed"))
+    if "simulated_s" in summary:
+        facts.append(("simulated", f"{summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s of wall time, "
+                                   f"{summary['lockstep_timeouts']} lockstep timeouts"))
     sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))

@@ -136,6 +136,12 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
     assert wrong.returncode == 1 and "needs `blimp experiment forward` runs" in wrong.stderr
     missing = blimp("identify", "yaw", str(tmp_path / "nowhere"))
     assert missing.returncode == 1 and "no experiment.csv" in missing.stderr
+    # the report of an experiment: no sequencer, so no set points; what is missing is said, the rest drawn
+    report = blimp("report", str(run))
+    assert report.returncode == 0, report.stdout + report.stderr
+    page = (run / "report" / "index.html").read_text()
+    assert "experiment altitude-steps completed" in page and "so not drawn: setpoint" in page
+    assert len(list((run / "report").glob("v1-*.png"))) == 5
 
 
 def test_a_record_with_one_sign_only_is_refused():
