@@ -1,6 +1,7 @@
 """Bad input on every key the chain's nodes subscribe to (issue 8, item 4): the real processes under
 the launcher, hypothesis-made malformed samples on each input; nothing crashes, nothing is passed
-on, every sample is counted by every node that subscribes to it."""
+on, every sample is counted by every node that subscribes to it. The same for the simulator's own
+inputs (radio frames, faults, mission and radio status): counted, and no bad frame turns a motor."""
 
 from __future__ import annotations
 
@@ -144,3 +145,103 @@ def test_every_malformed_sample_was_counted_and_none_passed_on(stack):
     assert {f"blimp/v1/alive/{n}" for n in NODES} <= stack["alive"]  # nothing crashed
     assert stack["launcher"].poll() is None
     assert {node: health(session, node).pid for node in NODES} == stack["pids"]  # and none was restarted
+
+
+# ---------------------------------------------------------------- the simulator's own inputs
+
+SIM_INPUTS = {  # key -> schema (None: raw radio frames, which the board's firmware emulator checks)
+    "blimp/v1/radio/frame": None,
+    "blimp/v1/sim/fault": m.FaultCommand,
+    "blimp/v1/mission/status": m.MissionStatus,
+    "blimp/v1/radio/status": m.RadioStatus,
+}
+VALID.update({
+    m.FaultCommand: m.FaultCommand(seq=1, stamp=1.0, kind="radio_outage", duration=1.0, value=0.0),
+    m.MissionStatus: m.MissionStatus(seq=1, stamp=1.0, state="done", waypoint=-1, waypoints=1, target=(0.0, 0.0, 1.0),
+                                     distance=0.0, completed=True, message=""),
+    m.RadioStatus: m.RadioStatus(seq=1, stamp=1.0, link_up=True, sent=1, acked=1, failed=0, rejected=0),
+})
+sim_sent: Counter = Counter()
+
+
+def bad_frames():
+    """Radio frames that must not drive the motors: noise; an armed full-thrust frame with one byte
+    changed; its payload spoiled (magic, version, flags, length) under a correct CRC and checksum."""
+    from blimp_core import radio
+
+    good = radio.MotorPayload(seq=5, armed=True, estop=False, motors=(900, 900, 900, 900))
+    frame = radio.motor_frame(good)
+    flipped = st.tuples(st.integers(0, len(frame) - 1), st.integers(1, 255)).map(
+        lambda ix: frame[:ix[0]] + bytes((frame[ix[0]] ^ ix[1],)) + frame[ix[0] + 1:])
+
+    def rewrapped(spoil):
+        magic, version, flags, extra = spoil
+        body = radio.PAYLOAD.pack(magic, version, 5, flags, 900, 900, 900, 900) + extra
+        return radio.transmit_request(body + radio.crc16_ccitt(body).to_bytes(2, "big"))
+
+    spoiled = st.one_of(
+        st.tuples(st.integers(0, 255).filter(lambda b: b != radio.MAGIC), st.just(1), st.just(1), st.just(b"")),
+        st.tuples(st.just(radio.MAGIC), st.integers(0, 255).filter(lambda b: b != 1), st.just(1), st.just(b"")),
+        st.tuples(st.just(radio.MAGIC), st.just(1), st.integers(4, 255), st.just(b"")),
+        st.tuples(st.just(radio.MAGIC), st.just(1), st.just(1), st.binary(min_size=1, max_size=4)),
+    ).map(rewrapped)
+    return st.one_of(st.binary(max_size=64), flipped, spoiled)
+
+
+@pytest.fixture(scope="module")
+def simulator(tmp_path_factory):
+    """The simulator alone (no chain answers it: each step waits step_timeout, then flies no frame)."""
+    tmp = tmp_path_factory.mktemp("fuzz-sim")
+    iso = Isolation(tmp)
+    config = tmp / "sim-only.toml"
+    text = (ROOT / "deploy/sim.toml").read_text()
+    config.write_text(re.sub(r"\[processes\.(mocap|estimator|sequencer|altitude|planar|radio)\].*?(?=\[|\Z)", "", text,
+                             flags=re.S))
+    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(tmp / "run"),
+                                 *iso.sets("sim.step_timeout=0.02", "recording.enabled=false")],
+                                cwd=ROOT, stdout=open(tmp / "launcher.out", "w"), stderr=subprocess.STDOUT)
+    session = iso.session("deploy/sim.toml")
+    wait_for(lambda: any(r.ok for r in session.get("blimp/v1/health/sim", timeout=1.0)), 60, "the simulator alive")
+    pubs = {key: session.declare_publisher(key) for key in SIM_INPUTS}
+    yield {"session": session, "pubs": pubs, "launcher": launcher, "pid": health(session, "sim").pid,
+           "run": tmp / "run"}
+    session.close()
+    if launcher.poll() is None:
+        launcher.terminate()
+        launcher.wait(60)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_malformed_samples_and_frames_on_the_simulators_inputs(simulator, data):
+    for key, schema in SIM_INPUTS.items():
+        payload = data.draw(bad_frames() if schema is None else malformed(schema), label=key)
+        if schema is not None and is_valid(schema, payload):
+            continue
+        simulator["pubs"][key].put(payload)
+        sim_sent[key] += 1
+
+
+def test_the_simulator_counted_every_bad_input_and_flew_none(simulator):
+    import csv
+    import json
+
+    session = simulator["session"]
+    assert sim_sent["blimp/v1/radio/frame"] >= 50 and sum(sim_sent.values()) > 150
+    for key, schema in SIM_INPUTS.items():
+        if schema is not None:
+            wait_for(lambda: health(session, "sim").rejected.get(key, 0) == sim_sent[key], 20,
+                     f"the simulator counting the {sim_sent[key]} bad samples on {key}")
+    assert health(session, "sim").pid == simulator["pid"]  # nothing crashed or restarted it
+    steps = []  # a frame received is handed to the firmware at the end of that step: two more steps
+    sub = session.declare_subscriber("blimp/v1/sim/mocap", steps.append)
+    wait_for(lambda: len(steps) >= 3, 20, "the simulator to step on")
+    del sub
+    simulator["launcher"].terminate()
+    assert simulator["launcher"].wait(60) == 0
+    figures = json.loads((simulator["run"] / "sim.json").read_text())["vehicles"]["v1"]
+    # every frame reached the board's firmware and was refused there; no motor ever turned
+    assert figures["frames_accepted"] == 0 and figures["frames_rejected"] == sim_sent["blimp/v1/radio/frame"]
+    with open(simulator["run"] / "truth.csv") as f:
+        rows = list(csv.reader(f))[1:]
+    assert len(rows) >= 3 and all(row[5:] == ["0.0"] * 4 for row in rows)
