@@ -2,8 +2,9 @@
 between the simulator and the motors is SIGKILLed in turn with `blimp fault kill` (the launcher kills
 it and restarts it); meanwhile the failsafe has the motors at zero within its bound, the restarted
 node starts afresh and the mission carries on to completion. A run-time latency spike (`blimp fault
-latency`) is injected in the same flight: the late frames are not flown on. Asserted from truth.csv
-(the motors the board drove) and the simulator's sim.json."""
+latency`) is injected in the same flight: the late frames are not flown on; so are a radio outage,
+corrupted frames, lost frames and mocap outliers, each from `blimp fault` between two kills.
+Asserted from truth.csv (the motors the board drove) and the simulator's sim.json."""
 
 from __future__ import annotations
 
@@ -23,6 +24,10 @@ pytestmark = pytest.mark.timeout(600)
 KILLS = ["mocap", "estimator", "sequencer", "altitude", "planar", "radio"]
 FIRST_KILL, SPACING = 6.0, 8.0  # simulated s
 SPIKE = (2.0, 0.5)  # duration, delay (s)
+# the other run-time faults of `blimp fault`, one between each of the first kills and the next (the
+# node back, the flight steady again, over before the next kill): kind, duration (s), value
+RUN_TIME = [("radio-outage", 1.0, 0.0), ("corruption", 2.0, 0.5), ("frame-loss", 2.0, 0.3), ("outliers", 2.0, 0.2)]
+AFTER_KILL = 4.0  # simulated s
 # [failsafe] hold_time + [radio_bridge] failsafe_period (the machine is stepped on that timer while no
 # commands come) + two plant steps for the frame to reach the board
 NODE_LOST_BOUND = 0.1 + 0.05 + 0.02
@@ -47,6 +52,10 @@ def supervised_run(tmp_path_factory):
         for i, name in enumerate(KILLS):
             wait_for(lambda: now[0] >= FIRST_KILL + i * SPACING, 240, f"simulated t = {FIRST_KILL + i * SPACING} s")
             answers.append(blimp("fault", "kill", name, *iso.sets()))
+            if i < len(RUN_TIME):
+                kind, duration, value = RUN_TIME[i]
+                wait_for(lambda: now[0] >= FIRST_KILL + i * SPACING + AFTER_KILL, 240, f"the time of the {kind}")
+                answers.append(blimp("fault", kind, "--duration", str(duration), "--value", str(value), *iso.sets()))
         wait_for(lambda: now[0] >= FIRST_KILL + len(KILLS) * SPACING, 240, "the time of the latency spike")
         answers.append(blimp("fault", "latency", "--duration", str(SPIKE[0]), "--value", str(SPIKE[1]), *iso.sets()))
         out, _ = sim.communicate(timeout=400)
@@ -123,3 +132,20 @@ def test_a_latency_spike_is_not_flown_on(supervised_run):
     assert during and all(zero_motors(r) for r in during)
     assert any(not zero_motors(r) for r in between(rows, start + spike["duration"] + spike["value"],
                                                    start + spike["duration"] + 5.0))
+
+
+def test_the_other_run_time_faults_take_effect(supervised_run):
+    _, _, _, figures, rows, _, _ = supervised_run
+    injected = {f["kind"]: f for f in figures["faults_injected"]}
+    for kind, duration, value in RUN_TIME:
+        f = injected[kind.replace("-", "_")]
+        assert (f["duration"], f["value"]) == (duration, value), kind
+    outage = injected["radio_outage"]  # no frame reaches the board: its link timeout zeroes the motors
+    assert all(zero_motors(r) for r in between(rows, outage["t"] + LINK_TIMEOUT + 0.02, outage["t"] + outage["duration"]))
+    assert any(not zero_motors(r) for r in between(rows, outage["t"] + outage["duration"], outage["t"] + 3.0))
+    v1 = figures["vehicles"]["v1"]
+    assert v1["frames_corrupted_injected"] > 50 and v1["corrupted_accepted_altered"] == 0  # ~100 of 200 frames
+    assert v1["frames_lost_injected"] > 30  # ~60 of 200 frames: ridden through, the board keeps the last command
+    outliers = injected["outliers"]  # a fifth of the poses displaced: refused by the gate, not flown on, no failsafe
+    during = between(rows, outliers["t"], outliers["t"] + outliers["duration"])
+    assert during and not any(zero_motors(r) for r in during)
