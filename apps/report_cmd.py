@@ -109,15 +109,15 @@ def _save(plt, fig, axes, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: float,
+def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, waypoints: list[dict], t0: float,
                  transitions: list[dict]) -> list[report.Figure]:
     """The figures of one vehicle, drawn into out/<v>-*.png."""
-    st = report.columns([s for s in logs["state"] if not s.stale], ("pose_seq", "x", "y", "z", "s", "r", "psi"))
+    st = report.columns([s for s in logs["state"] if not s.stale], ("pose_seq", "z", "s", "r"))
     st["t"] = st["t"] - t0
     sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None  # none: no references
     if sp is not None:
         sp["t"] = sp["t"] - t0
-        ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z", "psi")}
+        ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
         err = report.tracking_errors(st, sp)
     figures = []
 
@@ -195,7 +195,6 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: 
         figures.append(report.Figure(path.name, f"{v}: the controllers' commands and the four motor commands the "
                                      "radio bridge sent (as Figure 5.13; red lines: the failsafe zeroed the motors)"))
 
-    waypoints = report.mission_waypoints(progress)
     fig = plt.figure(figsize=(11, 5))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     top = fig.add_subplot(1, 2, 2)
@@ -232,20 +231,27 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, progress: dict, t0: 
 
 def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
     logs = load_logs(run, v)
-    progress = read_json(run / f"mission-{v}.json")
+    progress_path = run / f"mission-{v}.json"
+    progress = read_json(progress_path)
     t0 = logs["state"][0].stamp  # simulated runs start at 0; real ones on the lab's clock
     transitions = report.failsafe_transitions(logs.get("failsafe", []), t0)
     truth = read_truth(run, v, single)
     sv = summary.get("vehicles", {}).get(v)
     states = logs["state"]
-    flown = (f"{progress['mission']}: {progress['state']}" + (", completed" if progress["completed"] else "")
+    flown = (f"{progress.get('mission', '?')}: {progress.get('state', '?')}"
+             + (", completed" if progress.get("completed") else "")
              if progress else "no mission (no mission-<v>.json: not run by the sequencer)")
     facts = [("mission", flown),
              ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
              ("sample logs", ", ".join(sorted(logs)))]
     missing = [rel for rel in LOGS if rel not in logs]
     notes = [f"Not recorded in this run, so not drawn: {', '.join(missing)} ([recording] samples)."] if missing else []
-    arrivals = report.arrival_rows(progress, sv, t0)
+    try:
+        arrivals = report.arrival_rows(progress, sv, t0)
+        waypoints = report.mission_waypoints(progress)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ReportError(f"{progress_path}: not a progress file of the sequencer ({type(err).__name__}: {err})") \
+            from None
     tables = [
         report.Table("Arrivals", ("waypoint", "target (m)", "time (s)", "error measured (m)", "error true (m)",
                                   "yaw when left (rad)"),
@@ -255,7 +261,7 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
                      [(f["time"], f["from"], f["to"], f["triggers"], f["why"]) for f in transitions],
                      empty="none (armed throughout)"),
     ]
-    figures = draw_vehicle(plt, out, v, logs, truth, progress, t0, transitions)
+    figures = draw_vehicle(plt, out, v, logs, truth, waypoints, t0, transitions)
     return report.Section(f"Vehicle {v}", facts, tables, figures, notes)
 
 

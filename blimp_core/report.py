@@ -62,10 +62,15 @@ def arrival_rows(progress: dict, summary_vehicle: dict | None, t0: float) -> lis
 def mission_waypoints(progress: dict) -> list[dict]:
     """The mission's waypoints (name, position, threshold): as the sequencer wrote them, else (a
     progress file of an older run) the targets of the arrivals."""
-    if progress.get("waypoints"):
-        return progress["waypoints"]
-    return [{"name": a["waypoint"], "position": a["target"], "threshold": None}
-            for a in progress.get("arrivals", []) if a.get("target")]
+    listed = progress.get("waypoints") or [{"name": a["waypoint"], "position": a["target"], "threshold": None}
+                                           for a in progress.get("arrivals", []) if a.get("target")]
+    out = []
+    for w in listed:  # KeyError, TypeError or ValueError on a file that is not the sequencer's
+        position = tuple(float(c) for c in w["position"])
+        if len(position) != 3:
+            raise ValueError(f"waypoint {w['name']}: position {w['position']!r} is not [s, r, z]")
+        out.append({"name": str(w["name"]), "position": position, "threshold": w.get("threshold")})
+    return out
 
 
 def failsafe_transitions(statuses: list, t0: float) -> list[dict]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from blimp_core import report
 from blimp_core.messages import FailsafeStatus, State
-from blimp_core.recording import SampleLog, sample_log_path
+from blimp_core.recording import SampleLog, read_sample_log, sample_log_path
 from browser import png_size, rendered
 from conftest import blimp
 
@@ -75,6 +75,20 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
     result = blimp("report", str(run))
     assert result.returncode == 2 and "v1.state.msgpack" in result.stderr and "does not decode" in result.stderr
     assert not (run / "report" / "index.html").exists()
+    # one good state, and a progress file that is not the sequencer's: named, with what is wrong in it
+    other = tmp_path / "other"
+    log = SampleLog(sample_log_path(other, "v1", "state"))
+    log.write(read_sample_log(sample_log_path(run, "v1", "state"))[0])
+    log.close()
+    (other / "mission-v1.json").write_text('{"mission": "m", "state": "goto", "completed": false, "arrivals": [], '
+                                           '"waypoints": [{"name": "A", "position": [1, 2]}]}')
+    result = blimp("report", str(other))
+    assert result.returncode == 2 and "mission-v1.json: not a progress file" in result.stderr
+    assert "waypoint A" in result.stderr
+    (other / "mission-v1.json").unlink()  # no progress file at all: a run without a sequencer, reported
+    result = blimp("report", str(other))
+    assert result.returncode == 0, result.stderr
+    assert "no mission" in (other / "report" / "index.html").read_text()
 
 
 def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
