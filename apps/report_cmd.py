@@ -109,16 +109,23 @@ def _save(plt, fig, axes, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def draw_vehicle(plt, out: Path, v: str, logs: dict, truth, waypoints: list[dict], t0: float,
-                 transitions: list[dict]) -> list[report.Figure]:
-    """The figures of one vehicle, drawn into out/<v>-*.png."""
+def tracked(logs: dict, t0: float):
+    """The measured states, the set points (None when not recorded) and the errors between them."""
     st = report.columns([s for s in logs["state"] if not s.stale], ("pose_seq", "z", "s", "r"))
     st["t"] = st["t"] - t0
-    sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None  # none: no references
+    sp = report.setpoint_columns(logs["setpoint"]) if logs.get("setpoint") else None
+    if sp is None:
+        return st, None, None
+    sp["t"] = sp["t"] - t0
+    return st, sp, report.tracking_errors(st, sp)
+
+
+def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: list[dict],
+                 transitions: list[dict], t0: float) -> list[report.Figure]:
+    """The figures of one vehicle, drawn into out/<v>-*.png."""
+    st, sp, err = series
     if sp is not None:
-        sp["t"] = sp["t"] - t0
         ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
-        err = report.tracking_errors(st, sp)
     figures = []
 
     panels = 1 if sp is None else 2
@@ -261,7 +268,13 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
                      [(f["time"], f["from"], f["to"], f["triggers"], f["why"]) for f in transitions],
                      empty="none (armed throughout)"),
     ]
-    figures = draw_vehicle(plt, out, v, logs, truth, waypoints, t0, transitions)
+    series = tracked(logs, t0)
+    if series[2] is not None:
+        tables.insert(0, report.Table("Tracking while flying (cm)", ("error", "RMS", "largest"),
+                                      report.tracking_rows(series[2])))
+    not_armed = report.time_not_armed(transitions, states[-1].stamp - t0)
+    facts.append(("failsafe", f"{len(transitions)} transitions, {not_armed:.2f} s out of armed"))
+    figures = draw_vehicle(plt, out, v, logs, series, truth, waypoints, transitions, t0)
     return report.Section(f"Vehicle {v}", facts, tables, figures, notes)
 
 

@@ -45,6 +45,27 @@ def tracking_errors(state: dict[str, np.ndarray], setpoint: dict[str, np.ndarray
             "q": np.hypot(state["s"][ia] - setpoint["s"][ib], state["r"][ia] - setpoint["r"][ib])}
 
 
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def tracking_rows(err: dict[str, np.ndarray]) -> list[tuple]:
+    """RMS and largest |z - z_ref| and |Q - Q_ref| over the flight, in cm (the numbers to compare runs by)."""
+    return [(what, 100 * rms(err[k]), 100 * float(np.max(np.abs(err[k]))) if len(err[k]) else float("nan"))
+            for what, k in (("altitude |z - z_ref|", "z"), ("planar |Q - Q_ref|", "q"))]
+
+
+def time_not_armed(transitions: list[dict], end: float) -> float:
+    """The time the failsafe spent out of armed (hold, zero, latched), up to `end`."""
+    total, left = 0.0, None
+    for tr in transitions:
+        if tr["from"] == "armed" and tr["to"] != "armed":
+            left = tr["time"]
+        elif tr["to"] == "armed" and left is not None:
+            total, left = total + tr["time"] - left, None
+    return total + (end - left if left is not None else 0.0)
+
+
 def arrival_rows(progress: dict, summary_vehicle: dict | None, t0: float) -> list[dict]:
     """One row per arrival of the sequencer's progress file, with the true error where the simulator
     gave one (summary.json), times from the run's first state."""

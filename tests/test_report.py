@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 
 from blimp_core import report
 from blimp_core.messages import FailsafeStatus, State
@@ -46,6 +47,17 @@ def test_failsafe_table_lists_transitions_not_the_periodic_status():
                 status(2, 2.1, "zero", "hold", "mocap_stale"), status(3, 3.0, "zero", "zero")]
     rows = report.failsafe_transitions(statuses, t0=1.0)
     assert [(r["time"], r["from"], r["to"]) for r in rows] == [(1.0, "armed", "hold"), (1.1, "hold", "zero")]
+
+
+def test_tracking_figures_and_time_out_of_armed():
+    err = {"t": np.arange(4.0), "z": np.array([0.03, -0.04, 0.0, 0.0]), "q": np.array([0.0, 0.0, 0.0, 0.1])}
+    (alt, rms_z, worst_z), (_, rms_q, worst_q) = report.tracking_rows(err)
+    assert alt.startswith("altitude") and rms_z == pytest.approx(2.5) and worst_z == pytest.approx(4.0)
+    assert rms_q == pytest.approx(5.0) and worst_q == pytest.approx(10.0)
+    transitions = [{"time": 1.0, "from": "armed", "to": "hold"}, {"time": 1.1, "from": "hold", "to": "zero"},
+                   {"time": 3.0, "from": "zero", "to": "armed"}, {"time": 9.0, "from": "armed", "to": "hold"}]
+    assert report.time_not_armed(transitions, end=10.0) == pytest.approx(2.0 + 1.0)  # the last one still out
+    assert report.time_not_armed([], end=10.0) == 0.0
 
 
 def test_page_escapes_what_it_shows():

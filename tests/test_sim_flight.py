@@ -9,6 +9,7 @@ import csv
 from dataclasses import replace
 import json
 import math
+import re
 
 import pytest
 
@@ -89,6 +90,10 @@ def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoint
     for w in mission.waypoints:  # the arrival table, one row per waypoint
         assert f"<tr><td>{w.name}</td>" in page, w.name
     assert "mission completed" in page and "none (armed throughout)" in page
+    tracking = re.findall(r"<tr><td>(altitude|planar) [^<]*</td><td>([\d.]+)</td><td>([\d.]+)</td></tr>", page)
+    assert [t[0] for t in tracking] == ["altitude", "planar"]
+    for _, rms_cm, largest_cm in tracking:  # the legs are flown within a few cm, never 30 cm off
+        assert 0.0 < float(rms_cm) <= float(largest_cm) < 30.0
 
 
 def test_same_seed_same_flight_and_equal_to_the_in_process_flight(waypoints_run):
