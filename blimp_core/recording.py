@@ -139,11 +139,12 @@ def sample_log_path(run_dir: str | Path, vehicle: str, rel: str) -> Path:
 
 class SampleLog:
     """Appends each payload, length-prefixed (4 bytes, big-endian), to a file; a restarted process
-    appends to its predecessor's."""
+    appends to its predecessor's. Unbuffered: each sample is one write(2), in the file the moment it
+    is published, so a SIGKILLed process loses none (buffered, the last 8 KB went with it)."""
 
     def __init__(self, path: Path):
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.file = open(path, "ab")
+        self.file = open(path, "ab", buffering=0)
 
     def write(self, payload: bytes) -> None:
         self.file.write(len(payload).to_bytes(4, "big") + payload)

@@ -118,3 +118,29 @@ def test_tracing_writes_every_output_with_its_frame(network, tmp_path, monkeypat
     events = json.loads(trace.read_text())["events"]
     assert [(e, k) for _, e, k in events] == [(e, k) for k in range(5) for e in ("pose", "handoff")]
     assert all(a[0] <= b[0] for a, b in zip(events, events[1:]))  # one monotonic clock
+
+
+def test_a_killed_process_loses_none_of_its_logged_samples(tmp_path):
+    """[recording] samples: what a process logged before a SIGKILL is all in the file (the supervision
+    flight kills every node; replay and report read what they left)."""
+    import signal
+    import subprocess
+    import sys
+
+    from blimp_core.recording import read_sample_log
+
+    path = tmp_path / "v1.pose.msgpack"
+    script = ("import sys, time\nfrom blimp_core import messages as m\nfrom blimp_core.recording import SampleLog\n"
+              f"log = SampleLog(__import__('pathlib').Path({str(path)!r}))\n"
+              "for k in range(20):\n"
+              "    log.write(m.Pose(seq=k, stamp=0.01 * k, x=0.0, y=0.0, z=1.0, qx=0.0, qy=0.0, qz=0.0, qw=1.0,"
+              " valid=True).encode())\n"
+              "print('written', flush=True)\ntime.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "written"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        proc.kill()
+    assert [m.Pose.decode(p).seq for p in read_sample_log(path)] == list(range(20))

@@ -120,6 +120,10 @@ def test_every_failsafe_transition_is_published_and_recorded(supervised_run):
     assert len(lost) == len(KILLS) - 1  # each kill but the radio bridge's own (the board's timeout acts then)
     assert {(s.previous, s.mode) for s in transitions} >= {("armed", "hold"), ("hold", "zero"), ("zero", "armed")}
     assert "/v1/failsafe" in recording.entity_paths(run / "recording.rrd")
+    # and in the sample log (blimp report's table), the radio bridge's own SIGKILL notwithstanding
+    logged = [FailsafeStatus.decode(p) for p in recording.read_sample_log(recording.sample_log_path(run, "v1", "failsafe"))]
+    held = [s for s in logged if (s.previous, s.mode) == ("armed", "hold") and "node_lost" in s.triggers.split(",")]
+    assert len(held) == len(KILLS) - 1
 
 
 def test_a_latency_spike_is_not_flown_on(supervised_run):
