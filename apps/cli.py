@@ -61,7 +61,7 @@ def cmd_sim(args) -> int:
         sets += ['sim.radio="serial"', 'radio_bridge.transport="serial"']
         if not any(s.startswith("radio_bridge.serial_port") for s in args.set):
             sets.append('radio_bridge.serial_port="xbee"')  # in the run directory
-    return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer)
+    return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer, args.report)
 
 
 def cmd_experiment(args) -> int:
@@ -300,6 +300,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--radio", choices=("zenoh", "serial"), default="zenoh",
                    help="serial: frames go through an emulated XBee on a pseudo-terminal")
     p.add_argument("--out", help="run directory (default: a new one under runs/)")
+    p.add_argument("--report", action="store_true", help="then write the run's report (blimp report) into it")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("experiment", help="an identification test of thesis 2.6 on whatever the config drives: "
                                           "altitude-steps, forward, spin")

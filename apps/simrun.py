@@ -168,7 +168,7 @@ def launch_with_progress(deployment: configmod.Deployment, run_dir: Path) -> tup
 
 
 def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
-            viewer: bool) -> int:
+            viewer: bool, report: bool = False) -> int:
     sets = list(overrides)
     if mission:
         sets.append(f'sequencer.mission="{mission}"')
@@ -207,7 +207,16 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     rrd = run_dir / "recording.rrd"
     if rrd.exists():
         print(f"recording: {rrd}   open it with: rerun {rrd}")
-    print(f"figures and tables: blimp report {run_dir}")
+    if report:
+        from apps.report_cmd import ReportError, run_report
+
+        try:
+            page = run_report(str(run_dir), None)
+            print(f"report: {page}")
+        except ReportError as err:  # the flight's own result stands; say why there is no report
+            print(f"no report: {err}", file=sys.stderr)
+    else:
+        print(f"figures and tables: blimp report {run_dir}   (or blimp sim --report)")
     return 0 if summary["completed"] and code == 0 else 1
 
 

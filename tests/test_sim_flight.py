@@ -22,9 +22,9 @@ pytestmark = pytest.mark.timeout(600)
 ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
 
 
-def fly(iso, run: str, *extra: str, timeout: float = 400):
+def fly(iso, run: str, *extra: str, timeout: float = 400, report: bool = False):
     out = iso.tmp / run
-    result = blimp("sim", "--out", str(out), *iso.sets(*extra), timeout=timeout)
+    result = blimp("sim", "--out", str(out), *(["--report"] if report else []), *iso.sets(*extra), timeout=timeout)
     return result, out
 
 
@@ -38,7 +38,7 @@ def waypoints_run(tmp_path_factory):
     from conftest import Isolation
 
     iso = Isolation(tmp_path_factory.mktemp("sim"))
-    result, out = fly(iso, "run1")
+    result, out = fly(iso, "run1", report=True)
     return iso, result, out
 
 
@@ -67,18 +67,17 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     assert (out / "blueprint.rbl").exists() and (out / "logs" / "sim.log").exists()
 
 
-def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoints_run, tmp_path):
+def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoints_run):
     from browser import png_size, rendered
 
-    iso, result, out = waypoints_run
+    iso, result, out = waypoints_run  # flown with blimp sim --report
     assert result.returncode == 0
+    folder = out / "report"
+    assert f"report: {folder / 'index.html'}" in result.stdout
     mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
     progress = json.loads((out / "mission-v1.json").read_text())  # the waypoints the path figure draws
     assert [(w["name"], tuple(w["position"])) for w in progress["waypoints"]] == \
         [(w.name, w.position) for w in mission.waypoints]
-    report = blimp("report", str(out), "-o", str(tmp_path / "report"), timeout=120)
-    assert report.returncode == 0, report.stdout + report.stderr
-    folder = tmp_path / "report"
     pngs = sorted(p.name for p in folder.glob("*.png"))
     assert pngs == [f"v1-{f}.png" for f in ("altitude", "commands", "disturbances", "path", "planar")]
     seen = rendered(folder / "index.html")
