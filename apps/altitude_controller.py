@@ -31,8 +31,10 @@ def build(node: Node, cfg: dict) -> None:
     follow_failsafe(node, stage.chain)
 
     def run(state: State, sp: Setpoint) -> None:
+        if out.repeat(state.pose_seq):  # re-sent: the same command, the chain not stepped again
+            return
         command, channel = stage.on(state, sp)
-        out.put(command)
+        out.put(command, answers=state.pose_seq)
         if node.recorder and channel is not None:
             node.recorder.scalars(state.stamp, **{"altitude/d_z_hat": command.d_z_hat, "altitude/u_z": command.u_z})
 

@@ -17,10 +17,12 @@ def build(node: Node, cfg: dict) -> None:
     stage = estimator_stage(node.deployment)
 
     def on_pose(pose: Pose) -> None:
+        if out.repeat(pose.seq):  # re-sent: answered again as before
+            return
         state = stage.on_pose(pose)
         if state is None:
-            return  # a repeated or reordered frame: already answered
-        out.put(state)
+            return  # an older frame, reordered: already answered
+        out.put(state, answers=pose.seq)
         if node.recorder and not stage.placeholder:
             node.recorder.scalars(pose.stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
                                                  "yaw/psi": state.psi, "estimator/age": state.age})

@@ -58,6 +58,8 @@ def build(node: Node, cfg: dict) -> None:
 
     def on_measurement(seq: int, stamp: float, position, quaternion) -> None:
         """position None: not tracked in this frame."""
+        if out.repeat(seq):  # a frame re-sent by the simulator: the same pose again, the gate not stepped
+            return
         late = on_clock and node.clock.now() - stamp > cfg["max_latency"]
         if late and position is not None:
             node.events["late_frames"] += 1
@@ -69,12 +71,12 @@ def build(node: Node, cfg: dict) -> None:
         if result.accepted:
             qx, qy, qz, qw = quaternion
             out.put(Pose(seq=seq, stamp=stamp, x=position[0], y=position[1], z=position[2], qx=qx, qy=qy, qz=qz,
-                         qw=qw, valid=True))
+                         qw=qw, valid=True), answers=seq)
             return
         if position is not None and not result.acquiring:
             node.reject(source_key, f"frame {seq}: {result.reason}")
         x, y, z = result.predicted or (0.0, 0.0, 0.0)
-        out.put(Pose(seq=seq, stamp=stamp, x=x, y=y, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=False))
+        out.put(Pose(seq=seq, stamp=stamp, x=x, y=y, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=False), answers=seq)
 
     if cfg["source"] == "sim":
         def on_sim_frame(pose: Pose) -> None:

@@ -3,7 +3,10 @@
 Each step k (t = k / rate): publish blimp/clock (at most [sim] clock_rate Hz), then per vehicle the
 mocap frame (seq k) on blimp/<v>/sim/mocap (or in a NatNet frame, [sim] mocap) and the truth on
 blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait until the radio frame answering pose k
-has come for every vehicle (or step_timeout, counted); hand the frames to the firmware emulator
+has come for every vehicle (or step_timeout, counted), sending the step's clock and pose again every
+resend_after (a node alive is not yet a subscription routed to its publishers: the first pose of a
+run could be lost; each stage answers a repeat with its earlier answer, and the board takes one
+answer per step, so a repeat changes nothing); hand the frames to the firmware emulator
 (or the emulated XBee on a pty, [sim] radio), which drives the motors (Table B.1, link timeout);
 step the plant.
 Free-running (lockstep = false) paces to the wall clock at [sim] speed instead. While a node of the
@@ -68,6 +71,7 @@ class Vehicle:
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
         self.published = False  # a pose went out at this step (so its answer is awaited)
+        self.resent: dict[int, bytes | None] = {}  # steps whose pose was sent again -> the frame taken for it
         self.injected: list[FaultCommand] = []  # faults injected at run time (blimp fault), applied at a step
         self.completed_at: float | None = None  # stamp of the first "completed" status
         self.rows: list[list[str]] = []
@@ -299,6 +303,23 @@ def natnet_frame(server, k: int, vehicles: list[Vehicle]) -> None:
         server.send_frame(k, stamp, poses)
 
 
+def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: dict, after: float) -> None:
+    """Step k's clock and poses again, for the vehicles whose answer has not come: the chain answers a
+    repeat with what it answered before (Publisher.repeat) and processes a pose it never got, so a
+    sample lost to a subscription routed late (at start-up) costs a delay, not a different run."""
+    clock.repeat(k)
+    if server is not None:
+        natnet_frame(server, k, vehicles)  # one frame carries every vehicle
+    for v in vehicles:
+        if not any(seq == k for seq, _ in v.frames):
+            if server is None:
+                v.mocap_out.repeat(k)
+            v.resent.setdefault(k, None)
+    if k not in figures["resent_steps"]:
+        figures["resent_steps"].append(k)
+        node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
+
+
 def main_loop(node: Node, cfg: dict) -> int:
     vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
     clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
@@ -306,7 +327,7 @@ def main_loop(node: Node, cfg: dict) -> int:
     clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
     figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "degraded_steps": 0, "completed": False,
-               "faults_injected": [], "chain_losses": []}
+               "resent_steps": [], "repeats_dropped": 0, "faults_injected": [], "chain_losses": []}
     step = [0]
     alive = watch_chain(node, lambda: step[0] * period, figures["chain_losses"])
     chain_size = len(chain_nodes(node))
@@ -332,7 +353,7 @@ def main_loop(node: Node, cfg: dict) -> int:
             t = k * period
             step[0] = k
             if k % clock_every == 0:  # every node follows this; more than clock_rate Hz is wasted on it
-                clock.put(Clock(seq=k, stamp=t, step=k, dt=period * clock_every))
+                clock.put(Clock(seq=k, stamp=t, step=k, dt=period * clock_every), answers=k)
             for v in vehicles:
                 apply_faults(v, t, figures["faults_injected"])
                 tr = v.truth
@@ -345,7 +366,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                     f = v.pending[-1]
                     qx, qy, qz, qw = f.quaternion
                     v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
-                                         qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid))
+                                         qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid), answers=k)
                 if node.recorder and k % 10 == 0:  # 10 Hz: logging costs ~0.1 ms
                     v.path.append(tr.position)
                     node.recorder.scalars(t, **{"truth/z": tr.position[2]})
@@ -369,7 +390,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                 while elapsed() < target and not node.stop_event.is_set():
                     node.poll(max(0.0, target - elapsed()))
             elif cfg["lockstep"]:
-                waited = elapsed()
+                waited = sent = elapsed()
                 while not all(answered(v, k, t, cfg) for v in vehicles):
                     if node.stop_event.is_set() or len(alive) < chain_size:
                         break
@@ -377,6 +398,9 @@ def main_loop(node: Node, cfg: dict) -> int:
                         figures["lockstep_timeouts"] += 1
                         node.log.warning("step %d: no answering frame within %.1f s", k, cfg["step_timeout"])
                         break
+                    if elapsed() - sent > cfg["resend_after"]:
+                        sent = elapsed()
+                        resend(node, k, vehicles, server, clock, figures, cfg["resend_after"])
                     node.poll(0.05 if all(v.board is None for v in vehicles) else 0.0005)
             else:
                 target = start_wall + (t + period) / cfg["speed"]
@@ -389,11 +413,18 @@ def main_loop(node: Node, cfg: dict) -> int:
             for v in vehicles:
                 if v.board is not None:
                     v.board.poll(t)
-                for _, raw in v.frames:
+                for seq, raw in v.frames:
+                    if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
+                        if v.resent[seq] == raw:
+                            figures["repeats_dropped"] += 1
+                            continue
+                        v.resent[seq] = v.resent[seq] or raw
                     received = v.faults.apply(t, raw)
                     if received is not None and v.firmware.receive(t, received) and received != raw:
                         v.faults.check_accepted(raw, v.firmware.payload, v.firmware.escaped)
                 v.frames.clear()
+                for done in [seq for seq in v.resent if seq < k - 100]:
+                    del v.resent[done]
                 motors = v.firmware.motors(t)
                 v.rows[-1].extend(repr(m) for m in motors)
                 v.truth = v.plant.step(period, motors)

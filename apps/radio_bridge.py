@@ -67,7 +67,7 @@ def build(node: Node, cfg: dict) -> None:
     counts = {"sent": 0, "acked": 0, "failed": 0}
     outstanding: dict[int, float] = {}  # frame id -> wall time sent
     # held: the last motors passed while armed; out_at: when the last frame went out (node clock)
-    last = {"seq": 0, "frame_id": 0, "held": ((0, 0, 0, 0), False), "out_at": -1.0}
+    last = {"seq": 0, "frame_id": 0, "held": ((0, 0, 0, 0), False), "out_at": -1.0, "answered": None, "raw": b""}
     failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
     failsafe_out = node.publisher("failsafe", FailsafeStatus)
     required = set(required_nodes(node))
@@ -130,7 +130,9 @@ def build(node: Node, cfg: dict) -> None:
 
     def send_frame(payload: MotorPayload) -> None:
         frame_id = next_frame_id()
-        if transmit(motor_frame(payload, dest64, frame_id, escaped)):
+        raw = motor_frame(payload, dest64, frame_id, escaped)
+        last["raw"] = raw
+        if transmit(raw):
             counts["sent"] += 1
             if frame_id:
                 outstanding[frame_id] = elapsed()
@@ -166,6 +168,10 @@ def build(node: Node, cfg: dict) -> None:
             node.recorder.scalars(stamp, **{f"motors/M{i + 1}": m for i, m in enumerate(motors)})
 
     def send(alt: AltitudeCommand, planar: PlanarCommand) -> None:
+        if last["answered"] and last["answered"][0] == alt.state_seq:  # re-sent down the chain: the same
+            node.events["frames_repeated"] += 1  # frame again, the failsafe not stepped on it twice
+            transmit(last["answered"][1])
+            return
         u_left = clip((planar.u + planar.v_spin) / 2)
         u_right = clip((planar.u - planar.v_spin) / 2)
         motors = mix_motors(clip(alt.u_z), u_left, u_right)
@@ -184,6 +190,7 @@ def build(node: Node, cfg: dict) -> None:
         else:
             motors, armed = (0, 0, 0, 0), False
         out(alt.state_seq, alt.stamp, motors, armed, mode)
+        last["answered"] = (alt.state_seq, last["raw"])  # the frame that answered this pose
         node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
 
     def check() -> None:

@@ -45,8 +45,10 @@ def build(node: Node, cfg: dict) -> None:
                  "waypoints": waypoints}, indent=1))
 
     def on_state(state: State) -> None:
+        if setpoints.repeat(state.pose_seq):  # re-sent: the same set point, the mission not stepped again
+            return
         sp = stage.on_state(state)
-        setpoints.put(sp)
+        setpoints.put(sp, answers=state.pose_seq)
         if state.stale:
             return
         if stage.resumed:

@@ -116,6 +116,8 @@ class Publisher:
                                               congestion_control=congestion)
         self._seq = 0
         self.sent = 0
+        self._answer: tuple[int, bytes] | None = None  # (the input seq, the payload that answered it)
+        self.repeats = 0
 
     def next_seq(self) -> int:
         """A fresh sequence number for this output (0, 1, 2, ...)."""
@@ -123,7 +125,8 @@ class Publisher:
         self._seq += 1
         return seq
 
-    def put(self, sample: Sample | bytes) -> None:
+    def put(self, sample: Sample | bytes, answers: int | None = None) -> None:
+        """Publish; `answers`: the seq of the input this sample answers (kept for repeat())."""
         if self.schema is None:
             payload = bytes(sample)  # raw output (radio frame bytes)
         else:
@@ -132,10 +135,22 @@ class Publisher:
             payload = sample.encode()
         self._pub.put(payload)
         self.sent += 1
+        if answers is not None:
+            self._answer = (answers, payload)
         if self.log is not None:
             self.log.write(payload)
         if self.tracer is not None:
             self.tracer(self.key, sample)
+
+    def repeat(self, answers: int) -> bool:
+        """An input already answered, again (the simulator re-sent a step nobody answered: somewhere
+        down the chain a subscription was not yet routed): publish the same answer again, unlogged,
+        and say so; the stage must not step twice on one input. False for any other input."""
+        if self._answer is None or self._answer[0] != answers:
+            return False
+        self._pub.put(self._answer[1])
+        self.repeats += 1
+        return True
 
     @property
     def matching(self) -> bool:

@@ -145,6 +145,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
                           "need no finer time, and each tick costs every node a message"),
         "lockstep": Key(bool, True, doc="step k+1 only when the radio frame answering pose k has come"),
         "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted)"),
+        "resend_after": Key(float, 0.25, lo=0.001, hi=60.0, doc="wall s without that frame before the step's "
+                            "pose is sent again (a node whose subscription was not yet routed missed it; the "
+                            "chain answers a repeat as before, so the run stays deterministic)"),
         "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),
         "duration": Key(float, 300.0, lo=0.1, doc="simulated s; the run fails if a mission is not done by then"),
         "start": Key(list, [0.0, 0.0, 1.5, 0.0], item=float, doc="x, y, z, yaw of each vehicle at rest"),

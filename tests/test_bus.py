@@ -144,3 +144,23 @@ def test_a_killed_process_loses_none_of_its_logged_samples(tmp_path):
     finally:
         proc.kill()
     assert [m.Pose.decode(p).seq for p in read_sample_log(path)] == list(range(20))
+
+
+def test_an_answered_input_is_answered_again_the_same_and_logged_once(network, tmp_path, monkeypatch):
+    iso, dep = network
+    monkeypatch.setenv("BLIMP_RUN_DIR", str(tmp_path))
+    from blimp_core.recording import read_sample_log, sample_log_path
+
+    node = Node("stage", dep, record=False)
+    got = []
+    listener = node.session.declare_subscriber("blimp/v1/pose", lambda s: got.append(s.payload.to_bytes()))
+    out = node.publisher("pose", m.Pose)
+    wait_for(lambda: out.matching, 10, "the listener")
+    assert not out.repeat(7)  # nothing answered yet
+    out.put(pose(1), answers=7)
+    assert out.repeat(7) and not out.repeat(6) and out.repeats == 1
+    wait_for(lambda: len(got) == 2, 10, "the answer and its repeat")
+    assert got[0] == got[1] == pose(1).encode()
+    node.close()
+    del listener
+    assert len(read_sample_log(sample_log_path(tmp_path, "v1", "pose"))) == 1

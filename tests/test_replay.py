@@ -15,16 +15,32 @@ from conftest import Isolation, blimp
 pytestmark = pytest.mark.timeout(300)
 
 
-@pytest.fixture(scope="module")
-def flown(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("replay")
+def fly_short(tmp, name: str, *extra: str):
     mission = tmp / "short.toml"
     mission.write_text('[mission]\nname = "short"\nspeed = 0.1\n[[waypoint]]\nname = "A"\n'
                        'position = [0.3, 0.1, 1.7]\nthreshold = 0.1\nhold = 5.0\n')
-    run = tmp / "run"
-    result = blimp("sim", "--mission", str(mission), "--out", str(run), *Isolation(tmp).sets(), timeout=240)
+    run = tmp / name
+    result = blimp("sim", "--mission", str(mission), "--out", str(run), *Isolation(tmp).sets(*extra), timeout=240)
     assert result.returncode == 0, result.stdout + result.stderr
     return run
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    return fly_short(tmp_path_factory.mktemp("replay"), "run")
+
+
+def test_steps_sent_again_change_nothing(flown, tmp_path):
+    """A step whose answer is late is sent again ([sim] resend_after; at start-up a subscription routed
+    late loses the first pose): every stage answers a repeat as before without stepping, the board
+    takes the answer once. Sending nearly every step again (2 ms) gives the very same flight."""
+    again = fly_short(tmp_path, "again", "sim.resend_after=0.002")
+    figures = json.loads((again / "sim.json").read_text())
+    assert len(figures["resent_steps"]) > 100 and figures["repeats_dropped"] > 0  # it did happen, often
+    assert figures["lockstep_timeouts"] == 0 and figures["vehicles"]["v1"]["frames_rejected"] == 0
+    assert (again / "truth.csv").read_text() == (flown / "truth.csv").read_text()
+    result = blimp("replay", str(again))  # and the logs hold each answer once
+    assert result.returncode == 0 and "identical" in result.stdout, result.stdout + result.stderr
 
 
 def test_the_flight_wrote_its_sample_logs(flown):
