@@ -4,12 +4,16 @@ non-zero difference; a run without sample logs is refused saying what is missing
 
 from __future__ import annotations
 
+import csv
 import json
+import math
+from dataclasses import replace
 
 import pytest
 
 from blimp_core.messages import Pose
 from blimp_core.recording import read_sample_log, sample_log_path
+from blimp_core.scenarios import NAMED, run_flight
 from conftest import Isolation, blimp
 
 pytestmark = pytest.mark.timeout(300)
@@ -27,20 +31,23 @@ def fly_short(tmp, name: str, *extra: str):
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    return fly_short(tmp_path_factory.mktemp("replay"), "run")
+    """Flown with nearly every step sent again (resend_after 2 ms, against 0.25 s): the repeats must
+    change nothing, in the flight (test_steps_sent_again_change_nothing) or in its logs (the replays)."""
+    return fly_short(tmp_path_factory.mktemp("replay"), "run", "sim.resend_after=0.002")
 
 
-def test_steps_sent_again_change_nothing(flown, tmp_path):
+def test_steps_sent_again_change_nothing(flown):
     """A step whose answer is late is sent again ([sim] resend_after; at start-up a subscription routed
     late loses the first pose): every stage answers a repeat as before without stepping, the board
-    takes the answer once. Sending nearly every step again (2 ms) gives the very same flight."""
-    again = fly_short(tmp_path, "again", "sim.resend_after=0.002")
-    figures = json.loads((again / "sim.json").read_text())
+    takes the answer once. The flight equals, step for step, the same flight composed in one process."""
+    figures = json.loads((flown / "sim.json").read_text())
     assert len(figures["resent_steps"]) > 100 and figures["repeats_dropped"] > 0  # it did happen, often
     assert figures["lockstep_timeouts"] == 0 and figures["vehicles"]["v1"]["frames_rejected"] == 0
-    assert (again / "truth.csv").read_text() == (flown / "truth.csv").read_text()
-    result = blimp("replay", str(again))  # and the logs hold each answer once
-    assert result.returncode == 0 and "identical" in result.stdout, result.stdout + result.stderr
+    rows, _ = run_flight(replace(NAMED["waypoints"], mission=str(flown.parent / "short.toml")))
+    with open(flown / "truth.csv") as f:
+        truth = [[float(v) for v in row] for row in list(csv.reader(f))[1:]]
+    assert len(truth) > 500 and abs(len(rows) - len(truth)) <= 1  # done at the same step, give or take its report
+    assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(rows, truth)) < 0.001
 
 
 def test_the_flight_wrote_its_sample_logs(flown):
