@@ -315,7 +315,7 @@ def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: 
             if server is None:
                 v.mocap_out.repeat(k)
             v.resent.setdefault(k, None)
-    if k not in figures["resent_steps"]:
+    if not figures["resent_steps"] or figures["resent_steps"][-1] != k:  # k only grows
         figures["resent_steps"].append(k)
         node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
 
