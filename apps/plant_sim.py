@@ -423,6 +423,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                     if received is not None and v.firmware.receive(t, received) and received != raw:
                         v.faults.check_accepted(raw, v.firmware.payload, v.firmware.escaped)
                 v.frames.clear()
+                node.events[f"{v.name}_frames_rejected"] = v.firmware.rejected_total  # in health, as it goes
                 for done in [seq for seq in v.resent if seq < k - 100]:
                     del v.resent[done]
                 motors = v.firmware.motors(t)

@@ -232,15 +232,13 @@ def test_the_simulator_counted_every_bad_input_and_flew_none(simulator):
         if schema is not None:
             wait_for(lambda: health(session, "sim").rejected.get(key, 0) == sim_sent[key], 20,
                      f"the simulator counting the {sim_sent[key]} bad samples on {key}")
+    wait_for(lambda: health(session, "sim").events.get("v1_frames_rejected", 0) == sim_sent["blimp/v1/radio/frame"],
+             20, "the board's firmware refusing every bad frame")
     assert health(session, "sim").pid == simulator["pid"]  # nothing crashed or restarted it
-    steps = []  # a frame received is handed to the firmware at the end of that step: two more steps
-    sub = session.declare_subscriber("blimp/v1/sim/mocap", steps.append)
-    wait_for(lambda: len(steps) >= 3, 20, "the simulator to step on")
-    del sub
     simulator["launcher"].terminate()
     assert simulator["launcher"].wait(60) == 0
     figures = json.loads((simulator["run"] / "sim.json").read_text())["vehicles"]["v1"]
-    # every frame reached the board's firmware and was refused there; no motor ever turned
+    # every frame reached the board's firmware and was refused there, none taken; no motor ever turned
     assert figures["frames_accepted"] == 0 and figures["frames_rejected"] == sim_sent["blimp/v1/radio/frame"]
     with open(simulator["run"] / "truth.csv") as f:
         rows = list(csv.reader(f))[1:]
