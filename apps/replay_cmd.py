@@ -18,8 +18,8 @@ from pathlib import Path
 from blimp_core import config as configmod
 from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
                               sequencer_stage)
-from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, PlanarCommand, Pose, Setpoint, State
-from blimp_core.recording import read_sample_log, sample_log_path
+from blimp_core.messages import AltitudeCommand, FailsafeStatus, PlanarCommand, Pose, Setpoint, State
+from blimp_core.recording import SampleLogError, read_samples, sample_log_path
 
 
 def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -> list:
@@ -30,9 +30,9 @@ def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -
         raise FileNotFoundError(f"{path}: no sample log of {rel} (the run needs [recording] samples with "
                                 f"\"{rel}\"; runs before this feature have none)")
     try:
-        return [schema.decode(p) for p in read_sample_log(path)]
-    except DecodeError as err:
-        raise FileNotFoundError(f"{path}: a sample that does not decode ({err})") from None
+        return read_samples(path, schema)
+    except SampleLogError as err:
+        raise FileNotFoundError(str(err)) from None
 
 
 def first_answered(outputs: list, field: str) -> int:

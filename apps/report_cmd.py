@@ -10,17 +10,17 @@ truth*.csv (the simulator's, drawn where present): the same on simulated and on 
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from apps import simrun
 from blimp_core import report, scenarios
-from blimp_core.messages import AltitudeCommand, DecodeError, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
+from blimp_core.messages import AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
 from blimp_core.planar import Q_DISTANCE
-from blimp_core.recording import SAMPLES_DIR, read_sample_log, sample_log_path
+from blimp_core.recording import SAMPLES_DIR, SampleLogError, read_samples, sample_log_path
 
 LOGS = {"state": State, "setpoint": Setpoint, "cmd/altitude": AltitudeCommand, "cmd/planar": PlanarCommand,
         "motors": Motors, "failsafe": FailsafeStatus}
@@ -48,9 +48,9 @@ def load_logs(run: Path, vehicle: str) -> dict[str, list]:
         path = sample_log_path(run, vehicle, rel)
         if path.exists():
             try:
-                out[rel] = [schema.decode(p) for p in read_sample_log(path)]
-            except DecodeError as err:
-                raise ReportError(f"{path}: a sample that does not decode ({err})") from None
+                out[rel] = read_samples(path, schema)
+            except SampleLogError as err:
+                raise ReportError(str(err)) from None
     if not out.get("state"):
         raise ReportError(f"{sample_log_path(run, vehicle, 'state')}: no states of {vehicle} (the run needs "
                           f"[recording] samples with \"state\", the default since blimp report exists)")
@@ -82,9 +82,7 @@ def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] |
         path = run / "truth.csv"
         if not (single and path.exists()):
             return None
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    truth = {k: np.array([float(r[k]) for r in rows]) for k in ("t", "x", "y", "z", "psi")}
+    truth = {k: np.array(v) for k, v in simrun.read_truth(path).items()}
     truth["s"] = truth["x"] + Q_DISTANCE * np.cos(truth["psi"])
     truth["r"] = truth["y"] + Q_DISTANCE * np.sin(truth["psi"])
     return truth
@@ -128,6 +126,13 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
         ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
     figures = []
 
+    def save(fig, axes, what: str, title: str, caption: str) -> None:
+        """The failsafe's transitions marked, out/<v>-<what>.png written and listed for the page."""
+        _marks(axes, transitions)
+        path = out / f"{v}-{what}.png"
+        _save(plt, fig, axes, path, f"{v}: {title}")
+        figures.append(report.Figure(path.name, f"{v}: {caption}"))
+
     panels = 1 if sp is None else 2
     fig, axes = plt.subplots(panels, 1, figsize=(9, 3 * panels + 0.5), sharex=True, squeeze=False)
     axes = axes[:, 0]
@@ -139,11 +144,9 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
         axes[0].plot(sp["t"], ref["z"], "--", label="z_ref")
         axes[1].plot(err["t"], 100 * err["z"], label="z - z_ref")
         axes[1].set_ylabel("error (cm)")
-    _marks(axes, transitions)
-    path = out / f"{v}-altitude.png"
-    _save(plt, fig, axes, path, f"{v}: altitude z and its reference")
-    figures.append(report.Figure(path.name, f"{v}: altitude z (measured, and true where simulated) against z_ref; "
-                                 "the tracking error (as Figures 5.12 and 5.14)"))
+    save(fig, axes, "altitude", "altitude z and its reference",
+         "altitude z (measured, and true where simulated) against z_ref; the tracking error (as Figures 5.12 "
+         "and 5.14)")
 
     panels = 2 if sp is None else 3
     fig, axes = plt.subplots(panels, 1, figsize=(9, 2.7 * panels), sharex=True)
@@ -157,11 +160,8 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
     if sp is not None:
         axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
         axes[2].set_ylabel("error (cm)")
-    _marks(axes, transitions)
-    path = out / f"{v}-planar.png"
-    _save(plt, fig, axes, path, f"{v}: the point Q and its reference")
-    figures.append(report.Figure(path.name, f"{v}: Q = (s, r) against its reference, and the planar distance "
-                                 "between them (as Figure 5.16)"))
+    save(fig, axes, "planar", "the point Q and its reference",
+         "Q = (s, r) against its reference, and the planar distance between them (as Figure 5.16)")
 
     alt, pl = logs.get("cmd/altitude"), logs.get("cmd/planar")
     if alt or pl:
@@ -177,11 +177,8 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
         axes[1].set_ylabel("planar (m/s^2)")
         axes[2].plot(p["t"], p["d_psi_hat"], label="d_psi_hat")
         axes[2].set_ylabel("yaw (rad/s^2)")
-        _marks(axes, transitions)
-        path = out / f"{v}-disturbances.png"
-        _save(plt, fig, axes, path, f"{v}: disturbance estimates")
-        figures.append(report.Figure(path.name, f"{v}: the controllers' disturbance estimates (as Figures 5.15 and "
-                                     "5.17)"))
+        save(fig, axes, "disturbances", "disturbance estimates",
+             "the controllers' disturbance estimates (as Figures 5.15 and 5.17)")
 
         motors = logs.get("motors")
         fig, axes = plt.subplots(3 if motors else 2, 1, figsize=(9, 8 if motors else 6), sharex=True)
@@ -196,11 +193,9 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
             for i in range(4):
                 axes[2].plot(t, m[:, i], lw=0.8, label=f"M{i + 1}")
             axes[2].set_ylabel("motors sent")
-        _marks(axes, transitions)
-        path = out / f"{v}-commands.png"
-        _save(plt, fig, axes, path, f"{v}: commands")
-        figures.append(report.Figure(path.name, f"{v}: the controllers' commands and the four motor commands the "
-                                     "radio bridge sent (as Figure 5.13; red lines: the failsafe zeroed the motors)"))
+        save(fig, axes, "commands", "commands",
+             "the controllers' commands and the four motor commands the radio bridge sent (as Figure 5.13; red "
+             "lines: the failsafe zeroed the motors)")
 
     fig = plt.figure(figsize=(11, 5))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")

@@ -153,6 +153,20 @@ class SampleLog:
         self.file.close()
 
 
+class SampleLogError(ValueError):
+    """A sample log with a sample that does not decode; the message names the file."""
+
+
+def read_samples(path: Path, schema) -> list:
+    """The decoded samples of a sample log (SampleLogError at the first that does not decode)."""
+    from .messages import DecodeError
+
+    try:
+        return [schema.decode(p) for p in read_sample_log(path)]
+    except DecodeError as err:
+        raise SampleLogError(f"{path}: a sample that does not decode ({err})") from None
+
+
 def read_sample_log(path: Path) -> list[bytes]:
     """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped)."""
     data = Path(path).read_bytes()

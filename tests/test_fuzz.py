@@ -80,6 +80,13 @@ def is_valid(schema, payload: bytes) -> bool:
         return False
 
 
+def launch(config, iso: Isolation, *sets: str) -> subprocess.Popen:
+    """`blimp launch` of a cut-down deployment, into iso.tmp/run, its output in iso.tmp/launcher.out."""
+    return subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(iso.tmp / "run"),
+                             *iso.sets(*sets)], cwd=ROOT, stdout=open(iso.tmp / "launcher.out", "w"),
+                            stderr=subprocess.STDOUT)
+
+
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     """The chain without a simulator, on wall time: nothing moves unless a valid input comes."""
@@ -88,9 +95,7 @@ def stack(tmp_path_factory):
     config = tmp / "chain.toml"
     text = (ROOT / "deploy/sim.toml").read_text()
     config.write_text(re.sub(r"\[processes\.sim\].*?(?=\[processes\.)", "", text, flags=re.S))
-    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(tmp / "run"),
-                                 *iso.sets('time.mode="wall"', "recording.enabled=false")],
-                                cwd=ROOT, stdout=open(tmp / "launcher.out", "w"), stderr=subprocess.STDOUT)
+    launcher = launch(config, iso, 'time.mode="wall"', "recording.enabled=false")
     session = iso.session("deploy/sim.toml")
     seen: Counter = Counter()
     lock = threading.Lock()
@@ -197,9 +202,7 @@ def simulator(tmp_path_factory):
     text = (ROOT / "deploy/sim.toml").read_text()
     config.write_text(re.sub(r"\[processes\.(mocap|estimator|sequencer|altitude|planar|radio)\].*?(?=\[|\Z)", "", text,
                              flags=re.S))
-    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(tmp / "run"),
-                                 *iso.sets("sim.step_timeout=0.02", "recording.enabled=false")],
-                                cwd=ROOT, stdout=open(tmp / "launcher.out", "w"), stderr=subprocess.STDOUT)
+    launcher = launch(config, iso, "sim.step_timeout=0.02", "recording.enabled=false")
     session = iso.session("deploy/sim.toml")
     wait_for(lambda: any(r.ok for r in session.get("blimp/v1/health/sim", timeout=1.0)), 60, "the simulator alive")
     pubs = {key: session.declare_publisher(key) for key in SIM_INPUTS}
