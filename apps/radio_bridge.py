@@ -12,7 +12,8 @@ the motors and it sees every trigger: the commands' state age (mocap stale), the
 stale), the command pairs (command stale), the serial link, the required nodes' liveliness and the
 operator's estop/arm on mission/command. Every command pair is answered by one frame (so a lockstep
 simulation goes on): the command when armed, the held one in hold, a disarmed one otherwise; while no
-pair comes, disarmed frames go out every failsafe_period once the hold is over. Every transition is logged,
+pair comes, the machine is stepped every FAILSAFE_TICK and disarmed frames go out every failsafe_period
+once the hold is over. Every transition is logged,
 published on blimp/<v>/failsafe and recorded. A disarmed frame is accepted by the firmware even when
 its seq is not newer (it can only stop the motors).
 """
@@ -36,6 +37,10 @@ from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.timing import elapsed
 
 STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then counts as failed
+# s between steps of the failsafe machine while no command pair comes (each pair steps it too): a hold
+# ends within a tick of hold_time, as in blimp scenario's flights (stepped every control period); the
+# disarmed frames still go out every failsafe_period
+FAILSAFE_TICK = 0.01
 
 
 def serial_port_path(node: Node, cfg: dict) -> str:
@@ -194,8 +199,8 @@ def build(node: Node, cfg: dict) -> None:
         node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
 
     def check() -> None:
-        """Disarmed frames every failsafe_period while the machine says zero and no pair is answered
-        (a pair in zero is answered by one). During a hold nothing is sent: the board keeps the last
+        """Step the machine (every FAILSAFE_TICK); disarmed frames every failsafe_period while it says
+        zero and no pair is answered (a pair in zero is answered by one). During a hold nothing is sent: the board keeps the last
         frame's motors (for at most its link_timeout), and a repeat would be refused as a replay."""
         mode = advance()
         now = node.clock.now()
@@ -245,7 +250,7 @@ def build(node: Node, cfg: dict) -> None:
     node.subscribe("state", State, on_state)
     node.subscribe("mission/command", MissionCommand, on_operator)
     node.watch_alive(node.key("alive/*"), on_alive)
-    node.every(cfg["failsafe_period"], check)
+    node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check)
     node.every(1.0, publish_status, wall=True)
     node.every(1.0, publish_failsafe, wall=True)
 

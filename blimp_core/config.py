@@ -208,8 +208,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "serial_port": Key(str, "/dev/ttyUSB0", doc="the XBee's serial device; a relative path is taken in the "
                            "run directory (the simulator's emulated board links its pty there)"),
         "baud": Key(int, 115200, choices=(9600, 19200, 38400, 57600, 115200, 230400), doc="the XBee's BD rate"),
-        "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between frames sent by the failsafe (held "
-                               "or disarmed) while no command pair comes"),
+        "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between the disarmed frames the failsafe "
+                               "sends while no command pair comes"),
         "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
         "api_mode": Key(int, 1, lo=1, hi=2, doc="XBee API mode: 2 escapes"),
     },

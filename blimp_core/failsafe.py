@@ -23,8 +23,9 @@ Modes and actions:
 With latch = false (the simulator default) zero returns to armed when every trigger has cleared.
 
 Bound on each fault, from the trigger's onset to zero motors: its threshold + hold_time, plus the
-period the caller steps the machine at (the radio bridge: on each command pair, and every
-failsafe_period while none comes). The README's fault table lists them with the test of each.
+period the caller steps the machine at (the radio bridge: on each command pair, and every 0.01 s
+while none comes; blimp scenario: every control period). The README's fault table lists them with
+the test of each.
 """
 
 from __future__ import annotations

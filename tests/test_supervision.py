@@ -15,6 +15,7 @@ import sys
 
 import pytest
 
+from apps.radio_bridge import FAILSAFE_TICK
 from blimp_core import recording
 from blimp_core.messages import Clock, FailsafeStatus
 from conftest import ROOT, Isolation, blimp, wait_for
@@ -28,10 +29,15 @@ SPIKE = (2.0, 0.5)  # duration, delay (s)
 # node back, the flight steady again, over before the next kill): kind, duration (s), value
 RUN_TIME = [("radio-outage", 1.0, 0.0), ("corruption", 2.0, 0.5), ("frame-loss", 2.0, 0.3), ("outliers", 2.0, 0.2)]
 AFTER_KILL = 4.0  # simulated s
-# [failsafe] hold_time + [radio_bridge] failsafe_period (the machine is stepped on that timer while no
-# commands come) + two plant steps for the frame to reach the board
-NODE_LOST_BOUND = 0.1 + 0.05 + 0.02
+HOLD_TIME = 0.1  # [failsafe] hold_time
 LINK_TIMEOUT = 0.3  # the board's own bound when the radio bridge itself is gone
+# the simulator's and the radio bridge's clocks when each learns of the same death (liveliness, ~2 ms)
+NOTICED = 0.05
+# While a node is down the simulator paces the wall: the bridge's frame reaches the board as late (in
+# simulated time) as the bridge runs behind the clock, a host matter (two cores, the launcher starting
+# the dead node again: ~1 s of imports). The failsafe's own timing is checked exactly, on its stamps.
+HOST_LAG = 0.1
+PERIOD = 0.01  # the simulator's step
 
 
 @pytest.fixture(scope="module")
@@ -92,15 +98,43 @@ def test_the_mission_completes_with_every_process_killed_once(supervised_run):
     assert figures["degraded_steps"] > 0  # real-time pacing while a node was down
 
 
+def failsafe_transitions(run) -> list[FailsafeStatus]:
+    """The radio bridge's failsafe transitions, as its sample log has them (stamps on its clock)."""
+    logged = recording.read_sample_log(recording.sample_log_path(run, "v1", "failsafe"))
+    return [s for s in map(FailsafeStatus.decode, logged) if s.why != "periodic"]
+
+
+def hold_then_zero(transitions, after: float, *triggers: str) -> tuple[FailsafeStatus, FailsafeStatus]:
+    """The first armed -> hold on one of `triggers` stamped from `after` on, and the transition after it,
+    checked to be hold -> zero once hold_time was over (within one step of the machine)."""
+    i = next(i for i, s in enumerate(transitions) if s.stamp >= after and (s.previous, s.mode) == ("armed", "hold")
+             and set(triggers) & set(s.triggers.split(",")))
+    hold, zero = transitions[i], transitions[i + 1]
+    assert (zero.previous, zero.mode) == ("hold", "zero"), (hold, zero)
+    assert HOLD_TIME - 1e-6 <= zero.stamp - hold.stamp <= HOLD_TIME + FAILSAFE_TICK + 1e-6, (hold, zero)
+    return hold, zero
+
+
+def all_zero(rows, a: float, b: float, what: str) -> None:
+    down = between(rows, a, b)
+    late = [r["t"] for r in down if not zero_motors(r)]
+    assert down and not late, f"{what}: motors not zero from t = {a:.2f} s to {b:.2f} s: at {late[:3]}..{late[-3:]}"
+
+
 def test_the_motors_are_zero_while_a_process_is_down(supervised_run):
-    _, _, _, figures, rows, _, _ = supervised_run
+    _, _, _, figures, rows, run, _ = supervised_run
+    transitions = failsafe_transitions(run)
     for loss in figures["chain_losses"]:
-        bound = LINK_TIMEOUT + 0.02 if loss["node"] == "radio" else NODE_LOST_BOUND
         before = between(rows, loss["lost"] - 1.0, loss["lost"] - 0.05)
-        down = between(rows, loss["lost"] + bound, loss["back"])
         assert any(not zero_motors(r) for r in before), f"{loss['node']}: not flying before the kill"
-        assert down and all(zero_motors(r) for r in down), \
-            f"{loss['node']}: motors not zero from {bound} s after the kill until it was back"
+        if loss["node"] == "radio":  # the bridge itself: the board's link_timeout, on the simulated clock
+            all_zero(rows, loss["lost"] + LINK_TIMEOUT + 0.02, loss["back"], "radio")
+            continue
+        hold, zero = hold_then_zero(transitions, loss["lost"] - NOTICED, "node_lost")
+        assert hold.stamp <= loss["lost"] + NOTICED, (loss, hold)
+        armed = next(s for s in transitions if s.stamp >= zero.stamp and s.mode == "armed")
+        assert armed.previous == "zero" and armed.stamp > loss["back"] - NOTICED, (loss, armed)
+        all_zero(rows, zero.stamp + HOST_LAG, min(loss["back"], armed.stamp), loss["node"])
 
 
 def test_the_flight_resumes_after_each_restart(supervised_run):
@@ -121,19 +155,21 @@ def test_every_failsafe_transition_is_published_and_recorded(supervised_run):
     assert {(s.previous, s.mode) for s in transitions} >= {("armed", "hold"), ("hold", "zero"), ("zero", "armed")}
     assert "/v1/failsafe" in recording.entity_paths(run / "recording.rrd")
     # and in the sample log (blimp report's table), the radio bridge's own SIGKILL notwithstanding
-    logged = [FailsafeStatus.decode(p) for p in recording.read_sample_log(recording.sample_log_path(run, "v1", "failsafe"))]
-    held = [s for s in logged if (s.previous, s.mode) == ("armed", "hold") and "node_lost" in s.triggers.split(",")]
+    held = [s for s in failsafe_transitions(run) if (s.previous, s.mode) == ("armed", "hold")
+            and "node_lost" in s.triggers.split(",")]
     assert len(held) == len(KILLS) - 1
 
 
 def test_a_latency_spike_is_not_flown_on(supervised_run):
-    _, _, _, figures, rows, _, _ = supervised_run
+    _, _, _, figures, rows, run, _ = supervised_run
     (spike,) = [f for f in figures["faults_injected"] if f["kind"] == "latency"]
     assert (spike["duration"], spike["value"]) == SPIKE
     start = spike["t"]
-    # no frame for `delay`, then frames `delay` old: command stale, then mocap stale; zero within the bound
-    during = between(rows, start + 0.2 + NODE_LOST_BOUND, start + spike["duration"])
-    assert during and all(zero_motors(r) for r in during)
+    # no frame for `delay`: no state nor command pair for their timeouts (0.2 s), the hold, then zero
+    # until frames `delay` old are refused (mocap stale) to the end of the spike
+    hold, zero = hold_then_zero(failsafe_transitions(run), start, "command_stale", "estimator_stale")
+    assert start + 0.2 - PERIOD <= hold.stamp <= start + 0.2 + FAILSAFE_TICK + PERIOD + 1e-6, (start, hold)
+    all_zero(rows, zero.stamp + HOST_LAG, start + spike["duration"], "latency spike")
     assert any(not zero_motors(r) for r in between(rows, start + spike["duration"] + spike["value"],
                                                    start + spike["duration"] + 5.0))
 
