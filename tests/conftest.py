@@ -16,6 +16,7 @@ import pytest
 import zenoh
 
 from blimp_core import config
+from blimp_core.messages import Health
 from blimp_core.bus import open_router, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,3 +78,9 @@ def blimp(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:
     """Run the `blimp` command as a user would (same interpreter, project root as cwd)."""
     return subprocess.run([sys.executable, "-m", "apps.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, **kw)
+
+
+def health(session: zenoh.Session, node: str, vehicle: str = "v1") -> Health:
+    """A node's health, asked for now (its queryable answers from its loop)."""
+    replies = list(session.get(f"blimp/{vehicle}/health/{node}", timeout=2.0))
+    return Health.decode(next(r.ok.payload.to_bytes() for r in replies if r.ok))

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from blimp_core import messages as m
-from conftest import ROOT, Isolation, wait_for
+from conftest import ROOT, Isolation, health, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -131,11 +131,6 @@ def test_malformed_samples_on_every_input(stack, data):
             continue  # a well-formed sample by chance is not bad input
         stack["pubs"][key].put(payload)
         sent[key] += 1
-
-
-def health(session, node: str) -> m.Health:
-    replies = list(session.get(f"blimp/v1/health/{node}", timeout=2.0))
-    return m.Health.decode(next(r.ok.payload.to_bytes() for r in replies if r.ok))
 
 
 def test_every_malformed_sample_was_counted_and_none_passed_on(stack):

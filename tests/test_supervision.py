@@ -17,8 +17,8 @@ import pytest
 
 from apps.radio_bridge import FAILSAFE_TICK
 from blimp_core import recording
-from blimp_core.messages import Clock, FailsafeStatus
-from conftest import ROOT, Isolation, blimp, wait_for
+from blimp_core.messages import AltitudeCommand, Clock, FailsafeStatus, Motors, PlanarCommand
+from conftest import ROOT, Isolation, blimp, health, wait_for
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -116,7 +116,9 @@ def hold_then_zero(transitions, after: float, *triggers: str) -> tuple[FailsafeS
 
 
 def all_zero(rows, a: float, b: float, what: str) -> None:
-    down = between(rows, a, b)
+    """Every row from a until b, the step at b itself left out: b is a step's time (k * 0.01, with its
+    rounding) and what ends there (an outage, a node down) ends with that step's frame."""
+    down = between(rows, a, b - PERIOD / 2)
     late = [r["t"] for r in down if not zero_motors(r)]
     assert down and not late, f"{what}: motors not zero from t = {a:.2f} s to {b:.2f} s: at {late[:3]}..{late[-3:]}"
 
@@ -129,6 +131,9 @@ def test_the_motors_are_zero_while_a_process_is_down(supervised_run):
         assert any(not zero_motors(r) for r in before), f"{loss['node']}: not flying before the kill"
         if loss["node"] == "radio":  # the bridge itself: the board's link_timeout, on the simulated clock
             all_zero(rows, loss["lost"] + LINK_TIMEOUT + 0.02, loss["back"], "radio")
+            # restarted, it flies on nothing it got before its first clock sample (aged from t = 0, that
+            # was a hold on estimator_stale,command_stale at once): it comes back armed, no transition
+            assert not [s for s in transitions if loss["back"] - NOTICED <= s.stamp <= loss["back"] + 1.0], transitions
             continue
         hold, zero = hold_then_zero(transitions, loss["lost"] - NOTICED, "node_lost")
         assert hold.stamp <= loss["lost"] + NOTICED, (loss, hold)
@@ -181,7 +186,7 @@ def test_the_other_run_time_faults_take_effect(supervised_run):
         f = injected[kind.replace("-", "_")]
         assert (f["duration"], f["value"]) == (duration, value), kind
     outage = injected["radio_outage"]  # no frame reaches the board: its link timeout zeroes the motors
-    assert all(zero_motors(r) for r in between(rows, outage["t"] + LINK_TIMEOUT + 0.02, outage["t"] + outage["duration"]))
+    all_zero(rows, outage["t"] + LINK_TIMEOUT + 0.02, outage["t"] + outage["duration"], "radio outage")
     assert any(not zero_motors(r) for r in between(rows, outage["t"] + outage["duration"], outage["t"] + 3.0))
     v1 = figures["vehicles"]["v1"]
     assert v1["frames_corrupted_injected"] > 50 and v1["corrupted_accepted_altered"] == 0  # ~100 of 200 frames
@@ -189,3 +194,57 @@ def test_the_other_run_time_faults_take_effect(supervised_run):
     outliers = injected["outliers"]  # a fifth of the poses displaced: refused by the gate, not flown on, no failsafe
     during = between(rows, outliers["t"], outliers["t"] + outliers["duration"])
     assert during and not any(zero_motors(r) for r in during)
+
+
+def test_a_bridge_started_mid_run_ages_nothing_from_before_its_first_clock_sample(tmp_path):
+    """A radio bridge restarted mid-run may get a command pair before its first clock sample: aged
+    from t = 0 at the first tick (t = 48 s here), it would trigger command_stale and hold. It is
+    not flown on: the failsafe stays armed through the first ticks and the commands that follow."""
+    iso = Isolation(tmp_path)
+    router = iso.router("deploy/sim.toml")
+    session = iso.session("deploy/sim.toml")
+    transitions: list[FailsafeStatus] = []
+    motors: list[Motors] = []
+    subs = [session.declare_subscriber("blimp/v1/failsafe", lambda s: transitions.append(FailsafeStatus.decode(
+                s.payload.to_bytes()))),
+            session.declare_subscriber("blimp/v1/motors", lambda s: motors.append(Motors.decode(s.payload.to_bytes())))]
+    clock, alt, planar = (session.declare_publisher(k) for k in ("blimp/clock", "blimp/v1/cmd/altitude",
+                                                                    "blimp/v1/cmd/planar"))
+    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/sim.toml", "--process",
+                               "radio", *iso.sets("recording.enabled=false")], cwd=ROOT, stderr=subprocess.PIPE,
+                              text=True)
+
+    def pair(k: int, stamp: float) -> None:
+        alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=300.0, z_hat=3.0, z_dot_hat=0.0, d_z_hat=0.0,
+                                d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
+        planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=100.0, v_spin=20.0,
+                                 d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
+
+    try:
+        wait_for(lambda: any(r.ok for r in session.liveliness().get("blimp/v1/alive/radio", timeout=1.0)), 30,
+                 "the radio bridge alive")
+        pair(1, 47.99)  # before any clock sample
+        wait_for(lambda: health(session, "radio").received.get("blimp/v1/cmd/planar", 0) == 1, 10,
+                 "the early pair handled")
+        # the first ticks alone (the failsafe's timer steps it), then a pair each tick; each step awaited,
+        # as the simulator does (a burst could be dropped on the way: Zenoh's congestion control)
+        for k in range(2, 40):
+            t = 48.0 + 0.01 * (k - 2)
+            clock.put(Clock(seq=k, stamp=t, step=k, dt=0.01).encode())
+            if k < 10:
+                wait_for(lambda: health(session, "radio").clock >= t - 1e-9, 10, f"the tick t = {t:.2f} s")
+            else:
+                pair(k, t)
+                wait_for(lambda: any(m.state_seq == k for m in motors), 10, f"the answer to pair {k}")
+    finally:
+        bridge.terminate()
+        _, err = bridge.communicate(timeout=10)
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+        router.close()
+    assert not [s for s in transitions if s.why != "periodic"], err
+    answers = [m for m in motors if m.state_seq >= 10]
+    assert [m.state_seq for m in answers] == list(range(10, 40))
+    assert all(m.armed and m.failsafe == "" and m.commands == (40, 300, 60, 300) for m in answers), answers[:3]
+    assert 1 not in [m.state_seq for m in motors]  # the early pair: no frame, not flown on
