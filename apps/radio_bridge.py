@@ -12,10 +12,10 @@ the motors and it sees every trigger: the commands' state age (mocap stale), the
 stale), the command pairs (command stale), the serial link, the required nodes' liveliness and the
 operator's estop/arm on mission/command. Every command pair is answered by one frame (so a lockstep
 simulation goes on): the command when armed, the held one in hold, a disarmed one otherwise; while no
-pair comes, the machine is stepped every FAILSAFE_TICK and disarmed frames go out every failsafe_period
-once the hold is over. Every transition is logged,
-published on blimp/<v>/failsafe and recorded. A disarmed frame is accepted by the firmware even when
-its seq is not newer (it can only stop the motors).
+pair comes, the machine is stepped every FAILSAFE_TICK and disarmed frames go out every
+failsafe_period once the hold is over. Every transition is logged, published on blimp/<v>/failsafe
+and recorded. A disarmed frame is accepted by the firmware even when its seq is not newer (it can
+only stop the motors).
 """
 
 from __future__ import annotations
@@ -174,7 +174,8 @@ def build(node: Node, cfg: dict) -> None:
 
     def timeless() -> bool:
         """Simulated time and no clock sample yet (a bridge restarted mid-run): the failsafe cannot
-        age what comes, so it is not flown on and not counted (the first tick is ~10 ms away)."""
+        age what comes, so it is neither flown on nor given to the failsafe (counted in health as
+        inputs_before_clock; the first tick is ~10 ms away)."""
         if node.sim_time and not node.clock.started:
             node.events["inputs_before_clock"] += 1
             return True
@@ -210,8 +211,9 @@ def build(node: Node, cfg: dict) -> None:
 
     def check() -> None:
         """Step the machine (every FAILSAFE_TICK); disarmed frames every failsafe_period while it says
-        zero and no pair is answered (a pair in zero is answered by one). During a hold nothing is sent: the board keeps the last
-        frame's motors (for at most its link_timeout), and a repeat would be refused as a replay."""
+        zero and no pair is answered (a pair in zero is answered by one). During a hold nothing is
+        sent: the board keeps the last frame's motors (for at most its link_timeout), and a repeat
+        would be refused as a replay."""
         mode = advance()
         now = node.clock.now()
         if mode in ("zero", "latched") and now - last["out_at"] >= cfg["failsafe_period"] - 1e-9:
