@@ -50,8 +50,8 @@ def main() -> dict:
                                    "controllers) in one process per vehicle, as ROS 2 composable nodes do, keeping the "
                                    "process boundary where the lab has it (mocap bridge, radio bridge): 4 of 7 links "
                                    "go; (2) msgspec Structs for the schemas (decode + encode + validation is ~30 % of "
-                                   "a node's Python time); (3) run handlers on the Zenoh callback thread in lockstep "
-                                   "(one thread wake-up less per link)"}
+                                   "a node's Python time); tried and not kept: handlers on the Zenoh callback thread "
+                                   "(one thread wake-up less per link) gave 2.72x against 2.57x, within noise"}
     result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
           f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step")
