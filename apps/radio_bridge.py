@@ -39,7 +39,8 @@ from blimp_core.timing import elapsed
 STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then counts as failed
 # s between steps of the failsafe machine while no command pair comes (each pair steps it too): a hold
 # ends within a tick of hold_time, as in blimp scenario's flights (stepped every control period); the
-# disarmed frames still go out every failsafe_period
+# disarmed frames still go out every failsafe_period. Its late ticks are not counted as deadline misses
+# (on the wall each transition's stamp says when it came)
 FAILSAFE_TICK = 0.01
 
 
@@ -263,7 +264,7 @@ def build(node: Node, cfg: dict) -> None:
     node.subscribe("state", State, on_state)
     node.subscribe("mission/command", MissionCommand, on_operator)
     node.watch_alive(node.key("alive/*"), on_alive)
-    node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check)
+    node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check, counted=False)  # its stamps say how late
     node.every(1.0, publish_status, wall=True)
     node.every(1.0, publish_failsafe, wall=True)
 

@@ -228,6 +228,7 @@ class Node:
         self._inputs: list[Input] = []
         self._publishers: list[Publisher] = []
         self._timers: list[tuple[float, Callable[[], None], list, Any]] = []
+        self._uncounted: list[list] = []  # the holders of the timers left out of deadline_misses
         self.received: Counter = Counter()
         self.rejected: Counter = Counter()
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
@@ -308,11 +309,15 @@ class Node:
         self.subscribe(rel_a, schema_a, on_a)
         self.subscribe(rel_b, schema_b, on_b)
 
-    def every(self, period: float, handler: Callable[[], None], *, wall: bool = False) -> None:
+    def every(self, period: float, handler: Callable[[], None], *, wall: bool = False, counted: bool = True) -> None:
         """Run handler() every `period` seconds of the node's clock (of wall time if wall=True:
-        only the owner of simulated time paces itself on the wall), in the node loop."""
+        only the owner of simulated time paces itself on the wall), in the node loop. counted=False:
+        its late ticks are not the node's deadline misses (a fine housekeeping tick: on the wall a
+        100 Hz timer wakes > 5 ms late ~9 % of the time on a VM, which is not a missed control step)."""
         holder: list = [None]  # the FixedRate, created at the first clock reading
         self._timers.append((period, handler, holder, self.wall if wall else self.clock))
+        if not counted:
+            self._uncounted.append(holder)
 
     def watch_alive(self, pattern: str, handler: Callable[[str, bool], None]) -> None:
         """handler(node, alive) in the node loop for each liveliness token matching `pattern`
@@ -347,7 +352,8 @@ class Node:
 
     @property
     def deadline_misses(self) -> int:
-        return self.extra_deadline_misses + sum(t[2][0].misses for t in self._timers if t[2][0])
+        return self.extra_deadline_misses + sum(holder[0].misses for _, _, holder, _ in self._timers
+                                                if holder[0] and not any(holder is u for u in self._uncounted))
 
     # ------------------------------------------------------------ the loop
 

@@ -86,6 +86,29 @@ def test_timers_run_on_simulated_time(network):
         owner.close()
 
 
+def test_a_timer_not_counted_misses_ticks_but_not_the_nodes_deadlines(network):
+    iso, dep = network
+    node = Node("ticker", iso.deployment("deploy/demo.toml", "recording.enabled=false", "time.mode=sim"))
+    owner = Node("owner", dep)
+    node.every(0.1, lambda: None)  # a control step
+    node.every(0.1, lambda: None, counted=False)  # a housekeeping tick (the radio bridge's failsafe step)
+    (_, _, counted, _), (_, _, uncounted, _) = node._timers
+    thread = run_in_thread(node)
+    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    try:
+        wait_for(lambda: clock.matching, 10, "the ticker's clock subscription")
+        clock.put(m.Clock(seq=1, stamp=0.1, step=1, dt=0.1))
+        clock.put(m.Clock(seq=2, stamp=1.0, step=2, dt=0.9))  # 0.9 s in one step: both timers miss ticks
+        wait_for(lambda: all(h[0] is not None and h[0].misses > 0 for h in (counted, uncounted)), 10,
+                 "both timers behind")
+        assert node.deadline_misses == counted[0].misses == uncounted[0].misses
+    finally:
+        node.finish()
+        thread.join(5)
+        node.close()
+        owner.close()
+
+
 def test_recorder_keeps_scalars_to_its_rate(tmp_path):
     from rerun.chunk import RrdReader
 
