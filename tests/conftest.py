@@ -16,8 +16,8 @@ import pytest
 import zenoh
 
 from blimp_core import config
-from blimp_core.messages import Health
 from blimp_core.bus import open_router, zenoh_config
+from blimp_core.messages import Health
 
 ROOT = Path(__file__).resolve().parents[1]
 
