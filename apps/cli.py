@@ -325,11 +325,12 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("report", help="figures and an HTML page of a run (z, Q, disturbances, commands, path, "
                                       "arrivals), or of the thesis's chapter 3 and 4 simulations")
-    p.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="a run directory of blimp sim or blimp launch")
+    p.add_argument("run_dir", nargs="*", metavar="RUN_DIR", help="a run directory of blimp sim or blimp launch; "
+                                                                 "several: compared side by side")
     p.add_argument("--scenarios", nargs="*", metavar="NAME",
                    help="instead: the thesis figures of chapters 3 and 4 (all, or the scenarios named)")
     p.add_argument("-o", "--out", help="folder for the page and figures (default: RUN_DIR/report, "
-                                       "runs/scenarios-report)")
+                                       "runs/comparison, runs/scenarios-report)")
     p.set_defaults(func=cmd_report)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")

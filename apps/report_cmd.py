@@ -1,6 +1,9 @@
 """`blimp report RUN_DIR [-o DIR]`: a run as the thesis shows a flight - PNG figures and one HTML page
 (index.html): altitude z against z_ref, Q against its reference, the disturbance estimates, the
 commands and motors, the 3D path of Q with the waypoints, the arrival and failsafe tables.
+`blimp report RUN_DIR RUN_DIR ... [-o DIR]`: several runs side by side (another gain, compensation
+off, a lab flight against its simulation): per vehicle one line of figures each, the tracking errors
+over time and the paths drawn over one another.
 `blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
 in-process scenarios, with and without disturbance compensation, and the differentiators of 3.3.4.
 
@@ -95,16 +98,36 @@ def _marks(axes, transitions: list[dict]) -> None:
             ax.axvline(tr["time"], color="red" if tr["to"] in ("zero", "latched") else "orange", lw=0.8, alpha=0.6)
 
 
+def _write(plt, fig, path: Path, title: str) -> None:
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def _save(plt, fig, axes, path: Path, title: str) -> None:
+    """A figure of panels over time: legends, grids, the time axis, written."""
     for ax in axes:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _write(plt, fig, path, title)
+
+
+def _from_above(plt, top, waypoints: list[dict]) -> None:
+    """The waypoints and their arrival thresholds on a view of the plane from above, its axes set."""
+    for w in waypoints:
+        x, y, _ = w["position"]
+        top.plot([x], [y], "r.", ms=8)
+        top.annotate(w["name"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        if w.get("threshold"):
+            top.add_patch(plt.Circle((x, y), w["threshold"], fill=False, color="red", lw=0.6))
+    top.set_xlabel("s (m)")
+    top.set_ylabel("r (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(alpha=0.3)
+    top.legend(loc="best", fontsize=8)
 
 
 def tracked(logs: dict, t0: float):
@@ -209,26 +232,19 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
         x, y, z = w["position"]
         ax3.scatter([x], [y], [z], color="red", s=25)
         ax3.text(x, y, z, " " + w["name"], fontsize=8)
-        top.plot([x], [y], "r.", ms=8)
-        top.annotate(w["name"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        if w.get("threshold"):
-            top.add_patch(plt.Circle((x, y), w["threshold"], fill=False, color="red", lw=0.6))
     ax3.set_xlabel("s (m)")
     ax3.set_ylabel("r (m)")
     ax3.set_zlabel("z (m)")
-    top.set_xlabel("s (m)")
-    top.set_ylabel("r (m)")
-    top.set_aspect("equal", adjustable="datalim")
-    top.grid(alpha=0.3)
-    top.legend(loc="best", fontsize=8)
-    fig.suptitle(f"{v}: path of Q with the waypoints ({len(waypoints)})")
-    fig.tight_layout()
+    _from_above(plt, top, waypoints)
     path = out / f"{v}-path.png"
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _write(plt, fig, path, f"{v}: path of Q with the waypoints ({len(waypoints)})")
     figures.append(report.Figure(path.name, f"{v}: the path of Q in 3D and seen from above, with the mission's "
                                  "waypoints and their arrival thresholds (as Figure 5.18)"))
     return figures
+
+
+def bad_progress(path: Path, err: Exception) -> ReportError:
+    return ReportError(f"{path}: not a progress file of the sequencer ({type(err).__name__}: {err})")
 
 
 def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
@@ -252,8 +268,7 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
         arrivals = report.arrival_rows(progress, sv, t0)
         waypoints = report.mission_waypoints(progress)
     except (KeyError, TypeError, ValueError) as err:
-        raise ReportError(f"{progress_path}: not a progress file of the sequencer ({type(err).__name__}: {err})") \
-            from None
+        raise bad_progress(progress_path, err) from None
     tables = [
         report.Table("Arrivals", ("waypoint", "target (m)", "time (s)", "error measured (m)", "error true (m)",
                                   "yaw when left (rad)"),
@@ -294,6 +309,71 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
+    return page
+
+
+def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Section:
+    """Vehicle v in each run: a line of the table each, the errors over time and the paths overlaid."""
+    rows, flights, notes = [], [], []
+    for i, run in enumerate(runs, 1):
+        logs = load_logs(run, v)
+        t0 = logs["state"][0].stamp
+        st, _, err = tracked(logs, t0)
+        transitions = report.failsafe_transitions(logs.get("failsafe", []), t0)
+        rows.append(report.comparison_row(str(i), read_json(run / f"mission-{v}.json"), err, transitions,
+                                          logs["state"][-1].stamp - t0))
+        flights.append((f"run {i}", st, err))
+        if err is None:
+            notes.append(f"Run {i} recorded no set points of {v}: no tracking errors ([recording] samples).")
+    table = report.Table(f"{v} in each run (tracking while flying)", report.COMPARISON_HEADER, rows)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for label, _, err in flights:
+        if err is not None:
+            axes[0].plot(err["t"], 100 * err["z"], lw=0.9, label=label)
+            axes[1].plot(err["t"], 100 * err["q"], lw=0.9, label=label)
+    axes[0].set_ylabel("z - z_ref (cm)")
+    axes[1].set_ylabel("|Q - Q_ref| (cm)")
+    errors = out / f"{v}-errors.png"
+    _save(plt, fig, axes, errors, f"{v}: tracking errors, run by run")
+    fig, top = plt.subplots(figsize=(7, 6))
+    for label, st, _ in flights:
+        top.plot(st["s"], st["r"], lw=0.9, label=label)
+    progress_path = runs[0] / f"mission-{v}.json"
+    try:
+        waypoints = report.mission_waypoints(read_json(progress_path))
+    except (KeyError, TypeError, ValueError) as err:
+        raise bad_progress(progress_path, err) from None
+    _from_above(plt, top, waypoints)
+    paths = out / f"{v}-paths.png"
+    _write(plt, fig, paths, f"{v}: path of Q seen from above, run by run (waypoints of run 1)")
+    figures = [report.Figure(errors.name, f"{v}: z - z_ref and the planar distance |Q - Q_ref| of each run"),
+               report.Figure(paths.name, f"{v}: the path of Q of each run, from above")]
+    return report.Section(f"Vehicle {v}", [], [table], figures, notes)
+
+
+def compare_report(run_dirs: list[str], out_dir: str | None) -> Path:
+    """Write the comparison of several runs (the vehicles that flew in all of them); the page's path."""
+    runs = [Path(d) for d in run_dirs]
+    for run in runs:
+        if not run.is_dir():
+            raise ReportError(f"{run}: no such run directory")
+    if len({run.resolve() for run in runs}) < len(runs):
+        raise ReportError("a run directory is given twice: compare different runs")
+    flown = {run: vehicles_of(run) for run in runs}
+    common = sorted(set.intersection(*(set(v) for v in flown.values())))
+    if not common:
+        raise ReportError("no vehicle flew in every run (" + "; ".join(f"{run}: {', '.join(v)}"
+                                                                        for run, v in flown.items()) + ")")
+    out = Path(out_dir or "runs/comparison")
+    out.mkdir(parents=True, exist_ok=True)
+    plt = pyplot()
+    facts = []
+    for i, run in enumerate(runs, 1):
+        overrides = " ".join(read_json(run / "launch.json").get("overrides", [])) or "none"
+        facts.append((f"run {i}", f"{run} (overrides: {overrides})"))
+    sections = [comparison_section(plt, runs, out, v) for v in common]
+    page = out / "index.html"
+    page.write_text(report.page(f"blimp report: {len(runs)} runs compared", facts, sections))
     return page
 
 
@@ -371,8 +451,10 @@ def main(args) -> int:
             if args.run_dir:
                 raise ReportError("give a RUN_DIR or --scenarios, not both")
             page = scenario_report(args.scenarios, args.out)
+        elif len(args.run_dir) > 1:
+            page = compare_report(args.run_dir, args.out)
         elif args.run_dir:
-            page = run_report(args.run_dir, args.out)
+            page = run_report(args.run_dir[0], args.out)
         else:
             raise ReportError("give a RUN_DIR (e.g. the runs/<time>-sim of blimp sim) or --scenarios")
     except (ReportError, scenarios.ScenarioError) as err:

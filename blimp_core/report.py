@@ -66,6 +66,24 @@ def time_not_armed(transitions: list[dict], end: float) -> float:
     return total + (end - left if left is not None else 0.0)
 
 
+COMPARISON_HEADER = ("run", "mission", "arrivals", "flown (s)", "z RMS (cm)", "z largest (cm)", "Q RMS (cm)",
+                     "Q largest (cm)", "out of armed (s)")
+
+
+def comparison_row(label: str, progress: dict, err: dict[str, np.ndarray] | None, transitions: list[dict],
+                   end: float) -> tuple:
+    """One run's line in a comparison of runs (COMPARISON_HEADER): how its mission ended, the arrivals,
+    how long it flew, the tracking errors of tracking_rows (none without set points), the time out of armed."""
+    nan = float("nan")
+    (_, z_rms, z_max), (_, q_rms, q_max) = tracking_rows(err) if err is not None else [(None, nan, nan)] * 2
+    if not progress:
+        outcome = "no mission"
+    else:
+        outcome = "completed" if progress.get("completed") else f"not completed ({progress.get('state', '?')})"
+    return (label, outcome, len(progress.get("arrivals", [])), end, z_rms, z_max, q_rms, q_max,
+            time_not_armed(transitions, end))
+
+
 def arrival_rows(progress: dict, summary_vehicle: dict | None, t0: float) -> list[dict]:
     """One row per arrival of the sequencer's progress file, with the true error where the simulator
     gave one (summary.json), times from the run's first state."""

@@ -1,16 +1,17 @@
 """blimp report: the pure tables and series of blimp_core/report.py, the errors of a run directory that
-cannot be reported, and the thesis-figure page of --scenarios opened in headless Chromium (the report
-of a blimp sim run is checked beside that flight, in test_sim_flight.py)."""
+cannot be reported, the comparison of two runs and the thesis-figure page of --scenarios, both opened
+in headless Chromium (the report of a blimp sim run is checked beside that flight, in test_sim_flight.py)."""
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
 import pytest
 
 from blimp_core import report
-from blimp_core.messages import FailsafeStatus, State
+from blimp_core.messages import FailsafeStatus, Setpoint, State
 from blimp_core.recording import SampleLog, read_sample_log, sample_log_path
 from browser import png_size, rendered
 from conftest import blimp
@@ -139,3 +140,51 @@ def test_sample_outputs_are_checked_by_name(tmp_path):
     else:
         raise AssertionError("a misspelt output was accepted")
     assert "state" in config.load("deploy/sim.toml", [])["recording"]["samples"]
+
+
+def fake_run(run, z_error: float, s_error: float, vehicle: str = "v1", progress: dict | None = None,
+             overrides: tuple = ()) -> None:
+    """A run directory as a flight leaves it: 10 s of states at 100 Hz holding Q = (1, 0, 2) m with
+    the given errors, the set points answering them, the sequencer's progress and launch.json."""
+    states, setpoints = SampleLog(sample_log_path(run, vehicle, "state")), SampleLog(sample_log_path(run, vehicle,
+                                                                                                      "setpoint"))
+    for k in range(1000):
+        t = 0.01 * k
+        states.write(State(seq=k, stamp=t, pose_seq=k, x=0.95 + s_error, y=0.0, z=2.0 + z_error, psi=0.0, x_dot=0.0,
+                           y_dot=0.0, z_dot=0.0, psi_dot=0.0, s=1.0 + s_error, r=0.0, s_dot=0.0, r_dot=0.0,
+                           stale=False, age=0.0).encode())
+        setpoints.write(Setpoint(seq=k, stamp=t, state_seq=k, mode="position", s=1.0, r=0.0, z=2.0, psi=0.0,
+                                 s_dot=0.0, r_dot=0.0, z_dot=0.0, s_ddot=0.0, r_ddot=0.0, z_ddot=0.0).encode())
+    states.close()
+    setpoints.close()
+    if progress is not None:
+        (run / f"mission-{vehicle}.json").write_text(json.dumps(progress))
+    (run / "launch.json").write_text(json.dumps({"deployment": "sim", "overrides": list(overrides)}))
+
+
+def test_two_runs_compared_side_by_side_render_in_headless_chromium(tmp_path):
+    progress = {"mission": "hold", "state": "done", "completed": True,
+                "arrivals": [{"waypoint": "P", "time": 4.0, "error": 0.02, "target": [1.0, 0.0, 2.0]}],
+                "waypoints": [{"name": "P", "position": [1.0, 0.0, 2.0], "threshold": 0.1}]}
+    fake_run(tmp_path / "a", 0.02, 0.0, progress=progress)
+    fake_run(tmp_path / "b", -0.05, 0.10, overrides=("controllers.planar_Kp=0.2",))
+    out = tmp_path / "cmp"
+    result = blimp("report", str(tmp_path / "a"), str(tmp_path / "b"), "-o", str(out))
+    assert result.returncode == 0, result.stdout + result.stderr
+    text = (out / "index.html").read_text()
+    cell = r"<td>([^<]*)</td>"
+    rows = re.findall(f"<tr>{cell * len(report.COMPARISON_HEADER)}</tr>", text)
+    assert [r[:3] for r in rows] == [("1", "completed", "1"), ("2", "no mission", "0")]
+    assert [tuple(float(x) for x in r[3:]) for r in rows] == [(9.99, 2.0, 2.0, 0.0, 0.0, 0.0),
+                                                             (9.99, 5.0, 5.0, 10.0, 10.0, 0.0)]
+    assert "controllers.planar_Kp=0.2" in text
+    seen = rendered(out / "index.html")
+    assert sorted(i["src"] for i in seen["images"]) == ["v1-errors.png", "v1-paths.png"]
+    for image in seen["images"]:
+        assert image["complete"] and (image["width"], image["height"]) == png_size(out / image["src"]), image
+    # what cannot be compared is named
+    result = blimp("report", str(tmp_path / "a"), str(tmp_path / "a"))
+    assert result.returncode == 2 and "given twice" in result.stderr
+    fake_run(tmp_path / "c", 0.0, 0.0, vehicle="v2")
+    result = blimp("report", str(tmp_path / "a"), str(tmp_path / "c"))
+    assert result.returncode == 2 and "no vehicle flew in every run" in result.stderr and "v2" in result.stderr
