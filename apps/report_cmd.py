@@ -2,8 +2,8 @@
 (index.html): altitude z against z_ref, Q against its reference, the disturbance estimates, the
 commands and motors, the 3D path of Q with the waypoints, the arrival and failsafe tables.
 `blimp report RUN_DIR RUN_DIR ... [-o DIR]`: several runs side by side (another gain, compensation
-off, a lab flight against its simulation): per vehicle one line of figures each, the tracking errors
-over time and the paths drawn over one another.
+off, a lab flight against its simulation): per vehicle a table line each (outcome, arrivals, tracking
+errors, time out of armed), the tracking errors over time and the paths drawn over one another.
 `blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
 in-process scenarios, with and without disturbance compensation, and the differentiators of 3.3.4.
 
