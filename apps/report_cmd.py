@@ -70,12 +70,16 @@ def vehicles_of(run: Path) -> list[str]:
 
 
 def read_json(path: Path) -> dict:
+    """A run's JSON file (launch, summary, a vehicle's progress) as a map; {} when the run has none."""
     if not path.exists():
         return {}
     try:
-        return json.loads(path.read_text())
+        content = json.loads(path.read_text())
     except ValueError as err:
         raise ReportError(f"{path}: not JSON ({err})") from None
+    if not isinstance(content, dict):
+        raise ReportError(f"{path}: a JSON {type(content).__name__}, not the map blimp writes there")
+    return content
 
 
 def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] | None:

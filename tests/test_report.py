@@ -98,6 +98,9 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
     result = blimp("report", str(other))
     assert result.returncode == 2 and "mission-v1.json: not a progress file" in result.stderr
     assert "waypoint A" in result.stderr
+    (other / "mission-v1.json").write_text("[]")  # JSON, but not the sequencer's map
+    result = blimp("report", str(other))
+    assert result.returncode == 2 and "mission-v1.json: a JSON list, not the map" in result.stderr, result.stderr
     (other / "mission-v1.json").unlink()  # no progress file at all: a run without a sequencer, reported
     result = blimp("report", str(other))
     assert result.returncode == 0, result.stderr
