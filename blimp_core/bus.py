@@ -227,8 +227,8 @@ class Node:
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._inputs: list[Input] = []
         self._publishers: list[Publisher] = []
-        self._timers: list[tuple[float, Callable[[], None], list, Any]] = []
-        self._uncounted: list[list] = []  # the holders of the timers left out of deadline_misses
+        # (period, handler, holder of its FixedRate, clock, counted in deadline_misses)
+        self._timers: list[tuple[float, Callable[[], None], list, Any, bool]] = []
         self.received: Counter = Counter()
         self.rejected: Counter = Counter()
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
@@ -315,9 +315,7 @@ class Node:
         its late ticks are not the node's deadline misses (a fine housekeeping tick: on the wall a
         100 Hz timer wakes > 5 ms late ~9 % of the time on a VM, which is not a missed control step)."""
         holder: list = [None]  # the FixedRate, created at the first clock reading
-        self._timers.append((period, handler, holder, self.wall if wall else self.clock))
-        if not counted:
-            self._uncounted.append(holder)
+        self._timers.append((period, handler, holder, self.wall if wall else self.clock, counted))
 
     def watch_alive(self, pattern: str, handler: Callable[[str, bool], None]) -> None:
         """handler(node, alive) in the node loop for each liveliness token matching `pattern`
@@ -352,8 +350,8 @@ class Node:
 
     @property
     def deadline_misses(self) -> int:
-        return self.extra_deadline_misses + sum(holder[0].misses for _, _, holder, _ in self._timers
-                                                if holder[0] and not any(holder is u for u in self._uncounted))
+        return self.extra_deadline_misses + sum(holder[0].misses for _, _, holder, _, counted in self._timers
+                                                if counted and holder[0])
 
     # ------------------------------------------------------------ the loop
 
@@ -399,12 +397,12 @@ class Node:
 
     def _next_timer_wait(self) -> float:
         """Wall seconds until the next wall-clock timer (simulated-time timers are woken by ticks)."""
-        waits = [holder[0].next_deadline - clock.now() for _, _, holder, clock in self._timers
+        waits = [holder[0].next_deadline - clock.now() for _, _, holder, clock, _ in self._timers
                  if holder[0] is not None and isinstance(clock, WallClock)]
         return min(waits, default=0.1)
 
     def _run_timers(self) -> None:
-        for period, handler, holder, clock in self._timers:
+        for period, handler, holder, clock, _ in self._timers:
             if isinstance(clock, SimClock) and not clock.started:
                 continue
             now = clock.now()

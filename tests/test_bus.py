@@ -92,7 +92,7 @@ def test_a_timer_not_counted_misses_ticks_but_not_the_nodes_deadlines(network):
     owner = Node("owner", dep)
     node.every(0.1, lambda: None)  # a control step
     node.every(0.1, lambda: None, counted=False)  # a housekeeping tick (the radio bridge's failsafe step)
-    (_, _, counted, _), (_, _, uncounted, _) = node._timers
+    (_, _, counted, _, _), (_, _, uncounted, _, _) = node._timers
     thread = run_in_thread(node)
     clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
     try:
