@@ -173,18 +173,7 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder:
             node.recorder.scalars(stamp, **{f"motors/M{i + 1}": m for i, m in enumerate(motors)})
 
-    def timeless() -> bool:
-        """Simulated time and no clock sample yet (a bridge restarted mid-run): the failsafe cannot
-        age what comes, so it is neither flown on nor given to the failsafe (counted in health as
-        inputs_before_clock; the first tick is ~10 ms away)."""
-        if node.sim_time and not node.clock.started:
-            node.events["inputs_before_clock"] += 1
-            return True
-        return False
-
     def send(alt: AltitudeCommand, planar: PlanarCommand) -> None:
-        if timeless():
-            return
         if last["answered"] and last["answered"][0] == alt.state_seq:  # re-sent down the chain: the same
             node.events["frames_repeated"] += 1  # frame again, the failsafe not stepped on it twice
             transmit(last["answered"][1])
@@ -221,8 +210,7 @@ def build(node: Node, cfg: dict) -> None:
             out(last["seq"], now, (0, 0, 0, 0), False, mode)
 
     def on_state(state: State) -> None:
-        if not timeless():
-            failsafe.on_state(node.clock.now())
+        failsafe.on_state(node.clock.now())
 
     def on_alive(name: str, alive: bool) -> None:
         if name not in required:

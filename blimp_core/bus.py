@@ -4,7 +4,10 @@ A process is a `Node`: declare outputs (`publisher`) and inputs (`subscribe`, wi
 latest-value slot or a queue), optional timers (`every`), then `run()`. Zenoh callbacks only hand
 the raw payload to the node's own loop (a queue); decoding, validation and handlers run there, in
 one thread, so algorithms never see concurrency. A sample that fails validation is counted as
-rejected for its key and dropped, with its reason logged; it is never passed on.
+rejected for its key and dropped, with its reason logged; it is never passed on. On simulated time
+a node that follows the clock hands no sample to its handlers before its first clock sample (a node
+restarted mid-run would read its clock as 0 and age what comes by it): each is counted in health as
+the event inputs_before_clock and dropped; the first tick is a step away.
 
 Each node holds a liveliness token `blimp/<v>/alive/<node>`, publishes `Health` at 1 Hz of wall
 time on `blimp/<v>/health/<node>` (and answers queries there, which `blimp status` uses), and
@@ -243,6 +246,7 @@ class Node:
         app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
         self.session = zenoh.open(zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
         self.sim_time = deployment["time"]["mode"] == "sim"
+        self._owns_time = False  # publishes blimp/clock (the simulator): its inputs are never held back
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()
             self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
@@ -267,6 +271,8 @@ class Node:
         is reliable on simulated time (a lockstep run must lose nothing) and dropping on the wall
         clock (a late control sample is worse than none)."""
         reliable = self.sim_time if reliable is None else reliable
+        if absolute and rel == CLOCK_KEY:
+            self._owns_time = True
         log = None
         run_dir = os.environ.get(ENV_RUN_DIR)
         if run_dir and not absolute and rel in self.deployment["recording"]["samples"]:
@@ -438,6 +444,9 @@ class Node:
                 return
         self.received[inp.key] += 1
         self._handled += 1
+        if self.sim_time and not self._owns_time and not self.clock.started:
+            self.events["inputs_before_clock"] += 1
+            return
         inp.latest = sample
         inp.arrived = self.clock.now()
         if inp.queue is not None:

@@ -109,6 +109,40 @@ def test_a_timer_not_counted_misses_ticks_but_not_the_nodes_deadlines(network):
         owner.close()
 
 
+def test_a_clock_follower_takes_no_sample_before_its_first_clock_sample(network):
+    """A node on simulated time started mid-run reads its clock as 0 until a tick comes: what arrives
+    before is counted and dropped (the radio bridge would have aged a command by it); the owner of
+    the clock is not held back."""
+    iso, _ = network
+    sim = iso.deployment("deploy/demo.toml", "recording.enabled=false", "time.mode=sim")
+    follower, owner = Node("follower", sim), Node("owner", sim)
+    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    followed, owned = [], []
+    follower.subscribe("pose", m.Pose, lambda p: followed.append((p.seq, follower.clock.now())))
+    owner.subscribe("echo", m.Pose, owned.append)
+    threads = [run_in_thread(follower), run_in_thread(owner)]
+    sender = Node("sender", sim)
+    try:
+        out, echo = sender.publisher("pose", m.Pose), sender.publisher("echo", m.Pose)
+        wait_for(lambda: out.matching and echo.matching and clock.matching, 10, "the subscriptions")
+        out.put(pose(1))
+        echo.put(pose(1))
+        wait_for(lambda: follower.events["inputs_before_clock"] == 1 and owned, 10, "the samples before a tick")
+        clock.put(m.Clock(seq=1, stamp=48.0, step=1, dt=0.01))
+        wait_for(lambda: follower.clock.now() == 48.0, 10, "the first tick")
+        out.put(pose(2))
+        wait_for(lambda: followed, 10, "the sample after it")
+        assert followed == [(2, 48.0)] and follower.received["blimp/v1/pose"] == 2
+        assert [p.seq for p in owned] == [1] and owner.events["inputs_before_clock"] == 0
+    finally:
+        for node in (follower, owner):
+            node.finish()
+        for t in threads:
+            t.join(5)
+        for node in (follower, owner, sender):
+            node.close()
+
+
 def test_recorder_keeps_scalars_to_its_rate(tmp_path):
     from rerun.chunk import RrdReader
 
