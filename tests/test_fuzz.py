@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 from collections import Counter
+from pathlib import Path
 
 import msgpack
 import pytest
@@ -80,6 +81,13 @@ def is_valid(schema, payload: bytes) -> bool:
         return False
 
 
+def without_processes(config: Path, *names: str) -> Path:
+    """deploy/sim.toml without the [processes.<name>] sections named, written to `config`."""
+    text = (ROOT / "deploy/sim.toml").read_text()
+    config.write_text(re.sub(rf"^\[processes\.({'|'.join(names)})\]$.*?(?=^\[|\Z)", "", text, flags=re.S | re.M))
+    return config
+
+
 def launch(config, iso: Isolation, *sets: str) -> subprocess.Popen:
     """`blimp launch` of a cut-down deployment, into iso.tmp/run, its output in iso.tmp/launcher.out."""
     return subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(iso.tmp / "run"),
@@ -92,9 +100,7 @@ def stack(tmp_path_factory):
     """The chain without a simulator, on wall time: nothing moves unless a valid input comes."""
     tmp = tmp_path_factory.mktemp("fuzz")
     iso = Isolation(tmp)
-    config = tmp / "chain.toml"
-    text = (ROOT / "deploy/sim.toml").read_text()
-    config.write_text(re.sub(r"\[processes\.sim\].*?(?=\[processes\.)", "", text, flags=re.S))
+    config = without_processes(tmp / "chain.toml", "sim")
     launcher = launch(config, iso, 'time.mode="wall"', "recording.enabled=false")
     session = iso.session("deploy/sim.toml")
     seen: Counter = Counter()
@@ -193,10 +199,7 @@ def simulator(tmp_path_factory):
     """The simulator alone (no chain answers it: each step waits step_timeout, then flies no frame)."""
     tmp = tmp_path_factory.mktemp("fuzz-sim")
     iso = Isolation(tmp)
-    config = tmp / "sim-only.toml"
-    text = (ROOT / "deploy/sim.toml").read_text()
-    config.write_text(re.sub(r"\[processes\.(mocap|estimator|sequencer|altitude|planar|radio)\].*?(?=\[|\Z)", "", text,
-                             flags=re.S))
+    config = without_processes(tmp / "sim-only.toml", "mocap", "estimator", "sequencer", "altitude", "planar", "radio")
     launcher = launch(config, iso, "sim.step_timeout=0.02", "recording.enabled=false")
     session = iso.session("deploy/sim.toml")
     wait_for(lambda: any(r.ok for r in session.get("blimp/v1/health/sim", timeout=1.0)), 60, "the simulator alive")
