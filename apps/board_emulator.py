@@ -1,15 +1,16 @@
-"""The blimp's radio end on a serial line: what the host's XBee module and, through it, the STM32
-board (blimp_core/firmware.py) do, on a pseudo-terminal pair, so the radio bridge and digi-xbee's
-XBeeDevice can be run end to end without a radio.
+"""The blimp's radio end on a serial line: the host's XBee module, the radio, the blimp's XBee and
+its board (the firmware's C core, blimp_core/board.py), on a pseudo-terminal pair, so the radio bridge
+and digi-xbee's XBeeDevice can be run end to end without a radio.
 
 On the slave side of the pty (linked at `link_path`, which is what the radio bridge opens):
 - AT commands (0x08, 0x09) get AT responses (0x88) like a DigiMesh XBee (AP answers the API mode);
   replies wait REPLY_DELAY first, since digi-xbee 1.5.0 misses a reply that comes before it waits.
-- Transmit requests (0x10) go to the firmware emulator (rejected and counted, or accepted), and get a
-  transmit status (0x8B) when their frame id is not 0: delivered, as a radio in range would say.
-  Bytes that make no whole, checksummed frame are counted by the reader (`reader.discarded`).
-- With telemetry on, every accepted motor frame is answered by a receive packet (0x90) from the
-  board carrying 'T', the last seq accepted, and the accepted / rejected counts.
+- Transmit requests go over the emulated radio (blimp_core/xbee_link.py) to the board's UART as the
+  receive frame of the blimp's XBee; each gets a transmit status (0x8B) when its frame id is not 0:
+  delivered, as a radio in range would say. Bytes that make no whole, checksummed frame are counted by
+  the reader (`reader.discarded`).
+- What the board writes back (its telemetry, when its core is configured to send it) reaches the host
+  as a receive packet (0x90) from the blimp's XBee.
 `unplug()` closes the pty and removes the link (a USB radio pulled out); `plug()` makes a new one.
 """
 
@@ -21,22 +22,24 @@ import tty
 from pathlib import Path
 
 from blimp_core import radio
-from blimp_core.firmware import Firmware
+from blimp_core.board import Board
 from blimp_core.timing import elapsed
+from blimp_core.xbee_link import HOST64, XBeeLink
 
 REPLY_DELAY = 0.005  # wall s
-HOST64 = 0x0013A20040A1B2C3  # the host's XBee module (SH, SL)
-BOARD64 = 0x0013A20040B1A2C3  # the board's XBee, the source of telemetry
 HARDWARE_VERSION = b"\x17\x41"  # XB24-Axx-xx ...
 FIRMWARE_VERSION = b"\x80\x75"  # ... with DigiMesh firmware: 0x10 / 0x8B / 0x90 frames
 
 
 class BoardEmulator:
-    def __init__(self, firmware: Firmware, link_path: str | os.PathLike, telemetry: bool = False):
+    def __init__(self, firmware: Board, link: XBeeLink, link_path: str | os.PathLike):
+        """`firmware`: the board behind the blimp's XBee, anything with receive(t, uart_bytes) -> taken
+        and take_output(t) -> bytes (the C core in-process, or a serial line to a real or simulated MCU)."""
         self.firmware = firmware
+        self.link = link
         self.link_path = Path(link_path)
-        self.telemetry = telemetry
-        self.escaped = firmware.escaped
+        self.escaped = link.host_escaped
+        self.not_taken = 0  # transmit requests that reached the board and drove nothing
         self.reader = radio.FrameReader(self.escaped)
         self.master: int | None = None
         self.slave: int | None = None
@@ -92,6 +95,8 @@ class BoardEmulator:
                 break
             for raw in self.reader.feed(data):
                 accepted += self._handle(t, raw)
+        for reply in self.link.to_host(self.firmware.take_output(t)):  # what the board sent back
+            self._reply(reply)
         self.flush()
         return accepted
 
@@ -116,13 +121,13 @@ class BoardEmulator:
             command = bytes(data[2:4])
             self._reply(radio.at_response(data[1], command, self._at_value(command), escaped=self.escaped))
             return 0
-        ok = self.firmware.receive(t, raw)
         if kind == radio.TRANSMIT_REQUEST and len(data) > 1 and data[1]:
             self._reply(radio.transmit_status(data[1], 0, escaped=self.escaped))
-        if ok and self.telemetry:
-            fw = self.firmware
-            self._reply(radio.receive_packet(BOARD64, radio.TELEMETRY.pack(
-                ord("T"), fw.last_seq, fw.accepted, min(fw.rejected_total, 0xFFFF)), self.escaped))
+        uart = self.link.to_board(raw)
+        if uart is None:
+            return 0
+        ok = self.firmware.receive(t, uart)
+        self.not_taken += not ok
         return int(ok)
 
     def _at_value(self, command: bytes) -> bytes:

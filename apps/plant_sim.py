@@ -6,9 +6,10 @@ blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait until the radio f
 has come for every vehicle (or step_timeout, counted), sending the step's clock and pose again every
 resend_after (a node alive is not yet a subscription routed to its publishers: the first pose of a
 run could be lost; each stage answers a repeat with its earlier answer, and the board takes one
-answer per step, so a repeat changes nothing); hand the frames to the firmware emulator
-(or the emulated XBee on a pty, [sim] radio), which drives the motors (Table B.1, link timeout);
-step the plant.
+answer per step, so a repeat changes nothing); hand the frames through the emulated XBee pair (blimp_core/xbee_link.py: the host's module refuses
+what is not a transmit request, the blimp's hands its UART the receive frame of [sim] board_xbee) to
+the board, the firmware's C core (blimp_core/board.py; or the emulated XBee on a pty, [sim] radio),
+which drives the motors (Table B.1, link timeout); step the plant.
 Free-running (lockstep = false) paces to the wall clock at [sim] speed instead. While a node of the
 chain is dead (its liveliness token gone: killed, crashed, being restarted by the launcher), no
 pose goes out (a latency spike holds them back) or the emulated serial cable is pulled, a lockstep
@@ -33,7 +34,7 @@ from apps.mocap_bridge import rigid_body_of
 from blimp_core import natnet
 from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
-from blimp_core.firmware import Firmware
+from blimp_core.board import Board
 from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
@@ -41,6 +42,7 @@ from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
 from blimp_core.timing import elapsed
+from blimp_core.xbee_link import HOST16, HOST64, XBeeLink
 
 READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
@@ -65,8 +67,18 @@ class Vehicle:
         chosen = rigid_body_of(node.deployment, name)  # what the bridge will look for
         self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) else chosen,
                                         chosen if isinstance(chosen, int) else index + 1)
-        self.firmware = Firmware(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"],
-                                 address64=int(node.deployment["radio_bridge"]["dest64"], 16))
+        host_escaped = node.deployment["radio_bridge"]["api_mode"] == 2
+        board_link = "transparent" if cfg["board_xbee"] == "transparent" else f"api{cfg['board_api_mode']}"
+        # the board: the firmware's core, taking commands from the host's XBee only
+        self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
+                              family="802.15.4" if cfg["board_xbee"].startswith("802") else "digimesh",
+                              host64=0 if cfg["board_xbee"] == "802.15.4-16" else HOST64,
+                              host16=HOST16 if cfg["board_xbee"] == "802.15.4-16" else 0xFFFE,
+                              telemetry=cfg["radio"] == "serial" and cfg["telemetry"])
+        self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
+                              board_escaped=board_link == "api2",
+                              board64=int(node.deployment["radio_bridge"]["dest64"], 16))
+        self.not_taken = 0  # frames that reached the board and drove nothing
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
@@ -111,6 +123,12 @@ def seq_of(raw: bytes) -> int:
             return parse_motor_frame(raw, escaped=True).seq
         except FrameError:
             return -1
+
+
+def frames_rejected(v: Vehicle) -> int:
+    """Frames that drove nothing: refused by an XBee (not a whole transmit request, not for this
+    blimp) or by the board's firmware (a frame without a valid command on its UART)."""
+    return v.radio.refused_total + v.not_taken + (v.board.not_taken if v.board is not None else 0)
 
 
 def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
@@ -193,8 +211,7 @@ def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict) -> None:
     if len(vehicles) != 1:
         raise SystemExit("error: [sim] radio = \"serial\" emulates one board; fly one vehicle")
     v = vehicles[0]
-    v.firmware.escaped = node.deployment["radio_bridge"]["api_mode"] == 2
-    v.board = BoardEmulator(v.firmware, serial_port_path(node, node.deployment["radio_bridge"]), cfg["telemetry"])
+    v.board = BoardEmulator(v.firmware, v.radio, serial_port_path(node, node.deployment["radio_bridge"]))
     v.serial_outages = windows(cfg, "serial_outages")
     node.on_close(v.board.close)
 
@@ -419,11 +436,16 @@ def main_loop(node: Node, cfg: dict) -> int:
                             figures["repeats_dropped"] += 1
                             continue
                         v.resent[seq] = v.resent[seq] or raw
-                    received = v.faults.apply(t, raw)
-                    if received is not None and v.firmware.receive(t, received) and received != raw:
-                        v.faults.check_accepted(raw, v.firmware.payload, v.firmware.escaped)
+                    uart = v.radio.to_board(raw)  # None: the host's XBee refused it, or it is not for this blimp
+                    received = None if uart is None else v.faults.apply(t, uart)
+                    if received is None:
+                        continue
+                    if not v.firmware.receive(t, received):
+                        v.not_taken += 1
+                    elif received != uart:  # corrupted on the board's UART, yet taken
+                        v.faults.check_accepted(raw, v.firmware.payload, v.radio.host_escaped)
                 v.frames.clear()
-                node.events[f"{v.name}_frames_rejected"] = v.firmware.rejected_total  # in health, as it goes
+                node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
                 for done in [seq for seq in v.resent if seq < k - 100]:
                     del v.resent[done]
                 motors = v.firmware.motors(t)
@@ -460,7 +482,10 @@ def main_loop(node: Node, cfg: dict) -> int:
         figures.update({"simulated_s": figures["steps"] * period, "wall_s": wall,
                         "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
                         "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
-                                              "frames_rejected": v.firmware.rejected_total,
+                                              "frames_rejected": frames_rejected(v),
+                                              "radio_refusals": dict(v.radio.refused),
+                                              "board_rejections": dict(v.firmware.rejected),
+                                              "board_bytes_discarded": v.firmware.discarded,
                                               "frames_dropped_injected": v.faults.dropped,
                                               "frames_lost_injected": v.faults.lost,
                                               "frames_corrupted_injected": v.faults.corrupted,

@@ -167,7 +167,14 @@ SECTIONS: dict[str, dict[str, Key]] = {
                               "captured in the window arrive `delay` s late (in order)"),
         "frame_corruption": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames with 1-3 bits flipped"),
         "frame_loss": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of radio frames lost on the way to the board"),
-        "telemetry": Key(bool, True, doc="the emulated board answers each accepted frame with its last seq"),
+        "telemetry": Key(bool, True, doc="over the emulated serial link: the board's firmware core answers each "
+                         "accepted frame with a telemetry frame (firmware/PROTOCOL.md)"),
+        "board_xbee": Key(str, "digimesh", choices=("digimesh", "802.15.4", "802.15.4-16", "transparent"),
+                          doc="what the blimp's XBee hands the board's UART: a 0x90 receive packet (DigiMesh, "
+                          "Zigbee, XBee3), an 802.15.4 0x80 (64-bit source) or 0x81 (16-bit source), or the "
+                          "payload's own envelope in transparent mode (AP = 0)"),
+        "board_api_mode": Key(int, 1, lo=1, hi=2, doc="the blimp's XBee's API mode (AP): 2 escapes (not in "
+                              "transparent mode)"),
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
         "outlier_distance": Key(float, 0.5, lo=0.0, hi=10.0, doc="m, how far a false detection is displaced"),
         "disturbance": Key(dict, {}, doc="channels of blimp_core/disturbances.py, for every vehicle"),

@@ -1,4 +1,5 @@
-"""The radio link's wire format: XBee API frames (NOTES-protocols.md) carrying our motor payload.
+"""The radio link's wire format: XBee API frames carrying our motor payload (firmware/PROTOCOL.md has
+every byte both ways; Digi's XBee manuals the frames).
 
 API frame: 7E | length (u16 BE, of the frame data) | frame data | checksum = 0xFF - (sum & 0xFF).
 API mode 2 (AP=2) escapes 7E, 7D, 11, 13 after the start byte as 7D, b ^ 0x20.
@@ -220,7 +221,36 @@ class FrameReader:
 
 
 AT_COMMAND, AT_COMMAND_QUEUE, AT_RESPONSE = 0x08, 0x09, 0x88
-TELEMETRY = struct.Struct(">BIIH")  # 'T', last seq accepted, frames accepted, frames rejected (u16, saturating)
+TELEMETRY = struct.Struct(">BBIIIHB")  # before its CRC; firmware/PROTOCOL.md
+TELEMETRY_MAGIC, TELEMETRY_VERSION = 0x54, 1
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """The board's report (firmware/PROTOCOL.md): 'T' | version 1 | board ms u32 | last seq u32 |
+    accepted u32 | rejected u16 (saturating) | status (bit 0 link up, 1 armed, 2 estop) | CRC-16."""
+
+    board_ms: int
+    last_seq: int
+    accepted: int
+    rejected: int
+    link_up: bool
+    armed: bool
+    estop: bool
+
+    @classmethod
+    def decode(cls, data: bytes) -> "Telemetry":
+        if len(data) != TELEMETRY.size + 2:
+            raise FrameError(f"telemetry: {len(data)} bytes, expected {TELEMETRY.size + 2}")
+        if crc16_ccitt(data[:-2]) != int.from_bytes(data[-2:], "big"):
+            raise FrameError("telemetry: CRC mismatch")
+        magic, version, board_ms, last_seq, accepted, rejected, status = TELEMETRY.unpack(data[:-2])
+        if magic != TELEMETRY_MAGIC or version != TELEMETRY_VERSION:
+            raise FrameError(f"telemetry: magic {magic:#04x} version {version}, expected "
+                             f"{TELEMETRY_MAGIC:#04x} version {TELEMETRY_VERSION}")
+        if status & ~0x07:
+            raise FrameError(f"telemetry: unknown status bits {status:#04x}")
+        return cls(board_ms, last_seq, accepted, rejected, bool(status & 1), bool(status & 2), bool(status & 4))
 
 
 def transmit_status(frame_id: int, delivery: int = 0, retries: int = 0, escaped: bool = False) -> bytes:

@@ -84,3 +84,20 @@ def health(session: zenoh.Session, node: str, vehicle: str = "v1") -> Health:
     """A node's health, asked for now (its queryable answers from its loop)."""
     replies = list(session.get(f"blimp/{vehicle}/health/{node}", timeout=2.0))
     return Health.decode(next(r.ok.payload.to_bytes() for r in replies if r.ok))
+
+
+_built: set[str] = set()
+
+
+def firmware_build(*targets: str) -> Path:
+    """`make -C firmware TARGET...` once a session; its build folder. A missing toolchain fails the test
+    with what to install (scripts/test installs it from Debian's packages)."""
+    wanted = [t for t in targets if t not in _built]
+    if wanted:
+        done = subprocess.run(["make", "-C", str(ROOT / "firmware"), *wanted], capture_output=True, text=True)
+        if done.returncode != 0:
+            pytest.fail(f"make -C firmware {' '.join(wanted)} failed (the firmware needs Debian's gcc-avr avr-libc "
+                        f"gcc-arm-none-eabi libnewlib-arm-none-eabi simavr libsimavr-dev; ./scripts/test installs "
+                        f"them):\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+        _built.update(wanted)
+    return ROOT / "firmware" / "build"

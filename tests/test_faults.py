@@ -31,7 +31,9 @@ def faulty_run(tmp_path_factory):
     result = blimp("sim", "--mission", str(mission), "--out", str(tmp / "run"),
                    *iso.sets("sim.start=[0.0, 0.0, 2.5, 0.0]", f"sim.mocap_dropouts=[[{SHORT[0]}, {SHORT[1]}], "
                              f"[{LONG[0]}, {LONG[1]}]]", f"sim.radio_outages=[[{RADIO[0]}, {RADIO[1]}]]",
-                             "sim.frame_corruption=0.01", "sim.frame_loss=0.02"), timeout=580)
+                             "sim.frame_corruption=0.01", "sim.frame_loss=0.02",
+                             # the blimp's XBee an 802.15.4 module in API 2: 0x80 frames, escaped, to the core
+                             'sim.board_xbee="802.15.4"', "sim.board_api_mode=2"), timeout=580)
     with open(tmp / "run" / "truth.csv") as f:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
     return result, tmp / "run", rows

@@ -18,10 +18,11 @@ from digi.xbee.models.address import XBee16BitAddress
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apps.board_emulator import BOARD64, HOST64, BoardEmulator
+from apps.board_emulator import BoardEmulator
 from apps.serial_link import SerialLink
 from blimp_core import radio
-from blimp_core.firmware import Firmware
+from blimp_core.board import Board as CoreBoard
+from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
 from blimp_core.radio import MotorPayload, motor_frame
 from conftest import wait_for
 
@@ -32,8 +33,8 @@ class Board:
     """The emulator polled from a thread, as the simulator polls it every step."""
 
     def __init__(self, path, escaped: bool, telemetry: bool = True):
-        self.firmware = Firmware(escaped=escaped)
-        self.emulator = BoardEmulator(self.firmware, path, telemetry)
+        self.firmware = CoreBoard(link="api2" if escaped else "api1", host64=HOST64, telemetry=telemetry)
+        self.emulator = BoardEmulator(self.firmware, XBeeLink(host_escaped=escaped, board_escaped=escaped), path)
         self.t = 0.0
         self.lock = threading.Lock()
         self.stop = threading.Event()
@@ -64,9 +65,11 @@ def test_digi_xbee_device_opens_on_the_emulator_and_exchanges_data(tmp_path, esc
         report = device.send_data(remote, payload.encode())  # waits for our transmit status
         assert report.transmit_status == TransmitStatus.SUCCESS
         assert board.firmware.accepted == 1 and board.firmware.payload == payload
-        message = device.read_data(5)  # the board's telemetry: 'T', last seq, accepted, rejected
+        message = device.read_data(5)  # the board's telemetry (firmware/PROTOCOL.md)
         assert message is not None and str(message.remote_device.get_64bit_addr()) == f"{BOARD64:016X}"
-        assert radio.TELEMETRY.unpack(bytes(message.data)) == (ord("T"), 41, 1, 0)
+        telemetry = radio.Telemetry.decode(bytes(message.data))
+        assert (telemetry.last_seq, telemetry.accepted, telemetry.rejected) == (41, 1, 0)
+        assert telemetry.link_up and telemetry.armed and not telemetry.estop
         device.send_data(remote, b"not a motor payload")  # delivered by the radio, refused by the board
         assert board.firmware.rejected["payload"] == 1 and board.firmware.accepted == 1
     finally:
@@ -108,7 +111,8 @@ def test_our_serial_link_to_the_emulator_statuses_loss_and_recovery(tmp_path, es
 
 @pytest.mark.parametrize("escaped", [False, True])
 def test_digi_xbee_built_frames_drive_the_firmware_through_the_splitter(escaped):
-    fw = Firmware(escaped=escaped)
+    fw = CoreBoard(link="api2" if escaped else "api1")
+    link = XBeeLink(host_escaped=escaped, board_escaped=escaped)
     reader = radio.FrameReader(escaped)
     stream = b"\x00garbage\x7e\x00\x05noise"  # a false start: its checksum fails, the scan goes on
     for seq in (1, 2, 3):
@@ -117,7 +121,8 @@ def test_digi_xbee_built_frames_drive_the_firmware_through_the_splitter(escaped)
                                 rf_data=bytearray(MotorPayload(seq, True, False, (seq, 0, 0, 0)).encode()))
         stream += bytes(packet.output(escaped=escaped))
     frames = reader.feed(stream)
-    assert [fw.receive(0.0, f) for f in frames] == [True, True, True] and fw.payload.motors == (3, 0, 0, 0)
+    assert [fw.receive(0.0, link.to_board(f)) for f in frames] == [True, True, True]
+    assert fw.payload.motors == (3, 0, 0, 0)
     assert reader.discarded > 0
     back = XBeePacket.unescape_data(bytearray(frames[0])) if escaped else bytearray(frames[0])
     assert TransmitPacket.create_packet(back, OperatingMode.API_MODE).frame_id == 1
@@ -137,13 +142,17 @@ def test_splitter_finds_every_frame_however_the_bytes_are_cut(seqs, junk, data, 
 
 
 def test_a_stale_disarm_is_taken_a_stale_command_is_not():
-    fw = Firmware()
-    fw.receive(0.0, motor_frame(MotorPayload(10, True, False, (500, 0, 0, 0))))
+    fw = CoreBoard()
+
+    def frame(payload):
+        return receive_frame("digimesh", payload.encode(), HOST64, 0xFFFE, False)
+
+    fw.receive(0.0, frame(MotorPayload(10, True, False, (500, 0, 0, 0))))
     assert fw.motors(0.0)[0] == 500
-    assert not fw.receive(0.01, motor_frame(MotorPayload(10, True, False, (900, 0, 0, 0))))
-    assert fw.receive(0.02, motor_frame(MotorPayload(10, False, False, (0, 0, 0, 0))))  # the host's failsafe
+    assert not fw.receive(0.01, frame(MotorPayload(10, True, False, (900, 0, 0, 0))))
+    assert fw.receive(0.02, frame(MotorPayload(10, False, False, (0, 0, 0, 0))))  # the host's failsafe
     assert fw.motors(0.02) == (0, 0, 0, 0) and fw.last_seq == 10
-    assert fw.receive(0.03, motor_frame(MotorPayload(11, True, False, (100, 0, 0, 0)))) and fw.motors(0.03)[0] == 100
+    assert fw.receive(0.03, frame(MotorPayload(11, True, False, (100, 0, 0, 0)))) and fw.motors(0.03)[0] == 100
 
 
 def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):

@@ -1,4 +1,4 @@
-"""The radio frame codec against digi-xbee's packet classes, and the firmware emulator."""
+"""The radio frame codec against digi-xbee's packet classes (the board's side: tests/test_board.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from blimp_core import radio
-from blimp_core.firmware import Firmware, MotorDrive, drive_of
 from blimp_core.radio import FrameError, MotorPayload, motor_frame, parse_motor_frame
 
 DEST = 0x0013A20040A1B2C3  # a Digi address: always contains a byte API mode 2 escapes
@@ -47,31 +46,7 @@ def test_any_bytes_are_a_payload_or_a_frame_error(raw):
         assert str(err).startswith(("frame:", "payload:"))
 
 
-def test_every_single_bit_flip_is_rejected():
-    fw = Firmware()
-    good = motor_frame(MotorPayload(1, True, False, (100, 200, 300, 400)))
-    for i in range(len(good) * 8):
-        flipped = bytearray(good)
-        flipped[i // 8] ^= 1 << (i % 8)
-        assert not fw.receive(0.0, bytes(flipped)), f"bit {i}"
-    assert fw.accepted == 0 and fw.rejected_total == len(good) * 8
-    assert fw.motors(0.0) == (0.0, 0.0, 0.0, 0.0)
-
-
-def test_firmware_link_timeout_stale_seq_estop_and_table_b1():
-    fw = Firmware(u_max=1000, link_timeout=0.3)
-    assert fw.receive(1.0, motor_frame(MotorPayload(5, True, False, (600, -400, 0, 1000))))
-    assert fw.drives(1.0)[0] == MotorDrive(600, 1, 0) and fw.drives(1.0)[1] == MotorDrive(400, 0, 1)  # B.1
-    assert fw.drives(1.0)[0].duty == 0.6
-    assert fw.motors(1.2) == (600.0, -400.0, 0.0, 1000.0)
-    assert fw.motors(1.31) == (0.0, 0.0, 0.0, 0.0)  # no valid frame for longer than the link timeout
-    assert not fw.receive(1.4, motor_frame(MotorPayload(5, True, False, (1, 1, 1, 1))))  # replayed seq
-    assert fw.rejected["stale seq"] == 1
-    assert fw.receive(1.5, motor_frame(MotorPayload(6, True, True, (500, 500, 500, 500))))
-    assert fw.motors(1.5) == (0.0, 0.0, 0.0, 0.0)  # estop
-    assert fw.receive(1.6, motor_frame(MotorPayload(7, False, False, (500, 500, 500, 500))))
-    assert fw.motors(1.6) == (0.0, 0.0, 0.0, 0.0)  # disarmed
-    assert drive_of(-255, 255) == MotorDrive(1000, 0, 1)  # the prototype's range maps to full duty
+def test_int16_overflow_is_refused_when_encoding():
     with pytest.raises(ValueError, match="int16"):
         MotorPayload(1, True, False, (40000, 0, 0, 0)).encode()
 

@@ -33,7 +33,8 @@ def fly_short(tmp, name: str, *extra: str):
 def flown(tmp_path_factory):
     """Flown with nearly every step sent again (resend_after 2 ms, against 0.25 s): the repeats must
     change nothing, in the flight (test_steps_sent_again_change_nothing) or in its logs (the replays)."""
-    return fly_short(tmp_path_factory.mktemp("replay"), "run", "sim.resend_after=0.002")
+    # (the blimp's XBee an 802.15.4 module giving the board 0x81 frames: the board changes nothing either)
+    return fly_short(tmp_path_factory.mktemp("replay"), "run", "sim.resend_after=0.002", 'sim.board_xbee="802.15.4-16"')
 
 
 def test_steps_sent_again_change_nothing(flown):

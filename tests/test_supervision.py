@@ -45,7 +45,9 @@ def supervised_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("supervision")
     iso = Isolation(tmp)
     run = tmp / "run"
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(run), *iso.sets()], cwd=ROOT,
+    # the blimp's XBee in transparent mode: the payloads in their own envelope on the board's UART
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(run),
+                            *iso.sets('sim.board_xbee="transparent"')], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     session = iso.session("deploy/sim.toml")
     now = [0.0]

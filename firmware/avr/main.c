@@ -1,0 +1,168 @@
+/* The prototype's board: Arduino Fio (ATmega328P, 8 MHz, 3.3 V), its XBee on the hardware UART.
+ *
+ * The hardware layer only: bytes from the XBee (RX interrupt, each with its millisecond) go to the
+ * portable core (core/board.c), which says what the four motor bridges get; this file sets the PWM
+ * and direction pins and sends the core's telemetry back. Pins (README.md):
+ *   PWM (INH):  M1 OC0A PD6 (D6), M2 OC0B PD5 (D5), M3 OC2A PB3 (D11), M4 OC2B PD3 (D3)
+ *   IN1:        M1..M4 PC0..PC3 (A0..A3)
+ *   IN2:        M1 PD2 (D2), M2 PD4 (D4), M3 PD7 (D7), M4 PB4 (D12)
+ *   link LED:   PB5 (D13), on while the core's link is up
+ *   XBee UART:  PD0 RX, PD1 TX at BLIMP_BAUD (38400: 0.2 % off at 8 MHz with U2X; 57600 and 115200
+ *               are 2.1 % and 3.5 % off, too much for a reliable link)
+ *   PB0 (ICP1, D8) is kept free for the ultrasonic sensor's pulse output.
+ * Timer 1 counts microseconds (CTC at 1000) and gives the milliseconds; timers 0 and 2 make the PWM
+ * (fast PWM, 8 MHz / 8 / 256 = 3.9 kHz). */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <stdint.h>
+
+#include "../core/board.h"
+
+#ifndef F_CPU
+#define F_CPU 8000000UL
+#endif
+#ifndef BLIMP_BAUD
+#define BLIMP_BAUD 38400UL
+#endif
+#ifndef BLIMP_LINK
+#define BLIMP_LINK BB_API1 /* the blimp's XBee: AP = 1 (BB_API2, BB_TRANSPARENT) */
+#endif
+#ifndef BLIMP_FAMILY
+#define BLIMP_FAMILY BB_DIGIMESH
+#endif
+#ifndef BLIMP_HOST64
+#define BLIMP_HOST64 0x0ULL /* commands only from this XBee (SH:SL of the host's module); 0 takes any */
+#endif
+#ifndef BLIMP_U_MAX
+#define BLIMP_U_MAX 255 /* the prototype's command range */
+#endif
+#ifndef BLIMP_LINK_TIMEOUT_MS
+#define BLIMP_LINK_TIMEOUT_MS 300
+#endif
+
+#define RX_SIZE 64u /* bytes: 16 ms at 38400 baud */
+#define TX_SIZE 64u
+
+static volatile uint32_t ms;
+static volatile uint8_t rx_byte[RX_SIZE];
+static volatile uint16_t rx_ms[RX_SIZE];
+static volatile uint8_t rx_head, rx_tail;
+static volatile uint8_t tx_buf[TX_SIZE];
+static volatile uint8_t tx_head, tx_tail;
+static bb_board board;
+
+ISR(TIMER1_COMPA_vect) { ms++; }
+
+ISR(USART_RX_vect) {
+    uint8_t c = UDR0;
+    uint8_t next = (uint8_t)((rx_head + 1u) % RX_SIZE);
+    if (next != rx_tail) { /* full: the byte is lost, and the core sees a broken frame */
+        rx_byte[rx_head] = c;
+        rx_ms[rx_head] = (uint16_t)ms;
+        rx_head = next;
+    }
+}
+
+ISR(USART_UDRE_vect) {
+    if (tx_head == tx_tail) {
+        UCSR0B = (uint8_t)(UCSR0B & ~(1u << UDRIE0));
+        return;
+    }
+    UDR0 = tx_buf[tx_tail];
+    tx_tail = (uint8_t)((tx_tail + 1u) % TX_SIZE);
+}
+
+static uint32_t millis(void) {
+    uint8_t sreg = SREG;
+    cli();
+    uint32_t now = ms;
+    SREG = sreg;
+    return now;
+}
+
+static void send(const uint8_t *data, size_t n) {
+    for (size_t i = 0; i < n; i++) {
+        uint8_t next = (uint8_t)((tx_head + 1u) % TX_SIZE);
+        while (next == tx_tail) { } /* the interrupt drains it */
+        tx_buf[tx_head] = data[i];
+        tx_head = next;
+        UCSR0B = (uint8_t)(UCSR0B | (1u << UDRIE0));
+    }
+}
+
+static void set_pin(volatile uint8_t *port, uint8_t bit, uint8_t on) {
+    if (on) *port = (uint8_t)(*port | (1u << bit));
+    else *port = (uint8_t)(*port & ~(1u << bit));
+}
+
+/* A duty of counts / BB_PWM_RESOLUTION on an 8-bit timer; 0 disconnects the pin (fast PWM at OCR = 0
+   would still give a one-count pulse each period). */
+static void set_duty(volatile uint8_t *ocr, volatile uint8_t *tccr, uint8_t com_bit, uint16_t counts) {
+    uint8_t value = (uint8_t)(((uint32_t)counts * 255u + BB_PWM_RESOLUTION / 2u) / BB_PWM_RESOLUTION);
+    *ocr = value;
+    set_pin(tccr, com_bit, value != 0);
+}
+
+static void apply(const bb_drive d[4]) {
+    set_duty(&OCR0A, &TCCR0A, COM0A1, d[0].counts);
+    set_duty(&OCR0B, &TCCR0A, COM0B1, d[1].counts);
+    set_duty(&OCR2A, &TCCR2A, COM2A1, d[2].counts);
+    set_duty(&OCR2B, &TCCR2A, COM2B1, d[3].counts);
+    for (uint8_t i = 0; i < 4; i++) set_pin(&PORTC, i, d[i].in1);
+    set_pin(&PORTD, PD2, d[0].in2);
+    set_pin(&PORTD, PD4, d[1].in2);
+    set_pin(&PORTD, PD7, d[2].in2);
+    set_pin(&PORTB, PB4, d[3].in2);
+}
+
+static void init_hardware(void) {
+    /* outputs, all low: PWM pins, directions, LED */
+    DDRD = (uint8_t)((1u << PD6) | (1u << PD5) | (1u << PD3) | (1u << PD2) | (1u << PD4) | (1u << PD7) |
+                     (1u << PD1));
+    DDRB = (uint8_t)((1u << PB3) | (1u << PB4) | (1u << PB5));
+    DDRC = 0x0F;
+    PORTB = PORTC = 0;
+    PORTD = 0;
+    /* timer 1: CTC at OCR1A, clock / 8 = 1 MHz: an interrupt every millisecond */
+    TCCR1A = 0;
+    TCCR1B = (uint8_t)((1u << WGM12) | (1u << CS11));
+    OCR1A = 999;
+    TIMSK1 = (uint8_t)(1u << OCIE1A);
+    /* timers 0 and 2: fast PWM, clock / 8; the output pins connect when a duty is set */
+    TCCR0A = (uint8_t)((1u << WGM01) | (1u << WGM00));
+    TCCR0B = (uint8_t)(1u << CS01);
+    TCCR2A = (uint8_t)((1u << WGM21) | (1u << WGM20));
+    TCCR2B = (uint8_t)(1u << CS21);
+    /* the XBee's UART: 8N1, double speed */
+    UCSR0A = (uint8_t)(1u << U2X0);
+    UBRR0 = (uint16_t)(F_CPU / (8UL * BLIMP_BAUD) - 1UL);
+    UCSR0C = (uint8_t)((1u << UCSZ01) | (1u << UCSZ00));
+    UCSR0B = (uint8_t)((1u << RXEN0) | (1u << TXEN0) | (1u << RXCIE0));
+}
+
+int main(void) {
+    static const bb_config config = {
+        .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
+        .link_timeout_ms = BLIMP_LINK_TIMEOUT_MS, .telemetry_period_ms = 100, .telemetry = true,
+        .host64 = BLIMP_HOST64, .host16 = 0xFFFE,
+    };
+    bb_drive drives[4];
+    uint8_t out[BB_OUTPUT_CAP * 2u];
+    init_hardware();
+    bb_init(&board, &config);
+    sei();
+    for (;;) {
+        while (rx_tail != rx_head) {
+            uint8_t c = rx_byte[rx_tail];
+            uint16_t at = rx_ms[rx_tail];
+            rx_tail = (uint8_t)((rx_tail + 1u) % RX_SIZE);
+            uint32_t now = millis();
+            bb_feed(&board, now - (uint16_t)((uint16_t)now - at), c); /* the millisecond it came */
+        }
+        uint32_t now = millis();
+        bb_drives(&board, now, drives);
+        apply(drives);
+        set_pin(&PORTB, PB5, bb_link_up(&board, now));
+        send(out, bb_take_output(&board, now, out, sizeof out));
+    }
+}

@@ -1,0 +1,110 @@
+/* The blimp board's portable core: the XBee byte stream in, the four motor drives out (PROTOCOL.md).
+ *
+ * C11, no dynamic memory, no hardware: a board's hardware layer (avr/, stm32f103/) feeds it each byte
+ * its UART receives from the XBee with the millisecond it came, asks it for the drives to set, and
+ * writes back the bytes it has for the XBee (telemetry). The same file is compiled for the host and is
+ * the board of every simulated flight (blimp_core/board.py). */
+#ifndef BLIMP_BOARD_H
+#define BLIMP_BOARD_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#define BB_PWM_RESOLUTION 1000u   /* duty counts of a full period; each board scales to its timer */
+#define BB_MAX_FRAME_DATA 100u    /* a longer length field is noise: resynchronise */
+#define BB_BYTE_GAP_MS 5u         /* a frame's bytes come back to back: a longer pause cuts it */
+#define BB_PAYLOAD_LEN 17u        /* the motor command payload */
+#define BB_TELEMETRY_LEN 19u      /* the telemetry payload */
+#define BB_OUTPUT_CAP 48u         /* the largest frame the board sends (a telemetry transmit request) */
+
+/* What the XBee's UART carries (the module's AP setting). */
+enum bb_link { BB_TRANSPARENT = 0, BB_API1 = 1, BB_API2 = 2 };
+/* The module's family: which transmit frame carries the telemetry (receive frames of both are read). */
+enum bb_family { BB_DIGIMESH = 0 /* 0x10 out; also Zigbee, XBee3 */, BB_802154 = 1 /* 0x00 out */ };
+
+enum bb_reject {
+    BB_REJECT_FRAME = 0,  /* bad length or checksum, or cut by a pause */
+    BB_REJECT_TYPE,       /* an API frame that is not a receive frame */
+    BB_REJECT_ADDRESS,    /* from another source than the host's XBee */
+    BB_REJECT_PAYLOAD,    /* length, CRC, magic, version or flags */
+    BB_REJECT_STALE,      /* an armed command whose seq is not newer than the last taken */
+    BB_REJECT_REASONS
+};
+
+#define BB_FLAG_ARMED 0x01u
+#define BB_FLAG_ESTOP 0x02u
+
+typedef struct {
+    uint16_t counts;  /* of BB_PWM_RESOLUTION, to the bridge's INH */
+    uint8_t in1, in2; /* Table B.1: 1/0 forward, 0/1 backward, 0/0 stopped */
+} bb_drive;
+
+typedef struct {
+    uint32_t seq;
+    uint8_t flags;
+    int16_t motors[4]; /* M1..M4, command units */
+} bb_command;
+
+typedef struct {
+    uint8_t link;                 /* enum bb_link */
+    uint8_t family;               /* enum bb_family */
+    int16_t u_max;                /* full command: 1000 (V2), 255 (prototype) */
+    uint16_t link_timeout_ms;     /* no valid command for longer: all motors zero */
+    uint16_t telemetry_period_ms; /* at most one telemetry frame per period (0: one per command) */
+    bool telemetry;
+    uint64_t host64;              /* commands only from this XBee (0: any); telemetry goes to it */
+    uint16_t host16;              /* for 16-bit receive frames (0x81): 0xFFFE takes any */
+} bb_config;
+
+typedef struct {
+    uint32_t accepted;
+    uint32_t rejected[BB_REJECT_REASONS];
+    uint32_t ignored;    /* status frames of the board's own XBee (0x88, 0x89, 0x8A, 0x8B) */
+    uint32_t discarded;  /* bytes outside any frame */
+    uint32_t telemetry_sent;
+} bb_stats;
+
+typedef struct {
+    bb_config cfg;
+    /* the frame being read, unescaped, from its start byte */
+    uint8_t buf[4u + BB_MAX_FRAME_DATA];
+    uint16_t n;
+    bool escape_next;
+    bool any_byte;
+    uint32_t last_byte_ms;
+    /* the commands */
+    bool have_seq, have_command, have_valid;
+    uint32_t last_seq;
+    uint32_t last_valid_ms;
+    bb_command command;
+    /* telemetry */
+    bool telemetry_due, any_telemetry;
+    uint32_t last_telemetry_ms;
+    uint8_t out[BB_OUTPUT_CAP * 2u]; /* escaped in API 2: at most twice as long */
+    uint8_t out_len;
+    bb_stats stats;
+} bb_board;
+
+void bb_init(bb_board *b, const bb_config *cfg);
+/* One byte from the XBee's UART, received at now_ms; true when it completed an accepted command. */
+bool bb_feed(bb_board *b, uint32_t now_ms, uint8_t byte);
+/* n bytes received at now_ms, one after the other; the number of commands they completed and were taken. */
+size_t bb_feed_bytes(bb_board *b, uint32_t now_ms, const uint8_t *data, size_t n);
+/* The four drives to set at now_ms (all zero without a fresh, armed command). */
+void bb_drives(const bb_board *b, uint32_t now_ms, bb_drive out[4]);
+/* Moves the bytes the board has for its XBee (a telemetry frame) into dst; their number. */
+size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap);
+bool bb_link_up(const bb_board *b, uint32_t now_ms);
+/* The last command taken (false before the first). */
+bool bb_last_command(const bb_board *b, bb_command *out);
+/* The newest seq taken (false before the first command): a disarm may repeat an older one. */
+bool bb_newest_seq(const bb_board *b, uint32_t *out);
+const bb_stats *bb_get_stats(const bb_board *b);
+size_t bb_board_size(void);
+
+/* Helpers, exposed for the tests and the hardware layers. */
+uint16_t bb_crc16(const uint8_t *data, size_t n); /* CRC-16/CCITT-FALSE */
+bb_drive bb_drive_of(int16_t command, int16_t u_max); /* Table B.1 */
+
+#endif

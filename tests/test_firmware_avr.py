@@ -1,0 +1,192 @@
+"""The real Fio image (firmware/avr, built by avr-gcc) run in simavr with its UART on a pseudo-terminal
+(firmware/simavr/harness.c), driven by the radio bridge over the serial path through an emulated XBee
+pair: the PWM and direction registers it sets (Table B.1), zero within its link timeout once the
+frames stop, zero at an estop."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import pytest
+
+from apps.board_emulator import BoardEmulator
+from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand, RadioStatus
+from blimp_core.xbee_link import XBeeLink
+from conftest import ROOT, firmware_build, wait_for
+
+pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
+
+U_MAX = 255  # the Fio image's command range (the prototype's)
+LINK_TIMEOUT = 0.3  # s, BLIMP_LINK_TIMEOUT_MS
+REPORT_SLICE = 0.0005  # s of AVR time between the harness's looks at the registers
+
+
+class SimulatedFio:
+    """The harness's process: the pins it reports and the bytes it took, on the AVR's own clock."""
+
+    def __init__(self, link_path):
+        build = firmware_build("avr", "simavr")
+        self.proc = subprocess.Popen([str(build / "simavr" / "blimp-avr-sim"), str(build / "avr" / "blimp-fio.elf"),
+                                      str(link_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.pins: list[tuple[float, list[int]]] = []  # (AVR s, registers)
+        self.inputs: list[float] = []  # AVR s of each burst of bytes taken
+        self.ready = threading.Event()
+        self.lock = threading.Lock()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+        assert self.ready.wait(20), "the simavr harness did not start"
+
+    def _read(self):
+        for line in self.proc.stdout:
+            words = line.split()
+            if words[:1] == ["ready"]:
+                self.ready.set()
+            elif words[:1] == ["pins"]:
+                with self.lock:
+                    self.pins.append((int(words[1]) / 1e6, [int(w) for w in words[2:]]))
+            elif words[:1] == ["in"]:
+                with self.lock:
+                    self.inputs.append(int(words[1]) / 1e6)
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait(10)
+
+    def motors(self, registers: list[int]) -> list[float]:
+        """Each motor's signed duty (-1..1) from OCR0A OCR0B OCR2A OCR2B TCCR0A TCCR2A PORTB PORTC PORTD,
+        with the pins of firmware/avr/main.c."""
+        ocr = registers[0:4]
+        tccr0a, tccr2a, portb, portc, portd = registers[4:9]
+        connected = [tccr0a & 0x80, tccr0a & 0x20, tccr2a & 0x80, tccr2a & 0x20]  # COM0A1 COM0B1 COM2A1 COM2B1
+        in1 = [portc >> i & 1 for i in range(4)]
+        in2 = [portd >> 2 & 1, portd >> 4 & 1, portd >> 7 & 1, portb >> 4 & 1]
+        out = []
+        for i in range(4):
+            assert not (in1[i] and in2[i]), f"M{i + 1}: IN1 and IN2 both high"
+            duty = ocr[i] / 255 if connected[i] else 0.0
+            out.append((in1[i] - in2[i]) * duty)
+        return out
+
+
+class SerialBoard:
+    """The Fio behind the blimp's XBee, for the emulated XBee pair: the bytes its UART gets go to the pty."""
+
+    def __init__(self, link_path):
+        self.fd = os.open(link_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(self.fd)
+        self.radio_off = False  # the radio between the XBees fails: nothing reaches the board
+
+    def receive(self, t, data: bytes) -> bool:
+        if not self.radio_off:
+            os.write(self.fd, data)
+        return False  # the board's verdict comes back in its telemetry
+
+    def take_output(self, t) -> bytes:
+        try:
+            return os.read(self.fd, 4096)
+        except BlockingIOError:
+            return b""
+
+    def close(self):
+        os.close(self.fd)
+
+
+def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp_path, iso):
+    fio = SimulatedFio(tmp_path / "fio-uart")
+    board = SerialBoard(tmp_path / "fio-uart")
+    xbee = BoardEmulator(board, XBeeLink(host_escaped=True, board_escaped=False), tmp_path / "xbee")
+    stop = threading.Event()
+    telemetry = []
+    lock = threading.Lock()
+
+    def pump():  # the host's XBee and the radio, polled as the simulator does
+        while not stop.wait(0.001):
+            with lock:
+                before = len(xbee.replies)
+                xbee.poll(0.0)
+                telemetry.extend(r for _, r in xbee.replies[before:])
+
+    pumping = threading.Thread(target=pump, daemon=True)
+    pumping.start()
+    router = iso.router("deploy/lab.toml")
+    session = iso.session("deploy/lab.toml")
+    statuses: list[RadioStatus] = []
+    sub = session.declare_subscriber("blimp/v1/radio/status",
+                                     lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))
+    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml", "--process",
+                               "radio", *iso.sets(f'radio_bridge.serial_port="{tmp_path / "xbee"}"',
+                                                  'vehicle.model="prototype"', "recording.enabled=false")],
+                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    alt = session.declare_publisher("blimp/v1/cmd/altitude")
+    planar = session.declare_publisher("blimp/v1/cmd/planar")
+    sent = [0]
+
+    def commands(duration: float) -> None:  # at 100 Hz: u_z = -150, u = 120, v = 40
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            sent[0] += 1
+            k, stamp = sent[0], time.monotonic()
+            alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=-150.0, z_hat=1.5, z_dot_hat=0.0,
+                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
+            planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=120.0, v_spin=40.0,
+                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
+            threading.Event().wait(0.01)
+
+    def driving() -> bool:
+        with fio.lock:
+            return bool(fio.pins) and any(fio.motors(fio.pins[-1][1]))
+
+    try:
+        wait_for(lambda: statuses and statuses[-1].link_up, 15, "the bridge's link up")
+        commands(1.0)
+        wait_for(driving, 5, "the Fio driving its motors")
+        with fio.lock:
+            duties = fio.motors(fio.pins[-1][1])
+        # M1 = (u - v)/2 = 40, M2 = M4 = u_z = -150, M3 = (u + v)/2 = 80, of 255: Table B.1's duty and direction
+        for got, want in zip(duties, (40, -150, 80, -150)):
+            assert abs(got - want / U_MAX) <= 0.01, (duties, "want", [m / U_MAX for m in (40, -150, 80, -150)])
+        with lock:
+            assert telemetry, "no telemetry from the Fio"  # its reports reached the host as 0x90 frames
+
+        # the radio fails while the host goes on sending: the Fio zeroes within its link timeout
+        board.radio_off = True
+        threading.Thread(target=commands, args=(1.0,), daemon=True).start()
+        wait_for(lambda: not driving(), 5, "the Fio zeroing without frames")
+        with fio.lock:
+            zero_at = next(t for t, regs in reversed(fio.pins) if not any(fio.motors(regs)))
+            last_in = max(t for t in fio.inputs if t <= zero_at)
+        assert LINK_TIMEOUT - 0.01 <= zero_at - last_in <= LINK_TIMEOUT + 0.01 + 2 * REPORT_SLICE, (zero_at, last_in)
+        time.sleep(1.1)
+
+        # the radio back and the bridge re-armed (the lab latches after its command_stale): driving again;
+        # then the operator's estop: zero while frames keep coming
+        board.radio_off = False
+        operator = session.declare_publisher("blimp/v1/mission/command")
+        operator.put(MissionCommand(seq=1, stamp=0.0, command="arm").encode())
+        commands(0.5)
+        wait_for(driving, 5, "the Fio driving again")
+        operator.put(MissionCommand(seq=2, stamp=0.0, command="estop").encode())
+        estop_wall = time.monotonic()
+        commands(0.5)
+        wait_for(lambda: not driving(), 5, "the Fio zeroing at the estop")
+        assert time.monotonic() - estop_wall < 1.0
+        with fio.lock:
+            zeroed = next(i for i in range(len(fio.pins) - 1, -1, -1) if any(fio.motors(fio.pins[i][1]))) + 1
+            after = [fio.motors(regs) for _, regs in fio.pins[zeroed:]]
+        assert after and not any(any(m) for m in after)  # and it stays zero
+    finally:
+        stop.set()
+        pumping.join(2)
+        bridge.terminate()
+        bridge.communicate(timeout=10)
+        sub.undeclare()
+        session.close()
+        router.close()
+        xbee.close()
+        board.close()
+        fio.close()
