@@ -3,11 +3,13 @@ its board (the firmware's C core, blimp_core/board.py), on a pseudo-terminal pai
 and digi-xbee's XBeeDevice can be run end to end without a radio.
 
 On the slave side of the pty (linked at `link_path`, which is what the radio bridge opens):
-- AT commands (0x08, 0x09) get AT responses (0x88) like a DigiMesh XBee (AP answers the API mode);
-  replies wait REPLY_DELAY first, since digi-xbee 1.5.0 misses a reply that comes before it waits.
+- AT commands (0x08, 0x09) get AT responses (0x88) like a Series 1 XBee with DigiMesh or 802.15.4
+  firmware (link.host_family: HV, VR; AP answers the API mode); replies wait REPLY_DELAY first, since
+  digi-xbee 1.5.0 misses a reply that comes before it waits. In transparent mode (AP = 0) there are no
+  AT frames: the bytes go on the air as they are.
 - Transmit requests go over the emulated radio (blimp_core/xbee_link.py) to the board's UART as the
-  receive frame of the blimp's XBee; each gets a transmit status (0x8B) when its frame id is not 0:
-  delivered, as a radio in range would say. Bytes that make no whole, checksummed frame are counted by
+  receive frame of the blimp's XBee; each gets a transmit status (0x8B; 0x89 on 802.15.4) when its
+  frame id is not 0: delivered, as a radio in range would say. An 802.15.4 module drops a 0x10. Bytes that make no whole, checksummed frame are counted by
   the reader (`reader.discarded`).
 - What the board writes back (its telemetry, when its core is configured to send it) reaches the host
   as a receive packet (0x90) from the blimp's XBee.
@@ -27,8 +29,9 @@ from blimp_core.timing import elapsed
 from blimp_core.xbee_link import HOST64, XBeeLink
 
 REPLY_DELAY = 0.005  # wall s
-HARDWARE_VERSION = b"\x17\x41"  # XB24-Axx-xx ...
-FIRMWARE_VERSION = b"\x80\x75"  # ... with DigiMesh firmware: 0x10 / 0x8B / 0x90 frames
+HARDWARE_VERSION = b"\x17\x41"  # XB24-Axx-xx (Series 1) ...
+FIRMWARE_VERSION = {"digimesh": b"\x80\x75",  # ... with DigiMesh 2.4 firmware: 0x10 / 0x8B / 0x90 frames
+                    "802.15.4": b"\x10\xef"}  # ... with the legacy 802.15.4 firmware: 0x00 / 0x89 / 0x80
 
 
 class BoardEmulator:
@@ -40,6 +43,7 @@ class BoardEmulator:
         self.link_path = Path(link_path)
         self.escaped = link.host_escaped
         self.not_taken = 0  # transmit requests that reached the board and drove nothing
+        self.dropped = 0  # frames the emulated module does not know (0x10 on a Series 1 802.15.4 module)
         self.reader = radio.FrameReader(self.escaped)
         self.master: int | None = None
         self.slave: int | None = None
@@ -114,6 +118,8 @@ class BoardEmulator:
         self.replies.append((elapsed() + REPLY_DELAY, raw))
 
     def _handle(self, t: float, raw: bytes) -> int:
+        if self.link.host_transparent:  # AP = 0: no AT frames, no statuses, the bytes go on the air
+            return self._to_board(t, raw)
         data = radio.parse_api_frame(raw, self.escaped)  # whole and checksummed: the reader saw to it
         kind = data[0]
         if kind in (radio.AT_COMMAND, radio.AT_COMMAND_QUEUE) and len(data) >= 4:
@@ -121,8 +127,16 @@ class BoardEmulator:
             command = bytes(data[2:4])
             self._reply(radio.at_response(data[1], command, self._at_value(command), escaped=self.escaped))
             return 0
-        if kind == radio.TRANSMIT_REQUEST and len(data) > 1 and data[1]:
-            self._reply(radio.transmit_status(data[1], 0, escaped=self.escaped))
+        legacy = self.link.host_family == "802.15.4"
+        if legacy and kind == radio.TRANSMIT_REQUEST:  # a Series 1 802.15.4 module does not know 0x10
+            self.dropped += 1
+            return 0
+        if len(data) > 1 and data[1] and kind in (radio.TRANSMIT_REQUEST, radio.TX64_REQUEST, radio.TX16_REQUEST):
+            self._reply(radio.api_frame(bytes((radio.TX_STATUS_802154, data[1], 0)), self.escaped) if legacy
+                        else radio.transmit_status(data[1], 0, escaped=self.escaped))
+        return self._to_board(t, raw)
+
+    def _to_board(self, t: float, raw: bytes) -> int:
         uart = self.link.to_board(raw)
         if uart is None:
             return 0
@@ -134,7 +148,7 @@ class BoardEmulator:
         return {
             b"AP": bytes((2 if self.escaped else 1,)),
             b"HV": HARDWARE_VERSION,
-            b"VR": FIRMWARE_VERSION,
+            b"VR": FIRMWARE_VERSION[self.link.host_family],
             b"SH": struct.pack(">I", HOST64 >> 32),
             b"SL": struct.pack(">I", HOST64 & 0xFFFFFFFF),
             b"NI": b"BLIMP",

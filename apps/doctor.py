@@ -2,20 +2,22 @@
 check, each failure with what to do about it. Exit 0 when every check passed, 1 otherwise.
 
 Checks: the NatNet server answers (SERVERINFO) and streams (frames per second), each vehicle's rigid
-body is in the stream and tracked; the serial port is there and opens; the host's XBee answers an AT
-command in the configured API mode; the blimp's XBee acknowledges a frame (a disarmed one: motors zero,
-so the check is safe with a blimp on the floor).
+body is in the stream and tracked; the serial port is there and opens (or why not: missing,
+permission, busy and with whom); the serial rate carries the commands in the configured API mode; the
+host's XBee answers HV, VR and AP in the configured API mode and is a family we speak (Series 1
+802.15.4, DigiMesh, Zigbee, S2C, XBee3), matching [radio_bridge] family; the blimp's XBee acknowledges
+a frame (a disarmed one: motors zero, so the check is safe with a blimp on the floor), or in
+transparent mode the board answers it with telemetry.
 """
 
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass
 
 from blimp_core import config as configmod
 from blimp_core import radio
-from blimp_core.radio import MotorPayload, motor_frame
+from blimp_core.radio import MotorPayload
 from blimp_core.timing import elapsed
 
 LISTEN = 2.0  # wall s of stream to measure
@@ -86,58 +88,86 @@ def check_natnet(deployment) -> list[Check]:
 def check_radio(deployment) -> list[Check]:
     import serial
 
-    from apps.serial_link import SerialLink
+    from apps.serial_link import SerialLink, open_failure
 
     cfg = deployment["radio_bridge"]
     if cfg["transport"] != "serial":
         return [Check(True, "radio", f"transport is {cfg['transport']!r}: no serial port to check")]
     path = cfg["serial_port"]
-    if not os.path.exists(path):
-        return [Check(False, "serial port", f"{path} does not exist",
-                      "plug the XBee in and look for it with: ls /dev/ttyUSB* /dev/serial/by-id/; set "
-                      "[radio_bridge] serial_port")]
     try:
-        serial.Serial(path, cfg["baud"]).close()
+        serial.Serial(path, cfg["baud"], exclusive=True).close()
     except (serial.SerialException, OSError) as err:
-        return [Check(False, "serial port", f"{path}: {err}",
-                      "another program has it open, or this user may not use it: sudo usermod -aG dialout $USER "
-                      "(then log in again)")]
+        why = open_failure(path, err)
+        return [Check(False, "serial port", why.split(": ", 1)[0] if ": " in why else why,
+                      why.split(": ", 1)[1] if ": " in why else "see the error above")]
     checks = [Check(True, "serial port", f"{path} opens at {cfg['baud']} baud")]
-    escaped = cfg["api_mode"] == 2
+    dest64 = int(cfg["dest64"], 16)
+    mode = radio.XBeeMode("digimesh" if cfg["family"] == "auto" else cfg["family"], cfg["api_mode"])
+    verdict, line = radio.baud_check(mode, dest64, deployment["controllers"]["rate"], cfg["baud"])
+    checks.append(Check(verdict != "fail", "serial rate", line + (" (warning)" if verdict == "warn" else ""),
+                        "set the XBee's BD higher with XCTU (BD = 7: 115200 baud) and [radio_bridge] baud to match"))
     answers: dict[int, bytes] = {}
+    at: dict[bytes, bytes | None] = {}
     arrived = threading.Event()
 
     def on_frame(data: bytes) -> None:
+        if data[:1] == bytes((radio.AT_RESPONSE,)) and len(data) >= 5:
+            at[bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
         answers[data[0]] = data
         arrived.set()
 
-    link = SerialLink(path, cfg["baud"], escaped, on_frame=on_frame).start()
-    try:
-        deadline = elapsed() + 2.0
-        while not link.up and elapsed() < deadline:
-            threading.Event().wait(0.02)
-        link.send(radio.api_frame(bytes((radio.AT_COMMAND, 1)) + b"AP", escaped))
-        deadline = elapsed() + 1.0
-        while radio.AT_RESPONSE not in answers and elapsed() < deadline:
+    def wait(until, seconds: float) -> None:
+        deadline = elapsed() + seconds
+        while not until() and elapsed() < deadline:
             arrived.wait(0.05)
-        at = answers.get(radio.AT_RESPONSE)
-        if at is None:
+            arrived.clear()
+
+    link = SerialLink(path, cfg["baud"], mode.escaped, on_frame=on_frame).start()
+    try:
+        wait(lambda: link.up, 2.0)
+        disarmed = MotorPayload(0, False, False, (0, 0, 0, 0))  # motors zero: safe with a blimp on the floor
+        if mode.transparent:
+            checks.append(Check(True, "xbee module", "transparent mode (AP = 0): not asked (AT needs its command "
+                                "mode); the board's telemetry tells"))
+            link.send(mode.frame(disarmed, dest64))
+            wait(lambda: radio.TELEMETRY_MAGIC in answers, 2.0)
+            telemetry = answers.get(radio.TELEMETRY_MAGIC)
+            checks.append(Check(telemetry is not None, "blimp radio", "the board answered a disarmed frame with its "
+                                "telemetry" if telemetry else "no telemetry back in 2 s",
+                                "switch the blimp on; both modules AP = 0 on one channel and PAN ID, this module's DH/DL "
+                                "= the blimp's SH/SL and the blimp's DH/DL = this one's"))
+            return checks
+        for i, command in enumerate((b"HV", b"VR", b"AP")):
+            link.send(radio.api_frame(bytes((radio.AT_COMMAND, i + 1)) + command, mode.escaped))
+        wait(lambda: len(at) == 3, 1.0)
+        if not at:
             checks.append(Check(False, "xbee module", "no answer to an AT command in 1 s",
                                 f"the module is not in API mode {cfg['api_mode']} at {cfg['baud']} baud: set AP and BD "
                                 "with XCTU to match [radio_bridge] api_mode and baud"))
             return checks
-        mode = at[5] if len(at) > 5 else None
-        checks.append(Check(mode == cfg["api_mode"], "xbee module", f"answers, AP = {mode}",
-                            f"set [radio_bridge] api_mode = {mode}, or AP = {cfg['api_mode']} on the module"))
-        dest64 = int(cfg["dest64"], 16)
-        link.send(motor_frame(MotorPayload(0, False, False, (0, 0, 0, 0)), dest64, 2, escaped))  # disarmed: safe
-        deadline = elapsed() + 2.0
-        while radio.TRANSMIT_STATUS not in answers and elapsed() < deadline:
-            arrived.wait(0.05)
-        status = answers.get(radio.TRANSMIT_STATUS)
-        delivery = radio.parse_transmit_status(status)[1] if status else None
-        checks.append(Check(delivery == 0, "blimp radio", f"{cfg['dest64']} acknowledged a disarmed frame"
-                            if delivery == 0 else (f"delivery status {delivery:#04x}" if status else "no transmit status"),
+        ap = at.get(b"AP")[0] if at.get(b"AP") else None
+        found = radio.identify_module(at.get(b"HV") or b"", at.get(b"VR") or b"")
+        what = found[1] if found else f"unknown module (HV {(at.get(b'HV') or b'').hex()}, VR {(at.get(b'VR') or b'').hex()})"
+        if ap != cfg["api_mode"]:
+            checks.append(Check(False, "xbee module", f"{what}, AP = {ap}",
+                                f"set [radio_bridge] api_mode = {ap}, or AP = {cfg['api_mode']} on the module"))
+            return checks
+        if found is None or (cfg["family"] != "auto" and cfg["family"] != found[0]):
+            checks.append(Check(False, "xbee module", f"{what}, AP = {ap}" + (
+                f": it speaks {found[0]} frames, [radio_bridge] family = {cfg['family']!r}" if found else ""),
+                f"set [radio_bridge] family = \"{found[0] if found else 'digimesh'}\" (or \"auto\")"))
+            return checks
+        mode = radio.XBeeMode(found[0], cfg["api_mode"])
+        checks.append(Check(True, "xbee module", f"{what}, AP = {ap}: {mode.describe()}"))
+        link.send(mode.frame(disarmed, dest64, 9))
+        status_type = radio.TX_STATUS_802154 if found[0] == "802.15.4" else radio.TRANSMIT_STATUS
+        wait(lambda: status_type in answers, 2.0)
+        status = answers.get(status_type)
+        delivered = mode.delivery(status) if status else None
+        checks.append(Check(bool(delivered and delivered[1]), "blimp radio", f"{cfg['dest64']} acknowledged a "
+                            "disarmed frame" if delivered and delivered[1] else
+                            (f"delivery status {status[-2 if status_type == radio.TRANSMIT_STATUS else 2]:#04x}"
+                             if status else "no transmit status"),
                             "switch the blimp on and check [radio_bridge] dest64 = SH+SL of the blimp's XBee "
                             "(both modules on the same channel and PAN ID)"))
         return checks

@@ -42,7 +42,7 @@ from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
 from blimp_core.timing import elapsed
-from blimp_core.xbee_link import HOST16, HOST64, XBeeLink
+from blimp_core.xbee_link import HOST16, HOST64, XBeeLink, command_of
 
 READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
@@ -67,7 +67,8 @@ class Vehicle:
         chosen = rigid_body_of(node.deployment, name)  # what the bridge will look for
         self.body = natnet.RigidBodyDef(name if isinstance(chosen, int) else chosen,
                                         chosen if isinstance(chosen, int) else index + 1)
-        host_escaped = node.deployment["radio_bridge"]["api_mode"] == 2
+        bridge = node.deployment["radio_bridge"]
+        host_escaped = bridge["api_mode"] == 2
         board_link = "transparent" if cfg["board_xbee"] == "transparent" else f"api{cfg['board_api_mode']}"
         # the board: the firmware's core, taking commands from the host's XBee only
         self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
@@ -76,8 +77,9 @@ class Vehicle:
                               host16=HOST16 if cfg["board_xbee"] == "802.15.4-16" else 0xFFFE,
                               telemetry=cfg["radio"] == "serial" and cfg["telemetry"])
         self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
-                              board_escaped=board_link == "api2",
-                              board64=int(node.deployment["radio_bridge"]["dest64"], 16))
+                              host_family=cfg["host_xbee"],
+                              host_transparent=bridge["api_mode"] == 0, board_escaped=board_link == "api2",
+                              board64=int(bridge["dest64"], 16))
         self.not_taken = 0  # frames that reached the board and drove nothing
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
@@ -113,16 +115,10 @@ class Vehicle:
 
 
 def seq_of(raw: bytes) -> int:
-    """The payload seq of a frame, or -1 when it does not parse (the firmware will count it)."""
-    from blimp_core.radio import FrameError, parse_motor_frame
-
-    try:
-        return parse_motor_frame(raw).seq
-    except FrameError:
-        try:
-            return parse_motor_frame(raw, escaped=True).seq
-        except FrameError:
-            return -1
+    """The payload seq of a frame the host wrote, or -1 when it does not parse (the XBees or the board
+    will count it)."""
+    command = command_of(raw)
+    return -1 if command is None else command.seq
 
 
 def frames_rejected(v: Vehicle) -> int:
@@ -281,11 +277,9 @@ class RadioFaults:
         self.dropped = self.corrupted = 0
         self.accepted_intact = self.accepted_altered = 0  # corrupted frames the board took anyway
 
-    def check_accepted(self, original: bytes, taken, escaped: bool) -> None:
+    def check_accepted(self, original: bytes, taken) -> None:
         """A corrupted frame passed every check: were its motor commands still the ones sent?"""
-        from blimp_core.radio import parse_motor_frame
-
-        if parse_motor_frame(original, escaped) == taken:
+        if command_of(original) == taken:
             self.accepted_intact += 1
         else:
             self.accepted_altered += 1
@@ -443,7 +437,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                     if not v.firmware.receive(t, received):
                         v.not_taken += 1
                     elif received != uart:  # corrupted on the board's UART, yet taken
-                        v.faults.check_accepted(raw, v.firmware.payload, v.radio.host_escaped)
+                        v.faults.check_accepted(raw, v.firmware.payload)
                 v.frames.clear()
                 node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
                 for done in [seq for seq in v.resent if seq < k - 100]:

@@ -31,8 +31,8 @@ from blimp_core.flight import mix_motors
 from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     State
 from blimp_core.params import vehicle_params
-from blimp_core.radio import RECEIVE_PACKET, TRANSMIT_STATUS, FrameError, MotorPayload, motor_frame, \
-    parse_transmit_status
+from blimp_core.radio import AT_COMMAND, AT_RESPONSE, FrameError, MotorPayload, Telemetry, XBeeMode, api_frame, \
+    baud_check, identify_module, receive_payload
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.timing import elapsed
 
@@ -67,7 +67,15 @@ def required_nodes(node: Node) -> list[str]:
 def build(node: Node, cfg: dict) -> None:
     u_max = vehicle_params(node.deployment["vehicle"]).altitude.u_max
     dest64 = int(cfg["dest64"], 16)
-    escaped = cfg["api_mode"] == 2
+    detect = cfg["transport"] == "serial" and cfg["family"] == "auto" and cfg["api_mode"] != 0
+    mode = XBeeMode("digimesh" if cfg["family"] == "auto" else cfg["family"], cfg["api_mode"])
+    if cfg["transport"] == "serial":
+        verdict, line = baud_check(mode, dest64, node.deployment["controllers"]["rate"], cfg["baud"])
+        if verdict == "fail":
+            node.log.error("the serial line cannot carry the commands: %s; set the XBee's BD and [radio_bridge] "
+                           "baud higher (and [controllers] rate)", line)
+            raise SystemExit(2)
+        (node.log.warning if verdict == "warn" else node.log.info)("serial line: %s", line)
     motors_out = node.publisher("motors", Motors)
     status = node.publisher("radio/status", RadioStatus, reliable=False)
     counts = {"sent": 0, "acked": 0, "failed": 0}
@@ -92,19 +100,77 @@ def build(node: Node, cfg: dict) -> None:
     else:
         from apps.serial_link import SerialLink
 
+        module = {"identified": not detect, "answers": {}, "asked_at": -10.0, "said": ""}
+
+        def on_telemetry(rf: bytes) -> None:
+            try:
+                Telemetry.decode(rf)
+            except FrameError as err:
+                node.reject("radio/telemetry", str(err))
+                return
+            node.events["telemetry"] += 1
+
         def on_frame(data: bytes) -> None:  # node loop
-            if data[0] == TRANSMIT_STATUS:
-                try:
-                    frame_id, delivery = parse_transmit_status(data)
-                except FrameError as err:
-                    node.reject("radio/serial", str(err))
-                    return
-                if outstanding.pop(frame_id, None) is not None:
-                    counts["acked" if delivery == 0 else "failed"] += 1
-            elif data[0] == RECEIVE_PACKET:
-                node.events["telemetry"] += 1
+            if mode.transparent:  # the board's envelopes come as they are
+                on_telemetry(data)
+                return
+            try:
+                status = mode.delivery(data)
+            except FrameError as err:
+                node.reject("radio/serial", str(err))
+                return
+            if status is not None:
+                if outstanding.pop(status[0], None) is not None:
+                    counts["acked" if status[1] else "failed"] += 1
+            elif data[0] == AT_RESPONSE and len(data) >= 5:
+                module["answers"][bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
+                identify()
+            elif (received := receive_payload(data)) is not None:
+                on_telemetry(received[1])
+
+        def say(level, text: str, *args) -> None:  # once per change of what is wrong
+            line = text % args
+            if line != module["said"]:
+                module["said"] = line
+                level("%s", line)
+
+        def ask_module() -> None:
+            """The module's HV, VR and AP (AT queries), every second until it answers."""
+            if module["identified"] or not link.up or elapsed() - module["asked_at"] < 1.0:
+                return
+            if module["asked_at"] >= 0 and not module["answers"]:
+                say(node.log.error, "the XBee on %s does not answer AT queries in API mode %d at %d baud: set its "
+                    "AP and BD to [radio_bridge] api_mode and baud (XCTU), or set [radio_bridge] family",
+                    link.port_name, cfg["api_mode"], cfg["baud"])
+            module["asked_at"] = elapsed()
+            for i, command in enumerate((b"HV", b"VR", b"AP")):
+                link.send(api_frame(bytes((AT_COMMAND, 0xF0 + i)) + command, mode.escaped))
+
+        def identify() -> None:
+            nonlocal mode
+            answers = module["answers"]
+            if module["identified"] or not all(c in answers for c in (b"HV", b"VR", b"AP")):
+                return
+            found = identify_module(answers[b"HV"] or b"", answers[b"VR"] or b"")
+            ap = answers[b"AP"][0] if answers[b"AP"] else None
+            if ap != cfg["api_mode"]:
+                say(node.log.error, "the XBee is in AP = %s but [radio_bridge] api_mode = %d: set one to the other",
+                    ap, cfg["api_mode"])
+                return
+            if found is None:
+                say(node.log.error, "unknown XBee (HV %s, VR %s): set [radio_bridge] family", answers[b"HV"].hex(),
+                    answers[b"VR"].hex())
+                return
+            mode = XBeeMode(found[0], cfg["api_mode"])
+            module["identified"] = True
+            node.log.info("XBee: %s; %s", found[1], mode.describe())
+            node.events[f"xbee_{found[0]}"] = 1
+            on_link(True, f"{link.port_name}: {found[1]}")
 
         def on_link(up: bool, why: str) -> None:  # node loop
+            if up and not module["identified"]:
+                ask_module()  # up once it is known what it speaks
+                return
             failsafe.on_link(up)
             if up:
                 node.log.info("radio link up: %s", why)
@@ -113,30 +179,38 @@ def build(node: Node, cfg: dict) -> None:
             else:
                 node.events["radio_link_losses"] += 1
                 node.log.warning("radio link LOST: %s (reopening every %.1f s)", why, link.retry_period)
+                module.update(identified=not detect, answers={}, asked_at=-10.0)  # another module may come back
             advance()
             publish_status()
 
-        link = SerialLink(serial_port_path(node, cfg), cfg["baud"], escaped,
+        def on_error(why: str) -> None:  # node loop
+            node.events["serial_open_failures"] += 1
+            say(node.log.error, "serial port: %s", why)
+
+        link = SerialLink(serial_port_path(node, cfg), cfg["baud"], mode.escaped,
                           on_frame=lambda d: node.inject(on_frame, d),
-                          on_state=lambda up, why: node.inject(lambda a: on_link(*a), (up, why)))
+                          on_state=lambda up, why: node.inject(lambda a: on_link(*a), (up, why)),
+                          on_error=lambda why: node.inject(on_error, why))
         link.start()
         node.on_close(link.stop)
+        if detect:
+            node.every(0.2, lambda: ask_module(), wall=True, counted=False)
 
         def transmit(raw: bytes) -> bool:
-            return link.send(raw)
+            return module["identified"] and link.send(raw)
 
         def link_up() -> bool:
-            return link.up
+            return link.up and module["identified"]
 
     def next_frame_id() -> int:
-        if cfg["transport"] == "sim":
-            return 0  # the simulator's firmware sends no status
+        if cfg["transport"] == "sim" or mode.transparent:
+            return 0  # the simulator's board sends no status, nor does a module in transparent mode
         last["frame_id"] = last["frame_id"] % 255 + 1
         return last["frame_id"]
 
     def send_frame(payload: MotorPayload) -> None:
         frame_id = next_frame_id()
-        raw = motor_frame(payload, dest64, frame_id, escaped)
+        raw = mode.frame(payload, dest64, frame_id)
         last["raw"] = raw
         if transmit(raw):
             counts["sent"] += 1

@@ -10,7 +10,10 @@ tracks the statuses itself.
 
 from __future__ import annotations
 
+import errno
+import os
 import threading
+from pathlib import Path
 from typing import Callable
 
 import serial
@@ -22,12 +25,16 @@ from blimp_core.timing import elapsed
 class SerialLink:
     def __init__(self, port: str, baud: int = 115200, escaped: bool = False,
                  on_frame: Callable[[bytes], None] = lambda data: None,
-                 on_state: Callable[[bool, str], None] = lambda up, why: None, retry_period: float = 0.2):
+                 on_state: Callable[[bool, str], None] = lambda up, why: None, retry_period: float = 0.2,
+                 on_error: Callable[[str], None] = lambda why: None):
         self.port_name = port
         self.baud = baud
         self.escaped = escaped
         self.on_frame = on_frame  # frame data (unescaped, checksum checked) of each frame received
         self.on_state = on_state  # (up, reason) when the port opens or is lost
+        self.on_error = on_error  # why the port does not open, each time the reason changes
+        self.last_failure = ""
+        self.open_failures = 0
         self.retry_period = retry_period
         self.port: serial.Serial | None = None
         self.lock = threading.Lock()
@@ -65,10 +72,16 @@ class SerialLink:
     # ------------------------------------------------------------ the reader thread
 
     def _open(self) -> bool:
-        try:
-            port = serial.Serial(self.port_name, self.baud, timeout=0.05, write_timeout=0.5)
-        except (serial.SerialException, OSError):
+        try:  # exclusive: a second program on the port would steal half the bytes
+            port = serial.Serial(self.port_name, self.baud, timeout=0.05, write_timeout=0.5, exclusive=True)
+        except (serial.SerialException, OSError) as err:
+            why = open_failure(self.port_name, err)
+            if why != self.last_failure:  # once per change of reason, not every retry
+                self.last_failure = why
+                self.on_error(why)
+            self.open_failures += 1
             return False
+        self.last_failure = ""
         with self.lock:
             self.port = port
         self.reader = radio.FrameReader(self.escaped)
@@ -109,3 +122,37 @@ class SerialLink:
                 continue
             for raw in self.reader.feed(data):  # whole frames, checksums checked (damaged bytes: reader.discarded)
                 self.on_frame(radio.parse_api_frame(raw, self.escaped))
+
+
+def holders(port: str) -> list[str]:
+    """'pid (command)' of each process that has `port` open, where /proc says (Linux)."""
+    try:
+        target = os.path.realpath(port)
+    except OSError:
+        return []
+    found = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        if proc.name == str(os.getpid()):
+            continue
+        try:
+            if any(os.path.realpath(fd) == target for fd in (proc / "fd").iterdir()):
+                found.append(f"{proc.name} ({(proc / 'comm').read_text().strip()})")
+        except OSError:  # gone, or not ours to read
+            continue
+    return found
+
+
+def open_failure(port: str, err: Exception) -> str:
+    """Why `port` does not open, and what to do, in one line."""
+    code = getattr(err, "errno", None)
+    text = str(err)
+    if code == errno.ENOENT or not os.path.exists(port):
+        return (f"{port} does not exist: plug the XBee in, find it with ls /dev/serial/by-id/ /dev/ttyUSB*, and "
+                "set [radio_bridge] serial_port")
+    if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text:
+        return (f"{port}: permission denied: add this user to the dialout group (sudo usermod -aG dialout $USER, "
+                "then log in again)")
+    if code == errno.EBUSY or "exclusively lock" in text or "busy" in text.lower():
+        who = holders(port)
+        return f"{port} is busy: held by {', '.join(who) if who else 'another program'}; close it (XCTU, a terminal)"
+    return f"{port} does not open: {text}"

@@ -173,6 +173,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
                           doc="what the blimp's XBee hands the board's UART: a 0x90 receive packet (DigiMesh, "
                           "Zigbee, XBee3), an 802.15.4 0x80 (64-bit source) or 0x81 (16-bit source), or the "
                           "payload's own envelope in transparent mode (AP = 0)"),
+        "host_xbee": Key(str, "digimesh", choices=("digimesh", "802.15.4"), doc="the host's emulated XBee on "
+                         "the pty ([sim] radio = \"serial\"): a Series 1 module with DigiMesh firmware (0x10 frames) "
+                         "or the legacy 802.15.4 firmware (0x00/0x89/0x80; it drops 0x10), answering HV/VR so"),
         "board_api_mode": Key(int, 1, lo=1, hi=2, doc="the blimp's XBee's API mode (AP): 2 escapes (not in "
                               "transparent mode)"),
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
@@ -218,7 +221,13 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between the disarmed frames the failsafe "
                                "sends while no command pair comes"),
         "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
-        "api_mode": Key(int, 1, lo=1, hi=2, doc="XBee API mode: 2 escapes"),
+        "api_mode": Key(int, 1, lo=0, hi=2, doc="the host XBee's AP: 1 API, 2 API with escapes, 0 transparent "
+                        "(the module passes bytes: no AT queries, no transmit statuses; commands in the payload's "
+                        "envelope, firmware/PROTOCOL.md)"),
+        "family": Key(str, "auto", choices=("auto", "digimesh", "802.15.4"), doc="the host XBee's frame set: "
+                      "digimesh = 0x10/0x8B/0x90 (DigiMesh, Zigbee, S2C, every XBee3 firmware), 802.15.4 = "
+                      "0x00/0x89/0x80 (the legacy Series 1 802.15.4 firmware, which drops 0x10); auto: from the "
+                      "module's HV and VR at start (in transparent mode it cannot be asked: digimesh)"),
     },
     "controllers": {
         "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: the period the chains are discretised for"),

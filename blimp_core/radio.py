@@ -280,3 +280,129 @@ def parse_receive_packet(frame_data: bytes) -> tuple[int, bytes]:
     if len(frame_data) < 12 or frame_data[0] != RECEIVE_PACKET:
         raise FrameError("frame: not a receive packet (0x90)")
     return int.from_bytes(frame_data[1:9], "big"), bytes(frame_data[12:])
+
+
+# ---------------------------------------------------------------- XBee families and modes (the host's side)
+
+TX64_REQUEST, TX16_REQUEST, TX_STATUS_802154, RX64, RX16 = 0x00, 0x01, 0x89, 0x80, 0x81
+FAMILIES = ("digimesh", "802.15.4")  # the frame set: 0x10/0x8B/0x90, or the legacy 0x00/0x89/0x80
+RECEIVE_FRAMES = (RECEIVE_PACKET, RX64, RX16)
+
+
+def tx64_request(payload: bytes, dest64: int = BROADCAST64, frame_id: int = 0, escaped: bool = False) -> bytes:
+    """An 802.15.4 0x00 TX Request (64-bit destination): 00 | frame id | dest64 | options | RF data."""
+    return api_frame(bytes((TX64_REQUEST, frame_id)) + dest64.to_bytes(8, "big") + b"\x00" + payload, escaped)
+
+
+def transparent_envelope(payload: bytes) -> bytes:
+    """In transparent mode (AP = 0) the module adds no framing: the payload goes in an envelope of the
+    API frame's shape, unescaped (firmware/PROTOCOL.md 2.3)."""
+    return api_frame(payload)
+
+
+@dataclass(frozen=True)
+class XBeeMode:
+    """How the host talks to its XBee: the family's frame set and the API mode (0: transparent)."""
+
+    family: str = "digimesh"
+    api_mode: int = 1
+
+    def __post_init__(self):
+        if self.family not in FAMILIES or self.api_mode not in (0, 1, 2):
+            raise ValueError(f"XBee family {self.family!r} / API mode {self.api_mode}: expected one of {FAMILIES} "
+                             "and 0 (transparent), 1 or 2")
+
+    @property
+    def escaped(self) -> bool:
+        return self.api_mode == 2
+
+    @property
+    def transparent(self) -> bool:
+        return self.api_mode == 0
+
+    def describe(self) -> str:
+        frames = {"digimesh": "0x10/0x8B/0x90", "802.15.4": "0x00/0x89/0x80"}[self.family]
+        return "transparent (AP = 0)" if self.transparent else f"{self.family} frames {frames}, AP = {self.api_mode}"
+
+    def frame(self, payload: MotorPayload, dest64: int, frame_id: int = 0) -> bytes:
+        """The bytes to write to the module for one command (frame id 0: no status; none in transparent mode)."""
+        data = payload.encode()
+        if self.transparent:
+            return transparent_envelope(data)
+        if self.family == "802.15.4":
+            return tx64_request(data, dest64, frame_id, self.escaped)
+        return transmit_request(data, dest64, frame_id, self.escaped)
+
+    def delivery(self, frame_data: bytes) -> tuple[int, bool] | None:
+        """(frame id, delivered) of a transmit status of this family, None if the frame is not one."""
+        if frame_data[:1] == bytes((TRANSMIT_STATUS,)):
+            frame_id, status = parse_transmit_status(frame_data)
+            return frame_id, status == 0
+        if frame_data[:1] == bytes((TX_STATUS_802154,)):  # 89 | frame id | status (0 success, 1 no ACK, ...)
+            if len(frame_data) != 3:
+                raise FrameError("frame: not an 802.15.4 transmit status (0x89, 3 bytes)")
+            return frame_data[1], frame_data[2] == 0
+        return None
+
+    def bytes_per_frame(self, dest64: int) -> int:
+        """The bytes one command takes on the serial line: the frame to dest64 with an ordinary payload,
+        and in API 2 one escaped byte more for it (4 of 256 byte values are escaped: a 17-byte payload
+        has 0.27 on average; the header's escapes are counted exactly)."""
+        raw = self.frame(MotorPayload(0, False, False, (0, 0, 0, 0)), dest64, 1)
+        return len(raw) + (1 if self.escaped else 0)
+
+
+def receive_payload(frame_data: bytes) -> tuple[int | None, bytes] | None:
+    """(source64 or None, RF data) of a receive frame of any family (0x90, 0x80, 0x81), else None."""
+    kind = frame_data[0] if frame_data else None
+    if kind == RECEIVE_PACKET and len(frame_data) >= 12:
+        return int.from_bytes(frame_data[1:9], "big"), bytes(frame_data[12:])
+    if kind == RX64 and len(frame_data) >= 11:
+        return int.from_bytes(frame_data[1:9], "big"), bytes(frame_data[11:])
+    if kind == RX16 and len(frame_data) >= 5:
+        return None, bytes(frame_data[5:])
+    return None
+
+
+# Module identification (ATHV, ATVR), after Digi's product manuals; tests/test_xbee_family.py checks it
+# against digi-xbee's XBeeProtocol.determine_protocol. Series 1 (HV 0x17, 0x18) runs the legacy
+# 802.15.4 firmware (VR 10xx: only 0x00/0x01 out, 0x89, 0x80/0x81 in) or DigiMesh 2.4 (VR 8xxx); every
+# later module (Series 2 / ZB, S2C, XBee3) speaks the 0x10 frame set, its 802.15.4 firmware included.
+SERIES1 = {0x17: "XB24-A", 0x18: "XBP24-A"}
+LATER = {0x19: "XB24-B", 0x1A: "XBP24-B", 0x1E: "XBP24-B", 0x21: "XBP24C (S2C)", 0x22: "XB24C (S2C)",
+         0x2D: "XBP24C TH (S2C)", 0x2E: "XB24C TH (S2C)", 0x30: "XBee PRO SMT (S2C)", 0x41: "XBee 3 SMT",
+         0x42: "XBee 3 TH", 0x43: "XBee 3"}
+
+
+def identify_module(hv: bytes, vr: bytes) -> tuple[str, str] | None:
+    """(family, what it is) of a module from its HV and VR answers, None when we do not know it."""
+    if not hv:
+        return None
+    kind, firmware = hv[0], vr.hex().upper()
+    if kind in SERIES1:
+        if len(firmware) == 4 and firmware.startswith("8"):
+            return "digimesh", f"{SERIES1[kind]} with DigiMesh 2.4 firmware {firmware}"
+        return "802.15.4", f"{SERIES1[kind]} (Series 1) with 802.15.4 firmware {firmware}"
+    if kind in LATER:
+        protocol = {"1": "Zigbee", "2": "802.15.4", "3": "DigiMesh", "9": "DigiMesh"}.get(firmware[:1], "Zigbee")
+        return "digimesh", f"{LATER[kind]} with {protocol} firmware {firmware}"
+    return None
+
+
+def serial_bytes_per_second(baud: int) -> float:
+    """What a UART at `baud` carries in 8N1: ten bits a byte."""
+    return baud / 10.0
+
+
+def baud_check(mode: XBeeMode, dest64: int, rate: float, baud: int) -> tuple[str, str]:
+    """("ok" | "warn" | "fail", a line saying so) for `rate` commands a second at `baud` (BD)."""
+    need = mode.bytes_per_frame(dest64) * rate
+    have = serial_bytes_per_second(baud)
+    bd = {1200: 0, 2400: 1, 4800: 2, 9600: 3, 19200: 4, 38400: 5, 57600: 6, 115200: 7, 230400: 8}.get(baud, "?")
+    line = (f"{rate:.0f} commands/s of {mode.bytes_per_frame(dest64)} bytes need {need:.0f} B/s; {baud} baud "
+            f"(BD = {bd}) carries {have:.0f} B/s")
+    if need > have:
+        return "fail", line + f": at most {int(have // mode.bytes_per_frame(dest64))} a second"
+    if need > 0.8 * have:
+        return "warn", line + " (over 80 %: little room for the transmit statuses' timing)"
+    return "ok", line

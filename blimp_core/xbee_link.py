@@ -38,6 +38,18 @@ def parse_transmit(frame_data: bytes) -> tuple[int | None, int | None, bytes]:
                            "(0x10, 0x00, 0x01) or is shorter than its header")
 
 
+def command_of(raw: bytes) -> radio.MotorPayload | None:
+    """The command in a frame the host wrote: a transmit request of any family in API 1 or 2, or a
+    transparent envelope (its data starts with the payload's magic byte, which no frame type has)."""
+    for escaped in (False, True):
+        try:
+            data = radio.parse_api_frame(raw, escaped)
+            return radio.MotorPayload.decode(data if data[:1] == bytes((radio.MAGIC,)) else parse_transmit(data)[2])
+        except radio.FrameError:
+            continue
+    return None
+
+
 def receive_frame(form: str, rf: bytes, source64: int, source16: int, escaped: bool) -> bytes:
     """What a module of `form` hands its UART for RF data from source64 / source16 (acknowledged)."""
     if form == "digimesh":  # 90 | src64 | src16 (FFFE: DigiMesh has none) | options
@@ -58,6 +70,8 @@ class XBeeLink:
     """Host module -> air -> board module, and back."""
 
     host_escaped: bool = False  # the host module's AP = 2
+    host_family: str = "digimesh"  # what its module hands the host: 0x90, or 0x80 (802.15.4)
+    host_transparent: bool = False  # its AP = 0: the bytes the host writes go on the air as they are
     board_form: str = "digimesh"
     board_escaped: bool = False  # the board module's AP = 2 (not in transparent mode)
     host64: int = HOST64
@@ -80,6 +94,9 @@ class XBeeLink:
 
     def to_board(self, raw: bytes) -> bytes | None:
         """The bytes the board's UART gets for one frame the host wrote, or None (refused or not for it)."""
+        if self.host_transparent:  # the module sends what it is given (to its DH/DL: the blimp)
+            return raw if self.board_form == "transparent" else receive_frame(
+                self.board_form, raw, self.host64, HOST16, self.board_escaped)
         try:
             dest64, dest16, rf = parse_transmit(radio.parse_api_frame(raw, self.host_escaped))
         except radio.FrameError as err:
@@ -94,10 +111,13 @@ class XBeeLink:
         return receive_frame(self.board_form, rf, self.host64, HOST16, self.board_escaped)
 
     def to_host(self, written: bytes) -> list[bytes]:
-        """The receive frames (0x90, API mode of the host) for what the board wrote to its module."""
+        """What the host's module hands the host for what the board wrote to its module: receive frames
+        of the host's family and API mode, or the bytes as they are in transparent mode."""
         out = []
         for raw in self.host_reader.feed(written):
             data = radio.parse_api_frame(raw, self.board_escaped and self.board_form != "transparent")
-            rf = data if self.board_form == "transparent" else parse_transmit(data)[2]
-            out.append(radio.receive_packet(self.board64, rf, self.host_escaped))
+            rf = bytes(raw) if self.board_form == "transparent" else parse_transmit(data)[2]
+            form = "transparent" if self.host_transparent else self.host_family
+            out.append(rf if form == "transparent" else receive_frame(form, rf, self.board64, BOARD16,
+                                                                      self.host_escaped))
         return out

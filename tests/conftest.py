@@ -101,3 +101,27 @@ def firmware_build(*targets: str) -> Path:
                         f"them):\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
         _built.update(wanted)
     return ROOT / "firmware" / "build"
+
+
+# The fast tier is `pytest -m "not system"` (under a minute): what needs no process of the stack. A test
+# is "system" when it starts real processes (a deployment, a radio bridge, simavr, Chromium, the blimp
+# command) or real Zenoh traffic, or flies a whole thesis scenario or mission in-process (seconds each):
+# its module or its name is listed here, it asks for the `iso` fixture, or it is marked itself.
+SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_faults", "test_firmware_avr", "test_fuzz",
+                  "test_identify", "test_lab_path", "test_launch_demo", "test_multihost", "test_natnet",
+                  "test_replay", "test_report", "test_sim_flight", "test_supervision"}
+
+
+SYSTEM_TESTS = {"test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them",
+                "test_planar_2_and_3_hold_the_point", "test_planar_1_estimates_follow_the_steps",
+                "test_hold_flight_with_buoyancy_and_pushes", "test_flight_and_planar_scenario_files",
+                "test_scenario_command_flies_a_3d_scenario", "test_waypoints_flight",
+                "test_scenario_command_runs_a_planar_scenario", "test_scenario_command_writes_csv_and_plot",
+                "test_blimp_gains_command"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if (item.module.__name__ in SYSTEM_MODULES or getattr(item, "originalname", item.name) in SYSTEM_TESTS
+                or "iso" in getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.system)

@@ -192,7 +192,8 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
     assert wrong.returncode == 1
     assert "FAIL  rigid body of v1: 4 is not in the stream (bodies: [1]" in wrong.stdout
     assert "fix: set [mocap_bridge] rigid_body" in wrong.stdout
-    assert "FAIL  xbee module: answers, AP = 2" in wrong.stdout and "set [radio_bridge] api_mode = 2" in wrong.stdout
+    assert "FAIL  xbee module: XB24-A with DigiMesh 2.4 firmware 8075, AP = 2" in wrong.stdout
+    assert "set [radio_bridge] api_mode = 2" in wrong.stdout
     missing = blimp("doctor", "--config", "deploy/lab.toml", "--set", f'radio_bridge.serial_port="{tmp_path / "no"}"',
                     "--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={free_port()}",
                     timeout=60)

@@ -84,3 +84,29 @@ def test_pulled_serial_link_zeroes_the_motors_and_recovers(lab_run):
     assert "radio link up" in log[0] and "radio link LOST" in log[1] and "radio link up" in log[2]  # reported, reopened
     assert health(out, "radio")["events"]["radio_link_losses"] >= 1  # (the simulator's exit is one more)
     assert math.isfinite(table[-1]["z"])
+
+
+@pytest.mark.parametrize("module", ["802.15.4", "transparent"])
+def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_path, module):
+    """The lab path with the thesis-era XBee: a Series 1 module with 802.15.4 firmware, which drops 0x10
+    (the bridge finds it from HV/VR and sends 0x00, counting 0x89 statuses; the blimp's XBee hands the
+    board 0x80 frames), or both modules in transparent mode (AP = 0)."""
+    from conftest import Isolation
+
+    iso = Isolation(tmp_path)
+    mission = tmp_path / "short.toml"
+    mission.write_text('[mission]\nname = "short"\nspeed = 0.1\n[[waypoint]]\nname = "A"\n'
+                       'position = [0.3, 0.1, 1.7]\nthreshold = 0.1\nhold = 3.0\n')
+    sets = (['sim.host_xbee="802.15.4"', 'sim.board_xbee="802.15.4"', "radio_bridge.api_mode=1"] if module == "802.15.4"
+            else ['sim.board_xbee="transparent"', "radio_bridge.api_mode=0"])
+    out = tmp_path / "run"
+    result = blimp("sim", "--mocap", "natnet", "--radio", "serial", "--mission", str(mission), "--out", str(out),
+                   *iso.sets(f"mocap_bridge.command_port={free_port()}", *sets), timeout=300)
+    assert result.returncode == 0 and "mission completed" in result.stdout, result.stdout + result.stderr
+    radio = health(out, "radio")
+    sim = json.loads((out / "sim.json").read_text())["vehicles"]["v1"]
+    assert sim["frames_accepted"] > 500 and sim["board_rejections"] == {}
+    if module == "802.15.4":
+        assert radio["events"].get("xbee_802.15.4") == 1  # identified from HV/VR
+        bridge_log = (out / "logs" / "radio.log").read_text()
+        assert "802.15.4 firmware 10EF" in bridge_log and "0x00/0x89/0x80" in bridge_log
