@@ -6,7 +6,6 @@ naming what it found and each wrong setting with its fix, the serial rate, and s
 from __future__ import annotations
 
 import errno
-import fcntl
 import subprocess
 import sys
 import threading
@@ -188,7 +187,7 @@ def test_doctor_names_each_family_and_each_wrong_setting_gets_one_fail_with_its_
     for (family, api_mode), result in ((k, v) for k, v in out.items() if isinstance(k, tuple)):
         assert result.returncode == 0, result.stdout + result.stderr
         if api_mode:
-            assert f"ok    xbee module: XB24-A" in result.stdout and f"{family} frames" in result.stdout
+            assert "ok    xbee module: XB24-A" in result.stdout and f"{family} frames" in result.stdout
             assert "acknowledged a disarmed frame" in result.stdout
         else:
             assert "transparent mode (AP = 0)" in result.stdout and "answered a disarmed frame" in result.stdout
