@@ -270,23 +270,10 @@ def at_response(frame_id: int, command: bytes, value: bytes = b"", status: int =
     return api_frame(bytes((AT_RESPONSE, frame_id)) + command[:2] + bytes((status,)) + value, escaped)
 
 
-def receive_packet(source64: int, payload: bytes, escaped: bool = False) -> bytes:
-    """A 0x90 Receive Packet, as the host's XBee hands over what the board sent (acknowledged)."""
-    return api_frame(bytes((RECEIVE_PACKET,)) + source64.to_bytes(8, "big") + b"\xff\xfe\x01" + payload, escaped)
-
-
-def parse_receive_packet(frame_data: bytes) -> tuple[int, bytes]:
-    """(source64, RF data) of a 0x90 frame's data."""
-    if len(frame_data) < 12 or frame_data[0] != RECEIVE_PACKET:
-        raise FrameError("frame: not a receive packet (0x90)")
-    return int.from_bytes(frame_data[1:9], "big"), bytes(frame_data[12:])
-
-
 # ---------------------------------------------------------------- XBee families and modes (the host's side)
 
 TX64_REQUEST, TX16_REQUEST, TX_STATUS_802154, RX64, RX16 = 0x00, 0x01, 0x89, 0x80, 0x81
 FAMILIES = ("digimesh", "802.15.4")  # the frame set: 0x10/0x8B/0x90, or the legacy 0x00/0x89/0x80
-RECEIVE_FRAMES = (RECEIVE_PACKET, RX64, RX16)
 
 
 def tx64_request(payload: bytes, dest64: int = BROADCAST64, frame_id: int = 0, escaped: bool = False) -> bytes:

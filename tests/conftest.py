@@ -125,3 +125,29 @@ def pytest_collection_modifyitems(config, items):
         if (item.module.__name__ in SYSTEM_MODULES or getattr(item, "originalname", item.name) in SYSTEM_TESTS
                 or "iso" in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.system)
+
+
+class LabBridge:
+    """The lab's radio bridge process alone on a serial port, with a router and a probe session (`session`)
+    that collects its radio/status samples (`statuses`); close() stops it all and returns its log."""
+
+    def __init__(self, iso: Isolation, port, *sets: str):
+        from blimp_core.messages import RadioStatus
+
+        self.router = iso.router("deploy/lab.toml")
+        self.session = iso.session("deploy/lab.toml")
+        self.statuses: list = []
+        self.sub = self.session.declare_subscriber(
+            "blimp/v1/radio/status", lambda s: self.statuses.append(RadioStatus.decode(s.payload.to_bytes())))
+        self.proc = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml",
+                                      "--process", "radio", *iso.sets(f'radio_bridge.serial_port="{port}"', *sets,
+                                                                      "recording.enabled=false")],
+                                     cwd=ROOT, stderr=subprocess.PIPE, text=True)
+
+    def close(self) -> str:
+        self.proc.terminate()
+        _, err = self.proc.communicate(timeout=10)
+        self.sub.undeclare()
+        self.session.close()
+        self.router.close()
+        return err

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import threading
 import time
 import tty
@@ -15,9 +14,9 @@ import tty
 import pytest
 
 from apps.board_emulator import BoardEmulator
-from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand, RadioStatus
+from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand
 from blimp_core.xbee_link import XBeeLink
-from conftest import ROOT, firmware_build, wait_for
+from conftest import LabBridge, firmware_build, wait_for
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
 
@@ -113,17 +112,11 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
 
     pumping = threading.Thread(target=pump, daemon=True)
     pumping.start()
-    router = iso.router("deploy/lab.toml")
-    session = iso.session("deploy/lab.toml")
-    statuses: list[RadioStatus] = []
-    sub = session.declare_subscriber("blimp/v1/radio/status",
-                                     lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))
-    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml", "--process",
-                               "radio", *iso.sets(f'radio_bridge.serial_port="{tmp_path / "xbee"}"',
-                                                  'vehicle.model="prototype"', "recording.enabled=false")],
-                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    bridge = LabBridge(iso, tmp_path / "xbee", 'vehicle.model="prototype"')
+    session, statuses = bridge.session, bridge.statuses
     alt = session.declare_publisher("blimp/v1/cmd/altitude")
     planar = session.declare_publisher("blimp/v1/cmd/planar")
+    operator = session.declare_publisher("blimp/v1/mission/command")
     sent = [0]
 
     def commands(duration: float) -> None:  # at 100 Hz: u_z = -150, u = 120, v = 40
@@ -160,17 +153,20 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
         with fio.lock:
             zero_at = next(t for t, regs in reversed(fio.pins) if not any(fio.motors(regs)))
             last_in = max(t for t in fio.inputs if t <= zero_at)
+        print(f"the Fio zeroed {zero_at - last_in:.4f} s (AVR time) after its last byte")
         assert LINK_TIMEOUT - 0.01 <= zero_at - last_in <= LINK_TIMEOUT + 0.01 + 2 * REPORT_SLICE, (zero_at, last_in)
         time.sleep(1.1)
 
         # the radio back and the bridge re-armed (the lab latches after its command_stale): driving again;
         # then the operator's estop: zero while frames keep coming
         board.radio_off = False
-        operator = session.declare_publisher("blimp/v1/mission/command")
-        operator.put(MissionCommand(seq=1, stamp=0.0, command="arm").encode())
-        commands(0.5)
+        for attempt in range(5):  # (a put right after a publisher's declaration may come before its route)
+            operator.put(MissionCommand(seq=1 + attempt, stamp=0.0, command="arm").encode())
+            commands(0.3)
+            if driving():
+                break
         wait_for(driving, 5, "the Fio driving again")
-        operator.put(MissionCommand(seq=2, stamp=0.0, command="estop").encode())
+        operator.put(MissionCommand(seq=10, stamp=0.0, command="estop").encode())
         estop_wall = time.monotonic()
         commands(0.5)
         wait_for(lambda: not driving(), 5, "the Fio zeroing at the estop")
@@ -182,11 +178,7 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
     finally:
         stop.set()
         pumping.join(2)
-        bridge.terminate()
-        bridge.communicate(timeout=10)
-        sub.undeclare()
-        session.close()
-        router.close()
+        bridge.close()
         xbee.close()
         board.close()
         fio.close()

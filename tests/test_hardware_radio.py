@@ -24,7 +24,7 @@ from blimp_core import radio
 from blimp_core.board import Board as CoreBoard
 from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
 from blimp_core.radio import MotorPayload, motor_frame
-from conftest import wait_for
+from conftest import LabBridge, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -201,11 +201,7 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
 
 
 def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_statuses(tmp_path, iso):
-    import subprocess
-    import sys
-
-    from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand, RadioStatus
-    from conftest import ROOT
+    from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand
 
     board = Board(tmp_path / "xbee", escaped=True, telemetry=False)
     frames: list[MotorPayload] = []
@@ -218,15 +214,8 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_s
         return ok
 
     board.firmware.receive = spy
-    router = iso.router("deploy/lab.toml")
-    session = iso.session("deploy/lab.toml")
-    statuses: list[RadioStatus] = []
-    sub = session.declare_subscriber("blimp/v1/radio/status",
-                                     lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))
-    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml", "--process",
-                               "radio", *iso.sets(f'radio_bridge.serial_port="{tmp_path / "xbee"}"',
-                                                  "recording.enabled=false")],
-                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    bridge = LabBridge(iso, tmp_path / "xbee")
+    session, statuses = bridge.session, bridge.statuses
     try:
         alt = session.declare_publisher("blimp/v1/cmd/altitude")
         planar = session.declare_publisher("blimp/v1/cmd/planar")
@@ -258,11 +247,7 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_s
         estopped = next(i for i, f in enumerate(frames) if f.seq > 111)
         assert not any(f.armed for f in frames[estopped:])  # latched: every frame after it disarmed
     finally:
-        bridge.terminate()
-        _, err = bridge.communicate(timeout=10)
-        sub.undeclare()
-        session.close()
-        router.close()
+        err = bridge.close()
         board.close()
     armed = [f for f in frames if f.armed]
     assert [f.motors for f in armed][-1] == (40, 300, 60, 300)  # M1 = (u - v)/2, M2 = M4 = u_z, M3 = (u + v)/2

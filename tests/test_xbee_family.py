@@ -23,10 +23,10 @@ from apps.board_emulator import BoardEmulator
 from apps.serial_link import open_failure
 from blimp_core import radio
 from blimp_core.board import Board
-from blimp_core.messages import AltitudeCommand, PlanarCommand, RadioStatus
+from blimp_core.messages import AltitudeCommand, PlanarCommand
 from blimp_core.radio import MotorPayload, XBeeMode
 from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink
-from conftest import ROOT, blimp, health, wait_for
+from conftest import ROOT, LabBridge, blimp, health, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -124,15 +124,8 @@ IDS = ["802.15.4-API1", "802.15.4-API2", "digimesh-API2", "transparent"]
 @pytest.mark.parametrize("family,api_mode", MODULES, ids=IDS)
 def test_the_radio_bridge_finds_the_family_and_commands_reach_the_board(tmp_path, iso, family, api_mode):
     module = Module(tmp_path / "xbee", family, api_mode)
-    router = iso.router("deploy/lab.toml")
-    session = iso.session("deploy/lab.toml")
-    statuses: list[RadioStatus] = []
-    sub = session.declare_subscriber("blimp/v1/radio/status",
-                                     lambda s: statuses.append(RadioStatus.decode(s.payload.to_bytes())))
-    bridge = subprocess.Popen([sys.executable, "-m", "apps.radio_bridge", "--config", "deploy/lab.toml", "--process",
-                               "radio", *iso.sets(f'radio_bridge.serial_port="{tmp_path / "xbee"}"',
-                                                  f"radio_bridge.api_mode={api_mode}", "recording.enabled=false")],
-                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    bridge = LabBridge(iso, tmp_path / "xbee", f"radio_bridge.api_mode={api_mode}")
+    session, statuses = bridge.session, bridge.statuses
     try:
         alt = session.declare_publisher("blimp/v1/cmd/altitude")
         planar = session.declare_publisher("blimp/v1/cmd/planar")
@@ -148,11 +141,7 @@ def test_the_radio_bridge_finds_the_family_and_commands_reach_the_board(tmp_path
         if api_mode:
             wait_for(lambda: statuses[-1].acked >= 30, 5, "the family's transmit statuses counted")
     finally:
-        bridge.terminate()
-        _, err = bridge.communicate(timeout=10)
-        sub.undeclare()
-        session.close()
-        router.close()
+        err = bridge.close()
         module.close()
     assert [p.motors for p in module.taken if p.armed][-1] == (40, 300, 60, 300)
     assert module.emulator.dropped == 0  # the bridge never sent a 0x10 to an 802.15.4 module

@@ -41,7 +41,7 @@
 #endif
 
 #define RX_SIZE 64u /* bytes: 16 ms at 38400 baud */
-#define TX_SIZE 64u
+#define TX_SIZE 128u /* room for one whole frame (escaped) and more */
 
 static volatile uint32_t ms;
 static volatile uint8_t rx_byte[RX_SIZE];
@@ -80,14 +80,16 @@ static uint32_t millis(void) {
     return now;
 }
 
-static void send(const uint8_t *data, size_t n) {
+static uint8_t tx_free(void) {
+    return (uint8_t)((tx_tail + TX_SIZE - tx_head - 1u) % TX_SIZE);
+}
+
+static void send(const uint8_t *data, size_t n) { /* only called with room for all of it */
     for (size_t i = 0; i < n; i++) {
-        uint8_t next = (uint8_t)((tx_head + 1u) % TX_SIZE);
-        while (next == tx_tail) { } /* the interrupt drains it */
         tx_buf[tx_head] = data[i];
-        tx_head = next;
-        UCSR0B = (uint8_t)(UCSR0B | (1u << UDRIE0));
+        tx_head = (uint8_t)((tx_head + 1u) % TX_SIZE);
     }
+    if (n) UCSR0B = (uint8_t)(UCSR0B | (1u << UDRIE0));
 }
 
 static void set_pin(volatile uint8_t *port, uint8_t bit, uint8_t on) {
@@ -163,6 +165,7 @@ int main(void) {
         bb_drives(&board, now, drives);
         apply(drives);
         set_pin(&PORTB, PB5, bb_link_up(&board, now));
-        send(out, bb_take_output(&board, now, out, sizeof out));
+        if (tx_free() >= sizeof out) /* never wait for the UART: the loop keeps the drives current */
+            send(out, bb_take_output(&board, now, out, sizeof out));
     }
 }
