@@ -45,7 +45,7 @@ def check_natnet(deployment) -> list[Check]:
     frames, infos = [], []
     got_info = threading.Event()
     client = NatNetClient(cfg["server"], cfg["command_port"], cfg["multicast"], cfg["interface"],
-                          cfg["discovery_address"], on_frame=frames.append,
+                          cfg["discovery_address"], bitstream=cfg["natnet_version"], on_frame=frames.append,
                           on_info=lambda info, addr: (infos.append((info, addr)), got_info.set()))
     client.start()
     try:
@@ -57,6 +57,14 @@ def check_natnet(deployment) -> list[Check]:
         info, addr = infos[0]
         checks = [Check(True, "natnet server", f"{info.app_name} at {addr[0]}:{addr[1]}, NatNet "
                         f"{'.'.join(map(str, info.natnet_version))}, {'multicast' if info.multicast else 'unicast'}")]
+        if cfg["natnet_version"]:
+            threading.Event().wait(0.3)  # its answer to the Bitstream request
+        reading = ".".join(map(str, client.version))
+        checks.append(Check(not cfg["natnet_version"] or reading == cfg["natnet_version"], "natnet version",
+                            f"reading NatNet {reading}" + (f" (asked for {cfg['natnet_version']})"
+                                                           if cfg["natnet_version"] else ""),
+                            "Motive did not switch: a NatNet 4 Motive switches on request over unicast only; "
+                            "set [mocap_bridge] natnet_version = \"\" to read what it streams"))
         if info.multicast != cfg["multicast"]:
             checks.append(Check(False, "natnet transmission", f"Motive streams {'multicast' if info.multicast else 'unicast'}"
                                 f" but [mocap_bridge] multicast = {str(cfg['multicast']).lower()}",
@@ -64,9 +72,14 @@ def check_natnet(deployment) -> list[Check]:
         start, n0 = elapsed(), len(frames)
         threading.Event().wait(LISTEN)
         rate = (len(frames) - n0) / (elapsed() - start)
-        checks.append(Check(rate > 0, "natnet stream", f"{rate:.0f} frames/s" if rate > 0 else "no frames",
-                            "Motive is not streaming: press Live, turn Broadcast Frame Data on, and stream "
-                            "Rigid Bodies"))
+        where = (f" on group {info.multicast_group}:{info.data_port}, joined on interface {client.joined}"
+                 if info.multicast else "")
+        checks.append(Check(rate > 0, "natnet stream", f"{rate:.0f} frames/s{where}" if rate > 0 else
+                            f"no frames{where}",
+                            ("Motive is not streaming: press Live, turn Broadcast Frame Data on, and stream Rigid "
+                             "Bodies" + (f"; or it streams on another network than {client.joined}'s: set "
+                                         "[mocap_bridge] interface to this host's address on Motive's network"
+                                         if info.multicast else ""))))
         for vehicle in deployment.vehicles:
             wanted = rigid_body_of(deployment, vehicle)
             body_id = wanted if isinstance(wanted, int) else client.body_id(wanted)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from blimp_core.bus import Node, app_main
 from blimp_core.messages import Pose
-from blimp_core.mocap import PoseGate
+from blimp_core.mocap import LocalStamps, PoseGate
 from blimp_core.natnet import Frame, to_world
 
 
@@ -101,7 +101,7 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None
 
     wanted = rigid_body_of(node.deployment, node.vehicle)
     stamps = natnet_stamps(node.deployment)
-    offset: list[float] = []  # local clock - camera clock, the smallest seen (the least delayed frame)
+    local = LocalStamps()
 
     def on_frame(frame: Frame) -> None:  # node loop
         node.events["natnet_frames"] += 1
@@ -109,9 +109,14 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None
         body = next((b for b in frame.rigid_bodies if b.id == body_id), None)
         stamp = frame.timestamp
         if stamps == "local":
-            lag = node.clock.now() - frame.timestamp
-            offset[:] = [min(offset[0], lag) if offset else lag]
-            stamp = frame.timestamp + offset[0]
+            resets = local.resets
+            stamp = local.step(node.clock.now(), frame.timestamp, frame.number)
+            if local.resets != resets:
+                node.events["natnet_clock_resets"] += 1
+                node.log.warning("NatNet: %s; stamps estimated afresh", local.reason)
+        elif stamp < 0:  # camera time on the node's clock (simulated): it never goes negative
+            node.reject(source_key, f"frame {frame.number}: negative camera time {stamp}")
+            return
         if body is None:  # not in this frame: untracked, as far as the chain is concerned (it still answers)
             node.reject(source_key, f"frame {frame.number}: rigid body {wanted!r} is not in the stream "
                                     f"(ids {[b.id for b in frame.rigid_bodies]})")
@@ -121,11 +126,18 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None
         on_measurement(frame.number, stamp, position if body.tracking_valid else None, quaternion)
 
     def on_info(info, addr) -> None:
-        node.log.info("NatNet server %s:%d: %s, NatNet %s, %s", addr[0], addr[1], info.app_name,
-                      ".".join(map(str, info.natnet_version)), "multicast" if info.multicast else "unicast")
+        node.log.info("NatNet server %s:%d: %s, NatNet %s, %s; reading NatNet %s%s", addr[0], addr[1],
+                      info.app_name, ".".join(map(str, info.natnet_version)),
+                      "multicast" if info.multicast else "unicast", ".".join(map(str, client.version)),
+                      f" on interface {client.joined}" if client.joined else "")
+        for key in [k for k in node.events if k.startswith("natnet_version_")]:
+            del node.events[key]
+        node.events["natnet_version_" + ".".join(map(str, client.version))] = 1  # in health: what is read
+        local.reset("the NatNet client (re)connected")  # a new session: its clock may be another
 
     client = NatNetClient(cfg["server"], cfg["command_port"], cfg["multicast"], cfg["interface"],
-                          cfg["discovery_address"], on_frame=lambda f: node.inject(on_frame, f),
+                          cfg["discovery_address"], bitstream=cfg["natnet_version"],
+                          on_frame=lambda f: node.inject(on_frame, f),
                           on_reject=lambda reason: node.inject(lambda r: node.reject(source_key, r), reason),
                           on_info=lambda info, addr: node.inject(lambda a: on_info(*a), (info, addr)))
     client.start()

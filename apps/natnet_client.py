@@ -5,7 +5,14 @@ stream alive, hands decoded frames to a callback from its own thread.
   discovery_address:command_port and the first SERVERINFO's sender is the server.
 - Unicast: one socket; CONNECT and a keep-alive a second from it, and the server streams back to it
   (so several clients on one host never fight over a data port).
-- Multicast: the data port and group come from SERVERINFO; the socket joins on `interface`.
+- Multicast: the data port and group come from SERVERINFO; the socket joins the group on `interface`,
+  or, when that is 0.0.0.0, on the interface whose network reaches the server (the local address the
+  routing table picks for it: on a host with two interfaces the default one may not be Motive's).
+- The version: frames and MODELDEF are read in SERVERINFO's NatNet version, or in `bitstream` ("4.1")
+  once Motive acknowledges a "Bitstream,x.y" request (unicast, NatNet 4 servers, as the SDK's clients
+  ask); `version` says which is in use.
+- A frame whose suffix says Motive's tracked models changed: MODELDEF is asked for again (names keep
+  resolving), at most once a second.
 - A stream silent for `reconnect_after` s (Motive restarted, cable pulled): CONNECT again.
 """
 
@@ -29,7 +36,7 @@ class NatNetClient:
                  on_frame: Callable[[natnet.Frame], None] = lambda f: None,
                  on_reject: Callable[[str], None] = lambda reason: None,
                  on_info: Callable[[natnet.ServerInfo, tuple], None] = lambda info, addr: None,
-                 reconnect_after: float = 3.0):
+                 reconnect_after: float = 3.0, bitstream: str = ""):
         self.server = server
         self.command_port = command_port
         self.multicast = multicast
@@ -40,6 +47,10 @@ class NatNetClient:
         self.info: natnet.ServerInfo | None = None
         self.server_addr: tuple[str, int] | None = None
         self.bodies: dict[int, natnet.RigidBodyDef] = {}
+        self.bitstream = tuple(int(p) for p in bitstream.split(".")) if bitstream else None
+        self.version: tuple[int, int] = natnet.NATNET_VERSION[:2]  # of the stream being read
+        self.joined = ""  # the local address the multicast group was joined on
+        self._modeldef_asked = -10.0
         self.frames = 0
         self.rejected = 0
         self.stop_event = threading.Event()
@@ -81,9 +92,15 @@ class NatNetClient:
         data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # several clients on one host
         data.bind(("", info.data_port))
-        membership = struct.pack("4s4s", socket.inet_aton(info.multicast_group), socket.inet_aton(self.interface))
+        interface = self.interface if self.interface != "0.0.0.0" else interface_towards(self.server_addr[0])
+        membership = struct.pack("4s4s", socket.inet_aton(info.multicast_group), socket.inet_aton(interface))
         data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
-        self.data = data
+        self.data, self.joined = data, interface
+
+    def _ask_modeldef(self) -> None:
+        if elapsed() - self._modeldef_asked >= 1.0:
+            self._modeldef_asked = elapsed()
+            self._send(natnet.REQUEST_MODELDEF)
 
     def _run(self) -> None:
         next_connect = next_keepalive = 0.0
@@ -117,20 +134,49 @@ class NatNetClient:
                 info = natnet.decode_serverinfo(payload)
                 if info != self.info or self.server_addr is None:
                     self.info, self.server_addr = info, (addr[0], self.command_port)
+                    self.version = natnet.layout(info.natnet_version)
                     if self.multicast:
                         self._join(info)
-                    self._send(natnet.REQUEST_MODELDEF)
+                    if self.bitstream and self.bitstream != self.version and not self.multicast \
+                            and info.natnet_version[0] >= 4:
+                        self.command.sendto(natnet.request(f"Bitstream,{self.bitstream[0]}.{self.bitstream[1]}"),
+                                            self.server_addr)
+                    self._modeldef_asked = -10.0
+                    self._ask_modeldef()
                     self.on_info(info, self.server_addr)
                 self._last_frame = elapsed()
+            elif message_id == natnet.RESPONSE and self.bitstream and len(payload) == 4:
+                if struct.unpack("<i", payload)[0] == 0:  # Motive took the Bitstream request
+                    self.version = natnet.layout(self.bitstream)
+                    self._modeldef_asked = -10.0
+                    self._ask_modeldef()
+                    self.on_info(self.info, self.server_addr)
+                else:
+                    self.on_reject(f"natnet: Motive refused Bitstream,{self.bitstream[0]}.{self.bitstream[1]}; "
+                                   f"reading its NatNet {self.version[0]}.{self.version[1]}")
             elif message_id == natnet.MODELDEF:
-                self.bodies = {b.id: b for b in natnet.decode_modeldef(payload)}
+                self.bodies = {b.id: b for b in natnet.decode_modeldef(payload, self.version)}
             elif message_id == natnet.FRAMEOFDATA:
                 if self.info is None:
                     return  # not connected yet: the version is not known
-                frame = natnet.decode_frame(payload)
+                frame = natnet.decode_frame(payload, self.version)
                 self._last_frame = elapsed()
                 self.frames += 1
+                if frame.models_changed:
+                    self._ask_modeldef()
                 self.on_frame(frame)
         except natnet.NatNetError as err:
             self.rejected += 1
             self.on_reject(str(err))
+
+
+def interface_towards(host: str) -> str:
+    """The local address this host's routing table uses to reach `host` (no packet is sent)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect((host, natnet.DEFAULT_COMMAND_PORT))
+        return probe.getsockname()[0]
+    except OSError:
+        return "0.0.0.0"
+    finally:
+        probe.close()

@@ -2,13 +2,15 @@
 be flown and tested without cameras. Used by the plant simulator ([sim] mocap = "natnet") and by the
 tests; `python -m apps.natnet_server` streams a slow circle for trying a client by hand.
 
-Behaviour (NOTES-protocols.md): answers CONNECT with SERVERINFO (NatNet 3.1) before it streams
+Behaviour: answers CONNECT with SERVERINFO (its `version`: NatNet 3.1 by default, which the third-party
+clients of the tests read; 4.1 as current Motive streams) before it streams
 anything to a client, answers REQUEST_MODELDEF with the rigid bodies, streams FRAMEOFDATA
 - multicast: to group:data_port;
 - unicast: to the address a client's keep-alives come from (the `natnet` package and our client), and
   to client-ip:data_port for a client that asked for the MODELDEF but sends no keep-alives
   (libmotioncapture, which takes the next packet on its command socket as the MODELDEF reply).
-Keep-alive clients silent for CLIENT_TIMEOUT are dropped, as Motive does.
+Keep-alive clients silent for CLIENT_TIMEOUT are dropped, as Motive does. A NatNet 4 server answers a
+"Bitstream,x.y" request (unicast) by streaming that version from then on.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import socket
+import struct
 
 from blimp_core import natnet
 from blimp_core.timing import elapsed
@@ -27,7 +30,8 @@ class NatNetServer:
     def __init__(self, bodies: list[natnet.RigidBodyDef], host: str = "127.0.0.1",
                  command_port: int = natnet.DEFAULT_COMMAND_PORT, data_port: int = natnet.DEFAULT_DATA_PORT,
                  multicast: bool = False, multicast_group: str = natnet.DEFAULT_MULTICAST_GROUP,
-                 up_axis: str = "y", clock_frequency: int = 10_000_000):
+                 up_axis: str = "y", clock_frequency: int = 10_000_000,
+                 version: tuple[int, ...] = natnet.NATNET_VERSION):
         self.bodies = bodies
         self.host = host
         self.up_axis = up_axis
@@ -45,8 +49,10 @@ class NatNetServer:
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             self.data.bind((host, 0))
         self.data_port = data_port
-        self.info = natnet.ServerInfo("Motive (blimp emulator)", (3, 1, 0, 0), natnet.NATNET_VERSION,
-                                      clock_frequency, data_port, multicast, multicast_group)
+        version = tuple(version) + (0,) * (4 - len(version))
+        self.info = natnet.ServerInfo("Motive (blimp emulator)", (3, 1, 0, 0) if version[0] < 4 else (3, 1, 1, 0),
+                                      version, clock_frequency, data_port, multicast, multicast_group)
+        self.version = natnet.layout(version)  # of the stream: SERVERINFO's, or what a Bitstream request set
         self.keepalive_clients: dict[tuple[str, int], float] = {}  # address -> wall time last heard
         self.dataport_clients: set[tuple[str, int]] = set()  # command addresses of clients without keep-alives
         self.modeldef_clients: set[tuple[str, int]] = set()  # who asked for the model: a client that will parse
@@ -68,13 +74,21 @@ class NatNetServer:
                 continue
             self.requests += 1
             try:
-                message_id, _ = natnet.split_message(data)
+                message_id, payload = natnet.split_message(data)
             except natnet.NatNetError:
                 continue
-            if message_id == natnet.CONNECT:
+            if message_id == natnet.REQUEST:  # "Bitstream,x.y": a NatNet 4 server switches, answering 0
+                command = payload.split(b"\0")[0].decode("ascii", "replace")
+                asked = command.split(",", 1)[1] if command.startswith("Bitstream,") else ""
+                wanted = tuple(int(p) for p in asked.split(".")) if asked.replace(".", "").isdigit() else ()
+                ok = self.info.natnet_version[0] >= 4 and not self.multicast and wanted[:2] in natnet.VERSIONS
+                if ok:
+                    self.version = wanted[:2]
+                self.command.sendto(natnet.message(natnet.RESPONSE, struct.pack("<i", 0 if ok else 1)), addr)
+            elif message_id == natnet.CONNECT:
                 self.command.sendto(natnet.encode_serverinfo(self.info), addr)
             elif message_id == natnet.REQUEST_MODELDEF:
-                self.command.sendto(natnet.encode_modeldef(self.bodies), addr)
+                self.command.sendto(natnet.encode_modeldef(self.bodies, self.version), addr)
                 self.modeldef_clients.add(addr)
                 if addr not in self.keepalive_clients and not self.multicast:
                     self.dataport_clients.add(addr)
@@ -82,9 +96,10 @@ class NatNetServer:
                 self.keepalive_clients[addr] = elapsed()
                 self.dataport_clients.discard(addr)
 
-    def send_frame(self, number: int, timestamp: float, poses: dict[int, tuple | None]) -> None:
-        """Stream one frame: poses maps a rigid body id to (position, quaternion) in the world frame,
-        or None when the body is not tracked in this frame."""
+    def send_frame(self, number: int, timestamp: float, poses: dict[int, tuple | None],
+                   models_changed: bool = False) -> None:
+        """Stream one frame in the stream's version: poses maps a rigid body id to (position, quaternion)
+        in the world frame, or None when the body is not tracked in this frame."""
         self.serve()
         bodies = []
         for body_id, pose in poses.items():
@@ -94,7 +109,9 @@ class NatNetServer:
                 position, quaternion = natnet.from_world(pose[0], pose[1], self.up_axis)
                 bodies.append(natnet.RigidBody(body_id, position, quaternion, 0.0002, True))
         ticks = round(timestamp * self.info.clock_frequency)
-        raw = natnet.encode_frame(natnet.Frame(number, tuple(bodies), timestamp, ticks, ticks, ticks))
+        raw = natnet.encode_frame(natnet.Frame(number, tuple(bodies), timestamp, ticks, ticks, ticks,
+                                               precision=(int(timestamp), round(timestamp % 1 * 1e6)),
+                                               models_changed=models_changed), self.version)
         now = elapsed()
         for addr, heard in list(self.keepalive_clients.items()):
             if now - heard > CLIENT_TIMEOUT:

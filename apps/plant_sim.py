@@ -180,13 +180,15 @@ def wait_ready(node: Node, wanted: list[str]) -> bool:
     return False
 
 
-def start_natnet(node: Node, vehicles: list[Vehicle]):
+def start_natnet(node: Node, vehicles: list[Vehicle], cfg: dict):
     """The emulated Motive the mocap bridges connect to, once each of them has asked for the model."""
     from apps.natnet_server import NatNetServer
 
     bridge = node.deployment["mocap_bridge"]
     server = NatNetServer([v.body for v in vehicles], bridge["server"] or "127.0.0.1", bridge["command_port"],
-                          multicast=bridge["multicast"], up_axis=bridge["up_axis"])
+                          multicast=bridge["multicast"], up_axis=bridge["up_axis"],
+                          version=tuple(int(p) for p in cfg["natnet_version"].split(".")))
+    server.restarts = sorted(cfg["natnet_restarts"])  # simulated s at which its clock restarts from 0
     node.on_close(server.close)
     start = elapsed()
     while len(server.modeldef_clients) < len(vehicles):
@@ -310,8 +312,9 @@ def natnet_frame(server, k: int, vehicles: list[Vehicle]) -> None:
         f = v.pending[-1] if v.pending else None
         stamp = f.stamp if f is not None else stamp
         poses[v.body.id] = (f.position, f.quaternion) if f is not None and f.valid else None
-    if stamp is not None:
-        server.send_frame(k, stamp, poses)
+    if stamp is not None:  # Motive restarted at the last of [sim] natnet_restarts passed: its clock from 0
+        restarted = max((r for r in server.restarts if r <= stamp), default=0.0)
+        server.send_frame(k, stamp - restarted, poses)
 
 
 def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: dict, after: float) -> None:
@@ -352,7 +355,7 @@ def main_loop(node: Node, cfg: dict) -> int:
         return 4
     server = None
     if cfg["mocap"] == "natnet":
-        server = start_natnet(node, vehicles)
+        server = start_natnet(node, vehicles, cfg)
         if server is None:
             node.log.error("no mocap bridge connected to the NatNet emulator within %.0f s", READY_TIMEOUT)
             return 4

@@ -161,6 +161,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "radio": Key(str, "zenoh", choices=("zenoh", "serial"), doc="how frames reach the simulated board: on "
                      "blimp/<v>/radio/frame, or through an emulated XBee on a pty linked at [radio_bridge] serial_port"),
         "serial_outages": Key(list, [], doc="[[start, duration], ...] simulated s: the serial link is pulled"),
+        "natnet_version": Key(str, "4.1", choices=("3.0", "3.1", "4.0", "4.1", "4.2"), doc="what the emulated "
+                              "Motive ([sim] mocap = \"natnet\") streams (Motive 3.x: 4.1; Motive 2.x: 3.1)"),
+        "natnet_restarts": Key(list, [], item=float, doc="simulated s at which the emulated Motive restarts its "
+                               "clock from 0 (as a restarted Motive does; use [mocap_bridge] stamps = \"local\")"),
         "mocap_dropouts": Key(list, [], doc="[[start, duration], ...] simulated s: the body is not tracked"),
         "radio_outages": Key(list, [], doc="[[start, duration], ...] simulated s: no frame reaches the board"),
         "latency_spikes": Key(list, [], doc="[[start, duration, delay], ...] simulated s: the mocap frames "
@@ -200,6 +204,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "max_latency": Key(float, 0.1, lo=0.001, hi=10.0, doc="s: a frame stamped longer ago than this is not "
                            "used (published invalid, counted); checked where the stamps are on the node's clock "
                            "(simulated time, or stamps = local)"),
+        "natnet_version": Key(str, "", choices=("", "3.0", "3.1", "4.0", "4.1", "4.2"), doc="empty: read the "
+                              "version Motive streams (its SERVERINFO); else ask a NatNet 4 Motive for this one "
+                              "(\"Bitstream,x.y\", unicast only), as the SDK's clients do"),
         "stamps": Key(str, "auto", choices=("auto", "camera", "local"), doc="camera: Motive's frame time; "
                       "local: that time moved onto this host's clock; auto: camera on simulated time"),
     },

@@ -114,3 +114,31 @@ class PoseGate:
             self.lost, self.candidate = True, (stamp, tuple(position))  # start over from this frame
             return GateResult(False, f"{reason}; the tentative track is dropped", predicted, True)
         return GateResult(False, reason, predicted)
+
+
+class LocalStamps:
+    """Motive's camera time moved onto this host's clock ([mocap_bridge] stamps = "local"): the offset is
+    the smallest lag seen (the least delayed frame), and starts afresh when Motive's clock or frame
+    number goes back (Motive restarted: both restart near 0) or the client reconnected. So a stamp is
+    never later than its frame's arrival, never negative, and a restart costs one frame's estimate."""
+
+    def __init__(self) -> None:
+        self.offset: float | None = None  # host clock - camera clock
+        self.last: tuple[float, int] | None = None  # camera time and frame number of the last frame
+        self.resets = 0  # estimates started afresh (the first one not counted)
+        self.reason = ""
+
+    def reset(self, reason: str) -> None:
+        if self.offset is not None:
+            self.resets += 1
+        self.offset, self.last, self.reason = None, None, reason
+
+    def step(self, now: float, camera_time: float, number: int) -> float:
+        """The host-clock stamp of a frame with `camera_time` arriving at host time `now`."""
+        if self.last is not None and (camera_time < self.last[0] or number < self.last[1]):
+            self.reset(f"Motive's clock went back from {self.last[0]:.3f} s to {camera_time:.3f} s "
+                       f"(frame {self.last[1]} -> {number}): restarted")
+        lag = now - camera_time
+        self.offset = lag if self.offset is None else min(self.offset, lag)
+        self.last = (camera_time, number)
+        return max(0.0, camera_time + self.offset)

@@ -88,17 +88,21 @@ def test_pulled_serial_link_zeroes_the_motors_and_recovers(lab_run):
 
 @pytest.mark.parametrize("module", ["802.15.4", "transparent"])
 def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_path, module):
-    """The lab path with the thesis-era XBee: a Series 1 module with 802.15.4 firmware, which drops 0x10
-    (the bridge finds it from HV/VR and sends 0x00, counting 0x89 statuses; the blimp's XBee hands the
-    board 0x80 frames), or both modules in transparent mode (AP = 0)."""
+    """The lab path with the thesis-era XBee and Motive 2.x: a Series 1 module with 802.15.4 firmware,
+    which drops 0x10 (the bridge finds it from HV/VR and sends 0x00, counting 0x89 statuses; the blimp's
+    XBee hands the board 0x80 frames), Motive streaming NatNet 3.1. Or both modules in transparent mode
+    (AP = 0), Motive (NatNet 4.1) restarting its clock from 0 at 5 s mid-flight, the bridge on local
+    stamps: ridden through within a second."""
     from conftest import Isolation
 
     iso = Isolation(tmp_path)
     mission = tmp_path / "short.toml"
     mission.write_text('[mission]\nname = "short"\nspeed = 0.1\n[[waypoint]]\nname = "A"\n'
                        'position = [0.3, 0.1, 1.7]\nthreshold = 0.1\nhold = 3.0\n')
-    sets = (['sim.host_xbee="802.15.4"', 'sim.board_xbee="802.15.4"', "radio_bridge.api_mode=1"] if module == "802.15.4"
-            else ['sim.board_xbee="transparent"', "radio_bridge.api_mode=0"])
+    sets = (['sim.host_xbee="802.15.4"', 'sim.board_xbee="802.15.4"', "radio_bridge.api_mode=1",
+             'sim.natnet_version="3.1"'] if module == "802.15.4"
+            else ['sim.board_xbee="transparent"', "radio_bridge.api_mode=0", "sim.natnet_restarts=[5.0]",
+                  'mocap_bridge.stamps="local"'])
     out = tmp_path / "run"
     result = blimp("sim", "--mocap", "natnet", "--radio", "serial", "--mission", str(mission), "--out", str(out),
                    *iso.sets(f"mocap_bridge.command_port={free_port()}", *sets), timeout=300)
@@ -106,7 +110,18 @@ def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_pat
     radio = health(out, "radio")
     sim = json.loads((out / "sim.json").read_text())["vehicles"]["v1"]
     assert sim["frames_accepted"] > 500 and sim["board_rejections"] == {}
+    mocap = health(out, "mocap")
     if module == "802.15.4":
         assert radio["events"].get("xbee_802.15.4") == 1  # identified from HV/VR
         bridge_log = (out / "logs" / "radio.log").read_text()
         assert "802.15.4 firmware 10EF" in bridge_log and "0x00/0x89/0x80" in bridge_log
+        assert mocap["events"].get("natnet_version_3.1") == 1
+    else:
+        from blimp_core.messages import Pose
+        from blimp_core.recording import read_samples
+
+        assert mocap["events"].get("natnet_version_4.1") == 1 and mocap["events"]["natnet_clock_resets"] >= 1
+        poses = read_samples(out / "samples" / "v1.pose.msgpack", Pose)
+        assert all(p.stamp >= 0.0 for p in poses)
+        after = [p for p in poses if 5.0 <= p.stamp < 6.0]
+        assert after and sum(p.valid for p in after) >= 0.9 * len(after)  # flying on valid poses through it

@@ -10,6 +10,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 
 import natnet as natnet_pkg
 import numpy as np
@@ -45,6 +46,7 @@ class Streamer:
     def __init__(self, host: str = "127.0.0.1", **kw):
         kw.setdefault("data_port", free_port())  # where libmotioncapture listens in unicast
         self.server = NatNetServer([natnet.RigidBodyDef("blimp", 7)], host, 0, **kw)
+        self.models_changed = False
         self.sent: dict[int, tuple] = {}
         self.stop = threading.Event()
         self.displace: set[int] = set()
@@ -61,7 +63,7 @@ class Streamer:
             if k in self.displace:
                 position = (position[0] + 0.5, position[1], position[2])
             self.sent[k] = natnet.from_world(position, q, self.server.up_axis)  # before a client can see it
-            self.server.send_frame(k, self.stamp(k), {7: (position, q)})
+            self.server.send_frame(k, self.stamp(k), {7: (position, q)}, self.models_changed)
             k += 1
 
     def close(self):
@@ -97,7 +99,7 @@ def test_frame_round_trip(number, x, y, z, yaw, stamp, valid):
 def test_decode_errors_name_the_field():
     raw = natnet.encode_frame(natnet.Frame(1, (natnet.RigidBody(1, (0, 0, 1), (0, 0, 0, 1)),), 1.0))
     _, payload = natnet.split_message(raw)
-    with pytest.raises(natnet.NatNetError, match=r"frame\.suffix: truncated"):
+    with pytest.raises(natnet.NatNetError, match=r"frame\.suffix: 38 bytes after the devices, a NatNet 3.1 suffix has 46"):
         natnet.decode_frame(payload[:-8])
     with pytest.raises(natnet.NatNetError, match="length field"):
         natnet.split_message(raw[:-1])
@@ -107,8 +109,8 @@ def test_decode_errors_name_the_field():
         natnet.decode_frame(bytes(bad))
     with pytest.raises(natnet.NatNetError, match="rigid_bodies: count -1"):
         natnet.decode_frame(payload[:12] + struct.pack("<i", -1) + payload[16:])
-    info = natnet.ServerInfo("x", (4, 1, 0, 0), (4, 1, 0, 0), 1, 1511, False, "239.255.42.99")
-    with pytest.raises(natnet.NatNetError, match="natnet_version: 4.1.0.0"):
+    info = natnet.ServerInfo("x", (5, 0, 0, 0), (5, 0, 0, 0), 1, 1511, False, "239.255.42.99")
+    with pytest.raises(natnet.NatNetError, match="natnet_version: 5.0.0.0; this client reads NatNet 3.0 to 4.2"):
         natnet.decode_serverinfo(natnet.split_message(natnet.encode_serverinfo(info))[1])
 
 
@@ -277,3 +279,156 @@ def test_mocap_bridge_publishes_the_emulated_camera_time_and_gates_outliers(iso,
             assert math.isclose(yaw_from_quaternion(pose.qx, pose.qy, pose.qz, pose.qw),
                                 yaw_from_quaternion(*q), abs_tol=1e-6)
     assert sum(not p.valid for p in poses[5:]) >= 5
+
+
+# ---------------------------------------------------------------- versions, Motive restarting
+
+
+@pytest.mark.parametrize("version", [(3, 1), (4, 1), (4, 2)], ids=["3.1", "4.1", "4.2"])
+def test_our_client_reads_each_version_the_emulator_streams(version):
+    s = Streamer(version=version)
+    client = NatNetClient("127.0.0.1", s.server.command_port).start()
+    ours: list = []
+    client.on_frame = ours.append
+    try:
+        wait_for(lambda: len(ours) > 10 and client.bodies, 10, f"NatNet {version} frames and MODELDEF")
+    finally:
+        client.stop()
+        s.close()
+    assert client.version == version and client.rejected == 0
+    assert client.body_id("blimp") == 7 and all(f.rigid_bodies[0].id == 7 for f in ours)
+
+
+def test_a_client_asks_motive_for_its_bitstream_version():
+    s = Streamer(version=(4, 2))
+    client = NatNetClient("127.0.0.1", s.server.command_port, bitstream="4.1").start()
+    ours: list = []
+    client.on_frame = ours.append
+    try:
+        wait_for(lambda: client.version == (4, 1) and len(ours) > 10, 10, "the stream switched to 4.1")
+        assert s.server.version == (4, 1)
+        n = len(ours)
+        wait_for(lambda: len(ours) > n + 10, 10, "4.1 frames read")
+    finally:
+        client.stop()
+        s.close()
+    assert client.body_id("blimp") == 7
+
+
+def test_tracked_models_changed_asks_for_modeldef_again():
+    s = Streamer(version=(4, 1))
+    client = NatNetClient("127.0.0.1", s.server.command_port).start()
+    try:
+        wait_for(lambda: client.body_id("blimp") == 7, 10, "the first MODELDEF")
+        s.server.bodies = [natnet.RigidBodyDef("blimp-renamed", 7)]  # edited in Motive...
+        s.models_changed = True  # ...which its frames say
+        wait_for(lambda: client.body_id("blimp-renamed") == 7, 10, "the new name from a new MODELDEF")
+    finally:
+        client.stop()
+        s.close()
+
+
+def test_multicast_joins_the_interface_that_reaches_the_server():
+    """interface = 0.0.0.0 on a host whose default route is not Motive's network (here: Motive on loopback):
+    the group is joined where the server is reached, not on the default interface."""
+    s = Streamer(multicast=True, multicast_group="239.255.42.118", data_port=free_port())
+    ours: list = []
+    client = NatNetClient("127.0.0.1", s.server.command_port, multicast=True, interface="0.0.0.0",
+                          on_frame=ours.append).start()
+    try:
+        wait_for(lambda: len(ours) > 10, 10, "multicast frames")
+    finally:
+        client.stop()
+        s.close()
+    assert client.joined == "127.0.0.1"
+
+
+def test_local_stamps_start_afresh_when_motives_clock_goes_back():
+    from blimp_core.mocap import LocalStamps
+
+    local = LocalStamps()
+    stamps = [local.step(1000.0 + 0.01 * k + 0.002, 303.0 + 0.01 * k, 30300 + k) for k in range(100)]
+    assert all(abs(s - (1000.0 + 0.01 * k)) < 0.0021 for k, s in enumerate(stamps))
+    after = [local.step(1001.0 + 0.01 * k + 0.002, 0.01 * k, k) for k in range(100)]  # restarted: clock and frames
+    assert local.resets == 1 and all(0.0 <= s <= 1001.0 + 0.01 * k + 0.002 for k, s in enumerate(after))
+    assert abs(after[-1] - (1001.0 + 0.99)) < 0.0021  # on the host's clock again at once
+
+
+@pytest.mark.system
+def test_the_bridge_flies_valid_poses_within_a_second_of_a_motive_restart(iso):
+    """A bridge on the wall clock with local stamps, Motive (NatNet 4.1) streaming from camera time 303 s;
+    then Motive restarts: a new server on the same port, its clock and frame numbers from 0, asked for a
+    new session. Every pose stamp stays on the host's clock (never negative, never ahead), and valid poses
+    come again within a second of the first new frame."""
+    port = free_port()
+    router = iso.router("deploy/lab.toml")
+    poses: list = []
+    session = iso.session("deploy/lab.toml")
+    sub = session.declare_subscriber("blimp/v1/pose", lambda s: poses.append((time.monotonic(),
+                                                                              Pose.decode(s.payload.to_bytes()))))
+    sets = iso.sets('mocap_bridge.server="127.0.0.1"', f"mocap_bridge.command_port={port}",
+                    'mocap_bridge.rigid_body={v1="blimp"}', 'mocap_bridge.stamps="local"', "recording.enabled=false")
+    bridge = subprocess.Popen([sys.executable, "-m", "apps.mocap_bridge", "--config", "deploy/lab.toml",
+                               "--process", "mocap", *sets], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+
+    def stream(server, first_stamp: float, seconds: float) -> float:
+        k, start = 0, time.monotonic()
+        while time.monotonic() - start < seconds:
+            position, q = world_pose(k)
+            server.send_frame(k, first_stamp + 0.01 * k, {7: (position, q)})
+            k += 1
+            threading.Event().wait(0.01)
+        return start
+
+    try:
+        server = NatNetServer([natnet.RigidBodyDef("blimp", 7)], "127.0.0.1", port, version=(4, 1))
+        wait_for(lambda: server.serve() or server.modeldef_clients, 20, "the bridge connected")
+        stream(server, 303.0, 2.0)
+        server.close()
+        server = NatNetServer([natnet.RigidBodyDef("blimp", 7)], "127.0.0.1", port, version=(4, 1))
+        restart = stream(server, 0.0, 3.0)
+        server.close()
+    finally:
+        bridge.terminate()
+        _, err = bridge.communicate(timeout=10)
+        sub.undeclare()
+        session.close()
+        router.close()
+    assert poses and all(p.stamp >= 0.0 for _, p in poses)
+    assert all(p.stamp <= arrived + 0.005 for arrived, p in poses)  # (the bridge's clock is the same monotonic one)
+    first_new = min(arrived for arrived, _ in poses if arrived > restart)  # (the new server knows the bridge
+    valid_after = [arrived for arrived, p in poses if arrived > restart and p.valid]  # at its next keep-alive)
+    assert valid_after and valid_after[0] - first_new < 1.0, (valid_after[:3], first_new)
+    assert sum(p.valid for arrived, p in poses if arrived > restart + 1.0) > 100  # and it keeps flying
+    assert "Motive's clock went back from" in err and "stamps estimated afresh" in err
+
+
+@pytest.mark.system
+def test_doctor_passes_against_each_motive_version_and_names_a_version_it_could_not_get():
+    from conftest import blimp
+
+    results = {}
+    for version in [(3, 1), (4, 1), (4, 2)]:
+        s = Streamer(version=version)
+        sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={s.server.command_port}",
+                "--set", 'mocap_bridge.rigid_body={v1="blimp"}', "--set", 'radio_bridge.transport="sim"']
+        try:
+            results[version] = blimp("doctor", "--config", "deploy/lab.toml", *sets, timeout=60)
+            if version == (3, 1):
+                results["ask"] = blimp("doctor", "--config", "deploy/lab.toml", *sets, "--set",
+                                       'mocap_bridge.natnet_version="4.1"', timeout=60)
+            if version == (4, 2):
+                results["switch"] = blimp("doctor", "--config", "deploy/lab.toml", *sets, "--set",
+                                          'mocap_bridge.natnet_version="4.1"', timeout=60)
+        finally:
+            s.close()
+    for version in [(3, 1), (4, 1), (4, 2)]:
+        out = results[version]
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert f"NatNet {version[0]}.{version[1]}.0.0, unicast" in out.stdout
+        assert f"ok    natnet version: reading NatNet {version[0]}.{version[1]}" in out.stdout
+    assert results["switch"].returncode == 0 and "reading NatNet 4.1 (asked for 4.1)" in results["switch"].stdout
+    ask = results["ask"]  # a NatNet 3 Motive cannot switch: one FAIL, with what to do
+    assert ask.returncode == 1 and sum(line.startswith("FAIL") for line in ask.stdout.splitlines()) == 1
+    assert "FAIL  natnet version: reading NatNet 3.1 (asked for 4.1)" in ask.stdout
+    assert 'natnet_version = ""' in ask.stdout
