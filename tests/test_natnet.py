@@ -408,7 +408,7 @@ def test_doctor_passes_against_each_motive_version_and_names_a_version_it_could_
     from conftest import blimp
 
     results = {}
-    for version in [(3, 1), (4, 1), (4, 2)]:
+    for version in natnet.VERSIONS:
         s = Streamer(version=version)
         sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={s.server.command_port}",
                 "--set", 'mocap_bridge.rigid_body={v1="blimp"}', "--set", 'radio_bridge.transport="sim"']
@@ -422,7 +422,7 @@ def test_doctor_passes_against_each_motive_version_and_names_a_version_it_could_
                                           'mocap_bridge.natnet_version="4.1"', timeout=60)
         finally:
             s.close()
-    for version in [(3, 1), (4, 1), (4, 2)]:
+    for version in natnet.VERSIONS:
         out = results[version]
         assert out.returncode == 0, out.stdout + out.stderr
         assert f"NatNet {version[0]}.{version[1]}.0.0, unicast" in out.stdout
