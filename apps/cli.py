@@ -104,6 +104,41 @@ def cmd_doctor(args) -> int:
     return run_doctor(args.config, args.set)
 
 
+def cmd_radio(args) -> int:
+    """blimp radio provision: a new radio key for the blimp of a deployment, and how to flash it."""
+    import os
+    from pathlib import Path
+
+    try:
+        deployment = configmod.load(args.config, args.set, check_key=False)
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    path = Path(args.key_file) if args.key_file else configmod.radio_key_path(deployment)
+    if path is None:
+        print(f"error: {args.config}: [radio_bridge] key_file is empty: set it (e.g. key_file = "
+              f"\"keys/{deployment.vehicles[0]}.key\", relative to the file's folder) or give --key-file",
+              file=sys.stderr)
+        return 2
+    if path.exists() and not args.force:
+        print(f"error: {path} exists: it is the key the blimp is flashed with; --force makes a new one (then "
+              "flash the blimp again)", file=sys.stderr)
+        return 2
+    key = os.urandom(16)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # a secret: this user only
+    with os.fdopen(fd, "w") as f:
+        f.write(key.hex() + "\n")
+    os.chmod(path, 0o600)
+    defs = ",".join(f"0x{b:02x}" for b in key)
+    print(f"radio key written to {path} (mode 600; keep it out of version control)")
+    print("flash the blimp's board with the same key:")
+    print(f"  Fio:  make -C firmware -B avr BOARD_DEFS='-DBLIMP_KEY={defs}'")
+    print(f"  V2:   make -C firmware -B stm32 BOARD_DEFS='-DBLIMP_KEY={defs}'")
+    print("then flash it (firmware/README.md): the radio bridge opens a session with it at start")
+    return 0
+
+
 def cmd_mission(args) -> int:
     import tomllib
 
@@ -351,6 +386,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the launcher (kill)")
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_fault)
+    p = sub.add_parser("radio", help="the radio link: provision writes a new key for the blimp and prints the "
+                                     "line to flash it with")
+    p.add_argument("action", choices=("provision",))
+    p.add_argument("--key-file", help="where (default: the deployment's [radio_bridge] key_file)")
+    p.add_argument("--force", action="store_true", help="replace an existing key (the blimp must be flashed again)")
+    _with_config(p, "deploy/lab.toml")
+    p.set_defaults(func=cmd_radio)
     p = sub.add_parser("doctor", help="check the lab's links (NatNet stream, rigid bodies, serial port, radio), "
                                       "one line each, with what to fix")
     _with_config(p, "deploy/lab.toml")

@@ -35,6 +35,7 @@ from blimp_core import natnet
 from blimp_core.bus import CLOCK_KEY, Node, app_main
 from blimp_core.disturbances import parse_disturbances
 from blimp_core.board import Board
+from blimp_core.config import radio_key
 from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import vehicle_params
@@ -71,16 +72,20 @@ class Vehicle:
         host_escaped = bridge["api_mode"] == 2
         board_link = "transparent" if cfg["board_xbee"] == "transparent" else f"api{cfg['board_api_mode']}"
         # the board: the firmware's core, taking commands from the host's XBee only
+        self.key = radio_key(node.deployment)  # the simulated blimp is flashed with the deployment's key
         self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
                               family="802.15.4" if cfg["board_xbee"].startswith("802") else "digimesh",
                               host64=0 if cfg["board_xbee"] == "802.15.4-16" else HOST64,
                               host16=HOST16 if cfg["board_xbee"] == "802.15.4-16" else 0xFFFE,
-                              telemetry=cfg["radio"] == "serial" and cfg["telemetry"])
+                              telemetry=cfg["radio"] == "serial" and cfg["telemetry"], key=self.key,
+                              boot_id=int.from_bytes(os.urandom(4), "big"))  # never the same twice
         self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
                               host_family=cfg["host_xbee"],
                               host_transparent=bridge["api_mode"] == 0, board_escaped=board_link == "api2",
                               board64=int(bridge["dest64"], 16))
         self.not_taken = 0  # frames that reached the board and drove nothing
+        self.handshake_frames = 0  # with a key: the host's PROBEs and HELLOs, and what else is no command
+        self.rx_out = node.publisher(f"blimp/{name}/radio/rx", None, absolute=True)  # the board's answers
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
         self.frames: list[tuple[int, bytes]] = []
@@ -127,9 +132,29 @@ def frames_rejected(v: Vehicle) -> int:
     return v.radio.refused_total + v.not_taken + (v.board.not_taken if v.board is not None else 0)
 
 
+def serve_handshakes(v: Vehicle, t: float) -> None:
+    """With a radio key: the frames that are no command (the host's PROBE and HELLO) go to the board at
+    once, and what it answers goes back on blimp/<v>/radio/rx, so a session opens within a step."""
+    if v.key is None or v.board is not None:
+        return
+    rest = []
+    for seq, raw in v.frames:
+        if seq >= 0:
+            rest.append((seq, raw))
+            continue
+        uart = v.radio.to_board(raw)
+        if uart is not None:
+            v.firmware.receive(t, uart)  # a handshake drives nothing; a bad frame is the board's to count
+            v.handshake_frames += 1
+    v.frames[:] = rest
+    for reply in v.radio.to_host(v.firmware.take_output(t)):
+        v.rx_out.put(reply)
+
+
 def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
     """Has the frame answering pose k come? Over the emulated serial line the board takes it
     (and it cannot come while the cable is pulled). No pose went out (a latency spike): nothing to await."""
+    serve_handshakes(v, t)
     if not v.published:
         return True
     if v.board is None:
@@ -215,14 +240,16 @@ def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict) -> None:
 
 
 def wait_radio_links(node: Node, vehicles: list[Vehicle]) -> bool:
-    """Until each radio bridge says it has the emulated serial link open."""
+    """Until each radio bridge says its link is up: the emulated serial link open, and with a radio key a
+    session with the board (before the first step, so the flight is the one without keys)."""
     start = elapsed()
-    while not all(v.board is None or v.link_up for v in vehicles):
+    while not all((v.board is None and v.key is None) or v.link_up for v in vehicles):
         if node.stop_event.is_set() or elapsed() - start > READY_TIMEOUT:
             return False
         for v in vehicles:
             if v.board is not None:
                 v.board.poll(0.0)
+            serve_handshakes(v, 0.0)
         node.poll(0.01)
     return True
 
@@ -351,7 +378,9 @@ def main_loop(node: Node, cfg: dict) -> int:
         node.log.error("the chain did not come up within %.0f s", READY_TIMEOUT)
         return 4
     if not wait_radio_links(node, vehicles):
-        node.log.error("no radio bridge opened the emulated serial link within %.0f s", READY_TIMEOUT)
+        node.log.error("no radio bridge opened its link within %.0f s (the emulated serial link, or with a key a "
+                       "session with the board: do the bridge and the simulated board have the same [radio_bridge] "
+                       "key_file?)", READY_TIMEOUT)
         return 4
     server = None
     if cfg["mocap"] == "natnet":
@@ -482,6 +511,8 @@ def main_loop(node: Node, cfg: dict) -> int:
                                               "frames_rejected": frames_rejected(v),
                                               "radio_refusals": dict(v.radio.refused),
                                               "board_rejections": dict(v.firmware.rejected),
+                                              "handshake_frames": v.handshake_frames,
+                                              "sessions": v.firmware.stats.sessions,
                                               "board_bytes_discarded": v.firmware.discarded,
                                               "frames_dropped_injected": v.faults.dropped,
                                               "frames_lost_injected": v.faults.lost,

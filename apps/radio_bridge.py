@@ -31,8 +31,9 @@ from blimp_core.flight import mix_motors
 from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     State
 from blimp_core.params import vehicle_params
-from blimp_core.radio import AT_COMMAND, AT_RESPONSE, FrameError, MotorPayload, Telemetry, XBeeMode, api_frame, \
-    baud_check, identify_module, receive_payload
+from blimp_core.config import radio_key
+from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, FrameError, HostSession, \
+    MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.timing import elapsed
 
@@ -42,6 +43,7 @@ STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then coun
 # disarmed frames still go out every failsafe_period. Its late ticks are not counted as deadline misses
 # (on the wall each transition's stamp says when it came)
 FAILSAFE_TICK = 0.01
+HANDSHAKE_PERIOD = 0.2  # wall s between session requests while the board has none with us
 
 
 def serial_port_path(node: Node, cfg: dict) -> str:
@@ -82,11 +84,48 @@ def build(node: Node, cfg: dict) -> None:
     outstanding: dict[int, float] = {}  # frame id -> wall time sent
     # held: the last motors passed while armed; out_at: when the last frame went out (node clock)
     last = {"seq": 0, "frame_id": 0, "held": ((0, 0, 0, 0), False), "out_at": -1.0, "answered": None, "raw": b""}
+    key = radio_key(node.deployment)
+    session = HostSession(key) if key else None  # the authenticated link: PROTOCOL.md 3.2
+    if session is None and cfg["transport"] == "serial":
+        node.log.warning("the radio link is not authenticated: anyone with an XBee on its channel and PAN ID "
+                         "can command this blimp; set [radio_bridge] key_file (blimp radio provision)")
     failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
     failsafe_out = node.publisher("failsafe", FailsafeStatus)
     required = set(required_nodes(node))
     on_clock = stamps_on_clock(node.deployment)
     seen: set[str] = set()
+
+    def on_board_rf(rf: bytes) -> bool:
+        """The board's CHALLENGE or SESSION (True), answered; anything else is not the session's."""
+        if session is None or rf[:1] not in (bytes((CHALLENGE_MAGIC,)), bytes((SESSION_MAGIC,))):
+            return False
+        try:
+            reply = session.answer(rf)
+        except FrameError as err:
+            node.reject("radio/session", str(err))
+            return True
+        if reply is not None:
+            transmit(mode.wrap(reply, dest64, 0))
+        else:
+            node.events["radio_sessions"] += 1
+            node.log.info("radio session %d with the board open (session %08x)", session.sessions,
+                          session.session & 0xFFFFFFFF)
+            publish_status()  # link up: the board takes our commands now
+        return True
+
+    asked = [-10.0]  # wall time of the last PROBE
+
+    def handshake() -> None:
+        """Ask the board for a session while there is none (a handshake in flight is given
+        HANDSHAKE_PERIOD before it is started again: a second one would replace the first)."""
+        if session is None or session.ready or not carrier_up() or elapsed() - asked[0] < HANDSHAKE_PERIOD:
+            return
+        asked[0] = elapsed()
+        transmit(mode.wrap(session.start(), dest64, 0))
+
+    def link_up() -> bool:
+        """Can our commands reach the board and be taken? (With a key: a session is open.)"""
+        return carrier_up() and (session is None or session.ready)
 
     if cfg["transport"] == "sim":
         frames = node.publisher("radio/frame", None)
@@ -95,14 +134,30 @@ def build(node: Node, cfg: dict) -> None:
             frames.put(raw)
             return True
 
-        def link_up() -> bool:
+        def carrier_up() -> bool:
             return True
+
+        def on_board_frame(raw: bytes) -> None:  # what the simulated board sent, through the XBees
+            try:
+                data = parse_api_frame(raw, mode.escaped)
+            except FrameError as err:
+                node.reject("radio/rx", str(err))
+                return
+            received = receive_payload(data) if not mode.transparent else (None, data)
+            if received is None or not on_board_rf(received[1]):
+                node.reject("radio/rx", "not a frame of the session")
+
+        if session is not None:  # (handshakes carry no time: taken before the first clock sample too)
+            node.radio_rx = node.session.declare_subscriber(
+                node.key("radio/rx"), lambda s: node.inject(on_board_frame, s.payload.to_bytes()))
     else:
         from apps.serial_link import SerialLink
 
         module = {"identified": not detect, "answers": {}, "asked_at": -10.0, "said": ""}
 
         def on_telemetry(rf: bytes) -> None:
+            if on_board_rf(rf):
+                return
             try:
                 Telemetry.decode(rf)
             except FrameError as err:
@@ -172,6 +227,10 @@ def build(node: Node, cfg: dict) -> None:
                 ask_module()  # up once it is known what it speaks
                 return
             failsafe.on_link(up)
+            if up and session is not None:  # the board may have restarted meanwhile: a new session
+                session.session = None
+                asked[0] = -10.0
+                handshake()
             if up:
                 node.log.info("radio link up: %s", why)
                 if last["seq"]:  # back after a loss: whatever the board last got is old
@@ -199,7 +258,7 @@ def build(node: Node, cfg: dict) -> None:
         def transmit(raw: bytes) -> bool:
             return module["identified"] and link.send(raw)
 
-        def link_up() -> bool:
+        def carrier_up() -> bool:
             return link.up and module["identified"]
 
     def next_frame_id() -> int:
@@ -209,8 +268,13 @@ def build(node: Node, cfg: dict) -> None:
         return last["frame_id"]
 
     def send_frame(payload: MotorPayload) -> None:
+        if session is not None and not session.ready:  # nothing the board would take: no session yet
+            node.events["frames_without_session"] += 1
+            return
         frame_id = next_frame_id()
-        raw = mode.frame(payload, dest64, frame_id)
+        rf = (session.command(payload.seq, payload.armed, payload.estop, payload.motors) if session is not None
+              else payload.encode())
+        raw = mode.wrap(rf, dest64, frame_id)
         last["raw"] = raw
         if transmit(raw):
             counts["sent"] += 1
@@ -328,6 +392,9 @@ def build(node: Node, cfg: dict) -> None:
     node.watch_alive(node.key("alive/*"), on_alive)
     node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check, counted=False)  # its stamps say how late
     node.every(1.0, publish_status, wall=True)
+    if session is not None:
+        node.every(HANDSHAKE_PERIOD, handshake, wall=True, counted=False)
+        handshake()
     node.every(1.0, publish_failsafe, wall=True)
 
 

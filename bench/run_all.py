@@ -17,10 +17,11 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"]]
+        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"], ["firmware_mac.py"]]
 QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
-         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"]]
+         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
+         ["firmware_mac.py"]]
 
 
 def load(name: str) -> dict:
@@ -66,6 +67,10 @@ def table() -> str:
     if fl:
         rows.append(("fleet, lockstep", ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} "
                                                   f"CPU s/vehicle)" for x in fl["runs"]), ">= 2x for 10"))
+    m = load("firmware_mac")
+    if m:
+        rows.append(("radio MAC on the Fio's ATmega328P (8 MHz, simavr)", f"{m['us_per_mac_avr_8mhz']} us per "
+                     f"{m['message_bytes']}-byte command", "well under 1000 us"))
     lines = ["| what | figure | target |", "|---|---|---|"] + [f"| {w} | {fig} | {t} |" for w, fig, t in rows]
     return "\n".join(lines)
 

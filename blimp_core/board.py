@@ -29,7 +29,8 @@ CFLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "
 PWM_RESOLUTION = 1000  # BB_PWM_RESOLUTION: duty counts of a full PWM period
 LINKS = {"transparent": 0, "api1": 1, "api2": 2}  # what the board's XBee UART carries (AP 0, 1, 2)
 FAMILIES = {"digimesh": 0, "802.15.4": 1}  # its family: the transmit frame its telemetry goes in
-REJECT_REASONS = ("frame", "type", "address", "payload", "stale seq")  # enum bb_reject, in order
+REJECT_REASONS = ("frame", "type", "address", "payload", "stale seq", "unauthenticated", "mac", "session",
+                  "replay")  # enum bb_reject, in order
 
 
 class BoardBuildError(RuntimeError):
@@ -39,7 +40,8 @@ class BoardBuildError(RuntimeError):
 class _Config(ctypes.Structure):
     _fields_ = [("link", ctypes.c_uint8), ("family", ctypes.c_uint8), ("u_max", ctypes.c_int16),
                 ("link_timeout_ms", ctypes.c_uint16), ("telemetry_period_ms", ctypes.c_uint16),
-                ("telemetry", ctypes.c_bool), ("host64", ctypes.c_uint64), ("host16", ctypes.c_uint16)]
+                ("telemetry", ctypes.c_bool), ("host64", ctypes.c_uint64), ("host16", ctypes.c_uint16),
+                ("auth", ctypes.c_bool), ("key", ctypes.c_uint8 * 16), ("boot_id", ctypes.c_uint32)]
 
 
 class _Drive(ctypes.Structure):
@@ -52,7 +54,8 @@ class _Command(ctypes.Structure):
 
 class _Stats(ctypes.Structure):
     _fields_ = [("accepted", ctypes.c_uint32), ("rejected", ctypes.c_uint32 * len(REJECT_REASONS)),
-                ("ignored", ctypes.c_uint32), ("discarded", ctypes.c_uint32), ("telemetry_sent", ctypes.c_uint32)]
+                ("ignored", ctypes.c_uint32), ("discarded", ctypes.c_uint32), ("telemetry_sent", ctypes.c_uint32),
+                ("sessions", ctypes.c_uint32)]
 
 
 def library_path() -> Path:
@@ -107,6 +110,10 @@ def core() -> ctypes.CDLL:
         lib.bb_drive_of.restype = _Drive
         lib.bb_crc16.argtypes = (ctypes.c_char_p, ctypes.c_size_t)
         lib.bb_crc16.restype = ctypes.c_uint16
+        lib.bb_siphash24.argtypes = (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_size_t)
+        lib.bb_siphash24.restype = ctypes.c_uint64
+        lib.bb_session_tag.argtypes = (ctypes.c_void_p,)
+        lib.bb_session_tag.restype = ctypes.c_uint32
         _lib = lib
     return _lib
 
@@ -134,6 +141,11 @@ def drive_of(command: int, u_max: int) -> MotorDrive:
     return MotorDrive(d.counts, d.in1, d.in2)
 
 
+def siphash24(key: bytes, data: bytes) -> int:
+    """The core's SipHash-2-4 (for the tests: checked against the reference implementation)."""
+    return core().bb_siphash24(key, data, len(data))
+
+
 def millis(t: float) -> int:
     return round(t * 1000) & 0xFFFFFFFF
 
@@ -142,15 +154,22 @@ class Board:
     """One board running the firmware core; fed what its XBee's UART gives it."""
 
     def __init__(self, u_max: int = 1000, link_timeout: float = 0.3, link: str = "api1", family: str = "digimesh",
-                 host64: int = 0, host16: int = 0xFFFE, telemetry: bool = False, telemetry_period: float = 0.0):
+                 host64: int = 0, host16: int = 0xFFFE, telemetry: bool = False, telemetry_period: float = 0.0,
+                 key: bytes | None = None, boot_id: int = 0):
+        """key: this blimp's 16-byte radio key; with one, only authenticated commands of a session are
+        taken (firmware/PROTOCOL.md 3.2). boot_id: never the same twice for one key (the boards count
+        their boots), so no session repeats."""
         if link not in LINKS or family not in FAMILIES:
             raise ValueError(f"board link {link!r} / family {family!r}: expected one of {sorted(LINKS)} / "
                              f"{sorted(FAMILIES)}")
         self.lib = core()
         self.u_max = u_max
         self.link = link
+        if key is not None and len(key) != 16:
+            raise ValueError(f"the radio key has {len(key)} bytes, SipHash-2-4 takes 16")
         self.config = _Config(LINKS[link], FAMILIES[family], u_max, round(link_timeout * 1000),
-                              round(telemetry_period * 1000), telemetry, host64, host16)
+                              round(telemetry_period * 1000), telemetry, host64, host16, key is not None,
+                              (ctypes.c_uint8 * 16)(*(key or bytes(16))), boot_id & 0xFFFFFFFF)
         self.state = ctypes.create_string_buffer(self.lib.bb_board_size())
         self.lib.bb_init(self.state, ctypes.byref(self.config))
 
@@ -214,6 +233,11 @@ class Board:
     @property
     def rejected_total(self) -> int:
         return sum(self.stats.rejected)
+
+    @property
+    def session_tag(self) -> int:
+        """The low 32 bits of the board's current session (0 without one)."""
+        return self.lib.bb_session_tag(self.state)
 
     @property
     def discarded(self) -> int:

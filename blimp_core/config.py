@@ -231,6 +231,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "api_mode": Key(int, 1, lo=0, hi=2, doc="the host XBee's AP: 1 API, 2 API with escapes, 0 transparent "
                         "(the module passes bytes: no AT queries, no transmit statuses; commands in the payload's "
                         "envelope, firmware/PROTOCOL.md)"),
+        "key_file": Key(str, "", doc="this blimp's radio key (32 hex digits; blimp radio provision writes one), "
+                        "relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
+                        "and a counter of a session the board opened (firmware/PROTOCOL.md 3.2); empty: open, "
+                        "unauthenticated frames (anyone on the channel can command the blimp)"),
         "family": Key(str, "auto", choices=("auto", "digimesh", "802.15.4"), doc="the host XBee's frame set: "
                       "digimesh = 0x10/0x8B/0x90 (DigiMesh, Zigbee, S2C, every XBee3 firmware), 802.15.4 = "
                       "0x00/0x89/0x80 (the legacy Series 1 802.15.4 firmware, which drops 0x10); auto: from the "
@@ -339,8 +343,9 @@ def read_toml(path: Path, error: type[Exception], what: str) -> dict[str, Any]:
         raise error(f"{path}: not valid TOML: {err}") from None
 
 
-def load(path: str | Path, overrides: Iterable[str] = ()) -> Deployment:
-    """Read, override and validate a deployment file (ConfigError names file, key and problem)."""
+def load(path: str | Path, overrides: Iterable[str] = (), check_key: bool = True) -> Deployment:
+    """Read, override and validate a deployment file (ConfigError names file, key and problem);
+    check_key=False leaves the radio key file unread (blimp radio provision makes it)."""
     path = Path(path)
     overrides = tuple(overrides)
     raw = read_toml(path, ConfigError, "deployment file (the ones shipped are in deploy/)")
@@ -352,10 +357,10 @@ def load(path: str | Path, overrides: Iterable[str] = ()) -> Deployment:
             if not isinstance(table, dict):
                 raise ConfigError(f"--set {text!r}: {part} is not a section")
         table[parts[-1]] = value
-    return validate(raw, path, overrides)
+    return validate(raw, path, overrides, check_key)
 
 
-def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = ()) -> Deployment:
+def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), check_key: bool = True) -> Deployment:
     where = str(path)
     sections: dict[str, dict[str, Any]] = {}
     for name in raw:
@@ -391,7 +396,34 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = ()) -
             raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")
         if proc["enabled"]:
             processes[pname] = proc
-    return Deployment(path, sections, processes, overrides)
+    deployment = Deployment(path, sections, processes, overrides)
+    if check_key:
+        radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
+    return deployment
+
+
+def radio_key_path(deployment: Deployment) -> Path | None:
+    """Where [radio_bridge] key_file is: relative to the deployment file's folder."""
+    name = deployment["radio_bridge"]["key_file"]
+    if not name:
+        return None
+    return Path(name) if Path(name).is_absolute() else Path(deployment.path).parent / name
+
+
+def radio_key(deployment: Deployment) -> bytes | None:
+    """The blimp's 16-byte radio key from [radio_bridge] key_file (None when there is none)."""
+    path = radio_key_path(deployment)
+    if path is None:
+        return None
+    label = f"{deployment.path}: [radio_bridge] key_file"
+    try:
+        text = path.read_text().strip()
+    except OSError as err:
+        raise ConfigError(f"{label}: cannot read {path} ({err.strerror}); make one with blimp radio provision "
+                          f"--config {deployment.path}") from None
+    if not re.fullmatch(r"[0-9a-fA-F]{32}", text):
+        raise ConfigError(f"{label}: {path} is not a radio key (32 hex digits on one line)")
+    return bytes.fromhex(text)
 
 
 def _validate_table(table: dict[str, Any], keys: dict[str, Key], label: str) -> dict[str, Any]:

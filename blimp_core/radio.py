@@ -313,7 +313,10 @@ class XBeeMode:
 
     def frame(self, payload: MotorPayload, dest64: int, frame_id: int = 0) -> bytes:
         """The bytes to write to the module for one command (frame id 0: no status; none in transparent mode)."""
-        data = payload.encode()
+        return self.wrap(payload.encode(), dest64, frame_id)
+
+    def wrap(self, data: bytes, dest64: int, frame_id: int = 0) -> bytes:
+        """RF data in this family's transmit request (or the transparent envelope)."""
         if self.transparent:
             return transparent_envelope(data)
         if self.family == "802.15.4":
@@ -393,3 +396,157 @@ def baud_check(mode: XBeeMode, dest64: int, rate: float, baud: int) -> tuple[str
     if need > 0.8 * have:
         return "warn", line + " (over 80 %: little room for the transmit statuses' timing)"
     return "ok", line
+
+
+# ---------------------------------------------------------------- the authenticated link (version 2)
+
+AUTH_VERSION = 2
+PROBE_MAGIC, CHALLENGE_MAGIC, HELLO_MAGIC, SESSION_MAGIC = 0x50, 0x43, 0x48, 0x53  # 'P', 'C', 'H', 'S'
+AUTH_COMMAND = struct.Struct(">BBIIIB4h")  # 'B' | 2 | session tag | counter | seq | flags | M1..M4 (23 bytes)
+
+
+def _rotl(x: int, b: int) -> int:
+    return ((x << b) | (x >> (64 - b))) & 0xFFFFFFFFFFFFFFFF
+
+
+def siphash24(key: bytes, data: bytes) -> int:
+    """SipHash-2-4 (Aumasson and Bernstein, 2012) of data under a 16-byte key, as the board computes it."""
+    mask = 0xFFFFFFFFFFFFFFFF
+    k0, k1 = int.from_bytes(key[:8], "little"), int.from_bytes(key[8:16], "little")
+    v = [0x736F6D6570736575 ^ k0, 0x646F72616E646F6D ^ k1, 0x6C7967656E657261 ^ k0, 0x7465646279746573 ^ k1]
+
+    def rounds(n: int) -> None:
+        for _ in range(n):
+            v[0] = (v[0] + v[1]) & mask; v[1] = _rotl(v[1], 13) ^ v[0]; v[0] = _rotl(v[0], 32)  # noqa: E702
+            v[2] = (v[2] + v[3]) & mask; v[3] = _rotl(v[3], 16) ^ v[2]  # noqa: E702
+            v[0] = (v[0] + v[3]) & mask; v[3] = _rotl(v[3], 21) ^ v[0]  # noqa: E702
+            v[2] = (v[2] + v[1]) & mask; v[1] = _rotl(v[1], 17) ^ v[2]; v[2] = _rotl(v[2], 32)  # noqa: E702
+
+    whole = len(data) - len(data) % 8
+    for i in range(0, whole, 8):
+        m = int.from_bytes(data[i:i + 8], "little")
+        v[3] ^= m
+        rounds(2)
+        v[0] ^= m
+    last = (len(data) & 0xFF) << 56 | int.from_bytes(data[whole:], "little")
+    v[3] ^= last
+    rounds(2)
+    v[0] ^= last
+    v[2] ^= 0xFF
+    rounds(4)
+    return v[0] ^ v[1] ^ v[2] ^ v[3]
+
+
+def mac(key: bytes, data: bytes) -> bytes:
+    """The 8 MAC bytes of the radio frames: SipHash-2-4's output, little-endian."""
+    return siphash24(key, data).to_bytes(8, "little")
+
+
+def probe() -> bytes:
+    """'P' | 2: the host asks the board for its challenge (anyone may: it changes nothing)."""
+    return bytes((PROBE_MAGIC, AUTH_VERSION))
+
+
+def parse_challenge(key: bytes, rf: bytes) -> bytes:
+    """The board's challenge (8 bytes) from 'C' | 2 | challenge | MAC (FrameError when it is not one)."""
+    if len(rf) != 18 or rf[0] != CHALLENGE_MAGIC or rf[1] != AUTH_VERSION:
+        raise FrameError(f"challenge: not a challenge ({len(rf)} bytes)")
+    if mac(key, rf[:10]) != rf[10:]:
+        raise FrameError("challenge: MAC does not verify (another key?)")
+    return bytes(rf[2:10])
+
+
+def hello(key: bytes, challenge: bytes, nonce: bytes) -> bytes:
+    """The host's session request: 'H' | 2 | the board's challenge | nonce (fresh) | MAC."""
+    body = bytes((HELLO_MAGIC, AUTH_VERSION)) + challenge + nonce
+    return body + mac(key, body)
+
+
+def parse_session(key: bytes, rf: bytes, nonce: bytes) -> int:
+    """The session id from the board's confirmation of our HELLO with `nonce` (FrameError otherwise)."""
+    if len(rf) != 26 or rf[0] != SESSION_MAGIC or rf[1] != AUTH_VERSION:
+        raise FrameError(f"session: not a session confirmation ({len(rf)} bytes)")
+    if mac(key, rf[:18]) != rf[18:]:
+        raise FrameError("session: MAC does not verify (another key?)")
+    if rf[10:18] != nonce:
+        raise FrameError("session: the confirmation of another HELLO")
+    return int.from_bytes(rf[2:10], "big")
+
+
+@dataclass(frozen=True)
+class AuthCommand:
+    """A command of a session: 'B' | 2 | session tag (its low 32 bits) | counter | seq | flags | M1..M4 |
+    MAC over those 23 bytes followed by the whole 64-bit session (big-endian)."""
+
+    session: int
+    counter: int
+    seq: int
+    armed: bool
+    estop: bool
+    motors: tuple[int, int, int, int]
+
+    def encode(self, key: bytes) -> bytes:
+        if not (0 <= self.counter < 2**32 and 0 <= self.seq < 2**32):
+            raise ValueError(f"counter {self.counter} / seq {self.seq} do not fit in u32")
+        flags = (FLAG_ARMED if self.armed else 0) | (FLAG_ESTOP if self.estop else 0)
+        body = AUTH_COMMAND.pack(MAGIC, AUTH_VERSION, self.session & 0xFFFFFFFF, self.counter, self.seq, flags,
+                                 *self.motors)
+        return body + mac(key, body + self.session.to_bytes(8, "big"))
+
+    @staticmethod
+    def seq_of(rf: bytes) -> int | None:
+        """The seq of an authenticated command's bytes (unverified: for matching answers to steps)."""
+        if len(rf) == 31 and rf[0] == MAGIC and rf[1] == AUTH_VERSION:
+            return int.from_bytes(rf[10:14], "big")
+        return None
+
+
+class HostSession:
+    """The host's side of a session with one board: PROBE, the board's CHALLENGE, HELLO for it, the board's
+    SESSION, then each command with a counter that only grows (a new session before it could wrap).
+    `answer(rf)` takes whatever the board sent and returns the next frame to send (or None)."""
+
+    REKEY_AT = 2**31  # commands in one session before a new one is asked for
+
+    def __init__(self, key: bytes):
+        if len(key) != 16:
+            raise ValueError(f"the radio key has {len(key)} bytes, SipHash-2-4 takes 16")
+        self.key = key
+        self.session: int | None = None
+        self.counter = 0
+        self.nonce = b""
+        self.probing = False
+        self.sessions = 0
+
+    def start(self) -> bytes:
+        """Begin a (new) session: the probe to send."""
+        self.nonce, self.probing = b"", True
+        return probe()
+
+    def answer(self, rf: bytes) -> bytes | None:
+        """The board's CHALLENGE (answered by our HELLO) or SESSION (the session starts: None); FrameError
+        for anything else or anything that does not verify."""
+        if rf[:1] == bytes((CHALLENGE_MAGIC,)):
+            import os
+
+            if not self.probing:  # someone else's PROBE was answered: not ours to act on (it would re-key)
+                raise FrameError("challenge: none asked for")
+            self.probing = False
+            self.nonce = os.urandom(8)
+            return hello(self.key, parse_challenge(self.key, rf), self.nonce)
+        if not self.nonce:
+            raise FrameError("session: a confirmation when no HELLO is out")
+        self.session = parse_session(self.key, rf, self.nonce)
+        self.counter, self.nonce = 0, b""
+        self.sessions += 1
+        return None
+
+    @property
+    def ready(self) -> bool:
+        return self.session is not None and self.counter < self.REKEY_AT
+
+    def command(self, seq: int, armed: bool, estop: bool, motors: tuple) -> bytes:
+        if not self.ready:
+            raise RuntimeError("no session with the board yet (start() first)")
+        self.counter += 1
+        return AuthCommand(self.session, self.counter, seq, armed, estop, tuple(motors)).encode(self.key)

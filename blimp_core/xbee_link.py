@@ -40,11 +40,20 @@ def parse_transmit(frame_data: bytes) -> tuple[int | None, int | None, bytes]:
 
 def command_of(raw: bytes) -> radio.MotorPayload | None:
     """The command in a frame the host wrote: a transmit request of any family in API 1 or 2, or a
-    transparent envelope (its data starts with the payload's magic byte, which no frame type has)."""
+    transparent envelope (its data starts with the payload's magic byte, which no frame type has). An
+    authenticated command is read as it stands (its MAC is the board's to check)."""
     for escaped in (False, True):
         try:
             data = radio.parse_api_frame(raw, escaped)
-            return radio.MotorPayload.decode(data if data[:1] == bytes((radio.MAGIC,)) else parse_transmit(data)[2])
+            rf = data if data[:1] == bytes((radio.MAGIC,)) else parse_transmit(data)[2]
+        except radio.FrameError:
+            continue
+        if radio.AuthCommand.seq_of(rf) is not None:
+            _, _, _, _, seq, flags, *motors = radio.AUTH_COMMAND.unpack(rf[:23])
+            return radio.MotorPayload(seq, bool(flags & radio.FLAG_ARMED), bool(flags & radio.FLAG_ESTOP),
+                                      tuple(motors))
+        try:
+            return radio.MotorPayload.decode(rf)
         except radio.FrameError:
             continue
     return None

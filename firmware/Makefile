@@ -56,6 +56,11 @@ $(BUILD)/simavr/blimp-avr-sim: simavr/harness.c
 	$(HOST_CC) $(CSTD) -D_GNU_SOURCE -O2 -Wall -Wextra -Werror -I/usr/include/simavr -o $@ simavr/harness.c \
 	    -lsimavr
 
+# bench/firmware_mac.py: the MAC's cost on the Fio's AVR
+$(BUILD)/bench/mac_avr.elf: bench/mac_avr.c $(CORE) $(CORE_H)
+	@mkdir -p $(dir $@)
+	avr-gcc $(AVR_FLAGS) -o $@ bench/mac_avr.c $(CORE)
+
 # flash and RAM of each image against its chip (ATmega328P 32 KB / 2 KB; STM32F103VET6 512 KB / 64 KB)
 sizes: avr stm32
 	@avr-size $(FIO).elf | awk 'NR == 2 { printf "Fio (ATmega328P):   flash %6d of  32768 bytes (%4.1f %%), RAM %5d of  2048 bytes (%4.1f %%) before the stack\n", $$1 + $$2, 100 * ($$1 + $$2) / 32768, $$2 + $$3, 100 * ($$2 + $$3) / 2048 }'

@@ -86,21 +86,23 @@ def health(session: zenoh.Session, node: str, vehicle: str = "v1") -> Health:
     return Health.decode(next(r.ok.payload.to_bytes() for r in replies if r.ok))
 
 
-_built: set[str] = set()
+_built: set[tuple[str, str]] = set()
 
 
-def firmware_build(*targets: str) -> Path:
-    """`make -C firmware TARGET...` once a session; its build folder. A missing toolchain fails the test
-    with what to install (scripts/test installs it from Debian's packages)."""
-    wanted = [t for t in targets if t not in _built]
+def firmware_build(*targets: str, build: str = "build", defs: str = "") -> Path:
+    """`make -C firmware TARGET...` once a session (into firmware/<build>, with BOARD_DEFS=defs); its build
+    folder. A missing toolchain fails the test with what to install (scripts/test installs it)."""
+    wanted = [t for t in targets if (build, t) not in _built]
     if wanted:
-        done = subprocess.run(["make", "-C", str(ROOT / "firmware"), *wanted], capture_output=True, text=True)
+        extra = [f"BUILD={build}", f"BOARD_DEFS={defs}"] + (["-B"] if defs else [])
+        done = subprocess.run(["make", "-C", str(ROOT / "firmware"), *extra, *wanted], capture_output=True,
+                              text=True)
         if done.returncode != 0:
             pytest.fail(f"make -C firmware {' '.join(wanted)} failed (the firmware needs Debian's gcc-avr avr-libc "
                         f"gcc-arm-none-eabi libnewlib-arm-none-eabi simavr libsimavr-dev; ./scripts/test installs "
                         f"them):\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
-        _built.update(wanted)
-    return ROOT / "firmware" / "build"
+        _built.update((build, t) for t in wanted)
+    return ROOT / "firmware" / build
 
 
 # The fast tier is `pytest -m "not system"` (under a minute): what needs no process of the stack. A test

@@ -28,10 +28,12 @@ REPORT_SLICE = 0.0005  # s of AVR time between the harness's looks at the regist
 class SimulatedFio:
     """The harness's process: the pins it reports and the bytes it took, on the AVR's own clock."""
 
-    def __init__(self, link_path):
-        build = firmware_build("avr", "simavr")
-        self.proc = subprocess.Popen([str(build / "simavr" / "blimp-avr-sim"), str(build / "avr" / "blimp-fio.elf"),
-                                      str(link_path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    def __init__(self, link_path, key: bytes | None = None):
+        harness = firmware_build("simavr") / "simavr" / "blimp-avr-sim"
+        image = (firmware_build("avr", build="build/keyed", defs="-DBLIMP_KEY=" + ",".join(f"0x{b:02x}" for b in key))
+                 if key else firmware_build("avr")) / "avr" / "blimp-fio.elf"
+        self.proc = subprocess.Popen([str(harness), str(image), str(link_path)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
         self.pins: list[tuple[float, list[int]]] = []  # (AVR s, registers)
         self.inputs: list[float] = []  # AVR s of each burst of bytes taken
         self.ready = threading.Event()
@@ -182,3 +184,68 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
         xbee.close()
         board.close()
         fio.close()
+
+
+def test_the_keyed_fio_image_takes_only_the_keyed_bridges_session(tmp_path, iso):
+    """The Fio image built with a radio key (BLIMP_KEY, as blimp radio provision prints it): a bridge without
+    the key drives nothing (its open frames are refused); the bridge with it opens a session through the
+    XBees (PROBE, CHALLENGE, HELLO, SESSION, every MAC computed by the AVR) and drives Table B.1's duties."""
+    import os
+
+    key = os.urandom(16)
+    (tmp_path / "blimp.key").write_text(key.hex())
+    fio = SimulatedFio(tmp_path / "fio-uart", key)
+    board = SerialBoard(tmp_path / "fio-uart")
+    xbee = BoardEmulator(board, XBeeLink(host_escaped=True, board_escaped=False), tmp_path / "xbee")
+    stop = threading.Event()
+    lock = threading.Lock()
+
+    def pump():
+        while not stop.wait(0.001):
+            with lock:
+                xbee.poll(0.0)
+
+    threading.Thread(target=pump, daemon=True).start()
+
+    def driving() -> bool:
+        with fio.lock:
+            return bool(fio.pins) and any(fio.motors(fio.pins[-1][1]))
+
+    def fly(bridge: LabBridge, seconds: float) -> None:
+        alt = bridge.session.declare_publisher("blimp/v1/cmd/altitude")
+        planar = bridge.session.declare_publisher("blimp/v1/cmd/planar")
+        wait_for(lambda: bridge.statuses and bridge.statuses[-1].link_up, 20, "the bridge's link up")
+        end, k = time.monotonic() + seconds, 0
+        while time.monotonic() < end:
+            k += 1
+            stamp = time.monotonic()
+            alt.put(AltitudeCommand(seq=k, stamp=stamp, state_seq=k, u_z=-150.0, z_hat=1.5, z_dot_hat=0.0,
+                                    d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0).encode())
+            planar.put(PlanarCommand(seq=k, stamp=stamp, state_seq=k, mode="position", u=120.0, v_spin=40.0,
+                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
+            threading.Event().wait(0.01)
+
+    try:
+        open_bridge = LabBridge(iso, tmp_path / "xbee", 'vehicle.model="prototype"')
+        try:
+            fly(open_bridge, 1.0)
+            assert not driving()  # a keyed board takes no open frame
+        finally:
+            open_bridge.close()
+        keyed = LabBridge(iso, tmp_path / "xbee", 'vehicle.model="prototype"',
+                          f'radio_bridge.key_file="{tmp_path / "blimp.key"}"')
+        try:
+            fly(keyed, 1.5)
+            wait_for(driving, 5, "the keyed Fio driving")
+            with fio.lock:
+                duties = fio.motors(fio.pins[-1][1])
+        finally:
+            err = keyed.close()
+    finally:
+        stop.set()
+        xbee.close()
+        board.close()
+        fio.close()
+    for got, want in zip(duties, (40, -150, 80, -150)):
+        assert abs(got - want / U_MAX) <= 0.01, duties
+    assert "radio session 1 with the board open" in err

@@ -373,9 +373,9 @@ def test_the_bridge_flies_valid_poses_within_a_second_of_a_motive_restart(iso):
 
     def stream(server, first_stamp: float, seconds: float) -> float:
         k, start = 0, time.monotonic()
-        while time.monotonic() - start < seconds:
+        while time.monotonic() - start < seconds:  # Motive's camera clock runs with the wall's
             position, q = world_pose(k)
-            server.send_frame(k, first_stamp + 0.01 * k, {7: (position, q)})
+            server.send_frame(k, first_stamp + time.monotonic() - start, {7: (position, q)})
             k += 1
             threading.Event().wait(0.01)
         return start
@@ -386,7 +386,7 @@ def test_the_bridge_flies_valid_poses_within_a_second_of_a_motive_restart(iso):
         stream(server, 303.0, 2.0)
         server.close()
         server = NatNetServer([natnet.RigidBodyDef("blimp", 7)], "127.0.0.1", port, version=(4, 1))
-        restart = stream(server, 0.0, 3.0)
+        restart = stream(server, 0.0, 4.0)
         server.close()
     finally:
         bridge.terminate()
@@ -399,7 +399,8 @@ def test_the_bridge_flies_valid_poses_within_a_second_of_a_motive_restart(iso):
     first_new = min(arrived for arrived, _ in poses if arrived > restart)  # (the new server knows the bridge
     valid_after = [arrived for arrived, p in poses if arrived > restart and p.valid]  # at its next keep-alive)
     assert valid_after and valid_after[0] - first_new < 1.0, (valid_after[:3], first_new)
-    assert sum(p.valid for arrived, p in poses if arrived > restart + 1.0) > 100  # and it keeps flying
+    later = [p for arrived, p in poses if arrived > first_new + 1.0]  # and it keeps flying on them
+    assert len(later) > 50 and sum(p.valid for p in later) >= 0.9 * len(later), err[-3000:]
     assert "Motive's clock went back from" in err and "stamps estimated afresh" in err
 
 

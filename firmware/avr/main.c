@@ -12,6 +12,7 @@
  *   PB0 (ICP1, D8) is kept free for the ultrasonic sensor's pulse output.
  * Timer 1 counts microseconds (CTC at 1000) and gives the milliseconds; timers 0 and 2 make the PWM
  * (fast PWM, 8 MHz / 8 / 256 = 3.9 kHz). */
+#include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <stdint.h>
@@ -39,6 +40,8 @@
 #ifndef BLIMP_LINK_TIMEOUT_MS
 #define BLIMP_LINK_TIMEOUT_MS 300
 #endif
+/* BLIMP_KEY: the blimp's radio key as 16 comma-separated bytes (blimp radio provision prints the line);
+   with it, only authenticated commands of a session are taken (PROTOCOL.md 3.2) */
 
 #define RX_SIZE 64u /* bytes: 16 ms at 38400 baud */
 #define TX_SIZE 128u /* room for one whole frame (escaped) and more */
@@ -142,12 +145,24 @@ static void init_hardware(void) {
     UCSR0B = (uint8_t)((1u << RXEN0) | (1u << TXEN0) | (1u << RXCIE0));
 }
 
+static uint32_t EEMEM boot_count; /* one more at each boot: no two boots open the same sessions */
+
+static uint32_t next_boot_id(void) {
+    uint32_t id = eeprom_read_dword(&boot_count) + 1u;
+    eeprom_update_dword(&boot_count, id);
+    return id;
+}
+
 int main(void) {
-    static const bb_config config = {
+    static bb_config config = {
         .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
         .link_timeout_ms = BLIMP_LINK_TIMEOUT_MS, .telemetry_period_ms = 100, .telemetry = true,
         .host64 = BLIMP_HOST64, .host16 = 0xFFFE,
+#ifdef BLIMP_KEY
+        .auth = true, .key = {BLIMP_KEY},
+#endif
     };
+    config.boot_id = next_boot_id();
     bb_drive drives[4];
     uint8_t out[BB_OUTPUT_CAP * 2u];
     init_hardware();

@@ -21,6 +21,62 @@ static void put32(uint8_t *p, uint32_t v) {
     p[0] = (uint8_t)(v >> 24); p[1] = (uint8_t)(v >> 16); p[2] = (uint8_t)(v >> 8); p[3] = (uint8_t)v;
 }
 
+static uint64_t le64(const uint8_t *p) {
+    uint64_t v = 0;
+    for (int i = 7; i >= 0; i--) v = (v << 8) | p[i];
+    return v;
+}
+
+static void put64(uint8_t *p, uint64_t v) { put32(p, (uint32_t)(v >> 32)); put32(p + 4, (uint32_t)v); }
+
+#define ROTL(x, b) (uint64_t)(((x) << (b)) | ((x) >> (64 - (b))))
+#define SIPROUND                                                                                     \
+    do {                                                                                             \
+        v0 += v1; v1 = ROTL(v1, 13); v1 ^= v0; v0 = ROTL(v0, 32);                                    \
+        v2 += v3; v3 = ROTL(v3, 16); v3 ^= v2;                                                       \
+        v0 += v3; v3 = ROTL(v3, 21); v3 ^= v0;                                                       \
+        v2 += v1; v1 = ROTL(v1, 17); v1 ^= v2; v2 = ROTL(v2, 32);                                    \
+    } while (0)
+
+/* SipHash-2-4 (Aumasson and Bernstein, 2012), the reference algorithm: a keyed 64-bit MAC, fast on
+   8-bit machines (no tables, additions, rotations and XORs only). */
+uint64_t bb_siphash24(const uint8_t key[BB_KEY_LEN], const uint8_t *data, size_t n) {
+    uint64_t k0 = le64(key), k1 = le64(key + 8);
+    uint64_t v0 = 0x736f6d6570736575ULL ^ k0, v1 = 0x646f72616e646f6dULL ^ k1;
+    uint64_t v2 = 0x6c7967656e657261ULL ^ k0, v3 = 0x7465646279746573ULL ^ k1;
+    size_t whole = n - n % 8;
+    for (size_t i = 0; i < whole; i += 8) {
+        uint64_t m = le64(data + i);
+        v3 ^= m;
+        SIPROUND; SIPROUND;
+        v0 ^= m;
+    }
+    uint64_t last = (uint64_t)n << 56;
+    for (size_t i = 0; i < n % 8; i++) last |= (uint64_t)data[whole + i] << (8 * i);
+    v3 ^= last;
+    SIPROUND; SIPROUND;
+    v0 ^= last;
+    v2 ^= 0xff;
+    SIPROUND; SIPROUND; SIPROUND; SIPROUND;
+    return v0 ^ v1 ^ v2 ^ v3;
+}
+
+/* The MAC bytes (SipHash's output, little-endian) of data followed by an 8-byte context (big-endian). */
+static bool mac_ok(const bb_board *b, const uint8_t *data, size_t n, const uint8_t *mac, const uint64_t *context) {
+    uint8_t buf[BB_AUTH_PAYLOAD_LEN + 8];
+    memcpy(buf, data, n);
+    if (context) put64(buf + n, *context);
+    uint64_t want = bb_siphash24(b->cfg.key, buf, n + (context ? 8u : 0u));
+    uint8_t diff = 0;
+    for (int i = 0; i < 8; i++) diff |= (uint8_t)(mac[i] ^ (uint8_t)(want >> (8 * i))); /* constant time */
+    return diff == 0;
+}
+
+static void put_mac(const bb_board *b, uint8_t *data, size_t n) {
+    uint64_t mac = bb_siphash24(b->cfg.key, data, n);
+    for (int i = 0; i < 8; i++) data[n + (size_t)i] = (uint8_t)(mac >> (8 * i));
+}
+
 uint16_t bb_crc16(const uint8_t *data, size_t n) {
     uint16_t crc = 0xFFFF;
     for (size_t i = 0; i < n; i++) {
@@ -82,26 +138,109 @@ static bool reject(bb_board *b, enum bb_reject why) {
     return false;
 }
 
-/* The command payload: 'B' | version | seq u32 | flags | M1..M4 int16 | CRC-16 (all big-endian). */
+static void queue_rf(bb_board *b, const uint8_t *rf, size_t n);
+
+uint32_t bb_session_tag(const bb_board *b) { return b->have_session ? (uint32_t)b->session : 0u; }
+
+static uint64_t keyed(const bb_board *b, const char tag[4], uint64_t x, uint64_t y) {
+    uint8_t seed[20];
+    memcpy(seed, tag, 4);
+    put64(seed + 4, x);
+    put64(seed + 12, y);
+    return bb_siphash24(b->cfg.key, seed, sizeof seed);
+}
+
+/* The challenge the next HELLO must answer: unguessable without the key, never the same twice (the
+   boot id and a count go into it). */
+static uint64_t current_challenge(bb_board *b) {
+    if (!b->have_challenge) {
+        b->challenge = keyed(b, "chal", b->cfg.boot_id, b->challenges_made++);
+        b->have_challenge = true;
+    }
+    return b->challenge;
+}
+
+/* PROBE: 'P' | 2, from anyone: answered by CHALLENGE: 'C' | 2 | challenge (8) | MAC. Asking again
+   changes nothing. */
+static bool take_probe(bb_board *b, const uint8_t *rf, size_t n) {
+    if (n != BB_PROBE_LEN || rf[1] != 2) return reject(b, BB_REJECT_PAYLOAD);
+    uint8_t answer[BB_CHALLENGE_LEN];
+    answer[0] = 0x43;
+    answer[1] = 2;
+    put64(answer + 2, current_challenge(b));
+    put_mac(b, answer, 10);
+    queue_rf(b, answer, sizeof answer);
+    return false;
+}
+
+/* HELLO: 'H' | 2 | the current challenge (8) | host nonce (8) | MAC. Only the key's holder can make one,
+   and only once: the session is SipHash(key, challenge, nonce), its counters from 0, and the challenge
+   changes, so a recorded HELLO is worth nothing. Confirmed by SESSION: 'S' | 2 | session (8) | nonce (8)
+   | MAC. */
+static bool take_hello(bb_board *b, const uint8_t *rf, size_t n) {
+    if (n != BB_HELLO_LEN || rf[1] != 2) return reject(b, BB_REJECT_PAYLOAD);
+    if (!mac_ok(b, rf, 18, rf + 18, NULL)) return reject(b, BB_REJECT_MAC);
+    if (!b->have_challenge || be64(rf + 2) != b->challenge) return reject(b, BB_REJECT_REPLAY);
+    b->session = keyed(b, "sess", b->challenge, be64(rf + 10));
+    b->have_session = true;
+    b->last_counter = 0;
+    b->have_challenge = false; /* the next one is new */
+    b->stats.sessions++;
+    uint8_t answer[BB_SESSION_LEN];
+    answer[0] = 0x53;
+    answer[1] = 2;
+    put64(answer + 2, b->session);
+    memcpy(answer + 10, rf + 10, 8);
+    put_mac(b, answer, 18);
+    queue_rf(b, answer, sizeof answer);
+    return false;
+}
+
+static bool take_command(bb_board *b, uint32_t now_ms, uint32_t seq, uint8_t flags, const uint8_t *motors);
+
+/* An authenticated command: 'B' | 2 | session tag u32 | counter u32 | seq u32 | flags | M1..M4 | MAC over
+   the 23 bytes before it and the whole 64-bit session. */
+static bool take_auth_command(bb_board *b, uint32_t now_ms, const uint8_t *rf, size_t n) {
+    if (n != BB_AUTH_PAYLOAD_LEN) return reject(b, BB_REJECT_PAYLOAD);
+    uint32_t tag = be32(rf + 2), counter = be32(rf + 6);
+    if (!b->have_session || (uint32_t)b->session != tag) return reject(b, BB_REJECT_SESSION);
+    if (!mac_ok(b, rf, 23, rf + 23, &b->session)) return reject(b, BB_REJECT_MAC);
+    if (rf[14] & (uint8_t)~(BB_FLAG_ARMED | BB_FLAG_ESTOP)) return reject(b, BB_REJECT_PAYLOAD);
+    if (counter <= b->last_counter) return reject(b, BB_REJECT_REPLAY);
+    b->last_counter = counter;
+    return take_command(b, now_ms, be32(rf + 10), rf[14], rf + 15);
+}
+
+/* The command payload, version 1: 'B' | 1 | seq u32 | flags | M1..M4 int16 | CRC-16 (big-endian). */
 static bool take_payload(bb_board *b, uint32_t now_ms, const uint8_t *rf, size_t n) {
+    if (n >= 2 && rf[0] == 0x50) return b->cfg.auth ? take_probe(b, rf, n) : reject(b, BB_REJECT_PAYLOAD);
+    if (n >= 2 && rf[0] == 0x48) return b->cfg.auth ? take_hello(b, rf, n) : reject(b, BB_REJECT_PAYLOAD);
+    if (n >= 2 && rf[0] == MAGIC && rf[1] == 2)
+        return b->cfg.auth ? take_auth_command(b, now_ms, rf, n) : reject(b, BB_REJECT_PAYLOAD);
     if (n != BB_PAYLOAD_LEN) return reject(b, BB_REJECT_PAYLOAD);
     if (bb_crc16(rf, n - 2) != (uint16_t)((rf[n - 2] << 8) | rf[n - 1])) return reject(b, BB_REJECT_PAYLOAD);
     if (rf[0] != MAGIC || rf[1] != PAYLOAD_VERSION) return reject(b, BB_REJECT_PAYLOAD);
+    if (b->cfg.auth) return reject(b, BB_REJECT_UNAUTHENTICATED); /* a keyed board takes no open command */
     uint8_t flags = rf[6];
     if (flags & (uint8_t)~(BB_FLAG_ARMED | BB_FLAG_ESTOP)) return reject(b, BB_REJECT_PAYLOAD);
     uint32_t seq = be32(rf + 2);
-    if (b->have_seq && seq <= b->last_seq) {
+    if (b->have_seq && seq <= b->last_seq && (flags & BB_FLAG_ARMED) && !(flags & BB_FLAG_ESTOP)) {
         /* an old command must not drive the motors, but a disarm or estop may always stop them
            (the host's failsafe repeats its last seq) */
-        if ((flags & BB_FLAG_ARMED) && !(flags & BB_FLAG_ESTOP)) return reject(b, BB_REJECT_STALE);
-    } else {
+        return reject(b, BB_REJECT_STALE);
+    }
+    return take_command(b, now_ms, seq, flags, rf + 7);
+}
+
+static bool take_command(bb_board *b, uint32_t now_ms, uint32_t seq, uint8_t flags, const uint8_t *motors) {
+    if (!b->have_seq || seq > b->last_seq) {
         b->last_seq = seq;
         b->have_seq = true;
     }
     b->command.seq = seq;
     b->command.flags = flags;
     for (int i = 0; i < 4; i++)
-        b->command.motors[i] = (int16_t)(uint16_t)((rf[7 + 2 * i] << 8) | rf[8 + 2 * i]);
+        b->command.motors[i] = (int16_t)(uint16_t)((motors[2 * i] << 8) | motors[2 * i + 1]);
     b->have_command = true;
     b->have_valid = true;
     b->last_valid_ms = now_ms;
@@ -242,24 +381,29 @@ static void frame_out(bb_board *b, const uint8_t *data, size_t n) {
     b->out_len = (uint8_t)len;
 }
 
+/* RF data for the host, in the family's transmit request (or the transparent envelope), queued. */
+static void queue_rf(bb_board *b, const uint8_t *rf, size_t n) {
+    uint8_t data[BB_OUTPUT_CAP - 4];
+    size_t len = 0;
+    uint64_t dest = b->cfg.host64 ? b->cfg.host64 : 0xFFFFu; /* broadcast when no host is set */
+    if (b->cfg.link != BB_TRANSPARENT) {
+        data[len++] = b->cfg.family == BB_802154 ? TX64 : TRANSMIT_REQUEST;
+        data[len++] = 0; /* frame id 0: no transmit status wanted */
+        put64(data + len, dest);
+        len += 8;
+        if (b->cfg.family != BB_802154) { data[len++] = 0xFF; data[len++] = 0xFE; data[len++] = 0; } /* dest16, radius */
+        data[len++] = 0; /* options */
+    }
+    memcpy(data + len, rf, n);
+    frame_out(b, data, len + n);
+}
+
 size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap) {
     if (b->out_len == 0 && b->telemetry_due &&
         (!b->any_telemetry || b->cfg.telemetry_period_ms == 0 ||
          (uint32_t)(now_ms - b->last_telemetry_ms) >= b->cfg.telemetry_period_ms)) {
-        uint8_t data[BB_OUTPUT_CAP - 4];
-        size_t n = 0;
-        uint64_t dest = b->cfg.host64 ? b->cfg.host64 : 0xFFFFu; /* broadcast when no host is set */
-        if (b->cfg.link != BB_TRANSPARENT) {
-            data[n++] = b->cfg.family == BB_802154 ? TX64 : TRANSMIT_REQUEST;
-            data[n++] = 0; /* frame id 0: no transmit status wanted */
-            put32(data + n, (uint32_t)(dest >> 32));
-            put32(data + n + 4, (uint32_t)dest);
-            n += 8;
-            if (b->cfg.family != BB_802154) { data[n++] = 0xFF; data[n++] = 0xFE; data[n++] = 0; } /* dest16, radius */
-            data[n++] = 0; /* options */
-        }
-        n += telemetry_payload(b, now_ms, data + n);
-        frame_out(b, data, n);
+        uint8_t rf[BB_TELEMETRY_LEN];
+        queue_rf(b, rf, telemetry_payload(b, now_ms, rf));
         b->telemetry_due = false;
         b->any_telemetry = true;
         b->last_telemetry_ms = now_ms;

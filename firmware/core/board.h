@@ -14,7 +14,13 @@
 #define BB_PWM_RESOLUTION 1000u   /* duty counts of a full period; each board scales to its timer */
 #define BB_MAX_FRAME_DATA 100u    /* a longer length field is noise: resynchronise */
 #define BB_BYTE_GAP_MS 5u         /* a frame's bytes come back to back: a longer pause cuts it */
-#define BB_PAYLOAD_LEN 17u        /* the motor command payload */
+#define BB_PAYLOAD_LEN 17u        /* the motor command payload (version 1, unauthenticated) */
+#define BB_AUTH_PAYLOAD_LEN 31u   /* the authenticated command (version 2) */
+#define BB_PROBE_LEN 2u           /* the host asks for the board's challenge */
+#define BB_CHALLENGE_LEN 18u      /* the board's challenge */
+#define BB_HELLO_LEN 26u          /* the host's session request, for that challenge */
+#define BB_SESSION_LEN 26u        /* the board's confirmation */
+#define BB_KEY_LEN 16u            /* SipHash-2-4's key */
 #define BB_TELEMETRY_LEN 19u      /* the telemetry payload */
 #define BB_OUTPUT_CAP 48u         /* the largest frame the board sends (a telemetry transmit request) */
 
@@ -29,6 +35,10 @@ enum bb_reject {
     BB_REJECT_ADDRESS,    /* from another source than the host's XBee */
     BB_REJECT_PAYLOAD,    /* length, CRC, magic, version or flags */
     BB_REJECT_STALE,      /* an armed command whose seq is not newer than the last taken */
+    BB_REJECT_UNAUTHENTICATED, /* a version 1 command to a board with a key */
+    BB_REJECT_MAC,        /* a MAC that does not verify: forged, damaged, or another key */
+    BB_REJECT_SESSION,    /* a session this board did not open (an old one, recorded) */
+    BB_REJECT_REPLAY,     /* a counter not newer than the last taken in its session */
     BB_REJECT_REASONS
 };
 
@@ -55,6 +65,9 @@ typedef struct {
     bool telemetry;
     uint64_t host64;              /* commands only from this XBee (0: any); telemetry goes to it */
     uint16_t host16;              /* for 16-bit receive frames (0x81): 0xFFFE takes any */
+    bool auth;                    /* take only authenticated commands (version 2) of a session */
+    uint8_t key[BB_KEY_LEN];      /* this blimp's key (blimp radio provision) */
+    uint32_t boot_id;             /* never the same twice (the boards count their boots): sessions unique */
 } bb_config;
 
 typedef struct {
@@ -63,6 +76,7 @@ typedef struct {
     uint32_t ignored;    /* status frames of the board's own XBee (0x88, 0x89, 0x8A, 0x8B) */
     uint32_t discarded;  /* bytes outside any frame */
     uint32_t telemetry_sent;
+    uint32_t sessions;    /* sessions started (a HELLO to the current challenge) */
 } bb_stats;
 
 typedef struct {
@@ -75,6 +89,10 @@ typedef struct {
     uint32_t last_byte_ms;
     /* the commands */
     bool have_seq, have_command, have_valid;
+    /* sessions (auth): the current one, and the challenge the next HELLO must answer */
+    bool have_session, have_challenge;
+    uint64_t session, challenge;
+    uint32_t last_counter, challenges_made;
     uint32_t last_seq;
     uint32_t last_valid_ms;
     bb_command command;
@@ -105,6 +123,9 @@ size_t bb_board_size(void);
 
 /* Helpers, exposed for the tests and the hardware layers. */
 uint16_t bb_crc16(const uint8_t *data, size_t n); /* CRC-16/CCITT-FALSE */
+uint64_t bb_siphash24(const uint8_t key[BB_KEY_LEN], const uint8_t *data, size_t n); /* SipHash-2-4 */
+/* The low 32 bits of the current session (0 without one): what its commands carry. */
+uint32_t bb_session_tag(const bb_board *b);
 bb_drive bb_drive_of(int16_t command, int16_t u_max); /* Table B.1 */
 
 #endif

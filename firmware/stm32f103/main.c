@@ -116,12 +116,32 @@ static void queue(const uint8_t *data, size_t n) {
     }
 }
 
+/* A boot id that does not repeat: the backup-domain counter (BKP_DR1/DR2, kept across resets while VBAT
+   is powered) mixed with the SRAM's power-up noise (a word of the part of RAM no startup code writes);
+   with no backup battery the noise alone is left, so fit one (PROTOCOL.md 3.2). */
+static uint32_t next_boot_id(void) {
+    RCC_APB1ENR |= RCC_APB1ENR_PWREN | RCC_APB1ENR_BKPEN;
+    PWR_CR |= PWR_CR_DBP; /* backup registers writable */
+    uint32_t count = ((BKP_DR(1) & 0xFFFFu) | (BKP_DR(2) << 16)) + 1u;
+    BKP_DR(1) = count & 0xFFFFu;
+    BKP_DR(2) = count >> 16;
+    extern uint32_t _ebss;
+    uint32_t noise = 0;
+    const volatile uint32_t *ram = &_ebss;
+    for (int i = 0; i < 64; i++) noise = (noise << 5 | noise >> 27) ^ ram[i];
+    return count ^ (noise & 0xFFFF0000u);
+}
+
 int main(void) {
-    static const bb_config config = {
+    static bb_config config = {
         .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
         .link_timeout_ms = BLIMP_LINK_TIMEOUT_MS, .telemetry_period_ms = 20, .telemetry = true,
         .host64 = BLIMP_HOST64, .host16 = 0xFFFE,
+#ifdef BLIMP_KEY
+        .auth = true, .key = {BLIMP_KEY},
+#endif
     };
+    config.boot_id = next_boot_id();
     bb_drive drives[4];
     uint8_t out[BB_OUTPUT_CAP * 2u];
     init_hardware();

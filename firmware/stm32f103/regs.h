@@ -27,6 +27,13 @@
 #define RCC_APB2ENR_IOPCEN (1u << 4)
 #define RCC_APB2ENR_USART1EN (1u << 14)
 #define RCC_APB1ENR_TIM2EN (1u << 0)
+#define RCC_APB1ENR_BKPEN (1u << 27)
+#define RCC_APB1ENR_PWREN (1u << 28)
+
+/* PWR and the backup registers (RM0008 5.4, 6.4): 16-bit data registers kept while VBAT is powered */
+#define PWR_CR REG(0x40007000u)
+#define PWR_CR_DBP (1u << 8)
+#define BKP_DR(n) REG(0x40006C00u + 4u * (uint32_t)(n)) /* DR1 at 0x04 */
 
 /* Flash interface: two wait states at 72 MHz (RM0008 3.3.3) */
 #define FLASH_ACR REG(0x40022000u)
