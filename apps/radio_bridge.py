@@ -26,12 +26,12 @@ import rerun as rr
 
 from apps.mocap_bridge import stamps_on_clock
 from blimp_core.bus import Node, app_main
+from blimp_core.config import radio_key
 from blimp_core.failsafe import Failsafe, FailsafeConfig
 from blimp_core.flight import mix_motors
 from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     State
 from blimp_core.params import vehicle_params
-from blimp_core.config import radio_key
 from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, FrameError, HostSession, \
     MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
 from blimp_core.recording import ENV_RUN_DIR
@@ -87,8 +87,8 @@ def build(node: Node, cfg: dict) -> None:
     key = radio_key(node.deployment)
     session = HostSession(key) if key else None  # the authenticated link: PROTOCOL.md 3.2
     if session is None and cfg["transport"] == "serial":
-        node.log.warning("the radio link is not authenticated: anyone with an XBee on its channel and PAN ID "
-                         "can command this blimp; set [radio_bridge] key_file (blimp radio provision)")
+        node.log.warning("no radio key: the frames are open, anyone with an XBee on the channel and PAN ID can "
+                         "command this blimp; set [radio_bridge] key_file (blimp radio provision)")
     failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
     failsafe_out = node.publisher("failsafe", FailsafeStatus)
     required = set(required_nodes(node))
