@@ -396,10 +396,35 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
             raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")
         if proc["enabled"]:
             processes[pname] = proc
+    half_secure = _half_secure(sections)
+    if half_secure:
+        raise ConfigError(f"{where}: [zenoh] has TLS keys but is half-secure: {'; '.join(half_secure)}")
     deployment = Deployment(path, sections, processes, overrides)
     if check_key:
         radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
     return deployment
+
+
+def _half_secure(sections: dict[str, dict[str, Any]]) -> list[str]:
+    """What leaves a way around mutual TLS and the router's access control, when TLS keys are set: a
+    node in peer mode listens for direct links (plain, and never checked by the router's ACL: measured,
+    an unauthenticated peer put armed frames that way), a plain endpoint, no ACL at all."""
+    z, router = sections["zenoh"], sections["router"]
+    if not (z["tls_root_ca"] or z["tls_identity_dir"]):
+        return []
+    out = []
+    if not (z["tls_root_ca"] and z["tls_identity_dir"]):
+        out.append("tls_root_ca and tls_identity_dir go together")
+    if z["mode"] != "client":
+        out.append(f'mode = "{z["mode"]}": each node would also take direct peer links, which bypass the router\'s '
+                   'access control (set mode = "client")')
+    plain = [e for e in z["connect"] + router["listen"] if not e.startswith("tls/")]
+    if plain:
+        out.append(f"endpoints {plain} are not tls/ (every link through the router must be mutual TLS)")
+    if not router["acl"]:
+        out.append('[router] acl is empty: any certified identity may put motor commands and radio frames '
+                   '(set acl = "deploy/zenoh/acl.json5")')
+    return out
 
 
 def radio_key_path(deployment: Deployment) -> Path | None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from blimp_core import config
@@ -68,3 +70,19 @@ def test_cli_stops_with_the_message_and_exit_2():
     result = blimp("launch", "deploy/demo.toml", "--set", "zenoh.mode=pear", "--out", "/nonexistent/never")
     assert result.returncode == 2
     assert "deploy/demo.toml: [zenoh] mode: expected one of 'peer', 'client', got 'pear'" in result.stderr
+
+
+def test_a_half_secure_deployment_is_refused_before_anything_starts(tmp_path):
+    """TLS keys with peer mode (the nodes then take direct, plain peer links around the router's ACL: an
+    unauthenticated peer put armed frames that way), with a plain endpoint, or without an ACL: refused,
+    naming what is open, with exit code 2 from the CLI."""
+    assert config.load("deploy/sim-secure.toml")["zenoh"]["mode"] == "client"  # the shipped one is whole
+    cases = [(["zenoh.mode=peer"], 'mode = "peer": each node would also take direct peer links'),
+             (['zenoh.connect=["tcp/localhost:7448"]'], "are not tls/"),
+             (['router.acl=""'], "[router] acl is empty"),
+             (['zenoh.tls_identity_dir=""'], "tls_root_ca and tls_identity_dir go together")]
+    for sets, words in cases:
+        with pytest.raises(config.ConfigError, match=re.escape(words)):
+            config.load("deploy/sim-secure.toml", sets)
+    result = blimp("sim", "--config", "deploy/sim-secure.toml", "--set", "zenoh.mode=peer", "--out", str(tmp_path / "r"))
+    assert result.returncode == 2 and "half-secure" in result.stderr and not (tmp_path / "r").exists()
