@@ -72,6 +72,7 @@ def test_cli_stops_with_the_message_and_exit_2():
     assert "deploy/demo.toml: [zenoh] mode: expected one of 'peer', 'client', got 'pear'" in result.stderr
 
 
+@pytest.mark.system
 def test_a_half_secure_deployment_is_refused_before_anything_starts(tmp_path):
     """TLS keys with peer mode (the nodes then take direct, plain peer links around the router's ACL: an
     unauthenticated peer put armed frames that way), with a plain endpoint, or without an ACL: refused,
