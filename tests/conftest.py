@@ -148,7 +148,12 @@ class LabBridge:
 
     def close(self) -> str:
         self.proc.terminate()
-        _, err = self.proc.communicate(timeout=10)
+        try:
+            _, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:  # as the launcher does after its stop_timeout (seen once in CI-like runs)
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10)
+            err += "\n(the radio bridge did not stop within 10 s of SIGTERM: killed)"
         self.sub.undeclare()
         self.session.close()
         self.router.close()
