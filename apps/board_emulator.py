@@ -9,8 +9,8 @@ On the slave side of the pty (linked at `link_path`, which is what the radio bri
   AT frames: the bytes go on the air as they are.
 - Transmit requests go over the emulated radio (blimp_core/xbee_link.py) to the board's UART as the
   receive frame of the blimp's XBee; each gets a transmit status (0x8B; 0x89 on 802.15.4) when its
-  frame id is not 0: delivered, as a radio in range would say. An 802.15.4 module drops a 0x10. Bytes that make no whole, checksummed frame are counted by
-  the reader (`reader.discarded`).
+  frame id is not 0: delivered, as a radio in range would say. An 802.15.4 module drops a 0x10. Bytes
+  that make no whole, checksummed frame are counted by the reader (`reader.discarded`).
 - What the board writes back (its telemetry, when its core is configured to send it) reaches the host
   as a receive packet (0x90) from the blimp's XBee.
 `unplug()` closes the pty and removes the link (a USB radio pulled out); `plug()` makes a new one.

@@ -6,9 +6,9 @@ blimp/<v>/sim/truth, and a row of truth.csv; in lockstep, wait until the radio f
 has come for every vehicle (or step_timeout, counted), sending the step's clock and pose again every
 resend_after (a node alive is not yet a subscription routed to its publishers: the first pose of a
 run could be lost; each stage answers a repeat with its earlier answer, and the board takes one
-answer per step, so a repeat changes nothing); hand the frames through the emulated XBee pair (blimp_core/xbee_link.py: the host's module refuses
-what is not a transmit request, the blimp's hands its UART the receive frame of [sim] board_xbee) to
-the board, the firmware's C core (blimp_core/board.py; or the emulated XBee on a pty, [sim] radio),
+answer per step, so a repeat changes nothing); hand the frames through the emulated XBee pair
+(blimp_core/xbee_link.py: the host's module refuses what is not a transmit request, the blimp's hands
+its UART the receive frame of [sim] board_xbee) to the board, the firmware's C core (blimp_core/board.py; or the emulated XBee on a pty, [sim] radio),
 which drives the motors (Table B.1, link timeout); step the plant.
 Free-running (lockstep = false) paces to the wall clock at [sim] speed instead. While a node of the
 chain is dead (its liveliness token gone: killed, crashed, being restarted by the launcher), no
@@ -43,7 +43,7 @@ from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
 from blimp_core.timing import elapsed
-from blimp_core.xbee_link import HOST16, HOST64, XBeeLink, command_of
+from blimp_core.xbee_link import HOST16, HOST64, XBeeLink, command_of, handshake_of
 
 READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
@@ -84,7 +84,7 @@ class Vehicle:
                               host_transparent=bridge["api_mode"] == 0, board_escaped=board_link == "api2",
                               board64=int(bridge["dest64"], 16))
         self.not_taken = 0  # frames that reached the board and drove nothing
-        self.handshake_frames = 0  # with a key: the host's PROBEs and HELLOs, and what else is no command
+        self.handshake_frames = 0  # with a key: the host's PROBEs and HELLOs, taken at once
         self.rx_out = node.publisher(f"blimp/{name}/radio/rx", None, absolute=True)  # the board's answers
         self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
         self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
@@ -133,18 +133,19 @@ def frames_rejected(v: Vehicle) -> int:
 
 
 def serve_handshakes(v: Vehicle, t: float) -> None:
-    """With a radio key: the frames that are no command (the host's PROBE and HELLO) go to the board at
-    once, and what it answers goes back on blimp/<v>/radio/rx, so a session opens within a step."""
+    """With a radio key: the host's PROBEs and HELLOs go to the board at once, and what it answers goes
+    back on blimp/<v>/radio/rx, so a session opens within a step (every other frame, garbage included,
+    takes the step's path: faults, counts)."""
     if v.key is None or v.board is not None:
         return
     rest = []
     for seq, raw in v.frames:
-        if seq >= 0:
+        if seq >= 0 or not handshake_of(raw):
             rest.append((seq, raw))
             continue
         uart = v.radio.to_board(raw)
         if uart is not None:
-            v.firmware.receive(t, uart)  # a handshake drives nothing; a bad frame is the board's to count
+            v.firmware.receive(t, uart)  # a handshake drives nothing (a bad one is counted by the board)
             v.handshake_frames += 1
     v.frames[:] = rest
     for reply in v.radio.to_host(v.firmware.take_output(t)):

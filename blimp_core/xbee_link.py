@@ -59,6 +59,19 @@ def command_of(raw: bytes) -> radio.MotorPayload | None:
     return None
 
 
+def handshake_of(raw: bytes) -> bool:
+    """Is this a frame the host wrote to open a session (its RF data a PROBE or HELLO, PROTOCOL.md 3.2)?"""
+    opening = (bytes((radio.PROBE_MAGIC,)), bytes((radio.HELLO_MAGIC,)))  # (no frame type has these bytes)
+    for escaped in (False, True):
+        try:
+            data = radio.parse_api_frame(raw, escaped)
+            rf = data if data[:1] in opening else parse_transmit(data)[2]  # a transparent envelope, or a request
+        except radio.FrameError:
+            continue
+        return rf[:1] in opening
+    return False
+
+
 def receive_frame(form: str, rf: bytes, source64: int, source16: int, escaped: bool) -> bytes:
     """What a module of `form` hands its UART for RF data from source64 / source16 (acknowledged)."""
     if form == "digimesh":  # 90 | src64 | src16 (FFFE: DigiMesh has none) | options
