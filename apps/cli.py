@@ -26,23 +26,27 @@ def _vehicle(args, deployment: configmod.Deployment) -> str | None:
     return vehicle
 
 
-def _client_session(deployment: configmod.Deployment):
-    """A Zenoh client of the running stack's router, as the operator; None (said why) when there is none."""
-    import zenoh
-
-    from blimp_core.bus import zenoh_config
+def _operator_link(deployment: configmod.Deployment):
+    """The operator's way into the running stack (the launcher's socket, else a session of our own);
+    None (said why) when there is none, or when the operator's certificate is not good (rc 2)."""
+    from apps.operator_link import NoStack, OperatorLink
 
     try:
-        return zenoh.open(zenoh_config(deployment["zenoh"], mode="client"))
-    except zenoh.ZError as err:
-        print(f"error: no Zenoh router at {deployment['zenoh']['connect']} ({err}); is the stack running?", file=sys.stderr)
+        return OperatorLink(deployment)
+    except (NoStack, configmod.ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        if isinstance(err, configmod.ConfigError):
+            sys.exit(2)
         return None
 
 
 def cmd_launch(args) -> int:
     from apps.launcher import Launcher, new_run_dir
+    from apps.simrun import certificates_hold
 
     deployment = _load(args)
+    if not certificates_hold(deployment, args.host):
+        return 2
     try:
         launcher = Launcher(deployment, new_run_dir(deployment, args.out), host=args.host)
     except ValueError as err:
@@ -101,7 +105,7 @@ def cmd_bench(args) -> int:
 def cmd_doctor(args) -> int:
     from apps.doctor import run_doctor
 
-    return run_doctor(args.config, args.set)
+    return run_doctor(args.config, args.set, args.host)
 
 
 def cmd_radio(args) -> int:
@@ -162,13 +166,11 @@ def cmd_mission(args) -> int:
             print(f"error: load needs a readable mission TOML file: {err}", file=sys.stderr)
             return 2
     sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
-    session = _client_session(deployment)
-    if session is None:
+    link = _operator_link(deployment)
+    if link is None:
         return 1
-    try:
-        session.put(f"blimp/{vehicle}/mission/command", sample.encode())
-    finally:
-        session.close()
+    with link:
+        link.put(f"blimp/{vehicle}/mission/command", sample.encode())
     print(f"sent {args.action} to {vehicle}")
     return 0
 
@@ -192,30 +194,30 @@ def cmd_fault(args) -> int:
         print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
               file=sys.stderr)
         return 2
-    session = _client_session(deployment)
-    if session is None:
+    link = _operator_link(deployment)
+    if link is None:
         return 1
     try:
         if args.kind == "kill":
-            for reply in session.get(f"blimp/launcher/{deployment.name}/kill/{args.process}", timeout=args.timeout):
-                if reply.ok is None:
-                    print(f"error: {reply.err.payload.to_string()}", file=sys.stderr)
+            for reply in link.get(f"blimp/launcher/{deployment.name}/kill/{args.process}", timeout=args.timeout):
+                if reply.error is not None:
+                    print(f"error: {reply.error}", file=sys.stderr)
                     return 1
-                status = ProcessStatus.decode(reply.ok.payload.to_bytes())
+                status = ProcessStatus.decode(reply.payload)
                 print(f"killed {status.name} (pid {status.pid}); the launcher restarts it")
                 return 0
             print(f"error: no launcher of deployment {deployment.name!r} answered; is it running?", file=sys.stderr)
             return 1
         sample = FaultCommand(seq=0, stamp=0.0, kind=args.kind.replace("-", "_"), duration=args.duration,
                               value=args.value or 0.0)
-        session.put(f"blimp/{vehicle}/sim/fault", sample.encode())
+        link.put(f"blimp/{vehicle}/sim/fault", sample.encode())
         print(f"sent {args.kind} for {args.duration:g} s to the simulator of {vehicle}")
         return 0
     except ValueError as err:  # FaultCommand's checks: a duration or value out of range
         print(f"error: {err}", file=sys.stderr)
         return 2
     finally:
-        session.close()
+        link.close()
 
 
 def cmd_status(args) -> int:
@@ -227,6 +229,9 @@ def cmd_status(args) -> int:
     except NoStack as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except configmod.ConfigError as err:  # the operator's certificate
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -308,8 +313,9 @@ def cmd_version(args) -> int:
 
 
 def _with_config(p: argparse.ArgumentParser, default: str | None) -> None:
-    if default is None:
-        p.add_argument("config", help="deployment file, e.g. deploy/demo.toml")
+    if default is None:  # a required file: as the first argument or, like every other command, --config
+        p.add_argument("config", nargs="?", help="deployment file, e.g. deploy/demo.toml")
+        p.add_argument("--config", dest="config_flag", metavar="CONFIG", help="the same, as an option")
     else:
         p.add_argument("--config", default=default, help=f"deployment file (default {default})")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -393,8 +399,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing key (the blimp must be flashed again)")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_radio)
-    p = sub.add_parser("doctor", help="check the lab's links (NatNet stream, rigid bodies, serial port, radio), "
-                                      "one line each, with what to fix")
+    p = sub.add_parser("doctor", help="check the lab's links (NatNet stream, rigid bodies, serial port, radio, "
+                                      "TLS certificates), one line each, with what to fix")
+    p.add_argument("--host", help="check the certificates of this host's processes only (a multi-host deployment)")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_doctor)
     p = sub.add_parser("bench", help="run the benchmarks (bench/), save bench/results/*.json, print the table")
@@ -424,7 +431,14 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = parser().parse_args(argv)
+    cli = parser()
+    args = cli.parse_args(argv)
+    if hasattr(args, "config_flag"):
+        if args.config and args.config_flag and args.config != args.config_flag:
+            cli.error(f"two deployment files: {args.config} and --config {args.config_flag}")
+        args.config = args.config or args.config_flag
+        if not args.config:
+            cli.error(f"{args.command} needs a deployment file, e.g. blimp {args.command} deploy/demo.toml")
     sys.exit(args.func(args))
 
 

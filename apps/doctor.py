@@ -7,7 +7,9 @@ permission, busy and with whom); the serial rate carries the commands in the con
 host's XBee answers HV, VR and AP in the configured API mode and is a family we speak (Series 1
 802.15.4, DigiMesh, Zigbee, S2C, XBee3), matching [radio_bridge] family; the blimp's XBee acknowledges
 a frame (a disarmed one: motors zero, so the check is safe with a blimp on the floor), or in
-transparent mode the board answers it with telemetry.
+transparent mode the board answers it with telemetry; the radio's security (our key, the XBee's AES,
+EE); the TLS certificates of the identities this host runs (present, key, CA, dates, common names,
+the router's host names).
 """
 
 from __future__ import annotations
@@ -29,9 +31,39 @@ class Check:
     name: str
     detail: str
     fix: str = ""
+    warn: bool = False  # passes, but says what to do (a second layer of security that is off)
 
     def line(self) -> str:
-        return f"{'ok  ' if self.ok else 'FAIL'}  {self.name}: {self.detail}" + ("" if self.ok else f"\n      fix: {self.fix}")
+        label = "FAIL" if not self.ok else "WARN" if self.warn else "ok  "
+        return f"{label}  {self.name}: {self.detail}" + ("" if self.ok and not self.warn else f"\n      fix: {self.fix}")
+
+
+def check_certificates(deployment, host: str | None = None) -> list[Check]:
+    """Each TLS identity a launch (on `host`) needs: present, its key, chained to the CA, valid now and
+    for 30 days more, its common name, the router's for every address the nodes connect to."""
+    from blimp_core import certificates
+
+    if not deployment["zenoh"]["tls_root_ca"]:
+        return [Check(True, "certificates", "no TLS in [zenoh]: nothing to check", warn=True,
+                      fix="anyone who reaches the router may command the stack: deploy/lab-secure.toml, README "
+                          "'Security'")]
+    return [Check(f.ok, f"certificate {f.identity}", f.detail, f.fix)
+            for f in certificates.check(deployment, certificates.identities(deployment, host))]
+
+
+def radio_security(deployment, ee: bytes | None) -> Check:
+    """The radio's two layers: our SipHash key (blimp radio provision) and the XBee's AES (EE = 1, KY)."""
+    key = configmod.radio_key_path(deployment)
+    aes = "unknown (no answer)" if ee is None else "on (EE = 1)" if ee[:1] == b"\x01" else "off (EE = 0)"
+    fix = ("set EE = 1 and the same 16-byte KY on both XBees with XCTU (AES of the air link: a second layer; it "
+           "does not stop a replay on its own)")
+    if key is None:
+        return Check(True, "radio security", f"no radio key: anyone with an XBee on the channel can command the "
+                     f"blimp; XBee AES {aes}", warn=True,
+                     fix=f"blimp radio provision --config {deployment.path} --set radio_bridge.key_file=\"keys/v1.key\" "
+                         f"and flash the board with the key it prints; and {fix}")
+    detail = f"frames authenticated with the key of {key} (SipHash-2-4); XBee AES {aes}"
+    return Check(True, "radio security", detail, fix, warn=not (ee and ee[:1] == b"\x01"))
 
 
 def check_natnet(deployment) -> list[Check]:
@@ -150,9 +182,9 @@ def check_radio(deployment) -> list[Check]:
                                 "switch the blimp on; both modules AP = 0 on one channel and PAN ID, this module's DH/DL "
                                 "= the blimp's SH/SL and the blimp's DH/DL = this one's"))
             return checks
-        for i, command in enumerate((b"HV", b"VR", b"AP")):
+        for i, command in enumerate((b"HV", b"VR", b"AP", b"EE")):
             link.send(radio.api_frame(bytes((radio.AT_COMMAND, i + 1)) + command, mode.escaped))
-        wait(lambda: len(at) == 3, 1.0)
+        wait(lambda: len(at) == 4, 1.0)
         if not at:
             checks.append(Check(False, "xbee module", "no answer to an AT command in 1 s",
                                 f"the module is not in API mode {cfg['api_mode']} at {cfg['baud']} baud: set AP and BD "
@@ -172,6 +204,7 @@ def check_radio(deployment) -> list[Check]:
             return checks
         mode = radio.XBeeMode(found[0], cfg["api_mode"])
         checks.append(Check(True, "xbee module", f"{what}, AP = {ap}: {mode.describe()}"))
+        checks.append(radio_security(deployment, at.get(b"EE")))
         link.send(mode.frame(disarmed, dest64, 9))
         status_type = radio.TX_STATUS_802154 if found[0] == "802.15.4" else radio.TRANSMIT_STATUS
         wait(lambda: status_type in answers, 2.0)
@@ -188,14 +221,14 @@ def check_radio(deployment) -> list[Check]:
         link.stop()
 
 
-def run_doctor(config_path: str, sets: list[str]) -> int:
+def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> int:
     try:
         deployment = configmod.load(config_path, sets)
     except configmod.ConfigError as err:
         print(f"FAIL  config: {err}\n      fix: correct the file and run blimp doctor again")
         return 1
     print(f"ok    config: {config_path} ({deployment['deployment']['name']}, vehicles {', '.join(deployment.vehicles)})")
-    checks = check_natnet(deployment) + check_radio(deployment)
+    checks = check_certificates(deployment, host) + check_natnet(deployment) + check_radio(deployment)
     for c in checks:
         print(c.line(), flush=True)
     failed = [c for c in checks if not c.ok]

@@ -14,6 +14,8 @@ The launcher answers queries on blimp/launcher/<deployment>/<process> with a Pro
 which `blimp status` shows beside the nodes' liveliness and health. A query on
 blimp/launcher/<deployment>/kill/<process> SIGKILLs that process (fault injection: `blimp fault kill`);
 it is then restarted like any process that died. The ACL of deploy/zenoh/ gives that key to operators.
+Each launcher also keeps the operator's session open and serves it on a local socket for the `blimp`
+CLI (apps/operator_link.py), so an estop needs no new connection to the router.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from typing import IO
 
 import zenoh
 
+from apps.operator_link import OperatorServer
 from blimp_core import recording
 from blimp_core.bus import ROUTER_WAIT, zenoh_config
 from blimp_core.config import Deployment
@@ -100,6 +103,8 @@ class Launcher:
         self._print_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._queryables: list = []
+        self._operator: OperatorServer | None = None
+        self._operator_session: zenoh.Session | None = None
         self._seq = 0
 
     # ------------------------------------------------------------ children
@@ -212,6 +217,23 @@ class Launcher:
         prefix = f"blimp/launcher/{self.deployment.name}"
         self._queryables = [self._session.declare_queryable(f"{prefix}/*", self._on_query),
                             self._session.declare_queryable(f"{prefix}/kill/*", self._on_kill)]
+        self._serve_operator()
+
+    def _serve_operator(self) -> None:
+        """The operator's session, open while the stack runs, on a local socket (apps/operator_link.py):
+        the CLI's estop then needs no new connection to the router, which a flood can block."""
+        z = self.deployment["zenoh"]
+        if z["tls_root_ca"] and not (Path(z["tls_identity_dir"]) / "operator.pem").is_file():
+            self._say("no operator certificate on this machine: the blimp CLI will open its own sessions")
+            return
+        try:
+            self._operator_session = zenoh.open(zenoh_config(z, identity="operator", wait_for_router=ROUTER_WAIT))
+            self._operator = OperatorServer(self.deployment, self._operator_session)
+        except (OSError, zenoh.ZError) as err:
+            self._say(f"the operator's socket is not served ({err}): the blimp CLI will open its own sessions",
+                      important=True)
+            return
+        self._say(f"operator socket {self._operator.path}")
 
     # ------------------------------------------------------------ run and stop
 
@@ -263,9 +285,13 @@ class Launcher:
                 child.state = "stopped"
             if child.reader is not None:
                 child.reader.join(timeout=1.0)
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        if self._operator is not None:
+            self._operator.close()
+            self._operator = None
+        for session in (self._operator_session, self._session):
+            if session is not None:
+                session.close()
+        self._session = self._operator_session = None
         for child in self.children:
             if child.log_file is not None:
                 child.log_file.close()

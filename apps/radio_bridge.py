@@ -101,8 +101,11 @@ def build(node: Node, cfg: dict) -> None:
             return False
         try:
             reply = session.answer(rf)
-        except FrameError as err:
+        except FrameError as err:  # not the board's answer to us: someone else's, forged, or damaged
             node.reject("radio/session", str(err))
+            node.events["handshake_refused"] += 1
+            if node.events["handshake_refused"] in (1, 10, 100, 1000):
+                node.log.warning("radio handshake refused (%d so far): %s", node.events["handshake_refused"], err)
             return True
         if reply is not None:
             transmit(mode.wrap(reply, dest64, 0))
@@ -159,11 +162,17 @@ def build(node: Node, cfg: dict) -> None:
             if on_board_rf(rf):
                 return
             try:
-                Telemetry.decode(rf)
+                telemetry = Telemetry.decode(rf)
             except FrameError as err:
                 node.reject("radio/telemetry", str(err))
                 return
             node.events["telemetry"] += 1
+            refused = telemetry.rejected - module.setdefault("board_rejected", telemetry.rejected)
+            if refused > 0:  # frames the board refused since its last report (a reboot starts again at 0)
+                node.events["board_refused"] += refused
+                node.log.warning("the board refused %d frame(s) (%d in all): forged, replayed, of another key, "
+                                 "or damaged", refused, telemetry.rejected)
+            module["board_rejected"] = telemetry.rejected
 
         def on_frame(data: bytes) -> None:  # node loop
             if mode.transparent:  # the board's envelopes come as they are

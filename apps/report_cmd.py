@@ -21,7 +21,7 @@ import numpy as np
 
 from apps import simrun
 from blimp_core import report, scenarios
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
+from blimp_core.messages import ATTACK_EVENTS, AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import SAMPLES_DIR, SampleLogError, read_samples, sample_log_path
 
@@ -311,9 +311,23 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
         facts.append(("simulated", f"{summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s of wall time, "
                                    f"{summary['lockstep_timeouts']} lockstep timeouts"))
     sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
+    facts.append(("attacks", security_line(run)))
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
     return page
+
+
+def security_line(run: Path) -> str:
+    """What the run's nodes counted of attacks (their last health, health/*.json), e.g. "router:
+    tls_refused 312, connection_flood 3"; "none seen" when nothing was counted."""
+    seen = []
+    for path in sorted((run / "health").glob("*.json")):
+        health = read_json(path)
+        events = health.get("events", {})
+        counted = [f"{name} {events[name]}" for name in ATTACK_EVENTS if events.get(name)]
+        if counted:
+            seen.append(f"{health.get('node', path.stem)}: {', '.join(counted)}")
+    return "; ".join(seen) or "none seen (refused TLS links, radio handshakes, frames refused by the board)"
 
 
 def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Section:

@@ -19,6 +19,7 @@ import zenoh
 from apps.launcher import Launcher, new_run_dir
 from blimp_core import config as configmod
 from blimp_core.bus import ROUTER_WAIT, zenoh_config
+from blimp_core.certificates import launch_problems
 from blimp_core.messages import Clock, DecodeError, MissionStatus
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import write_blueprint
@@ -154,6 +155,14 @@ def start_viewer(config_path: str, sets: list[str], run_dir: Path, blueprint: Pa
     return configmod.load(config_path, sets + [f'recording.viewer="{VIEWER_URL}"']), process
 
 
+def certificates_hold(deployment: configmod.Deployment, host: str | None = None) -> bool:
+    """Every TLS certificate a launch (on `host`) needs is good (else each problem is said, with its fix)."""
+    found = launch_problems(deployment, host)
+    for line in found:
+        print(f"error: {line}", file=sys.stderr)
+    return not found
+
+
 def launch_with_progress(deployment: configmod.Deployment, run_dir: Path) -> tuple[int, Progress, float]:
     """Run the deployment through the launcher with the progress lines; (exit code, progress, wall s)."""
     progress = Progress(deployment)
@@ -185,6 +194,8 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         load_mission(deployment["sequencer"]["mission"], Volume.from_section(deployment["flight"]))
     except MissionError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    if not certificates_hold(deployment):
         return 2
     run_dir = new_run_dir(deployment, out)
     blueprint = write_blueprint(run_dir, deployment.vehicles)
@@ -235,6 +246,8 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
                               "processes.experiment.main=true"]
     sets += [f"processes.{name}.enabled=false" for name, p in base.processes.items() if p["app"] in STAND_INS]
     deployment = configmod.load(config_path, sets)
+    if not certificates_hold(deployment):
+        return 2
     run_dir = new_run_dir(deployment, out)
     print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}")
     code, progress, wall = launch_with_progress(deployment, run_dir)

@@ -2,55 +2,46 @@
 
 from __future__ import annotations
 
-import zenoh
-
-from blimp_core.bus import zenoh_config
+from apps.operator_link import NoStack, OperatorLink
 from blimp_core.config import Deployment
-from blimp_core.messages import DecodeError, Health, ProcessStatus
+from blimp_core.messages import ATTACK_EVENTS, DecodeError, Health, ProcessStatus
 
-COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "misses", "rejected", "uptime_s")
-
-
-class NoStack(RuntimeError):
-    """Nothing answers at the deployment's endpoints."""
+COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "misses", "rejected", "attacks",
+           "uptime_s")
 
 
 def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
     """One row per node: union of live tokens, health replies and the launcher's process table."""
-    z = deployment["zenoh"]
-    try:
-        session = zenoh.open(zenoh_config(z, mode="client"))
-    except zenoh.ZError as err:
-        raise NoStack(f"no Zenoh router answers at {', '.join(z['connect'])} ({err}); "
-                      f"is a deployment running? start one with: blimp launch {deployment.path}") from None
+    link = OperatorLink(deployment)  # NoStack when nothing answers
     rows: dict[tuple[str, str], dict] = {}
 
     def row(vehicle: str, node: str) -> dict:
         return rows.setdefault((vehicle, node), {"vehicle": vehicle, "node": node, "alive": "no", "state": "-",
                                                  "pid": "-", "restarts": "-", "rate_hz": "-", "misses": "-",
-                                                 "rejected": "-", "uptime_s": "-"})
+                                                 "rejected": "-", "attacks": "-", "uptime_s": "-"})
 
     try:
-        for reply in session.liveliness().get("blimp/*/alive/*", timeout=timeout):
-            if reply.ok is not None:
-                _, vehicle, _, node = str(reply.ok.key_expr).split("/")
+        for reply in link.get("blimp/*/alive/*", timeout=timeout, liveliness=True):
+            if reply.key is not None:
+                _, vehicle, _, node = reply.key.split("/")
                 row(vehicle, node)["alive"] = "yes"
-        for reply in session.get("blimp/*/health/*", timeout=timeout):
-            if reply.ok is None:
+        for reply in link.get("blimp/*/health/*", timeout=timeout):
+            if reply.payload is None:
                 continue
             try:
-                health = Health.decode(reply.ok.payload.to_bytes())
+                health = Health.decode(reply.payload)
             except DecodeError:
                 continue
-            vehicle = str(reply.ok.key_expr).split("/")[1]
+            vehicle = reply.key.split("/")[1]
             r = row(vehicle, health.node)
             r.update(pid=health.pid, rate_hz=f"{health.rate_hz:.1f}", misses=health.deadline_misses,
-                     rejected=sum(health.rejected.values()), uptime_s=f"{health.uptime:.1f}")
-        for reply in session.get(f"blimp/launcher/{deployment.name}/*", timeout=timeout):
-            if reply.ok is None:
+                     rejected=sum(health.rejected.values()), attacks=attacks(health.events),
+                     uptime_s=f"{health.uptime:.1f}")
+        for reply in link.get(f"blimp/launcher/{deployment.name}/*", timeout=timeout):
+            if reply.payload is None:
                 continue
             try:
-                proc = ProcessStatus.decode(reply.ok.payload.to_bytes())
+                proc = ProcessStatus.decode(reply.payload)
             except DecodeError:
                 continue
             vehicle = proc.vehicle if proc.app != "router" else "-"
@@ -61,8 +52,14 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
             if r["pid"] == "-" and proc.pid:
                 r["pid"] = proc.pid
     finally:
-        session.close()
+        link.close()
     return [rows[k] for k in sorted(rows)]
+
+
+def attacks(events: dict) -> str:
+    """The attack events of one node, e.g. "tls_refused=312,connection_flood=3" ("0" when none)."""
+    seen = [f"{name}={events[name]}" for name in ATTACK_EVENTS if events.get(name)]
+    return ",".join(seen) or "0"
 
 
 def format_table(rows: list[dict]) -> str:

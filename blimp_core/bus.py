@@ -31,6 +31,7 @@ from typing import Any, Callable
 import zenoh
 
 from . import config as configmod
+from .certificates import problems as certificate_problems
 from .messages import Clock, DecodeError, Health, Sample
 from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path
 from .timing import FixedRate, SimClock, WallClock, elapsed
@@ -536,6 +537,10 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
         sys.exit(2)
     proc = deployment.processes.get(args.process)
     vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
+    bad = certificate_problems(deployment, [proc["app"] if proc else app])
+    if bad:  # said here, not as Zenoh's "Timeout!" after 15 s (and no restart would mend it)
+        print("\n".join(f"error: {line}" for line in bad), file=sys.stderr)
+        sys.exit(2)
     try:
         node = Node(args.process, deployment, vehicle)
     except configmod.ConfigError as err:  # e.g. a TLS certificate missing

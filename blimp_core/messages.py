@@ -500,6 +500,12 @@ class Health(Sample):
     events: dict = _f(Counts())  # what the node counts of itself: mocap dropouts, radio link losses, ...
 
 
+# Health events that tell of an attack (or of damage that looks like one), shown by blimp status and
+# the report: TLS links the router refused, floods of them, radio handshakes that did not verify,
+# frames the board refused (with a radio key: forged, replayed, of another key, or damaged).
+ATTACK_EVENTS = ("tls_refused", "connection_flood", "handshake_refused", "board_refused")
+
+
 @dataclass(frozen=True)
 class Clock(Sample):
     """blimp/clock: simulated time (stamp), step number and step length, from the simulator."""

@@ -9,9 +9,13 @@ operator's command does reach the sequencer (so the rights are not simply everyt
 from __future__ import annotations
 
 import json
+import selectors
+import signal
+import socket
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 import zenoh
@@ -20,22 +24,23 @@ from blimp_core import config
 from blimp_core.bus import zenoh_config
 from blimp_core.messages import AltitudeCommand, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
 from blimp_core.radio import MotorPayload, motor_frame
-from conftest import ROOT, Isolation, wait_for
+from apps.operator_link import OperatorLink
+from apps.report_cmd import security_line
+from conftest import ROOT, Isolation, blimp, wait_for
 
 pytestmark = pytest.mark.timeout(400)
 
 ROGUE_SEQ = 10**9  # state seqs no real command has: any that reached the radio would show in motors
 
 
-@pytest.fixture(scope="module")
-def secure(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("acl")
+def _secure_sim(tmp, hold: float):
+    """deploy/sim-secure.toml flying one waypoint held `hold` s, with its own certificates."""
     certs, other = tmp / "certs", tmp / "other"
     for out in (certs, other):
         subprocess.run(["bash", "deploy/make-certs.sh", str(out)], cwd=ROOT, check=True, capture_output=True)
     mission = tmp / "short.toml"
     mission.write_text('[mission]\nname = "short"\nspeed = 0.1\n[[waypoint]]\nname = "A"\n'
-                       'position = [0.4, 0.0, 1.7]\nthreshold = 0.1\nhold = 12.0\n')
+                       f'position = [0.4, 0.0, 1.7]\nthreshold = 0.1\nhold = {hold}\n')
     iso = Isolation(tmp)
     iso.overrides += [f'zenoh.connect=["tls/localhost:{iso.port}"]', f'zenoh.tls_root_ca="{certs / "ca.pem"}"',
                       f'zenoh.tls_identity_dir="{certs}"']
@@ -43,10 +48,16 @@ def secure(tmp_path_factory):
     sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--config", "deploy/sim-secure.toml",
                             "--mission", str(mission), "--out", str(tmp / "run"), *iso.sets()],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    yield {"iso": iso, "dep": dep, "sim": sim, "certs": certs, "other": other, "run": tmp / "run"}
-    if sim.poll() is None:
-        sim.kill()
-        sim.communicate()
+    return {"iso": iso, "dep": dep, "sim": sim, "certs": certs, "other": other, "run": tmp / "run"}
+
+
+@pytest.fixture(scope="module")
+def secure(tmp_path_factory):
+    stack = _secure_sim(tmp_path_factory.mktemp("acl"), 12.0)
+    yield stack
+    if stack["sim"].poll() is None:
+        stack["sim"].kill()
+        stack["sim"].communicate()
 
 
 def client(dep: config.Deployment, identity: str, certs=None) -> zenoh.Session:
@@ -107,6 +118,8 @@ def test_rogue_peers_are_refused_and_the_mission_completes(secure):
     health = json.loads(seq_health.read_text())
     assert health["received"].get("blimp/v1/mission/command") == 1  # the operator's, no other
     assert health["rejected"].get("blimp/v1/mission/command") == 1  # ...which it refused (outside the room)
+    (router_health,) = (secure["run"] / "health").glob("router.*.json")
+    assert json.loads(router_health.read_text())["events"].get("tls_refused", 0) >= 2  # the two refused handshakes
 
 
 def _without_certificate(dep: config.Deployment) -> zenoh.Config:
@@ -119,3 +132,103 @@ def _foreign(dep: config.Deployment, other) -> zenoh.Config:
     """The radio bridge's identity, but certified by another CA (and trusting that CA)."""
     section = {**dep["zenoh"], "tls_root_ca": str(other / "ca.pem"), "tls_identity_dir": str(other)}
     return zenoh_config(section, mode="client", identity="radio_bridge")
+
+
+FLOOD = 300  # idle TCP connections to the router's TLS port, each re-opened as soon as the router drops it
+
+
+class Flood:
+    """An attacker without a certificate: holds FLOOD idle connections to the router (eclipse-zenoh/zenoh#2685)."""
+
+    def __init__(self, port: int):
+        self.port, self.stop, self.reopened = port, threading.Event(), 0
+        self.selector = selectors.DefaultSelector()
+        for _ in range(FLOOD):
+            self._connect()
+        self.thread = threading.Thread(target=self._hold, daemon=True)
+        self.thread.start()
+
+    def _connect(self) -> None:
+        conn = socket.create_connection(("127.0.0.1", self.port))
+        conn.setblocking(False)
+        self.selector.register(conn, selectors.EVENT_READ)
+
+    def _hold(self) -> None:
+        while not self.stop.is_set():
+            for key, _ in self.selector.select(0.1):
+                try:
+                    data = key.fileobj.recv(4096)
+                except OSError:
+                    data = b""
+                if not data:  # the router gave up on it: open another
+                    self.selector.unregister(key.fileobj)
+                    key.fileobj.close()
+                    self.reopened += 1
+                    self._connect()
+        for key in list(self.selector.get_map().values()):
+            key.fileobj.close()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
+def test_the_operators_estop_gets_through_a_connection_flood(tmp_path):
+    stack = _secure_sim(tmp_path, 400.0)
+    dep, sim = stack["dep"], stack["sim"]
+    flood = None
+    try:
+        observer = client(dep, "observer")
+        motors = []
+        sub = observer.declare_subscriber("blimp/v1/motors", lambda s: motors.append((time.monotonic(),
+                                                                                      Motors.decode(s.payload.to_bytes()))))
+        wait_for(lambda: any(any(m.commands) for _, m in motors), 120, "the secure stack flying")
+
+        flood = Flood(stack["iso"].port)
+        # the flood works: within a minute no new session is admitted (the 10 s handshake timeouts
+        # begin the 100 ms pauses that then starve admission), while the stack flies on
+        refused = None
+        deadline = time.monotonic() + 60
+        while refused is None and time.monotonic() < deadline:
+            section = {**dep["zenoh"], "connect": dep["zenoh"]["connect"]}
+            try:
+                zenoh.open(zenoh_config(section, mode="client", identity="operator", wait_for_router=2.0)).close()
+                time.sleep(1.0)
+            except zenoh.ZError as err:
+                refused = err
+        assert refused is not None, "the flood never blocked a new session: this test would prove nothing"
+        flying = len(motors)
+        wait_for(lambda: len(motors) > flying + 20, 30, "the stack flying through the flood")
+        assert sim.poll() is None
+
+        # the estop goes through the launcher's socket, over the operator's session opened at start
+        link = OperatorLink(dep)
+        assert link.via == "launcher socket"
+        sent = time.monotonic()
+        link.put("blimp/v1/mission/command", MissionCommand(seq=1, stamp=0.0, command="estop").encode())
+        wait_for(lambda: any(t > sent and "estop" in m.failsafe and not any(m.commands) for t, m in motors), 10,
+                 "motors zero after the estop")
+        stopped = min(t for t, m in motors if t > sent and "estop" in m.failsafe and not any(m.commands))
+        assert stopped - sent < 0.2, f"estop took {stopped - sent:.3f} s"  # the issue's bound
+        # and the blimp command itself answers under the flood, through the same socket
+        status = blimp("status", "--config", "deploy/sim-secure.toml", *stack["iso"].sets(), timeout=60)
+        assert status.returncode == 0, status.stderr
+        assert "radio" in status.stdout and "sequencer" in status.stdout, status.stdout
+        (router_row,) = [line for line in status.stdout.splitlines() if line.split()[1:2] == ["router"]]
+        assert "tls_refused=" in router_row and "connection_flood=" in router_row, status.stdout  # the attack, seen
+        estop = blimp("mission", "estop", "--config", "deploy/sim-secure.toml", *stack["iso"].sets(), timeout=60)
+        assert estop.returncode == 0 and "sent estop" in estop.stdout, estop.stderr
+        assert flood.reopened > 0  # the router was dropping and re-admitting the flood all along
+        sub.undeclare()
+        observer.close()
+    finally:
+        if flood is not None:
+            flood.close()
+        sim.send_signal(signal.SIGINT)
+        try:
+            sim.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.communicate()
+    assert "connection flood" in (stack["run"] / "logs" / "router.log").read_text()
+    assert "router: tls_refused" in security_line(stack["run"])  # and the report says so
