@@ -473,6 +473,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                         v.faults.check_accepted(raw, v.firmware.payload)
                 v.frames.clear()
                 node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
+                node.events["board_refused"] = sum(frames_rejected(u) for u in vehicles)  # blimp status: attacks
                 for done in [seq for seq in v.resent if seq < k - 100]:
                     del v.resent[done]
                 motors = v.firmware.motors(t)

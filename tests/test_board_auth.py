@@ -249,6 +249,9 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     refused = v1["board_rejections"]
     assert refused.get("unauthenticated", 0) > 50 and refused.get("mac", 0) > 50 and refused.get("replay", 0) > 0
     assert v1["sessions"] == 1  # no replayed handshake made a session
+    from apps.report_cmd import security_line
+
+    assert "sim: board_refused" in security_line(run)  # the report's attacks line (the board's refusals)
     rows, _ = run_flight(replace(NAMED["waypoints"], mission=str(mission)))
     with open(run / "truth.csv") as f:
         truth = [[float(v) for v in row] for row in list(csv.reader(f))[1:]]
