@@ -19,7 +19,6 @@ import re
 import signal
 import sys
 import threading
-import time
 from collections import Counter, deque
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from blimp_core.bus import open_router
 from blimp_core.certificates import problems
 from blimp_core.messages import Health
 from blimp_core.recording import ENV_RUN_DIR
+from blimp_core.timing import elapsed
 
 log = logging.getLogger("blimp.router")
 FLOOD_WINDOW = 10.0  # s
@@ -59,7 +59,7 @@ class ZenohLog:
             os.write(self.out, chunk)
             *lines, rest = (rest + chunk).split(b"\n")
             for line in lines:
-                self.take(_ANSI.sub("", line.decode(errors="replace")), time.monotonic())
+                self.take(_ANSI.sub("", line.decode(errors="replace")), elapsed())
 
     def take(self, line: str, now: float) -> None:
         found = _TLS_REFUSED.search(line)
@@ -109,13 +109,13 @@ def main(argv: list[str] | None = None) -> None:
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    started = time.monotonic()
+    started = elapsed()
     seq = [0]
 
     def health() -> Health:
         seq[0] += 1
         return Health(seq=seq[0], stamp=0.0, node=args.process, pid=os.getpid(), clock=0.0,
-                      uptime=time.monotonic() - started, rate_hz=0.0, deadline_misses=0, received={}, rejected={},
+                      uptime=elapsed() - started, rate_hz=0.0, deadline_misses=0, received={}, rejected={},
                       events=zenoh_log.events())
 
     namespace = deployment["zenoh"]["namespace"]

@@ -12,11 +12,11 @@ what is wrong, and the command that remakes it.
 from __future__ import annotations
 
 import ssl
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from .config import Deployment
+from .timing import epoch_seconds
 
 EXPIRY_WARNING = 30 * 86400  # s: doctor warns when a certificate expires sooner
 
@@ -59,7 +59,7 @@ def check(deployment: Deployment, names: list[str], now: float | None = None) ->
     z = deployment["zenoh"]
     if not z["tls_root_ca"]:
         return []
-    now = time.time() if now is None else now
+    now = epoch_seconds() if now is None else now
     ca = Path(z["tls_root_ca"])
     if not ca.is_file():
         return [Finding("ca", False, f"[zenoh] tls_root_ca: no file {ca}", _remake(deployment))]

@@ -132,6 +132,11 @@ def calendar_stamp() -> str:
     return datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
 
 
+def epoch_seconds() -> float:
+    """Calendar time as seconds since 1970 (UTC), for dates on the calendar (a certificate's expiry)."""
+    return time.time()
+
+
 def elapsed() -> float:
     """Monotonic seconds for measuring durations (benchmarks, wall duration of a run)."""
     return time.perf_counter()
