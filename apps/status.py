@@ -37,6 +37,8 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
             r.update(pid=health.pid, rate_hz=f"{health.rate_hz:.1f}", misses=health.deadline_misses,
                      rejected=sum(health.rejected.values()), attacks=attacks(health.events),
                      uptime_s=f"{health.uptime:.1f}")
+            if vehicle == "-":
+                r["alive"] = "yes"  # the router: no liveliness token, its answer is its liveness
         for reply in link.get(f"blimp/launcher/{deployment.name}/*", timeout=timeout):
             if reply.payload is None:
                 continue

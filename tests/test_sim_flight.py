@@ -196,7 +196,7 @@ def test_operator_commands_and_status_on_a_running_stack(iso):
         rows = {}
         wait_for(lambda: len(rows.update(_status_rows(iso)) or rows) >= 8, 30, "every node in blimp status")
         assert all(rows[n]["alive"] == "yes" for n in ("router", "sim", "mocap", "estimator", "sequencer", "altitude",
-                                                        "planar", "radio"))
+                                                        "planar", "radio")), rows
         mission("goto", "1.0", "0.5", "2.0")
         wait_for(lambda: status().state == "goto" and status().target == (1.0, 0.5, 2.0), 30, "the goto")
         bad = blimp("mission", "goto", "0", "0", "9", "--config", "deploy/sim.toml", *iso.sets(), timeout=60)

@@ -192,6 +192,9 @@ def test_the_other_run_time_faults_take_effect(supervised_run):
     assert any(not zero_motors(r) for r in between(rows, outage["t"] + outage["duration"], outage["t"] + 3.0))
     v1 = figures["vehicles"]["v1"]
     assert v1["frames_corrupted_injected"] > 50 and v1["corrupted_accepted_altered"] == 0  # ~100 of 200 frames
+    _, _, _, _, _, run, _ = supervised_run  # what the board refused is counted where blimp status shows it
+    (sim_health,) = (run / "health").glob("sim.*.json")
+    assert json.loads(sim_health.read_text())["events"]["board_refused"] >= v1["frames_corrupted_injected"] // 2
     assert v1["frames_lost_injected"] > 30  # ~60 of 200 frames: ridden through, the board keeps the last command
     outliers = injected["outliers"]  # a fifth of the poses displaced: refused by the gate, not flown on, no failsafe
     during = between(rows, outliers["t"], outliers["t"] + outliers["duration"])
