@@ -92,7 +92,10 @@ class OperatorServer:
     def _serve(self, conn: socket.socket) -> None:
         with conn:
             try:
-                request = json.loads(_read_line(conn))
+                line = _read_line(conn)
+                if not line:  # a client's probe: is anyone serving?
+                    return
+                request = json.loads(line)
                 conn.sendall(json.dumps(self.answer(request)).encode() + b"\n")
             except (OSError, ValueError) as err:
                 log.warning("operator socket: bad request (%s)", err)
