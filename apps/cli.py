@@ -221,7 +221,8 @@ def cmd_fault(args) -> int:
 
 
 def cmd_status(args) -> int:
-    from apps.status import NoStack, collect, format_table
+    from apps.operator_link import NoStack
+    from apps.status import collect, format_table
 
     deployment = _load(args)
     try:

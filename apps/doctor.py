@@ -54,7 +54,8 @@ def check_certificates(deployment, host: str | None = None) -> list[Check]:
 def radio_security(deployment, ee: bytes | None) -> Check:
     """The radio's two layers: our SipHash key (blimp radio provision) and the XBee's AES (EE = 1, KY)."""
     key = configmod.radio_key_path(deployment)
-    aes = "unknown (no answer)" if ee is None else "on (EE = 1)" if ee[:1] == b"\x01" else "off (EE = 0)"
+    aes_on = ee is not None and ee[:1] == b"\x01"
+    aes = "unknown (no answer)" if ee is None else "on (EE = 1)" if aes_on else "off (EE = 0)"
     fix = ("set EE = 1 and the same 16-byte KY on both XBees with XCTU (AES of the air link: a second layer; it "
            "does not stop a replay on its own)")
     if key is None:
@@ -63,7 +64,7 @@ def radio_security(deployment, ee: bytes | None) -> Check:
                      fix=f"blimp radio provision --config {deployment.path} --set radio_bridge.key_file=\"keys/v1.key\" "
                          f"and flash the board with the key it prints; and {fix}")
     detail = f"frames authenticated with the key of {key} (SipHash-2-4); XBee AES {aes}"
-    return Check(True, "radio security", detail, fix, warn=not (ee and ee[:1] == b"\x01"))
+    return Check(True, "radio security", detail, fix, warn=not aes_on)
 
 
 def check_natnet(deployment) -> list[Check]:

@@ -112,15 +112,9 @@ class OperatorServer:
             self.session.put(key, base64.b64decode(request["payload"]))
             return {"ok": True}
         if op == "get":
-            timeout = float(request.get("timeout", 1.0))
-            source = self.session.liveliness() if request.get("liveliness") else self.session
-            replies = []
-            for reply in source.get(key, timeout=timeout):
-                if reply.ok is not None:
-                    replies.append([str(reply.ok.key_expr), _b64(reply.ok.payload.to_bytes()), None])
-                else:
-                    replies.append([None, None, reply.err.payload.to_string()])
-            return {"ok": True, "replies": replies}
+            replies = query(self.session, key, float(request.get("timeout", 1.0)), bool(request.get("liveliness")))
+            return {"ok": True, "replies": [[r.key, None if r.payload is None else _b64(r.payload), r.error]
+                                            for r in replies]}
         raise ValueError(f"op {op!r} is not put or get")
 
     def close(self) -> None:
@@ -170,11 +164,23 @@ class Reply:
         self.key, self.payload, self.error = key, payload, error
 
 
+def query(session: zenoh.Session, key: str, timeout: float, liveliness: bool) -> list[Reply]:
+    """A get (of liveliness tokens, or of queryables) on `session`, its answers as Replies."""
+    source = session.liveliness() if liveliness else session
+    out = []
+    for reply in source.get(key, timeout=timeout):
+        if reply.ok is not None:
+            out.append(Reply(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), None))
+        else:
+            out.append(Reply(None, None, reply.err.payload.to_string()))
+    return out
+
+
 class OperatorLink:
     """put/get into the running stack, through the launcher's socket or else a session of our own
     (NoStack when nothing answers, ConfigError when our own certificate is not good)."""
 
-    def __init__(self, deployment: Deployment, *, open_timeout: float = 0.0):
+    def __init__(self, deployment: Deployment):
         self.path = socket_path(deployment)
         self.session: zenoh.Session | None = None
         self.via = "launcher socket"
@@ -185,7 +191,7 @@ class OperatorLink:
             if bad:  # said as what it is, not as "no router" (the router would refuse the handshake)
                 raise ConfigError("; ".join(bad))
             try:
-                self.session = zenoh.open(zenoh_config(z, mode="client", wait_for_router=open_timeout))
+                self.session = zenoh.open(zenoh_config(z, mode="client"))
             except zenoh.ZError as err:
                 raise NoStack(f"no launcher of {deployment.name!r} on this machine and no Zenoh router answers at "
                               f"{', '.join(z['connect'])} ({err}); is a deployment running? start one with: "
@@ -219,14 +225,7 @@ class OperatorLink:
 
     def get(self, key: str, timeout: float = 1.0, liveliness: bool = False) -> list[Reply]:
         if self.session is not None:
-            source = self.session.liveliness() if liveliness else self.session
-            out = []
-            for reply in source.get(key, timeout=timeout):
-                if reply.ok is not None:
-                    out.append(Reply(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), None))
-                else:
-                    out.append(Reply(None, None, reply.err.payload.to_string()))
-            return out
+            return query(self.session, key, timeout, liveliness)
         answer = self._ask({"op": "get", "key": key, "timeout": timeout, "liveliness": liveliness}, timeout)
         return [Reply(k, None if p is None else base64.b64decode(p), e) for k, p, e in answer["replies"]]
 

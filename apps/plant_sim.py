@@ -473,13 +473,13 @@ def main_loop(node: Node, cfg: dict) -> int:
                         v.faults.check_accepted(raw, v.firmware.payload)
                 v.frames.clear()
                 node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
-                node.events["board_refused"] = sum(frames_rejected(u) for u in vehicles)  # blimp status: attacks
                 for done in [seq for seq in v.resent if seq < k - 100]:
                     del v.resent[done]
                 motors = v.firmware.motors(t)
                 v.rows[-1].extend(repr(m) for m in motors)
                 v.truth = v.plant.step(period, motors)
                 v.pending = v.mocap.sample(v.truth)
+            node.events["board_refused"] = sum(node.events[f"{v.name}_frames_rejected"] for v in vehicles)  # attacks
             figures["steps"] = k + 1
             if all(v.completed_at is not None for v in vehicles):
                 figures["completed"] = True

@@ -21,7 +21,7 @@ import numpy as np
 
 from apps import simrun
 from blimp_core import report, scenarios
-from blimp_core.messages import ATTACK_EVENTS, AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State
+from blimp_core.messages import AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State, attack_counts
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import SAMPLES_DIR, SampleLogError, read_samples, sample_log_path
 
@@ -323,10 +323,9 @@ def security_line(run: Path) -> str:
     seen = []
     for path in sorted((run / "health").glob("*.json")):
         health = read_json(path)
-        events = health.get("events", {})
-        counted = [f"{name} {events[name]}" for name in ATTACK_EVENTS if events.get(name)]
+        counted = attack_counts(health.get("events", {}))
         if counted:
-            seen.append(f"{health.get('node', path.stem)}: {', '.join(counted)}")
+            seen.append(f"{health.get('node', path.stem)}: {', '.join(f'{name} {n}' for name, n in counted)}")
     return "; ".join(seen) or "none seen (refused TLS links, radio handshakes, frames refused by the board)"
 
 

@@ -12,7 +12,6 @@ every message it allows: they are not counted here (tests/test_access_control.py
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import re
@@ -20,7 +19,6 @@ import signal
 import sys
 import threading
 from collections import Counter, deque
-from pathlib import Path
 
 import zenoh
 
@@ -28,7 +26,7 @@ from blimp_core import config as configmod
 from blimp_core.bus import open_router
 from blimp_core.certificates import problems
 from blimp_core.messages import Health
-from blimp_core.recording import ENV_RUN_DIR
+from blimp_core.recording import ENV_RUN_DIR, write_health
 from blimp_core.timing import elapsed
 
 log = logging.getLogger("blimp.router")
@@ -129,9 +127,7 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         run_dir = os.environ.get(ENV_RUN_DIR)
         if run_dir:
-            path = Path(run_dir) / "health" / f"{args.process}.{os.getpid()}.json"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({**health().to_map(), "vehicle": "-"}, indent=1))
+            write_health(run_dir, args.process, health().to_map(), "-")
         queryable.undeclare()
         session.close()
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from apps.operator_link import NoStack, OperatorLink
+from apps.operator_link import OperatorLink
 from blimp_core.config import Deployment
-from blimp_core.messages import ATTACK_EVENTS, DecodeError, Health, ProcessStatus
+from blimp_core.messages import DecodeError, Health, ProcessStatus, attack_counts
 
 COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "misses", "rejected", "attacks",
            "uptime_s")
@@ -60,8 +60,7 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
 
 def attacks(events: dict) -> str:
     """The attack events of one node, e.g. "tls_refused=312,connection_flood=3" ("0" when none)."""
-    seen = [f"{name}={events[name]}" for name in ATTACK_EVENTS if events.get(name)]
-    return ",".join(seen) or "0"
+    return ",".join(f"{name}={n}" for name, n in attack_counts(events)) or "0"
 
 
 def format_table(rows: list[dict]) -> str:

@@ -33,7 +33,7 @@ import zenoh
 from . import config as configmod
 from .certificates import problems as certificate_problems
 from .messages import Clock, DecodeError, Health, Sample
-from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path
+from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path, write_health
 from .timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
@@ -502,9 +502,7 @@ class Node:
             release()
         run_dir = os.environ.get(ENV_RUN_DIR)
         if run_dir:  # the last figures, for the run's summary
-            path = Path(run_dir) / "health" / f"{self.name}.{os.getpid()}.json"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({**self.health().to_map(), "vehicle": self.vehicle}, indent=1))
+            write_health(run_dir, self.name, self.health().to_map(), self.vehicle)
             if self.traces is not None:
                 path = Path(run_dir) / "trace" / f"{self.name}.{os.getpid()}.json"
                 path.parent.mkdir(parents=True, exist_ok=True)

@@ -506,6 +506,11 @@ class Health(Sample):
 ATTACK_EVENTS = ("tls_refused", "connection_flood", "handshake_refused", "board_refused")
 
 
+def attack_counts(events: dict) -> list[tuple[str, int]]:
+    """The attack events among a node's health events, in ATTACK_EVENTS order, those counted only."""
+    return [(name, events[name]) for name in ATTACK_EVENTS if events.get(name)]
+
+
 @dataclass(frozen=True)
 class Clock(Sample):
     """blimp/clock: simulated time (stamp), step number and step length, from the simulator."""

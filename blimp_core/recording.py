@@ -9,6 +9,7 @@ Entity paths are per vehicle: /<vehicle>/...
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -130,6 +131,13 @@ def entity_paths(rrd: Path) -> set[str]:
 # ---------------------------------------------------------------- sample logs (blimp replay)
 
 SAMPLES_DIR = "samples"
+
+
+def write_health(run_dir: str | Path, node: str, health: dict, vehicle: str) -> None:
+    """A process's last health figures, <run>/health/<node>.<pid>.json (the run's summary and report read them)."""
+    path = Path(run_dir) / "health" / f"{node}.{os.getpid()}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({**health, "vehicle": vehicle}, indent=1))
 
 
 def sample_log_path(run_dir: str | Path, vehicle: str, rel: str) -> Path:
