@@ -9,7 +9,8 @@ host's XBee answers HV, VR and AP in the configured API mode and is a family we 
 a frame (a disarmed one: motors zero, so the check is safe with a blimp on the floor), or in
 transparent mode the board answers it with telemetry; the radio's security (our key, the XBee's AES,
 EE); the TLS certificates of the identities this host runs (present, key, CA, dates, common names,
-the router's host names).
+the router's host names). With [vehicle] sensing = "ultrasonic" (the prototype): the board's telemetry
+carries range readings at 10 Hz, and they are ranges (not lost, not at the sensor's limits).
 """
 
 from __future__ import annotations
@@ -156,7 +157,12 @@ def check_radio(deployment) -> list[Check]:
     at: dict[bytes, bytes | None] = {}
     arrived = threading.Event()
 
+    reports: list[bytes] = []  # the board's telemetry, in order
+
     def on_frame(data: bytes) -> None:
+        received = (None, data) if mode.transparent else radio.receive_payload(data)
+        if received is not None and received[1][:1] == bytes((radio.TELEMETRY_MAGIC,)):
+            reports.append(received[1])
         if data[:1] == bytes((radio.AT_RESPONSE,)) and len(data) >= 5:
             at[bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
         answers[data[0]] = data
@@ -182,6 +188,8 @@ def check_radio(deployment) -> list[Check]:
                                 "telemetry" if telemetry else "no telemetry back in 2 s",
                                 "switch the blimp on; both modules AP = 0 on one channel and PAN ID, this module's DH/DL "
                                 "= the blimp's SH/SL and the blimp's DH/DL = this one's"))
+            if deployment["vehicle"]["sensing"] == "ultrasonic":
+                checks.append(check_ranges(deployment, reports, lambda: wait(lambda: False, LISTEN)))
             return checks
         for i, command in enumerate((b"HV", b"VR", b"AP", b"EE")):
             link.send(radio.api_frame(bytes((radio.AT_COMMAND, i + 1)) + command, mode.escaped))
@@ -217,9 +225,47 @@ def check_radio(deployment) -> list[Check]:
                              if status else "no transmit status"),
                             "switch the blimp on and check [radio_bridge] dest64 = SH+SL of the blimp's XBee "
                             "(both modules on the same channel and PAN ID)"))
+        if deployment["vehicle"]["sensing"] == "ultrasonic":
+            checks.append(check_ranges(deployment, reports, lambda: wait(lambda: False, LISTEN)))
         return checks
     finally:
         link.stop()
+
+
+def check_ranges(deployment, reports: list[bytes], listen) -> Check:
+    """The prototype's altitude: telemetry with a new range reading at 10 Hz (LISTEN s of it), and
+    readings that are ranges. Reports of another session's MAC (version 3) are counted, not read."""
+    from blimp_core.rangefinder import RATE, reading_of
+
+    del reports[:]
+    listen()
+    readings, problems, unreadable = {}, {}, 0
+    for rf in reports:
+        try:
+            telemetry = radio.Telemetry.decode(rf)
+        except radio.FrameError:
+            unreadable += 1  # version 3: the MAC of a session the bridge has open
+            continue
+        if telemetry.reading is not None and telemetry.reading.seq not in readings:
+            measured = reading_of(telemetry.reading.width_us, deployment["radio_bridge"]["ultrasonic_offset"])
+            readings[telemetry.reading.seq] = measured
+            if measured.problem:
+                problems[measured.problem] = problems.get(measured.problem, 0) + 1
+    rate = len(readings) / LISTEN
+    fix = ("the board's firmware reads the EZ1 on PB0 (its PW pin) and triggers it on PB1 (RX): check both wires "
+           "and the sensor's 3.3 V; nothing closer than 15 cm or farther than 6.45 m below it")
+    if rate < 0.85 * RATE:
+        return Check(False, "ultrasonic", f"{rate:.1f} readings/s in the telemetry, expected {RATE:g}"
+                     + (f" ({unreadable} reports of a session: stop the radio bridge first)" if unreadable else ""),
+                     fix if readings else "flash the Fio with the prototype firmware (BLIMP_ULTRASONIC=1, its "
+                     "default) and switch the blimp on")
+    good = [r for r in readings.values() if r.valid]
+    if len(good) < 0.9 * len(readings):
+        return Check(False, "ultrasonic", f"{rate:.1f} readings/s, but {', '.join(f'{n} {p}' for p, n in problems.items())}"
+                     f" of {len(readings)}", fix)
+    heights = sorted(r.z for r in good)
+    return Check(True, "ultrasonic", f"{rate:.1f} readings/s in the telemetry, altitude {heights[len(heights) // 2]:.2f} m "
+                 f"(median; {len(readings) - len(good)} of {len(readings)} lost or out of range)")
 
 
 def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> int:

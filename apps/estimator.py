@@ -3,31 +3,35 @@ coasting over invalid frames). The pose is passed on as measured (yaw in (-pi, p
 their own observers on it, as in the thesis's diagram. Every pose is answered by one state, so the
 chain answers every frame; before the first measurement (or after a gap of reset_after s) the state
 is a placeholder at the origin, stale, with the age since the last measurement (or 1e9 if none):
-the controllers do not fly on it."""
+the controllers do not fly on it. With [vehicle] sensing = "ultrasonic" (the prototype) its input is the
+board's range readings (blimp/<v>/range), altitude only."""
 
 from __future__ import annotations
 
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import estimator_stage
-from blimp_core.messages import Pose, State
+from blimp_core.messages import Pose, Range, State
 
 
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("state", State)
     stage = estimator_stage(node.deployment)
 
-    def on_pose(pose: Pose) -> None:
-        if out.repeat(pose.seq):  # re-sent: answered again as before
+    def on_measurement(seq: int, stamp: float, estimate) -> None:
+        if out.repeat(seq):  # re-sent: answered again as before
             return
-        state = stage.on_pose(pose)
+        state = estimate()
         if state is None:
             return  # an older frame, reordered: already answered
-        out.put(state, answers=pose.seq)
+        out.put(state, answers=seq)
         if node.recorder and not stage.placeholder:
-            node.recorder.scalars(pose.stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
-                                                 "yaw/psi": state.psi, "estimator/age": state.age})
+            node.recorder.scalars(stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
+                                            "yaw/psi": state.psi, "estimator/age": state.age})
 
-    node.subscribe("pose", Pose, on_pose)
+    if node.deployment["vehicle"]["sensing"] == "ultrasonic":
+        node.subscribe("range", Range, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))
+    else:
+        node.subscribe("pose", Pose, lambda p: on_measurement(p.seq, p.stamp, lambda: stage.on_pose(p)))
 
 
 if __name__ == "__main__":

@@ -37,8 +37,9 @@ from blimp_core.disturbances import parse_disturbances
 from blimp_core.board import Board
 from blimp_core.config import radio_key
 from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
-from blimp_core.nominal import NominalPlant3D
-from blimp_core.params import vehicle_params
+from blimp_core.nominal import AltitudeOnlyPlant, NominalPlant3D
+from blimp_core.params import ALTITUDE_SETS, DelaySpec, vehicle_params
+from blimp_core.rangefinder import MAX_INCHES, US_PER_INCH, pulse_width_us
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
 from blimp_core.sixdof import SixDofPlant
@@ -55,7 +56,10 @@ class Vehicle:
         self.name = name
         disturbances = parse_disturbances(cfg["disturbance"], "[sim] disturbance")
         start = (x, y + index * cfg["spacing"], z)
-        if cfg["plant"] == "nominal":
+        if cfg["plant"] == "altitude":  # the prototype: (3.1) with its delay, nothing planar
+            self.plant = AltitudeOnlyPlant(ALTITUDE_SETS[cfg["altitude_plant"]], DelaySpec(*cfg["delay"]),
+                                           disturbances, position=start, yaw=yaw)
+        elif cfg["plant"] == "nominal":
             self.plant = NominalPlant3D(params.altitude, params.planar, disturbances, position=start, yaw=yaw)
         else:
             self.plant = SixDofPlant(params.physical, disturbances, position=start, yaw=yaw, floor=0.0)
@@ -73,11 +77,17 @@ class Vehicle:
         board_link = "transparent" if cfg["board_xbee"] == "transparent" else f"api{cfg['board_api_mode']}"
         # the board: the firmware's core, taking commands from the host's XBee only
         self.key = radio_key(node.deployment)  # the simulated blimp is flashed with the deployment's key
+        # the prototype: its board reads the range sensor and reports each reading (the lab's only altitude)
+        self.ultrasonic = node.deployment["vehicle"]["sensing"] == "ultrasonic"
+        self.ultrasonic_lost = windows(cfg, "ultrasonic_lost")
+        self.ultrasonic_out_of_range = windows(cfg, "ultrasonic_out_of_range")
+        self.telemetry_outages = windows(cfg, "telemetry_outages")
         self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
                               family="802.15.4" if cfg["board_xbee"].startswith("802") else "digimesh",
                               host64=0 if cfg["board_xbee"] == "802.15.4-16" else HOST64,
                               host16=HOST16 if cfg["board_xbee"] == "802.15.4-16" else 0xFFFE,
-                              telemetry=cfg["radio"] == "serial" and cfg["telemetry"], key=self.key,
+                              telemetry=(cfg["radio"] == "serial" and cfg["telemetry"]) or self.ultrasonic,
+                              key=self.key, ultrasonic=self.ultrasonic,
                               boot_id=int.from_bytes(os.urandom(4), "big"))  # never the same twice
         self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
                               host_family=cfg["host_xbee"],
@@ -267,6 +277,29 @@ def windows(cfg: dict, key: str, size: int = 2) -> list[tuple[float, ...]]:
     return out
 
 
+def range_reading(v: Vehicle, k: int, t: float) -> bool:
+    """The prototype's step: the board's hardware layer times the range sensor's pulse for the altitude
+    now (none in an ultrasonic_lost window, the 255-inch limit in an ultrasonic_out_of_range one) and its
+    core reports it; over [sim] radio = "zenoh" the report goes out here, on blimp/<v>/radio/rx (over the
+    emulated serial line the emulator sends it), answered by the command of seq k. In a telemetry_outages
+    window the report is lost on the radio: False (no answer to await)."""
+    if inside(v.ultrasonic_lost, t):
+        width = 0
+    elif inside(v.ultrasonic_out_of_range, t):
+        width = MAX_INCHES * US_PER_INCH
+    else:
+        width = pulse_width_us(v.truth.position[2])
+    v.firmware.range_reading(t, width)
+    if v.board is not None:
+        return True
+    lost = inside(v.telemetry_outages, t)
+    while out := v.firmware.take_output(t):
+        for reply in v.radio.to_host(out):
+            if not lost:
+                v.rx_out.put(reply, answers=k)
+    return not lost
+
+
 def apply_faults(v: Vehicle, t: float, log: list[dict]) -> None:
     """The faults injected at run time (blimp fault) start now, at step time t."""
     for f in v.injected:
@@ -354,7 +387,9 @@ def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: 
         natnet_frame(server, k, vehicles)  # one frame carries every vehicle
     for v in vehicles:
         if not any(seq == k for seq, _ in v.frames):
-            if server is None:
+            if v.ultrasonic:
+                v.rx_out.repeat(k)  # the step's report again
+            elif server is None:
                 v.mocap_out.repeat(k)
             v.resent.setdefault(k, None)
     if not figures["resent_steps"] or figures["resent_steps"][-1] != k:  # k only grows
@@ -405,8 +440,8 @@ def main_loop(node: Node, cfg: dict) -> int:
                                repr(tr.euler[2])])
                 v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                       angular_velocity=tr.angular_velocity, motors=tr.motors))
-                v.published = bool(v.pending)
-                if v.pending and server is None:
+                v.published = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
+                if v.pending and server is None and not v.ultrasonic:
                     f = v.pending[-1]
                     qx, qy, qz, qw = f.quaternion
                     v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],

@@ -30,8 +30,10 @@ from blimp_core.config import radio_key
 from blimp_core.failsafe import Failsafe, FailsafeConfig
 from blimp_core.flight import mix_motors
 from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
-    State
+    Range, Setpoint, State
 from blimp_core.params import vehicle_params
+from blimp_core.rangefinder import BoardClock, reading_of
+from blimp_core import radio
 from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, FrameError, HostSession, \
     MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
 from blimp_core.recording import ENV_RUN_DIR
@@ -92,8 +94,55 @@ def build(node: Node, cfg: dict) -> None:
     failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
     failsafe_out = node.publisher("failsafe", FailsafeStatus)
     required = set(required_nodes(node))
-    on_clock = stamps_on_clock(node.deployment)
+    ultrasonic = node.deployment["vehicle"]["sensing"] == "ultrasonic"
+    on_clock = stamps_on_clock(node.deployment) or ultrasonic  # range stamps are mapped onto our clock
     seen: set[str] = set()
+    # the prototype: the board's range readings, from its telemetry, as altitude (blimp_core/rangefinder.py)
+    ranges = node.publisher("range", Range) if ultrasonic else None
+    board_clock = BoardClock(fixed=node.deployment["time"]["mode"] == "sim")  # the simulator's board runs on its clock
+    board = {"reading_seq": None, "rejected": None}
+
+    def on_telemetry(rf: bytes) -> None:
+        """A report of the board: its refusals counted (attacks), its range reading published."""
+        try:
+            telemetry = Telemetry.decode(rf, session)
+        except FrameError as err:
+            node.reject("radio/telemetry", str(err))
+            return
+        if session is not None and telemetry.version != radio.TELEMETRY_VERSION and not telemetry.authenticated:
+            # with a key only the board's MAC is trusted: anyone can send an open report (false altitudes,
+            # board times, refusals), and the board sends them before a session: none of it is used
+            node.events["range_unauthenticated"] += 1
+            node.reject("radio/telemetry", "a range report without the session's MAC: not used")
+            return
+        node.events["telemetry"] += 1
+        refused = telemetry.rejected - (board["rejected"] if board["rejected"] is not None else telemetry.rejected)
+        if refused > 0:  # frames the board refused since its last report (a reboot starts again at 0)
+            node.events["board_refused"] += refused
+            node.log.warning("the board refused %d frame(s) (%d in all): forged, replayed, of another key, "
+                             "or damaged", refused, telemetry.rejected)
+        board["rejected"] = telemetry.rejected
+        now = node.clock.now()
+        board_clock.report(now, telemetry.board_ms, telemetry.last_seq, telemetry.command_age_ms)
+        reading = telemetry.reading
+        if not ultrasonic or reading is None:
+            return
+        if reading.seq == board["reading_seq"]:  # a report of a reading already published: in lockstep, the
+            if board_clock.fixed:  # simulator re-sent its step, unanswered: answered again as before
+                ranges.repeat(reading.seq)
+            return
+        last = board["reading_seq"]
+        if last is not None and reading.seq > last + 1:
+            node.events["range_missed"] += reading.seq - last - 1  # reports lost on the radio
+        board["reading_seq"] = reading.seq
+        measured = reading_of(reading.width_us, cfg["ultrasonic_offset"])
+        node.events["range_readings"] += 1
+        if measured.problem:
+            node.events[f"range_{measured.problem}"] += 1
+        stamp = max(0.0, board_clock.host_time(reading.board_ms))
+        ranges.put(Range(seq=ranges.next_seq(), stamp=stamp, board_seq=reading.seq, width_us=measured.width_us,
+                         inches=measured.inches, z=measured.z, valid=measured.valid, problem=measured.problem,
+                         delay=board_clock.delay, age=max(0.0, now - stamp)), answers=reading.seq)
 
     def on_board_rf(rf: bytes) -> bool:
         """The board's CHALLENGE or SESSION (True), answered; anything else is not the session's."""
@@ -147,10 +196,12 @@ def build(node: Node, cfg: dict) -> None:
                 node.reject("radio/rx", str(err))
                 return
             received = receive_payload(data) if not mode.transparent else (None, data)
-            if received is None or not on_board_rf(received[1]):
-                node.reject("radio/rx", "not a frame of the session")
+            if received is None:
+                node.reject("radio/rx", "not a receive frame")
+            elif not on_board_rf(received[1]):
+                on_telemetry(received[1])
 
-        if session is not None:  # (handshakes carry no time: taken before the first clock sample too)
+        if session is not None or ultrasonic:  # (handshakes carry no time: taken before the first clock sample too)
             node.radio_rx = node.session.declare_subscriber(
                 node.key("radio/rx"), lambda s: node.inject(on_board_frame, s.payload.to_bytes()))
     else:
@@ -158,25 +209,13 @@ def build(node: Node, cfg: dict) -> None:
 
         module = {"identified": not detect, "answers": {}, "asked_at": -10.0, "said": ""}
 
-        def on_telemetry(rf: bytes) -> None:
-            if on_board_rf(rf):
-                return
-            try:
-                telemetry = Telemetry.decode(rf)
-            except FrameError as err:
-                node.reject("radio/telemetry", str(err))
-                return
-            node.events["telemetry"] += 1
-            refused = telemetry.rejected - module.setdefault("board_rejected", telemetry.rejected)
-            if refused > 0:  # frames the board refused since its last report (a reboot starts again at 0)
-                node.events["board_refused"] += refused
-                node.log.warning("the board refused %d frame(s) (%d in all): forged, replayed, of another key, "
-                                 "or damaged", refused, telemetry.rejected)
-            module["board_rejected"] = telemetry.rejected
+        def on_board_report(rf: bytes) -> None:
+            if not on_board_rf(rf):
+                on_telemetry(rf)
 
         def on_frame(data: bytes) -> None:  # node loop
             if mode.transparent:  # the board's envelopes come as they are
-                on_telemetry(data)
+                on_board_report(data)
                 return
             try:
                 status = mode.delivery(data)
@@ -190,7 +229,7 @@ def build(node: Node, cfg: dict) -> None:
                 module["answers"][bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
                 identify()
             elif (received := receive_payload(data)) is not None:
-                on_telemetry(received[1])
+                on_board_report(received[1])
 
         def say(level, text: str, *args) -> None:  # once per change of what is wrong
             line = text % args
@@ -286,6 +325,8 @@ def build(node: Node, cfg: dict) -> None:
         raw = mode.wrap(rf, dest64, frame_id)
         last["raw"] = raw
         if transmit(raw):
+            if payload.seq not in board_clock.sent_at:  # the first frame of a seq: what its round trip times
+                board_clock.sent(payload.seq, node.clock.now())
             counts["sent"] += 1
             if frame_id:
                 outstanding[frame_id] = elapsed()
@@ -394,8 +435,18 @@ def build(node: Node, cfg: dict) -> None:
                                sent=counts["sent"], acked=counts["acked"], failed=counts["failed"],
                                rejected=sum(node.rejected.values())))
 
-    node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
-                        lambda c: c.state_seq, send)
+    def send_altitude_only(alt: AltitudeCommand, sp: Setpoint) -> None:
+        """No planar sensing (the prototype): no planar controller, the planar motors zero, armed by the set
+        point's mode."""
+        send(alt, PlanarCommand(seq=alt.seq, stamp=alt.stamp, state_seq=alt.state_seq, mode=sp.mode, u=0.0, v_spin=0.0,
+                                d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=alt.state_age))
+
+    if ultrasonic:
+        node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "setpoint", Setpoint,
+                            lambda s: s.state_seq, send_altitude_only)
+    else:
+        node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
+                            lambda c: c.state_seq, send)
     node.subscribe("state", State, on_state)
     node.subscribe("mission/command", MissionCommand, on_operator)
     node.watch_alive(node.key("alive/*"), on_alive)

@@ -113,8 +113,11 @@ def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> d
             if truth:
                 k = min(range(len(truth["t"])), key=lambda i: abs(truth["t"][i] - a["time"]))
                 psi = truth["psi"][k]
-                entry["true_q"] = [truth["x"][k] + Q_DISTANCE * math.cos(psi),
-                                   truth["y"][k] + Q_DISTANCE * math.sin(psi), truth["z"][k]]
+                if deployment["vehicle"]["sensing"] == "ultrasonic":  # altitude only: its set points stand at Q = 0
+                    entry["true_q"] = [0.0, 0.0, truth["z"][k]]
+                else:
+                    entry["true_q"] = [truth["x"][k] + Q_DISTANCE * math.cos(psi),
+                                       truth["y"][k] + Q_DISTANCE * math.sin(psi), truth["z"][k]]
                 if a.get("target"):
                     entry["error_true"] = math.dist(entry["true_q"], a["target"])
             arrivals.append(entry)

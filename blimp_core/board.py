@@ -41,7 +41,8 @@ class _Config(ctypes.Structure):
     _fields_ = [("link", ctypes.c_uint8), ("family", ctypes.c_uint8), ("u_max", ctypes.c_int16),
                 ("link_timeout_ms", ctypes.c_uint16), ("telemetry_period_ms", ctypes.c_uint16),
                 ("telemetry", ctypes.c_bool), ("host64", ctypes.c_uint64), ("host16", ctypes.c_uint16),
-                ("auth", ctypes.c_bool), ("key", ctypes.c_uint8 * 16), ("boot_id", ctypes.c_uint32)]
+                ("auth", ctypes.c_bool), ("key", ctypes.c_uint8 * 16), ("boot_id", ctypes.c_uint32),
+                ("ultrasonic", ctypes.c_bool)]
 
 
 class _Drive(ctypes.Structure):
@@ -55,7 +56,7 @@ class _Command(ctypes.Structure):
 class _Stats(ctypes.Structure):
     _fields_ = [("accepted", ctypes.c_uint32), ("rejected", ctypes.c_uint32 * len(REJECT_REASONS)),
                 ("ignored", ctypes.c_uint32), ("discarded", ctypes.c_uint32), ("telemetry_sent", ctypes.c_uint32),
-                ("sessions", ctypes.c_uint32)]
+                ("sessions", ctypes.c_uint32), ("readings", ctypes.c_uint32), ("readings_lost", ctypes.c_uint32)]
 
 
 def library_path() -> Path:
@@ -114,6 +115,8 @@ def core() -> ctypes.CDLL:
         lib.bb_siphash24.restype = ctypes.c_uint64
         lib.bb_session_tag.argtypes = (ctypes.c_void_p,)
         lib.bb_session_tag.restype = ctypes.c_uint32
+        lib.bb_range_reading.argtypes = (ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint16)
+        lib.bb_range_reading.restype = None
         _lib = lib
     return _lib
 
@@ -155,10 +158,11 @@ class Board:
 
     def __init__(self, u_max: int = 1000, link_timeout: float = 0.3, link: str = "api1", family: str = "digimesh",
                  host64: int = 0, host16: int = 0xFFFE, telemetry: bool = False, telemetry_period: float = 0.0,
-                 key: bytes | None = None, boot_id: int = 0):
+                 key: bytes | None = None, boot_id: int = 0, ultrasonic: bool = False):
         """key: this blimp's 16-byte radio key; with one, only authenticated commands of a session are
         taken (firmware/PROTOCOL.md 3.2). boot_id: never the same twice for one key (the boards count
-        their boots), so no session repeats."""
+        their boots), so no session repeats. ultrasonic: the prototype's range sensor is read (range_reading),
+        and telemetry carries its readings (version 2, 3 with a key)."""
         if link not in LINKS or family not in FAMILIES:
             raise ValueError(f"board link {link!r} / family {family!r}: expected one of {sorted(LINKS)} / "
                              f"{sorted(FAMILIES)}")
@@ -169,7 +173,7 @@ class Board:
             raise ValueError(f"the radio key has {len(key)} bytes, SipHash-2-4 takes 16")
         self.config = _Config(LINKS[link], FAMILIES[family], u_max, round(link_timeout * 1000),
                               round(telemetry_period * 1000), telemetry, host64, host16, key is not None,
-                              (ctypes.c_uint8 * 16)(*(key or bytes(16))), boot_id & 0xFFFFFFFF)
+                              (ctypes.c_uint8 * 16)(*(key or bytes(16))), boot_id & 0xFFFFFFFF, ultrasonic)
         self.state = ctypes.create_string_buffer(self.lib.bb_board_size())
         self.lib.bb_init(self.state, ctypes.byref(self.config))
 
@@ -184,6 +188,11 @@ class Board:
     def receive(self, t: float, data: bytes) -> bool:
         """One frame's bytes at time t; True if they completed a command that was taken."""
         return self.feed(t, data) > 0
+
+    def range_reading(self, t: float, width_us: int) -> None:
+        """The range sensor's pulse, `width_us` long (0: none came), for the ranging started at time t:
+        what the Fio's hardware layer hands the core (firmware/avr/main.c)."""
+        self.lib.bb_range_reading(self.state, millis(t), max(0, min(0xFFFF, int(width_us))))
 
     def take_output(self, t: float) -> bytes:
         """What the board writes to its XBee's UART now (a telemetry frame), or b""."""

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 from .estimator import PoseEstimator
 from .flight import AltitudeChannel, FreshChain, PlanarChannel
-from .messages import AltitudeCommand, PlanarCommand, Pose, Setpoint, State
+from .messages import AltitudeCommand, PlanarCommand, Pose, Range, Setpoint, State
 from .mission import Arrival, Reference, Sequencer
 
 NEVER = 1e9  # the age of a state when there has been no measurement
@@ -27,6 +27,22 @@ class EstimatorStage:
         self.last_seq = -1
         self.count = 0
         self.placeholder = True
+
+    def on_range(self, reading: Range) -> State | None:
+        """Altitude only (the prototype's range sensor): the reading as a pose at (0, 0, z), level, and a
+        State with no planar part (x = y = s = r = 0 and their rates). A reading not valid (lost, out of
+        range) is a frame without a measurement: the estimator coasts. The board's count restarts when
+        it reboots: a lower count on a later stamp starts it afresh."""
+        if reading.board_seq <= self.last_seq and self.estimator.last is not None \
+                and reading.stamp > self.estimator.last.stamp + self.estimator.reset_after:
+            self.last_seq = -1
+        pose = Pose(seq=reading.board_seq, stamp=reading.stamp, x=0.0, y=0.0, z=reading.z, qx=0.0, qy=0.0, qz=0.0,
+                    qw=1.0, valid=reading.valid)
+        state = self.on_pose(pose)
+        if state is None:
+            return None
+        return replace(state, x=0.0, y=0.0, psi=0.0, x_dot=0.0, y_dot=0.0, psi_dot=0.0, s=0.0, r=0.0, s_dot=0.0,
+                       r_dot=0.0)
 
     def on_pose(self, pose: Pose) -> State | None:
         if pose.seq <= self.last_seq:

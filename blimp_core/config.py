@@ -79,7 +79,7 @@ class Key:
 
 _TYPE_WORDS = {str: "strings", float: "numbers", int: "integers", bool: "booleans"}
 # the per-vehicle outputs a run can log sample by sample ([recording] samples)
-SAMPLE_OUTPUTS = ("pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe", "mission/status",
+SAMPLE_OUTPUTS = ("pose", "range", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe", "mission/status",
                   "radio/status")
 
 # ---------------------------------------------------------------- the sections
@@ -114,7 +114,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True),
         "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
         "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
-        "samples": Key(list, ["pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe"],
+        "samples": Key(list, ["pose", "range", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe"],
                        item=str, choices=SAMPLE_OUTPUTS,
                        doc="outputs whose every sample is also written to <run>/samples/ (blimp replay reads "
                        "pose, the commands and failsafe; blimp report state, setpoint, the commands, motors "
@@ -132,6 +132,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
     "vehicle": {
         "model": Key(str, "v2", choices=("prototype", "v2"), doc="the parameter sets of blimp_core/params.py"),
         "params_file": Key(str, "", doc="TOML of identified values ([altitude], [planar]) on top of the model"),
+        "sensing": Key(str, "mocap", choices=("mocap", "ultrasonic"), doc="what measures the blimp: the mocap's "
+                       "pose, or (the prototype, thesis chapter 3) the board's downward range sensor in its "
+                       "telemetry: altitude only, no Q, the planar motors zero"),
     },
     "flight": {
         "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m"),
@@ -139,7 +142,19 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
     },
     "sim": {
-        "plant": Key(str, "6dof", choices=("6dof", "nominal"), doc="the 6-DOF model or the nominal models"),
+        "plant": Key(str, "6dof", choices=("6dof", "nominal", "altitude"), doc="the 6-DOF model, the nominal "
+                     "models, or the altitude model (3.1) alone, with its delay (the prototype)"),
+        "altitude_plant": Key(str, "prototype-real", choices=("prototype", "prototype-real", "v2"),
+                              doc="plant = \"altitude\": the parameter set the simulated blimp has (3.5.1's "
+                              "\"real system\" by default)"),
+        "delay": Key(list, [0.6, 0.2, 1.0], item=float, doc="plant = \"altitude\": tau(t) = mean + amplitude "
+                     "sin(omega t), s (3.5.1)"),
+        "ultrasonic_lost": Key(list, [], doc="[[start, duration], ...] simulated s: the range sensor's pulse "
+                               "never comes (the board reports each reading lost)"),
+        "telemetry_outages": Key(list, [], doc="[[start, duration], ...] simulated s: the board's reports are "
+                                 "lost on the radio (the prototype: no altitude comes)"),
+        "ultrasonic_out_of_range": Key(list, [], doc="[[start, duration], ...] simulated s: the range sensor "
+                                       "finds no echo and reads its limit, 255 inches"),
         "rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz: plant steps and mocap frames"),
         "clock_rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz at most of blimp/clock: the nodes' timers "
                           "need no finer time, and each tick costs every node a message"),
@@ -235,6 +250,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
                         "relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
                         "and a counter of a session the board opened (firmware/PROTOCOL.md 3.2); empty: open, "
                         "unauthenticated frames (anyone on the channel can command the blimp)"),
+        "ultrasonic_offset": Key(float, 0.0, lo=-10.0, hi=10.0, doc="m from the range sensor up to the point "
+                                 "whose altitude is flown ([vehicle] sensing = \"ultrasonic\")"),
         "family": Key(str, "auto", choices=("auto", "digimesh", "802.15.4"), doc="the host XBee's frame set: "
                       "digimesh = 0x10/0x8B/0x90 (DigiMesh, Zigbee, S2C, every XBee3 firmware), 802.15.4 = "
                       "0x00/0x89/0x80 (the legacy Series 1 802.15.4 firmware, which drops 0x10); auto: from the "
@@ -245,6 +262,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_K": Key(list, [], item=float, doc="K_z per m, per m/s (blimp gains prints them); empty: "
                           "the vehicle's default (prototype: thesis (3.36); v2: blimp_core/flight.py)"),
         "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
+        "altitude_disturbance_scale": Key(float, 1.0, lo=0.001, hi=10.0, doc="f: the d_z differentiator on e_1 "
+                                          "(3.27) takes the gains k_i f^i, f times as fast; below 1 for "
+                                          "quantised altitude (the EZ1's inch: README, the prototype)"),
+        "altitude_window": Key(float, 6.0, lo=0.5, hi=120.0, doc="s, the window of the d_z polynomial (3.5.1)"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
     },
@@ -399,10 +420,34 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     half_secure = _half_secure(sections)
     if half_secure:
         raise ConfigError(f"{where}: [zenoh] has TLS keys but is half-secure: {'; '.join(half_secure)}")
+    sensing_problem = _ultrasonic_problem(sections, processes)
+    if sensing_problem:
+        raise ConfigError(f"{where}: {sensing_problem}")
     deployment = Deployment(path, sections, processes, overrides)
     if check_key:
         radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
     return deployment
+
+
+ULTRASONIC_RATE = 10.0  # Hz: the board ranges every 100 ms (firmware/avr/main.c), the thesis's rate
+
+
+def _ultrasonic_problem(sections: dict[str, dict[str, Any]], processes: dict) -> str | None:
+    """[vehicle] sensing = "ultrasonic": the chain steps once per reading, so its rates are the sensor's."""
+    if sections["vehicle"]["sensing"] != "ultrasonic":
+        return None
+    if sections["controllers"]["rate"] != ULTRASONIC_RATE:
+        return (f"[controllers] rate = {sections['controllers']['rate']:g}: with [vehicle] sensing = \"ultrasonic\" "
+                f"the chain runs once per range reading, set it to {ULTRASONIC_RATE:g}")
+    simulated = any(p["app"] == "plant_sim" for p in processes.values())
+    if simulated and sections["sim"]["rate"] != ULTRASONIC_RATE:
+        return (f"[sim] rate = {sections['sim']['rate']:g}: with [vehicle] sensing = \"ultrasonic\" the simulator "
+                f"steps once per range reading, set it to {ULTRASONIC_RATE:g}")
+    if simulated and sections["sim"]["plant"] != "altitude":
+        return '[sim] plant: with [vehicle] sensing = "ultrasonic" only plant = "altitude" has no planar motion to leave unmeasured'
+    if len(sections["sim"]["delay"]) != 3:
+        return "[sim] delay: expected [mean, amplitude, omega]"
+    return None
 
 
 def _half_secure(sections: dict[str, dict[str, Any]]) -> list[str]:

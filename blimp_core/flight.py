@@ -33,6 +33,8 @@ def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, Pl
             if len(value) != 2:
                 raise ValueError(f"[controllers] {key}: expected 2 numbers, got {value}")
             altitude = replace(altitude, **{field_name: tuple(value)})
+    altitude = replace(altitude, window=section["altitude_window"],
+                       disturbance_gains=time_scaled(altitude.disturbance_gains, section["altitude_disturbance_scale"]))
     planar = replace(FLIGHT_PLANAR_GAINS, K_p=section["planar_Kp"], K_d=section["planar_Kd"])
     return altitude, planar
 

@@ -348,6 +348,27 @@ class State(Sample):
     age: float = real(0.0, MAX_STAMP)
 
 
+RANGE_PROBLEMS = ("", "lost", "out_of_range")
+
+
+@dataclass(frozen=True)
+class Range(Sample):
+    """blimp/<v>/range: one reading of the board's downward range sensor (the prototype's EZ1, thesis 2.5),
+    from its telemetry. stamp: when the ranging started, on this host's clock (the board's time mapped,
+    the radio's delay taken off); valid=False (problem says why) is never flown on.
+
+    board_seq: the board's count of readings (what the command answering it carries as its seq)."""
+
+    board_seq: int = count()
+    width_us: int = integer(0, 0xFFFF)  # the pulse, raw: 147 us per inch
+    inches: int = integer(0, 0xFFFF)
+    z: float = position()  # m, inches x 2.54 cm plus [radio_bridge] ultrasonic_offset (0 when not valid)
+    valid: bool = flag()
+    problem: str = text(16, RANGE_PROBLEMS)
+    delay: float = real(0.0, MAX_STAMP)  # s, the radio's one-way delay as estimated now
+    age: float = real(0.0, MAX_STAMP)  # s from the ranging to its arrival here
+
+
 SETPOINT_MODES = ("off", "position", "yaw")
 
 
@@ -550,6 +571,7 @@ class ProcessStatus(Sample):
 # (radio/frame carries raw radio bytes). health/<node> is matched by prefix.
 VEHICLE_KEYS: dict[str, type[Sample]] = {
     "pose": Pose,
+    "range": Range,
     "state": State,
     "setpoint": Setpoint,
     "cmd/altitude": AltitudeCommand,
@@ -566,6 +588,6 @@ VEHICLE_KEYS: dict[str, type[Sample]] = {
 }
 
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
-    Pose, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
+    Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
     FaultCommand, MissionStatus, MissionCommand, Health, Clock, Truth, ProcessStatus,
 )

@@ -15,6 +15,19 @@ A mission file (deploy/missions/*.toml):
     yaw = 1.57                 # optional, rad: align before going on
     # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
 
+An altitude mission (the prototype, no planar sensing: [vehicle] sensing = "ultrasonic") has set points
+in z only, each a step of the reference (the thesis's tests 3.5.2-3.5.4) unless [mission] speed is
+given (then cubic legs of that mean speed):
+
+    [mission]
+    name = "altitude"
+    kind = "altitude"
+    [[setpoint]]
+    name = "Z1"
+    z = 2.0                    # m
+    threshold = 0.10           # m, arrival
+    hold = 200.0               # s to stay once arrived
+
 The flight volume (the room, a box shrunk by a margin) comes from the deployment. A mission with a
 bad waypoint is refused at load with the waypoint and the problem named; no set point outside the
 volume is ever produced (legs between two points inside a box stay inside it, and operator targets
@@ -30,7 +43,7 @@ the threshold (the alternation of 5.5).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +105,8 @@ class Mission:
     takeoff_altitude: float | None = None
     arrival_margin: float = 0.005  # m: arrival needs the measured Q within threshold - margin (3 sigma
     # of 1 mm mocap noise on three axes), so that the true Q is within the threshold
+    altitude_only: bool = False  # set points in z (s = r = 0): no yaw alignment, no yaw hold
+    steps: bool = False  # the reference jumps to each point (no cubic legs)
 
 
 def _number(value: Any, where: str) -> float:
@@ -100,12 +115,50 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
+def _altitude_waypoints(raw: dict, volume: Volume, where: str) -> list[dict]:
+    """[[setpoint]] z, threshold, hold -> waypoints at (0, 0, z), z checked against the volume's heights."""
+    items = raw.get("setpoint", [])
+    if not isinstance(items, list) or not items:
+        raise MissionError(f"{where}: an altitude mission needs at least one [[setpoint]]")
+    out = []
+    for i, item in enumerate(items, 1):
+        label = f"{where}: setpoint {item.get('name', f'#{i}') if isinstance(item, dict) else f'#{i}'}"
+        if not isinstance(item, dict):
+            raise MissionError(f"{label}: must be a table")
+        for key in item:
+            if key not in ("name", "z", "threshold", "hold"):
+                raise MissionError(f"{label}: unknown key {key!r} (known: name, z, threshold, hold)")
+        if "z" not in item:
+            raise MissionError(f"{label}: needs z, the altitude in m")
+        z = _number(item["z"], f"{label} z")
+        centre = tuple((a + b) / 2 for a, b in zip(volume.lo, volume.hi))
+        problem = volume.problem((centre[0], centre[1], z))
+        if problem:
+            raise MissionError(f"{label}: {problem}")
+        out.append({"name": item.get("name", f"#{i}"), "position": [0.0, 0.0, z],
+                    **{k: item[k] for k in ("threshold", "hold") if k in item}})
+    return out
+
+
 def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     head = raw.get("mission", {})
     if not isinstance(head, dict):
         raise MissionError(f"{where}: [mission] must be a table")
+    kind = head.get("kind", "waypoints")
+    if kind not in ("waypoints", "altitude"):
+        raise MissionError(f"{where}: [mission] kind {kind!r}: expected 'waypoints' or 'altitude'")
+    if kind == "altitude":
+        for key in raw:
+            if key not in ("mission", "setpoint"):
+                raise MissionError(f"{where}: unknown table [{key}] for an altitude mission (known: mission, setpoint)")
+        if "takeoff_altitude" in head:
+            raise MissionError(f"{where}: [mission] takeoff_altitude: an altitude mission's first set point is its takeoff")
+        plain = {k: v for k, v in head.items() if k != "kind"}
+        mission = parse_mission({"mission": {"speed": 1.0, **plain},
+                                 "waypoint": _altitude_waypoints(raw, volume, where)}, _Heights(volume), where)
+        return replace(mission, altitude_only=True, steps="speed" not in head)
     for key in head:
-        if key not in ("name", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin"):
+        if key not in ("name", "kind", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin"):
             raise MissionError(f"{where}: [mission] unknown key {key!r}")
     for key in raw:
         if key not in ("mission", "waypoint"):
@@ -149,6 +202,17 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
         raise MissionError(f"{where}: [mission] arrival_margin must be >= 0 and below every threshold")
     return Mission(str(head.get("name", where)), tuple(waypoints), bool(head.get("loop", False)), speed,
                    _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff, margin)
+
+
+class _Heights(Volume):
+    """A volume that checks only z (an altitude mission's points stand at s = r = 0)."""
+
+    def __init__(self, volume: Volume):
+        super().__init__(volume.lo, volume.hi, volume.margin)
+
+    def problem(self, p) -> str | None:
+        centre = tuple((a + b) / 2 for a, b in zip(self.lo, self.hi))
+        return Volume.problem(self, (centre[0], centre[1], p[2]))
 
 
 def load_mission(path: str | Path, volume: Volume) -> Mission:
@@ -246,6 +310,9 @@ class Sequencer:
             self._go(t, q, len(left) % len(self.mission.waypoints))
 
     def _leg(self, t: float, q, target) -> None:
+        if self.mission.steps:  # the reference jumps there (the thesis's step tests)
+            self._legs, self._target = None, tuple(target)
+            return
         distance = math.dist(q, target)
         duration = max(self.min_leg_time, distance / self.mission.speed)
         self._legs = tuple(CubicTrajectory(t, t + duration, a, b) for a, b in zip(q, target))
@@ -329,6 +396,8 @@ class Sequencer:
                 self._hold_since = t
             if t - self._hold_since >= wp.hold:
                 return self._next(t, q, psi)
+            if self.mission.altitude_only:  # nothing planar to hold
+                return self._reference(t, "position", psi)
             # 5.5: close to the point the yaw controller holds the heading (Q control alone lets the
             # body swing round Q after a sideways push); drifted out, the position controller takes over
             self._alternate(distance, wp.threshold, psi if wp.yaw is None else wp.yaw)

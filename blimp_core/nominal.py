@@ -212,3 +212,26 @@ class NominalPlant3D:
         return Truth(t=self.t, position=(st.x, st.y, self.altitude.z), euler=(0.0, 0.0, st.psi),
                      velocity=(st.x_dot, st.y_dot, self.altitude.z_dot), angular_velocity=(0.0, 0.0, st.psi_dot),
                      motors=self.motors)
+
+
+class AltitudeOnlyPlant:
+    """The prototype as the simulator's `plant = "altitude"`: (3.1) with u_z = M2 (= M4) and the delay
+    tau(t), nothing planar (the prototype has no planar model, 2.6.1: it stays where it was put).
+    step(dt, motors) returns a Truth like the other plants' (level, still in x and y)."""
+
+    def __init__(self, model: AltitudeModel, delay: DelaySpec | None = None, disturbances: Disturbances | None = None,
+                 position=(0.0, 0.0, 0.0), yaw: float = 0.0):
+        self.altitude = AltitudePlant(model, delay, disturbances, z0=position[2])
+        self.x, self.y, self.yaw = position[0], position[1], yaw
+        self.t = 0.0
+        self.motors = (0.0, 0.0, 0.0, 0.0)
+
+    def step(self, dt: float, motors):
+        self.altitude.step(dt, motors[1])
+        self.t += dt
+        self.motors = tuple(float(m) for m in motors)
+        return self.truth()
+
+    def truth(self) -> Truth:
+        return Truth(t=self.t, position=(self.x, self.y, self.altitude.z), euler=(0.0, 0.0, self.yaw),
+                     velocity=(0.0, 0.0, self.altitude.z_dot), angular_velocity=(0.0, 0.0, 0.0), motors=self.motors)

@@ -15,6 +15,8 @@ data, written here:
     controller = "thesis"        # thesis | integral
     compensation = true
     noise_std = 0.0              # m, white measurement noise
+    sensor = "ideal"             # ideal | ultrasonic: the EZ1's whole inches (6 at least) and the board's PWM
+    disturbance_scale = 1.0      # the d_z differentiator's speed, as [controllers] altitude_disturbance_scale
     seed = 0
     [disturbance]
     d_z = [{type = "constant", value = 5.0}]
@@ -63,22 +65,27 @@ class AltitudeScenario:
     controller: str = "thesis"
     compensation: bool = True
     noise_std: float = 0.0
+    sensor: str = "ideal"
     seed: int = 0
     disturbances: Disturbances = field(default_factory=Disturbances)
     gains: AltitudeGains = field(default_factory=AltitudeGains)
 
 
+# The thesis's altitude disturbances, as [disturbance] tables (a deployment's [sim] disturbance takes them
+# too: tests/test_prototype.py flies them through the prototype's lab path)
+ALTITUDE_DISTURBANCES = {
+    "altitude-1": {"d_z": [{"type": "constant", "value": 5.0}]},  # 3.5.2: buoyancy above weight
+    "altitude-2": {"d_z": [{"type": "constant", "value": 5.0},  # 3.5.3: d_z = 5, then -10 from t = 100 s
+                           {"type": "step", "time": 100.0, "value": -15.0}]},
+    "altitude-3": {"d_z": [{"type": "constant", "value": 2.0},  # 3.5.4: d_z = 2 + 8 sin(0.1 t)
+                           {"type": "sine", "amplitude": 8.0, "omega": 0.1, "phase": 0.0}]},
+}
+
+
 def _altitude_named() -> dict[str, AltitudeScenario]:
     d = parse_disturbances
     return {
-        # 3.5.2: constant d_z = 5 (buoyancy above weight)
-        "altitude-1": AltitudeScenario("altitude-1", disturbances=d({"d_z": [{"type": "constant", "value": 5.0}]})),
-        # 3.5.3: d_z = 5, then -10 from t = 100 s
-        "altitude-2": AltitudeScenario("altitude-2", disturbances=d({"d_z": [
-            {"type": "constant", "value": 5.0}, {"type": "step", "time": 100.0, "value": -15.0}]})),
-        # 3.5.4: d_z = 2 + 8 sin(0.1 t)
-        "altitude-3": AltitudeScenario("altitude-3", disturbances=d({"d_z": [
-            {"type": "constant", "value": 2.0}, {"type": "sine", "amplitude": 8.0, "omega": 0.1, "phase": 0.0}]})),
+        **{name: AltitudeScenario(name, disturbances=d(table)) for name, table in ALTITUDE_DISTURBANCES.items()},
         # the same chain for V2 (Remark 3.1): Table 2.2, tau_nom = 0, 100 Hz, OptiTrack-like 1 mm noise
         "altitude-v2": AltitudeScenario("altitude-v2", vehicle="v2", plant="v2", delay=None, rate=100.0,
                                         noise_std=0.001, disturbances=d({"d_z": [
@@ -91,7 +98,7 @@ NAMED = _altitude_named()
 
 SCENARIO_KEYS = {
     "altitude": {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
-                 "compensation", "noise_std", "seed"},
+                 "compensation", "noise_std", "sensor", "disturbance_scale", "seed"},
     "planar": {"kind", "vehicle", "plant", "rate", "duration", "start", "target", "trajectory_end", "compensation"},
     "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed"},
 }
@@ -163,6 +170,15 @@ def load_scenario_file(path: str | Path):
             values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
         return replace(PlanarScenario(name=path.stem), **values)
     _parameter_sets(table, values, ALTITUDE_SETS, where)
+    if "sensor" in table:
+        if table["sensor"] not in ("ideal", "ultrasonic"):
+            raise ScenarioError(f"{where} sensor: expected 'ideal' or 'ultrasonic'")
+        values["sensor"] = table["sensor"]
+    if "disturbance_scale" in table:
+        scale = table["disturbance_scale"]
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
+            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0, got {scale!r}")
+        values["gains"] = ultrasonic_gains(float(scale))
     if "controller" in table:
         if table["controller"] not in ("thesis", "integral"):
             raise ScenarioError(f"{where} controller: expected 'thesis' or 'integral'")
@@ -178,8 +194,37 @@ def load_scenario_file(path: str | Path):
     return replace(AltitudeScenario(name=path.stem), **values)
 
 
+def ultrasonic_gains(scale: float, gains: AltitudeGains = AltitudeGains()) -> AltitudeGains:
+    """The chain's gains with the d_z differentiator `scale` times as fast ([controllers]
+    altitude_disturbance_scale)."""
+    from .flight import time_scaled
+
+    return replace(gains, disturbance_gains=time_scaled(gains.disturbance_gains, scale))
+
+
+def measured_altitude(spec: AltitudeScenario, z: float) -> float:
+    """What the controller is given for the altitude z: z itself, or (sensor = "ultrasonic") the EZ1's
+    reading of it as the radio bridge converts the board's pulse (blimp_core/rangefinder.py)."""
+    if spec.sensor == "ultrasonic":
+        from .rangefinder import pulse_width_us, reading_of
+
+        return reading_of(pulse_width_us(z)).z
+    return z
+
+
+def applied_command(spec: AltitudeScenario, u_z: int) -> float:
+    """What the vertical motors get for u_z: u_z, or through the board (Table B.1's duty counts)."""
+    if spec.sensor == "ultrasonic":
+        from .board import drive_of
+
+        return drive_of(u_z, ALTITUDE_SETS[spec.vehicle].u_max).command(ALTITUDE_SETS[spec.vehicle].u_max)
+    return u_z
+
+
 def run_altitude(spec: AltitudeScenario) -> list[dict[str, float]]:
-    """Fly the scenario; one row per control step (columns ALTITUDE_COLUMNS, SI, commands in units)."""
+    """Fly the scenario; one row per control step (columns ALTITUDE_COLUMNS, SI, commands in units).
+    sensor = "ultrasonic" is the lab prototype's path computed in one process: the readings the
+    multi-process run gets through the board, the radio and the bridge (tests/test_prototype.py)."""
     model = ALTITUDE_SETS[spec.vehicle]
     plant_model = ALTITUDE_SETS[spec.plant]
     period = 1.0 / spec.rate
@@ -192,12 +237,12 @@ def run_altitude(spec: AltitudeScenario) -> list[dict[str, float]]:
     rows = []
     for k in range(int(round(spec.duration * spec.rate)) + 1):
         t = k * period
-        y = plant.z + (rng.normal(0.0, spec.noise_std) if spec.noise_std else 0.0)
+        y = measured_altitude(spec, plant.z) + (rng.normal(0.0, spec.noise_std) if spec.noise_std else 0.0)
         out = controller.step(period, y, spec.z_ref)
         rows.append({"t": t, "z": plant.z, "z_ref": spec.z_ref, "z_dot_hat": out.z_dot_hat, "sigma": plant.sigma,
                      "sigma_hat": out.sigma_hat, "d_z": plant.d_z, "d_z_hat": out.d_z_hat,
                      "d_z_pred": out.d_z_pred, "u_z": out.u_z})
-        plant.step(period, out.u_z)
+        plant.step(period, applied_command(spec, out.u_z))
     return rows
 
 

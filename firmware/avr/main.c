@@ -9,13 +9,22 @@
  *   link LED:   PB5 (D13), on while the core's link is up
  *   XBee UART:  PD0 RX, PD1 TX at BLIMP_BAUD (38400: 0.2 % off at 8 MHz with U2X; 57600 and 115200
  *               are 2.1 % and 3.5 % off, too much for a reliable link)
- *   PB0 (ICP1, D8) is kept free for the ultrasonic sensor's pulse output.
+ *   EZ1 range:  PB0 (ICP1, D8) <- its PW pin; PB1 (D9) -> its RX pin (a reading every 100 ms)
  * Timer 1 counts microseconds (CTC at 1000) and gives the milliseconds; timers 0 and 2 make the PWM
- * (fast PWM, 8 MHz / 8 / 256 = 3.9 kHz). */
+ * (fast PWM, 8 MHz / 8 / 256 = 3.9 kHz).
+ *
+ * The LV-MaxSonar-EZ1 (thesis 2.5) is read on its pulse-width output, not its analog one: the pulse is
+ * 147 us per inch, and Timer 1's input capture times its edges to the microsecond in hardware (0.007 of
+ * an inch), whatever the loop is doing; the analog output is Vcc / 512 per inch, 2 ADC counts per inch on
+ * the Fio's 3.3 V, and the motors' PWM on the same supply moves it by counts. Held low, the sensor's RX
+ * stops it ranging; each 100 ms the board raises RX for 30 us: one reading, its pulse's rising edge when
+ * the sound leaves (the reading's time), its falling edge at the echo. A reading whose pulse has not
+ * ended by the next trigger is reported lost (width 0). The width goes to the host raw (PROTOCOL.md 4.2). */
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <stdint.h>
+#include <util/delay.h>
 
 #include "../core/board.h"
 
@@ -40,11 +49,15 @@
 #ifndef BLIMP_LINK_TIMEOUT_MS
 #define BLIMP_LINK_TIMEOUT_MS 300
 #endif
+#ifndef BLIMP_ULTRASONIC
+#define BLIMP_ULTRASONIC 1 /* the EZ1 on PB0/PB1 (0: no range sensor, telemetry version 1) */
+#endif
+#define RANGE_PERIOD_MS 100u /* 10 Hz, the thesis's rate (the EZ1 can range every 49 ms) */
 /* BLIMP_KEY: the blimp's radio key as 16 comma-separated bytes (blimp radio provision prints the line);
    with it, only authenticated commands of a session are taken (PROTOCOL.md 3.2) */
 
 #define RX_SIZE 64u /* bytes: 16 ms at 38400 baud */
-#define TX_SIZE 128u /* room for one whole frame (escaped) and more */
+#define TX_SIZE 200u /* room for one whole frame (escaped: up to 2 x BB_OUTPUT_CAP) and more */
 
 static volatile uint32_t ms;
 static volatile uint8_t rx_byte[RX_SIZE];
@@ -55,6 +68,29 @@ static volatile uint8_t tx_head, tx_tail;
 static bb_board board;
 
 ISR(TIMER1_COMPA_vect) { ms++; }
+
+/* The EZ1's pulse, timed by Timer 1's input capture on PB0 (the edges' microseconds in hardware). */
+static volatile uint32_t rise_ms, fall_ms;
+static volatile uint16_t rise_tick, fall_tick;
+static volatile uint8_t pulse_edges; /* 0 waiting for the rise, 1 for the fall, 2 a whole pulse */
+
+ISR(TIMER1_CAPT_vect) {
+    uint16_t tick = ICR1;
+    uint32_t at = ms;
+    if ((TIFR1 & (1u << OCF1A)) && tick < 500u) at++; /* captured after the wrap, before its interrupt ran */
+    if (pulse_edges == 0) {
+        rise_ms = at;
+        rise_tick = tick;
+        pulse_edges = 1;
+        TCCR1B = (uint8_t)(TCCR1B & ~(1u << ICES1)); /* now the falling edge */
+    } else if (pulse_edges == 1) {
+        fall_ms = at;
+        fall_tick = tick;
+        pulse_edges = 2;
+        TCCR1B = (uint8_t)(TCCR1B | (1u << ICES1));
+    }
+    TIFR1 = (uint8_t)(1u << ICF1); /* the edge change may have set the flag again */
+}
 
 ISR(USART_RX_vect) {
     uint8_t c = UDR0;
@@ -124,15 +160,15 @@ static void init_hardware(void) {
     /* outputs, all low: PWM pins, directions, LED */
     DDRD = (uint8_t)((1u << PD6) | (1u << PD5) | (1u << PD3) | (1u << PD2) | (1u << PD4) | (1u << PD7) |
                      (1u << PD1));
-    DDRB = (uint8_t)((1u << PB3) | (1u << PB4) | (1u << PB5));
+    DDRB = (uint8_t)((1u << PB1) | (1u << PB3) | (1u << PB4) | (1u << PB5)); /* PB0 (ICP1) an input */
     DDRC = 0x0F;
     PORTB = PORTC = 0;
     PORTD = 0;
     /* timer 1: CTC at OCR1A, clock / 8 = 1 MHz: an interrupt every millisecond */
     TCCR1A = 0;
-    TCCR1B = (uint8_t)((1u << WGM12) | (1u << CS11));
+    TCCR1B = (uint8_t)((1u << WGM12) | (1u << CS11) | (1u << ICNC1) | (1u << ICES1)); /* capture: rising, filtered */
     OCR1A = 999;
-    TIMSK1 = (uint8_t)(1u << OCIE1A);
+    TIMSK1 = (uint8_t)((1u << OCIE1A) | (BLIMP_ULTRASONIC ? (1u << ICIE1) : 0u));
     /* timers 0 and 2: fast PWM, clock / 8; the output pins connect when a duty is set */
     TCCR0A = (uint8_t)((1u << WGM01) | (1u << WGM00));
     TCCR0B = (uint8_t)(1u << CS01);
@@ -153,11 +189,39 @@ static uint32_t next_boot_id(void) {
     return id;
 }
 
+/* The EZ1's reading cycle: its pulse, once it has ended, to the core; at each trigger time a pulse that
+   has not ended is a lost reading, and a new one is asked for. */
+static void range_step(uint32_t *triggered, bool *ranging) {
+    uint32_t now = millis();
+    if (*ranging && pulse_edges == 2) {
+        uint8_t sreg = SREG;
+        cli();
+        uint32_t r_ms = rise_ms, f_ms = fall_ms;
+        uint16_t r_tick = rise_tick, f_tick = fall_tick;
+        SREG = sreg;
+        bb_range_reading(&board, r_ms, bb_pulse_width_us(r_ms, r_tick, f_ms, f_tick, 1000u));
+        *ranging = false;
+    }
+    if ((uint32_t)(now - *triggered) < RANGE_PERIOD_MS) return;
+    if (*ranging) bb_range_reading(&board, *triggered, 0); /* no whole pulse within the period: lost */
+    *triggered = now;
+    uint8_t sreg = SREG;
+    cli();
+    pulse_edges = 0;
+    TCCR1B = (uint8_t)(TCCR1B | (1u << ICES1));
+    TIFR1 = (uint8_t)(1u << ICF1);
+    SREG = sreg;
+    PORTB = (uint8_t)(PORTB | (1u << PB1)); /* RX high for 30 us (20 us or more): one reading */
+    _delay_us(30);
+    PORTB = (uint8_t)(PORTB & ~(1u << PB1));
+    *ranging = true;
+}
+
 int main(void) {
     static bb_config config = {
         .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
         .link_timeout_ms = BLIMP_LINK_TIMEOUT_MS, .telemetry_period_ms = 100, .telemetry = true,
-        .host64 = BLIMP_HOST64, .host16 = 0xFFFE,
+        .host64 = BLIMP_HOST64, .host16 = 0xFFFE, .ultrasonic = BLIMP_ULTRASONIC,
 #ifdef BLIMP_KEY
         .auth = true, .key = {BLIMP_KEY},
 #endif
@@ -168,7 +232,10 @@ int main(void) {
     init_hardware();
     bb_init(&board, &config);
     sei();
+    uint32_t triggered = 0;
+    bool ranging = false;
     for (;;) {
+        if (BLIMP_ULTRASONIC) range_step(&triggered, &ranging);
         while (rx_tail != rx_head) {
             uint8_t c = rx_byte[rx_tail];
             uint16_t at = rx_ms[rx_tail];

@@ -339,24 +339,68 @@ size_t bb_feed_bytes(bb_board *b, uint32_t now_ms, const uint8_t *data, size_t n
     return accepted;
 }
 
-/* The telemetry payload: 'T' | version | board ms u32 | last seq u32 | accepted u32 | rejected u16
-   (saturating) | status (bit 0 link up, bit 1 armed, bit 2 estop) | CRC-16. */
+/* The telemetry payload (PROTOCOL.md 4): 'T' | version | board ms u32 | last seq u32 | accepted u32 |
+   rejected u16 (saturating) | status (bit 0 link up, 1 armed, 2 estop, 3 a range reading) | CRC-16 (version
+   1); version 2 inserts, before the CRC, the command's age ms u16 | reading seq u32 | its ms u32 | its pulse
+   width us u16; version 3 (a board with a key, in a session) is version 2 and a MAC of the session. */
 static size_t telemetry_payload(const bb_board *b, uint32_t now_ms, uint8_t *p) {
     uint32_t rejected = 0;
     for (int i = 0; i < BB_REJECT_REASONS; i++) rejected += b->stats.rejected[i];
+    bool range = b->cfg.ultrasonic;
+    bool mac = range && b->cfg.auth && b->have_session;
     p[0] = TELEMETRY_MAGIC;
-    p[1] = TELEMETRY_VERSION;
+    p[1] = (uint8_t)(mac ? 3u : range ? 2u : TELEMETRY_VERSION);
     put32(p + 2, now_ms);
     put32(p + 6, b->last_seq);
     put32(p + 10, b->stats.accepted);
     p[14] = (uint8_t)((rejected > 0xFFFFu ? 0xFFFFu : rejected) >> 8);
     p[15] = (uint8_t)(rejected > 0xFFFFu ? 0xFFu : rejected);
     p[16] = (uint8_t)((bb_link_up(b, now_ms) ? 1u : 0u) | ((b->command.flags & BB_FLAG_ARMED) ? 2u : 0u) |
-                      ((b->command.flags & BB_FLAG_ESTOP) ? 4u : 0u));
-    uint16_t crc = bb_crc16(p, 17);
-    p[17] = (uint8_t)(crc >> 8);
-    p[18] = (uint8_t)crc;
-    return BB_TELEMETRY_LEN;
+                      ((b->command.flags & BB_FLAG_ESTOP) ? 4u : 0u) | (range && b->have_reading ? 8u : 0u));
+    size_t n = 17;
+    if (range) {
+        /* how long ago the newest command was taken: the host's round trip without the board's wait */
+        uint32_t age = b->have_valid ? (uint32_t)(now_ms - b->last_valid_ms) : 0xFFFFu;
+        p[17] = (uint8_t)((age > 0xFFFFu ? 0xFFFFu : age) >> 8);
+        p[18] = (uint8_t)(age > 0xFFFFu ? 0xFFu : age);
+        put32(p + 19, b->reading_seq);
+        put32(p + 23, b->reading_ms);
+        p[27] = (uint8_t)(b->reading_width_us >> 8);
+        p[28] = (uint8_t)b->reading_width_us;
+        n = 29;
+    }
+    uint16_t crc = bb_crc16(p, n);
+    p[n] = (uint8_t)(crc >> 8);
+    p[n + 1] = (uint8_t)crc;
+    n += 2;
+    if (mac) { /* SipHash over the 31 bytes and the whole session, as a command's: only the board makes it */
+        uint8_t buf[BB_RANGE_TELEMETRY_LEN + 8];
+        memcpy(buf, p, n);
+        put64(buf + n, b->session);
+        uint64_t tag = bb_siphash24(b->cfg.key, buf, n + 8u);
+        for (int i = 0; i < 8; i++) p[n + (size_t)i] = (uint8_t)(tag >> (8 * i));
+        n += 8;
+    }
+    return n;
+}
+
+void bb_range_reading(bb_board *b, uint32_t sample_ms, uint16_t width_us) {
+    b->reading_seq = b->have_reading ? b->reading_seq + 1u : 0u;
+    b->have_reading = true;
+    b->reading_ms = sample_ms;
+    b->reading_width_us = width_us;
+    b->reading_due = b->cfg.telemetry && b->cfg.ultrasonic;
+    b->stats.readings++;
+    if (width_us == 0) b->stats.readings_lost++;
+}
+
+uint16_t bb_pulse_width_us(uint32_t rise_ms, uint16_t rise_tick, uint32_t fall_ms, uint16_t fall_tick,
+                           uint16_t ticks_per_ms) {
+    uint32_t whole = fall_ms - rise_ms;
+    if (whole > 0xFFFFu / (ticks_per_ms ? ticks_per_ms : 1u) + 1u) return 0xFFFFu; /* longer than any pulse */
+    int32_t us = (int32_t)(whole * ticks_per_ms) + (int32_t)fall_tick - (int32_t)rise_tick;
+    if (us < 0) return 0; /* captures out of order: no pulse */
+    return (uint16_t)(us > 0xFFFF ? 0xFFFF : us);
 }
 
 /* 7E | length | data | checksum, escaped after the start byte in API 2. */
@@ -399,12 +443,13 @@ static void queue_rf(bb_board *b, const uint8_t *rf, size_t n) {
 }
 
 size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap) {
-    if (b->out_len == 0 && b->telemetry_due &&
+    /* a new range reading goes out at once (the host flies on it); command reports at most once a period */
+    if (b->out_len == 0 && (b->reading_due || (b->telemetry_due &&
         (!b->any_telemetry || b->cfg.telemetry_period_ms == 0 ||
-         (uint32_t)(now_ms - b->last_telemetry_ms) >= b->cfg.telemetry_period_ms)) {
-        uint8_t rf[BB_TELEMETRY_LEN];
+         (uint32_t)(now_ms - b->last_telemetry_ms) >= b->cfg.telemetry_period_ms)))) {
+        uint8_t rf[BB_AUTH_TELEMETRY_LEN];
         queue_rf(b, rf, telemetry_payload(b, now_ms, rf));
-        b->telemetry_due = false;
+        b->telemetry_due = b->reading_due = false;
         b->any_telemetry = true;
         b->last_telemetry_ms = now_ms;
         b->stats.telemetry_sent++;

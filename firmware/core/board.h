@@ -21,8 +21,11 @@
 #define BB_HELLO_LEN 26u          /* the host's session request, for that challenge */
 #define BB_SESSION_LEN 26u        /* the board's confirmation */
 #define BB_KEY_LEN 16u            /* SipHash-2-4's key */
-#define BB_TELEMETRY_LEN 19u      /* the telemetry payload */
-#define BB_OUTPUT_CAP 48u         /* the largest frame the board sends (a telemetry transmit request) */
+#define BB_TELEMETRY_LEN 19u      /* the telemetry payload, version 1 (no range sensor) */
+#define BB_RANGE_TELEMETRY_LEN 31u /* version 2: with the range sensor's reading */
+#define BB_AUTH_TELEMETRY_LEN 39u /* version 3: version 2 and a MAC of the session (a board with a key) */
+#define BB_OUTPUT_CAP 64u         /* the largest frame the board sends (a version 3 telemetry transmit request) */
+#define BB_US_PER_INCH 147u       /* the LV-MaxSonar-EZ1's pulse: 147 us per inch of range */
 
 /* What the XBee's UART carries (the module's AP setting). */
 enum bb_link { BB_TRANSPARENT = 0, BB_API1 = 1, BB_API2 = 2 };
@@ -68,6 +71,7 @@ typedef struct {
     bool auth;                    /* take only authenticated commands (version 2) of a session */
     uint8_t key[BB_KEY_LEN];      /* this blimp's key (blimp radio provision) */
     uint32_t boot_id;             /* never the same twice (the boards count their boots): sessions unique */
+    bool ultrasonic;              /* a range sensor (the prototype's EZ1): telemetry version 2 (3 with a key) */
 } bb_config;
 
 typedef struct {
@@ -77,6 +81,8 @@ typedef struct {
     uint32_t discarded;  /* bytes outside any frame */
     uint32_t telemetry_sent;
     uint32_t sessions;    /* sessions started (a HELLO to the current challenge) */
+    uint32_t readings;    /* range readings taken (bb_range_reading) */
+    uint32_t readings_lost; /* of those, without a pulse (width 0) */
 } bb_stats;
 
 typedef struct {
@@ -96,6 +102,10 @@ typedef struct {
     uint32_t last_seq;
     uint32_t last_valid_ms;
     bb_command command;
+    /* the range sensor's newest reading */
+    bool have_reading, reading_due;
+    uint32_t reading_seq, reading_ms;
+    uint16_t reading_width_us;
     /* telemetry */
     bool telemetry_due, any_telemetry;
     uint32_t last_telemetry_ms;
@@ -114,6 +124,14 @@ void bb_drives(const bb_board *b, uint32_t now_ms, bb_drive out[4]);
 /* Moves the bytes the board has for its XBee (a telemetry frame) into dst; their number. */
 size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap);
 bool bb_link_up(const bb_board *b, uint32_t now_ms);
+/* One reading of the range sensor: the width of its pulse in us (0: no pulse came in time), the ranging
+   started at sample_ms. Numbered (the first is 0) and sent in the next telemetry frame, at once, raw: the
+   host converts, checks and counts (PROTOCOL.md 4.2). */
+void bb_range_reading(bb_board *b, uint32_t sample_ms, uint16_t width_us);
+/* A pulse's width in us between two captures of a timer counting `ticks_per_ms` 1-us ticks per
+   millisecond (the Fio's Timer 1: CTC, 1000), each given as (millisecond, tick); 0xFFFF at most. */
+uint16_t bb_pulse_width_us(uint32_t rise_ms, uint16_t rise_tick, uint32_t fall_ms, uint16_t fall_tick,
+                           uint16_t ticks_per_ms);
 /* The last command taken (false before the first). */
 bool bb_last_command(const bb_board *b, bb_command *out);
 /* The newest seq taken (false before the first command): a disarm may repeat an older one. */
