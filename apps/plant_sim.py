@@ -16,6 +16,10 @@ pose goes out (a latency spike holds them back) or the emulated serial cable is 
 run paces to the wall clock in real time, so the outage lasts as long in simulated time as it does
 on the wall and the failsafe is exercised as on the real blimp (counted: degraded_steps).
 
+The prototype ([vehicle] sensing = "ultrasonic", [sim] plant = "altitude"): no mocap; each step the
+simulated altitude is the range sensor's pulse, handed to the firmware core (its range input), whose
+report goes through the XBees to the radio bridge on blimp/<v>/radio/rx: the step's sample.
+
 It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
 mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures.
 """

@@ -7,6 +7,11 @@ Transports: "sim" puts the frame bytes on blimp/<v>/radio/frame for the simulato
 id per frame so every transmit status (0x8B) is counted as acked or failed; the port is reopened when
 it comes back after a loss, and each loss is logged, counted (events.radio_link_losses) and published.
 
+The prototype ([vehicle] sensing = "ultrasonic"): each range reading in the board's telemetry goes out on
+blimp/<v>/range (blimp_core/rangefinder.py: the pulse as an altitude, board time on our clock with the
+radio's delay; with a key only reports with the session's MAC); cmd/altitude is paired with the set
+point (no planar controller) and the planar motors are zero.
+
 Failsafe: the state machine of blimp_core/failsafe.py, here because this is the last process before
 the motors and it sees every trigger: the commands' state age (mocap stale), the states (estimator
 stale), the command pairs (command stale), the serial link, the required nodes' liveliness and the
@@ -100,7 +105,7 @@ def build(node: Node, cfg: dict) -> None:
     # the prototype: the board's range readings, from its telemetry, as altitude (blimp_core/rangefinder.py)
     ranges = node.publisher("range", Range) if ultrasonic else None
     board_clock = BoardClock(fixed=node.deployment["time"]["mode"] == "sim")  # the simulator's board runs on its clock
-    board = {"reading_seq": None, "rejected": None}
+    board = {"reading_seq": None, "rejected": None, "report": b""}
 
     def on_telemetry(rf: bytes) -> None:
         """A report of the board: its refusals counted (attacks), its range reading published."""
@@ -127,9 +132,10 @@ def build(node: Node, cfg: dict) -> None:
         reading = telemetry.reading
         if not ultrasonic or reading is None:
             return
-        if reading.seq == board["reading_seq"]:  # a report of a reading already published: in lockstep, the
-            if board_clock.fixed:  # simulator re-sent its step, unanswered: answered again as before
-                ranges.repeat(reading.seq)
+        repeated, board["report"] = rf == board["report"], rf
+        if reading.seq == board["reading_seq"]:  # a reading already published; the very same report again:
+            if repeated and board_clock.fixed:  # the lockstep simulator re-sent its unanswered step
+                ranges.repeat(reading.seq)  # answered again as before
             return
         last = board["reading_seq"]
         if last is not None and reading.seq > last + 1:

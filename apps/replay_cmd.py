@@ -18,7 +18,7 @@ from pathlib import Path
 from blimp_core import config as configmod
 from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
                               sequencer_stage)
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, PlanarCommand, Pose, Setpoint, State
+from blimp_core.messages import AltitudeCommand, FailsafeStatus, PlanarCommand, Pose, Range, Setpoint, State
 from blimp_core.recording import SampleLogError, read_samples, sample_log_path
 
 
@@ -53,10 +53,11 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         print(f"error: {err}", file=sys.stderr)
         return 2
     vehicle = deployment.vehicles[0]
+    altitude_only = deployment["vehicle"]["sensing"] == "ultrasonic"  # the prototype: range readings, no planar
     try:
-        poses = load(run, vehicle, "pose", Pose)
+        poses = load(run, vehicle, "range", Range) if altitude_only else load(run, vehicle, "pose", Pose)
         recorded_alt = load(run, vehicle, "cmd/altitude", AltitudeCommand)
-        recorded_planar = load(run, vehicle, "cmd/planar", PlanarCommand)
+        recorded_planar = None if altitude_only else load(run, vehicle, "cmd/planar", PlanarCommand)
         statuses = load(run, vehicle, "failsafe", FailsafeStatus, required=False)
         states = load(run, vehicle, "state", State, required=False)
         setpoints = load(run, vehicle, "setpoint", Setpoint, required=False)
@@ -64,12 +65,13 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         print(f"error: {err}", file=sys.stderr)
         return 1
     starts = Starts(first_answered(states, "pose_seq"), first_answered(setpoints, "state_seq"),
-                    first_answered(recorded_alt, "state_seq"), first_answered(recorded_planar, "state_seq"))
+                    first_answered(recorded_alt, "state_seq"), first_answered(recorded_planar or [], "state_seq"))
     recomputed = replay(poses, statuses, estimator_stage(deployment), sequencer_stage(deployment),
-                        altitude_stage(deployment), planar_stage(deployment), starts)
+                        altitude_stage(deployment), None if altitude_only else planar_stage(deployment), starts)
     diff = difference(recorded_alt, recorded_planar, recomputed)
     changed = f" with {' '.join(sets)}" if sets else ""
-    print(f"replay of {run} ({len(poses)} poses of {vehicle}){changed}: {diff.compared} command pairs compared, "
+    what = "range readings" if altitude_only else "poses"
+    print(f"replay of {run} ({len(poses)} {what} of {vehicle}){changed}: {diff.compared} commands compared, "
           f"{diff.differing} differ, {diff.missing} answered only once")
     if diff.differing:
         print(f"  largest differences: u_z {diff.max_u_z:.3f}, u {diff.max_u:.3f}, v {diff.max_v:.3f} (command units); "

@@ -191,10 +191,11 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from blimp_core.mission import MissionError, Volume, load_mission
+    from blimp_core.chain import sequencer_stage
+    from blimp_core.mission import MissionError
 
     try:
-        load_mission(deployment["sequencer"]["mission"], Volume.from_section(deployment["flight"]))
+        sequencer_stage(deployment)  # the mission loads, and is one this vehicle can fly
     except MissionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -164,9 +164,15 @@ def estimator_stage(deployment) -> EstimatorStage:
 def sequencer_stage(deployment, resume=None) -> SequencerStage:
     from .mission import Volume, load_mission
 
+    from .mission import MissionError
+
     volume = Volume.from_section(deployment["flight"])
     cfg = deployment["sequencer"]
-    return SequencerStage(Sequencer(load_mission(cfg["mission"], volume), volume), cfg["autostart"], resume)
+    mission = load_mission(cfg["mission"], volume)
+    if deployment["vehicle"]["sensing"] == "ultrasonic" and not mission.altitude_only:
+        raise MissionError(f"{cfg['mission']}: [vehicle] sensing = \"ultrasonic\" measures altitude only: fly an "
+                           "altitude mission ([mission] kind = \"altitude\", deploy/missions/altitude.toml)")
+    return SequencerStage(Sequencer(mission, volume), cfg["autostart"], resume)
 
 
 def _models(deployment):
@@ -213,37 +219,44 @@ class Starts:
 
 
 def replay(poses, statuses, estimator: EstimatorStage, sequencer: SequencerStage, altitude: AltitudeStage,
-           planar: PlanarStage, starts: Starts = Starts()) -> dict[int, tuple[AltitudeCommand, PlanarCommand]]:
+           planar: PlanarStage | None, starts: Starts = Starts()) -> dict[int, tuple[AltitudeCommand, PlanarCommand | None]]:
     """The chain over a recorded pose stream (open loop, on its stamps), the failsafe's recorded modes
     applied to the controllers as they came (before the first pose stamped after them), each stage
-    from its start: the commands it computes, by pose seq (where both controllers answered)."""
+    from its start: the commands it computes, by pose seq (where both controllers answered).
+    Altitude only (the prototype): `poses` are its Range readings and planar is None."""
     statuses = sorted(statuses, key=lambda s: s.stamp)
     out, i = {}, 0
     for pose in poses:
+        seq = pose.board_seq if isinstance(pose, Range) else pose.seq
         while i < len(statuses) and statuses[i].stamp < pose.stamp:
             altitude.chain.follows(statuses[i].mode)
-            planar.chain.follows(statuses[i].mode)
+            if planar is not None:
+                planar.chain.follows(statuses[i].mode)
             i += 1
-        state = estimator.on_pose(pose) if pose.seq >= starts.estimator else None
+        measure = estimator.on_range if isinstance(pose, Range) else estimator.on_pose
+        state = measure(pose) if seq >= starts.estimator else None
         if state is None or state.pose_seq < starts.sequencer:
             continue
         sp = sequencer.on_state(state)
         alt = altitude.on(state, sp)[0] if state.pose_seq >= starts.altitude else None
-        pl = planar.on(state, sp)[0] if state.pose_seq >= starts.planar else None
-        if alt is not None and pl is not None:
+        pl = planar.on(state, sp)[0] if planar is not None and state.pose_seq >= starts.planar else None
+        if alt is not None and (pl is not None or planar is None):
             out[state.pose_seq] = (alt, pl)
     return out
 
 
 def difference(recorded_altitude, recorded_planar, recomputed: dict) -> Difference:
-    """Compare the recorded cmd/altitude and cmd/planar samples with a replay's."""
+    """Compare the recorded cmd/altitude and cmd/planar samples with a replay's (recorded_planar None:
+    altitude only, the prototype)."""
     alt = {c.state_seq: c for c in recorded_altitude}
-    pl = {c.state_seq: c for c in recorded_planar}
-    both = sorted(set(alt) & set(pl) & set(recomputed))
-    missing = len((set(alt) & set(pl)) ^ set(recomputed))
+    pl = {c.state_seq: c for c in recorded_planar} if recorded_planar is not None else None
+    recorded = set(alt) & set(pl) if pl is not None else set(alt)
+    both = sorted(recorded & set(recomputed))
+    missing = len(recorded ^ set(recomputed))
     du_z = [abs(alt[k].u_z - recomputed[k][0].u_z) for k in both]
-    du = [abs(pl[k].u - recomputed[k][1].u) for k in both]
-    dv = [abs(pl[k].v_spin - recomputed[k][1].v_spin) for k in both]
-    differs = [k for k, a, b, c in zip(both, du_z, du, dv) if a or b or c or pl[k].mode != recomputed[k][1].mode]
+    du = [abs(pl[k].u - recomputed[k][1].u) for k in both] if pl is not None else [0.0] * len(both)
+    dv = [abs(pl[k].v_spin - recomputed[k][1].v_spin) for k in both] if pl is not None else [0.0] * len(both)
+    differs = [k for k, a, b, c in zip(both, du_z, du, dv)
+               if a or b or c or (pl is not None and pl[k].mode != recomputed[k][1].mode)]
     return Difference(len(both), len(differs), missing, max(du_z, default=0.0), max(du, default=0.0),
                       max(dv, default=0.0), differs[0] if differs else None)

@@ -439,6 +439,10 @@ def _ultrasonic_problem(sections: dict[str, dict[str, Any]], processes: dict) ->
     if sections["controllers"]["rate"] != ULTRASONIC_RATE:
         return (f"[controllers] rate = {sections['controllers']['rate']:g}: with [vehicle] sensing = \"ultrasonic\" "
                 f"the chain runs once per range reading, set it to {ULTRASONIC_RATE:g}")
+    planar = sorted(name for name, p in processes.items() if p["app"] in ("mocap_bridge", "planar_controller"))
+    if planar:
+        return (f"[processes.{planar[0]}]: with [vehicle] sensing = \"ultrasonic\" nothing measures the blimp's "
+                f"planar motion: leave out {', '.join(planar)} (the planar motors stay zero)")
     simulated = any(p["app"] == "plant_sim" for p in processes.values())
     if simulated and sections["sim"]["rate"] != ULTRASONIC_RATE:
         return (f"[sim] rate = {sections['sim']['rate']:g}: with [vehicle] sensing = \"ultrasonic\" the simulator "

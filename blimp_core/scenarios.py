@@ -34,7 +34,7 @@ import csv
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +44,9 @@ from .disturbances import Disturbances, parse_disturbances
 from .failsafe import Failsafe, FailsafeConfig
 from .nominal import AltitudePlant
 from .params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
+
+if TYPE_CHECKING:
+    from .mission import Sequencer
 
 ALTITUDE_COLUMNS = ("t", "z", "z_ref", "z_dot_hat", "sigma", "sigma_hat", "d_z", "d_z_hat", "d_z_pred", "u_z")
 
@@ -558,7 +561,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
     from .estimator import PoseEstimator
     from .flight import FlightController, FreshChain
-    from .mission import Sequencer, Volume, load_mission
+    from .mission import Sequencer, load_mission
     from .mocap import PoseGate
     from .params import V2_PHYSICAL, vehicle_params
     from .planar import Q_DISTANCE

@@ -1,7 +1,7 @@
 """The real Fio image (firmware/avr, built by avr-gcc) run in simavr with its UART on a pseudo-terminal
 (firmware/simavr/harness.c), driven by the radio bridge over the serial path through an emulated XBee
 pair: the PWM and direction registers it sets (Table B.1), zero within its link timeout once the
-frames stop, zero at an estop."""
+frames stop, zero at an estop; the EZ1's pulse timed by its Timer 1 capture and reported at 10 Hz."""
 
 from __future__ import annotations
 
@@ -28,11 +28,11 @@ REPORT_SLICE = 0.0005  # s of AVR time between the harness's looks at the regist
 class SimulatedFio:
     """The harness's process: the pins it reports and the bytes it took, on the AVR's own clock."""
 
-    def __init__(self, link_path, key: bytes | None = None):
+    def __init__(self, link_path, key: bytes | None = None, pulse_us: int = 0):
         harness = firmware_build("simavr") / "simavr" / "blimp-avr-sim"
         image = (firmware_build("avr", build="build/keyed", defs="-DBLIMP_KEY=" + ",".join(f"0x{b:02x}" for b in key))
                  if key else firmware_build("avr")) / "avr" / "blimp-fio.elf"
-        self.proc = subprocess.Popen([str(harness), str(image), str(link_path)], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([str(harness), str(image), str(link_path), str(pulse_us)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
         self.pins: list[tuple[float, list[int]]] = []  # (AVR s, registers)
         self.inputs: list[float] = []  # AVR s of each burst of bytes taken
@@ -249,3 +249,34 @@ def test_the_keyed_fio_image_takes_only_the_keyed_bridges_session(tmp_path, iso)
     for got, want in zip(duties, (40, -150, 80, -150)):
         assert abs(got - want / U_MAX) <= 0.01, duties
     assert "radio session 1 with the board open" in err
+
+
+@pytest.mark.parametrize("pulse_us", [23457, 0])
+def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tmp_path, pulse_us):
+    """The harness plays the EZ1: each rise of PB1 (its RX) answered by a pulse on ICP1 100 us later. A
+    23.457 ms pulse (159.6 inches) spans 23 of Timer 1's millisecond periods: timed to the microsecond
+    across them; without a sensor (no pulse) every reading is reported lost (width 0)."""
+    from blimp_core import radio
+
+    fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us)
+    board = SerialBoard(tmp_path / "fio-uart")
+    reader = radio.FrameReader(False)
+    readings: dict[int, radio.RangeField] = {}
+    try:
+        deadline = time.monotonic() + 30
+        while len(readings) < 12 and time.monotonic() < deadline:
+            for raw in reader.feed(board.take_output(0.0)):
+                frame = radio.parse_api_frame(raw, False)
+                assert frame[0] == 0x10  # a transmit request to the host's XBee, the report in it
+                report = radio.Telemetry.decode(frame[14:])
+                assert report.version == 2 and report.command_age_ms is None  # no command yet
+                readings[report.reading.seq] = report.reading
+            threading.Event().wait(0.01)
+    finally:
+        board.close()
+        fio.close()
+    seqs = sorted(readings)
+    assert len(seqs) >= 12 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none skipped
+    times = [readings[k].board_ms for k in seqs]
+    assert all(b - a == 100 for a, b in zip(times, times[1:]))  # one every 100 ms of the AVR's clock
+    assert {readings[k].width_us for k in seqs} == ({pulse_us} if pulse_us else {0})

@@ -164,9 +164,14 @@ def test_an_ultrasonic_deployment_runs_at_the_sensors_rate_or_says_which_key():
     for sets, message in ((["controllers.rate=100"], r"\[controllers\] rate = 100: .* set it to 10"),
                           (["sim.rate=100"], r"\[sim\] rate = 100: .* set it to 10"),
                           (['sim.plant="6dof"'], r"\[sim\] plant"),
-                          (["sim.delay=[0.6]"], r"\[sim\] delay")):
+                          (["sim.delay=[0.6]"], r"\[sim\] delay"),
+                          (['processes.planar={app="planar_controller"}'], r"\[processes.planar\]: .* leave out planar")):
         with pytest.raises(config.ConfigError, match=message):
             config.load("deploy/sim-prototype.toml", sets)
+    from conftest import blimp
+
+    waypoints = blimp("sim", "--config", "deploy/sim-prototype.toml", "--mission", "deploy/missions/waypoints.toml")
+    assert waypoints.returncode == 2 and "measures altitude only: fly an altitude mission" in waypoints.stderr
 
 
 @pytest.mark.parametrize("name", ["altitude-1", "altitude-2", "altitude-3"])

@@ -123,6 +123,9 @@ def test_lost_and_out_of_range_readings_are_not_flown_on_and_no_telemetry_zeroes
     zeroed = [f for f in read_samples(run / "samples/v1.failsafe.msgpack", FailsafeStatus)
               if f.mode == "zero" and f.why != "periodic"]
     assert zeroed and 30.0 < zeroed[0].stamp <= 30.5 + 1e-6 and "estimator_stale" in zeroed[0].triggers
+    replayed = blimp("replay", str(run), timeout=60)  # the readings through the chain again: what flew
+    assert replayed.returncode == 0 and "identical" in replayed.stdout, replayed.stdout + replayed.stderr
+    assert "range readings of v1" in replayed.stdout
 
 
 def test_doctor_hears_the_emulated_boards_readings_at_10_hz_and_names_a_dead_sensor(tmp_path):

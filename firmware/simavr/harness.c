@@ -1,7 +1,11 @@
 /* Runs the real Fio image (build/avr/blimp-fio.elf) in simavr, its UART 0 on a pseudo-terminal, paced
  * to the wall clock, and reports what the firmware sets on its motor pins.
  *
- *   blimp-avr-sim FIRMWARE.elf LINK_PATH
+ *   blimp-avr-sim FIRMWARE.elf LINK_PATH [PULSE_US]
+ *
+ * PULSE_US: an LV-MaxSonar-EZ1 on PB0 (ICP1) and PB1 (its RX): each time the firmware raises PB1 the
+ * sensor answers with a pulse of PULSE_US microseconds on the capture input, 100 us later (147 us per
+ * inch); 0 or none: no sensor (no pulse ever comes).
  *
  * LINK_PATH becomes a symlink to the pty's slave (what the XBee's side opens). Standard output gets one
  * line per change of the PWM and direction registers, and one per burst of bytes taken from the pty:
@@ -21,6 +25,8 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <avr_ioport.h>
+#include <avr_timer.h>
 #include <avr_uart.h>
 #include <sim_avr.h>
 #include <sim_cycle_timers.h>
@@ -36,6 +42,9 @@ static const int REPORTED[] = {OCR0A, OCR0B, OCR2A, OCR2B, TCCR0A, TCCR2A, PORTB
 #define NREPORTED (sizeof REPORTED / sizeof REPORTED[0])
 
 static int master = -1;
+static avr_t *sim;
+static avr_irq_t *capture; /* Timer 1's input capture (the ICP1 pin) */
+static avr_cycle_count_t pulse_cycles;
 static int xoff;
 
 static void on_output(struct avr_irq_t *irq, uint32_t value, void *param) {
@@ -62,6 +71,26 @@ static avr_cycle_count_t pump(struct avr_t *avr, avr_cycle_count_t when, void *p
     return when + cycles_per_byte;
 }
 
+/* The EZ1: RX raised -> its pulse on the capture input, 100 us later, PULSE_US long. */
+static avr_cycle_count_t pulse_end(struct avr_t *avr, avr_cycle_count_t when, void *param) {
+    (void)avr; (void)when; (void)param;
+    avr_raise_irq(capture, 0);
+    return 0;
+}
+
+static avr_cycle_count_t pulse_start(struct avr_t *avr, avr_cycle_count_t when, void *param) {
+    (void)when; (void)param;
+    avr_raise_irq(capture, 1);
+    avr_cycle_timer_register(avr, pulse_cycles, pulse_end, NULL);
+    return 0;
+}
+
+static void on_trigger(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)param;
+    if (value && !irq->value) /* RX's rising edge: one reading */
+        avr_cycle_timer_register(sim, (avr_cycle_count_t)F_CPU / 10000u, pulse_start, NULL);
+}
+
 static uint64_t wall_ns(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -69,8 +98,8 @@ static uint64_t wall_ns(void) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 3) {
-        fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH\n", argv[0]);
+    if (argc != 3 && argc != 4) {
+        fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [PULSE_US]\n", argv[0]);
         return 2;
     }
     elf_firmware_t fw;
@@ -88,6 +117,13 @@ int main(int argc, char **argv) {
     }
     avr_init(avr);
     avr_load_firmware(avr, &fw);
+    sim = avr;
+    unsigned long pulse_us = argc == 4 ? strtoul(argv[3], NULL, 10) : 0;
+    if (pulse_us) {
+        pulse_cycles = (avr_cycle_count_t)pulse_us * (F_CPU / 1000000u);
+        capture = avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('1'), TIMER_IRQ_IN_ICP);
+        avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 1), on_trigger, NULL);
+    }
 
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
