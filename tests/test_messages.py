@@ -82,7 +82,7 @@ def test_arbitrary_bytes_give_sample_or_decode_error(schema, payload):
 
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.__name__)
 @given(data=st.data())
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, suppress_health_check=[HealthCheck.too_slow])  # x 17 schemas: the fast tier's budget
 def test_arbitrary_maps_give_sample_or_decode_error(schema, data):
     names = ["v", *m.kinds(schema)]
     obj = data.draw(st.dictionaries(st.sampled_from(names) | st.text(max_size=6), any_value, max_size=12))
