@@ -162,9 +162,7 @@ def estimator_stage(deployment) -> EstimatorStage:
 
 
 def sequencer_stage(deployment, resume=None) -> SequencerStage:
-    from .mission import Volume, load_mission
-
-    from .mission import MissionError
+    from .mission import MissionError, Volume, load_mission
 
     volume = Volume.from_section(deployment["flight"])
     cfg = deployment["sequencer"]

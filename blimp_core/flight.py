@@ -33,8 +33,8 @@ def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, Pl
             if len(value) != 2:
                 raise ValueError(f"[controllers] {key}: expected 2 numbers, got {value}")
             altitude = replace(altitude, **{field_name: tuple(value)})
-    altitude = replace(altitude, window=section["altitude_window"],
-                       disturbance_gains=time_scaled(altitude.disturbance_gains, section["altitude_disturbance_scale"]))
+    altitude = replace(disturbance_scaled(altitude, section["altitude_disturbance_scale"]),
+                       window=section["altitude_window"])
     planar = replace(FLIGHT_PLANAR_GAINS, K_p=section["planar_Kp"], K_d=section["planar_Kd"])
     return altitude, planar
 
@@ -42,6 +42,12 @@ def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, Pl
 def time_scaled(gains: tuple[float, ...], factor: float) -> tuple[float, ...]:
     """Differentiator gains k_i factor^i: the same differentiator, `factor` times slower."""
     return tuple(k * factor ** (i + 1) for i, k in enumerate(gains))
+
+
+def disturbance_scaled(gains: AltitudeGains, factor: float) -> AltitudeGains:
+    """The altitude chain with its d_z differentiator on e_1 (3.27) time-scaled by `factor` ([controllers]
+    altitude_disturbance_scale; below 1 for quantised altitude, README: the prototype)."""
+    return replace(gains, disturbance_gains=time_scaled(gains.disturbance_gains, factor))
 
 
 # Planar gains for flights on mocap data. The thesis's differentiator gains (50, 400, 200[, 10] on

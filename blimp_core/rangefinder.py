@@ -74,9 +74,14 @@ class BoardClock:
                 del self.sent_at[old]
 
     def board_seconds(self, board_ms: int) -> float:
-        """Board time in s, unwrapped (its u32 of ms wraps after 49.7 days)."""
-        if self._last_ms is not None and board_ms < self._last_ms and self._last_ms - board_ms > 1 << 31:
-            self._wraps += 1
+        """Board time in s, unwrapped (its u32 of ms wraps after 49.7 days); going back otherwise, the
+        board rebooted: its clock is mapped afresh."""
+        if self._last_ms is not None and board_ms < self._last_ms:
+            if self._last_ms - board_ms > 1 << 31:
+                self._wraps += 1
+            else:
+                self.samples.clear()
+                self.offset, self.delay, self._wraps = None, 0.0, 0
         self._last_ms = board_ms
         return (board_ms + (self._wraps << 32)) / 1000.0
 

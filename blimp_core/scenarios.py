@@ -42,6 +42,7 @@ from .altitude import AltitudeController, AltitudeGains, IntegralController
 from .config import read_toml
 from .disturbances import Disturbances, parse_disturbances
 from .failsafe import Failsafe, FailsafeConfig
+from .flight import disturbance_scaled
 from .nominal import AltitudePlant
 from .params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
 
@@ -142,7 +143,7 @@ def load_scenario_file(path: str | Path):
                                 f"(known: {', '.join(sorted(SCENARIO_KEYS[kind]))})")
     where = f"{path}: [scenario]"
     values: dict[str, Any] = {}
-    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise"):
+    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise", "disturbance_scale"):
         if key in table:
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -173,19 +174,15 @@ def load_scenario_file(path: str | Path):
             values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
         return replace(PlanarScenario(name=path.stem), **values)
     _parameter_sets(table, values, ALTITUDE_SETS, where)
-    if "sensor" in table:
-        if table["sensor"] not in ("ideal", "ultrasonic"):
-            raise ScenarioError(f"{where} sensor: expected 'ideal' or 'ultrasonic'")
-        values["sensor"] = table["sensor"]
-    if "disturbance_scale" in table:
-        scale = table["disturbance_scale"]
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
-            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0, got {scale!r}")
-        values["gains"] = ultrasonic_gains(float(scale))
-    if "controller" in table:
-        if table["controller"] not in ("thesis", "integral"):
-            raise ScenarioError(f"{where} controller: expected 'thesis' or 'integral'")
-        values["controller"] = table["controller"]
+    for key, choices in (("sensor", ("ideal", "ultrasonic")), ("controller", ("thesis", "integral"))):
+        if key in table:
+            if table[key] not in choices:
+                raise ScenarioError(f"{where} {key}: expected {' or '.join(repr(c) for c in choices)}")
+            values[key] = table[key]
+    if "disturbance_scale" in values:
+        if not values["disturbance_scale"] > 0:
+            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0")
+        values["gains"] = disturbance_scaled(AltitudeGains(), values.pop("disturbance_scale"))
     if "delay" in table:
         delay = table["delay"]
         try:
@@ -195,14 +192,6 @@ def load_scenario_file(path: str | Path):
     elif "plant" in values:
         values["delay"] = None
     return replace(AltitudeScenario(name=path.stem), **values)
-
-
-def ultrasonic_gains(scale: float, gains: AltitudeGains = AltitudeGains()) -> AltitudeGains:
-    """The chain's gains with the d_z differentiator `scale` times as fast ([controllers]
-    altitude_disturbance_scale)."""
-    from .flight import time_scaled
-
-    return replace(gains, disturbance_gains=time_scaled(gains.disturbance_gains, scale))
 
 
 def measured_altitude(spec: AltitudeScenario, z: float) -> float:

@@ -15,6 +15,8 @@ from digi.xbee.models.mode import OperatingMode
 from digi.xbee.packets.common import TransmitPacket
 
 from blimp_core import config, radio, scenarios
+from blimp_core.altitude import AltitudeGains
+from blimp_core.flight import disturbance_scaled
 from blimp_core.board import Board
 from blimp_core.mission import MissionError, Sequencer, Volume, parse_mission
 from blimp_core.rangefinder import BoardClock, pulse_width_us, reading_of
@@ -128,6 +130,9 @@ def test_the_boards_clock_is_mapped_with_the_round_trips_delay():
     assert clock.delay == pytest.approx(one_way, abs=0.004)
     reading_ms = round((4.0 - offset) * 1000) % (1 << 32)
     assert clock.host_time(reading_ms) == pytest.approx(4.0, abs=0.005)
+    clock.sent(50, 10.0)
+    clock.report(10.03, 80, 50, 10)  # the board rebooted: its time from 0 again, mapped afresh
+    assert clock.delay == pytest.approx(0.01) and clock.host_time(80) == pytest.approx(10.02)
     fresh = BoardClock()
     fresh.report(5.0, 2000, None, None)  # no command yet: the delay taken as 0
     assert fresh.delay == 0.0 and fresh.host_time(2000) == 5.0
@@ -178,12 +183,12 @@ def test_an_ultrasonic_deployment_runs_at_the_sensors_rate_or_says_which_key():
 def test_the_paths_twin_settles_within_the_tolerance(name):
     """The lab path in one process: the EZ1's whole inches and the board's duty counts, the chain as the
     prototype's deployments set it (the multi-process path flies exactly this: test_prototype_flight)."""
-    spec = replace(scenarios.NAMED[name], sensor="ultrasonic", gains=scenarios.ultrasonic_gains(SCALE))
+    spec = replace(scenarios.NAMED[name], sensor="ultrasonic", gains=disturbance_scaled(AltitudeGains(), SCALE))
     assert scenarios.settled_error(spec, scenarios.run_altitude(spec)) <= SETTLED
 
 
 def test_the_thesis_disturbance_differentiator_does_not_hold_on_whole_inches():
     """The same chain with the thesis's d_z differentiator (scale 1) turns the inch into a d_z estimate
     chattering by +-120 and oscillates by metres: why the prototype's deployments slow it."""
-    spec = replace(scenarios.NAMED["altitude-1"], sensor="ultrasonic", gains=scenarios.ultrasonic_gains(1.0))
+    spec = replace(scenarios.NAMED["altitude-1"], sensor="ultrasonic", gains=AltitudeGains())
     assert scenarios.settled_error(spec, scenarios.run_altitude(spec)) > 0.5
