@@ -16,7 +16,8 @@ from .altitude import AltitudeController, AltitudeGains, DisturbanceFilter, dist
 from .differentiators import homd
 from .mission import Reference, wrap_angle
 from .params import AltitudeModel, PlanarModel
-from .planar import PlanarController, PlanarGains, PlanarReference, split_motors
+from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, fit_to_motors, split_motors, \
+    surge_command
 
 # V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
 # `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles
@@ -211,8 +212,16 @@ class PlanarChannel:
         v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
         if ref.mode == "off":
             u_left = u_right = 0
-        elif ref.mode == "yaw":  # turn on the spot: no thrust, the spin from the yaw controller
+        elif ref.mode == "yaw":  # hold the heading on the spot (5.5): no thrust, the spin from the yaw controller
             u_left, u_right = split_motors(0.0, v_yaw, self.model.u_max)
+        elif ref.mode == "turn":  # align at a point: the spin from the yaw controller, and thrust that keeps the
+            # centre, along its heading, where it stands with Q at the point and the heading wanted (a turn
+            # with no thrust drifts out of the gate within a second)
+            target = (ref.s - Q_DISTANCE * math.cos(ref.psi), ref.r - Q_DISTANCE * math.sin(ref.psi))
+            g = self.planar.gains
+            u = surge_command(self.model, psi, (x, y), self.planar.centre_rates, target, (out.d_s_hat, out.d_r_hat),
+                              g.K_p, g.K_d)
+            u_left, u_right = split_motors(*fit_to_motors(u, v_yaw, self.model.u_max), self.model.u_max)
         else:
             u_left, u_right = out.u_left, out.u_right
         u, v = float(u_left + u_right), float(u_left - u_right)

@@ -369,14 +369,15 @@ class Range(Sample):
     age: float = real(0.0, MAX_STAMP)  # s from the ranging to its arrival here
 
 
-SETPOINT_MODES = ("off", "position", "yaw")
+SETPOINT_MODES = ("off", "position", "yaw", "turn")
 
 
 @dataclass(frozen=True)
 class Setpoint(Sample):
     """blimp/<v>/setpoint: reference for Q (s, r, z) with feed-forward rates, and the yaw reference.
 
-    mode: off = motors to zero; position = regulate Q; yaw = hold position, align psi (thesis 5.5).
+    mode: off = motors to zero; position = regulate Q; yaw = hold the heading on the spot (thesis 5.5);
+    turn = align psi at a point, thrust holding the body centre (blimp_core/mission.py, align_yaw).
     state_seq: the State (by its pose_seq) this set point answers, so controllers pair them exactly.
     """
 

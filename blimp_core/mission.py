@@ -34,10 +34,11 @@ volume is ever produced (legs between two points inside a box stay inside it, an
 are checked the same way).
 
 States: idle -> (takeoff) -> goto -> [align_yaw] -> hold -> goto ... -> done (holding the last
-point); land (-> done, motors off); abort (motors off).
-In goto and hold the planar chain regulates Q ("position"); in align_yaw the yaw controller turns
-the blimp while the altitude is held ("yaw"), and it falls back to "position" when Q drifts out of
-the threshold (the alternation of 5.5).
+point and a heading); land (-> done, motors off); abort (motors off).
+In goto and hold the planar chain regulates Q ("position"), the hold's heading held on the spot near
+the point ("yaw", the alternation of 5.5); in align_yaw (and once done) the yaw controller turns the
+blimp about its centre, thrust holding the centre ("turn"), and it falls back to "position" when the
+centre drifts out of the threshold.
 """
 
 from __future__ import annotations
@@ -221,6 +222,16 @@ def load_mission(path: str | Path, volume: Volume) -> Mission:
     return parse_mission(raw, volume, str(path))
 
 
+def centre_error(q, psi: float, target, psi_target: float) -> float:
+    """How far the body centre is, in the plane, from where it stands when Q is at `target` with the
+    heading psi_target: |C - C*|, C = Q - q e(psi), C* = target - q e(psi_target) (q = Q_DISTANCE, 4.5)."""
+    from .planar import Q_DISTANCE
+
+    cx, cy = q[0] - Q_DISTANCE * math.cos(psi), q[1] - Q_DISTANCE * math.sin(psi)
+    tx, ty = target[0] - Q_DISTANCE * math.cos(psi_target), target[1] - Q_DISTANCE * math.sin(psi_target)
+    return math.hypot(cx - tx, cy - ty)
+
+
 def wrap_angle(a: float) -> float:
     """a in (-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))
@@ -230,7 +241,7 @@ def wrap_angle(a: float) -> float:
 class Reference:
     """What the sequencer asks of the controllers at one step."""
 
-    mode: str  # off | position | yaw
+    mode: str  # off | position | yaw | turn
     s: float = 0.0
     r: float = 0.0
     z: float = 0.0
@@ -265,6 +276,7 @@ class Sequencer:
     arrivals: list[Arrival] = field(default_factory=list)
     _legs: tuple | None = None
     _hold_since: float | None = None
+    _done_heading: float | None = None  # held once the mission is done
     _target: tuple[float, float, float] | None = None
     _yaw_target: float | None = None
     message: str = ""
@@ -358,8 +370,19 @@ class Sequencer:
         """Advance the state machine with Q = (s, r, z) and the yaw; return the reference."""
         if self.state in ("idle", "abort"):
             return Reference("off")
-        if self.state == "done":  # completed: keep holding the last point; landed: motors off
-            return Reference("off") if self._target is None else self._reference(t, "position", psi)
+        if self.state == "done":  # completed: keep holding the last point and a heading; landed: motors off
+            if self._target is None:
+                return Reference("off")
+            if self.mission.altitude_only:
+                return self._reference(t, "position", psi)
+            last = self.mission.waypoints[-1]
+            if self._done_heading is None:  # the last point's yaw, or the heading the mission ended with
+                self._done_heading = last.yaw if last.yaw is not None else psi
+            self._alternate_turn(centre_error(q, psi, self._target, self._done_heading), last.threshold,
+                            self._done_heading)
+            if self._yaw_target is not None:
+                return self._reference(t, "turn", self._yaw_target)
+            return self._reference(t, "position", psi)
         if self.state == "land":
             ref = self._reference(t, "position", psi)
             if q[2] <= self.volume.lo[2] + self.volume.margin + 0.05:
@@ -381,16 +404,20 @@ class Sequencer:
             self.state = "align_yaw" if wp.yaw is not None else "hold"
             self._hold_since = None
         if self.state == "align_yaw":
-            # 5.5: turn with the yaw controller well inside the threshold; turning swings Q round the
-            # centre (by up to q sqrt 2), so when it drifts out the position controller brings it back
-            # first (hysteresis: 0.3 of the threshold in, 0.6 out), and the two alternate until both hold
-            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and arrived:
+            # 5.5: turn with the yaw controller inside the threshold, the position controller bringing the
+            # blimp back when it drifts out (_alternate_turn). The gate is on the body centre against where
+            # it stands when Q is at the point with the heading wanted (C* = W - q e(psi*)): a turn about the
+            # centre does not move it, the altitude does not enter it; Q's own distance would swing by
+            # 2 q sin(dpsi / 2) through the turn (7 cm for 90 degrees)
+            centre = centre_error(q, psi, wp.position, wp.yaw)
+            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and centre <= wp.threshold:
                 self.state = "hold"
                 self._yaw_target = None
             else:
-                self._alternate(distance, wp.threshold, wp.yaw)
-                mode = "yaw" if self._yaw_target is not None else "position"
-                return self._reference(t, mode, wp.yaw if mode == "yaw" else psi)
+                self._alternate_turn(centre, wp.threshold, wp.yaw)
+                if self._yaw_target is not None:
+                    return self._reference(t, "turn", wp.yaw)
+                return self._reference(t, "position", psi)
         if self.state == "hold":
             if self._hold_since is None:
                 self._hold_since = t
@@ -400,17 +427,27 @@ class Sequencer:
                 return self._reference(t, "position", psi)
             # 5.5: close to the point the yaw controller holds the heading (Q control alone lets the
             # body swing round Q after a sideways push); drifted out, the position controller takes over
-            self._alternate(distance, wp.threshold, psi if wp.yaw is None else wp.yaw)
+            self._alternate_hold(distance, wp.threshold, psi if wp.yaw is None else wp.yaw)
             if self._yaw_target is not None:
                 return self._reference(t, "yaw", self._yaw_target)
             return self._reference(t, "position", psi)
         return self._reference(t, "position", psi)
 
-    def _alternate(self, distance: float, threshold: float, yaw: float) -> None:
-        """Yaw control on within 0.3 of the threshold (holding `yaw`), off beyond 0.6 of it."""
+    def _alternate_hold(self, distance: float, threshold: float, yaw: float) -> None:
+        """The hold's heading (5.5): yaw hold within 0.3 of the threshold (Q's distance), off beyond 0.6."""
         if self._yaw_target is None and distance < 0.3 * threshold:
             self._yaw_target = yaw
         elif self._yaw_target is not None and distance > 0.6 * threshold:
+            self._yaw_target = None
+
+    def _alternate_turn(self, distance: float, threshold: float, yaw: float) -> None:
+        """The alignment's turn (mode "turn") on within half the threshold, off beyond it; `distance` is
+        the body centre's from C* (centre_error). The yaw controller turns in ~5 s (poles -0.37, -0.73)
+        while the surge loop holds the centre along its heading, so the centre wanders a few cm meanwhile:
+        the thesis's 0.3 in / 0.6 out cut the turn off at every wander (W6: 24.8 s, now 3.8 s to align)."""
+        if self._yaw_target is None and distance < 0.5 * threshold:
+            self._yaw_target = yaw
+        elif self._yaw_target is not None and distance > threshold:
             self._yaw_target = None
 
     def _next(self, t: float, q, psi: float) -> Reference:

@@ -90,6 +90,18 @@ def planar_control(dc: tuple[float, float], d_hat: tuple[float, float], e: tuple
     return tuple(-dc[i] - d_hat[i] - K_p * e[i] - K_d * e_dot[i] + ref_ddot[i] for i in range(2))
 
 
+def surge_command(model: PlanarModel, psi: float, centre: tuple[float, float], centre_dot: tuple[float, float],
+                  target: tuple[float, float], d_hat: tuple[float, float], K_p: float, K_d: float) -> float:
+    """The thrust u that holds the body centre along its heading while it turns (near a point): the
+    along-heading part of (4.1), e'' = b(u) u + a_x e' + d, regulated to `target` as (4.18) does Q:
+    b(u) u = -K_p e - K_d e' - a_x e' - d_hat, all projected on e(psi)."""
+    c, s = math.cos(psi), math.sin(psi)
+    e = (centre[0] - target[0]) * c + (centre[1] - target[1]) * s
+    e_dot = centre_dot[0] * c + centre_dot[1] * s
+    accel = -K_p * e - K_d * e_dot - model.a_x * e_dot - (d_hat[0] * c + d_hat[1] * s)
+    return accel / model.b(accel)
+
+
 def fit_to_motors(u: float, v: float, u_max: int) -> tuple[float, float]:
     """Scale (u, v) down together until both motors are within [-u_max, u_max].
 
@@ -220,12 +232,14 @@ class PlanarController:
         self.diff_e3 = homd(g.disturbance_gains, g.alpha, unit_scale=g.unit_scale, max_substep=g.max_substep)
         self.filter = PlanarFilter(model, g.L, g.max_substep)
         self.applied_forcing = (0.0, 0.0)  # U + Delta of the commands actually sent, for the filter
+        self.centre_rates = (0.0, 0.0)  # x', y' of the body centre, as estimated at the last step
 
     def step(self, dt: float, x: float, y: float, psi: float, ref: PlanarReference) -> PlanarOutput:
         m, g = self.model, self.gains
         s, r = point_q(x, y, psi, g.q)
         x_dot = self.diff_x.step(dt, x)[1]
         y_dot = self.diff_y.step(dt, y)[1]
+        self.centre_rates = (x_dot, y_dot)
         psi_dot = self.diff_psi.step(dt, psi)[1]
         s_dot = self.diff_s.step(dt, s)[1]
         r_dot = self.diff_r.step(dt, r)[1]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import math
 
 import numpy as np
@@ -175,6 +177,19 @@ def test_waypoints_flight(tmp_path):
             assert abs(math.remainder(arrival.yaw_when_left - wp.yaw, 2 * math.pi)) <= mission.yaw_tolerance
     assert seq.arrivals[-1].time < 120.0
     assert list(np.unique(data["waypoint"][data["waypoint"] >= 0]).astype(int)) == [0, 1, 2, 3, 4, 5]
+    # issue 18: the W6 alignment took 24.8 s (the turn cut off at every wander of Q, with no thrust) and
+    # the mission 80.6 s; gated on the body centre, with thrust holding it, 3.8 s and 59.7 s
+    w6 = seq.arrivals[-1]
+    assert w6.left_at - w6.time <= 5.0 and data["t"][-1] <= 62.0
+
+
+def test_the_heading_is_held_once_the_mission_is_done():
+    """The mission done, the last point held with its heading (W6's yaw): it drifted 1 rad in 20 s."""
+    spec = replace(NAMED["waypoints"], stop_when_done=False, duration=85.0)
+    rows, seq = run_flight(spec)
+    done = next(a.left_at for a in seq.arrivals if a.waypoint == "W6")
+    psi = np.array([r["psi"] for r in rows if done <= r["t"] <= done + 20.0])
+    assert seq.completed and np.max(np.abs(psi - psi[0])) < 0.25 and abs(psi[-1] + 1.5708) < 0.05
 
 
 def test_hold_flight_with_buoyancy_and_pushes(tmp_path):
