@@ -376,8 +376,10 @@ class Sequencer:
             if self.mission.altitude_only:
                 return self._reference(t, "position", psi)
             last = self.mission.waypoints[-1]
-            if self._done_heading is None:  # the last point's yaw, or the heading the mission ended with
-                self._done_heading = last.yaw if last.yaw is not None else psi
+            if self._done_heading is None:  # the last point's yaw, or the heading the mission ended with,
+                self._done_heading = last.yaw if last.yaw is not None else psi  # held from the start where
+                if centre_error(q, psi, self._target, self._done_heading) <= last.threshold:  # the turn holds
+                    self._yaw_target = self._done_heading
             self._alternate_turn(centre_error(q, psi, self._target, self._done_heading), last.threshold,
                             self._done_heading)
             if self._yaw_target is not None:

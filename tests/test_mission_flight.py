@@ -184,12 +184,13 @@ def test_waypoints_flight(tmp_path):
 
 
 def test_the_heading_is_held_once_the_mission_is_done():
-    """The mission done, the last point held with its heading (W6's yaw): it drifted 1 rad in 20 s."""
+    """The mission done, the last point held with its heading (W6's yaw): it drifted 1 rad in 20 s; now it
+    only closes the 0.1 rad the alignment's tolerance left (issue 18's goal: < 0.1 rad in 20 s)."""
     spec = replace(NAMED["waypoints"], stop_when_done=False, duration=85.0)
     rows, seq = run_flight(spec)
     done = next(a.left_at for a in seq.arrivals if a.waypoint == "W6")
     psi = np.array([r["psi"] for r in rows if done <= r["t"] <= done + 20.0])
-    assert seq.completed and np.max(np.abs(psi - psi[0])) < 0.25 and abs(psi[-1] + 1.5708) < 0.05
+    assert seq.completed and np.max(np.abs(psi - psi[0])) < 0.1 and abs(psi[-1] + 1.5708) < 0.05
 
 
 def test_hold_flight_with_buoyancy_and_pushes(tmp_path):
