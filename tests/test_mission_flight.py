@@ -255,3 +255,23 @@ def test_controller_gains_come_from_the_deployment():
     assert altitude.K == (33.2, 154.0) and planar.K_p == 0.2
     proto, _ = gains_from_config(config.load(ROOT / "deploy/sim.toml")["controllers"], "prototype")
     assert proto.K == (33.2, 154.0)  # the thesis's (3.36), per m
+
+
+@pytest.mark.parametrize("degrees", range(0, 360, 45))
+def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(degrees):
+    """Issue 18's push sweep: `hold` (P, lighter than air) pushed at 50 s by 0.1 N for 0.5 s from each of
+    eight directions: the worst peak was 18.6 cm (goal 25), back within 10 cm for good by 9.0 s (goal
+    10). The hull's heading excursion after some pushes (up to 21.7 rad) is not yet bounded."""
+    from blimp_core.disturbances import parse_disturbances
+
+    a = math.radians(degrees)
+    pushes = parse_disturbances({"buoyancy": [{"type": "constant", "value": 0.01}],
+                                 "force_x": [{"type": "impulse", "time": 50.0, "value": 0.1 * math.cos(a), "duration": 0.5}],
+                                 "force_y": [{"type": "impulse", "time": 50.0, "value": 0.1 * math.sin(a), "duration": 0.5}]})
+    rows, _ = run_flight(replace(NAMED["hold"], disturbances=pushes, duration=100.0))
+    t = np.array([r["t"] for r in rows])
+    err = np.hypot(np.array([r["s"] for r in rows]) - 0.6, np.array([r["r"] for r in rows]) + 0.5)
+    after = t >= 50.0
+    assert err[after].max() <= 0.25
+    out = t[after & (err >= 0.10)]
+    assert out.size == 0 or out.max() <= 60.0
