@@ -428,6 +428,12 @@ def main_loop(node: Node, cfg: dict) -> int:
         if server is None:
             node.log.error("no mocap bridge connected to the NatNet emulator within %.0f s", READY_TIMEOUT)
             return 4
+    # the liveliness query said every node is up; our own watch of the tokens may not have heard them
+    # all yet (a first run, while Python compiles): step 0 would then pace the wall instead of awaiting
+    # its answer, and the flight would not be the seed's
+    waited = elapsed()
+    while len(alive) < chain_size and not node.stop_event.is_set() and elapsed() - waited < READY_TIMEOUT:
+        node.poll(0.01)
     node.log.info("chain ready: %d vehicle(s), lockstep %s", len(vehicles), cfg["lockstep"])
     start_wall = elapsed()
     k, code = 0, 3
