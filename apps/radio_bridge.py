@@ -38,9 +38,8 @@ from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand,
     Range, Setpoint, State
 from blimp_core.params import vehicle_params
 from blimp_core.rangefinder import BoardClock, reading_of
-from blimp_core import radio
-from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, FrameError, HostSession, \
-    MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
+from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, FrameError, \
+    HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.timing import elapsed
 
@@ -114,7 +113,7 @@ def build(node: Node, cfg: dict) -> None:
         except FrameError as err:
             node.reject("radio/telemetry", str(err))
             return
-        if session is not None and telemetry.version != radio.TELEMETRY_VERSION and not telemetry.authenticated:
+        if session is not None and telemetry.version != TELEMETRY_VERSION and not telemetry.authenticated:
             # with a key only the board's MAC is trusted: anyone can send an open report (false altitudes,
             # board times, refusals), and the board sends them before a session: none of it is used
             node.events["range_unauthenticated"] += 1

@@ -16,8 +16,8 @@ from .altitude import AltitudeController, AltitudeGains, DisturbanceFilter, dist
 from .differentiators import homd
 from .mission import Reference, wrap_angle
 from .params import AltitudeModel, PlanarModel
-from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, fit_to_motors, split_motors, \
-    surge_command
+from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, fit_to_motors, point_q, \
+    split_motors, surge_command
 
 # V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
 # `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles
@@ -217,7 +217,7 @@ class PlanarChannel:
         elif ref.mode == "turn":  # align at a point: the spin from the yaw controller, and thrust that keeps the
             # centre, along its heading, where it stands with Q at the point and the heading wanted (a turn
             # with no thrust drifts out of the gate within a second)
-            target = (ref.s - Q_DISTANCE * math.cos(ref.psi), ref.r - Q_DISTANCE * math.sin(ref.psi))
+            target = point_q(ref.s, ref.r, ref.psi, -Q_DISTANCE)
             g = self.planar.gains
             u = surge_command(self.model, psi, (x, y), self.planar.centre_rates, target, (out.d_s_hat, out.d_r_hat),
                               g.K_p, g.K_d)

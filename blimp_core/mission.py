@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import read_toml
-from .planar import CubicTrajectory
+from .planar import Q_DISTANCE, CubicTrajectory, point_q
 
 
 class MissionError(ValueError):
@@ -132,8 +132,7 @@ def _altitude_waypoints(raw: dict, volume: Volume, where: str) -> list[dict]:
         if "z" not in item:
             raise MissionError(f"{label}: needs z, the altitude in m")
         z = _number(item["z"], f"{label} z")
-        centre = tuple((a + b) / 2 for a, b in zip(volume.lo, volume.hi))
-        problem = volume.problem((centre[0], centre[1], z))
+        problem = _Heights(volume).problem((0.0, 0.0, z))
         if problem:
             raise MissionError(f"{label}: {problem}")
         out.append({"name": item.get("name", f"#{i}"), "position": [0.0, 0.0, z],
@@ -224,11 +223,9 @@ def load_mission(path: str | Path, volume: Volume) -> Mission:
 
 def centre_error(q, psi: float, target, psi_target: float) -> float:
     """How far the body centre is, in the plane, from where it stands when Q is at `target` with the
-    heading psi_target: |C - C*|, C = Q - q e(psi), C* = target - q e(psi_target) (q = Q_DISTANCE, 4.5)."""
-    from .planar import Q_DISTANCE
-
-    cx, cy = q[0] - Q_DISTANCE * math.cos(psi), q[1] - Q_DISTANCE * math.sin(psi)
-    tx, ty = target[0] - Q_DISTANCE * math.cos(psi_target), target[1] - Q_DISTANCE * math.sin(psi_target)
+    heading psi_target: |C - C*|, C = Q - q e(psi), C* = target - q e(psi_target) ((4.5) backwards)."""
+    cx, cy = point_q(q[0], q[1], psi, -Q_DISTANCE)
+    tx, ty = point_q(target[0], target[1], psi_target, -Q_DISTANCE)
     return math.hypot(cx - tx, cy - ty)
 
 
@@ -376,12 +373,13 @@ class Sequencer:
             if self.mission.altitude_only:
                 return self._reference(t, "position", psi)
             last = self.mission.waypoints[-1]
-            if self._done_heading is None:  # the last point's yaw, or the heading the mission ended with,
-                self._done_heading = last.yaw if last.yaw is not None else psi  # held from the start where
-                if centre_error(q, psi, self._target, self._done_heading) <= last.threshold:  # the turn holds
-                    self._yaw_target = self._done_heading
-            self._alternate_turn(centre_error(q, psi, self._target, self._done_heading), last.threshold,
-                            self._done_heading)
+            first = self._done_heading is None
+            if first:  # the last point's yaw, or the heading the mission ended with
+                self._done_heading = last.yaw if last.yaw is not None else psi
+            centre = centre_error(q, psi, self._target, self._done_heading)
+            if first and centre <= last.threshold:  # held from the start where the turn holds
+                self._yaw_target = self._done_heading
+            self._alternate_turn(centre, last.threshold, self._done_heading)
             if self._yaw_target is not None:
                 return self._reference(t, "turn", self._yaw_target)
             return self._reference(t, "position", psi)
