@@ -1,6 +1,6 @@
 """Planar controller: state + setpoint (paired by pose_seq) -> cmd/planar. Q control of chapter 4, or
-the yaw hold of 5.5 when the set point asks for "yaw", the turn at a point for "turn" (blimp_core/flight.py
-PlanarChannel); the chain works in the world frame."""
+the yaw hold of 5.5 when the set point asks for "yaw", the turn at a point for "turn", the return to a
+point after a push for "return" (blimp_core/flight.py PlanarChannel); the chain works in the world frame."""
 
 from __future__ import annotations
 

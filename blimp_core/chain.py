@@ -101,7 +101,7 @@ class SequencerStage:
                 seq.start(state.stamp, q)
                 self.started = True
         self.latest = state
-        ref = seq.step(state.stamp, q, state.psi)
+        ref = seq.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot))
         self.last = Setpoint(seq=self._next(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode, s=ref.s,
                              r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot, z_dot=ref.z_dot,
                              s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)

@@ -16,8 +16,8 @@ from .altitude import AltitudeController, AltitudeGains, DisturbanceFilter, dist
 from .differentiators import homd
 from .mission import Reference, wrap_angle
 from .params import AltitudeModel, PlanarModel
-from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, fit_to_motors, point_q, \
-    split_motors, surge_command
+from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, applied_inputs, motor_split, \
+    point_q, surge_command
 
 # V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
 # `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles
@@ -119,17 +119,64 @@ class YawController:
         self.last_v = 0.0
         self.d_hat = 0.0
 
-    def step(self, dt: float, psi: float, psi_dot: float, psi_ref: float) -> float:
+    def step(self, dt: float, psi: float, psi_dot: float, psi_ref: float,
+             K: tuple[float, float] | None = None) -> float:
+        """v for the heading psi_ref, with the gains (K_p, K_d) of `K` instead of the controller's own."""
         g, m = self.gains, self.model
         e1 = self.filter.step(dt, psi, self.last_v, 1)
         e, e_dot, e_ddot, _ = self.diff.step(dt, e1)
         self.d_hat = disturbance_altitude(e, e_dot, e_ddot, g.L[0], g.L[1], m.a_psi, 1.0)
+        K_p, K_d = K or (g.K_p, g.K_d)
         error = wrap_angle(psi - psi_ref)
-        v = (-g.K_p * error - g.K_d * psi_dot - m.a_psi * psi_dot - self.d_hat) / m.b_psi
+        v = (-K_p * error - K_d * psi_dot - m.a_psi * psi_dot - self.d_hat) / m.b_psi
         return v
 
     def applied(self, v: float) -> None:
         self.last_v = v
+
+
+SPIN_LAG = 0.05  # s (PlanarChannel._smoothed)
+
+
+@dataclass(frozen=True)
+class ReturnGains:
+    """The return to a point after a push (mode "return"). Measured on the push sweep (0.1 N for
+    0.5 s from eight directions, README): worst peak 22.5 cm, back within 10 cm by 9.7 s, the
+    heading within 1.11 rad of where it was (the Q law alone: 15.7 cm, 8.5 s, 7.1 rad)."""
+
+    K_p: float = 0.6  # the body centre's PD, per s^2 and per s: poles -0.7 +- 0.3j once the drag is cancelled
+    K_d: float = 1.4
+    max_offset: float = 1.4  # rad: the heading kept this close to the hold's (below pi / 2)
+    reverse_beyond: float = 2.2  # rad: travel direction reversed when the demand is this far from it
+    full_turn_demand: float = 0.02  # m/s^2: below it the turn toward the demand is scaled down
+    yaw_K: tuple[float, float] = (3.0, 3.5)  # the turn toward the demand: poles -1.75 +- 0.66j (the
+    # hold's 0.3, 1.1 take 5 s to turn, the blimp drifts 40 cm meanwhile)
+
+
+def centre_demand(model: PlanarModel, centre, centre_dot, target, K_p: float, K_d: float) -> tuple[float, float]:
+    """The body centre's acceleration wanted to bring it to `target` (world frame): the PD
+    -K_p e - K_d e' with the drag of (4.1) (a_x along the heading, a_y across, here equal) cancelled.
+    No d-hat: its 3rd-order differentiator turns a push into a demand that flips the heading."""
+    return tuple(-K_p * (c - t) - K_d * cd - model.a_x * cd for c, cd, t in zip(centre, centre_dot, target))
+
+
+def return_heading(hold: float, demand, direction: int, gains: ReturnGains) -> tuple[float, int]:
+    """The heading to push the demand along, travelling forward (direction 1) or in reverse (-1),
+    kept within max_offset of the hold heading: a blimp can only push along its hull, so it turns
+    toward the demand (or away, to push backwards), never further than the hold heading allows; the
+    direction is reversed only when the demand is reverse_beyond from it (reversing costs a turn)."""
+    bearing = math.atan2(demand[1], demand[0]) + (0.0 if direction == 1 else math.pi)
+    offset = wrap_angle(bearing - hold)
+    if abs(offset) > gains.reverse_beyond:
+        direction, offset = -direction, wrap_angle(offset + math.pi)
+    offset *= min(1.0, math.hypot(*demand) / gains.full_turn_demand)  # a small demand points anywhere
+    return hold + max(-gains.max_offset, min(gains.max_offset, offset)), direction
+
+
+def first_direction(hold: float, centre, target) -> int:
+    """Forward (1) when the target is ahead of the hold heading, else reverse (-1)."""
+    bearing = math.atan2(target[1] - centre[1], target[0] - centre[0])
+    return 1 if abs(wrap_angle(bearing - hold)) <= math.pi / 2 else -1
 
 
 @dataclass
@@ -199,21 +246,37 @@ class PlanarChannel:
     """The planar controller process's core: Q control (chapter 4) or yaw hold, by the reference mode;
     returns the two horizontal motors (u_left, u_right), zero in mode "off"."""
 
-    def __init__(self, model: PlanarModel, gains: PlanarGains = FLIGHT_PLANAR_GAINS, yaw_gains: YawGains = YawGains()):
+    def __init__(self, model: PlanarModel, gains: PlanarGains = FLIGHT_PLANAR_GAINS, yaw_gains: YawGains = YawGains(),
+                 return_gains: ReturnGains = ReturnGains(), spin_lag: float = SPIN_LAG):
         self.model = world_planar_model(model)
         self.planar = PlanarController(self.model, gains)
         self.yaw = YawController(self.model, yaw_gains)
+        self.return_gains = return_gains
         self.unwrap = YawUnwrapper()
+        self.direction = 0  # of travel in mode "return": 1 forward, -1 reverse, 0 not returning
+        self.spin_lag = spin_lag
+        self.spin = 0.0  # the spin sent last, through the lag
+
+    def _smoothed(self, dt: float, u_left: int, u_right: int) -> tuple[int, int]:
+        """The motors with their spin passed through a first-order lag of spin_lag s (the surge untouched):
+        the Q law divides Q's sideways demand by q b_psi, so 1 mm of mocap noise made v jump by 147 rms from
+        one step to the next; the filters are given what was sent, so their model stays right."""
+        u, v = applied_inputs(self.model, u_left, u_right)
+        self.spin += (v - self.spin) * dt / (self.spin_lag + dt)
+        return motor_split(self.model, u, self.spin)
 
     def step(self, dt: float, x: float, y: float, yaw: float, ref: Reference):
         psi = self.unwrap(yaw)
         pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
         out = self.planar.step(dt, x, y, psi, pref)
-        v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
+        if ref.mode != "return":
+            self.direction = 0
+            v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
         if ref.mode == "off":
             u_left = u_right = 0
+            self.spin = 0.0
         elif ref.mode == "yaw":  # hold the heading on the spot (5.5): no thrust, the spin from the yaw controller
-            u_left, u_right = split_motors(0.0, v_yaw, self.model.u_max)
+            u_left, u_right = motor_split(self.model, 0.0, v_yaw)
         elif ref.mode == "turn":  # align at a point: the spin from the yaw controller, and thrust that keeps the
             # centre, along its heading, where it stands with Q at the point and the heading wanted (a turn
             # with no thrust drifts out of the gate within a second)
@@ -221,10 +284,23 @@ class PlanarChannel:
             g = self.planar.gains
             u = surge_command(self.model, psi, (x, y), self.planar.centre_rates, target, (out.d_s_hat, out.d_r_hat),
                               g.K_p, g.K_d)
-            u_left, u_right = split_motors(*fit_to_motors(u, v_yaw, self.model.u_max), self.model.u_max)
+            u_left, u_right = motor_split(self.model, u, v_yaw)
+        elif ref.mode == "return":  # back to a point after a push (ref.psi the hold heading): turn toward the
+            # centre's demand (or away, in reverse) and push along the hull
+            g = self.return_gains
+            target = point_q(ref.s, ref.r, ref.psi, -Q_DISTANCE)
+            if self.direction == 0:
+                self.direction = first_direction(ref.psi, (x, y), target)
+            demand = centre_demand(self.model, (x, y), self.planar.centre_rates, target, g.K_p, g.K_d)
+            heading, self.direction = return_heading(ref.psi, demand, self.direction, g)
+            v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, heading, g.yaw_K)
+            along = demand[0] * math.cos(psi) + demand[1] * math.sin(psi)
+            u_left, u_right = motor_split(self.model, along / self.model.b(along), v_yaw)
         else:
             u_left, u_right = out.u_left, out.u_right
-        u, v = float(u_left + u_right), float(u_left - u_right)
+        if ref.mode != "off" and self.spin_lag > 0:
+            u_left, u_right = self._smoothed(dt, u_left, u_right)
+        u, v = applied_inputs(self.model, u_left, u_right)
         self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent
         self.yaw.applied(v)
         return u_left, u_right, out
@@ -243,5 +319,5 @@ class FlightController:
     def step(self, dt: float, x: float, y: float, z: float, yaw: float, ref: Reference) -> FlightOutput:
         u_z, alt = self.altitude.step(dt, z, ref)
         u_left, u_right, planar = self.planar.step(dt, x, y, yaw, ref)
-        return FlightOutput(mix_motors(u_z, u_left, u_right), u_z, float(u_left + u_right), float(u_left - u_right),
+        return FlightOutput(mix_motors(u_z, u_left, u_right), u_z, *applied_inputs(self.planar.model, u_left, u_right),
                             planar.s, planar.r, alt.d_z_hat, planar.d_s_hat, planar.d_r_hat, self.planar.yaw.d_hat)

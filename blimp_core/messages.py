@@ -369,7 +369,7 @@ class Range(Sample):
     age: float = real(0.0, MAX_STAMP)  # s from the ranging to its arrival here
 
 
-SETPOINT_MODES = ("off", "position", "yaw", "turn")
+SETPOINT_MODES = ("off", "position", "yaw", "turn", "return")
 
 
 @dataclass(frozen=True)

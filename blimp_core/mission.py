@@ -35,10 +35,10 @@ are checked the same way).
 
 States: idle -> (takeoff) -> goto -> [align_yaw] -> hold -> goto ... -> done (holding the last
 point and a heading); land (-> done, motors off); abort (motors off).
-In goto and hold the planar chain regulates Q ("position"), the hold's heading held on the spot near
-the point ("yaw", the alternation of 5.5); in align_yaw (and once done) the yaw controller turns the
-blimp about its centre, thrust holding the centre ("turn"), and it falls back to "position" when the
-centre drifts out of the threshold.
+In goto the planar chain regulates Q ("position"); in align_yaw the yaw controller turns the blimp
+about its centre, thrust holding the centre ("turn"), falling back to "position" when the centre
+drifts out of the threshold; holding a point (hold, and once done: _station) the Q law holds Q, with
+"turn" keeping a heading where one is held, and "return" brings the blimp back after a push.
 """
 
 from __future__ import annotations
@@ -50,6 +50,10 @@ from typing import Any
 
 from .config import read_toml
 from .planar import Q_DISTANCE, CubicTrajectory, point_q
+
+
+RETURN_LOOKAHEAD = 1.0  # s: a hold returns when Q is heading out of 0.6 of the threshold within this (_station)
+RETURN_RANGE = 4.0  # thresholds: farther than this from the point the Q law flies back (its legs, chapter 4)
 
 
 class MissionError(ValueError):
@@ -273,7 +277,8 @@ class Sequencer:
     arrivals: list[Arrival] = field(default_factory=list)
     _legs: tuple | None = None
     _hold_since: float | None = None
-    _done_heading: float | None = None  # held once the mission is done
+    _hold_heading: float | None = None  # held at a point (a hold, and once the mission is done)
+    _returning: bool = False  # to the point after a push (_station)
     _target: tuple[float, float, float] | None = None
     _yaw_target: float | None = None
     message: str = ""
@@ -331,12 +336,15 @@ class Sequencer:
         self.index = index
         self.state = "goto"
         self._hold_since = None
-        self._yaw_target = None
+        self._yaw_target = self._hold_heading = None
+        self._returning = False
         self._leg(t, q, self.mission.waypoints[index].position)
 
     def hold_here(self, t: float, q) -> None:
         self.state = "hold"
         self._legs, self._target, self._hold_since = None, tuple(self.volume.clamp(q)), None
+        self._yaw_target = self._hold_heading = None
+        self._returning = False
         self.message = "holding (operator)"
 
     def goto(self, t: float, q, target) -> None:
@@ -363,8 +371,8 @@ class Sequencer:
         (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in self._legs)
         return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
 
-    def step(self, t: float, q: tuple[float, float, float], psi: float) -> Reference:
-        """Advance the state machine with Q = (s, r, z) and the yaw; return the reference."""
+    def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
+        """Advance the state machine with Q = (s, r, z), the yaw and Q's planar rates (s', r'); return the reference."""
         if self.state in ("idle", "abort"):
             return Reference("off")
         if self.state == "done":  # completed: keep holding the last point and a heading; landed: motors off
@@ -373,16 +381,9 @@ class Sequencer:
             if self.mission.altitude_only:
                 return self._reference(t, "position", psi)
             last = self.mission.waypoints[-1]
-            first = self._done_heading is None
-            if first:  # the last point's yaw, or the heading the mission ended with
-                self._done_heading = last.yaw if last.yaw is not None else psi
-            centre = centre_error(q, psi, self._target, self._done_heading)
-            if first and centre <= last.threshold:  # held from the start where the turn holds
-                self._yaw_target = self._done_heading
-            self._alternate_turn(centre, last.threshold, self._done_heading)
-            if self._yaw_target is not None:
-                return self._reference(t, "turn", self._yaw_target)
-            return self._reference(t, "position", psi)
+            if self._hold_heading is None:  # the last point's yaw, or the heading the mission ended with
+                self._hold_heading = last.yaw if last.yaw is not None else psi
+            return self._station(t, q, q_rate, psi, self._target, last.threshold, keep_heading=True)
         if self.state == "land":
             ref = self._reference(t, "position", psi)
             if q[2] <= self.volume.lo[2] + self.volume.margin + 0.05:
@@ -425,20 +426,43 @@ class Sequencer:
                 return self._next(t, q, psi)
             if self.mission.altitude_only:  # nothing planar to hold
                 return self._reference(t, "position", psi)
-            # 5.5: close to the point the yaw controller holds the heading (Q control alone lets the
-            # body swing round Q after a sideways push); drifted out, the position controller takes over
-            self._alternate_hold(distance, wp.threshold, psi if wp.yaw is None else wp.yaw)
-            if self._yaw_target is not None:
-                return self._reference(t, "yaw", self._yaw_target)
-            return self._reference(t, "position", psi)
+            if self._hold_heading is None:
+                self._hold_heading = psi if wp.yaw is None else wp.yaw
+            return self._station(t, q, q_rate, psi, wp.position, wp.threshold, keep_heading=wp.yaw is not None)
         return self._reference(t, "position", psi)
 
-    def _alternate_hold(self, distance: float, threshold: float, yaw: float) -> None:
-        """The hold's heading (5.5): yaw hold within 0.3 of the threshold (Q's distance), off beyond 0.6."""
-        if self._yaw_target is None and distance < 0.3 * threshold:
-            self._yaw_target = yaw
-        elif self._yaw_target is not None and distance > 0.6 * threshold:
-            self._yaw_target = None
+    def _station(self, t: float, q, q_rate, psi: float, target, threshold: float, keep_heading: bool) -> Reference:
+        """Keep Q at `target` (a hold, and once done), and the heading _hold_heading if keep_heading.
+
+        The Q law (position) holds a point best (0.9 cm rms quiet) but leaves the heading free, and a
+        push makes it spin the hull round Q (7 rad, answering Q's sideways drift with the weak sideways
+        authority of q b_psi). So, beyond 0.6 of the threshold from C* (where the body centre stands with
+        Q at the point and the hold heading), or heading there within a second (Q's rate: the Q law
+        spins within the first second of a push), the blimp returns (mode "return": it turns toward the
+        push back, never more than 1.4 rad from the hold heading) until within 0.3 of it; farther than
+        RETURN_RANGE thresholds, the Q law flies back. A heading kept is
+        then taken by the yaw controller with thrust holding the centre (mode "turn", as 5.5 alternates
+        near the point): on within 0.1 of the threshold (0.5 while the heading is off by more than the
+        tolerance), off beyond 0.3. A heading not kept follows the Q law's until a push."""
+        if not keep_heading and not self._returning:
+            self._hold_heading = psi  # C* is then where the centre is with Q at the point: |C - C*| = |Q - W|
+        heading = self._hold_heading
+        centre = centre_error(q, psi, target, heading)
+        ahead = centre_error((q[0] + q_rate[0] * RETURN_LOOKAHEAD, q[1] + q_rate[1] * RETURN_LOOKAHEAD), psi, target, heading)
+        if self._returning and (max(centre, ahead, math.dist(q[:2], target[:2])) < 0.3 * threshold
+                                or centre > RETURN_RANGE * threshold):
+            self._returning = False
+        elif not self._returning and 0.6 * threshold < max(centre, ahead) and centre <= RETURN_RANGE * threshold:
+            self._returning, self._yaw_target = True, None
+        if self._returning:
+            return self._reference(t, "return", heading)
+        if keep_heading:
+            aligned = abs(wrap_angle(psi - heading)) <= self.mission.yaw_tolerance
+            if self._yaw_target is None and centre < (0.1 if aligned else 0.5) * threshold:
+                self._yaw_target = heading  # held until a return
+            if self._yaw_target is not None:
+                return self._reference(t, "turn", heading)
+        return self._reference(t, "position", psi)
 
     def _alternate_turn(self, distance: float, threshold: float, yaw: float) -> None:
         """The alignment's turn (mode "turn") on within half the threshold, off beyond it; `distance` is

@@ -102,24 +102,36 @@ def surge_command(model: PlanarModel, psi: float, centre: tuple[float, float], c
     return accel / model.b(accel)
 
 
-def fit_to_motors(u: float, v: float, u_max: int) -> tuple[float, float]:
-    """Scale (u, v) down together until both motors are within [-u_max, u_max].
+def motor_split(model: PlanarModel, u: float, v: float) -> tuple[int, int]:
+    """(u_left, u_right) for the surge u and the spin v, mixed in thrust: each motor pushes b(u_i) u_i
+    ((2.32) per motor), the surge is their sum b(u) u and the spin their difference, b-bar v with
+    b-bar = (b_pos + b_neg) / 2 (b_psi is per unit of v with one motor forward and one reverse).
 
-    Clipping each motor alone changes the direction of the demanded acceleration of Q (Theta mixes
-    u and v), and a clipped spin then winds the yaw up; scaling keeps the direction, only slower.
+    Why not u_left, u_right = (u +- v) / 2 in commands: a motor pushes harder forward than back
+    (b_pos / b_neg = 1.56 on V2), so a pure spin of v = 2000 would push the hull forward by 0.1 N,
+    a force the model does not have; the Q law then answers Q's drift with more spin (the pirouettes
+    after a push). Both motors scaled down together when one would pass u_max: the thrusts scale
+    alike, so the demanded acceleration keeps its direction, only slower (a clipped spin winds the yaw up).
     """
-    worst = max(abs(u + v), abs(u - v)) / 2
-    if worst <= u_max:
-        return u, v
-    k = u_max / worst
-    return u * k, v * k
+    spin = v * (model.b_pos + model.b_neg) / 2
+    surge = model.b(u) * u
+    left, right = (surge + spin) / 2, (surge - spin) / 2
+    u_left, u_right = left / model.b(left), right / model.b(right)
+    worst = max(abs(u_left), abs(u_right))
+    if worst > model.u_max:
+        u_left, u_right = u_left * model.u_max / worst, u_right * model.u_max / worst
 
-
-def split_motors(u: float, v: float, u_max: int) -> tuple[int, int]:
-    """u_left = (u + v)/2, u_right = (u - v)/2, each rounded and saturated to [-u_max, u_max]."""
     def clip(x: float) -> int:
-        return int(max(-u_max, min(u_max, round(x))))
-    return clip((u + v) / 2), clip((u - v) / 2)
+        return int(max(-model.u_max, min(model.u_max, round(x))))
+    return clip(u_left), clip(u_right)
+
+
+def applied_inputs(model: PlanarModel, u_left: int, u_right: int) -> tuple[float, float]:
+    """The (u, v) that two motor commands amount to in the model (4.1), motor_split backwards:
+    b(u) u = b(u_l) u_l + b(u_r) u_r and b-bar v = b(u_l) u_l - b(u_r) u_r."""
+    left, right = model.b(u_left) * u_left, model.b(u_right) * u_right
+    surge = left + right
+    return surge / model.b(surge), (left - right) / ((model.b_pos + model.b_neg) / 2)
 
 
 @dataclass
@@ -252,9 +264,8 @@ class PlanarController:
         U = planar_control(delta_c(m, psi, x_dot, y_dot, psi_dot, g.q), use, (s - ref.s, r - ref.r),
                            (s_dot - ref.s_dot, r_dot - ref.r_dot), (ref.s_ddot, ref.r_ddot), g.K_p, g.K_d)
         u, v = inputs_from_virtual(m, psi, U, g.q)
-        u, v = fit_to_motors(u, v, m.u_max)
-        u_left, u_right = split_motors(u, v, m.u_max)
-        u_applied, v_applied = u_left + u_right, u_left - u_right
+        u_left, u_right = motor_split(m, u, v)
+        u_applied, v_applied = applied_inputs(m, u_left, u_right)
         self.record_applied(psi, u_applied, v_applied, psi_dot)
         return PlanarOutput(u_applied, v_applied, u_left, u_right, s, r, d_hat[0], d_hat[1], psi_dot)
 

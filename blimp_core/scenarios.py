@@ -580,7 +580,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
         if e is not None and not e.stale:
             if sequencer.state == "idle":
                 sequencer.start(t, (e.s, e.r, e.z))
-            ref = sequencer.step(t, (e.s, e.r, e.z), e.psi)
+            ref = sequencer.step(t, (e.s, e.r, e.z), e.psi, (e.rates["s"], e.rates["r"]))
         commanded = e is not None and ref is not None  # the processes would answer this frame
         controller.follows(failsafe.mode)  # as the controllers follow the radio bridge's failsafe status
         flown = controller.get(e.age, t) if commanded else None

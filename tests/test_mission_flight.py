@@ -181,6 +181,9 @@ def test_waypoints_flight(tmp_path):
     # the mission 80.6 s; gated on the body centre, with thrust holding it, 3.8 s and 59.7 s
     w6 = seq.arrivals[-1]
     assert w6.left_at - w6.time <= 5.0 and data["t"][-1] <= 62.0
+    # the spin command's step-to-step change (rms) was 145 (1 mm of mocap noise through the Q law's division
+    # by q b_psi); with the motors mixed in thrust and the spin's 0.05 s lag, 33; the goal: 3x lower
+    assert np.sqrt(np.mean(np.diff(data["v"]) ** 2)) <= 145.1 / 3
 
 
 def test_the_heading_is_held_once_the_mission_is_done():
@@ -260,8 +263,9 @@ def test_controller_gains_come_from_the_deployment():
 @pytest.mark.parametrize("degrees", range(0, 360, 45))
 def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(degrees):
     """Issue 18's push sweep: `hold` (P, lighter than air) pushed at 50 s by 0.1 N for 0.5 s from each of
-    eight directions: the worst peak was 18.6 cm (goal 25), back within 10 cm for good by 9.0 s (goal
-    10). The hull's heading excursion after some pushes (up to 21.7 rad) is not yet bounded."""
+    eight directions. Was: worst peak 45 cm, not back within 40 s, the hull spun up to 142 rad. Now, with
+    the motors mixed in thrust and the return mode: worst peak 22.3 cm (goal 25), back within 10 cm for
+    good by 9.3 s (goal 10), the heading within 1.14 rad of where it was (goal < pi/2)."""
     from blimp_core.disturbances import parse_disturbances
 
     a = math.radians(degrees)
@@ -275,3 +279,14 @@ def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(degrees):
     assert err[after].max() <= 0.25
     out = t[after & (err >= 0.10)]
     assert out.size == 0 or out.max() <= 60.0
+    psi = np.unwrap([r["psi"] for r in rows])
+    assert np.max(np.abs(psi[after] - psi[after][0])) < math.pi / 2
+
+
+def test_the_quiet_hold_wanders_under_2_cm():
+    """Issue 18: holding P before the first push (30-50 s), Q's rms distance from P was 3.9 cm (5.5's
+    alternation: the yaw hold, without thrust, took over within 3 cm and let Q sit there); the Q law
+    holding the point (its heading free, a push answered by a return) keeps it at 0.87 cm."""
+    rows, _ = run_flight(replace(NAMED["hold"], duration=50.0))
+    quiet = [math.hypot(r["s"] - 0.6, r["r"] + 0.5) for r in rows if r["t"] >= 30.0]
+    assert math.sqrt(np.mean(np.square(quiet))) <= 0.02

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from blimp_core import params
-from blimp_core.planar import (CubicTrajectory, PlanarController, PlanarGains, delta, delta_c, inputs_from_virtual,
-                               point_q, split_motors, theta_matrix, virtual_input)
+from blimp_core.planar import (CubicTrajectory, PlanarController, PlanarGains, applied_inputs, delta, delta_c,
+                               inputs_from_virtual, motor_split, point_q, theta_matrix, virtual_input)
 from blimp_core.scenarios import NAMED, PLANAR_COLUMNS, read_csv, run_planar, write_csv
 from conftest import blimp
 
@@ -46,10 +46,48 @@ def test_delta_terms_vanish_without_rotation_and_match_4_7():
                                                              a * -0.2 + (-q * s * pd + q * c * V2.a_psi) * pd))
 
 
-def test_motor_split_saturates_each_motor():
-    assert split_motors(300, 100, 1000) == (200, 100)
-    assert split_motors(1800, 600, 1000) == (1000, 600)
-    assert split_motors(-3000, 0, 1000) == (-1000, -1000)
+def horizontal_thrusts(u_left: int, u_right: int) -> tuple[float, float]:
+    """The plant's thrusts (N) of the left (M3) and right (M1) motors, from the 6-DOF model's own map."""
+    from blimp_core.sixdof import motor_thrusts
+    right, _, left, _ = motor_thrusts(params.V2_PHYSICAL, (u_right, 0, u_left, 0))
+    return left, right
+
+
+def test_a_pure_spin_pushes_the_hull_nowhere():
+    """Mixed in commands, v = 1000 (+500 / -500) would push forward by (k+ - k-) 500 = 0.048 N, half the
+    push of issue 18's sweep; mixed in thrust the two motors' thrusts cancel (to a command's rounding)."""
+    left, right = motor_split(V2, 0.0, 1000.0)
+    assert left > 0 > right and left < -right  # the reverse motor works harder
+    t_left, t_right = horizontal_thrusts(left, right)
+    assert abs(t_left + t_right) < params.V2_PHYSICAL.k_horizontal[0]  # under one command's thrust
+    # what the model sees of it: no surge, the spin asked for
+    u, v = applied_inputs(V2, left, right)
+    assert abs(u) < 1.5 and v == pytest.approx(1000.0, abs=1.5)
+
+
+def test_a_pure_surge_is_shared_equally_and_the_model_sees_b_u():
+    left, right = motor_split(V2, 300.0, 0.0)
+    assert (left, right) == (150, 150)
+    assert applied_inputs(V2, left, right) == pytest.approx((300.0, 0.0))
+    left, right = motor_split(V2, -300.0, 0.0)
+    assert (left, right) == (-150, -150)
+
+
+def test_the_split_inverts_the_models_surge_and_spin():
+    for u, v in ((200.0, 150.0), (-120.0, 300.0), (50.0, -400.0), (-80.0, -60.0)):
+        left, right = motor_split(V2, u, v)
+        t_left, t_right = (V2.b(c) * c for c in (left, right))  # each motor's b(u_i) u_i of (2.32)
+        assert t_left + t_right == pytest.approx(V2.b(u) * u, abs=2 * V2.b_pos)
+        assert (t_left - t_right) / ((V2.b_pos + V2.b_neg) / 2) == pytest.approx(v, abs=2)
+        assert applied_inputs(V2, left, right) == pytest.approx((u, v), abs=3)
+
+
+def test_a_split_beyond_the_motors_scales_both_and_keeps_the_direction():
+    left, right = motor_split(V2, 1800.0, 600.0)
+    assert max(abs(left), abs(right)) == V2.u_max
+    u, v = applied_inputs(V2, left, right)
+    assert v / u == pytest.approx(600.0 / 1800.0, rel=0.01)
+    assert motor_split(V2, -3000.0, 0.0) == (-V2.u_max, -V2.u_max)
 
 
 def test_cubic_trajectory_boundary_conditions():
