@@ -260,6 +260,16 @@ def cmd_gains(args) -> int:
     return 0 if all(c.holds for c in checks) else 1
 
 
+def print_push_sweep(spec, results) -> int:
+    print(f"{spec.name}: {spec.push:g} N for {spec.push_duration:g} s at {spec.push_time:g} s, from {len(results)} directions")
+    print("  degrees   peak (cm)   back within 10 cm after (s)   heading excursion (rad)")
+    for r in results:
+        print(f"  {r.degrees:7.1f}   {100 * r.peak:9.1f}   {r.back_after:27.1f}   {r.heading_excursion:23.2f}")
+    print(f"  worst     {100 * max(r.peak for r in results):9.1f}   {max(r.back_after for r in results):27.1f}   "
+          f"{max(r.heading_excursion for r in results):23.2f}")
+    return 0
+
+
 def cmd_scenario(args) -> int:
     from dataclasses import replace
 
@@ -279,6 +289,8 @@ def cmd_scenario(args) -> int:
                 print(f"error: --no-compensation does not apply to {spec.name}", file=sys.stderr)
                 return 2
             spec = replace(spec, compensation=False)
+        if isinstance(spec, scenarios.FlightScenario) and spec.push_directions:
+            return print_push_sweep(spec, scenarios.push_sweep(spec))
         rows, columns = scenarios.run(spec)
         if args.csv:
             scenarios.write_csv(rows, args.csv, columns)

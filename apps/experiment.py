@@ -26,7 +26,8 @@ from blimp_core.recording import ENV_RUN_DIR
 def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
-    altitude_gains, planar_gains = gains_from_config(node.deployment["controllers"], node.deployment["vehicle"]["model"])
+    vehicle = node.deployment["vehicle"]
+    altitude_gains, planar_gains = gains_from_config(node.deployment["controllers"], vehicle["model"], vehicle["sensing"])
     runs = plan(cfg["kind"], cfg["values"] or None, params.altitude.u_max)
     experiment = Experiment(runs, tuple(cfg["home"]), Volume.from_section(node.deployment["flight"]),
                             params.altitude, params.planar, period, altitude_gains, planar_gains, cfg["settle"],

@@ -262,9 +262,12 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_K": Key(list, [], item=float, doc="K_z per m, per m/s (blimp gains prints them); empty: "
                           "the vehicle's default (prototype: thesis (3.36); v2: blimp_core/flight.py)"),
         "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
-        "altitude_disturbance_scale": Key(float, 1.0, lo=0.001, hi=10.0, doc="f: the d_z differentiator on e_1 "
-                                          "(3.27) takes the gains k_i f^i, f times as fast; below 1 for "
-                                          "quantised altitude (the EZ1's inch: README, the prototype)"),
+        "altitude_disturbance_scale": Key(float, 0.0, lo=0.0, hi=10.0, doc="f: the d_z differentiator on e_1 "
+                                          "(3.27) takes the gains k_i f^i, f times as fast; 0: chosen from "
+                                          "altitude_noise and rate (flight.disturbance_scale_for, README: "
+                                          "noise-aware altitude)"),
+        "altitude_noise": Key(float, 0.0, lo=0.0, hi=1.0, doc="m rms, the altitude measurement's noise; 0: "
+                              "[vehicle] sensing's (mocap 1 mm, ultrasonic the EZ1's inch: 7.3 mm)"),
         "altitude_window": Key(float, 6.0, lo=0.5, hi=120.0, doc="s, the window of the d_z polynomial (3.5.1)"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),

@@ -25,8 +25,9 @@ from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, 
 V2_ALTITUDE_GAINS = AltitudeGains(K=(178.5, 861.7))
 
 
-def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, PlanarGains]:
-    """The controllers' gains from a deployment's [controllers] section (synthesised offline)."""
+def gains_from_config(section: dict, model_name: str, sensing: str = "mocap") -> tuple[AltitudeGains, PlanarGains]:
+    """The controllers' gains from a deployment's [controllers] section (synthesised offline), the d_z
+    differentiator's speed from the altitude's noise (altitude_disturbance_scale 0) for `sensing`."""
     altitude = V2_ALTITUDE_GAINS if model_name == "v2" else AltitudeGains()
     for key, field_name in (("altitude_K", "K"), ("altitude_L", "L")):
         value = section[key]
@@ -34,8 +35,9 @@ def gains_from_config(section: dict, model_name: str) -> tuple[AltitudeGains, Pl
             if len(value) != 2:
                 raise ValueError(f"[controllers] {key}: expected 2 numbers, got {value}")
             altitude = replace(altitude, **{field_name: tuple(value)})
-    altitude = replace(disturbance_scaled(altitude, section["altitude_disturbance_scale"]),
-                       window=section["altitude_window"])
+    scale = section["altitude_disturbance_scale"] or disturbance_scale_for(
+        section["altitude_noise"] or SENSING_NOISE[sensing], section["rate"])
+    altitude = replace(disturbance_scaled(altitude, scale), window=section["altitude_window"])
     planar = replace(FLIGHT_PLANAR_GAINS, K_p=section["planar_Kp"], K_d=section["planar_Kd"])
     return altitude, planar
 
@@ -49,6 +51,24 @@ def disturbance_scaled(gains: AltitudeGains, factor: float) -> AltitudeGains:
     """The altitude chain with its d_z differentiator on e_1 (3.27) time-scaled by `factor` ([controllers]
     altitude_disturbance_scale; below 1 for quantised altitude, README: the prototype)."""
     return replace(gains, disturbance_gains=time_scaled(gains.disturbance_gains, factor))
+
+
+# The altitude's noise (m rms) when [controllers] altitude_noise is not given: the mocap's 1 mm; the EZ1's
+# whole inches (quantisation: 2.54 cm / sqrt 12)
+SENSING_NOISE = {"mocap": 0.001, "ultrasonic": 0.0254 / math.sqrt(12.0)}
+NOISE_REFERENCE = (0.001, 100.0, 0.4)  # V2 on mocap, 1 mm at 100 Hz: f = 0.4 (of 1, 0.5, 0.3, 0.1: best at 0.3-0.5)
+
+
+def disturbance_scale_for(noise: float, rate: float) -> float:
+    """f for an altitude measured with `noise` m rms at `rate` Hz (README: noise-aware altitude). d_z-hat
+    (3.27) is built on the second derivative of e_1; on white noise of variance sigma^2 sampled at R
+    (density sigma^2 / R) a differentiator of bandwidth f gives it a variance growing as f^5 sigma^2 / R,
+    so f ~ (R / sigma^2)^(1/5) keeps d_z-hat's noise where it is at the reference; never above the
+    thesis's 1 (noise-free: the thesis's gains)."""
+    if noise <= 0.0:
+        return 1.0
+    sigma_ref, rate_ref, f_ref = NOISE_REFERENCE
+    return min(1.0, f_ref * ((rate / rate_ref) * (sigma_ref / noise) ** 2) ** 0.2)
 
 
 # Planar gains for flights on mocap data. The thesis's differentiator gains (50, 400, 200[, 10] on

@@ -405,20 +405,19 @@ class Sequencer:
             self.state = "align_yaw" if wp.yaw is not None else "hold"
             self._hold_since = None
         if self.state == "align_yaw":
-            # 5.5: turn with the yaw controller inside the threshold, the position controller bringing the
-            # blimp back when it drifts out (_alternate_turn). The gate is on the body centre against where
-            # it stands when Q is at the point with the heading wanted (C* = W - q e(psi*)): a turn about the
-            # centre does not move it, the altitude does not enter it; Q's own distance would swing by
-            # 2 q sin(dpsi / 2) through the turn (7 cm for 90 degrees)
+            # 5.5: turn with the yaw controller inside the threshold, and bring the blimp back when it drifts
+            # out (_alternate_turn). The gate is on the body centre against where it stands when Q is at the
+            # point with the heading wanted (C* = W - q e(psi*)): a turn about the centre does not move it,
+            # the altitude does not enter it; Q's own distance would swing by 2 q sin(dpsi / 2) through the
+            # turn (7 cm for 90 degrees). Back is to C* ("return", the centre's PD), not Q to W (the Q law):
+            # with Q at W before a 90-degree turn the centre stands 7 cm from C*, outside the gate for good
             centre = centre_error(q, psi, wp.position, wp.yaw)
             if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and centre <= wp.threshold:
                 self.state = "hold"
                 self._yaw_target = None
             else:
                 self._alternate_turn(centre, wp.threshold, wp.yaw)
-                if self._yaw_target is not None:
-                    return self._reference(t, "turn", wp.yaw)
-                return self._reference(t, "position", psi)
+                return self._reference(t, "turn" if self._yaw_target is not None else "return", wp.yaw)
         if self.state == "hold":
             if self._hold_since is None:
                 self._hold_since = t

@@ -16,7 +16,8 @@ data, written here:
     compensation = true
     noise_std = 0.0              # m, white measurement noise
     sensor = "ideal"             # ideal | ultrasonic: the EZ1's whole inches (6 at least) and the board's PWM
-    disturbance_scale = 1.0      # the d_z differentiator's speed, as [controllers] altitude_disturbance_scale
+    disturbance_scale = 1.0      # the d_z differentiator's speed, as [controllers] altitude_disturbance_scale;
+                                 # "auto": chosen from noise_std (and the sensor's) and the rate
     seed = 0
     [disturbance]
     d_z = [{type = "constant", value = 5.0}]
@@ -40,7 +41,7 @@ import numpy as np
 
 from .altitude import AltitudeController, AltitudeGains, IntegralController
 from .config import read_toml
-from .disturbances import Disturbances, parse_disturbances
+from .disturbances import Disturbances, Signal, parse_disturbances
 from .failsafe import Failsafe, FailsafeConfig
 from .flight import disturbance_scaled
 from .nominal import AltitudePlant
@@ -104,7 +105,8 @@ SCENARIO_KEYS = {
     "altitude": {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
                  "compensation", "noise_std", "sensor", "disturbance_scale", "seed"},
     "planar": {"kind", "vehicle", "plant", "rate", "duration", "start", "target", "trajectory_end", "compensation"},
-    "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed"},
+    "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed", "push", "push_time",
+               "push_duration", "push_directions"},
 }
 
 
@@ -143,8 +145,10 @@ def load_scenario_file(path: str | Path):
                                 f"(known: {', '.join(sorted(SCENARIO_KEYS[kind]))})")
     where = f"{path}: [scenario]"
     values: dict[str, Any] = {}
-    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise", "disturbance_scale"):
-        if key in table:
+    auto_scale = table.get("disturbance_scale") == "auto"  # from the noise and the rate, as [controllers] 0
+    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise", "disturbance_scale",
+                "push", "push_time", "push_duration"):
+        if key in table and not (key == "disturbance_scale" and auto_scale):
             value = table[key]
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ScenarioError(f"{where} {key}: expected a number, got {value!r}")
@@ -163,6 +167,11 @@ def load_scenario_file(path: str | Path):
             values["mission"] = str(table["mission"])
         if "start" in table:
             values["start"] = _numbers(table["start"], 4, f"{where} start [x, y, z, yaw]")
+        if "push_directions" in table:
+            n = table["push_directions"]
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 360:
+                raise ScenarioError(f"{where} push_directions: expected a whole number of directions, 1 to 360")
+            values["push_directions"] = n
         return replace(FlightScenario(name=path.stem, mission="waypoints.toml"), **values)
     if kind == "planar":
         from .params import PLANAR_SETS
@@ -179,9 +188,14 @@ def load_scenario_file(path: str | Path):
             if table[key] not in choices:
                 raise ScenarioError(f"{where} {key}: expected {' or '.join(repr(c) for c in choices)}")
             values[key] = table[key]
+    if auto_scale:
+        from .flight import SENSING_NOISE, disturbance_scale_for
+
+        noise = math.hypot(values.get("noise_std", 0.0), SENSING_NOISE["ultrasonic"] if values.get("sensor") == "ultrasonic" else 0.0)
+        values["disturbance_scale"] = disturbance_scale_for(noise, values.get("rate", AltitudeScenario.rate))
     if "disturbance_scale" in values:
         if not values["disturbance_scale"] > 0:
-            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0")
+            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0 or \"auto\"")
         values["gains"] = disturbance_scaled(AltitudeGains(), values.pop("disturbance_scale"))
     if "delay" in table:
         delay = table["delay"]
@@ -525,6 +539,47 @@ class FlightScenario:
     outlier_distance: float = 0.5
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
     params_file: str = ""  # as [vehicle] params_file: the models the controllers use (e.g. from blimp identify)
+    push: float = 0.1  # N, a push sweep's horizontal force (push_directions > 0: one flight per direction)
+    push_time: float = 50.0  # s
+    push_duration: float = 0.5  # s
+    push_directions: int = 0  # evenly spaced from +x, counter-clockwise
+
+
+@dataclass(frozen=True)
+class PushResult:
+    """One flight of a push sweep: how far Q went from the held point, when it was back within 10 cm
+    for good (s after the push; 0 if it never left), and how far the heading turned from its value at the push."""
+
+    degrees: float
+    peak: float  # m
+    back_after: float  # s
+    heading_excursion: float  # rad
+
+
+def push_flight(spec: FlightScenario, degrees: float) -> PushResult:
+    """The scenario flown with its push from `degrees` added to its disturbances (on Q's held point:
+    the mission's last waypoint)."""
+    a = math.radians(degrees)
+    impulse = {"type": "impulse", "time": spec.push_time, "duration": spec.push_duration}
+    push = parse_disturbances({"force_x": [{**impulse, "value": spec.push * math.cos(a)}],
+                               "force_y": [{**impulse, "value": spec.push * math.sin(a)}]})
+    channels = dict(spec.disturbances.channels)
+    for name, signal in push.channels.items():
+        channels[name] = Signal([*(channels[name].terms if name in channels else ()), *signal.terms])
+    pushed = Disturbances(channels)
+    rows, sequencer = run_flight(replace(spec, disturbances=pushed, stop_when_done=False))
+    point = sequencer.mission.waypoints[-1].position
+    t = np.array([r["t"] for r in rows])
+    err = np.hypot(np.array([r["s"] for r in rows]) - point[0], np.array([r["r"] for r in rows]) - point[1])
+    psi = np.unwrap([r["psi"] for r in rows])
+    after = t >= spec.push_time
+    out = t[after & (err >= 0.10)]
+    return PushResult(degrees, float(err[after].max()), float(out.max() - spec.push_time) if out.size else 0.0,
+                      float(np.max(np.abs(psi[after] - psi[after][0]))))
+
+
+def push_sweep(spec: FlightScenario) -> list[PushResult]:
+    return [push_flight(spec, 360.0 * i / spec.push_directions) for i in range(spec.push_directions)]
 
 
 def _flight_named() -> dict[str, FlightScenario]:
@@ -549,7 +604,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     """Fly a mission on the 6-DOF V2 plant, composed in-process from the pieces the processes run:
     mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
     from .estimator import PoseEstimator
-    from .flight import FlightController, FreshChain
+    from .flight import V2_ALTITUDE_GAINS, FlightController, FreshChain, disturbance_scale_for
     from .mission import Sequencer, load_mission
     from .mocap import PoseGate
     from .params import V2_PHYSICAL, vehicle_params
@@ -567,7 +622,9 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
     models = vehicle_params({"model": "v2", "params_file": spec.params_file})  # the plant stays the V2's
-    controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period), spec.failsafe.mocap_timeout)
+    altitude_gains = disturbance_scaled(V2_ALTITUDE_GAINS, disturbance_scale_for(spec.mocap_noise, spec.rate))  # as the stack's
+    controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period, altitude_gains),
+                            spec.failsafe.mocap_timeout)
     failsafe, held = Failsafe(spec.failsafe), (0.0, 0.0, 0.0, 0.0)
     sequencer = Sequencer(mission, volume)
     truth = plant.truth()

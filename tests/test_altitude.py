@@ -257,3 +257,72 @@ def test_disturbance_predictor_running_sums_equal_the_direct_fit_over_hours():
             c0 = ds.mean() - c1 * ts.mean()
             worst = max(worst, *np.abs(np.subtract(predictor.line(t), (c0, c1))))
     assert worst < 1e-9
+
+
+# ---------------------------------------------------------------- noise-aware compensation (issue 18)
+
+EZ1 = 0.0254 / math.sqrt(12.0)  # the EZ1's whole inches as noise
+
+
+def settled_rms(rows) -> float:
+    return math.sqrt(np.mean([(r["z"] - r["z_ref"]) ** 2 for r in rows if r["t"] >= 50.0]))
+
+
+def test_the_differentiator_speed_follows_the_noise_and_the_rate():
+    """f ~ (rate / sigma^2)^(1/5) from V2 on mocap (1 mm at 100 Hz: 0.4); noise-free, the thesis's f = 1."""
+    from blimp_core import config
+    from blimp_core.flight import disturbance_scale_for, gains_from_config
+
+    assert disturbance_scale_for(0.001, 100.0) == pytest.approx(0.4)
+    assert disturbance_scale_for(0.01, 10.0) == pytest.approx(0.4 * (0.1 * 0.01) ** 0.2)  # 0.100
+    assert disturbance_scale_for(0.0, 10.0) == 1.0 and disturbance_scale_for(1e-6, 100.0) == 1.0
+    assert disturbance_scale_for(0.01, 100.0) < disturbance_scale_for(0.001, 100.0)  # noisier: slower
+    assert disturbance_scale_for(0.001, 10.0) < disturbance_scale_for(0.001, 100.0)  # sparser: slower
+    section = config.load("deploy/sim.toml")["controllers"]  # altitude_disturbance_scale 0: from the noise
+    auto, _ = gains_from_config(section, "v2")
+    explicit, _ = gains_from_config({**section, "altitude_disturbance_scale": 0.4}, "v2")
+    assert auto == explicit
+    ultrasonic, _ = gains_from_config({**section, "rate": 10.0}, "prototype", "ultrasonic")
+    assert ultrasonic.disturbance_gains == pytest.approx(
+        gains_from_config({**section, "rate": 10.0, "altitude_disturbance_scale": disturbance_scale_for(EZ1, 10.0)},
+                          "prototype")[0].disturbance_gains)
+
+
+@pytest.mark.parametrize("name, noise, sensor", [("altitude-1", 0.01, "ideal"), ("altitude-2", 0.01, "ideal"),
+                                                 ("altitude-3", 0.01, "ideal"), ("altitude-1", 0.0, "ultrasonic"),
+                                                 ("altitude-v2", 0.01, "ideal"), ("altitude-v2", 0.001, "ideal")])
+@pytest.mark.parametrize("disturbed", [True, False])
+def test_compensation_never_hurts_at_the_noise_configured(name, noise, sensor, disturbed):
+    """Issue 18: with 1 cm of white noise the thesis's compensation (f = 1) made the error worse than none
+    (3.5.2's d_z = 5: 24.5 cm rms against 14.6). The d_z differentiator's speed chosen from the noise and the
+    rate (disturbance_scale_for), compensation is better wherever there is a disturbance (the prototype's
+    plant differs from its model, so there is one even at d_z = 0: 4.7 against 10.5 cm). V2's plant is its
+    model: at d_z = 0 there is nothing to compensate and it costs d-hat's own noise (0.5 mm at 1 cm)."""
+    from blimp_core.altitude import AltitudeGains
+    from blimp_core.disturbances import Disturbances
+    from blimp_core.flight import SENSING_NOISE, V2_ALTITUDE_GAINS, disturbance_scale_for, disturbance_scaled
+
+    gains = V2_ALTITUDE_GAINS if NAMED[name].vehicle == "v2" else AltitudeGains()  # as gains_from_config
+    spec = replace(NAMED[name], noise_std=noise, sensor=sensor, gains=gains)
+    if not disturbed:
+        spec = replace(spec, disturbances=Disturbances())
+    f = disturbance_scale_for(math.hypot(noise, SENSING_NOISE["ultrasonic"] if sensor == "ultrasonic" else 0.0), spec.rate)
+    with_compensation = settled_rms(run_altitude(replace(spec, gains=disturbance_scaled(gains, f))))
+    without = settled_rms(run_altitude(replace(spec, compensation=False)))
+    if disturbed or spec.plant != spec.vehicle:
+        assert with_compensation < without
+    else:
+        assert with_compensation <= without + 0.001
+
+
+def test_the_noisy_altitude_scenario_file():
+    """scenarios/altitude-noise.toml: 3.5.3's disturbance, 1 cm of noise, f "auto" (0.10): 4.2 cm rms
+    against 23.8 without compensation and 20.4 with the thesis's f = 1."""
+    from blimp_core.altitude import AltitudeGains
+    from blimp_core.scenarios import load_scenario_file
+
+    spec = load_scenario_file("scenarios/altitude-noise.toml")
+    assert spec.noise_std == 0.01
+    auto = settled_rms(run_altitude(spec))
+    assert auto < 0.5 * settled_rms(run_altitude(replace(spec, gains=AltitudeGains())))
+    assert auto < 0.5 * settled_rms(run_altitude(replace(spec, compensation=False)))

@@ -260,27 +260,58 @@ def test_controller_gains_come_from_the_deployment():
     assert proto.K == (33.2, 154.0)  # the thesis's (3.36), per m
 
 
-@pytest.mark.parametrize("degrees", range(0, 360, 45))
-def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(degrees):
-    """Issue 18's push sweep: `hold` (P, lighter than air) pushed at 50 s by 0.1 N for 0.5 s from each of
-    eight directions. Was: worst peak 45 cm, not back within 40 s, the hull spun up to 142 rad. Now, with
-    the motors mixed in thrust and the return mode: worst peak 22.3 cm (goal 25), back within 10 cm for
-    good by 9.3 s (goal 10), the heading within 1.14 rad of where it was (goal < pi/2)."""
-    from blimp_core.disturbances import parse_disturbances
+PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
 
-    a = math.radians(degrees)
-    pushes = parse_disturbances({"buoyancy": [{"type": "constant", "value": 0.01}],
-                                 "force_x": [{"type": "impulse", "time": 50.0, "value": 0.1 * math.cos(a), "duration": 0.5}],
-                                 "force_y": [{"type": "impulse", "time": 50.0, "value": 0.1 * math.sin(a), "duration": 0.5}]})
-    rows, _ = run_flight(replace(NAMED["hold"], disturbances=pushes, duration=100.0))
-    t = np.array([r["t"] for r in rows])
-    err = np.hypot(np.array([r["s"] for r in rows]) - 0.6, np.array([r["r"] for r in rows]) + 0.5)
-    after = t >= 50.0
-    assert err[after].max() <= 0.25
-    out = t[after & (err >= 0.10)]
-    assert out.size == 0 or out.max() <= 60.0
-    psi = np.unwrap([r["psi"] for r in rows])
-    assert np.max(np.abs(psi[after] - psi[after][0])) < math.pi / 2
+
+def test_the_push_sweep_scenario_file(tmp_path):
+    """scenarios/push-sweep.toml: 8 directions of 0.1 N for 0.5 s at 50 s on `hold` (with its excess lift);
+    `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions)."""
+    from blimp_core.scenarios import load_scenario_file
+
+    spec = load_scenario_file(PUSH_SWEEP)
+    assert (spec.push, spec.push_time, spec.push_duration, spec.push_directions) == (0.1, 50.0, 0.5, 8)
+    assert spec.mission == "hold.toml" and "buoyancy" in spec.disturbances
+    two = tmp_path / "push-sweep.toml"
+    two.write_text(PUSH_SWEEP.read_text().replace("push_directions = 8", "push_directions = 2"))
+    result = blimp("scenario", "--file", str(two), timeout=120)
+    assert result.returncode == 0, result.stderr
+    rows = [line.split() for line in result.stdout.splitlines() if line.strip()[:1].isdigit()]
+    assert [float(r[0]) for r in rows] == [0.0, 180.0] and "worst" in result.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PUSH_SWEEP.read_text().replace("push_directions = 8", "push_directions = 0.5"))
+    result = blimp("scenario", "--file", str(bad))
+    assert result.returncode == 2 and "push_directions" in result.stderr
+
+
+@pytest.mark.parametrize("direction", range(8))
+def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(direction):
+    """Issue 18's push sweep (scenarios/push-sweep.toml), one direction per test. Was: worst peak 45 cm,
+    not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
+    worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
+    1.14 rad of where it was (goal < pi/2)."""
+    from blimp_core.scenarios import load_scenario_file, push_flight
+
+    spec = load_scenario_file(PUSH_SWEEP)
+    result = push_flight(spec, 360.0 * direction / spec.push_directions)
+    assert result.peak <= 0.25
+    assert result.back_after <= 10.0
+    assert result.heading_excursion < math.pi / 2
+
+
+def test_a_square_with_a_90_degree_turn_at_each_corner():
+    """scenarios/turns.toml (deploy/missions/turns.toml): each corner reached heading along its leg and
+    turned by 90 degrees to the next. With Q brought back to W (the Q law) the centre stood 7 cm from C*,
+    outside the turn's gate for good (stuck at A); brought back to C* each turn takes 1.8-2.4 s."""
+    from blimp_core.scenarios import load_scenario_file
+
+    spec = load_scenario_file(ROOT / "scenarios/turns.toml")
+    rows, seq = run_flight(spec)
+    mission = load_mission(MISSIONS / "turns.toml", ROOM)
+    assert seq.completed and [a.waypoint for a in seq.arrivals] == ["A", "B", "C", "D"]
+    for arrival, wp in zip(seq.arrivals, mission.waypoints):
+        assert arrival.left_at - arrival.time <= 5.0, wp.name
+        assert abs(math.remainder(arrival.yaw_when_left - wp.yaw, 2 * math.pi)) <= mission.yaw_tolerance
+    assert rows[-1]["t"] <= 45.0
 
 
 def test_the_quiet_hold_wanders_under_2_cm():
