@@ -102,6 +102,18 @@ def _marks(axes, transitions: list[dict]) -> None:
             ax.axvline(tr["time"], color="red" if tr["to"] in ("zero", "latched") else "orange", lw=0.8, alpha=0.6)
 
 
+def _phases(axes, spans: list[tuple[float, float, str]]) -> None:
+    """The near-point phases (set-point modes turn, return, yaw) shaded on every panel, labelled once."""
+    labelled = set()
+    for start, end, mode in spans:
+        if mode in report.NEAR_POINT_MODES:
+            color, label = report.NEAR_POINT_MODES[mode]
+            for ax in axes:
+                ax.axvspan(start, end, color=color, alpha=0.12, lw=0,
+                           label=label if ax is axes[0] and mode not in labelled else None)
+            labelled.add(mode)
+
+
 def _write(plt, fig, path: Path, title: str) -> None:
     fig.suptitle(title)
     fig.tight_layout()
@@ -149,12 +161,16 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
                  transitions: list[dict], t0: float) -> list[report.Figure]:
     """The figures of one vehicle, drawn into out/<v>-*.png."""
     st, sp, err = series
+    spans = []
     if sp is not None:
         ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
+        spans = report.mode_spans(sp["t"], sp["mode"])
     figures = []
 
     def save(fig, axes, what: str, title: str, caption: str) -> None:
-        """The failsafe's transitions marked, out/<v>-<what>.png written and listed for the page."""
+        """The near-point phases shaded and the failsafe's transitions marked, out/<v>-<what>.png written
+        and listed for the page."""
+        _phases(axes, spans)
         _marks(axes, transitions)
         path = out / f"{v}-{what}.png"
         _save(plt, fig, axes, path, f"{v}: {title}")
@@ -188,7 +204,8 @@ def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: l
         axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
         axes[2].set_ylabel("error (cm)")
     save(fig, axes, "planar", "the point Q and its reference",
-         "Q = (s, r) against its reference, and the planar distance between them (as Figure 5.16)")
+         "Q = (s, r) against its reference, and the planar distance between them (as Figure 5.16); shaded, "
+         "the near-point phases: turn (green), return after a push (orange), yaw hold (blue)")
 
     alt, pl = logs.get("cmd/altitude"), logs.get("cmd/planar")
     if alt or pl:
@@ -286,6 +303,10 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
     if series[2] is not None:
         tables.insert(0, report.Table("Tracking while flying (cm)", ("error", "RMS", "largest"),
                                       report.tracking_rows(series[2])))
+        sp = series[1]
+        tables.insert(1, report.Table("Set-point modes (the near-point phases shaded on the figures)",
+                                      ("mode", "time (s)", "entered"),
+                                      report.time_in_modes(report.mode_spans(sp["t"], sp["mode"]))))
     not_armed = report.time_not_armed(transitions, states[-1].stamp - t0)
     facts.append(("failsafe", f"{len(transitions)} transitions, {not_armed:.2f} s out of armed"))
     figures = draw_vehicle(plt, out, v, logs, series, truth, waypoints, transitions, t0)

@@ -20,10 +20,38 @@ def columns(samples: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
 
 
 def setpoint_columns(setpoints: list) -> dict[str, np.ndarray]:
-    """The set points' references, and whether each flies (mode off: the motors are to be zero)."""
+    """The set points' references, their modes, and whether each flies (mode off: the motors are to be zero)."""
     out = columns(setpoints, ("state_seq", "s", "r", "z", "psi"))
-    out["flying"] = np.array([sp.mode != "off" for sp in setpoints], dtype=bool)
+    out["mode"] = np.array([sp.mode for sp in setpoints], dtype=object)
+    out["flying"] = out["mode"] != "off"
     return out
+
+
+# The near-point phases (the set point's mode) shaded on the figures; "position" (the Q law) and "off" are not
+NEAR_POINT_MODES = {"turn": ("tab:green", "turn (yaw, thrust holding the centre)"),
+                    "return": ("tab:orange", "return (after a push)"), "yaw": ("tab:blue", "yaw hold (no thrust)")}
+
+
+def mode_spans(t: np.ndarray, modes: np.ndarray) -> list[tuple[float, float, str]]:
+    """(start, end, mode) of each run of one mode: a set point's mode holds until the next set point."""
+    spans: list[tuple[float, float, str]] = []
+    for i, mode in enumerate(modes):
+        end = float(t[i + 1]) if i + 1 < len(t) else float(t[i])
+        if spans and spans[-1][2] == mode:
+            spans[-1] = (spans[-1][0], end, mode)
+        else:
+            spans.append((float(t[i]), end, str(mode)))
+    return spans
+
+
+def time_in_modes(spans: list[tuple[float, float, str]]) -> list[tuple[str, float, int]]:
+    """Per mode: the seconds spent in it and how many times it was entered, in order of first use."""
+    seconds: dict[str, float] = {}
+    entered: dict[str, int] = {}
+    for start, end, mode in spans:
+        seconds[mode] = seconds.get(mode, 0.0) + end - start
+        entered[mode] = entered.get(mode, 0) + 1
+    return [(mode, seconds[mode], entered[mode]) for mode in seconds]
 
 
 def paired(seq_a: np.ndarray, seq_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

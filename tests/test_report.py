@@ -191,3 +191,22 @@ def test_two_runs_compared_side_by_side_render_in_headless_chromium(tmp_path):
     fake_run(tmp_path / "c", 0.0, 0.0, vehicle="v2")
     result = blimp("report", str(tmp_path / "a"), str(tmp_path / "c"))
     assert result.returncode == 2 and "no vehicle flew in every run" in result.stderr and "v2" in result.stderr
+
+
+def test_the_set_point_modes_become_spans_and_time_per_mode():
+    """The near-point phases of `blimp report`: each run of one mode from its first set point to the next
+    mode's first; the time in each mode and how often it was entered."""
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    modes = np.array(["off", "position", "position", "return", "position", "turn"], dtype=object)
+    spans = report.mode_spans(t, modes)
+    assert spans == [(0.0, 0.1, "off"), (0.1, 0.3, "position"), (0.3, 0.4, "return"), (0.4, 0.5, "position"),
+                     (0.5, 0.5, "turn")]
+    rows = report.time_in_modes(spans)
+    assert [r[0] for r in rows] == ["off", "position", "return", "turn"]
+    assert dict((m, (round(s, 6), n)) for m, s, n in rows) == {"off": (0.1, 1), "position": (0.3, 2),
+                                                                "return": (0.1, 1), "turn": (0.0, 1)}
+    assert set(report.NEAR_POINT_MODES) == {"turn", "return", "yaw"}
+    zeros = dict.fromkeys(("s", "r", "z", "psi", "s_dot", "r_dot", "z_dot", "s_ddot", "r_ddot", "z_ddot"), 0.0)
+    sp = report.setpoint_columns([Setpoint(seq=i, stamp=float(i), state_seq=i, mode=m, **zeros) for i, m in
+                                  enumerate(("off", "turn"))])
+    assert list(sp["mode"]) == ["off", "turn"] and list(sp["flying"]) == [False, True]

@@ -93,6 +93,9 @@ def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoint
     assert [t[0] for t in tracking] == ["altitude", "planar"]
     for _, rms_cm, largest_cm in tracking:  # the legs are flown within a few cm, never 30 cm off
         assert 0.0 < float(rms_cm) <= float(largest_cm) < 30.0
+    # the near-point phases: the time per set-point mode (W6's turn among them), shaded on the figures
+    modes = dict(re.findall(r"<tr><td>(off|position|turn|return|yaw)</td><td>([\d.]+)</td><td>\d+</td></tr>", page))
+    assert "position" in modes and 0.5 < float(modes["turn"]) < 10.0
 
 
 def test_same_seed_same_flight_and_equal_to_the_in_process_flight(waypoints_run):
