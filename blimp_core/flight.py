@@ -161,21 +161,21 @@ SPIN_LAG = 0.05  # s (PlanarChannel._smoothed)
 @dataclass(frozen=True)
 class ReturnGains:
     """The return to a point after a push (mode "return"). Measured on the push sweep (0.1 N for
-    0.5 s from eight directions, README): worst peak 22.5 cm, back within 10 cm by 9.7 s, the
-    heading within 1.11 rad of where it was (the Q law alone: 15.7 cm, 8.5 s, 7.1 rad)."""
+    0.5 s from eight directions, README): worst peak 22.2 cm, back within 10 cm by 9.3 s, the
+    heading within 1.14 rad of where it was (the Q law alone: 15.7 cm, 8.5 s, 7.1 rad)."""
 
     K_p: float = 0.6  # the body centre's PD, per s^2 and per s: poles -0.7 +- 0.3j once the drag is cancelled
     K_d: float = 1.4
     max_offset: float = 1.4  # rad: the heading kept this close to the hold's (below pi / 2)
     reverse_beyond: float = 2.2  # rad: travel direction reversed when the demand is this far from it
     full_turn_demand: float = 0.02  # m/s^2: below it the turn toward the demand is scaled down
-    yaw_K: tuple[float, float] = (3.0, 3.5)  # the turn toward the demand: poles -1.75 +- 0.66j (the
-    # hold's 0.3, 1.1 take 5 s to turn, the blimp drifts 40 cm meanwhile)
+    yaw_K: tuple[float, float] = (3.0, 3.5)  # the turn toward the demand: poles -1.5, -2 (the hold's
+    # 0.3, 1.1 take 5 s to turn, and the blimp drifts 40 cm meanwhile)
 
 
 def centre_demand(model: PlanarModel, centre, centre_dot, target, K_p: float, K_d: float) -> tuple[float, float]:
     """The body centre's acceleration wanted to bring it to `target` (world frame): the PD
-    -K_p e - K_d e' with the drag of (4.1) (a_x along the heading, a_y across, here equal) cancelled.
+    -K_p e - K_d e' with the drag a_x of (4.1) cancelled (the models have a_y = a_x).
     No d-hat: its 3rd-order differentiator turns a push into a demand that flips the heading."""
     return tuple(-K_p * (c - t) - K_d * cd - model.a_x * cd for c, cd, t in zip(centre, centre_dot, target))
 
@@ -263,8 +263,9 @@ class AltitudeChannel:
 
 
 class PlanarChannel:
-    """The planar controller process's core: Q control (chapter 4) or yaw hold, by the reference mode;
-    returns the two horizontal motors (u_left, u_right), zero in mode "off"."""
+    """The planar controller process's core, by the reference mode: Q control (chapter 4, "position"), the
+    yaw hold of 5.5 ("yaw"), the turn at a point ("turn"), the return after a push ("return"); returns the
+    two horizontal motors (u_left, u_right), mixed in thrust, zero in mode "off"."""
 
     def __init__(self, model: PlanarModel, gains: PlanarGains = FLIGHT_PLANAR_GAINS, yaw_gains: YawGains = YawGains(),
                  return_gains: ReturnGains = ReturnGains(), spin_lag: float = SPIN_LAG):
@@ -279,7 +280,7 @@ class PlanarChannel:
 
     def _smoothed(self, dt: float, u_left: int, u_right: int) -> tuple[int, int]:
         """The motors with their spin passed through a first-order lag of spin_lag s (the surge untouched):
-        the Q law divides Q's sideways demand by q b_psi, so 1 mm of mocap noise made v jump by 147 rms from
+        the Q law divides Q's sideways demand by q b_psi, so 1 mm of mocap noise made v jump by 145 rms from
         one step to the next; the filters are given what was sent, so their model stays right."""
         u, v = applied_inputs(self.model, u_left, u_right)
         self.spin += (v - self.spin) * dt / (self.spin_lag + dt)

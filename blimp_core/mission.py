@@ -36,9 +36,9 @@ are checked the same way).
 States: idle -> (takeoff) -> goto -> [align_yaw] -> hold -> goto ... -> done (holding the last
 point and a heading); land (-> done, motors off); abort (motors off).
 In goto the planar chain regulates Q ("position"); in align_yaw the yaw controller turns the blimp
-about its centre, thrust holding the centre ("turn"), falling back to "position" when the centre
-drifts out of the threshold; holding a point (hold, and once done: _station) the Q law holds Q, with
-"turn" keeping a heading where one is held, and "return" brings the blimp back after a push.
+about its centre, thrust holding the centre ("turn"), and the blimp is brought back ("return") when
+the centre drifts out of the threshold; holding a point (hold, and once done: _station) the Q law
+holds Q, "turn" keeps a heading where one is held, and "return" brings the blimp back after a push.
 """
 
 from __future__ import annotations
@@ -425,8 +425,8 @@ class Sequencer:
                 return self._next(t, q, psi)
             if self.mission.altitude_only:  # nothing planar to hold
                 return self._reference(t, "position", psi)
-            if self._hold_heading is None:
-                self._hold_heading = psi if wp.yaw is None else wp.yaw
+            if wp.yaw is not None:
+                self._hold_heading = wp.yaw  # else _station follows the Q law's
             return self._station(t, q, q_rate, psi, wp.position, wp.threshold, keep_heading=wp.yaw is not None)
         return self._reference(t, "position", psi)
 
@@ -436,13 +436,13 @@ class Sequencer:
         The Q law (position) holds a point best (0.9 cm rms quiet) but leaves the heading free, and a
         push makes it spin the hull round Q (7 rad, answering Q's sideways drift with the weak sideways
         authority of q b_psi). So, beyond 0.6 of the threshold from C* (where the body centre stands with
-        Q at the point and the hold heading), or heading there within a second (Q's rate: the Q law
-        spins within the first second of a push), the blimp returns (mode "return": it turns toward the
-        push back, never more than 1.4 rad from the hold heading) until within 0.3 of it; farther than
-        RETURN_RANGE thresholds, the Q law flies back. A heading kept is
-        then taken by the yaw controller with thrust holding the centre (mode "turn", as 5.5 alternates
-        near the point): on within 0.1 of the threshold (0.5 while the heading is off by more than the
-        tolerance), off beyond 0.3. A heading not kept follows the Q law's until a push."""
+        Q at the point and the hold heading), or heading there within RETURN_LOOKAHEAD (Q's rate: the Q
+        law spins within the first second of a push), the blimp returns (mode "return": it turns toward
+        the push back, never more than 1.4 rad from the hold heading) until it and Q are within 0.3 of
+        it; farther than RETURN_RANGE thresholds the Q law flies back. A heading kept is taken by the yaw
+        controller with thrust holding the centre (mode "turn", as 5.5 alternates near the point) once
+        the centre is within 0.1 of the threshold (0.5 while the heading is off by more than the
+        tolerance), until a return. A heading not kept follows the Q law's until a push."""
         if not keep_heading and not self._returning:
             self._hold_heading = psi  # C* is then where the centre is with Q at the point: |C - C*| = |Q - W|
         heading = self._hold_heading

@@ -26,7 +26,8 @@ kind = "planar" takes vehicle, plant (v2 | v2-real), rate, duration, start = [s,
 target = [s, r], trajectory_end (s: a cubic (4.19) to the target), compensation; disturbances
 d_x, d_y, d_psi. kind = "flight" (the composed controller on the 6-DOF plant) takes mission (a file
 of deploy/missions/ or a path), start = [x, y, z, yaw], duration, rate, mocap_noise, seed;
-disturbances force_x/y/z, torque_z, buoyancy.
+disturbances force_x/y/z, torque_z, buoyancy; push_directions = N (with push, push_time, push_duration)
+makes it a push sweep, one flight per direction (scenarios/push-sweep.toml).
 """
 
 from __future__ import annotations

@@ -248,11 +248,12 @@ def test_flight_volume_from_the_deployment():
 
 def test_controller_gains_come_from_the_deployment():
     from blimp_core import config
-    from blimp_core.flight import V2_ALTITUDE_GAINS, gains_from_config
+    from blimp_core.flight import V2_ALTITUDE_GAINS, disturbance_scaled, gains_from_config
 
     dep = config.load(ROOT / "deploy/sim.toml")
     altitude, planar = gains_from_config(dep["controllers"], "v2")
-    assert altitude == V2_ALTITUDE_GAINS and (planar.K_p, planar.K_d) == (0.1, 0.7)
+    # the d_z differentiator's speed from the mocap's 1 mm at 100 Hz (noise-aware altitude): 0.4
+    assert altitude == disturbance_scaled(V2_ALTITUDE_GAINS, 0.4) and (planar.K_p, planar.K_d) == (0.1, 0.7)
     dep = config.load(ROOT / "deploy/sim.toml", ["controllers.altitude_K=[33.2, 154.0]", "controllers.planar_Kp=0.2"])
     altitude, planar = gains_from_config(dep["controllers"], "v2")
     assert altitude.K == (33.2, 154.0) and planar.K_p == 0.2
