@@ -59,6 +59,7 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
         t, x, y, z, psi = rows[k][:5]
         q = (x + 0.05 * math.cos(psi), y + 0.05 * math.sin(psi), z)
         assert math.dist(q, wp.position) <= wp.threshold, wp.name
+    assert times[-1] <= 62.0  # issue 18: the mission done (aligned at W6) by 62 s of simulated time (was 80.6)
     paths = recording.entity_paths(out / "recording.rrd")
     for expected in ("/v1/altitude/z", "/v1/altitude/z_ref", "/v1/altitude/d_z_hat", "/v1/planar/s",
                      "/v1/planar/s_ref", "/v1/planar/d_s_hat", "/v1/motors/M1", "/v1/motors/M4", "/v1/truth/path",
