@@ -52,13 +52,25 @@ def toml_value(value) -> str:
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
+WRITTEN = ("altitude", "planar", "fit")  # the tables of a controllers' parameter file ([vehicle] params_file)
+
+
 def write_params(path: Path, tables: dict[str, dict]) -> None:
-    """Merge `tables` into the parameter file at `path` (kept: what other fits wrote)."""
-    existing = tomllib.loads(path.read_text()) if path.exists() else {}
+    """Merge `tables` into the parameter file at `path` (kept: what other fits wrote). A file with other
+    tables (a simulated blimp's [physical]) is refused, naming them: rewritten, they would be lost."""
+    try:
+        existing = tomllib.loads(path.read_text()) if path.exists() else {}
+    except tomllib.TOMLDecodeError as err:
+        raise IdentifyError(f"{path}: not TOML ({err}); write the fit to a new file") from None
+    others = [name for name in existing if name not in WRITTEN or not isinstance(existing[name], dict)]
+    if others:
+        raise IdentifyError(f"{path}: has {', '.join(f'[{n}]' for n in others)}, which a controllers' parameter file "
+                            "does not hold (a simulated blimp's [physical] goes in [sim] plant_params); write the "
+                            "fit to another file")
     for name, table in tables.items():
         existing.setdefault(name, {}).update(table)
     lines = ["# identified by blimp identify (thesis 2.6); load it with [vehicle] params_file", ""]
-    for name in ("altitude", "planar", "fit"):
+    for name in WRITTEN:
         if name in existing:
             lines.append(f"[{name}]")
             lines += [f"{k} = {toml_value(v)}" for k, v in existing[name].items()]
@@ -79,7 +91,11 @@ def identify(kind: str, run_dirs: list[str], out: str | None, plots: str | None)
         return 1
     print(report)
     if out:
-        write_params(Path(out), tables)
+        try:
+            write_params(Path(out), tables)
+        except IdentifyError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
         print(f"written: {out} (fly it with --set vehicle.params_file=\"{out}\")")
     if plots:
         made = plot(kind, rows, result, Path(plots))

@@ -42,7 +42,7 @@ from blimp_core.board import Board
 from blimp_core.config import radio_key
 from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
 from blimp_core.nominal import AltitudeOnlyPlant, NominalPlant3D
-from blimp_core.params import ALTITUDE_SETS, DelaySpec, vehicle_params
+from blimp_core.params import ALTITUDE_SETS, DelaySpec, plant_params
 from blimp_core.rangefinder import MAX_INCHES, US_PER_INCH, pulse_width_us
 from blimp_core.recording import ENV_RUN_DIR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
@@ -55,7 +55,7 @@ READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
 class Vehicle:
     def __init__(self, node: Node, name: str, index: int, cfg: dict):
-        params = vehicle_params(node.deployment["vehicle"])
+        params = plant_params(node.deployment["vehicle"], cfg)  # the simulated blimp, not the controllers' models
         x, y, z, yaw = cfg["start"]
         self.name = name
         disturbances = parse_disturbances(cfg["disturbance"], "[sim] disturbance")

@@ -20,7 +20,10 @@ from apps.launcher import Launcher, new_run_dir
 from blimp_core import config as configmod
 from blimp_core.bus import ROUTER_WAIT, zenoh_config
 from blimp_core.certificates import launch_problems
+from blimp_core.config import parse_override
+from blimp_core.experiments import plan, time_needed
 from blimp_core.messages import Clock, DecodeError, MissionStatus
+from blimp_core.params import vehicle_params
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import write_blueprint
 from blimp_core.timing import WallClock, elapsed
@@ -248,6 +251,12 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
         return 2
     sets = list(overrides) + [f'experiment.kind="{kind}"', 'processes.experiment.app="experiment"',
                               "processes.experiment.main=true"]
+    if not any(parse_override(text)[0] == ["sim", "duration"] for text in overrides):  # the time it needs
+        runs = plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
+        needed = time_needed(runs, base["experiment"]["settle"])
+        sets.append(f"sim.duration={needed:.0f}")
+        print(f"blimp experiment: {len(runs)} runs, up to {needed:.0f} s of simulated time (its own bound, not "
+              "[sim] duration; --set sim.duration=... to choose)")
     sets += [f"processes.{name}.enabled=false" for name, p in base.processes.items() if p["app"] in STAND_INS]
     deployment = configmod.load(config_path, sets)
     if not certificates_hold(deployment):

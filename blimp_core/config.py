@@ -131,7 +131,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
     },
     "vehicle": {
         "model": Key(str, "v2", choices=("prototype", "v2"), doc="the parameter sets of blimp_core/params.py"),
-        "params_file": Key(str, "", doc="TOML of identified values ([altitude], [planar]) on top of the model"),
+        "params_file": Key(str, "", doc="the controllers' models: TOML of identified values ([altitude], "
+                           "[planar], from blimp identify) on top of the model; relative to the deployment "
+                           "file's folder (to the working directory when given with --set)"),
         "sensing": Key(str, "mocap", choices=("mocap", "ultrasonic"), doc="what measures the blimp: the mocap's "
                        "pose, or (the prototype, thesis chapter 3) the board's downward range sensor in its "
                        "telemetry: altitude only, no Q, the planar motors zero"),
@@ -144,6 +146,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
     "sim": {
         "plant": Key(str, "6dof", choices=("6dof", "nominal", "altitude"), doc="the 6-DOF model, the nominal "
                      "models, or the altitude model (3.1) alone, with its delay (the prototype)"),
+        "plant_params": Key(str, "", doc="the simulated blimp: TOML of [physical] (the 6-DOF plant's set, "
+                            "blimp_core/params.py BlimpPhysical) and [altitude], [planar] (plant = \"nominal\") "
+                            "on top of the vehicle's model; not what the controllers use ([vehicle] "
+                            "params_file); relative as params_file"),
         "altitude_plant": Key(str, "prototype-real", choices=("prototype", "prototype-real", "v2"),
                               doc="plant = \"altitude\": the parameter set the simulated blimp has (3.5.1's "
                               "\"real system\" by default)"),
@@ -426,10 +432,26 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     sensing_problem = _ultrasonic_problem(sections, processes)
     if sensing_problem:
         raise ConfigError(f"{where}: {sensing_problem}")
+    _resolve_paths(sections, path, overrides)
     deployment = Deployment(path, sections, processes, overrides)
     if check_key:
         radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
     return deployment
+
+
+PATH_KEYS = (("vehicle", "params_file"), ("sim", "plant_params"))
+
+
+def _resolve_paths(sections: dict[str, dict[str, Any]], path: Path, overrides: tuple[str, ...]) -> None:
+    """Relative file names made absolute: against the deployment file's folder when the file names them
+    (a deployment names its files as they lie beside it, whatever folder a process runs in), against the
+    working directory when given with --set (as a shell resolves them)."""
+    given = {tuple(parse_override(text)[0]) for text in overrides}
+    for section, key in PATH_KEYS:
+        name = sections[section][key]
+        if name and not Path(name).is_absolute():
+            base = Path.cwd() if (section, key) in given else path.parent
+            sections[section][key] = str((base / name).resolve())
 
 
 ULTRASONIC_RATE = 10.0  # Hz: the board ranges every 100 ms (firmware/avr/main.c), the thesis's rate

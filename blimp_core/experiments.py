@@ -36,6 +36,9 @@ COLUMNS = ("t", "run", "phase", "kind", "value", "x", "y", "z", "psi", "u_z", "u
 DEFAULT_STEPS = {255: [40, -40, 70, -70, 100, -100], 1000: [40, -40, 70, -70, 300, -300]}
 STILL_WINDOW = 1.0  # s: a run starts when the blimp has been still this long (after the settle time)
 MAX_WAIT = 10.0  # s of braking at most (then the experiment goes on, the record says how still it was)
+RUN_OVERHEAD = 60.0  # s a run may take besides its command, coast and settle: braking (MAX_WAIT), the leg
+# home and its arrival (the V2's forward runs took 50 s each with settle, on a 30 % heavier blimp more)
+
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,13 @@ def plan(experiment: str, values: list[float] | None = None, u_max: int = 1000) 
         return (Run("spin", 300, 3.0, coast=9.0), Run("spin", -300, 3.0, coast=9.0),
                 *(Run("spin", 2 * round(v / 2), 6.0) for v in vs))
     raise ValueError(f"unknown experiment {experiment!r} (one of {', '.join(EXPERIMENTS)})")
+
+
+def time_needed(runs: tuple[Run, ...], settle: float) -> float:
+    """A bound on the simulated time an experiment takes (the first leg home, then each run with its
+    overhead): `blimp experiment` gives the simulation this, not [sim] duration (300 s ended a heavier
+    blimp's altitude steps before their last brake)."""
+    return RUN_OVERHEAD + sum(RUN_OVERHEAD + settle + r.duration + r.coast for r in runs)
 
 
 @dataclass

@@ -237,14 +237,30 @@ class VehicleParams:
     physical: BlimpPhysical | None
 
 
-def vehicle_params(section: dict[str, Any], base_dir: str | Path = ".") -> VehicleParams:
-    """The [vehicle] section of a deployment: a named model, then the params_file on top of it."""
-    model = section["model"]
-    sets = {"prototype": VehicleParams(PROTOTYPE_ALTITUDE, None, None),
-            "v2": VehicleParams(V2_ALTITUDE, V2_PLANAR, V2_PHYSICAL)}
-    chosen = sets[model]
+MODEL_SETS = {"prototype": VehicleParams(PROTOTYPE_ALTITUDE, None, None),
+              "v2": VehicleParams(V2_ALTITUDE, V2_PLANAR, V2_PHYSICAL)}
+
+
+def vehicle_params(section: dict[str, Any]) -> VehicleParams:
+    """The models the controllers fly with, from a deployment's [vehicle] section: a named model, then
+    the params_file on top of it ([altitude], [planar]; config.load made its path absolute). A [physical]
+    table is refused: it describes a simulated blimp ([sim] plant_params), not what the controllers know."""
+    chosen = MODEL_SETS[section["model"]]
     if section["params_file"]:
-        path = Path(base_dir) / section["params_file"]
+        path = Path(section["params_file"])
         loaded = load_param_file(path)
+        if "physical" in loaded:
+            raise ParamError(f"{path}: [physical] describes a simulated blimp, not the controllers' models: name "
+                             "a file with it in [sim] plant_params ([vehicle] params_file takes [altitude], [planar])")
         chosen = replace(chosen, **loaded)
+    return chosen
+
+
+def plant_params(vehicle: dict[str, Any], sim: dict[str, Any]) -> VehicleParams:
+    """The blimp a simulation flies: the vehicle's named model, then [sim] plant_params on top of it
+    ([physical] for the 6-DOF plant, [altitude], [planar] for plant = "nominal"); the controllers'
+    params_file does not enter it (an identified model is a guess at the plant, not the plant)."""
+    chosen = MODEL_SETS[vehicle["model"]]
+    if sim["plant_params"]:
+        chosen = replace(chosen, **load_param_file(sim["plant_params"]))
     return chosen

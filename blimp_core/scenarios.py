@@ -540,6 +540,7 @@ class FlightScenario:
     outlier_distance: float = 0.5
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
     params_file: str = ""  # as [vehicle] params_file: the models the controllers use (e.g. from blimp identify)
+    plant_params: str = ""  # as [sim] plant_params: the blimp flown (its [physical] set; V2's by default)
     push: float = 0.1  # N, a push sweep's horizontal force (push_directions > 0: one flight per direction)
     push_time: float = 50.0  # s
     push_duration: float = 0.5  # s
@@ -608,7 +609,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     from .flight import V2_ALTITUDE_GAINS, FlightController, FreshChain, disturbance_scale_for
     from .mission import Sequencer, load_mission
     from .mocap import PoseGate
-    from .params import V2_PHYSICAL, vehicle_params
+    from .params import plant_params, vehicle_params
     from .planar import Q_DISTANCE
     from .sensors import MocapSensor
     from .sixdof import SixDofPlant
@@ -617,12 +618,13 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     path = Path(spec.mission)
     mission = load_mission(path if path.is_absolute() or path.exists() else MISSIONS / path, volume)
     x0, y0, z0, yaw0 = spec.start
-    plant = SixDofPlant(V2_PHYSICAL, spec.disturbances, position=(x0, y0, z0), yaw=yaw0, floor=0.0)
+    physical = plant_params({"model": "v2"}, {"plant_params": spec.plant_params}).physical
+    plant = SixDofPlant(physical, spec.disturbances, position=(x0, y0, z0), yaw=yaw0, floor=0.0)
     mocap = MocapSensor(rate=spec.rate, noise_std=spec.mocap_noise, yaw_noise_std=spec.mocap_noise,
                         outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
-    models = vehicle_params({"model": "v2", "params_file": spec.params_file})  # the plant stays the V2's
+    models = vehicle_params({"model": "v2", "params_file": spec.params_file})
     altitude_gains = disturbance_scaled(V2_ALTITUDE_GAINS, disturbance_scale_for(spec.mocap_noise, spec.rate))  # as the stack's
     controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period, altitude_gains),
                             spec.failsafe.mocap_timeout)

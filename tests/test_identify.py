@@ -122,6 +122,7 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
                  timeout=400)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "experiment completed" in done.stdout and "blimp identify altitude" in done.stdout
+    assert "2 runs, up to 224 s of simulated time" in done.stdout  # 60 + 2 x (60 + 8 + 14): its own bound
     rows, meta = read_record(run, 0)
     assert meta["kind"] == "altitude-steps" and {r["phase"] for r in rows} >= {"run", "brake", "position"}
     out = tmp_path / "params.toml"

@@ -322,3 +322,17 @@ def test_the_quiet_hold_wanders_under_2_cm():
     rows, _ = run_flight(replace(NAMED["hold"], duration=50.0))
     quiet = [math.hypot(r["s"] - 0.6, r["r"] + 0.5) for r in rows if r["t"] >= 30.0]
     assert math.sqrt(np.mean(np.square(quiet))) <= 0.02
+
+
+def test_an_experiment_is_given_the_time_it_needs():
+    """Issue 22: [sim] duration (300 s) ended a heavier blimp's altitude steps before their last brake, and
+    the V2's forward experiment took 297 of its 300 s; `blimp experiment` now gives the simulation a bound
+    from the experiment's own runs (the first leg home, then each run with braking, leg and settle)."""
+    from blimp_core.experiments import MAX_WAIT, RUN_OVERHEAD, plan, time_needed
+
+    for kind in ("altitude-steps", "forward", "spin"):
+        runs = plan(kind, u_max=1000)
+        needed = time_needed(runs, settle=8.0)
+        assert needed == RUN_OVERHEAD + sum(RUN_OVERHEAD + 8.0 + r.duration + r.coast for r in runs)
+        assert needed > 300.0 + len(runs) * MAX_WAIT, kind  # room beyond what the V2 used (297 s of 300)
+    assert time_needed(plan("altitude-steps", [300, -300]), settle=8.0) == 224.0

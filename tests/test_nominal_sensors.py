@@ -174,9 +174,55 @@ def test_vehicle_section_of_a_deployment(tmp_path):
     config_path = tmp_path / "d.toml"
     config_path.write_text('[deployment]\nname = "t"\n[vehicle]\nmodel = "v2"\nparams_file = "ident.toml"\n')
     dep = config.load(config_path)
-    chosen = P.vehicle_params(dep["vehicle"], tmp_path)
+    chosen = P.vehicle_params(dep["vehicle"])
     assert chosen.altitude.tau_nom == 0.03 and chosen.planar == P.V2_PLANAR and chosen.physical == P.V2_PHYSICAL
     proto = P.vehicle_params({"model": "prototype", "params_file": ""})
     assert proto.altitude == P.PROTOTYPE_ALTITUDE and proto.altitude.u_max == 255
     with pytest.raises(config.ConfigError, match=r"\[vehicle\] model: expected one of 'prototype', 'v2'"):
         config.load(config_path, ["vehicle.model=v3"])
+
+
+def test_parameter_files_are_found_beside_the_deployment_and_say_what_they_are(tmp_path, monkeypatch):
+    """Issue 22: a relative params_file is the deployment file's neighbour, whatever folder a process runs in
+    (with --set, the working directory's, as a shell would take it); the controllers' models and the
+    simulated blimp are separate keys, and a [physical] table in the controllers' file is refused."""
+    from blimp_core import config
+
+    (tmp_path / "deploy").mkdir()
+    (tmp_path / "deploy" / "ident.toml").write_text('[altitude]\nbase = "v2"\ntau_nom = 0.03\n')
+    (tmp_path / "deploy" / "heavier.toml").write_text('[physical]\nbase = "v2"\nmass = 0.5\n')
+    (tmp_path / "deploy" / "d.toml").write_text('[deployment]\nname = "t"\n[vehicle]\nparams_file = "ident.toml"\n'
+                                                '[sim]\nplant_params = "heavier.toml"\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    dep = config.load(tmp_path / "deploy" / "d.toml")
+    assert dep["vehicle"]["params_file"] == str(tmp_path / "deploy" / "ident.toml")
+    controllers, plant = P.vehicle_params(dep["vehicle"]), P.plant_params(dep["vehicle"], dep["sim"])
+    assert controllers.altitude.tau_nom == 0.03 and controllers.physical == P.V2_PHYSICAL  # not the heavier blimp
+    assert plant.physical.mass == 0.5 and plant.altitude == P.V2_ALTITUDE  # not the identified model
+    (elsewhere / "mine.toml").write_text('[planar]\nbase = "v2"\na_x = -0.3\n')
+    dep = config.load(tmp_path / "deploy" / "d.toml", ["vehicle.params_file=mine.toml"])
+    assert dep["vehicle"]["params_file"] == str(elsewhere / "mine.toml")
+    assert P.vehicle_params(dep["vehicle"]).planar.a_x == -0.3
+    with pytest.raises(P.ParamError, match="elsewhere/heavier.toml: no such parameter file"):  # --set: the cwd's
+        P.vehicle_params(config.load(tmp_path / "deploy" / "d.toml", ["vehicle.params_file=heavier.toml"])["vehicle"])
+    dep = config.load(tmp_path / "deploy" / "d.toml", [f"vehicle.params_file={tmp_path / 'deploy' / 'heavier.toml'}"])
+    with pytest.raises(P.ParamError, match=r"heavier.toml: \[physical\] describes a simulated blimp.*\[sim\] plant_params"):
+        P.vehicle_params(dep["vehicle"])
+
+
+def test_identify_merges_into_its_own_file_and_refuses_a_plant_file(tmp_path):
+    from apps.identify_cmd import IdentifyError, write_params
+
+    path = tmp_path / "params.toml"
+    write_params(path, {"altitude": {"base": "v2", "tau_nom": 0.05}, "fit": {"altitude_rms": 0.001}})
+    write_params(path, {"planar": {"base": "v2", "a_x": -0.3}, "fit": {"planar_rms": 0.002}})
+    loaded = P.load_param_file(path)
+    assert loaded["altitude"].tau_nom == 0.05 and loaded["planar"].a_x == -0.3  # the first fit kept
+    assert 'altitude_rms = 0.001' in path.read_text() and 'planar_rms = 0.002' in path.read_text()
+    plant = tmp_path / "plant.toml"
+    plant.write_text('[physical]\nbase = "v2"\nmass = 0.5\n[altitude]\nbase = "v2"\n')
+    with pytest.raises(IdentifyError, match=r"plant.toml: has \[physical\].*\[sim\] plant_params"):
+        write_params(plant, {"altitude": {"tau_nom": 0.05}})
+    assert "mass = 0.5" in plant.read_text()  # untouched

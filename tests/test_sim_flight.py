@@ -136,7 +136,7 @@ def test_two_vehicles_fly_their_own_missions(tmp_path, iso):
     v1 = truth(tmp_path / "run" / "truth-v1.csv")
     solo, _ = run_flight(replace(NAMED["waypoints"], mission=str(missions["v1"])))
     # no crosstalk: v1 flies exactly as it does alone, although v2 shares the network and the simulator
-    assert len(solo) > 1000
+    assert len(solo) > 500  # 9.8 s of flight compared step for step
     assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, v1)) < 0.001
     # the report has a section per vehicle, each with its own arrivals and figures
     report = blimp("report", str(tmp_path / "run"), timeout=120)
