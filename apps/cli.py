@@ -78,7 +78,17 @@ def cmd_experiment(args) -> int:
 def cmd_identify(args) -> int:
     from apps.identify_cmd import identify
 
-    return identify(args.kind, args.run_dirs, args.output, args.plots)
+    if args.gains and not args.output:
+        print("error: --gains writes the gains into the parameter file: give it with -o FILE", file=sys.stderr)
+        return 2
+    code = identify(args.kind, args.run_dirs, args.output, args.plots)
+    if code or not args.gains:
+        return code
+    if args.kind != "altitude":  # (4.18) cancels the model: K_p, K_d of e'' = -K_p e - K_d e' do not depend on it
+        print(f"gains: none to synthesise for {args.kind} (the Q law of chapter 4 cancels the model it is given)")
+        return 0
+    return cmd_gains(argparse.Namespace(vehicle="prototype", params=args.output, filter_decay=args.filter_decay,
+                                        controller_decay=args.controller_decay))
 
 
 def cmd_replay(args) -> int:
@@ -240,24 +250,50 @@ def cmd_gains(args) -> int:
     from blimp_core import gains, params
 
     model = params.ALTITUDE_SETS[args.vehicle]
+    if args.params:  # the identified model (thesis 3.4 after 2.6): its gains go into its file
+        try:
+            loaded = params.load_param_file(args.params)
+        except params.ParamError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        if "altitude" not in loaded:
+            print(f"error: {args.params}: no [altitude] table to synthesise for (blimp identify altitude ... -o "
+                  f"{args.params} writes one)", file=sys.stderr)
+            return 2
+        model = loaded["altitude"]
     try:
         filt = gains.synthesize_filter_gain(model, decay=args.filter_decay)
         ctrl = gains.synthesize_controller_gain(model, decay=args.controller_decay)
     except RuntimeError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    print(f"altitude gains for {args.vehicle} (cm units, as in the thesis)")
+    print(f"altitude gains for {args.params or args.vehicle} (cm units, as in the thesis)")
     print(gains.format_result(f"filter L, LMI (3.29) with decay {args.filter_decay}", filt, ""))
     print(gains.format_result(f"controller K_z, LMI (3.35) with decay {args.controller_decay}", ctrl, "per cm"))
     print(f"  K_z in SI: [{ctrl.gain[0] * 100:.4g}, {ctrl.gain[1] * 100:.4g}] per m, per m/s")
     checks = [filt, ctrl]
-    if args.vehicle == "prototype":
+    if args.vehicle == "prototype" and not args.params:  # the thesis's printed gains are the prototype's
         thesis_f = gains.check_filter(model, *gains.THESIS_FILTER)
         thesis_c = gains.check_controller(model, *gains.THESIS_CONTROLLER)
         print(gains.format_result("thesis (3.30)", thesis_f, ""))
         print(gains.format_result("thesis (3.36)", thesis_c, "per cm"))
         checks += [thesis_f, thesis_c]
-    return 0 if all(c.holds for c in checks) else 1
+    if not all(c.holds for c in checks):
+        return 1
+    if args.params:
+        from pathlib import Path
+
+        from apps.identify_cmd import IdentifyError, write_params
+
+        table = {"altitude_K": [round(k * gains.CM_PER_M, 6) for k in ctrl.gain], "altitude_L": [round(v, 6) for v in filt.gain],
+                 "filter_decay": args.filter_decay, "controller_decay": args.controller_decay}
+        try:
+            write_params(Path(args.params), {"gains": table})
+        except IdentifyError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        print(f"written: [gains] in {args.params} (the controllers fly them with [vehicle] params_file = that file)")
+    return 0
 
 
 def print_push_sweep(spec, results) -> int:
@@ -368,6 +404,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories of blimp experiment")
     p.add_argument("-o", "--output", help="parameter file to write (merged into it if it exists)")
     p.add_argument("--plots", help="folder for the figures (measured vs model)")
+    p.add_argument("--gains", action="store_true", help="then blimp gains --params on the -o file: 3.4's gains "
+                   "for the identified altitude model, into its [gains]")
+    p.add_argument("--filter-decay", type=float, default=0.3, help="with --gains: as blimp gains")
+    p.add_argument("--controller-decay", type=float, default=0.05, help="with --gains: as blimp gains")
     p.set_defaults(func=cmd_identify)
     p = sub.add_parser("replay", help="a run's recorded poses through the estimator, sequencer and controllers "
                                       "again: how the commands differ")
@@ -427,6 +467,8 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_status)
     p = sub.add_parser("gains", help="synthesise the altitude gains from the LMIs of 3.4 and check them")
     p.add_argument("--vehicle", choices=("prototype", "v2"), default="prototype")
+    p.add_argument("--params", metavar="FILE", help="instead: the [altitude] model of a parameter file (blimp "
+                   "identify -o), and the gains written into its [gains] when they hold")
     p.add_argument("--filter-decay", type=float, default=0.3, help="decay rate asked of the filter (1/s)")
     p.add_argument("--controller-decay", type=float, default=0.05, help="decay rate asked of the loop (1/s)")
     p.set_defaults(func=cmd_gains)

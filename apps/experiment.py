@@ -27,7 +27,8 @@ def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
     vehicle = node.deployment["vehicle"]
-    altitude_gains, planar_gains = gains_from_config(node.deployment["controllers"], vehicle["model"], vehicle["sensing"])
+    altitude_gains, planar_gains = gains_from_config(node.deployment["controllers"], vehicle["model"], vehicle["sensing"],
+                                                     params.gains)
     runs = plan(cfg["kind"], cfg["values"] or None, params.altitude.u_max)
     experiment = Experiment(runs, tuple(cfg["home"]), Volume.from_section(node.deployment["flight"]),
                             params.altitude, params.planar, period, altitude_gains, planar_gains, cfg["settle"],

@@ -52,7 +52,7 @@ def toml_value(value) -> str:
     return repr(float(value)) if isinstance(value, float) else str(value)
 
 
-WRITTEN = ("altitude", "planar", "fit")  # the tables of a controllers' parameter file ([vehicle] params_file)
+WRITTEN = ("altitude", "planar", "gains", "fit")  # a controllers' parameter file's tables ([vehicle] params_file)
 
 
 def write_params(path: Path, tables: dict[str, dict]) -> None:

@@ -178,7 +178,8 @@ def _models(deployment):
     from .params import vehicle_params
 
     params = vehicle_params(deployment["vehicle"])
-    gains = gains_from_config(deployment["controllers"], deployment["vehicle"]["model"], deployment["vehicle"]["sensing"])
+    gains = gains_from_config(deployment["controllers"], deployment["vehicle"]["model"], deployment["vehicle"]["sensing"],
+                              params.gains)
     return params, gains, 1.0 / deployment["controllers"]["rate"], deployment["failsafe"]["mocap_timeout"]
 
 

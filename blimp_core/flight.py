@@ -25,16 +25,28 @@ from .planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, 
 V2_ALTITUDE_GAINS = AltitudeGains(K=(178.5, 861.7))
 
 
-def gains_from_config(section: dict, model_name: str, sensing: str = "mocap") -> tuple[AltitudeGains, PlanarGains]:
-    """The controllers' gains from a deployment's [controllers] section (synthesised offline), the d_z
-    differentiator's speed from the altitude's noise (altitude_disturbance_scale 0) for `sensing`."""
-    altitude = V2_ALTITUDE_GAINS if model_name == "v2" else AltitudeGains()
+def with_altitude_gains(gains: AltitudeGains, given: dict) -> AltitudeGains:
+    """`gains` with altitude_K (per m, per m/s) and altitude_L of `given` where it sets them (2 numbers each)."""
     for key, field_name in (("altitude_K", "K"), ("altitude_L", "L")):
-        value = section[key]
+        value = given.get(key)
         if value:
             if len(value) != 2:
-                raise ValueError(f"[controllers] {key}: expected 2 numbers, got {value}")
-            altitude = replace(altitude, **{field_name: tuple(value)})
+                raise ValueError(f"{key}: expected 2 numbers, got {list(value)}")
+            gains = replace(gains, **{field_name: tuple(value)})
+    return gains
+
+
+def gains_from_config(section: dict, model_name: str, sensing: str = "mocap",
+                      file_gains: dict | None = None) -> tuple[AltitudeGains, PlanarGains]:
+    """The controllers' gains (synthesised offline): a deployment's [controllers] altitude_K, altitude_L,
+    else its parameter file's [gains] (`file_gains`: blimp gains --params, for the identified model), else
+    the vehicle's by name; the d_z differentiator's speed from the altitude's noise (altitude_disturbance_scale
+    0) for `sensing`."""
+    by_name = V2_ALTITUDE_GAINS if model_name == "v2" else AltitudeGains()
+    try:
+        altitude = with_altitude_gains(with_altitude_gains(by_name, file_gains or {}), section)
+    except ValueError as err:
+        raise ValueError(f"[controllers] {err}") from None
     scale = section["altitude_disturbance_scale"] or disturbance_scale_for(
         section["altitude_noise"] or SENSING_NOISE[sensing], section["rate"])
     altitude = replace(disturbance_scaled(altitude, scale), window=section["altitude_window"])

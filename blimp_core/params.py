@@ -13,7 +13,7 @@ Switching index sigma of (3.3): 1: u_z >= 0, z_dot >= 0; 2: u_z >= 0, z_dot < 0;
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -221,9 +221,14 @@ def load_param_file(path: str | Path) -> dict[str, Any]:
         if base_name is not None and base_name not in sets:
             raise ParamError(f"{path}: [{name}] base: unknown set {base_name!r} (known: {', '.join(sets)})")
         out[name] = _from_table(cls, table, f"{path}: [{name}]", sets.get(base_name))
+    if "gains" in raw:
+        gains = raw.pop("gains")
+        if not isinstance(gains, dict):
+            raise ParamError(f"{path}: [gains] must be a table")
+        out["gains"] = _gains_table(gains, f"{path}: [gains]")
     for name in raw:
         if name != "fit":  # fit quality, written by identification, informative only
-            raise ParamError(f"{path}: unknown table [{name}] (known: altitude, planar, physical, fit)")
+            raise ParamError(f"{path}: unknown table [{name}] (known: altitude, planar, physical, gains, fit)")
     return out
 
 
@@ -235,6 +240,26 @@ class VehicleParams:
     altitude: AltitudeModel
     planar: PlanarModel | None
     physical: BlimpPhysical | None
+    gains: dict = field(default_factory=dict)  # a parameter file's [gains] (blimp gains --params): altitude_K, altitude_L
+
+
+GAIN_KEYS = {"altitude_K": 2, "altitude_L": 2, "filter_decay": 0, "controller_decay": 0}  # lists of 2, or numbers
+
+
+def _gains_table(table: dict[str, Any], where: str) -> dict[str, Any]:
+    """[gains]: altitude_K (per m, per m/s) and altitude_L (of (3.25)) as 2 numbers each, and the decay rates
+    they were synthesised for (informative)."""
+    out = {}
+    for key, value in table.items():
+        if key not in GAIN_KEYS:
+            raise ParamError(f"{where}: unknown key {key!r} (known: {', '.join(GAIN_KEYS)})")
+        n = GAIN_KEYS[key]
+        numbers = value if n else [value]
+        if (not isinstance(numbers, list) or len(numbers) != max(n, 1)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in numbers)):
+            raise ParamError(f"{where} {key}: expected {f'{n} numbers' if n else 'a number'}, got {value!r}")
+        out[key] = tuple(float(v) for v in numbers) if n else float(value)
+    return out
 
 
 MODEL_SETS = {"prototype": VehicleParams(PROTOTYPE_ALTITUDE, None, None),
@@ -262,5 +287,9 @@ def plant_params(vehicle: dict[str, Any], sim: dict[str, Any]) -> VehicleParams:
     params_file does not enter it (an identified model is a guess at the plant, not the plant)."""
     chosen = MODEL_SETS[vehicle["model"]]
     if sim["plant_params"]:
-        chosen = replace(chosen, **load_param_file(sim["plant_params"]))
+        loaded = load_param_file(sim["plant_params"])
+        if "gains" in loaded:
+            raise ParamError(f"{sim['plant_params']}: [gains] are the controllers': name this file in [vehicle] "
+                             "params_file ([sim] plant_params describes the simulated blimp)")
+        chosen = replace(chosen, **loaded)
     return chosen

@@ -606,7 +606,7 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     """Fly a mission on the 6-DOF V2 plant, composed in-process from the pieces the processes run:
     mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
     from .estimator import PoseEstimator
-    from .flight import V2_ALTITUDE_GAINS, FlightController, FreshChain, disturbance_scale_for
+    from .flight import V2_ALTITUDE_GAINS, FlightController, FreshChain, disturbance_scale_for, with_altitude_gains
     from .mission import Sequencer, load_mission
     from .mocap import PoseGate
     from .params import plant_params, vehicle_params
@@ -625,7 +625,8 @@ def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer
     period = 1.0 / spec.rate
     gate, estimator = PoseGate(), PoseEstimator()
     models = vehicle_params({"model": "v2", "params_file": spec.params_file})
-    altitude_gains = disturbance_scaled(V2_ALTITUDE_GAINS, disturbance_scale_for(spec.mocap_noise, spec.rate))  # as the stack's
+    altitude_gains = disturbance_scaled(with_altitude_gains(V2_ALTITUDE_GAINS, models.gains),  # as the stack's
+                                        disturbance_scale_for(spec.mocap_noise, spec.rate))
     controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period, altitude_gains),
                             spec.failsafe.mocap_timeout)
     failsafe, held = Failsafe(spec.failsafe), (0.0, 0.0, 0.0, 0.0)

@@ -125,7 +125,8 @@ SYSTEM_TESTS = {"test_doctor_passes_against_the_emulators_and_says_what_to_fix_w
                 "test_the_noisy_altitude_scenario_file", "test_the_push_sweep_scenario_file",
                 "test_a_square_with_a_90_degree_turn_at_each_corner",
                 "test_scenario_command_runs_a_planar_scenario", "test_scenario_command_writes_csv_and_plot",
-                "test_blimp_gains_command"}
+                "test_blimp_gains_command",
+                "test_gains_synthesised_for_an_identified_model_go_into_its_file_and_the_controllers_fly_them"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -326,3 +326,39 @@ def test_the_noisy_altitude_scenario_file():
     auto = settled_rms(run_altitude(spec))
     assert auto < 0.5 * settled_rms(run_altitude(replace(spec, gains=AltitudeGains())))
     assert auto < 0.5 * settled_rms(run_altitude(replace(spec, compensation=False)))
+
+
+def test_gains_synthesised_for_an_identified_model_go_into_its_file_and_the_controllers_fly_them(tmp_path):
+    """Issue 22: `blimp gains --params FILE` solves 3.4's LMIs for the file's [altitude] (what blimp identify
+    wrote) and writes [gains]; the controllers take them from [vehicle] params_file ([controllers] altitude_K
+    still overrides, the vehicle's by name is the fallback). A blimp whose vertical motors are 20 % weaker gets
+    a larger K_z than V2's for the same decay."""
+    from blimp_core import config
+    from blimp_core.flight import V2_ALTITUDE_GAINS, gains_from_config
+
+    weaker = tmp_path / "weaker.toml"
+    b = [round(0.8 * v, 8) for v in params.V2_ALTITUDE.b]
+    weaker.write_text(f'[altitude]\nbase = "v2"\nb = {b}\n\n[fit]\naltitude_rms = 0.001\n')
+    result = blimp("gains", "--params", str(weaker), "--controller-decay", "0.2", timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert f"written: [gains] in {weaker}" in result.stdout
+    loaded = params.load_param_file(weaker)
+    assert loaded["altitude"].b == pytest.approx(tuple(b)) and "altitude_rms = 0.001" in weaker.read_text()
+    K, L = loaded["gains"]["altitude_K"], loaded["gains"]["altitude_L"]
+    expected = gains.synthesize_controller_gain(loaded["altitude"], decay=0.2)
+    assert K == pytest.approx(tuple(100 * expected.gain), rel=1e-4) and len(L) == 2
+    assert K[0] > V2_ALTITUDE_GAINS.K[0]  # weaker motors, more command per cm
+    section = config.load("deploy/sim.toml")["controllers"]
+    flown, _ = gains_from_config(section, "v2", file_gains=params.vehicle_params(
+        {"model": "v2", "params_file": str(weaker)}).gains)
+    assert flown.K == K and flown.L == L
+    overridden, _ = gains_from_config({**section, "altitude_K": [1.0, 2.0]}, "v2", file_gains=loaded["gains"])
+    assert overridden.K == (1.0, 2.0) and overridden.L == L
+    assert gains_from_config(section, "v2")[0].K == V2_ALTITUDE_GAINS.K  # no file: by name
+    # a file without an altitude model, or with a bad [gains], is refused naming it
+    (tmp_path / "planar.toml").write_text('[planar]\nbase = "v2"\n')
+    result = blimp("gains", "--params", str(tmp_path / "planar.toml"))
+    assert result.returncode == 2 and "no [altitude] table" in result.stderr
+    (tmp_path / "bad.toml").write_text('[gains]\naltitude_K = [1.0]\n')
+    with pytest.raises(params.ParamError, match=r"bad.toml: \[gains\] altitude_K: expected 2 numbers"):
+        params.load_param_file(tmp_path / "bad.toml")

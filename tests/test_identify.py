@@ -126,9 +126,13 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
     rows, meta = read_record(run, 0)
     assert meta["kind"] == "altitude-steps" and {r["phase"] for r in rows} >= {"run", "brake", "position"}
     out = tmp_path / "params.toml"
-    fitted = blimp("identify", "altitude", str(run), "-o", str(out), "--plots", str(tmp_path / "figures"))
+    fitted = blimp("identify", "altitude", str(run), "-o", str(out), "--plots", str(tmp_path / "figures"), "--gains",
+                   "--controller-decay", "0.2", timeout=120)
     assert fitted.returncode == 0, fitted.stdout + fitted.stderr
     model = load_param_file(out)["altitude"]
+    # --gains: 3.4's LMIs solved for the identified model, written beside it (the controllers fly them)
+    assert f"written: [gains] in {out}" in fitted.stdout and load_param_file(out)["gains"]["controller_decay"] == 0.2
+    assert blimp("identify", "altitude", str(run), "--gains").returncode == 2  # where to? needs -o
     assert close(model.b[0], TRUE.b_z_up) and close(model.b[2], TRUE.b_z_down)
     assert abs(model.tau_nom - V2_PHYSICAL.motor_lag) <= SAMPLE + 1e-9  # rounded to the control period
     assert close(model.a[0], TRUE.a_z, 0.2) and close(model.a[1], TRUE.a_z, 0.2)
