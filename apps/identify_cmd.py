@@ -118,16 +118,22 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         quality = {"altitude_runs": len(r.fits), "altitude_rms_m": max(f.rms for f in r.fits), "tau_fitted_s": r.tau,
                    "altitude_b_spread": max(spread([f.b for f in r.fits if f.n > 0]),
                                             spread([f.b for f in r.fits if f.n < 0]))}
-        lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} 1/s, b = {f.b:.4e} m/s^2, tau = {f.tau:.3f} s, "
-                 f"rms {1000 * f.rms:.2f} mm ({f.samples} samples)" for f in r.fits]
-        report = "\n".join([f"altitude (2.31), {len(r.fits)} steps:"] + lines + [
-            f"  a(z' >= 0) = {r.a_up:+.5f}, a(z' < 0) = {r.a_down:+.5f} 1/s; b(u >= 0) = {r.b_pos:.4e}, "
-            f"b(u < 0) = {r.b_neg:.4e} m/s^2; tau = {r.tau:.3f} s"])
+        lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} +- {1.96 * f.sd[0]:.5f} 1/s, b = {f.b:.4e} +- {1.96 * f.sd[1]:.1e} "
+                 f"m/s^2, tau = {f.tau:.3f} +- {1.96 * f.sd[2]:.3f} s, rms {1000 * f.rms:.2f} mm ({f.samples} samples, "
+                 f"condition {f.condition:.0f})" for f in r.fits]
+        half = r.intervals()
+        values = {"a_up": r.a_up, "a_down": r.a_down, "b_pos": r.b_pos, "b_neg": r.b_neg, "tau": r.tau}
+        quality.update({f"{name}_95": half[name] for name in half})
+        table = [f"  {name:6} = {value:+.5g} +- {half[name]:.2g} (95 %)" for name, value in values.items()]
+        report = "\n".join([f"altitude (2.31), {len(r.fits)} steps (+-: 95 % intervals from each fit's Jacobian):"]
+                           + lines + ["  Table 2.1 (the steps averaged by sign; +-: the larger of the fits' own "
+                                      "errors and their scatter):"] + table + poorly_determined(values, half, r, period))
         return {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}, report, r
     r = identify_planar(rows, "forward" if kind == "planar" else "spin")
-    gains = "\n".join(f"  {'u' if kind == 'planar' else 'v'} = {g.value:+6.0f}: {g.gain.value:.4e} "
-                      f"(rms {1000 * g.gain.rms:.2f} {'mm' if kind == 'planar' else 'mrad'})" for g in r.gains)
-    decays = ", ".join(f"{d.value:+.4f}" for d in r.decays)
+    gains = "\n".join(f"  {'u' if kind == 'planar' else 'v'} = {g.value:+6.0f}: {g.gain.value:.4e} +- "
+                      f"{1.96 * g.gain.sd:.1e} (rms {1000 * g.gain.rms:.2f} {'mm' if kind == 'planar' else 'mrad'})"
+                      for g in r.gains)
+    decays = ", ".join(f"{d.value:+.4f} +- {1.96 * d.sd:.4f}" for d in r.decays)
     if kind == "planar":
         table = {"base": "v2", "a_x": r.a, "a_y": r.a, "b_pos": r.b_pos, "b_neg": r.b_neg}
         report = (f"planar (2.32): a_x = a_y = {r.a:+.4f} 1/s (decays {decays}); b(u >= 0) = {r.b_pos:.4e}, "
@@ -141,6 +147,27 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
                   f"(v > 0: {r.b_pos:.4e}, v < 0: {r.b_neg:.4e})\n{gains}")
         quality = {"yaw_runs": len(r.gains), "yaw_b_spread": spread([g.gain.value for g in r.gains])}
     return {"planar": table, "fit": quality}, report, r
+
+
+POORLY = 0.10  # a 95 % interval wider than this share of the value: the parameter is poorly determined
+
+
+def poorly_determined(values: dict[str, float], half: dict[str, float], r, period: float) -> list[str]:
+    """What the altitude fit cannot tell, and which experiment would: a parameter is poorly determined
+    when its 95 % interval is wider than POORLY of its value."""
+    out = []
+    for name, value in values.items():
+        if value and half[name] > POORLY * abs(value):
+            if name.startswith("a"):
+                longest = max(f.samples for f in r.fits) * period
+                fix = (f"steps longer against the time constant 1/|a| = {1 / abs(value):.0f} s (these are "
+                       f"~{longest:.0f} s), or more of them")
+            elif name.startswith("b"):
+                fix = "more steps of that sign, or larger ones (--values)"
+            else:
+                fix = "larger steps (the delay shows where a big step's response starts)"
+            out.append(f"  POORLY DETERMINED: {name} (+-{100 * half[name] / abs(value):.0f} %): {fix}")
+    return out
 
 
 def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:

@@ -61,6 +61,22 @@ class StepFit:
     z0: float = 0.0  # m, z at the record's start
     v0: float = 0.0  # m/s, z' there
     other: tuple[float, float] | None = None  # (a, b) of the opposite mode, as fitted with
+    sd: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # standard errors of a, b, tau (fit_sd)
+    condition: float = math.nan  # of the fit's scaled Jacobian (informative; not comparable across records)
+
+
+def fit_sd(jacobian: np.ndarray, residual: np.ndarray) -> tuple[np.ndarray, float]:
+    """Standard errors of a least-squares fit's parameters from its Jacobian J at the solution: the
+    covariance s^2 (J^T J)^-1 with s^2 = |r|^2 / (m - p) (the residual variance), and the condition
+    number of J. A parameter whose error the others can take up (a slow a_z against b_z on short
+    steps) shows as a large interval; one the record does not depend on at all, as an infinite one."""
+    m, p = jacobian.shape
+    s2 = float(residual @ residual) / max(m - p, 1)
+    cov = s2 * np.linalg.pinv(jacobian.T @ jacobian)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    norms = np.linalg.norm(jacobian, axis=0)
+    sd[norms <= 1e-12 * norms.max()] = math.inf  # the record does not depend on it at all: not determined
+    return sd, float(np.linalg.cond(jacobian))
 
 
 def altitude_response(t: np.ndarray, u: np.ndarray, z0: float, v0: float, a: tuple[float, float],
@@ -134,8 +150,10 @@ def fit_altitude_step(t: np.ndarray, z: np.ndarray, u: np.ndarray, n: float,
                                   ftol=1e-10, max_nfev=600))
     fit = min(fits, key=lambda f: f.cost)
     z_0, v_0, a, b, tau = fit.x * scale
+    sd, condition = fit_sd(fit.jac, fit.fun)
+    sd = sd * scale
     return StepFit(float(n), float(a), float(b), float(abs(tau)), float(np.sqrt(np.mean(fit.fun**2))), len(t),
-                   float(z_0), float(v_0), other)
+                   float(z_0), float(v_0), other, (float(sd[2]), float(sd[3]), float(sd[4])), condition)
 
 
 def step_model(fit: StepFit, t: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -152,6 +170,7 @@ class LinearFit:
     value: float
     rms: float  # of the position residual (m or rad)
     samples: int
+    sd: float = math.nan  # standard error of value (fit_sd)
 
 
 def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
@@ -167,7 +186,8 @@ def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
         return np.concatenate([p[1 + 2 * i] + p[2 + 2 * i] * ramp - y for i, y in enumerate(ys)])
 
     fit = least_squares(residual, x0, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=2000)
-    return LinearFit(float(fit.x[0]), float(np.sqrt(np.mean(fit.fun**2))), len(fit.fun))
+    sd, _ = fit_sd(fit.jac, fit.fun)
+    return LinearFit(float(fit.x[0]), float(np.sqrt(np.mean(fit.fun**2))), len(fit.fun), float(sd[0]))
 
 
 def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarray, float]]) -> LinearFit:
@@ -190,7 +210,18 @@ def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarr
     if not np.any(A[:, 0]):
         raise ValueError("a gain fit needs a non-zero command (and, for b, a heading that projects on x or y)")
     p, *_ = np.linalg.lstsq(A, y, rcond=None)
-    return LinearFit(float(p[0]), float(np.sqrt(np.mean((A @ p - y) ** 2))), len(y))
+    sd, _ = fit_sd(A, A @ p - y)  # linear: the Jacobian is A
+    return LinearFit(float(p[0]), float(np.sqrt(np.mean((A @ p - y) ** 2))), len(y), float(sd[0]))
+
+
+def mean_interval(values: list[float], sds: list[float]) -> float:
+    """The standard error of the mean of several fits of one parameter: the larger of what their own
+    errors give (sqrt(sum sd^2) / n) and what their scatter says (std / sqrt n): runs that disagree
+    by more than each fit's error say the model leaves something out."""
+    n = len(values)
+    own = math.sqrt(sum(sd * sd for sd in sds)) / n
+    scatter = float(np.std(values, ddof=1)) / math.sqrt(n) if n > 1 else math.inf
+    return max(own, scatter)
 
 
 def spread(values: list[float]) -> float:
@@ -244,6 +275,14 @@ class AltitudeResult:
     b_neg: float
     tau: float
     fits: tuple[StepFit, ...]
+
+    def intervals(self) -> dict[str, float]:
+        """Half-widths of the 95 % intervals (1.96 standard errors, mean_interval) of a_up, a_down, b_pos,
+        b_neg and tau."""
+        up, down = [f for f in self.fits if f.n > 0], [f for f in self.fits if f.n < 0]
+        return {name: 1.96 * mean_interval([getattr(f, attr) for f in fits], [f.sd[i] for f in fits])
+                for name, attr, i, fits in (("a_up", "a", 0, up), ("a_down", "a", 0, down), ("b_pos", "b", 1, up),
+                                            ("b_neg", "b", 1, down), ("tau", "tau", 2, self.fits))}
 
     def model_table(self, u_max: int, period: float) -> dict:
         """[altitude] of a parameter file, in the sigma order of blimp_core/params.py; the delay to

@@ -154,3 +154,31 @@ def test_a_record_with_one_sign_only_is_refused():
              "z": 1.0 + 1e-4 * k, "psi": 0.0, "u_z": 50.0, "u": 0.0, "v": 0.0} for k in range(300)]
     with pytest.raises(ValueError, match="steps of both signs"):
         identify_altitude(rows)
+
+
+def test_each_fit_says_how_well_it_determines_its_parameters():
+    """Issue 22: a_z came out +18 % while every fit matched its record to 1 mm: the intervals show it.
+    Steps simulated by (2.31) with 1 mm of noise: the true values lie in the 95 % intervals; a step short
+    against the time constant determines a much worse than a long one, and `blimp identify` says so."""
+    from apps.identify_cmd import poorly_determined
+    from blimp_core.identify import AltitudeResult, fit_altitude_step, step_response
+
+    rng = np.random.default_rng(1)
+    a, b, tau = -0.05, 8e-4, 0.05
+
+    def fitted(seconds: float, n: float):  # a second at rest (u = 0), then the step
+        t = np.arange(0.0, 1.0 + seconds, SAMPLE)
+        z = step_response(t - 1.0, 1.5, n, a, b, tau) + rng.normal(0.0, 0.001, t.size)
+        return fit_altitude_step(t, z, np.where(t < 1.0 - 1e-9, 0.0, n), n)
+
+    long, short = fitted(40.0, 300.0), fitted(5.0, 300.0)
+    for fit in (long, short):
+        assert abs(fit.a - a) <= 1.96 * fit.sd[0] + 1e-9 and abs(fit.b - b) <= 1.96 * fit.sd[1]
+        assert abs(fit.tau - tau) <= max(1.96 * fit.sd[2], SAMPLE)
+    assert short.sd[0] > 5 * long.sd[0]
+    down = fitted(5.0, -300.0)
+    result = AltitudeResult(short.a, down.a, short.b, down.b, tau, (short, down))
+    half = result.intervals()
+    assert half["a_up"] > 0.1 * abs(short.a)  # two short steps: a is not determined
+    said = poorly_determined({"a_up": result.a_up, "b_pos": result.b_pos}, half, result, SAMPLE)
+    assert any("POORLY DETERMINED: a_up" in line and "time constant 1/|a| = 20 s" in line for line in said)
