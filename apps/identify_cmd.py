@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 
 from blimp_core.experiments import COLUMNS
-from blimp_core.identify import BEFORE, identify_altitude, identify_planar, spread, step_model
+from blimp_core.identify import BEFORE, held_out_errors, identify_altitude, identify_planar, spread, step_model
 
 EXPERIMENT_OF = {"altitude": "altitude-steps", "planar": "forward", "yaw": "spin"}
 
@@ -121,6 +121,12 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} +- {1.96 * f.sd[0]:.5f} 1/s, b = {f.b:.4e} +- {1.96 * f.sd[1]:.1e} "
                  f"m/s^2, tau = {f.tau:.3f} +- {1.96 * f.sd[2]:.3f} s, rms {1000 * f.rms:.2f} mm ({f.samples} samples, "
                  f"condition {f.condition:.0f})" for f in r.fits]
+        held_out = held_out_errors(rows, r)
+        predicted = [e for _, e in held_out if e is not None]
+        if predicted:
+            quality["altitude_heldout_rms_m"] = max(predicted)
+        lines += ["  held out (each step predicted by the others' Table 2.1): " + ", ".join(
+            f"N = {n:+.0f}: {'-' if e is None else f'{1000 * e:.1f} mm'}" for n, e in held_out)]
         half = r.intervals()
         values = {"a_up": r.a_up, "a_down": r.a_down, "b_pos": r.b_pos, "b_neg": r.b_neg, "tau": r.tau}
         quality.update({f"{name}_95": half[name] for name in half})

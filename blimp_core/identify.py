@@ -292,28 +292,57 @@ class AltitudeResult:
                 "tau_nom": round(round(self.tau / period) * period, 9), "u_max": u_max}
 
 
-def identify_altitude(rows: list[dict]) -> AltitudeResult:
-    """Every step of the record fitted (fit_altitude_step), then averaged by sign as the thesis does;
-    the delay weighted by N^2 (a big step shows where the delay ends far more sharply)."""
+def altitude_segments(rows: list[dict]) -> list[tuple[float, list[dict]]]:
+    """Each altitude step of a record as (N, its rows with the BEFORE s that precede it)."""
     segments = [(run.value, run.before + run.rows) for run in recorded_runs(rows, "altitude")]
     if not any(n > 0 for n, _ in segments) or not any(n < 0 for n, _ in segments):
         raise ValueError(f"the altitude fit needs steps of both signs (got N = {[n for n, _ in segments]})")
+    return segments
+
+
+def table_2_1(fits: list[StepFit]) -> AltitudeResult:
+    """The step fits averaged by sign as the thesis does; the delay weighted by N^2 (a big step shows
+    where the delay ends far more sharply)."""
+    mean = lambda xs: float(sum(xs) / len(xs))  # noqa: E731
+    up, down = [f for f in fits if f.n > 0], [f for f in fits if f.n < 0]
+    tau = sum(f.n**2 * f.tau for f in fits) / sum(f.n**2 for f in fits)
+    return AltitudeResult(mean([f.a for f in up]), mean([f.a for f in down]), mean([f.b for f in up]),
+                          mean([f.b for f in down]), float(tau), tuple(fits))
+
+
+def identify_altitude(rows: list[dict]) -> AltitudeResult:
+    """Every step of the record fitted (fit_altitude_step), then Table 2.1 (table_2_1)."""
+    segments = altitude_segments(rows)
 
     def fit_all(other_of):
         return [fit_altitude_step(column(seg, "t"), column(seg, "z"), column(seg, "u_z"), n, other_of(n),
                                   unfitted=BEFORE - FITTED_BEFORE) for n, seg in segments]
 
-    def combine(fits):
-        mean = lambda xs: float(sum(xs) / len(xs))  # noqa: E731
-        up, down = [f for f in fits if f.n > 0], [f for f in fits if f.n < 0]
-        tau = sum(f.n**2 * f.tau for f in fits) / sum(f.n**2 for f in fits)
-        return AltitudeResult(mean([f.a for f in up]), mean([f.a for f in down]), mean([f.b for f in up]),
-                              mean([f.b for f in down]), float(tau), tuple(fits))
-
     # twice: the second time the part of each record in the other mode (the closed-loop second before
     # a step often moves the other way) is driven by that mode's values from the first pass
-    first = combine(fit_all(lambda n: None))
-    return combine(fit_all(lambda n: (first.a_down, first.b_neg) if n > 0 else (first.a_up, first.b_pos)))
+    first = table_2_1(fit_all(lambda n: None))
+    return table_2_1(fit_all(lambda n: (first.a_down, first.b_neg) if n > 0 else (first.a_up, first.b_pos)))
+
+
+def held_out_errors(rows: list[dict], result: AltitudeResult) -> list[tuple[float, float | None]]:
+    """Cross-validation: each step predicted by Table 2.1 from the *other* steps ((2.30) driven by its
+    recorded commands from its measured start), as (N, rms in m over the part a fit uses); None where no
+    other step of its sign is left to predict it with."""
+    out = []
+    for k, (n, seg) in enumerate(altitude_segments(rows)):
+        others = [f for i, f in enumerate(result.fits) if i != k]
+        if not any(f.n * n > 0 for f in others):
+            out.append((n, None))
+            continue
+        model = table_2_1(others)
+        t, z, u = column(seg, "t"), column(seg, "z"), column(seg, "u_z")
+        t = t - t[0]
+        z0 = float(np.mean(z[:3]))
+        v0 = float(np.polyfit(t[:50], z[:50], 1)[0]) if len(t) > 50 else 0.0
+        predicted = altitude_response(t, u, z0, v0, (model.a_up, model.a_down), (model.b_pos, model.b_neg), model.tau)
+        used = t >= BEFORE - FITTED_BEFORE
+        out.append((n, float(np.sqrt(np.mean((predicted - z)[used] ** 2)))))
+    return out
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ on simulated blimps, fitted by blimp_core/identify.py, against the parameters th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -57,8 +59,13 @@ def v2_experiment(kind: str, seed: int = 0) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def v2_identified(tmp_path_factory):
-    altitude = identify_altitude(v2_experiment("altitude-steps"))
+def v2_steps():
+    return v2_experiment("altitude-steps")
+
+
+@pytest.fixture(scope="module")
+def v2_identified(tmp_path_factory, v2_steps):
+    altitude = identify_altitude(v2_steps)
     forward = identify_planar(v2_experiment("forward"), "forward")
     spin = identify_planar(v2_experiment("spin"), "spin")
     path = tmp_path_factory.mktemp("identified") / "v2.toml"
@@ -75,6 +82,22 @@ def test_v2_altitude_parameters_and_delay_are_recovered(v2_identified):
     assert close(altitude.b_pos, TRUE.b_z_up) and close(altitude.b_neg, TRUE.b_z_down)
     assert abs(altitude.tau - V2_PHYSICAL.motor_lag) <= SAMPLE  # the lag of the motors acts as a delay
     assert all(f.rms < 0.002 for f in altitude.fits)  # the model explains every step to the mocap noise
+
+
+def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
+    """Cross-validation (issue 22): each of the six steps predicted by Table 2.1 fitted on the other five,
+    from its measured start: within 1 cm (the fits themselves match to the 1 mm of noise; what the
+    prediction adds is the measured initial rate and the other steps' a, b); the true values lie in the
+    95 % intervals of Table 2.1 (a the V2's plant's linear part: its quadratic damping lies outside the model)."""
+    from blimp_core.identify import held_out_errors
+
+    altitude, _, _, _ = v2_identified
+    held_out = held_out_errors(v2_steps, altitude)
+    assert [n for n, _ in held_out] == [f.n for f in altitude.fits]
+    assert all(e is not None and e < 0.01 for _, e in held_out), held_out
+    half = altitude.intervals()
+    assert abs(altitude.b_pos - TRUE.b_z_up) <= half["b_pos"] + 0.01 * TRUE.b_z_up
+    assert all(0 < half[k] < math.inf for k in half)
 
 
 def test_v2_planar_and_yaw_parameters_are_recovered(v2_identified):
