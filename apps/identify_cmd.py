@@ -11,6 +11,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
+
 from blimp_core.experiments import COLUMNS
 from blimp_core.identify import BEFORE, held_out_errors, identify_altitude, identify_planar, spread, step_model
 
@@ -190,32 +192,86 @@ def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     made = []
     if kind == "altitude":
+        from blimp_core.identify import held_out_predictions
+
         runs = recorded_runs(rows, "altitude")
-        fig, axes = plt.subplots((len(runs) + 1) // 2, 2, figsize=(10, 2.6 * ((len(runs) + 1) // 2)), squeeze=False)
-        for ax, run, f in zip(axes.flat, runs, r.fits):
+        fig, axes = plt.subplots((len(runs) + 1) // 2, 2, figsize=(10, 2.8 * ((len(runs) + 1) // 2)), squeeze=False)
+        for ax, run, f, held in zip(axes.flat, runs, r.fits, held_out_predictions(rows, r)):
             seg = run.before + run.rows
             t = column(seg, "t") - run.rows[0]["t"]  # 0 at the step
             z = column(seg, "z")
-            ax.plot(t, z - z[0], label="z_meas")
-            ax.plot(t, step_model(f, t, column(seg, "u_z")) - z[0], "--", label="z_nom (2.30)")
+            model = step_model(f, t, column(seg, "u_z"))
+            ax.plot(t, z - z[0], label="z measured")
+            ax.plot(t, model - z[0], "--", label="z model (2.30), this step's fit")
+            if held is not None:
+                ax.plot(t, held - z[0], ":", label="z predicted by the other steps")
+            residual = ax.twinx()
+            residual.plot(t, 1000 * (z - model), color="grey", lw=0.5, alpha=0.6)
+            residual.set_ylabel("measured - fit (mm)", fontsize=8, color="grey")
+            ax.set_zorder(residual.get_zorder() + 1)  # the curves over the residual
+            ax.patch.set_visible(False)
             ax.axvline(0.0, color="grey", linewidth=0.5)
             ax.set_xlim(-BEFORE, t[-1])
-            ax.set_title(f"N = {f.n:+.0f}: a {f.a:+.4f}, b {f.b:.2e}, tau {f.tau:.2f} s", fontsize=9)
-            ax.set_xlabel("t (s)")
+            ax.set_title(f"N = {f.n:+.0f}: a {f.a:+.4f} 1/s, b {f.b:.2e} m/s^2, tau {f.tau:.2f} s", fontsize=9)
+            ax.set_xlabel("t from the step (s)")
             ax.set_ylabel("z - z(0) (m)")
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=7, loc="upper left")
         path = folder / "identify-altitude.png"
     else:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        ax.bar([f"{g.value:+.0f}" for g in r.gains], [g.gain.value for g in r.gains])
-        for level in (r.b_pos, r.b_neg):
-            ax.axhline(level, linestyle="--", color="k")
-        ax.set_xlabel("u" if kind == "planar" else "v")
-        ax.set_ylabel("b" if kind == "planar" else "b_psi")
-        ax.set_title(f"{kind}: gain per run (Tables 2.3, 2.4); a = {r.a:+.4f} 1/s")
+        fig = planar_figure(plt, kind, rows, r)
         path = folder / f"identify-{kind}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
     made.append(path)
     return made
+
+
+def planar_figure(plt, kind: str, rows: list[dict], r):
+    """Measured vs model for every run of the forward or spin experiment, and the residual beside it:
+    the free decays against y'' = a y' with the a they gave, the constant runs against (2.32) / (2.33)
+    with the b each gave (its curve from the run's start; the thesis's Figure 2.7, for the plane)."""
+    import math
+
+    from blimp_core.identify import column, decay_curves, gain_curves, recorded_runs
+
+    runs = recorded_runs(rows, "forward" if kind == "planar" else "spin")
+    unit, small = ("m", "mm") if kind == "planar" else ("rad", "mrad")
+    fig, axes = plt.subplots(len(runs), 2, figsize=(11, 2.2 * len(runs)), squeeze=False,
+                             gridspec_kw={"width_ratios": (3, 1)})
+    for (ax, res), run in zip(axes, runs):
+        coast = [row for row in run.rows if row["phase"] == "coast"]
+        if coast:  # a push and its free decay: the decay is what was fitted
+            t = column(coast, "t")
+            names = ("x", "y") if kind == "planar" else ("psi",)
+            fit, curves = decay_curves(t, *(column(coast, n) for n in names))
+            what = f"free decay after {run.value:+.0f}: a = {fit.value:+.4f} +- {1.96 * fit.sd:.4f} 1/s"
+        else:
+            t, psi = column(run.rows, "t"), column(run.rows, "psi")
+            if kind == "planar":
+                heading = float(np.mean(psi[:20]))
+                names, cs = ("x", "y"), (math.cos(heading), math.sin(heading))
+            else:
+                names, cs = ("psi",), (-1.0,)
+            fit, curves = gain_curves(t, r.a, run.value, [(column(run.rows, n), c) for n, c in zip(names, cs)])
+            symbol = "b" if kind == "planar" else "b_psi"
+            what = (f"{'u' if kind == 'planar' else 'v'} = {run.value:+.0f}: {symbol} = {fit.value:.3e} +- "
+                    f"{1.96 * fit.sd:.1e} {'m/s^2' if kind == 'planar' else 'rad/s^2'} per unit (a = {r.a:+.4f})")
+        t0 = t - t[0]
+        for name, curve in zip(names, curves):
+            measured = column(coast or run.rows, name)
+            ax.plot(t0, measured, label=f"{name} measured")
+            ax.plot(t0, curve, "--", label=f"{name} model")
+            res.plot(t0, 1000 * (measured - curve), lw=0.8, label=name)
+        ax.set_title(what, fontsize=9)
+        ax.set_ylabel(f"{'/'.join(names)} ({unit})")
+        ax.legend(fontsize=7, loc="best")
+        res.set_ylabel(f"measured - model ({small})")
+        res.legend(fontsize=7, loc="best")
+        res.axhline(0.0, color="grey", lw=0.5)
+        ax.grid(alpha=0.3)
+        res.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t in the run (s)")
+    fig.suptitle(f"{kind}: measured vs model per run ({len(runs)} runs; +-: 95 % intervals)")
+    return fig

@@ -176,6 +176,11 @@ class LinearFit:
 def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
     """a of y'' = a y' (2.6.2, free decay; several series, e.g. x and y, share a): Levenberg-Marquardt
     on y = y0 + y'0 (e^{at} - 1)/a, each series with its own y0 and y'0."""
+    return decay_curves(t, *series)[0]
+
+
+def decay_curves(t: np.ndarray, *series: np.ndarray) -> tuple[LinearFit, list[np.ndarray]]:
+    """fit_decay, and the fitted curve of each series (measured vs model figures)."""
     t = np.asarray(t, float) - float(t[0])
     ys = [np.asarray(y, float) for y in series]
     rates = [float((y[min(len(y) - 1, 20)] - y[0]) / max(t[min(len(t) - 1, 20)], 1e-6)) for y in ys]
@@ -187,7 +192,9 @@ def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
 
     fit = least_squares(residual, x0, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=2000)
     sd, _ = fit_sd(fit.jac, fit.fun)
-    return LinearFit(float(fit.x[0]), float(np.sqrt(np.mean(fit.fun**2))), len(fit.fun), float(sd[0]))
+    curves = np.split(fit.fun, len(ys))
+    return (LinearFit(float(fit.x[0]), float(np.sqrt(np.mean(fit.fun**2))), len(fit.fun), float(sd[0])),
+            [y + c for y, c in zip(ys, curves)])
 
 
 def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarray, float]]) -> LinearFit:
@@ -195,6 +202,12 @@ def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarr
     pair (2.6.2: (x, cos psi) and (y, sin psi) for b(sign u); (psi, -1) for b_psi in the world frame,
     where a positive spin turns clockwise): linear least squares on y = y0 + y'0 (e^{at} - 1)/a +
     c b command (e^{at} - 1 - at)/a^2, each series with its own y0 and y'0."""
+    return gain_curves(t, a, command, pairs)[0]
+
+
+def gain_curves(t: np.ndarray, a: float, command: float,
+                pairs: list[tuple[np.ndarray, float]]) -> tuple[LinearFit, list[np.ndarray]]:
+    """fit_gain, and the fitted curve of each series (measured vs model figures)."""
     t = np.asarray(t, float) - float(t[0])
     ramp = _ramp(a, t)
     push = step_response(t, 0.0, 1.0, a, 1.0, 0.0)  # (e^{at} - 1 - at)/a^2
@@ -211,7 +224,8 @@ def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarr
         raise ValueError("a gain fit needs a non-zero command (and, for b, a heading that projects on x or y)")
     p, *_ = np.linalg.lstsq(A, y, rcond=None)
     sd, _ = fit_sd(A, A @ p - y)  # linear: the Jacobian is A
-    return LinearFit(float(p[0]), float(np.sqrt(np.mean((A @ p - y) ** 2))), len(y), float(sd[0]))
+    return (LinearFit(float(p[0]), float(np.sqrt(np.mean((A @ p - y) ** 2))), len(y), float(sd[0])),
+            np.split(A @ p, len(pairs)))
 
 
 def mean_interval(values: list[float], sds: list[float]) -> float:
@@ -324,24 +338,32 @@ def identify_altitude(rows: list[dict]) -> AltitudeResult:
     return table_2_1(fit_all(lambda n: (first.a_down, first.b_neg) if n > 0 else (first.a_up, first.b_pos)))
 
 
-def held_out_errors(rows: list[dict], result: AltitudeResult) -> list[tuple[float, float | None]]:
-    """Cross-validation: each step predicted by Table 2.1 from the *other* steps ((2.30) driven by its
-    recorded commands from its measured start), as (N, rms in m over the part a fit uses); None where no
-    other step of its sign is left to predict it with."""
+def held_out_predictions(rows: list[dict], result: AltitudeResult) -> list[np.ndarray | None]:
+    """Cross-validation: each step's z predicted by Table 2.1 from the *other* steps ((2.30) driven by its
+    recorded commands from its measured start), over its record; None where no other step of its sign is
+    left to predict it with."""
     out = []
     for k, (n, seg) in enumerate(altitude_segments(rows)):
         others = [f for i, f in enumerate(result.fits) if i != k]
         if not any(f.n * n > 0 for f in others):
-            out.append((n, None))
+            out.append(None)
             continue
         model = table_2_1(others)
         t, z, u = column(seg, "t"), column(seg, "z"), column(seg, "u_z")
         t = t - t[0]
         z0 = float(np.mean(z[:3]))
         v0 = float(np.polyfit(t[:50], z[:50], 1)[0]) if len(t) > 50 else 0.0
-        predicted = altitude_response(t, u, z0, v0, (model.a_up, model.a_down), (model.b_pos, model.b_neg), model.tau)
-        used = t >= BEFORE - FITTED_BEFORE
-        out.append((n, float(np.sqrt(np.mean((predicted - z)[used] ** 2)))))
+        out.append(altitude_response(t, u, z0, v0, (model.a_up, model.a_down), (model.b_pos, model.b_neg), model.tau))
+    return out
+
+
+def held_out_errors(rows: list[dict], result: AltitudeResult) -> list[tuple[float, float | None]]:
+    """(N, rms in m of held_out_predictions over the part a fit uses, or None) per step."""
+    out = []
+    for (n, seg), predicted in zip(altitude_segments(rows), held_out_predictions(rows, result)):
+        t, z = column(seg, "t"), column(seg, "z")
+        used = t - t[0] >= BEFORE - FITTED_BEFORE
+        out.append((n, None if predicted is None else float(np.sqrt(np.mean((predicted - z)[used] ** 2)))))
     return out
 
 

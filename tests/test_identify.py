@@ -64,9 +64,14 @@ def v2_steps():
 
 
 @pytest.fixture(scope="module")
-def v2_identified(tmp_path_factory, v2_steps):
+def v2_forward():
+    return v2_experiment("forward")
+
+
+@pytest.fixture(scope="module")
+def v2_identified(tmp_path_factory, v2_steps, v2_forward):
     altitude = identify_altitude(v2_steps)
-    forward = identify_planar(v2_experiment("forward"), "forward")
+    forward = identify_planar(v2_forward, "forward")
     spin = identify_planar(v2_experiment("spin"), "spin")
     path = tmp_path_factory.mktemp("identified") / "v2.toml"
     write_params(path, {"altitude": {"base": "v2", **altitude.model_table(1000, SAMPLE)}})
@@ -98,6 +103,18 @@ def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
     half = altitude.intervals()
     assert abs(altitude.b_pos - TRUE.b_z_up) <= half["b_pos"] + 0.01 * TRUE.b_z_up
     assert all(0 < half[k] < math.inf for k in half)
+
+
+def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, v2_forward, v2_identified):
+    """Issue 22: the planar and yaw figures were bar charts of per-run gains; now every run's measured
+    position against its model with the residual beside it, labelled, with units and intervals."""
+    from apps.identify_cmd import fit, plot
+
+    _, forward, _, _ = v2_identified
+    tables, report, r = fit("planar", v2_forward, [{"kind": "forward"}])
+    assert "+-" in report and tables["planar"]["a_x"] == pytest.approx(forward.a)
+    (path,) = plot("planar", v2_forward, r, tmp_path)
+    assert path.name == "identify-planar.png" and path.stat().st_size > 50_000  # six runs, two panels each
 
 
 def test_v2_planar_and_yaw_parameters_are_recovered(v2_identified):
