@@ -9,12 +9,14 @@ import csv
 import json
 import sys
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from blimp_core.experiments import COLUMNS
-from blimp_core.identify import BEFORE, held_out_errors, identify_altitude, identify_planar, spread, step_model
+from blimp_core.identify import (BEFORE, held_out_errors, held_out_predictions, identify_altitude, identify_planar,
+                                 spread, step_model)
 
 EXPERIMENT_OF = {"altitude": "altitude-steps", "planar": "forward", "yaw": "spin"}
 
@@ -123,7 +125,8 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} +- {1.96 * f.sd[0]:.5f} 1/s, b = {f.b:.4e} +- {1.96 * f.sd[1]:.1e} "
                  f"m/s^2, tau = {f.tau:.3f} +- {1.96 * f.sd[2]:.3f} s, rms {1000 * f.rms:.2f} mm ({f.samples} samples, "
                  f"condition {f.condition:.0f})" for f in r.fits]
-        held_out = held_out_errors(rows, r)
+        r = replace(r, held_out=tuple(held_out_predictions(rows, r)))  # once: the report's errors, the figure
+        held_out = held_out_errors(r.held_out)
         predicted = [e for _, e in held_out if e is not None]
         if predicted:
             quality["altitude_heldout_rms_m"] = max(predicted)
@@ -192,11 +195,9 @@ def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     made = []
     if kind == "altitude":
-        from blimp_core.identify import held_out_predictions
-
         runs = recorded_runs(rows, "altitude")
         fig, axes = plt.subplots((len(runs) + 1) // 2, 2, figsize=(10, 2.8 * ((len(runs) + 1) // 2)), squeeze=False)
-        for ax, run, f, held in zip(axes.flat, runs, r.fits, held_out_predictions(rows, r)):
+        for ax, run, f, (_, _, held) in zip(axes.flat, runs, r.fits, r.held_out):
             seg = run.before + run.rows
             t = column(seg, "t") - run.rows[0]["t"]  # 0 at the step
             z = column(seg, "z")

@@ -289,6 +289,7 @@ class PlanarChannel:
         self.direction = 0  # of travel in mode "return": 1 forward, -1 reverse, 0 not returning
         self.spin_lag = spin_lag
         self.spin = 0.0  # the spin sent last, through the lag
+        self.applied = (0.0, 0.0)  # the (u, v) the motors of the last step amount to (applied_inputs)
 
     def _smoothed(self, dt: float, u_left: int, u_right: int) -> tuple[int, int]:
         """The motors with their spin passed through a first-order lag of spin_lag s (the surge untouched):
@@ -333,7 +334,7 @@ class PlanarChannel:
             u_left, u_right = out.u_left, out.u_right
         if ref.mode != "off" and self.spin_lag > 0:
             u_left, u_right = self._smoothed(dt, u_left, u_right)
-        u, v = applied_inputs(self.model, u_left, u_right)
+        u, v = self.applied = applied_inputs(self.model, u_left, u_right)
         self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent
         self.yaw.applied(v)
         return u_left, u_right, out
@@ -352,5 +353,5 @@ class FlightController:
     def step(self, dt: float, x: float, y: float, z: float, yaw: float, ref: Reference) -> FlightOutput:
         u_z, alt = self.altitude.step(dt, z, ref)
         u_left, u_right, planar = self.planar.step(dt, x, y, yaw, ref)
-        return FlightOutput(mix_motors(u_z, u_left, u_right), u_z, *applied_inputs(self.planar.model, u_left, u_right),
+        return FlightOutput(mix_motors(u_z, u_left, u_right), u_z, *self.planar.applied,
                             planar.s, planar.r, alt.d_z_hat, planar.d_s_hat, planar.d_r_hat, self.planar.yaw.d_hat)

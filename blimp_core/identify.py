@@ -289,6 +289,7 @@ class AltitudeResult:
     b_neg: float
     tau: float
     fits: tuple[StepFit, ...]
+    held_out: tuple = ()  # held_out_predictions of the record, when asked for (blimp identify)
 
     def intervals(self) -> dict[str, float]:
         """Half-widths of the 95 % intervals (1.96 standard errors, mean_interval) of a_up, a_down, b_pos,
@@ -338,29 +339,30 @@ def identify_altitude(rows: list[dict]) -> AltitudeResult:
     return table_2_1(fit_all(lambda n: (first.a_down, first.b_neg) if n > 0 else (first.a_up, first.b_pos)))
 
 
-def held_out_predictions(rows: list[dict], result: AltitudeResult) -> list[np.ndarray | None]:
-    """Cross-validation: each step's z predicted by Table 2.1 from the *other* steps ((2.30) driven by its
-    recorded commands from its measured start), over its record; None where no other step of its sign is
-    left to predict it with."""
+def held_out_predictions(rows: list[dict], result: AltitudeResult) -> list[tuple[float, list[dict], np.ndarray | None]]:
+    """Cross-validation: each step as (N, its rows, its z predicted by Table 2.1 from the *other* steps:
+    (2.30) driven by its recorded commands from its measured start); None where no other step of its
+    sign is left to predict it with."""
     out = []
     for k, (n, seg) in enumerate(altitude_segments(rows)):
         others = [f for i, f in enumerate(result.fits) if i != k]
         if not any(f.n * n > 0 for f in others):
-            out.append(None)
+            out.append((n, seg, None))
             continue
         model = table_2_1(others)
         t, z, u = column(seg, "t"), column(seg, "z"), column(seg, "u_z")
         t = t - t[0]
         z0 = float(np.mean(z[:3]))
         v0 = float(np.polyfit(t[:50], z[:50], 1)[0]) if len(t) > 50 else 0.0
-        out.append(altitude_response(t, u, z0, v0, (model.a_up, model.a_down), (model.b_pos, model.b_neg), model.tau))
+        out.append((n, seg, altitude_response(t, u, z0, v0, (model.a_up, model.a_down), (model.b_pos, model.b_neg),
+                                              model.tau)))
     return out
 
 
-def held_out_errors(rows: list[dict], result: AltitudeResult) -> list[tuple[float, float | None]]:
-    """(N, rms in m of held_out_predictions over the part a fit uses, or None) per step."""
+def held_out_errors(predictions: list[tuple[float, list[dict], np.ndarray | None]]) -> list[tuple[float, float | None]]:
+    """(N, rms in m of its held-out prediction over the part a fit uses, or None) per step."""
     out = []
-    for (n, seg), predicted in zip(altitude_segments(rows), held_out_predictions(rows, result)):
+    for n, seg, predicted in predictions:
         t, z = column(seg, "t"), column(seg, "z")
         used = t - t[0] >= BEFORE - FITTED_BEFORE
         out.append((n, None if predicted is None else float(np.sqrt(np.mean((predicted - z)[used] ** 2)))))

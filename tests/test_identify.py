@@ -94,10 +94,10 @@ def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
     from its measured start: within 1 cm (the fits themselves match to the 1 mm of noise; what the
     prediction adds is the measured initial rate and the other steps' a, b); the true values lie in the
     95 % intervals of Table 2.1 (a the V2's plant's linear part: its quadratic damping lies outside the model)."""
-    from blimp_core.identify import held_out_errors
+    from blimp_core.identify import held_out_errors, held_out_predictions
 
     altitude, _, _, _ = v2_identified
-    held_out = held_out_errors(v2_steps, altitude)
+    held_out = held_out_errors(held_out_predictions(v2_steps, altitude))
     assert [n for n, _ in held_out] == [f.n for f in altitude.fits]
     assert all(e is not None and e < 0.01 for _, e in held_out), held_out
     half = altitude.intervals()
