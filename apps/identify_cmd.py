@@ -12,8 +12,6 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from blimp_core.experiments import COLUMNS
 from blimp_core.identify import (BEFORE, held_out_errors, held_out_predictions, identify_altitude, identify_planar,
                                  spread, step_model)
@@ -219,7 +217,7 @@ def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:
             ax.legend(fontsize=7, loc="upper left")
         path = folder / "identify-altitude.png"
     else:
-        fig = planar_figure(plt, kind, rows, r)
+        fig = planar_figure(plt, kind, r)
         path = folder / f"identify-{kind}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -228,44 +226,27 @@ def plot(kind: str, rows: list[dict], r, folder: Path) -> list[Path]:
     return made
 
 
-def planar_figure(plt, kind: str, rows: list[dict], r):
-    """Measured vs model for every run of the forward or spin experiment, and the residual beside it:
-    the free decays against y'' = a y' with the a they gave, the constant runs against (2.32) / (2.33)
-    with the b each gave (its curve from the run's start; the thesis's Figure 2.7, for the plane)."""
-    import math
-
-    from blimp_core.identify import column, decay_curves, gain_curves, recorded_runs
-
-    runs = recorded_runs(rows, "forward" if kind == "planar" else "spin")
+def planar_figure(plt, kind: str, r):
+    """Measured vs model for every fitted run of the forward or spin experiment (r.curves), and the
+    residual beside it: the free decays against y'' = a y' with the a they gave, the constant runs
+    against (2.32) / (2.33) with the b each gave (the thesis's Figure 2.7, for the plane)."""
     unit, small = ("m", "mm") if kind == "planar" else ("rad", "mrad")
-    fig, axes = plt.subplots(len(runs), 2, figsize=(11, 2.2 * len(runs)), squeeze=False,
+    fig, axes = plt.subplots(len(r.curves), 2, figsize=(11, 2.2 * len(r.curves)), squeeze=False,
                              gridspec_kw={"width_ratios": (3, 1)})
-    for (ax, res), run in zip(axes, runs):
-        coast = [row for row in run.rows if row["phase"] == "coast"]
-        if coast:  # a push and its free decay: the decay is what was fitted
-            t = column(coast, "t")
-            names = ("x", "y") if kind == "planar" else ("psi",)
-            fit, curves = decay_curves(t, *(column(coast, n) for n in names))
-            what = f"free decay after {run.value:+.0f}: a = {fit.value:+.4f} +- {1.96 * fit.sd:.4f} 1/s"
+    for (ax, res), c in zip(axes, r.curves):
+        if c.decay:  # a push and its free decay: the decay is what was fitted
+            what = f"free decay after {c.run.value:+.0f}: a = {c.fit.value:+.4f} +- {1.96 * c.fit.sd:.4f} 1/s"
         else:
-            t, psi = column(run.rows, "t"), column(run.rows, "psi")
-            if kind == "planar":
-                heading = float(np.mean(psi[:20]))
-                names, cs = ("x", "y"), (math.cos(heading), math.sin(heading))
-            else:
-                names, cs = ("psi",), (-1.0,)
-            fit, curves = gain_curves(t, r.a, run.value, [(column(run.rows, n), c) for n, c in zip(names, cs)])
             symbol = "b" if kind == "planar" else "b_psi"
-            what = (f"{'u' if kind == 'planar' else 'v'} = {run.value:+.0f}: {symbol} = {fit.value:.3e} +- "
-                    f"{1.96 * fit.sd:.1e} {'m/s^2' if kind == 'planar' else 'rad/s^2'} per unit (a = {r.a:+.4f})")
-        t0 = t - t[0]
-        for name, curve in zip(names, curves):
-            measured = column(coast or run.rows, name)
+            what = (f"{'u' if kind == 'planar' else 'v'} = {c.run.value:+.0f}: {symbol} = {c.fit.value:.3e} +- "
+                    f"{1.96 * c.fit.sd:.1e} {'m/s^2' if kind == 'planar' else 'rad/s^2'} per unit (a = {r.a:+.4f})")
+        t0 = c.t - c.t[0]
+        for name, measured, model in zip(c.names, c.measured, c.model):
             ax.plot(t0, measured, label=f"{name} measured")
-            ax.plot(t0, curve, "--", label=f"{name} model")
-            res.plot(t0, 1000 * (measured - curve), lw=0.8, label=name)
+            ax.plot(t0, model, "--", label=f"{name} model")
+            res.plot(t0, 1000 * (measured - model), lw=0.8, label=name)
         ax.set_title(what, fontsize=9)
-        ax.set_ylabel(f"{'/'.join(names)} ({unit})")
+        ax.set_ylabel(f"{'/'.join(c.names)} ({unit})")
         ax.legend(fontsize=7, loc="best")
         res.set_ylabel(f"measured - model ({small})")
         res.legend(fontsize=7, loc="best")
@@ -274,5 +255,5 @@ def planar_figure(plt, kind: str, rows: list[dict], r):
         res.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t in the run (s)")
-    fig.suptitle(f"{kind}: measured vs model per run ({len(runs)} runs; +-: 95 % intervals)")
+    fig.suptitle(f"{kind}: measured vs model per run ({len(r.curves)} runs; +-: 95 % intervals)")
     return fig

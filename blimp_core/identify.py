@@ -173,14 +173,9 @@ class LinearFit:
     sd: float = math.nan  # standard error of value (fit_sd)
 
 
-def fit_decay(t: np.ndarray, *series: np.ndarray) -> LinearFit:
+def fit_decay(t: np.ndarray, *series: np.ndarray) -> tuple[LinearFit, list[np.ndarray]]:
     """a of y'' = a y' (2.6.2, free decay; several series, e.g. x and y, share a): Levenberg-Marquardt
-    on y = y0 + y'0 (e^{at} - 1)/a, each series with its own y0 and y'0."""
-    return decay_curves(t, *series)[0]
-
-
-def decay_curves(t: np.ndarray, *series: np.ndarray) -> tuple[LinearFit, list[np.ndarray]]:
-    """fit_decay, and the fitted curve of each series (measured vs model figures)."""
+    on y = y0 + y'0 (e^{at} - 1)/a, each series with its own y0 and y'0; and each series' fitted curve."""
     t = np.asarray(t, float) - float(t[0])
     ys = [np.asarray(y, float) for y in series]
     rates = [float((y[min(len(y) - 1, 20)] - y[0]) / max(t[min(len(t) - 1, 20)], 1e-6)) for y in ys]
@@ -197,17 +192,12 @@ def decay_curves(t: np.ndarray, *series: np.ndarray) -> tuple[LinearFit, list[np
             [y + c for y, c in zip(ys, curves)])
 
 
-def fit_gain(t: np.ndarray, a: float, command: float, pairs: list[tuple[np.ndarray, float]]) -> LinearFit:
+def fit_gain(t: np.ndarray, a: float, command: float,
+             pairs: list[tuple[np.ndarray, float]]) -> tuple[LinearFit, list[np.ndarray]]:
     """b of y'' = c b command + a y' at a constant command from the record's start, for each (y, c)
     pair (2.6.2: (x, cos psi) and (y, sin psi) for b(sign u); (psi, -1) for b_psi in the world frame,
     where a positive spin turns clockwise): linear least squares on y = y0 + y'0 (e^{at} - 1)/a +
-    c b command (e^{at} - 1 - at)/a^2, each series with its own y0 and y'0."""
-    return gain_curves(t, a, command, pairs)[0]
-
-
-def gain_curves(t: np.ndarray, a: float, command: float,
-                pairs: list[tuple[np.ndarray, float]]) -> tuple[LinearFit, list[np.ndarray]]:
-    """fit_gain, and the fitted curve of each series (measured vs model figures)."""
+    c b command (e^{at} - 1 - at)/a^2, each series with its own y0 and y'0; and each series' fitted curve."""
     t = np.asarray(t, float) - float(t[0])
     ramp = _ramp(a, t)
     push = step_response(t, 0.0, 1.0, a, 1.0, 0.0)  # (e^{at} - 1 - at)/a^2
@@ -376,6 +366,20 @@ class GainFit:
 
 
 @dataclass(frozen=True)
+class RunCurves:
+    """What one run's fit was made on and what it gives back: the series of `names` measured and
+    their model curves over t (the figures draw these, they do not fit again)."""
+
+    run: RecordedRun
+    decay: bool  # a free decay (fit: a), else a constant run (fit: b)
+    t: np.ndarray
+    names: tuple[str, ...]
+    measured: tuple[np.ndarray, ...]
+    model: tuple[np.ndarray, ...]
+    fit: LinearFit
+
+
+@dataclass(frozen=True)
 class PlanarResult:
     """(2.32) from the forward experiment: a_x = a_y and b(sign u); or (2.33) from the spin one."""
 
@@ -384,6 +388,7 @@ class PlanarResult:
     b_neg: float
     decays: tuple[LinearFit, ...]
     gains: tuple[GainFit, ...]
+    curves: tuple[RunCurves, ...] = ()  # every fitted run, in the record's order
 
 
 def identify_planar(rows: list[dict], kind: str = "forward") -> PlanarResult:
@@ -391,28 +396,34 @@ def identify_planar(rows: list[dict], kind: str = "forward") -> PlanarResult:
     heading they started on; spin: a_psi from the free spin decays, b_psi from the constant-v runs
     (b_pos and b_neg then say how close the two signs are, Table 2.4)."""
     runs = recorded_runs(rows, kind)
-    decays, gains = [], []
-    for run in runs:
+    decays, gains, curves = [], [], {}
+    for i, run in enumerate(runs):
         coast = [r for r in run.rows if r["phase"] == "coast"]
         if len(coast) > 100:
-            t = column(coast, "t")
-            decays.append(fit_decay(t, column(coast, "x"), column(coast, "y")) if kind == "forward"
-                          else fit_decay(t, column(coast, "psi")))
+            t, names = column(coast, "t"), ("x", "y") if kind == "forward" else ("psi",)
+            measured = tuple(column(coast, n) for n in names)
+            fit, model = fit_decay(t, *measured)
+            decays.append(fit)
+            curves[i] = RunCurves(run, True, t, names, measured, tuple(model), fit)
     if not decays:
         raise ValueError(f"the {kind} fit needs a free decay (a run with a coast) in the record")
     a = float(sum(d.value for d in decays) / len(decays))
-    for run in runs:
+    for i, run in enumerate(runs):
         if any(r["phase"] == "coast" for r in run.rows):
             continue
         t, psi = column(run.rows, "t"), column(run.rows, "psi")
         if kind == "forward":
             heading = float(np.mean(psi[:20]))
-            pairs = [(column(run.rows, "x"), math.cos(heading)), (column(run.rows, "y"), math.sin(heading))]
+            names, factors = ("x", "y"), (math.cos(heading), math.sin(heading))
         else:
-            pairs = [(psi, -1.0)]  # world frame: a positive spin turns clockwise
-        gains.append(GainFit(run.value, fit_gain(t, a, run.value, pairs)))
+            names, factors = ("psi",), (-1.0,)  # world frame: a positive spin turns clockwise
+        measured = tuple(column(run.rows, n) for n in names)
+        fit, model = fit_gain(t, a, run.value, list(zip(measured, factors)))
+        gains.append(GainFit(run.value, fit))
+        curves[i] = RunCurves(run, False, t, names, measured, tuple(model), fit)
     pos = [g.gain.value for g in gains if g.value > 0]
     neg = [g.gain.value for g in gains if g.value < 0]
     if not pos or not neg:
         raise ValueError(f"the {kind} fit needs constant runs of both signs (got {[g.value for g in gains]})")
-    return PlanarResult(a, float(np.mean(pos)), float(np.mean(neg)), tuple(decays), tuple(gains))
+    return PlanarResult(a, float(np.mean(pos)), float(np.mean(neg)), tuple(decays), tuple(gains),
+                        tuple(curves[i] for i in sorted(curves)))
