@@ -27,8 +27,12 @@ def build(node: Node, cfg: dict) -> None:
     params = vehicle_params(node.deployment["vehicle"])
     period = 1.0 / node.deployment["controllers"]["rate"]
     vehicle = node.deployment["vehicle"]
-    altitude_gains, planar_gains = gains_from_config(node.deployment["controllers"], vehicle["model"], vehicle["sensing"],
-                                                     params.gains)
+    # The d_z differentiator at full speed unless the deployment sets its scale: an experiment flies a blimp
+    # its models may be far from (that is why it runs), and the noise-aware slowing of the flights (issue 18,
+    # 0.4 at 1 mm) made the V2's chain hold a 30 % heavier blimp with a 0.12 s motor lag in a +-1 m limit cycle
+    controllers = dict(node.deployment["controllers"])
+    controllers["altitude_disturbance_scale"] = controllers["altitude_disturbance_scale"] or 1.0
+    altitude_gains, planar_gains = gains_from_config(controllers, vehicle["model"], vehicle["sensing"], params.gains)
     runs = plan(cfg["kind"], cfg["values"] or None, params.altitude.u_max)
     experiment = Experiment(runs, tuple(cfg["home"]), Volume.from_section(node.deployment["flight"]),
                             params.altitude, params.planar, period, altitude_gains, planar_gains, cfg["settle"],

@@ -13,8 +13,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from blimp_core.experiments import COLUMNS
-from blimp_core.identify import (BEFORE, held_out_errors, held_out_predictions, identify_altitude, identify_planar,
-                                 spread, step_model)
+from blimp_core.identify import (BEFORE, held_out_errors, held_out_planar, held_out_predictions, identify_altitude,
+                                 identify_planar, spread, step_model)
 
 EXPERIMENT_OF = {"altitude": "altitude-steps", "planar": "forward", "yaw": "spin"}
 
@@ -118,10 +118,12 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         u_max = int(metas[0].get("u_max", 1000)) if metas else 1000
         period = float(metas[0].get("period", 0.01)) if metas else 0.01
         quality = {"altitude_runs": len(r.fits), "altitude_rms_m": max(f.rms for f in r.fits), "tau_fitted_s": r.tau,
+                   "motors": "lag" if r.lag else "delay", "lag_evidence": round(r.lag_evidence(), 1),
                    "altitude_b_spread": max(spread([f.b for f in r.fits if f.n > 0]),
                                             spread([f.b for f in r.fits if f.n < 0]))}
+        what = "lag" if r.lag else "tau"
         lines = [f"  N = {f.n:+6.0f}: a = {f.a:+.5f} +- {1.96 * f.sd[0]:.5f} 1/s, b = {f.b:.4e} +- {1.96 * f.sd[1]:.1e} "
-                 f"m/s^2, tau = {f.tau:.3f} +- {1.96 * f.sd[2]:.3f} s, rms {1000 * f.rms:.2f} mm ({f.samples} samples, "
+                 f"m/s^2, {what} = {f.tau:.3f} +- {1.96 * f.sd[2]:.3f} s, rms {1000 * f.rms:.2f} mm ({f.samples} samples, "
                  f"condition {f.condition:.0f})" for f in r.fits]
         r = replace(r, held_out=tuple(held_out_predictions(rows, r)))  # once: the report's errors, the figure
         held_out = held_out_errors(r.held_out)
@@ -134,28 +136,91 @@ def fit(kind: str, rows: list[dict], metas: list[dict]) -> tuple[dict[str, dict]
         values = {"a_up": r.a_up, "a_down": r.a_down, "b_pos": r.b_pos, "b_neg": r.b_neg, "tau": r.tau}
         quality.update({f"{name}_95": half[name] for name in half})
         table = [f"  {name:6} = {value:+.5g} +- {half[name]:.2g} (95 %)" for name, value in values.items()]
+        structure = [f"  the motors: {r.structure()}" + (
+            f"; tau_nom = the lag rounded to the control period (a lag delays a step's response by about its "
+            f"time constant), [planar] motor_lag = {r.tau:.3f} s (the same motors)" if r.lag else "")]
         report = "\n".join([f"altitude (2.31), {len(r.fits)} steps (+-: 95 % intervals from each fit's Jacobian):"]
                            + lines + ["  Table 2.1 (the steps averaged by sign; +-: the larger of the fits' own "
-                                      "errors and their scatter):"] + table + poorly_determined(values, half, r, period))
-        return {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}, report, r
+                                      "errors and their scatter):"] + table + structure
+                           + poorly_determined(values, half, r, period))
+        tables = {"altitude": {"base": model, **r.model_table(u_max, period)}, "fit": quality}
+        if r.lag:  # what the planar filters allow for (PlanarModel.motor_lag); the forward runs do not tell it
+            tables["planar"] = {"base": model, "motor_lag": round(r.tau, 4)}
+        return tables, report, r
     r = identify_planar(rows, "forward" if kind == "planar" else "spin")
+    r = replace(r, held_out=tuple(held_out_planar(r)))  # once: the report's errors, the page's table
+    held = r.held_out
+    unit = "mm" if kind == "planar" else "mrad"  # of the errors, x 1000
+    held_line = ("  held out (each run predicted with the parameter the others gave, its start fitted): " + ", ".join(
+        f"{c.run.kind} {c.run.value:+.0f}{' decay' if c.decay else ''}: {'-' if e is None else f'{1000 * e:.2f} {unit}'}"
+        for c, e in zip(r.curves, held)))
     gains = "\n".join(f"  {'u' if kind == 'planar' else 'v'} = {g.value:+6.0f}: {g.gain.value:.4e} +- "
                       f"{1.96 * g.gain.sd:.1e} (rms {1000 * g.gain.rms:.2f} {'mm' if kind == 'planar' else 'mrad'})"
                       for g in r.gains)
     decays = ", ".join(f"{d.value:+.4f} +- {1.96 * d.sd:.4f}" for d in r.decays)
     if kind == "planar":
-        table = {"base": "v2", "a_x": r.a, "a_y": r.a, "b_pos": r.b_pos, "b_neg": r.b_neg}
-        report = (f"planar (2.32): a_x = a_y = {r.a:+.4f} 1/s (decays {decays}); b(u >= 0) = {r.b_pos:.4e}, "
-                  f"b(u < 0) = {r.b_neg:.4e} m/s^2 per unit\n{gains}")
+        a_y = r.a if r.a_y is None else r.a_y
+        table = {"base": "v2", "a_x": r.a, "a_y": a_y, "b_pos": r.b_pos, "b_neg": r.b_neg}
+        if r.a_y is None:
+            sway = ("a_y = a_x: no sideways runs in the record (an older forward experiment; blimp experiment forward "
+                    "now ends with two)")
+        else:
+            sway = (f"a_y = {a_y:+.4f} +- {r.intervals()['a_y']:.4f} 1/s from {len(r.sways)} sideways runs "
+                    f"({', '.join(f'{f.value:+.4f} +- {1.96 * f.sd:.4f}' for f in r.sways)})")
+        report = (f"planar (2.32): a_x = {r.a:+.4f} 1/s (decays {decays}); {sway}; b(u >= 0) = {r.b_pos:.4e}, "
+                  f"b(u < 0) = {r.b_neg:.4e} m/s^2 per unit\n{gains}\n{held_line}")
         quality = {"planar_runs": len(r.gains), "planar_b_spread": max(
             spread([g.gain.value for g in r.gains if g.value > 0]), spread([g.gain.value for g in r.gains if g.value < 0]))}
     else:
         b_psi = (r.b_pos + r.b_neg) / 2  # the two signs averaged, as (2.33)
         table = {"base": "v2", "a_psi": r.a, "b_psi": b_psi}
         report = (f"yaw (2.33): a_psi = {r.a:+.4f} 1/s (decays {decays}); b_psi = {b_psi:.4e} rad/s^2 per unit "
-                  f"(v > 0: {r.b_pos:.4e}, v < 0: {r.b_neg:.4e})\n{gains}")
+                  f"(v > 0: {r.b_pos:.4e}, v < 0: {r.b_neg:.4e})\n{gains}\n{held_line}")
         quality = {"yaw_runs": len(r.gains), "yaw_b_spread": spread([g.gain.value for g in r.gains])}
+    predicted = [e for e in held if e is not None]
+    if predicted:
+        quality[f"{kind}_heldout_rms_{'m' if kind == 'planar' else 'rad'}"] = max(predicted)
     return {"planar": table, "fit": quality}, report, r
+
+
+def summary_tables(kind: str, r) -> list[tuple[str, tuple[str, ...], list[tuple]]]:
+    """The fits of fit() as tables (caption, header, rows) for the report page: the parameters with
+    their 95 % intervals (Figure 2.7 and Table 2.1 of the thesis, with what they did not print), then
+    each run's own fit and its held-out error."""
+    if kind == "altitude":
+        half = r.intervals()
+        what = "lag" if r.lag else "tau"
+        params = [("a (z' >= 0)", r.a_up, half["a_up"], "1/s"), ("a (z' < 0)", r.a_down, half["a_down"], "1/s"),
+                  ("b (u >= 0)", r.b_pos, half["b_pos"], "m/s^2 per unit"),
+                  ("b (u < 0)", r.b_neg, half["b_neg"], "m/s^2 per unit"),
+                  (f"{what} ({'first-order motor lag' if r.lag else 'delay'})", r.tau, half["tau"], "s")]
+        held = dict(enumerate(held_out_errors(r.held_out))) if r.held_out else {}
+        runs = [(f"{f.n:+.0f}", f"{f.a:+.5f} +- {1.96 * f.sd[0]:.5f}", f"{f.b:.4e} +- {1.96 * f.sd[1]:.1e}",
+                 f"{f.tau:.3f} +- {1.96 * f.sd[2]:.3f}", f"{1000 * f.rms:.2f}",
+                 "-" if held.get(i, (0, None))[1] is None else f"{1000 * held[i][1]:.2f}") for i, f in enumerate(r.fits)]
+        return [("Table 2.1, identified (+-: 95 % interval; the larger of the steps' own errors and their scatter)",
+                 ("parameter", "value", "+- 95 %", "unit"), [(n, f"{v:+.5g}", f"{h:.2g}", u) for n, v, h, u in params]),
+                ("Each step: its own fit (2.30) and its prediction by the other steps (cross-validation)",
+                 ("N", "a (1/s)", "b (m/s^2)", f"{what} (s)", "fit rms (mm)", "held out rms (mm)"), runs)]
+    unit = "mm" if kind == "planar" else "mrad"  # of the errors, x 1000
+    held = r.held_out or (None,) * len(r.curves)
+    half = r.intervals()
+    if kind == "planar":
+        params = [("a_x", r.a, half["a"], "1/s")]
+        if r.a_y is not None:
+            params.append(("a_y (sideways runs)", r.a_y, half["a_y"], "1/s"))
+        params += [("b (u >= 0)", r.b_pos, half["b_pos"], "m/s^2 per unit"),
+                   ("b (u < 0)", r.b_neg, half["b_neg"], "m/s^2 per unit")]
+    else:
+        params = [("a_psi", r.a, half["a"], "1/s"), ("b_psi (v > 0)", r.b_pos, half["b_pos"], "rad/s^2 per unit"),
+                  ("b_psi (v < 0)", r.b_neg, half["b_neg"], "rad/s^2 per unit")]
+    runs = [(c.run.kind, f"{c.run.value:+.0f}", "sideways decay (a_y)" if c.run.kind == "sway" else
+             "free decay (a)" if c.decay else "constant (b)", f"{c.fit.value:+.4e} +- {1.96 * c.fit.sd:.1e}",
+             f"{1000 * c.fit.rms:.2f}", "-" if e is None else f"{1000 * e:.2f}") for c, e in zip(r.curves, held)]
+    return [(f"{'(2.32)' if kind == 'planar' else '(2.33)'}, identified (+-: 95 % interval)",
+             ("parameter", "value", "+- 95 %", "unit"), [(n, f"{v:+.5g}", f"{h:.2g}", u) for n, v, h, u in params]),
+            ("Each run: its own fit and its prediction with the others' parameter (cross-validation)",
+             ("run", "command", "fitted", "value +- 95 %", f"fit rms ({unit})", f"held out rms ({unit})"), runs)]
 
 
 POORLY = 0.10  # a 95 % interval wider than this share of the value: the parameter is poorly determined
@@ -174,7 +239,8 @@ def poorly_determined(values: dict[str, float], half: dict[str, float], r, perio
             elif name.startswith("b"):
                 fix = "more steps of that sign, or larger ones (--values)"
             else:
-                fix = "larger steps (the delay shows where a big step's response starts)"
+                fix = (f"larger steps (the {'lag' if r.lag else 'delay'} shows where a big step's response "
+                       "starts)")
             out.append(f"  POORLY DETERMINED: {name} (+-{100 * half[name] / abs(value):.0f} %): {fix}")
     return out
 
@@ -234,7 +300,10 @@ def planar_figure(plt, kind: str, r):
     fig, axes = plt.subplots(len(r.curves), 2, figsize=(11, 2.2 * len(r.curves)), squeeze=False,
                              gridspec_kw={"width_ratios": (3, 1)})
     for (ax, res), c in zip(axes, r.curves):
-        if c.decay:  # a push and its free decay: the decay is what was fitted
+        if c.run.kind == "sway":  # a push, a quarter turn, the heading held: the sway's decay was fitted
+            what = (f"sideways: u = {c.run.value:+.0f}, then a quarter turn, held: a_y = {c.fit.value:+.4f} +- "
+                    f"{1.96 * c.fit.sd:.4f} 1/s (a_x = {r.a:+.4f})")
+        elif c.decay:  # a push and its free decay: the decay is what was fitted
             what = f"free decay after {c.run.value:+.0f}: a = {c.fit.value:+.4f} +- {1.96 * c.fit.sd:.4f} 1/s"
         else:
             symbol = "b" if kind == "planar" else "b_psi"

@@ -332,10 +332,40 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
         facts.append(("simulated", f"{summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s of wall time, "
                                    f"{summary['lockstep_timeouts']} lockstep timeouts"))
     sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
+    if (run / "experiment.csv").exists():
+        sections.insert(0, identification_section(plt, run, out))
     facts.append(("attacks", security_line(run)))
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
     return page
+
+
+def identification_section(plt, run: Path, out: Path) -> report.Section:
+    """What `blimp identify` makes of an experiment's record: the parameters with their intervals, each
+    run's fit and its held-out error, and the figure of measured against model (thesis Figure 2.7)."""
+    from apps.identify_cmd import EXPERIMENT_OF, IdentifyError, fit, plot, read_record, summary_tables
+
+    try:
+        rows, meta = read_record(run, 0)
+    except IdentifyError as err:
+        raise ReportError(str(err)) from None
+    kind = {experiment: k for k, experiment in EXPERIMENT_OF.items()}.get(meta.get("kind"))
+    if kind is None:
+        raise ReportError(f"{run / 'experiment.json'}: kind {meta.get('kind')!r} is not an experiment of "
+                          f"blimp identify ({', '.join(EXPERIMENT_OF.values())})")
+    try:
+        tables, text, r = fit(kind, rows, [meta])
+    except (IdentifyError, ValueError) as err:
+        return report.Section("Identification", notes=[f"The record does not fit: {err}"])
+    facts = [("fitted", f"blimp identify {kind} {run}")]
+    if kind == "altitude":
+        facts.append(("the motors", r.structure()))
+    notes = [line.strip() for line in text.splitlines() if "POORLY DETERMINED" in line]
+    (figure,) = plot(kind, rows, r, out)
+    return report.Section("Identification (thesis 2.6)", facts,
+                          [report.Table(*t) for t in summary_tables(kind, r)],
+                          [report.Figure(figure.name, f"{kind}: measured against the model, per run, with the residual")],
+                          notes)
 
 
 def security_line(run: Path) -> str:

@@ -251,6 +251,11 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
         return 2
     sets = list(overrides) + [f'experiment.kind="{kind}"', 'processes.experiment.app="experiment"',
                               "processes.experiment.main=true"]
+    try:  # what the experiment process will fly, refused here rather than in its log
+        plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
+    except ValueError as err:
+        print(f"error: [experiment] values: {err}", file=sys.stderr)
+        return 2
     if not any(parse_override(text)[0] == ["sim", "duration"] for text in overrides):  # the time it needs
         runs = plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
         needed = time_needed(runs, base["experiment"]["settle"])

@@ -2,7 +2,9 @@
 
 altitude-steps (2.6.1): steps u_z = N of the vertical pair, several N of both signs.
 forward (2.6.2, first type): a push (u for a few s) and the free decay after it, then constant
-  forward thrusts u of both signs.
+  forward thrusts u of both signs; then two sideways runs (issue 22: a_y is not a_x on every blimp,
+  and no motor pushes sideways): a push forward, then the yaw controller turns the hull a quarter turn
+  and holds it there, so the speed the push gave is sideways to the hull while it decays (sway).
 spin (2.6.2, second type): a spin push and the free spin decay, then spins at constant v of both
   signs.
 
@@ -41,10 +43,14 @@ RUN_OVERHEAD = 60.0  # s a run may take besides its command, coast and settle: b
 
 
 
+SWAY_TURN = math.pi / 2  # rad: a sway run's turn after its push (the speed then sideways to the hull)
+
+
 @dataclass(frozen=True)
 class Run:
-    """One open-loop run: `kind` (altitude: u_z = value; forward: u = value; spin: v = value) for
-    `duration` s, then `coast` s of zero command (a free decay, the part its fit uses)."""
+    """One open-loop run: `kind` (altitude: u_z = value; forward: u = value; spin: v = value; sway: u =
+    value, then the quarter turn) for `duration` s, then `coast` s of zero command (a free decay, the part
+    its fit uses; of a sway run, the heading turned by SWAY_TURN and held there, thrust zero)."""
 
     kind: str
     value: float
@@ -56,11 +62,14 @@ def plan(experiment: str, values: list[float] | None = None, u_max: int = 1000) 
     """The runs of an experiment; `values` overrides the commands (N, u or v) of the constant runs."""
     if experiment == "altitude-steps":
         ns = values or DEFAULT_STEPS.get(u_max) or [round(n * u_max / 1000) for n in DEFAULT_STEPS[1000]]
+        if not any(n > 0 for n in ns) or not any(n < 0 for n in ns):
+            raise ValueError(f"altitude steps of both signs are needed (Table 2.1 has a and b for each; got {ns})")
         return tuple(Run("altitude", round(n), 14.0) for n in ns)
     if experiment == "forward":
         us = values or [100, -100, 160, -160]
         return (Run("forward", 200, 2.0, coast=7.0), Run("forward", -200, 2.0, coast=7.0),
-                *(Run("forward", 2 * round(u / 2), 5.0) for u in us))
+                *(Run("forward", 2 * round(u / 2), 5.0) for u in us),
+                Run("sway", 200, 2.0, coast=10.0), Run("sway", -200, 2.0, coast=10.0))
     if experiment == "spin":
         vs = values or [150, -150, 220, -220]
         return (Run("spin", 300, 3.0, coast=9.0), Run("spin", -300, 3.0, coast=9.0),
@@ -109,6 +118,7 @@ class Experiment:
         self.sequencer: Sequencer | None = None
         self.unwrap = YawUnwrapper()  # the record's yaw is continuous (a spin turns many times)
         self.recent: deque = deque()  # (t, s, r, z, psi) over the last STILL_WINDOW s
+        self.turned = 0.0  # rad: the heading a sway run's coast holds
         self._fresh_chains()
 
     @property
@@ -116,9 +126,12 @@ class Experiment:
         return self.phase == "done"
 
     def _fresh_chains(self) -> None:
-        a_model, p_model = self.models
-        a_gains, p_gains = self.gains
+        a_model, a_gains = self.models[0], self.gains[0]
         self.altitude = AltitudeChannel(a_model, self.period, *([a_gains] if a_gains else []))
+        self._fresh_planar()
+
+    def _fresh_planar(self) -> None:
+        p_model, p_gains = self.models[1], self.gains[1]
         self.planar = PlanarChannel(p_model, *([p_gains] if p_gains else []))
 
     def _go_home(self, t: float, q) -> None:
@@ -181,6 +194,9 @@ class Experiment:
                 self._fresh_chains()  # they did not fly the open-loop part
                 self._brake(t, z, then="position", at_least=0.0)
             elif elapsed >= run.duration:
+                if self.phase == "run" and run.kind == "sway":  # the yaw held from here, by a chain that starts now
+                    self.turned = continuous + SWAY_TURN
+                    self._fresh_planar()
                 self.phase = "coast"
         if self.phase == "brake":  # no thrust, the yaw held: the blimp coasts to rest, then flies home
             ref = Reference("yaw", s, r, self.brake_z, psi=self.heading)
@@ -198,10 +214,14 @@ class Experiment:
             if run.kind == "altitude":
                 u_left, u_right, _ = self.planar.step(self.period, x, y, psi, hold)
                 step = Step(int(command), int(u_left), int(u_right), "position")
+            elif run.kind == "sway" and self.phase == "coast":  # turned and held, no thrust: the hull sways
+                u_z, _ = self.altitude.step(self.period, z, hold)
+                u_left, u_right, _ = self.planar.step(self.period, x, y, psi, Reference("yaw", s, r, z, psi=self.turned))
+                step = Step(int(u_z), int(u_left), int(u_right), "yaw")
             else:
                 u_z, _ = self.altitude.step(self.period, z, hold)
                 half = int(round(command / 2))
-                u_left, u_right = (half, half) if run.kind == "forward" else (half, -half)
+                u_left, u_right = (half, -half) if run.kind == "spin" else (half, half)
                 step = Step(int(u_z), u_left, u_right, "position")
         step.row = {"t": t, "run": self.index if self.phase in ("run", "coast") else -1, "phase": self.phase,
                     "kind": run.kind if run and self.phase in ("run", "coast") else "",

@@ -290,6 +290,7 @@ class PlanarChannel:
         self.spin_lag = spin_lag
         self.spin = 0.0  # the spin sent last, through the lag
         self.applied = (0.0, 0.0)  # the (u, v) the motors of the last step amount to (applied_inputs)
+        self.felt = (0.0, 0.0)  # what they push with, through the model's motor_lag (the filters' input)
 
     def _smoothed(self, dt: float, u_left: int, u_right: int) -> tuple[int, int]:
         """The motors with their spin passed through a first-order lag of spin_lag s (the surge untouched):
@@ -298,6 +299,14 @@ class PlanarChannel:
         u, v = applied_inputs(self.model, u_left, u_right)
         self.spin += (v - self.spin) * dt / (self.spin_lag + dt)
         return motor_split(self.model, u, self.spin)
+
+    def _through_motor_lag(self, dt: float, applied: tuple[float, float]) -> tuple[float, float]:
+        """(u, v) through the motors' first-order lag (exact for commands held over dt); as sent without one."""
+        lag = self.model.motor_lag
+        if lag <= 0:
+            return applied
+        k = -math.expm1(-dt / lag)
+        return tuple(f + (a - f) * k for f, a in zip(self.felt, applied))
 
     def step(self, dt: float, x: float, y: float, yaw: float, ref: Reference):
         psi = self.unwrap(yaw)
@@ -334,8 +343,9 @@ class PlanarChannel:
             u_left, u_right = out.u_left, out.u_right
         if ref.mode != "off" and self.spin_lag > 0:
             u_left, u_right = self._smoothed(dt, u_left, u_right)
-        u, v = self.applied = applied_inputs(self.model, u_left, u_right)
-        self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent
+        self.applied = applied_inputs(self.model, u_left, u_right)
+        u, v = self.felt = self._through_motor_lag(dt, self.applied)
+        self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent, as the motors push it
         self.yaw.applied(v)
         return u_left, u_right, out
 

@@ -70,6 +70,10 @@ class PlanarModel:
     b_neg: float  # m/s^2 per command unit, u < 0 (2.32)
     b_psi: float  # rad/s^2 per command unit (2.33, read as deg/s^2)
     u_max: int  # per motor: u_left, u_right in [-u_max, u_max]
+    # s, the first-order lag of the motors (blimp identify planar): the filters of (4.18) are given the
+    # thrust through it, or they take the lag for a disturbance and answer it (a 0.12 s lag made the
+    # surge oscillate at 0.5 Hz); 0: none modelled (the V2's 0.05 s is left out: its flights as before)
+    motor_lag: float = 0.0
 
     def b(self, u: float) -> float:
         """b(sign(u)) of (2.32)."""

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from apps.identify_cmd import read_record, write_params
 from blimp_core.altitude import AltitudeGains
 from blimp_core.experiments import Experiment, plan, run_experiment
-from blimp_core.identify import altitude_response, identify_altitude, identify_planar, step_response
+from blimp_core.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR, load_param_file
 from blimp_core.scenarios import NAMED, default_volume, run_flight
@@ -114,7 +114,15 @@ def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, 
     tables, report, r = fit("planar", v2_forward, [{"kind": "forward"}])
     assert "+-" in report and tables["planar"]["a_x"] == pytest.approx(forward.a)
     (path,) = plot("planar", v2_forward, r, tmp_path)
-    assert path.name == "identify-planar.png" and path.stat().st_size > 50_000  # six runs, two panels each
+    assert path.name == "identify-planar.png" and path.stat().st_size > 50_000  # eight runs, two panels each
+    # cross-validation: each run predicted with the others' parameter, about as well as by its own fit
+    from blimp_core.identify import held_out_planar
+
+    held = held_out_planar(r)
+    assert len(held) == len(r.curves) == 8 and all(e is not None for e in held)
+    assert all(e <= 2 * c.fit.rms + 0.002 for c, e in zip(r.curves, held)), list(zip(held, r.curves))
+    assert "held out" in report and tables["fit"]["planar_heldout_rms_m"] == max(held)
+    assert r.a_y is not None and close(r.a_y, TRUE.a_y, 0.05)  # the V2's sway, from its two sideways runs
 
 
 def test_v2_planar_and_yaw_parameters_are_recovered(v2_identified):
@@ -148,6 +156,7 @@ def test_prototype_delay_and_asymmetric_motors_are_recovered():
     assert close(result.a_up, a_up) and close(result.a_down, a_down)
     assert close(result.b_pos, b_pos) and close(result.b_neg, b_neg)
     assert close(result.tau, PROTOTYPE_ALTITUDE.tau_nom) and abs(result.tau - 0.6) <= SAMPLE
+    assert not result.lag and result.lag_evidence() < -LAG_EVIDENCE  # a pure delay, and the steps say so
 
 
 def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
@@ -179,6 +188,9 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
     assert (tmp_path / "figures" / "identify-altitude.png").stat().st_size > 10_000
     wrong = blimp("identify", "planar", str(run))  # an altitude record is not a forward one
     assert wrong.returncode == 1 and "needs `blimp experiment forward` runs" in wrong.stderr
+    one_sign = blimp("experiment", "altitude-steps", "--values", "300", "100", "--out", str(tmp_path / "bad"), *iso.sets())
+    assert one_sign.returncode == 2 and "steps of both signs are needed" in one_sign.stderr
+    assert not (tmp_path / "bad").exists()  # refused before anything started
     missing = blimp("identify", "yaw", str(tmp_path / "nowhere"))
     assert missing.returncode == 1 and "no experiment.csv" in missing.stderr
     # the report of an experiment: no sequencer, so no set points; what is missing is said, the rest drawn
@@ -187,6 +199,67 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
     page = (run / "report" / "index.html").read_text()
     assert "experiment altitude-steps completed" in page and "so not drawn: setpoint" in page
     assert len(list((run / "report").glob("v1-*.png"))) == 5
+    # the page of the identification (issue 22): Table 2.1 with intervals, each step's fit and its held-out
+    # error, the figure of measured against model; rendered by a browser
+    assert "Identification (thesis 2.6)" in page and "+- 95 %" in page and "held out rms (mm)" in page
+    assert page.count("<tr><td>+300</td>") == 1 and page.count("<tr><td>-300</td>") == 1
+    assert "the motors" in page and "blimp identify altitude" in page
+    from browser import png_size, rendered
+
+    seen = rendered(run / "report" / "index.html")
+    assert "identify-altitude.png" in [i["src"] for i in seen["images"]] and seen["tables"] >= 4
+    for image in seen["images"]:
+        assert image["complete"] and (image["width"], image["height"]) == png_size(run / "report" / image["src"]), image
+
+
+def synthetic_steps(n_values, lag: bool, tau: float, seed: int = 0) -> list[dict]:
+    """Experiment rows of altitude steps simulated by (2.30) (lag: a first-order motor lag of tau instead
+    of its delay), each with 2 s at rest before it, with 1 mm of noise."""
+    rng = np.random.default_rng(seed)
+    rows, t0 = [], 0.0
+    a, b = (-0.05, -0.04), (5e-4, 7e-4)
+    for k, n in enumerate(n_values):
+        t = np.arange(0.0, 16.0, SAMPLE)
+        u = np.where(t < 2.0 - 1e-9, 0.0, n)
+        z = altitude_response(t, u, 1.7, 0.0, a, b, tau, lag) + rng.normal(0.0, 0.001, t.size)
+        for ti, ui, zi in zip(t, u, z):
+            step = ti >= 2.0 - 1e-9
+            rows.append({"t": t0 + ti, "run": k if step else -1, "phase": "run" if step else "brake",
+                         "kind": "altitude" if step else "", "value": n if step else 0.0, "x": 0.0, "y": 0.0,
+                         "z": zi, "psi": 0.0, "u_z": ui, "u": 0.0, "v": 0.0})
+        t0 += 20.0
+    return rows
+
+
+def test_a_motor_lag_is_told_from_a_delay():
+    """Issue 22: a 0.12 s first-order motor lag was reported as a 0.15 s delay. Steps simulated with a lag
+    come out as a lag (its time constant within 10 ms), steps with a delay as a delay; the model written
+    says which (tau_nom the lag rounded to the period)."""
+    lagged = identify_altitude(synthetic_steps([300, -300], lag=True, tau=0.12))
+    assert lagged.lag and lagged.lag_evidence() > LAG_EVIDENCE and abs(lagged.tau - 0.12) < 0.01
+    assert "a first-order motor lag" in lagged.structure()
+    assert lagged.model_table(1000, SAMPLE)["tau_nom"] == pytest.approx(0.12)
+    delayed = identify_altitude(synthetic_steps([300, -300], lag=False, tau=0.12))
+    assert not delayed.lag and delayed.lag_evidence() < -LAG_EVIDENCE and abs(delayed.tau - 0.12) < 0.01
+    assert "a pure delay" in delayed.structure()
+
+
+def test_sway_is_told_apart_from_surge():
+    """Issue 22: a_y was forced equal to a_x. A hull held near one heading while its speed, mostly across it,
+    decays with a_y (and its surge with a_x): fit_sway recovers a_y within its 95 % interval."""
+    from blimp_core.identify import fit_sway
+
+    rng = np.random.default_rng(2)
+    t = np.arange(0.0, 8.0, SAMPLE)
+    a_x, a_y = -0.28, -0.18
+    psi = 1.2 + 0.05 * np.sin(0.8 * t)  # the yaw controller's wobble about the held heading
+    surge, sway = 0.03 * np.exp(a_x * t), 0.12 * np.exp(a_y * t)
+    vx, vy = np.cos(psi) * surge - np.sin(psi) * sway, np.sin(psi) * surge + np.cos(psi) * sway
+    x = 0.5 + np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * SAMPLE)]) + rng.normal(0, 0.001, t.size)
+    y = -0.2 + np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * SAMPLE)]) + rng.normal(0, 0.001, t.size)
+    fit, (x_model, y_model) = fit_sway(t, x, y, psi, a_x)
+    assert abs(fit.value - a_y) <= 1.96 * fit.sd and 1.96 * fit.sd < 0.05 * abs(a_y)
+    assert fit.rms < 0.0015 and np.sqrt(np.mean((x_model - x) ** 2)) < 0.0015
 
 
 def test_a_record_with_one_sign_only_is_refused():
@@ -194,6 +267,8 @@ def test_a_record_with_one_sign_only_is_refused():
              "z": 1.0 + 1e-4 * k, "psi": 0.0, "u_z": 50.0, "u": 0.0, "v": 0.0} for k in range(300)]
     with pytest.raises(ValueError, match="steps of both signs"):
         identify_altitude(rows)
+    with pytest.raises(ValueError, match="steps of both signs are needed"):  # said before the experiment flies
+        plan("altitude-steps", [300, 100])
 
 
 def test_each_fit_says_how_well_it_determines_its_parameters():
@@ -222,3 +297,135 @@ def test_each_fit_says_how_well_it_determines_its_parameters():
     assert half["a_up"] > 0.1 * abs(short.a)  # two short steps: a is not determined
     said = poorly_determined({"a_up": result.a_up, "b_pos": result.b_pos}, half, result, SAMPLE)
     assert any("POORLY DETERMINED: a_up" in line and "time constant 1/|a| = 20 s" in line for line in said)
+
+
+HEAVY = "deploy/plants/v2-heavy.toml"  # issue 22's different blimp
+DESIGN_DECAY = "0.4"  # the controller decay the heavier blimp's gains are solved for (3.35)
+
+
+def identify_into(path, runs: dict) -> None:
+    """`blimp identify` of each experiment run into one file, the altitude with --gains."""
+    for kind, experiment in (("altitude", "altitude-steps"), ("planar", "forward"), ("yaw", "spin")):
+        done = blimp("identify", kind, str(runs[experiment]), "-o", str(path),
+                     *(["--gains", "--controller-decay", DESIGN_DECAY] if kind == "altitude" else []), timeout=300)
+        assert done.returncode == 0, done.stdout + done.stderr
+        if kind == "altitude":
+            assert "the motors: a first-order motor lag" in done.stdout, done.stdout
+
+
+def assert_the_heavier_blimp_identified(path) -> None:
+    """Every parameter of the file within 5 % of what the heavier plant implies (equivalent_nominal)."""
+    physical = load_param_file(HEAVY)["physical"]
+    true = equivalent_nominal(physical)
+    loaded = load_param_file(path)
+    altitude, planar = loaded["altitude"], loaded["planar"]
+    found = {"a_z up": (altitude.a[0], true.a_z), "a_z down": (altitude.a[1], true.a_z),
+             "b_z up": (altitude.b[0], true.b_z_up), "b_z down": (altitude.b[2], true.b_z_down),
+             "a_x": (planar.a_x, true.a_x), "a_y": (planar.a_y, true.a_y), "b+": (planar.b_pos, true.b_pos),
+             "b-": (planar.b_neg, true.b_neg), "a_psi": (planar.a_psi, true.a_psi), "b_psi": (planar.b_psi, true.b_psi),
+             "motor lag": (planar.motor_lag, physical.motor_lag)}
+    off = {name: (value - want) / want for name, (value, want) in found.items()}
+    assert all(abs(e) <= 0.05 for e in off.values()), off
+    assert abs(altitude.tau_nom - physical.motor_lag) <= SAMPLE + 1e-9
+    assert loaded["gains"]["controller_decay"] == float(DESIGN_DECAY)
+
+
+def exact_file(path) -> None:
+    """The heavier blimp's exact models, with gains solved for them as for the identified ones."""
+    physical = load_param_file(HEAVY)["physical"]
+    true = equivalent_nominal(physical)
+    write_params(path, {"altitude": {"base": "v2", "a": [true.a_z] * 4, "b": [true.b_z_up, true.b_z_up, true.b_z_down,
+                                                                               true.b_z_down], "tau_nom": 0.12},
+                        "planar": {"base": "v2", "a_x": true.a_x, "a_y": true.a_y, "b_pos": true.b_pos,
+                                   "b_neg": true.b_neg, "a_psi": true.a_psi, "b_psi": true.b_psi,
+                                   "motor_lag": physical.motor_lag}})
+    assert blimp("gains", "--params", str(path), "--controller-decay", DESIGN_DECAY, timeout=120).returncode == 0
+
+
+def assert_flown_better(v2: tuple[float, float], mine: tuple[float, float], best: tuple[float, float]) -> None:
+    """(z rms, Q rms) of the waypoints: identified below the V2's models and gains, within 20 % of exact."""
+    print(f"waypoints on v2-heavy, z / Q rms (cm): V2's {100 * v2[0]:.2f} / {100 * v2[1]:.2f}, identified "
+          f"{100 * mine[0]:.2f} / {100 * mine[1]:.2f}, exact {100 * best[0]:.2f} / {100 * best[1]:.2f}")
+    assert mine[0] < v2[0] and mine[1] < v2[1]
+    assert mine[0] <= 1.2 * best[0] and mine[1] <= 1.2 * best[1]
+
+
+def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
+    """Issue 22, from a new blimp to a tuned flight: deploy/plants/v2-heavy.toml (30 % more volume and
+    mass, 50 % more surge and vertical drag, motors 20 % weaker, a 0.12 s motor lag) flies the three
+    experiments (the V2's models and gains, as a lab starts); `blimp identify` with --gains (3.4's LMIs at
+    the decay 0.4) writes one file; every parameter lies within 5 % of what the plant implies
+    (equivalent_nominal), the lag is told from a delay; the waypoints flown with that file have a lower
+    z and Q rms than with the V2's models and gains, and within 20 % of the exact models with gains
+    solved for them the same way. In-process (the flights equal the processes', test_sim_flight); the
+    same over the processes: the long test below (7 min, outside the CI's budget: scripts/test -m long)."""
+    import csv
+    import json
+    from dataclasses import replace
+
+    from blimp_core.experiments import COLUMNS
+
+    physical = load_param_file(HEAVY)["physical"]
+    runs = {}
+    for kind in ("altitude-steps", "forward", "spin"):
+        experiment = Experiment(plan(kind), HOME, default_volume(), V2_ALTITUDE, V2_PLANAR, SAMPLE)
+        rows = run_experiment(experiment, SixDofPlant(physical, position=(0.0, 0.0, HOME[2])), seed=1)
+        assert experiment.completed, kind
+        runs[kind] = tmp_path / kind  # as apps/experiment.py writes a run
+        runs[kind].mkdir()
+        (runs[kind] / "experiment.json").write_text(json.dumps({"kind": kind, "model": "v2", "u_max": 1000,
+                                                                "period": SAMPLE}))
+        with open(runs[kind] / "experiment.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+    identified, exact = tmp_path / "heavy.toml", tmp_path / "exact.toml"
+    identify_into(identified, runs)
+    assert_the_heavier_blimp_identified(identified)
+    exact_file(exact)
+
+    def flown(params_file: str) -> tuple[float, float]:
+        rows, sequencer = run_flight(replace(NAMED["waypoints"], params_file=params_file, plant_params=HEAVY,
+                                             duration=200.0))
+        assert sequencer.completed, params_file
+        z = [r["z"] - r["z_ref"] for r in rows if not math.isnan(r["z_ref"])]
+        q = [math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in rows if not math.isnan(r["s_ref"])]
+        return float(np.sqrt(np.mean(np.square(z)))), float(np.sqrt(np.mean(np.square(q))))
+
+    assert_flown_better(flown(""), flown(str(identified)), flown(str(exact)))
+
+
+@pytest.mark.long
+@pytest.mark.timeout(1500)
+def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
+    """Issue 22's item 3 as a lab types it, every step over the simulated stack's processes: `blimp
+    experiment altitude-steps|forward|spin` on the heavier blimp ([sim] plant_params), `blimp identify`
+    into one file with --gains, `blimp gains` for the exact models, three `blimp sim` of the waypoints;
+    the z and Q rms of each from its sample logs (state against set point, as `blimp report`). ~7 min:
+    outside the CI's 15-minute budget, run it with `scripts/test -m long`."""
+    from apps.report_cmd import load_logs, tracked
+    from blimp_core.report import rms
+    from conftest import ROOT, Isolation
+
+    iso = Isolation(tmp_path)
+    plant = f'sim.plant_params="{ROOT / HEAVY}"'
+    runs = {}
+    for kind in ("altitude-steps", "forward", "spin"):
+        runs[kind] = tmp_path / kind
+        done = blimp("experiment", kind, "--out", str(runs[kind]), *iso.sets(plant), timeout=900)
+        assert done.returncode == 0 and "experiment completed" in done.stdout, done.stdout + done.stderr
+    identified, exact = tmp_path / "heavy.toml", tmp_path / "exact.toml"
+    identify_into(identified, runs)
+    assert_the_heavier_blimp_identified(identified)
+    exact_file(exact)
+
+    def flown(params_file) -> tuple[float, float]:
+        out = tmp_path / f"fly-{params_file.stem if params_file else 'v2'}"
+        chosen = [f'vehicle.params_file="{params_file}"'] if params_file else []
+        done = blimp("sim", "--out", str(out), *iso.sets(plant, *chosen), timeout=600)
+        assert done.returncode == 0 and "mission completed" in done.stdout, done.stdout + done.stderr
+        logs = load_logs(out, "v1")
+        _, _, err = tracked(logs, logs["state"][0].stamp)
+        return rms(err["z"]), rms(err["q"])
+
+    assert_flown_better(flown(None), flown(identified), flown(exact))
