@@ -169,6 +169,10 @@ def cmd_mission(args) -> int:
             return 2
         target = tuple(args.values)
     if args.action == "load":
+        if not args.file:
+            print("error: load needs --file MISSION.toml, e.g. blimp mission load --file deploy/missions/patrol.toml",
+                  file=sys.stderr)
+            return 2
         try:
             mission = open(args.file).read()
             tomllib.loads(mission)
@@ -316,9 +320,10 @@ def cmd_scenario(args) -> int:
             spec = scenarios.load_scenario_file(args.file)
         elif args.name in scenarios.NAMED:
             spec = scenarios.NAMED[args.name]
-        else:
+        else:  # no name ran altitude-1 without saying so (issue 19)
             known = ", ".join(scenarios.NAMED)
-            print(f"error: unknown scenario {args.name!r} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)
+            what = f"unknown scenario {args.name!r}" if args.name else "which scenario?"
+            print(f"error: {what} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)
             return 2
         if args.no_compensation:
             if not hasattr(spec, "compensation"):
@@ -461,7 +466,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
     p.add_argument("--table", action="store_true", help="only print the table of the saved figures")
     p.set_defaults(func=cmd_bench)
-    p = sub.add_parser("status", help="table of the live nodes of a running deployment")
+    p = sub.add_parser("status", help="table of the live nodes of a running deployment",
+                       description="One row per node: alive (its liveliness token), state and restarts (the "
+                       "launcher's), pid, rate_hz (the input samples it handled per second of wall time over the "
+                       "last second), misses (deadlines missed), rejected (samples and commands refused: "
+                       "undecodable, stale, out of order, or an operator command it could not carry out), "
+                       "attacks (what it counted of them), uptime_s.")
     _with_config(p, "deploy/sim.toml")
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")
     p.set_defaults(func=cmd_status)
@@ -474,7 +484,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_gains)
     p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1..3, altitude-v2, "
                        "planar-1..3, tracking, hold, waypoints)")
-    p.add_argument("name", nargs="?", default="altitude-1")
+    p.add_argument("name", nargs="?", help="the scenario (blimp scenario with no name lists them)")
     p.add_argument("--file", help="a scenario TOML instead of a named scenario")
     p.add_argument("--no-compensation", action="store_true", help="drop the disturbance compensation")
     p.add_argument("--csv", help="write one row per control step")

@@ -79,8 +79,8 @@ def build(node: Node, cfg: dict) -> None:
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
         try:
-            if cmd.command == "start":
-                seq.start(t, q)
+            if cmd.command == "start":  # after the operator's hold or goto: on with the mission
+                seq.carry_on(t, q)
             elif cmd.command == "hold":
                 seq.hold_here(t, q)
             elif cmd.command == "goto":

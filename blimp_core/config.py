@@ -34,13 +34,15 @@ class Key:
     hi: float | None = None
     item: type | None = None  # item type of a list
     doc: str = ""
+    length: int | None = None  # items a list must have
 
     def expected(self) -> str:
         if self.choices:
             one_of = "one of " + ", ".join(repr(c) for c in self.choices)
             return f"a list, each item {one_of}" if self.type is list else one_of
+        count = f"{self.length} " if self.length is not None else ""
         name = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
-                list: f"a list of {_TYPE_WORDS.get(self.item, 'values')}", dict: "a table"}[self.type]
+                list: f"a list of {count}{_TYPE_WORDS.get(self.item, 'values')}", dict: "a table"}[self.type]
         if self.lo is not None and self.hi is not None:
             name += f" in [{self.lo}, {self.hi}]"
         elif self.lo is not None:
@@ -65,7 +67,7 @@ class Key:
                 if item is None:
                     return None
                 items.append(item)
-            return items
+            return items if self.length is None or len(items) == self.length else None
         elif not isinstance(value, self.type):
             return None
         if self.choices and value not in self.choices:
@@ -139,8 +141,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
                        "telemetry: altitude only, no Q, the planar motors zero"),
     },
     "flight": {
-        "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m"),
-        "volume_max": Key(list, [3.0, 3.0, 3.5], item=float, doc="opposite corner, m"),
+        "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m", length=3),
+        "volume_max": Key(list, [3.0, 3.0, 3.5], item=float, doc="opposite corner, m", length=3),
         "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
     },
     "sim": {
@@ -171,7 +173,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
                             "chain answers a repeat as before, so the run stays deterministic)"),
         "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),
         "duration": Key(float, 300.0, lo=0.1, doc="simulated s; the run fails if a mission is not done by then"),
-        "start": Key(list, [0.0, 0.0, 1.5, 0.0], item=float, doc="x, y, z, yaw of each vehicle at rest"),
+        "start": Key(list, [0.0, 0.0, 1.5, 0.0], item=float, doc="x, y, z, yaw of each vehicle at rest", length=4),
         "spacing": Key(float, 2.0, lo=0.0, doc="m between vehicles' starts along y"),
         "mocap_noise": Key(float, 0.001, lo=0.0, hi=0.1, doc="m (and rad) of white noise on the poses"),
         "seed": Key(int, 0, lo=0),
@@ -432,11 +434,26 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     sensing_problem = _ultrasonic_problem(sections, processes)
     if sensing_problem:
         raise ConfigError(f"{where}: {sensing_problem}")
+    room_problem = _outside_the_room(sections)
+    if room_problem:
+        raise ConfigError(f"{where}: {room_problem}")
     _resolve_paths(sections, path, overrides)
     deployment = Deployment(path, sections, processes, overrides)
     if check_key:
         radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
     return deployment
+
+
+def _outside_the_room(sections: dict[str, dict[str, Any]]) -> str | None:
+    """A room with a corner not below the other, or a simulated start outside it (the simulator flew it,
+    or died with a traceback in its log on a start of two numbers: issue 19)."""
+    lo, hi = sections["flight"]["volume_min"], sections["flight"]["volume_max"]
+    if any(a >= b for a, b in zip(lo, hi)):
+        return f"[flight] volume_min {lo} must be below volume_max {hi} on every axis"
+    start = sections["sim"]["start"]
+    if any(not a <= c <= b for a, c, b in zip(lo, start[:3], hi)):
+        return (f"[sim] start {start}: x, y, z outside the room [flight] volume_min {lo} .. volume_max {hi}")
+    return None
 
 
 PATH_KEYS = (("vehicle", "params_file"), ("sim", "plant_params"))

@@ -265,6 +265,9 @@ class Arrival:
     target: tuple[float, float, float] | None = None
 
 
+OPERATOR_HOLD_THRESHOLD = 0.10  # m: the station keeping of an operator's hold (as a waypoint's default)
+
+
 @dataclass
 class Sequencer:
     """The mission state machine: step(t, s, r, z, psi) -> Reference."""
@@ -281,6 +284,8 @@ class Sequencer:
     _returning: bool = False  # to the point after a push (_station)
     _target: tuple[float, float, float] | None = None
     _yaw_target: float | None = None
+    _operator_hold: bool = False  # holding where the operator said (hold_here), not at a mission waypoint
+    _paused_at: int | None = None  # the mission waypoint an operator's hold or goto interrupted (carry_on)
     message: str = ""
 
     @property
@@ -289,6 +294,8 @@ class Sequencer:
 
     @property
     def waypoint(self) -> Waypoint | None:
+        if self._operator_hold:
+            return None
         if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints):
             return self.mission.waypoints[self.index]
         return None
@@ -338,30 +345,56 @@ class Sequencer:
         self._hold_since = None
         self._yaw_target = self._hold_heading = None
         self._returning = False
+        self._operator_hold, self._paused_at = False, None
         self._leg(t, q, self.mission.waypoints[index].position)
 
+    def _pause(self) -> None:
+        """The operator takes over: remember the mission waypoint being flown to (or held at) for carry_on."""
+        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints) \
+                and not self._operator_hold:
+            self._paused_at = self.index
+
     def hold_here(self, t: float, q) -> None:
-        self.state = "hold"
+        """The operator's hold: Q kept where it is now, with the heading it has, until carry_on, a goto, a
+        landing or an abort (issue 19: it kept the mission's waypoint, whose hold time had passed, and the
+        next step flew on to the waypoint after it)."""
+        if self.state in ("idle", "abort") or (self.state == "done" and self._target is None):
+            what = {"idle": "not started", "abort": "aborted (motors off)"}.get(self.state, "landed")
+            raise MissionError(f"hold: the mission is {what}, nothing to hold (blimp mission start)")
+        self._pause()
+        self.state, self._operator_hold = "hold", True
         self._legs, self._target, self._hold_since = None, tuple(self.volume.clamp(q)), None
         self._yaw_target = self._hold_heading = None
         self._returning = False
-        self.message = "holding (operator)"
+        self.message = "holding (operator) at ({:.2f}, {:.2f}, {:.2f})".format(*self._target)
+
+    def carry_on(self, t: float, q) -> None:
+        """The operator's start: after a hold or a goto, on to the mission waypoint they interrupted (its
+        arrival, if it had one, kept); otherwise the mission from its start."""
+        if self._paused_at is None:
+            self.start(t, q)
+            return
+        self._go(t, q, self._paused_at)
 
     def goto(self, t: float, q, target) -> None:
         problem = self.volume.problem(target)
         if problem:
             raise MissionError(f"goto {tuple(target)}: {problem}")
-        self.state = "goto"
+        self._pause()
+        self.state, self._operator_hold = "goto", False
         self.index = len(self.mission.waypoints)  # an operator target is not a mission waypoint
         self._leg(t, q, target)
+        self.message = "goto ({:.2f}, {:.2f}, {:.2f}) (operator)".format(*target)
 
     def land(self, t: float, q) -> None:
-        self.state = "land"
+        self._pause()
+        self.state, self._operator_hold = "land", False
         floor = self.volume.lo[2] + self.volume.margin
         self._leg(t, q, (q[0], q[1], floor))
+        self.message = "landing (operator)"
 
     def abort(self) -> None:
-        self.state = "abort"
+        self.state, self._operator_hold = "abort", False
         self.message = "aborted: motors off"
 
     def _reference(self, t: float, mode: str, psi: float) -> Reference:
@@ -395,13 +428,21 @@ class Sequencer:
             if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
                 self._go(t, q, 0)
             return self._reference(t, "position", psi)
+        if self._operator_hold:  # where the operator said, with the heading the blimp had then
+            if self.mission.altitude_only:
+                return self._reference(t, "position", psi)
+            if self._hold_heading is None:
+                self._hold_heading = psi
+            return self._station(t, q, q_rate, psi, self._target, OPERATOR_HOLD_THRESHOLD, keep_heading=True)
         if self.index >= len(self.mission.waypoints):  # an operator goto: hold there once arrived
             return self._reference(t, "position", psi)
         wp = self.mission.waypoints[self.index]
         distance = math.dist(q, wp.position)
         arrived = distance <= wp.threshold - self.mission.arrival_margin
         if self.state == "goto" and arrived:
-            self.arrivals.append(Arrival(wp.name, t, distance, target=wp.position))
+            again = self.arrivals and self.arrivals[-1].waypoint == wp.name and self.arrivals[-1].left_at is None
+            if not again:  # (again: reached before an operator's hold or goto; its first arrival stands)
+                self.arrivals.append(Arrival(wp.name, t, distance, target=wp.position))
             self.state = "align_yaw" if wp.yaw is not None else "hold"
             self._hold_since = None
         if self.state == "align_yaw":

@@ -51,6 +51,12 @@ def test_overrides_parse_toml_values_and_plain_strings(tmp_path):
     (MINIMAL, ["deployment.vehicles=[\"Bad Name\"]"], "names are lower-case"),
     (MINIMAL, ["nodot"], "expected section.key=value"),
     ("not = [toml", [], "not valid TOML"),
+    # issue 19: a start of two numbers passed and the simulator died in its log; a start outside the room
+    # was flown; a room of two coordinates named no file
+    (MINIMAL, ["sim.start=[0.0, 0.0]"], "[sim] start: expected a list of 4 numbers, got [0.0, 0.0]"),
+    (MINIMAL, ["sim.start=[0.0, 0.0, 9.0, 0.0]"], "[sim] start [0.0, 0.0, 9.0, 0.0]: x, y, z outside the room"),
+    (MINIMAL, ["flight.volume_max=[3, 3]"], "[flight] volume_max: expected a list of 3 numbers, got [3, 3]"),
+    (MINIMAL, ["flight.volume_max=[3, 3, -1]"], "[flight] volume_min [-3.0, -3.0, 0.0] must be below volume_max"),
 ])
 def test_errors_name_file_and_key(tmp_path, text, overrides, message):
     path = write(tmp_path, text)
@@ -87,3 +93,14 @@ def test_a_half_secure_deployment_is_refused_before_anything_starts(tmp_path):
             config.load("deploy/sim-secure.toml", sets)
     result = blimp("sim", "--config", "deploy/sim-secure.toml", "--set", "zenoh.mode=peer", "--out", str(tmp_path / "r"))
     assert result.returncode == 2 and "half-secure" in result.stderr and not (tmp_path / "r").exists()
+
+
+def test_the_cli_says_what_it_needs():
+    """Issue 19: `blimp scenario` with no name ran altitude-1 silently; `blimp mission load` without --file
+    ended in a TypeError; `blimp status` never said what rate_hz is."""
+    scenario = blimp("scenario")
+    assert scenario.returncode == 2 and "which scenario?" in scenario.stderr and "altitude-1" in scenario.stderr
+    load = blimp("mission", "load")
+    assert load.returncode == 2 and "load needs --file MISSION.toml" in load.stderr and "Traceback" not in load.stderr
+    status = blimp("status", "--help")
+    assert status.returncode == 0 and "rate_hz (the input samples it handled per second" in " ".join(status.stdout.split())

@@ -87,6 +87,47 @@ def test_sequencer_states_and_operator_commands():
     assert seq.step(202.0, (0.3, 0.0, 0.33), 0.0).mode == "off"
 
 
+def test_the_operators_hold_holds_where_the_blimp_is_and_start_carries_on():
+    """Issue 19: `blimp mission hold` during the flight to W2 flew on to W3 four seconds later (the hold kept
+    the mission's waypoint, whose 0 s hold had passed) and overwrote W1's left_at. Now: held where Q was,
+    as long as it takes; start goes on to W2; an operator goto and start the same; a hold with nothing
+    flying is refused, naming why."""
+    seq = Sequencer(load_mission(MISSIONS / "waypoints.toml", ROOM), ROOM)
+    with pytest.raises(MissionError, match="not started"):
+        seq.hold_here(0.0, (0.0, 0.0, 1.5))
+    seq.start(0.0, (0.05, 0.0, 1.5))
+    seq.step(100.0, (0.30, 0.0, 1.80), 0.0)  # W1 reached and left: flying to W2
+    left = seq.arrivals[0].left_at
+    here = (0.31, 0.01, 2.2)
+    seq.hold_here(101.0, here)
+    for k in range(1, 200):  # 100 s later, still held there, W1 untouched, no new arrival
+        ref = seq.step(101.0 + 0.5 * k, here, 0.2, (0.0, 0.0))
+        assert seq.state == "hold" and seq.waypoint is None and (ref.s, ref.r, ref.z) == here, (k, ref)
+    assert [a.waypoint for a in seq.arrivals] == ["W1"] and seq.arrivals[0].left_at == left
+    assert seq.target == here and "holding (operator)" in seq.message
+    seq.carry_on(200.0, here)  # start: on to W2, as before the hold
+    assert seq.state == "goto" and seq.waypoint.name == "W2" and seq.target == seq.waypoint.position
+    seq.step(300.0, (0.30, 0.0, 3.10), 0.0)  # W2 reached
+    assert [a.waypoint for a in seq.arrivals] == ["W1", "W2"]
+    # a hold after arriving (aligning at W3): carry_on flies to W3 again, its first arrival kept
+    seq.step(400.0, (1.30, 0.0, 3.10), 1.0)
+    assert seq.state == "align_yaw" and seq.arrivals[-1].waypoint == "W3"
+    first = seq.arrivals[-1].time
+    seq.hold_here(401.0, (1.25, 0.0, 3.1))
+    seq.carry_on(402.0, (1.25, 0.0, 3.1))
+    assert seq.waypoint.name == "W3"
+    seq.step(450.0, (1.30, 0.0, 3.10), 1.0)
+    assert [a.waypoint for a in seq.arrivals] == ["W1", "W2", "W3"] and seq.arrivals[-1].time == first
+    # an operator goto, then start: on to the waypoint it interrupted
+    seq.goto(460.0, (1.3, 0.0, 3.1), (0.5, 0.5, 2.0))
+    assert seq.waypoint is None and seq.target == (0.5, 0.5, 2.0) and "goto (0.50, 0.50, 2.00)" in seq.message
+    seq.carry_on(470.0, (0.5, 0.5, 2.0))
+    assert seq.waypoint.name == "W3"
+    seq.abort()
+    with pytest.raises(MissionError, match="aborted"):
+        seq.hold_here(480.0, (0.5, 0.5, 2.0))
+
+
 def test_a_restarted_sequencer_resumes_from_its_arrivals():
     first = Sequencer(load_mission(MISSIONS / "waypoints.toml", ROOM), ROOM)
     first.start(0.0, (0.05, 0.0, 1.5))
