@@ -44,15 +44,25 @@ def cmd_launch(args) -> int:
     from apps.launcher import Launcher, new_run_dir
     from apps.simrun import certificates_hold
 
+    from apps import ports
+
     deployment = _load(args)
     if not certificates_hold(deployment, args.host):
         return 2
+    lock = ports.PortLock()  # until this stack's router listens: a second launch waits, then sees the port taken
     try:
-        launcher = Launcher(deployment, new_run_dir(deployment, args.out), host=args.host)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return launcher.run()
+        busy = ports.taken(deployment, args.host)
+        if busy:  # a deployment's router is where its file says: stop before any process starts
+            print(f"error: {ports.taken_message(deployment, busy)}", file=sys.stderr)
+            return 2
+        try:
+            launcher = Launcher(deployment, new_run_dir(deployment, args.out), host=args.host, on_router=lock.release)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        return launcher.run()
+    finally:
+        lock.release()
 
 
 def cmd_sim(args) -> int:

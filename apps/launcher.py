@@ -31,7 +31,7 @@ import threading
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Callable
 
 import zenoh
 
@@ -84,8 +84,10 @@ def new_run_dir(deployment: Deployment, out: str | None) -> Path:
 
 class Launcher:
     def __init__(self, deployment: Deployment, run_dir: Path, echo_logs: bool = True,
-                 recording_id: str | None = None, quiet: bool = False, host: str | None = None):
+                 recording_id: str | None = None, quiet: bool = False, host: str | None = None,
+                 on_router: Callable[[], None] | None = None):
         self.quiet = quiet  # only failures on the terminal (blimp sim prints its own progress)
+        self.on_router = on_router  # called once the first process's router answers (apps/ports.py's lock)
         self.deployment = deployment
         self.run_dir = run_dir
         self.echo_logs = echo_logs
@@ -253,6 +255,8 @@ class Launcher:
                 if child is self.children[0]:
                     self._open_session()  # the first process is the router (or, on a second machine, the
                     # first that needs it): join it for status queries
+                    if self.on_router:
+                        self.on_router()
             while not self.stop_event.wait(POLL):
                 self._supervise()
         finally:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import zenoh
 
+from apps import ports
 from apps.launcher import Launcher, new_run_dir
 from blimp_core import config as configmod
 from blimp_core.bus import ROUTER_WAIT, zenoh_config
@@ -169,17 +170,39 @@ def certificates_hold(deployment: configmod.Deployment, host: str | None = None)
     return not found
 
 
-def launch_with_progress(deployment: configmod.Deployment, run_dir: Path) -> tuple[int, Progress, float]:
-    """Run the deployment through the launcher with the progress lines; (exit code, progress, wall s)."""
+def launch_with_progress(deployment: configmod.Deployment, run_dir: Path,
+                         lock: ports.PortLock) -> tuple[int, Progress, float]:
+    """Run the deployment through the launcher with the progress lines; (exit code, progress, wall s).
+    The port lock is released once the router listens (or the launch ends)."""
     progress = Progress(deployment)
     progress.thread.start()
     start = elapsed()
     try:
-        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True).run()
+        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release).run()
     finally:
+        lock.release()
         progress.stop.set()
         progress.thread.join(5)
     return code, progress, elapsed() - start
+
+
+def claim_router(config_path: str, sets: list[str], overrides: list[str], deployment: configmod.Deployment,
+                 what: str) -> tuple[configmod.Deployment | None, ports.PortLock]:
+    """This machine's port lock, and the deployment with its router on a free port when the one of its
+    file is taken and the user did not pin it (None, after saying why, when they did)."""
+    lock = ports.PortLock()
+    busy = ports.taken(deployment)
+    if not busy:
+        return deployment, lock
+    if ports.pinned(overrides) or deployment["router"]["listen"]:
+        lock.release()
+        print(f"error: {ports.taken_message(deployment, busy)}", file=sys.stderr)
+        return None, lock
+    sets.append(ports.moved(deployment, busy))
+    deployment = configmod.load(config_path, sets)
+    print(f"{what}: {busy[0][0]} is taken by {busy[0][1]}; this run's router is on "
+          f"{deployment['zenoh']['connect'][0]} (blimp status --set '{sets[-1]}')")
+    return deployment, lock
 
 
 def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
@@ -204,13 +227,16 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         return 2
     if not certificates_hold(deployment):
         return 2
+    deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp sim")
+    if deployment is None:
+        return 2
     run_dir = new_run_dir(deployment, out)
     blueprint = write_blueprint(run_dir, deployment.vehicles)
     viewer_process = None
     if viewer:
         deployment, viewer_process = start_viewer(config_path, sets, run_dir, blueprint)
     print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
-    code, progress, wall = launch_with_progress(deployment, run_dir)
+    code, progress, wall = launch_with_progress(deployment, run_dir, lock)
     summary = summarise(deployment, run_dir, wall)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)
@@ -266,9 +292,12 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
     deployment = configmod.load(config_path, sets)
     if not certificates_hold(deployment):
         return 2
+    deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp experiment")
+    if deployment is None:
+        return 2
     run_dir = new_run_dir(deployment, out)
     print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}")
-    code, progress, wall = launch_with_progress(deployment, run_dir)
+    code, progress, wall = launch_with_progress(deployment, run_dir, lock)
     record = run_dir / "experiment.csv"
     rows = max(0, sum(1 for _ in open(record)) - 1) if record.exists() else 0
     done = progress.status.get(deployment.vehicles[0])

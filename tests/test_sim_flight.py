@@ -245,3 +245,52 @@ def test_free_running_on_the_nominal_plant(tmp_path, iso):
     assert summary["wall_s"] >= summary["simulated_s"] / 2.0 * 0.9  # paced: not faster than asked
     rows = truth(tmp_path / "run" / "truth.csv")
     assert all(abs(b[0] - a[0] - 0.01) < 1e-6 for a, b in zip(rows, rows[1:]))
+
+
+def test_a_taken_router_port_stops_the_launch_before_anything_starts(tmp_path):
+    """Issue 19: a second stack's nodes joined the first's router (only one can bind its port) and two
+    plants flew one "v1". A deployment whose router port is taken stops at once, naming who holds it and
+    how to choose another; `blimp sim` too when the port is pinned with --set."""
+    import os
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        pin = f'zenoh.connect=["tcp/127.0.0.1:{port}"]'
+        for command in (["launch", "deploy/sim.toml"], ["sim"]):
+            out = tmp_path / command[0]
+            result = blimp(*command, "--out", str(out), "--set", pin, timeout=60)
+            assert result.returncode == 2, result.stdout + result.stderr
+            assert f"the router's port tcp/127.0.0.1:{port} is taken by pid {os.getpid()}" in result.stderr
+            assert "choose another port: --set 'zenoh.connect=[\"tcp/127.0.0.1:" in result.stderr
+            assert not out.exists()  # nothing started, no run directory
+
+
+def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
+    """Issue 19: two `blimp sim` at once on one machine, from the same deployment file: the second finds
+    the router's port taken (the first holds this machine's port lock until its router listens) and
+    moves to a free one, saying so; each flight equals the same flight alone (in-process) step for step."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT, free_port
+
+    mission = tmp_path / "short.toml"
+    mission.write_text('[mission]\nname = "short"\nspeed = 0.08\n[[waypoint]]\nname = "A"\nposition = [0.3, 0.0, 1.8]\n'
+                       '[[waypoint]]\nname = "B"\nposition = [0.6, 0.0, 2.0]\n')
+    config = tmp_path / "sim.toml"
+    config.write_text((MISSIONS.parent / "sim.toml").read_text().replace(
+        'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{free_port()}"]'))
+    runs = [subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--config", str(config), "--mission", str(mission),
+                              "--out", str(tmp_path / name)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True) for name in ("a", "b")]
+    outputs = [run.communicate(timeout=300)[0] for run in runs]
+    assert all(run.returncode == 0 for run in runs), outputs
+    assert sum("is taken by" in out and "this run's router is on" in out for out in outputs) == 1, outputs
+    solo, _ = run_flight(replace(NAMED["waypoints"], mission=str(mission)))
+    for name in ("a", "b"):
+        flown = truth(tmp_path / name / "truth.csv")
+        assert len(flown) == len(solo) > 500
+        assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
