@@ -49,7 +49,7 @@ def cmd_launch(args) -> int:
     deployment = _load(args)
     if not certificates_hold(deployment, args.host):
         return 2
-    lock = ports.PortLock()  # until this stack's router listens: a second launch waits, then sees the port taken
+    lock = ports.PortLock(deployment, args.host)  # until this stack's router listens: a second launch waits, then sees the port taken
     try:
         busy = ports.taken(deployment, args.host)
         if busy:  # a deployment's router is where its file says: stop before any process starts
@@ -119,7 +119,7 @@ def cmd_bench(args) -> int:
 
     script = Path(__file__).resolve().parents[1] / "bench" / "run_all.py"
     return subprocess.run([sys.executable, str(script)] + (["--quick"] if args.quick else []) +
-                          (["--table"] if args.table else [])).returncode
+                          (["--table"] if args.table else []) + (["--out", args.out] if args.out else [])).returncode
 
 
 def cmd_doctor(args) -> int:
@@ -472,9 +472,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="check the certificates of this host's processes only (a multi-host deployment)")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_doctor)
-    p = sub.add_parser("bench", help="run the benchmarks (bench/), save bench/results/*.json, print the table")
+    p = sub.add_parser("bench", help="run the benchmarks (bench/) into runs/bench-<time>/ (or --out), print the table")
     p.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
-    p.add_argument("--table", action="store_true", help="only print the table of the saved figures")
+    p.add_argument("--table", action="store_true", help="only print the table of the saved figures "
+                   "(bench/results/, committed; or --out's)")
+    p.add_argument("--out", help="folder for the figures (bench/results to replace the committed ones)")
     p.set_defaults(func=cmd_bench)
     p = sub.add_parser("status", help="table of the live nodes of a running deployment",
                        description="One row per node: alive (its liveliness token), state and restarts (the "

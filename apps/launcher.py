@@ -37,7 +37,7 @@ import zenoh
 
 from apps.operator_link import OperatorServer
 from blimp_core import recording
-from blimp_core.bus import ROUTER_WAIT, zenoh_config
+from blimp_core.bus import ROUTER_WAIT, zenoh_config, zenoh_message
 from blimp_core.config import Deployment
 from blimp_core.messages import ProcessStatus
 from blimp_core.timing import WallClock, calendar_stamp
@@ -232,7 +232,7 @@ class Launcher:
             self._operator_session = zenoh.open(zenoh_config(z, identity="operator", wait_for_router=ROUTER_WAIT))
             self._operator = OperatorServer(self.deployment, self._operator_session)
         except (OSError, zenoh.ZError) as err:
-            self._say(f"the operator's socket is not served ({err}): the blimp CLI will open its own sessions",
+            self._say(f"the operator's socket is not served ({zenoh_message(err)}): the blimp CLI will open its own sessions",
                       important=True)
             return
         self._say(f"operator socket {self._operator.path}")

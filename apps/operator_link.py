@@ -30,7 +30,7 @@ from typing import Any
 
 import zenoh
 
-from blimp_core.bus import zenoh_config
+from blimp_core.bus import zenoh_config, zenoh_message
 from blimp_core.certificates import problems
 from blimp_core.config import ConfigError, Deployment
 
@@ -194,7 +194,7 @@ class OperatorLink:
                 self.session = zenoh.open(zenoh_config(z, mode="client"))
             except zenoh.ZError as err:
                 raise NoStack(f"no launcher of {deployment.name!r} on this machine and no Zenoh router answers at "
-                              f"{', '.join(z['connect'])} ({err}); is a deployment running? start one with: "
+                              f"{', '.join(z['connect'])} ({zenoh_message(err)}); is a deployment running? start one with: "
                               f"blimp launch --config {deployment.path}") from None
 
     def _socket_answers(self) -> bool:

@@ -2,9 +2,9 @@
 shared one router for 16 s, so two plants and two chains flew one "v1", and one run reported a
 completed mission after 1.6 m altitude errors).
 
-A launch takes this machine's port lock, checks each endpoint its routers will listen on, and keeps the
-lock until its router listens (Launcher's on_router), so that two launches at once cannot both find a
-port free. `blimp launch` stops at once on a taken port, naming the process that holds it (from
+A launch that starts a router takes this machine's port lock, checks each endpoint its routers will
+listen on, and keeps the lock until its router listens (Launcher's on_router), so that two launches at
+once cannot both find a port free. `blimp launch` stops at once on a taken port, naming the process that holds it (from
 /proc/net/tcp and /proc/<pid>/fd) and how to choose another; `blimp sim` and `blimp experiment` move a
 port the user did not pin (with --set) to a free one and say so: separate routers are separate
 networks (the nodes listen on port 0, scouting is off, each connects to its own router only).
@@ -102,16 +102,21 @@ def pinned(overrides: list[str]) -> bool:
 
 
 class PortLock:
-    """This machine's lock over router ports: held from the check until the router listens (release)."""
+    """This machine's lock over router ports: held from the check until the router listens (release).
+    Taken only by a launch that starts a router here: one without (another machine's launcher of a
+    deployment over several) would hold it while waiting for a router that waits for the lock."""
 
-    def __init__(self):
+    def __init__(self, deployment: Deployment, host: str | None = None):
+        self.file = None
+        if not router_endpoints(deployment, host):
+            return
         folder = Path(os.environ.get("XDG_RUNTIME_DIR") or f"/tmp/blimp-{os.getuid()}")
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
         self.file = open(folder / "router-ports.lock", "w")
         fcntl.flock(self.file, fcntl.LOCK_EX)
 
     def release(self) -> None:
-        if not self.file.closed:
+        if self.file is not None and not self.file.closed:
             fcntl.flock(self.file, fcntl.LOCK_UN)
             self.file.close()
 

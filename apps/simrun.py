@@ -190,7 +190,7 @@ def claim_router(config_path: str, sets: list[str], overrides: list[str], deploy
                  what: str) -> tuple[configmod.Deployment | None, ports.PortLock]:
     """This machine's port lock, and the deployment with its router on a free port when the one of its
     file is taken and the user did not pin it (None, after saying why, when they did)."""
-    lock = ports.PortLock()
+    lock = ports.PortLock(deployment)
     busy = ports.taken(deployment)
     if not busy:
         return deployment, lock

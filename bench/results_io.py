@@ -1,4 +1,6 @@
-"""Where every benchmark's figures go: bench/results/<name>.json, with the machine they came from."""
+"""Where every benchmark's figures go: <name>.json in $BLIMP_BENCH_OUT (what `blimp bench` sets: runs/
+bench-<time>/ or its --out), else bench/results/ (a script run alone: the figures committed on purpose),
+with the machine they came from."""
 
 from __future__ import annotations
 
@@ -9,6 +11,11 @@ import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
+ENV_OUT = "BLIMP_BENCH_OUT"
+
+
+def results_dir() -> Path:
+    return Path(os.environ[ENV_OUT]) if os.environ.get(ENV_OUT) else RESULTS
 
 
 def seconds_per_call(call, calls: int, repeats: int = 3) -> float:
@@ -28,6 +35,7 @@ def seconds_per_call(call, calls: int, repeats: int = 3) -> float:
 def save(result: dict) -> dict:
     result = {**result, "machine": platform.machine(), "node": platform.node(), "cores": os.cpu_count(),
               "python": sys.version.split()[0]}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{result['name']}.json").write_text(json.dumps(result, indent=2) + "\n")
+    folder = results_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{result['name']}.json").write_text(json.dumps(result, indent=2) + "\n")
     return result

@@ -1,5 +1,8 @@
-"""Every benchmark, one after the other (`blimp bench [--quick]`), then the table of the latest
-figures from bench/results/*.json. Each script also runs alone: `python bench/NAME.py --help`.
+"""Every benchmark, one after the other (`blimp bench [--quick] [--out DIR]`), then the table of their
+figures. They go to runs/bench-<time>/ (or --out), not into bench/results/, which holds the figures
+committed on purpose (issue 19: every `blimp bench` dirtied the checkout); `--table` alone prints
+bench/results/'s (or --out's). Each script also runs alone: `python bench/NAME.py --help` (into
+bench/results/, or $BLIMP_BENCH_OUT).
 
 --quick shortens the multi-process runs (10 s instead of 30 s of pipeline, fewer rates, 1-2 vehicles)
 for a look in about five minutes (the saved files hold the shorter runs' figures until the next full run).
@@ -9,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -24,13 +29,12 @@ QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["firmware_mac.py"]]
 
 
-def load(name: str) -> dict:
-    path = RESULTS / f"{name}.json"
-    return json.loads(path.read_text()) if path.exists() else {}
+def table(folder: Path = RESULTS) -> str:
+    """Markdown rows of the figures in `folder`: what, figure, target."""
+    def load(name: str) -> dict:
+        path = folder / f"{name}.json"
+        return json.loads(path.read_text()) if path.exists() else {}
 
-
-def table() -> str:
-    """Markdown rows: what, figure, target."""
     rows = []
     p = load("plant_step")
     if p:
@@ -78,15 +82,24 @@ def table() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="blimp bench")
     parser.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
-    parser.add_argument("--table", action="store_true", help="only print the table of the saved figures")
+    parser.add_argument("--table", action="store_true", help="only print the table of the saved figures "
+                        "(bench/results/, or --out's)")
+    parser.add_argument("--out", help="folder for the figures (default: runs/bench-<time>/; bench/results/ to "
+                        "replace the committed ones)")
     args = parser.parse_args(argv)
     failed = []
-    if not args.table:
+    if args.table:
+        folder = Path(args.out) if args.out else RESULTS
+    else:
+        folder = Path(args.out) if args.out else HERE.parent / "runs" / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
+        folder.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "BLIMP_BENCH_OUT": str(folder.resolve())}
         for script in QUICK if args.quick else FULL:
             print(f"== {' '.join(script)}", flush=True)
-            if subprocess.run([sys.executable, str(HERE / script[0]), *script[1:]], cwd=HERE).returncode:
+            if subprocess.run([sys.executable, str(HERE / script[0]), *script[1:]], cwd=HERE, env=env).returncode:
                 failed.append(script[0])
-    print(table())
+        print(f"figures: {folder}")
+    print(table(folder))
     if failed:
         print(f"failed: {', '.join(failed)}")
     return 1 if failed else 0

@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -99,11 +100,18 @@ def open_router(section: dict[str, Any], listen: list[str] | None = None, acl: s
         except OSError as err:
             raise configmod.ConfigError(f"[router] acl: cannot read {acl} ({err.strerror})") from None
         except zenoh.ZError as err:
-            raise configmod.ConfigError(f"[router] acl: {acl} is not a valid access_control block: {err}") from None
+            raise configmod.ConfigError(f"[router] acl: {acl} is not a valid access_control block: "
+                                        f"{zenoh_message(err)}") from None
     return zenoh.open(cfg)
 
 
 ROUTER_WAIT = 15.0  # s a client node or the launcher waits for the router started just before it
+
+
+def zenoh_message(err: Exception) -> str:
+    """A Zenoh error for a person: without the Rust source location it ends with (" at /root/.cargo/git/
+    checkouts/zenoh-.../orchestrator.rs:447.", issue 19)."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(err)).strip()
 
 
 class Publisher:

@@ -104,3 +104,15 @@ def test_the_cli_says_what_it_needs():
     assert load.returncode == 2 and "load needs --file MISSION.toml" in load.stderr and "Traceback" not in load.stderr
     status = blimp("status", "--help")
     assert status.returncode == 0 and "rate_hz (the input samples it handled per second" in " ".join(status.stdout.split())
+
+
+def test_no_router_is_said_without_zenohs_source_paths():
+    """Issue 19: "no router" errors carried Zenoh's Rust source location (at /root/.cargo/.../orchestrator.rs:447.)."""
+    from blimp_core.bus import zenoh_message
+    from conftest import free_port
+
+    raw = RuntimeError("Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!  at /root/.cargo/git/checkouts/"
+                       "zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:447.")
+    assert zenoh_message(raw) == "Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!"
+    result = blimp("status", "--set", f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]', timeout=60)
+    assert result.returncode != 0 and "no Zenoh router answers" in result.stderr and ".rs:" not in result.stderr
