@@ -23,7 +23,7 @@ from apps import simrun
 from blimp_core import report, scenarios
 from blimp_core.messages import AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State, attack_counts
 from blimp_core.planar import Q_DISTANCE
-from blimp_core.recording import SAMPLES_DIR, SampleLogError, read_samples, sample_log_path
+from blimp_core.recording import SAMPLES_DIR, SampleLogError, cut_short, read_samples, sample_log_path
 
 LOGS = {"state": State, "setpoint": Setpoint, "cmd/altitude": AltitudeCommand, "cmd/planar": PlanarCommand,
         "motors": Motors, "failsafe": FailsafeStatus}
@@ -69,14 +69,19 @@ def vehicles_of(run: Path) -> list[str]:
     return found
 
 
-def read_json(path: Path) -> dict:
-    """A run's JSON file (launch, summary, a vehicle's progress) as a map; {} when the run has none."""
+def read_json(path: Path, unread: list[str] | None = None) -> dict:
+    """A run's JSON file (launch, summary, a vehicle's progress) as a map; {} when the run has none, and
+    when it is not whole JSON (written as the run was stopped: issue 19, a half-written summary.json
+    blocked the whole report while a missing one was accepted), said in `unread`."""
     if not path.exists():
         return {}
     try:
         content = json.loads(path.read_text())
     except ValueError as err:
-        raise ReportError(f"{path}: not JSON ({err})") from None
+        if unread is None:
+            raise ReportError(f"{path}: not JSON ({err})") from None
+        unread.append(f"{path.name}: not whole JSON ({err}; written as the run was stopped?): reported without it")
+        return {}
     if not isinstance(content, dict):
         raise ReportError(f"{path}: a JSON {type(content).__name__}, not the map blimp writes there")
     return content
@@ -271,7 +276,8 @@ def bad_progress(path: Path, err: Exception) -> ReportError:
 def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
     logs = load_logs(run, v)
     progress_path = run / f"mission-{v}.json"
-    progress = read_json(progress_path)
+    unread: list[str] = []
+    progress = read_json(progress_path, unread)
     t0 = logs["state"][0].stamp  # simulated runs start at 0; real ones on the lab's clock
     transitions = report.failsafe_transitions(logs.get("failsafe", []), t0)
     truth = read_truth(run, v, single)
@@ -285,6 +291,13 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
              ("sample logs", ", ".join(sorted(logs)))]
     missing = [rel for rel in LOGS if rel not in logs]
     notes = [f"Not recorded in this run, so not drawn: {', '.join(missing)} ([recording] samples)."] if missing else []
+    for rel in logs:
+        path = sample_log_path(run, v, rel)
+        extra = cut_short(path)
+        if extra:
+            notes.append(f"{path.name}: read up to its last whole sample ({len(logs[rel])}); the {extra} bytes "
+                         "after it are a sample cut short (a process stopped while writing it)")
+    notes += unread
     try:
         arrivals = report.arrival_rows(progress, sv, t0)
         waypoints = report.mission_waypoints(progress)
@@ -322,7 +335,8 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     out = Path(out_dir) if out_dir else run / "report"
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
-    launch, summary = read_json(run / "launch.json"), read_json(run / "summary.json")
+    unread: list[str] = []
+    launch, summary = read_json(run / "launch.json", unread), read_json(run / "summary.json", unread)
     facts = [("run", str(run)), ("deployment", launch.get("deployment", "-")), ("config", launch.get("config", "-")),
              ("overrides", " ".join(launch.get("overrides", [])) or "none")]
     if summary:
@@ -335,6 +349,7 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     if (run / "experiment.csv").exists():
         sections.insert(0, identification_section(plt, run, out))
     facts.append(("attacks", security_line(run)))
+    facts += [("not read", line) for line in unread]
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
     return page

@@ -175,8 +175,19 @@ def read_samples(path: Path, schema) -> list:
         raise SampleLogError(f"{path}: a sample that does not decode ({err})") from None
 
 
+def cut_short(path: Path) -> int:
+    """Bytes at the end of a sample log after its last whole sample (a process killed while writing
+    one); 0 for a whole log. read_sample_log reads up to the last whole sample."""
+    data = Path(path).read_bytes()
+    i = 0
+    while i + 4 <= len(data) and i + 4 + int.from_bytes(data[i:i + 4], "big") <= len(data):
+        i += 4 + int.from_bytes(data[i:i + 4], "big")
+    return len(data) - i
+
+
 def read_sample_log(path: Path) -> list[bytes]:
-    """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped)."""
+    """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped:
+    cut_short says how much)."""
     data = Path(path).read_bytes()
     out, i = [], 0
     while i + 4 <= len(data):

@@ -105,6 +105,16 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
     result = blimp("report", str(other))
     assert result.returncode == 0, result.stderr
     assert "no mission" in (other / "report" / "index.html").read_text()
+    # issue 19: a half-written summary.json blocked the whole report (a missing one did not), a log cut short
+    # was read silently: both reported, with a line saying which and how far
+    (other / "summary.json").write_text('{"completed": true, "vehic')
+    with open(sample_log_path(other, "v1", "state"), "ab") as f:
+        f.write((200).to_bytes(4, "big") + b"\x01\x02\x03")  # a sample's length, then 3 of its 200 bytes
+    result = blimp("report", str(other))
+    assert result.returncode == 0, result.stderr
+    page = (other / "report" / "index.html").read_text()
+    assert "summary.json: not whole JSON" in page and "reported without it" in page
+    assert "v1.state.msgpack: read up to its last whole sample (1); the 7 bytes after it are a sample cut short" in page
 
 
 def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
