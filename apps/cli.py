@@ -41,15 +41,14 @@ def _operator_link(deployment: configmod.Deployment):
 
 
 def cmd_launch(args) -> int:
+    from apps import ports
     from apps.launcher import Launcher, new_run_dir
     from apps.simrun import certificates_hold
-
-    from apps import ports
 
     deployment = _load(args)
     if not certificates_hold(deployment, args.host):
         return 2
-    lock = ports.PortLock(deployment, args.host)  # until this stack's router listens: a second launch waits, then sees the port taken
+    lock = ports.PortLock(deployment, args.host)  # until the router listens: a launch at once waits, then sees it taken
     try:
         busy = ports.taken(deployment, args.host)
         if busy:  # a deployment's router is where its file says: stop before any process starts

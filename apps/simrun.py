@@ -278,12 +278,11 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
     sets = list(overrides) + [f'experiment.kind="{kind}"', 'processes.experiment.app="experiment"',
                               "processes.experiment.main=true"]
     try:  # what the experiment process will fly, refused here rather than in its log
-        plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
+        runs = plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
     except ValueError as err:
         print(f"error: [experiment] values: {err}", file=sys.stderr)
         return 2
     if not any(parse_override(text)[0] == ["sim", "duration"] for text in overrides):  # the time it needs
-        runs = plan(kind, base["experiment"]["values"] or None, vehicle_params(base["vehicle"]).altitude.u_max)
         needed = time_needed(runs, base["experiment"]["settle"])
         sets.append(f"sim.duration={needed:.0f}")
         print(f"blimp experiment: {len(runs)} runs, up to {needed:.0f} s of simulated time (its own bound, not "
