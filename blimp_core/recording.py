@@ -175,20 +175,8 @@ def read_samples(path: Path, schema) -> list:
         raise SampleLogError(f"{path}: a sample that does not decode ({err})") from None
 
 
-def cut_short(path: Path) -> int:
-    """Bytes at the end of a sample log after its last whole sample (a process killed while writing
-    one); 0 for a whole log. read_sample_log reads up to the last whole sample."""
-    data = Path(path).read_bytes()
-    i = 0
-    while i + 4 <= len(data) and i + 4 + int.from_bytes(data[i:i + 4], "big") <= len(data):
-        i += 4 + int.from_bytes(data[i:i + 4], "big")
-    return len(data) - i
-
-
-def read_sample_log(path: Path) -> list[bytes]:
-    """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped:
-    cut_short says how much)."""
-    data = Path(path).read_bytes()
+def _whole_samples(data: bytes) -> tuple[list[bytes], int]:
+    """The payloads of a sample log's bytes, and where its last whole sample ends."""
     out, i = [], 0
     while i + 4 <= len(data):
         n = int.from_bytes(data[i:i + 4], "big")
@@ -196,4 +184,17 @@ def read_sample_log(path: Path) -> list[bytes]:
             break
         out.append(data[i + 4:i + 4 + n])
         i += 4 + n
-    return out
+    return out, i
+
+
+def cut_short(path: Path) -> int:
+    """Bytes at the end of a sample log after its last whole sample (a process killed while writing
+    one); 0 for a whole log. read_sample_log reads up to the last whole sample."""
+    data = Path(path).read_bytes()
+    return len(data) - _whole_samples(data)[1]
+
+
+def read_sample_log(path: Path) -> list[bytes]:
+    """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped:
+    cut_short says how much)."""
+    return _whole_samples(Path(path).read_bytes())[0]
