@@ -100,7 +100,7 @@ def altitude_response(t: np.ndarray, u: np.ndarray, z0: float, v0: float, a: tup
     if lag:
         return altitude_response_lagged(t, u, z0, v0, a, b, tau)
     steps = np.diff(np.asarray(t, float))
-    if len(steps) and np.all(np.abs(steps - steps[0]) <= 1e-9 * steps[0]):
+    if _evenly_spaced(steps):
         return _delayed_uniform(float(steps[0]), np.asarray(u, float), z0, v0, a, b, tau)
     n = len(t)
     z = np.empty(n)
@@ -125,6 +125,11 @@ def altitude_response(t: np.ndarray, u: np.ndarray, z0: float, v0: float, a: tup
             c0, j = c1, j + 1
         z[k + 1] = pos
     return z
+
+
+def _evenly_spaced(h: np.ndarray) -> bool:
+    """Samples h apart all alike (to 1e-9 of it): the integrations can run as recursive filters."""
+    return bool(len(h)) and bool(np.all(np.abs(h - h[0]) <= 1e-9 * h[0]))
 
 
 def _switched(grow: tuple[float, float], ramp: tuple[float, float], gains: list[tuple[np.ndarray, np.ndarray]],
@@ -190,7 +195,8 @@ def altitude_response_lagged(t: np.ndarray, u: np.ndarray, z0: float, v0: float,
     c = 1.0 / max(lag, 1e-6)
     decay = np.exp(-c * h)
     fade = (1.0 - decay) / c  # integral of e^{-cs} over each sample
-    if np.all(np.abs(h - h[0]) <= 1e-9 * h[0]):  # w_{k+1} = u_k + (w_k - u_k) decay: one filter
+    uniform = _evenly_spaced(h)
+    if uniform:  # w_{k+1} = u_k + (w_k - u_k) decay: one filter
         w = np.concatenate([[u[0]], lfilter([1.0 - decay[0]], [1.0, -decay[0]], u[:-1], zi=[decay[0] * u[0]])[0]])
     else:
         w = np.empty(len(t))
@@ -199,6 +205,8 @@ def altitude_response_lagged(t: np.ndarray, u: np.ndarray, z0: float, v0: float,
             w[k + 1] = u[k] + (w[k] - u[k]) * decay[k]
     gap = w[:-1] - u[:-1]  # w - u at each sample's start, fading as e^{-cs}: its share through e^{a(h - s)}
     bk = np.where(w[:-1] >= 0, b[0], b[1])
+    if not uniform:  # the sample-varying factors: the loop
+        return _lagged_loop(h, u, z0, v0, a, bk, gap, c, decay, fade)
     grow, ramp, gains = [], [], []
     for ak in a:
         x = ak * h
@@ -212,8 +220,6 @@ def altitude_response_lagged(t: np.ndarray, u: np.ndarray, z0: float, v0: float,
         grow.append(1.0 + ak * r[0])
         ramp.append(r[0])
         gains.append((bk * (u[:-1] * r + gap * to_vel), bk * (u[:-1] * push + gap * to_pos)))
-    if not np.all(np.abs(h - h[0]) <= 1e-9 * h[0]):  # the sample-varying factors: the loop
-        return _lagged_loop(h, u, z0, v0, a, bk, gap, c, decay, fade)
     return _switched(tuple(grow), tuple(ramp), gains, z0, v0)
 
 
