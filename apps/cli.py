@@ -189,13 +189,50 @@ def cmd_mission(args) -> int:
             print(f"error: load needs a readable mission TOML file: {err}", file=sys.stderr)
             return 2
     sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
+    apps = {"arm": ("radio_bridge",), "estop": ("sequencer", "radio_bridge")}.get(args.action, ("sequencer",))
+    answering = _answering(deployment, vehicle, apps)
+    if not answering:
+        print(f"error: no process of {deployment.path} acts on {args.action} for {vehicle} "
+              f"(it is the {' and the '.join(apps)}'s)", file=sys.stderr)
+        return 2
     link = _operator_link(deployment)
     if link is None:
         return 1
     with link:
-        link.put(f"blimp/{vehicle}/mission/command", sample.encode())
-    print(f"sent {args.action} to {vehicle}")
-    return 0
+        return _request(link, f"blimp/{vehicle}/mission/command", sample.encode(), answering, args.action, args.timeout)
+
+
+def _answering(deployment: configmod.Deployment, vehicle: str, apps: tuple[str, ...]) -> list[str]:
+    """The processes of the deployment that answer a request for `vehicle` (the simulator serves all)."""
+    return [name for name, p in deployment.processes.items()
+            if p["app"] in apps and (p["vehicle"] == vehicle or p["app"] == "plant_sim")]
+
+
+def _request(link, key: str, payload: bytes, answering: list[str], what: str, timeout: float) -> int:
+    """Ask, print each node's answer; 0 when every process that acts on it accepted, 1 on a refusal or
+    a process that did not answer (issue 19: "sent" and exit 0 whatever happened)."""
+    from blimp_core.messages import Answer, DecodeError
+
+    heard: set[str] = set()
+    refused = False
+    for reply in link.get(key, timeout=timeout, payload=payload):
+        try:
+            answer = Answer.decode(reply.payload if reply.error is None else reply.error)
+        except DecodeError:  # not a node's answer: Zenoh's own (a timeout, a denied query)
+            print(f"error: {what}: {(reply.error or reply.payload or b'').decode(errors='replace')}", file=sys.stderr)
+            refused = True
+            continue
+        heard.add(answer.node)
+        if answer.accepted:
+            print(f"{answer.node}: {answer.text}")
+        else:
+            print(f"error: {answer.node} refused {what}: {answer.text}", file=sys.stderr)
+            refused = True
+    silent = [name for name in answering if name not in heard]
+    if silent:
+        print(f"error: no answer to {what} from {', '.join(silent)} within {timeout:g} s; is it running? "
+              "(blimp status)", file=sys.stderr)
+    return 1 if refused or silent else 0
 
 
 FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corruption", "frame-loss")
@@ -217,6 +254,11 @@ def cmd_fault(args) -> int:
         print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
               file=sys.stderr)
         return 2
+    simulators = _answering(deployment, vehicle, ("plant_sim",))
+    if args.kind != "kill" and not simulators:
+        print(f"error: {args.kind} is injected by the simulator, and {deployment.path} has none (a lab flies "
+              "real faults; blimp fault kill works everywhere)", file=sys.stderr)
+        return 2
     link = _operator_link(deployment)
     if link is None:
         return 1
@@ -224,7 +266,7 @@ def cmd_fault(args) -> int:
         if args.kind == "kill":
             for reply in link.get(f"blimp/launcher/{deployment.name}/kill/{args.process}", timeout=args.timeout):
                 if reply.error is not None:
-                    print(f"error: {reply.error}", file=sys.stderr)
+                    print(f"error: {reply.error.decode(errors='replace')}", file=sys.stderr)
                     return 1
                 status = ProcessStatus.decode(reply.payload)
                 print(f"killed {status.name} (pid {status.pid}); the launcher restarts it")
@@ -233,9 +275,7 @@ def cmd_fault(args) -> int:
             return 1
         sample = FaultCommand(seq=0, stamp=0.0, kind=args.kind.replace("-", "_"), duration=args.duration,
                               value=args.value or 0.0)
-        link.put(f"blimp/{vehicle}/sim/fault", sample.encode())
-        print(f"sent {args.kind} for {args.duration:g} s to the simulator of {vehicle}")
-        return 0
+        return _request(link, f"blimp/{vehicle}/sim/fault", sample.encode(), simulators, args.kind, args.timeout)
     except ValueError as err:  # FaultCommand's checks: a duration or value out of range
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -446,6 +486,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("values", nargs="*", type=float, help="goto: X Y Z of the point Q (m)")
     p.add_argument("--file", help="load: the mission file")
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for the answers (default 5)")
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_mission)
     p = sub.add_parser("fault", help="inject a fault into a running stack: kill PROCESS, or mocap-dropout, "
@@ -456,7 +497,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--value", type=float, help="latency: the delay (s); outliers, corruption, frame-loss: the share "
                                                "of frames")
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")
-    p.add_argument("--timeout", type=float, default=2.0, help="s to wait for the launcher (kill)")
+    p.add_argument("--timeout", type=float, default=5.0, help="s to wait for the answer (default 5)")
     _with_config(p, "deploy/sim.toml")
     p.set_defaults(func=cmd_fault)
     p = sub.add_parser("radio", help="the radio link: provision writes a new key for the blimp and prints the "

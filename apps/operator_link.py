@@ -12,7 +12,8 @@ The socket is in a folder only this user may enter (0700) and is itself 0600: th
 operator's private key, which is also readable by this user alone. One request per connection, one
 JSON line each way:
     {"op": "put", "key": K, "payload": BASE64}                 -> {"ok": true}
-    {"op": "get", "key": K, "timeout": S, "liveliness": false} -> {"ok": true, "replies": [[key, BASE64 | null, ERROR | null], ...]}
+    {"op": "get", "key": K, "timeout": S, "liveliness": false, "payload": BASE64 | null}
+        -> {"ok": true, "replies": [[key, BASE64 | null, ERROR | null], ...]}
 """
 
 from __future__ import annotations
@@ -112,9 +113,11 @@ class OperatorServer:
             self.session.put(key, base64.b64decode(request["payload"]))
             return {"ok": True}
         if op == "get":
-            replies = query(self.session, key, float(request.get("timeout", 1.0)), bool(request.get("liveliness")))
-            return {"ok": True, "replies": [[r.key, None if r.payload is None else _b64(r.payload), r.error]
-                                            for r in replies]}
+            payload = request.get("payload")
+            replies = query(self.session, key, float(request.get("timeout", 1.0)), bool(request.get("liveliness")),
+                            None if payload is None else base64.b64decode(payload))
+            return {"ok": True, "replies": [[r.key, None if r.payload is None else _b64(r.payload),
+                                             None if r.error is None else _b64(r.error)] for r in replies]}
         raise ValueError(f"op {op!r} is not put or get")
 
     def close(self) -> None:
@@ -158,21 +161,27 @@ def _b64(data: bytes) -> str:
 
 
 class Reply:
-    """One answer to a get: its key and payload, or the error the answering side gave."""
+    """One answer to a get: its key and payload, or the error payload the answering side gave."""
 
-    def __init__(self, key: str | None, payload: bytes | None, error: str | None):
+    def __init__(self, key: str | None, payload: bytes | None, error: bytes | None):
         self.key, self.payload, self.error = key, payload, error
 
 
-def query(session: zenoh.Session, key: str, timeout: float, liveliness: bool) -> list[Reply]:
-    """A get (of liveliness tokens, or of queryables) on `session`, its answers as Replies."""
-    source = session.liveliness() if liveliness else session
+def query(session: zenoh.Session, key: str, timeout: float, liveliness: bool,
+          payload: bytes | None = None) -> list[Reply]:
+    """A get (of liveliness tokens, or of queryables, with a request's sample) on `session`, its answers
+    as Replies: every queryable's, each reply kept (two nodes answer an estop on the same key)."""
+    if liveliness:
+        replies = session.liveliness().get(key, timeout=timeout)
+    else:
+        replies = session.get(key, timeout=timeout, payload=payload, target=zenoh.QueryTarget.ALL,
+                              consolidation=zenoh.ConsolidationMode.NONE)
     out = []
-    for reply in source.get(key, timeout=timeout):
+    for reply in replies:
         if reply.ok is not None:
             out.append(Reply(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), None))
         else:
-            out.append(Reply(None, None, reply.err.payload.to_string()))
+            out.append(Reply(None, None, reply.err.payload.to_bytes()))
     return out
 
 
@@ -223,11 +232,13 @@ class OperatorLink:
             return
         self._ask({"op": "put", "key": key, "payload": _b64(payload)}, 1.0)
 
-    def get(self, key: str, timeout: float = 1.0, liveliness: bool = False) -> list[Reply]:
+    def get(self, key: str, timeout: float = 1.0, liveliness: bool = False, payload: bytes | None = None) -> list[Reply]:
         if self.session is not None:
-            return query(self.session, key, timeout, liveliness)
-        answer = self._ask({"op": "get", "key": key, "timeout": timeout, "liveliness": liveliness}, timeout)
-        return [Reply(k, None if p is None else base64.b64decode(p), e) for k, p, e in answer["replies"]]
+            return query(self.session, key, timeout, liveliness, payload)
+        answer = self._ask({"op": "get", "key": key, "timeout": timeout, "liveliness": liveliness,
+                            "payload": None if payload is None else _b64(payload)}, timeout)
+        return [Reply(k, None if p is None else base64.b64decode(p), None if e is None else base64.b64decode(e))
+                for k, p, e in answer["replies"]]
 
     def close(self) -> None:
         if self.session is not None:

@@ -128,8 +128,15 @@ class Vehicle:
             if status.completed and self.completed_at is None:
                 self.completed_at = status.stamp
 
+        def on_fault(fault: FaultCommand) -> str:
+            self.injected.append(fault)
+            value = {"latency": f", {fault.value:g} s late", "outliers": f", {fault.value:.0%} of frames",
+                     "corruption": f", {fault.value:.0%} of frames", "frame_loss": f", {fault.value:.0%} of frames"}
+            return (f"{fault.kind}{value.get(fault.kind, '')} on {name} for {fault.duration:g} s of simulated time "
+                    f"from the next step (t = {node.clock.now():.2f} s)")
+
         node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
-        node.subscribe(f"blimp/{name}/sim/fault", FaultCommand, self.injected.append, absolute=True)
+        node.answer(f"blimp/{name}/sim/fault", FaultCommand, on_fault, absolute=True)
         node.subscribe(f"blimp/{name}/mission/status", MissionStatus, on_status, absolute=True)
 
 

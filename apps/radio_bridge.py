@@ -30,7 +30,7 @@ from pathlib import Path
 import rerun as rr
 
 from apps.mocap_bridge import stamps_on_clock
-from blimp_core.bus import Node, app_main
+from blimp_core.bus import Node, Refused, app_main
 from blimp_core.config import radio_key
 from blimp_core.failsafe import Failsafe, FailsafeConfig
 from blimp_core.flight import mix_motors
@@ -415,15 +415,23 @@ def build(node: Node, cfg: dict) -> None:
         failsafe.on_node(name, alive or name not in seen)
         advance()
 
-    def on_operator(cmd: MissionCommand) -> None:
+    def on_operator(cmd: MissionCommand) -> str | None:
+        """estop and arm are the failsafe's (the sequencer answers the rest). An arm that cannot take
+        effect now (a trigger active) is refused with the triggers: the operator arms again once clear."""
         if cmd.command == "estop":
             failsafe.estop()
         elif cmd.command == "arm":
             failsafe.arm()
         else:
-            return
+            return None
         node.log.warning("operator: %s", cmd.command)
-        advance()
+        mode = advance()
+        if cmd.command == "estop":
+            return "estop: motors zero until blimp mission arm"
+        if mode != "armed":
+            raise Refused(f"arm: the failsafe stays {mode} while {', '.join(failsafe.triggers(node.clock.now()))} "
+                          "last; arm again once they clear (blimp status)")
+        return "armed: motors follow the commands"
 
     def publish_failsafe() -> None:  # the mode every second (a controller that started late learns it)
         failsafe_out.put(FailsafeStatus(seq=failsafe_out.next_seq(), stamp=max(0.0, node.clock.now()),
@@ -453,7 +461,7 @@ def build(node: Node, cfg: dict) -> None:
         node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
                             lambda c: c.state_seq, send)
     node.subscribe("state", State, on_state)
-    node.subscribe("mission/command", MissionCommand, on_operator)
+    node.answer("mission/command", MissionCommand, on_operator)
     node.watch_alive(node.key("alive/*"), on_alive)
     node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check, counted=False)  # its stamps say how late
     node.every(1.0, publish_status, wall=True)

@@ -1,18 +1,19 @@
 """Mission sequencer: state -> setpoint (paired with the state by its pose_seq) and mission/status.
-Operator commands on mission/command: start, hold, goto, land, abort, estop, load (arm is the radio
-bridge's failsafe). Arrivals are written to <run>/mission-<vehicle>.json as they happen; a sequencer
+Operator commands are requests on mission/command (queries, each answered with what the sequencer
+will do or why not): start, hold, goto, land, abort, estop, load (arm is the radio bridge's failsafe). Arrivals are written to <run>/mission-<vehicle>.json as they happen; a sequencer
 restarted by the launcher reads them back and carries the mission on (Sequencer.resume)."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tomllib
 from pathlib import Path
 
 import rerun as rr
 
-from blimp_core.bus import Node, app_main
+from blimp_core.bus import Node, Refused, app_main
 from blimp_core.chain import sequencer_stage
 from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
 from blimp_core.messages import MissionCommand, MissionStatus, Setpoint, State
@@ -74,10 +75,13 @@ def build(node: Node, cfg: dict) -> None:
                                  target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,
                                  message=(wp.name if wp else seq.message)[:256]))
 
-    def on_command(cmd: MissionCommand) -> None:
+    def on_command(cmd: MissionCommand) -> str | None:
+        """The operator's request: carried out and said what it does, or refused (Refused) saying why."""
         state = stage.latest
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
+        if cmd.command == "arm":
+            return None  # the radio bridge's (its failsafe)
         try:
             if cmd.command == "start":  # after the operator's hold or goto: on with the mission
                 seq.carry_on(t, q)
@@ -94,12 +98,31 @@ def build(node: Node, cfg: dict) -> None:
                 seq.__init__(new, volume)  # a fresh state machine on the same object the handlers hold
                 seq.start(t, q)
         except (MissionError, tomllib.TOMLDecodeError) as err:
-            node.reject(node.key("mission/command"), str(err))
-            return
+            raise Refused(str(err)) from None
         node.log.info("operator: %s", cmd.command)
+        said = doing(seq, q)
+        publish_status(t, q)  # the progress line shows it at once
+        return said
 
     node.subscribe("state", State, on_state)
-    node.subscribe("mission/command", MissionCommand, on_command)
+    node.answer("mission/command", MissionCommand, on_command)
+
+
+def doing(seq: Sequencer, q) -> str:
+    """What the sequencer does now, in the operator's words (the answer to a mission command)."""
+    wp = seq.waypoint
+    if seq.state == "abort":
+        return "mission aborted: motors off (blimp mission start to fly it again)"
+    where = ""
+    if seq.target is not None:
+        where = " to ({:.2f}, {:.2f}, {:.2f}), {:.2f} m from Q".format(*seq.target, math.dist(q, seq.target))
+    if wp is not None:
+        return f"mission {seq.mission.name!r}: {seq.state} {wp.name} ({seq.index + 1}/{len(seq.mission.waypoints)}){where}"
+    if seq.state == "takeoff":
+        return f"mission {seq.mission.name!r}: takeoff{where}"
+    if seq.state in ("goto", "land"):
+        return f"{'landing' if seq.state == 'land' else 'goto (operator)'}{where}"
+    return seq.message  # the operator's hold: "holding (operator) at (s, r, z)"
 
 
 def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], bool] | None:

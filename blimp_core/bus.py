@@ -12,6 +12,10 @@ the event inputs_before_clock and dropped; the first tick is a step away.
 Each node holds a liveliness token `blimp/<v>/alive/<node>`, publishes `Health` at 1 Hz of wall
 time on `blimp/<v>/health/<node>` (and answers queries there, which `blimp status` uses), and
 stops cleanly on SIGINT/SIGTERM.
+
+Operator commands are requests (`answer`): a Zenoh query carrying the command's sample, answered
+by the node that acts on it with an `Answer` (what it will do, or why not), so `blimp mission` and
+`blimp fault` can say what happened instead of "sent" (issue 19). A put could not be refused.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import zenoh
 
 from . import config as configmod
 from .certificates import problems as certificate_problems
-from .messages import Clock, DecodeError, Health, Sample
+from .messages import Answer, Clock, DecodeError, Health, Sample
 from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path, write_health
 from .timing import FixedRate, SimClock, WallClock, elapsed
 
@@ -47,6 +51,7 @@ _TICK = "tick"  # loop events other than samples: (kind, payload)
 _REJECT = "reject"
 _QUERY = "query"
 _CALL = "call"
+_ASK = "ask"  # an operator's request (a query with a sample), answered in the loop
 ENV_TRACE = "BLIMP_TRACE"
 
 
@@ -112,6 +117,10 @@ def zenoh_message(err: Exception) -> str:
     """A Zenoh error for a person: without the Rust source location it ends with (" at /root/.cargo/git/
     checkouts/zenoh-.../orchestrator.rs:447.", issue 19)."""
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(err)).strip()
+
+
+class Refused(Exception):
+    """An operator's request a node will not carry out; the text is the reason, sent back as the answer."""
 
 
 class Publisher:
@@ -245,6 +254,7 @@ class Node:
         self.rejected: Counter = Counter()
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
         self._on_close: list[Callable[[], None]] = []
+        self._queryables: list = []  # kept, as the subscribers are
         self._liveliness_subs: list = []  # kept: an undeclared subscriber would stop reporting
         # BLIMP_TRACE=1: (monotonic s, event, pose seq) of every output, written at close for the benchmarks
         self.traces: list[tuple[float, str, int]] | None = [] if os.environ.get(ENV_TRACE) == "1" else None
@@ -304,6 +314,18 @@ class Node:
         inp.subscriber = self.session.declare_subscriber(inp.key, on_sample)
         self._inputs.append(inp)
         return inp
+
+    def answer(self, rel: str, schema: type[Sample], handler: Callable[[Any], str | None], *,
+               absolute: bool = False) -> None:
+        """Answer requests: queries on `rel` whose payload is a `schema` sample (the operator's commands).
+        handler(sample) runs in the node loop and returns what the node will do (the accepted answer),
+        None when the request is not this node's to answer (another node on the key acts on it), or
+        raises Refused(reason). Each answer is an Answer sample: a reply, or an error reply when refused;
+        a payload that does not decode is refused naming the bad field, and counted as rejected."""
+        key = rel if absolute else self.key(rel)
+        events = self._events
+        queryable = self.session.declare_queryable(key, lambda query: events.put((_ASK, (key, schema, handler, query))))
+        self._queryables.append(queryable)
 
     def subscribe_pair(self, rel_a: str, schema_a: type[Sample], key_a: Callable[[Any], int], rel_b: str,
                        schema_b: type[Sample], key_b: Callable[[Any], int], handler: Callable[[Any, Any], None]) -> None:
@@ -443,6 +465,9 @@ class Node:
         if inp is _CALL:
             payload[0](payload[1])
             return
+        if inp is _ASK:
+            self._answer_request(*payload)
+            return
         if inp.schema is None:
             sample: Any = payload
         else:
@@ -462,6 +487,30 @@ class Node:
             inp.queue.append(sample)
         if inp.handler is not None:
             inp.handler(sample)
+
+    def _answer_request(self, key: str, schema: type[Sample], handler: Callable, query: zenoh.Query) -> None:
+        with query:  # dropped at the end: the asker learns that no more replies come from here
+            try:
+                if query.payload is None:
+                    raise DecodeError(schema.__name__, "payload", "a request without a sample")
+                sample = schema.decode(query.payload.to_bytes())
+            except DecodeError as err:
+                self.reject(key, str(err))
+                query.reply_err(self._answer(False, f"refused: {err}").encode())
+                return
+            self.received[key] += 1
+            self._handled += 1
+            try:
+                said = handler(sample)
+            except Refused as err:
+                self.reject(key, str(err))
+                query.reply_err(self._answer(False, str(err)).encode())
+                return
+            if said is not None:
+                query.reply(key, self._answer(True, said).encode())
+
+    def _answer(self, accepted: bool, text: str) -> Answer:
+        return Answer(seq=0, stamp=max(0.0, self.clock.now()), node=self.name, accepted=accepted, text=text[:512])
 
     def reject(self, key: str, reason: str) -> None:
         """Count a rejected input for `key` (and log it, rate-limited)."""

@@ -552,6 +552,16 @@ class Truth(Sample):
     motors: tuple = _f(Array(4, Real(-MAX_COMMAND, MAX_COMMAND)))  # as applied by the firmware
 
 
+@dataclass(frozen=True)
+class Answer(Sample):
+    """The reply to an operator's request (a query on mission/command or sim/fault): which node
+    answered, whether it will act, and what it will do or why not."""
+
+    node: str = text(64)
+    accepted: bool = flag()
+    text: str = text(512)
+
+
 PROCESS_STATES = ("starting", "running", "backoff", "failed", "exited", "stopped")
 
 
@@ -590,5 +600,5 @@ VEHICLE_KEYS: dict[str, type[Sample]] = {
 
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
     Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
-    FaultCommand, MissionStatus, MissionCommand, Health, Clock, Truth, ProcessStatus,
+    FaultCommand, MissionStatus, MissionCommand, Answer, Health, Clock, Truth, ProcessStatus,
 )

@@ -17,7 +17,7 @@ import zenoh
 
 from blimp_core import config
 from blimp_core.bus import open_router, zenoh_config
-from blimp_core.messages import Health
+from blimp_core.messages import Answer, Health
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,6 +87,13 @@ def health(session: zenoh.Session, node: str, vehicle: str = "v1") -> Health:
 
 
 _built: set[tuple[str, str]] = set()
+
+
+def ask(session: zenoh.Session, sample, key: str = "blimp/v1/mission/command", timeout: float = 5.0) -> list[Answer]:
+    """An operator's request (a query carrying `sample`), every answering node's Answer (refusals too)."""
+    replies = session.get(key, payload=sample.encode(), timeout=timeout, target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE)
+    return [Answer.decode((r.ok or r.err).payload.to_bytes()) for r in replies]
 
 
 def firmware_build(*targets: str, build: str = "build", defs: str = "") -> Path:

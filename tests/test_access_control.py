@@ -22,7 +22,7 @@ import zenoh
 
 from blimp_core import config
 from blimp_core.bus import zenoh_config
-from blimp_core.messages import AltitudeCommand, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
+from blimp_core.messages import AltitudeCommand, Answer, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
 from blimp_core.radio import MotorPayload, motor_frame
 from apps.operator_link import OperatorLink
 from apps.report_cmd import security_line
@@ -94,15 +94,19 @@ def test_rogue_peers_are_refused_and_the_mission_completes(secure):
                 seq=seq, stamp=now[0], state_seq=seq, mode="position", u=2000.0, v_spin=0.0, d_s_hat=0.0,
                 d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0).encode())
             session.put("blimp/v1/radio/frame", frame)
-            session.put("blimp/v1/mission/command", MissionCommand(seq=seq, stamp=0.0, command="abort").encode())
         observer.put("blimp/v1/cmd/altitude", AltitudeCommand(
             seq=seq, stamp=now[0], state_seq=seq, u_z=1000.0, z_hat=0.0, z_dot_hat=0.0, d_z_hat=0.0, d_z_pred=0.0,
             sigma_hat=1, state_age=0.0).encode())
         threading.Event().wait(0.01)
-    # the operator's command gets through: a goto outside the room, which the sequencer refuses (counted)
+    # an operator's request from anyone else reaches no node (the router drops it): no answer, nothing done
+    for session in (observer, altitude):
+        assert ask(session, MissionCommand(seq=1, stamp=0.0, command="abort"), 0.5) == []
+    # the operator's gets through: a goto outside the room, which the sequencer refuses, saying why
     operator = client(dep, "operator")
-    operator.put("blimp/v1/mission/command", MissionCommand(seq=1, stamp=0.0, command="goto",
-                                                            target=(50.0, 0.0, 1.0)).encode())
+    (refusal,) = ask(operator, MissionCommand(seq=1, stamp=0.0, command="goto", target=(50.0, 0.0, 1.0)), 10.0)
+    assert refusal.err is not None
+    answer = Answer.decode(refusal.err.payload.to_bytes())
+    assert answer.node == "sequencer" and not answer.accepted and "outside" in answer.text, answer
     out, _ = sim.communicate(timeout=300)
     for s in subs:
         s.undeclare()
@@ -120,6 +124,12 @@ def test_rogue_peers_are_refused_and_the_mission_completes(secure):
     assert health["rejected"].get("blimp/v1/mission/command") == 1  # ...which it refused (outside the room)
     (router_health,) = (secure["run"] / "health").glob("router.*.json")
     assert json.loads(router_health.read_text())["events"].get("tls_refused", 0) >= 2  # the two refused handshakes
+
+
+def ask(session: zenoh.Session, command: MissionCommand, timeout: float) -> list:
+    """The answers to an operator's request (a query carrying the command), every node's."""
+    return list(session.get("blimp/v1/mission/command", payload=command.encode(), timeout=timeout,
+                            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE))
 
 
 def _without_certificate(dep: config.Deployment) -> zenoh.Config:
@@ -205,7 +215,9 @@ def test_the_operators_estop_gets_through_a_connection_flood(tmp_path):
         link = OperatorLink(dep)
         assert link.via == "launcher socket"
         sent = time.monotonic()
-        link.put("blimp/v1/mission/command", MissionCommand(seq=1, stamp=0.0, command="estop").encode())
+        answers = link.get("blimp/v1/mission/command", timeout=5.0,
+                           payload=MissionCommand(seq=1, stamp=0.0, command="estop").encode())
+        assert sorted(Answer.decode(a.payload).node for a in answers) == ["radio", "sequencer"], answers
         wait_for(lambda: any(t > sent and "estop" in m.failsafe and not any(m.commands) for t, m in motors), 10,
                  "motors zero after the estop")
         stopped = min(t for t, m in motors if t > sent and "estop" in m.failsafe and not any(m.commands))
@@ -217,7 +229,7 @@ def test_the_operators_estop_gets_through_a_connection_flood(tmp_path):
         (router_row,) = [line for line in status.stdout.splitlines() if line.split()[1:2] == ["router"]]
         assert "tls_refused=" in router_row and "connection_flood=" in router_row, status.stdout  # the attack, seen
         estop = blimp("mission", "estop", "--config", "deploy/sim-secure.toml", *stack["iso"].sets(), timeout=60)
-        assert estop.returncode == 0 and "sent estop" in estop.stdout, estop.stderr
+        assert estop.returncode == 0 and "radio: estop: motors zero" in estop.stdout, estop.stderr
         assert flood.reopened > 0  # the router was dropping and re-admitting the flood all along
         sub.undeclare()
         observer.close()

@@ -16,7 +16,7 @@ import pytest
 from apps.board_emulator import BoardEmulator
 from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand
 from blimp_core.xbee_link import XBeeLink
-from conftest import LabBridge, firmware_build, wait_for
+from conftest import LabBridge, ask, firmware_build, wait_for
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
 
@@ -118,7 +118,6 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
     session, statuses = bridge.session, bridge.statuses
     alt = session.declare_publisher("blimp/v1/cmd/altitude")
     planar = session.declare_publisher("blimp/v1/cmd/planar")
-    operator = session.declare_publisher("blimp/v1/mission/command")
     sent = [0]
 
     def commands(duration: float) -> None:  # at 100 Hz: u_z = -150, u = 120, v = 40
@@ -162,13 +161,15 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
         # the radio back and the bridge re-armed (the lab latches after its command_stale): driving again;
         # then the operator's estop: zero while frames keep coming
         board.radio_off = False
-        for attempt in range(5):  # (a put right after a publisher's declaration may come before its route)
-            operator.put(MissionCommand(seq=1 + attempt, stamp=0.0, command="arm").encode())
-            commands(0.3)
-            if driving():
-                break
+        (early,) = ask(session, MissionCommand(seq=1, stamp=0.0, command="arm"))  # no commands yet: refused, why
+        assert not early.accepted and "command_stale" in early.text, early
+        commands(0.3)  # commands again: command_stale clears, the failsafe stays latched until the arm
+        (armed,) = ask(session, MissionCommand(seq=1, stamp=0.0, command="arm"))
+        assert armed.node == "radio" and armed.accepted, armed
+        commands(0.3)
         wait_for(driving, 5, "the Fio driving again")
-        operator.put(MissionCommand(seq=10, stamp=0.0, command="estop").encode())
+        (estop,) = ask(session, MissionCommand(seq=10, stamp=0.0, command="estop"))
+        assert estop.accepted and "motors zero" in estop.text, estop
         estop_wall = time.monotonic()
         commands(0.5)
         wait_for(lambda: not driving(), 5, "the Fio zeroing at the estop")

@@ -29,11 +29,12 @@ INPUTS = {
     "blimp/v1/pose": (m.Pose, ["estimator"]),
     "blimp/v1/state": (m.State, ["sequencer", "altitude", "planar", "radio"]),
     "blimp/v1/setpoint": (m.Setpoint, ["altitude", "planar"]),
-    "blimp/v1/mission/command": (m.MissionCommand, ["sequencer", "radio"]),
     "blimp/v1/failsafe": (m.FailsafeStatus, ["altitude", "planar"]),
     "blimp/v1/cmd/altitude": (m.AltitudeCommand, ["radio"]),
     "blimp/v1/cmd/planar": (m.PlanarCommand, ["radio"]),
 }
+# requests (queries carrying a sample) -> (schema, the nodes that answer them)
+REQUESTS = {"blimp/v1/mission/command": (m.MissionCommand, ["sequencer", "radio"])}
 # what the nodes publish (a valid sample there is a node's output: the test's own garbage never decodes)
 OUTPUTS = {"pose": m.Pose, "state": m.State, "setpoint": m.Setpoint, "cmd/altitude": m.AltitudeCommand,
            "cmd/planar": m.PlanarCommand, "motors": m.Motors, "radio/frame": None, "mission/status": m.MissionStatus}
@@ -137,12 +138,28 @@ def test_malformed_samples_on_every_input(stack, data):
             continue  # a well-formed sample by chance is not bad input
         stack["pubs"][key].put(payload)
         sent[key] += 1
+    for key, (schema, nodes) in REQUESTS.items():
+        payload = data.draw(malformed(schema), label=key)
+        if is_valid(schema, payload):
+            continue
+        refused(stack["session"], key, payload, schema, len(nodes))
+        sent[key] += 1
+
+
+def refused(session: zenoh.Session, key: str, payload: bytes, schema, answering: int) -> None:
+    """A malformed request is refused by every node that answers it, each naming what was wrong."""
+    replies = list(session.get(key, payload=payload, timeout=10.0, target=zenoh.QueryTarget.ALL,
+                               consolidation=zenoh.ConsolidationMode.NONE))
+    assert len(replies) == answering and all(r.err is not None for r in replies), replies
+    for r in replies:
+        answer = m.Answer.decode(r.err.payload.to_bytes())
+        assert not answer.accepted and answer.text.startswith(f"refused: {schema.__name__}."), answer
 
 
 def test_every_malformed_sample_was_counted_and_none_passed_on(stack):
     assert sum(sent.values()) > 300
     session = stack["session"]
-    for key, (_, nodes) in INPUTS.items():
+    for key, (_, nodes) in {**INPUTS, **REQUESTS}.items():
         for node in nodes:
             wait_for(lambda: health(session, node).rejected.get(key, 0) == sent[key], 20,
                      f"{node} counting the {sent[key]} bad samples on {key}")
@@ -157,10 +174,10 @@ def test_every_malformed_sample_was_counted_and_none_passed_on(stack):
 
 SIM_INPUTS = {  # key -> schema (None: raw radio frames, which the board's firmware emulator checks)
     "blimp/v1/radio/frame": None,
-    "blimp/v1/sim/fault": m.FaultCommand,
     "blimp/v1/mission/status": m.MissionStatus,
     "blimp/v1/radio/status": m.RadioStatus,
 }
+SIM_FAULTS = "blimp/v1/sim/fault"  # a request (blimp fault), answered by the simulator
 VALID.update({
     m.FaultCommand: m.FaultCommand(seq=1, stamp=1.0, kind="radio_outage", duration=1.0, value=0.0),
     m.MissionStatus: m.MissionStatus(seq=1, stamp=1.0, state="done", waypoint=-1, waypoints=1, target=(0.0, 0.0, 1.0),
@@ -221,6 +238,10 @@ def test_malformed_samples_and_frames_on_the_simulators_inputs(simulator, data):
             continue
         simulator["pubs"][key].put(payload)
         sim_sent[key] += 1
+    payload = data.draw(malformed(m.FaultCommand), label=SIM_FAULTS)
+    if not is_valid(m.FaultCommand, payload):
+        refused(simulator["session"], SIM_FAULTS, payload, m.FaultCommand, 1)
+        sim_sent[SIM_FAULTS] += 1
 
 
 def test_the_simulator_counted_every_bad_input_and_flew_none(simulator):
@@ -229,7 +250,7 @@ def test_the_simulator_counted_every_bad_input_and_flew_none(simulator):
 
     session = simulator["session"]
     assert sim_sent["blimp/v1/radio/frame"] >= 50 and sum(sim_sent.values()) > 150
-    for key, schema in SIM_INPUTS.items():
+    for key, schema in {**SIM_INPUTS, SIM_FAULTS: m.FaultCommand}.items():
         if schema is not None:
             wait_for(lambda: health(session, "sim").rejected.get(key, 0) == sim_sent[key], 20,
                      f"the simulator counting the {sim_sent[key]} bad samples on {key}")

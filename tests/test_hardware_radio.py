@@ -24,7 +24,7 @@ from blimp_core import radio
 from blimp_core.board import Board as CoreBoard
 from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
 from blimp_core.radio import MotorPayload, motor_frame
-from conftest import LabBridge, wait_for
+from conftest import LabBridge, ask, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -237,11 +237,10 @@ def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_s
         commands(51, 80)
         wait_for(lambda: any(f.seq == 80 for f in frames), 5, "the answer to command 80")
         assert not any(f.armed for f in frames if f.seq > 50)
-        operator = session.declare_publisher("blimp/v1/mission/command")
-        operator.put(MissionCommand(seq=1, stamp=0.0, command="arm").encode())
+        assert [a.accepted for a in ask(session, MissionCommand(seq=1, stamp=0.0, command="arm"))] == [True]
         commands(81, 110)
         wait_for(lambda: any(f.seq > 81 and f.armed for f in frames), 5, "armed commands after the re-arm")
-        operator.put(MissionCommand(seq=2, stamp=0.0, command="estop").encode())
+        assert [a.accepted for a in ask(session, MissionCommand(seq=2, stamp=0.0, command="estop"))] == [True]
         commands(111, 140)
         wait_for(lambda: frames[-1].seq == 140 and not frames[-1].armed, 5, "zero at the estop")
         estopped = next(i for i, f in enumerate(frames) if f.seq > 111)

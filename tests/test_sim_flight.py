@@ -157,8 +157,11 @@ def test_bad_mission_is_refused_before_anything_starts(tmp_path, iso):
 
 
 def test_operator_commands_and_status_on_a_running_stack(iso):
-    """blimp mission goto/land/abort reach the sequencer of a running stack; a goto outside the
-    flight volume is refused and counted; blimp status lists every node."""
+    """Issue 19, item 1: each blimp mission / blimp fault is a request the acting node answers; the CLI
+    prints the answer, exits 1 on a refusal or on no answer (it printed "sent" and exited 0 whatever
+    happened). Through hold (where Q is), goto, a refused goto, start (on to the waypoint interrupted),
+    load (and a refused load), a fault, land, abort; blimp status lists every node."""
+    import os
     import signal
     import subprocess
     import sys
@@ -191,30 +194,58 @@ def test_operator_commands_and_status_on_a_running_stack(iso):
         with lock:
             return seen.get("status")
 
-    def mission(*args):
-        result = blimp("mission", *args, "--config", "deploy/sim.toml", *iso.sets(), timeout=60)
-        assert result.returncode == 0, result.stderr
+    def ask(*args, rc=0):
+        result = blimp(*args, "--config", "deploy/sim.toml", *iso.sets(), timeout=60)
+        assert result.returncode == rc, (args, result.stdout, result.stderr)
+        return result
 
+    patrol = iso.tmp / "patrol.toml"
+    patrol.write_text('[mission]\nname = "square"\n[[waypoint]]\nname = "A"\nposition = [0.2, 0.2, 2.5]\n'
+                      '[[waypoint]]\nname = "B"\nposition = [0.8, 0.2, 2.5]\n')
+    outside = iso.tmp / "outside.toml"
+    outside.write_text('[mission]\nname = "far"\n[[waypoint]]\nname = "X"\nposition = [0.2, 0.2, 9.0]\n')
     try:
         wait_for(lambda: status() is not None and status().state in ("goto", "hold"), 90, "the hold mission")
         rows = {}
         wait_for(lambda: len(rows.update(_status_rows(iso)) or rows) >= 8, 30, "every node in blimp status")
         assert all(rows[n]["alive"] == "yes" for n in ("router", "sim", "mocap", "estimator", "sequencer", "altitude",
                                                         "planar", "radio")), rows
-        mission("goto", "1.0", "0.5", "2.0")
+        held = ask("mission", "hold")
+        assert held.stdout.startswith("sequencer: holding (operator) at ("), held.stdout
+        wait_for(lambda: status().state == "hold" and status().waypoint == -1, 30,  # a hold point, not P
+                 "the operator's hold")
+        went = ask("mission", "goto", "1.0", "0.5", "2.0")
+        assert "sequencer: goto (operator) to (1.00, 0.50, 2.00), " in went.stdout and " m from Q" in went.stdout
         wait_for(lambda: status().state == "goto" and status().target == (1.0, 0.5, 2.0), 30, "the goto")
-        bad = blimp("mission", "goto", "0", "0", "9", "--config", "deploy/sim.toml", *iso.sets(), timeout=60)
-        assert bad.returncode == 0  # sent; the sequencer refuses it
-        health = lambda: m.Health.decode([r.ok for r in session.get("blimp/v1/health/sequencer", timeout=2.0)
-                                          if r.ok][0].payload.to_bytes())
-        wait_for(lambda: health().rejected.get("blimp/v1/mission/command", 0) == 1, 30, "the refused goto")
-        assert status().target == (1.0, 0.5, 2.0)
-        mission("land")
+        bad = ask("mission", "goto", "0", "0", "9", rc=1)
+        assert "error: sequencer refused goto: goto (0.0, 0.0, 9.0)" in bad.stderr and "outside" in bad.stderr
+        assert status().target == (1.0, 0.5, 2.0)  # refused: nothing changed
+        resumed = ask("mission", "start")  # on to P, the waypoint the hold interrupted
+        assert "sequencer: mission 'hold': goto P (1/1) to (0.60, -0.50, 3.00)" in resumed.stdout, resumed.stdout
+        loaded = ask("mission", "load", "--file", str(patrol))
+        assert "sequencer: mission 'square': goto A (1/2) to (0.20, 0.20, 2.50)" in loaded.stdout, loaded.stdout
+        refused = ask("mission", "load", "--file", str(outside), rc=1)
+        assert "error: sequencer refused load" in refused.stderr and "outside" in refused.stderr, refused.stderr
+        fault = ask("fault", "mocap-dropout", "--duration", "0.5")
+        assert fault.stdout.startswith("sim: mocap_dropout on v1 for 0.5 s of simulated time"), fault.stdout
+        ask("mission", "land")
         wait_for(lambda: status().state == "land", 30, "landing")
-        mission("abort")
+        # a node that does not answer (stopped): said, and exit 1, not "sent"
+        pid = m.Health.decode([r.ok for r in session.get("blimp/v1/health/sequencer", timeout=2.0)
+                               if r.ok][0].payload.to_bytes()).pid
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            silent = ask("mission", "hold", "--timeout", "1", rc=1)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        assert "error: no answer to hold from sequencer within 1 s" in silent.stderr, silent.stderr
+        aborted = ask("mission", "abort")
+        assert "sequencer: mission aborted: motors off" in aborted.stdout, aborted.stdout
         wait_for(lambda: status().state == "abort", 30, "the abort")
         wait_for(lambda: seen.get("motors") is not None and seen["motors"].commands == (0, 0, 0, 0)
                  and not seen["motors"].armed, 30, "motors off after the abort")
+        stopped = ask("mission", "estop")  # both act on it, both say so
+        assert "sequencer: mission aborted" in stopped.stdout and "radio: estop: motors zero" in stopped.stdout
     finally:
         del subs
         session.close()
