@@ -43,25 +43,35 @@ def _operator_link(deployment: configmod.Deployment):
 def cmd_launch(args) -> int:
     from apps import ports
     from apps.launcher import Launcher, new_run_dir
-    from apps.simrun import certificates_hold
+    from apps.simrun import certificates_hold, start_web
+    from blimp_core.recording import write_blueprint
 
     deployment = _load(args)
     if not certificates_hold(deployment, args.host):
         return 2
     lock = ports.PortLock(deployment, args.host)  # until the router listens: a launch at once waits, then sees it taken
+    view = None
     try:
         busy = ports.taken(deployment, args.host)
         if busy:  # a deployment's router is where its file says: stop before any process starts
             print(f"error: {ports.taken_message(deployment, busy)}", file=sys.stderr)
             return 2
+        run_dir = new_run_dir(deployment, args.out)
+        write_blueprint(run_dir, deployment.vehicles)  # the recording's layout (merged in at stop)
+        if args.web is not None:
+            deployment, view = start_web(args.config, args.set, deployment, run_dir, args.web)
+            if view is None:
+                return 2
         try:
-            launcher = Launcher(deployment, new_run_dir(deployment, args.out), host=args.host, on_router=lock.release)
+            launcher = Launcher(deployment, run_dir, host=args.host, on_router=lock.release)
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
         return launcher.run()
     finally:
         lock.release()
+        if view is not None:
+            view.close()
 
 
 def cmd_sim(args) -> int:
@@ -74,7 +84,7 @@ def cmd_sim(args) -> int:
         sets += ['sim.radio="serial"', 'radio_bridge.transport="serial"']
         if not any(s.startswith("radio_bridge.serial_port") for s in args.set):
             sets.append('radio_bridge.serial_port="xbee"')  # in the run directory
-    return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer, args.report)
+    return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer, args.report, args.web)
 
 
 def cmd_experiment(args) -> int:
@@ -425,6 +435,12 @@ def _with_config(p: argparse.ArgumentParser, default: str | None) -> None:
                    help="override one value of the deployment file (repeatable)")
 
 
+def _web_option(p) -> None:
+    p.add_argument("--web", nargs="?", type=int, const=0, metavar="PORT",
+                   help="serve the live view in a browser (Rerun's web viewer with this project's layout) on "
+                        "127.0.0.1:PORT (default: a free port) and print its URL")
+
+
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="blimp", description="Indoor blimp control stack")
     sub = top.add_subparsers(dest="command", required=True)
@@ -433,12 +449,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default: a new one under [deployment] run_root)")
     p.add_argument("--host", help="start only the processes of this host ([processes.*] host), one launcher "
                                   "per machine of a multi-host deployment")
+    _web_option(p)
     p.set_defaults(func=cmd_launch)
     p = sub.add_parser("sim", help="fly a mission on the simulated stack (the main command)")
     _with_config(p, "deploy/sim.toml")
     p.add_argument("--mission", help="mission file (default: the config's [sequencer] mission)")
     p.add_argument("--realtime", action="store_true", help="free-running at wall-clock speed instead of lockstep")
-    p.add_argument("--viewer", action="store_true", help="stream to a Rerun viewer when one can be shown")
+    shown = p.add_mutually_exclusive_group()
+    shown.add_argument("--viewer", action="store_true", help="stream to a Rerun viewer when one can be shown")
+    _web_option(shown)
     p.add_argument("--mocap", choices=("zenoh", "natnet"), default="zenoh",
                    help="natnet: poses go through real NatNet frames (an emulated Motive on loopback)")
     p.add_argument("--radio", choices=("zenoh", "serial"), default="zenoh",

@@ -8,14 +8,23 @@ board's range readings (blimp/<v>/range), altitude only."""
 
 from __future__ import annotations
 
+import math
+
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import estimator_stage
 from blimp_core.messages import Pose, Range, State
+from blimp_core.params import vehicle_params
+from blimp_core.planar import Q_DISTANCE
+from blimp_core.recording import ESTIMATE_COLOR
 
 
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher("state", State)
     stage = estimator_stage(node.deployment)
+    physical = vehicle_params(node.deployment["vehicle"]).physical
+    if node.recorder and physical is not None:  # the hull as the controllers' model has it
+        node.recorder.hull("estimate/body", physical.semi_axis_long, physical.semi_axis_short, Q_DISTANCE,
+                           ESTIMATE_COLOR)
 
     def on_measurement(seq: int, stamp: float, estimate) -> None:
         if out.repeat(seq):  # re-sent: answered again as before
@@ -27,6 +36,8 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder and not stage.placeholder:
             node.recorder.scalars(stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
                                             "yaw/psi": state.psi, "estimator/age": state.age})
+            node.recorder.body(stamp, "estimate/body", (state.x, state.y, state.z),
+                               (0.0, 0.0, math.sin(state.psi / 2), math.cos(state.psi / 2)))  # the yaw it estimates
 
     if node.deployment["vehicle"]["sensing"] == "ultrasonic":
         node.subscribe("range", Range, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))

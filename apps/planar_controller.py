@@ -21,7 +21,8 @@ def build(node: Node, cfg: dict) -> None:
         command, channel = stage.on(state, sp)
         out.put(command, answers=state.pose_seq)
         if node.recorder and channel is not None:
-            node.recorder.scalars(state.stamp, **{"planar/d_s_hat": command.d_s_hat, "planar/d_r_hat": command.d_r_hat})
+            node.recorder.scalars(state.stamp, **{"planar/d_s_hat": command.d_s_hat, "planar/d_r_hat": command.d_r_hat,
+                                                  "planar/u": command.u, "planar/v_spin": command.v_spin})
 
     node.subscribe_pair("state", State, lambda s: s.pose_seq, "setpoint", Setpoint, lambda s: s.state_seq, run)
 

@@ -44,9 +44,10 @@ from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioS
 from blimp_core.nominal import AltitudeOnlyPlant, NominalPlant3D
 from blimp_core.params import ALTITUDE_SETS, DelaySpec, plant_params
 from blimp_core.rangefinder import MAX_INCHES, US_PER_INCH, pulse_width_us
-from blimp_core.recording import ENV_RUN_DIR
+from blimp_core.planar import Q_DISTANCE
+from blimp_core.recording import ENV_RUN_DIR, TRUE_COLOR
 from blimp_core.sensors import Burst, Dropout, MocapSensor
-from blimp_core.sixdof import SixDofPlant
+from blimp_core.sixdof import SixDofPlant, quaternion_from_euler
 from blimp_core.timing import elapsed
 from blimp_core.xbee_link import HOST16, HOST64, XBeeLink, command_of, handshake_of
 
@@ -110,6 +111,9 @@ class Vehicle:
         self.rows: list[list[str]] = []
         self.path: list[tuple[float, float, float]] = []
         self.truth = self.plant.truth()
+        if node.recorder and params.physical is not None:  # the simulated blimp's own hull
+            node.recorder.hull(f"/{name}/truth/body", params.physical.semi_axis_long, params.physical.semi_axis_short,
+                               Q_DISTANCE, TRUE_COLOR)
         self.pending = self.mocap.sample(self.truth)
 
         self.board = None  # the emulated XBee + board on a pty, when [sim] radio = "serial"
@@ -465,9 +469,12 @@ def main_loop(node: Node, cfg: dict) -> int:
                                          qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid), answers=k)
                 if node.recorder and k % 10 == 0:  # 10 Hz: logging costs ~0.1 ms
                     v.path.append(tr.position)
-                    node.recorder.scalars(t, **{"truth/z": tr.position[2]})
+                    truth = f"/{v.name}/truth"  # each vehicle's own (the recorder's default is the first)
+                    node.recorder.scalars(t, **{f"{truth}/z": tr.position[2], f"{truth}/x": tr.position[0],
+                                                f"{truth}/y": tr.position[1], f"{truth}/psi": tr.euler[2]})
+                    node.recorder.body(t, f"{truth}/body", tr.position, quaternion_from_euler(*tr.euler))
                     if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
-                        node.recorder.log(t, "truth/path", rr.LineStrips3D([v.path]))
+                        node.recorder.log(t, f"{truth}/path", rr.LineStrips3D([v.path]))
             if server is not None:
                 natnet_frame(server, k, vehicles)
             for v in vehicles:
@@ -498,6 +505,10 @@ def main_loop(node: Node, cfg: dict) -> int:
                         sent = elapsed()
                         resend(node, k, vehicles, server, clock, figures, cfg["resend_after"])
                     node.poll(0.05 if all(v.board is None for v in vehicles) else 0.0005)
+                if cfg["pace"]:  # lockstep no faster than this (a live view): the same steps, later
+                    target = start_wall + (t + period) / cfg["pace"]
+                    while elapsed() < target and not node.stop_event.is_set():
+                        node.poll(min(0.05, max(0.0, target - elapsed())))
             else:
                 target = start_wall + (t + period) / cfg["speed"]
                 while elapsed() < target and not node.stop_event.is_set():

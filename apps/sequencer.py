@@ -35,6 +35,7 @@ def build(node: Node, cfg: dict) -> None:
     if restarted:
         stage.resume = earlier_progress(progress_file, seq)
     written = [None]  # the file exists from the first state on, even if no waypoint is ever reached
+    modes = [None]  # (mission state, set point mode) last recorded
 
     def write_arrivals() -> None:
         if progress_file:
@@ -65,6 +66,10 @@ def build(node: Node, cfg: dict) -> None:
         publish_status(state.stamp, (state.s, state.r, state.z))
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"altitude/z_ref": sp.z, "planar/s_ref": sp.s, "planar/r_ref": sp.r})
+            if (seq.state, sp.mode) != modes[0]:  # the near-point logic's mode, as it changes
+                modes[0] = (seq.state, sp.mode)
+                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {seq.state}, set point {sp.mode}"
+                                                                  f"{f' ({seq.message})' if seq.message else ''}"))
 
     def publish_status(stamp: float, q) -> None:
         wp = seq.waypoint

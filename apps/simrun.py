@@ -205,8 +205,27 @@ def claim_router(config_path: str, sets: list[str], overrides: list[str], deploy
     return deployment, lock
 
 
+def start_web(config_path: str, sets: list[str], deployment: configmod.Deployment, run_dir: Path,
+              port: int):
+    """The live view in a browser (apps/web_view.py), the deployment's nodes streaming to it; (the
+    deployment, the view), or (None, None) after saying why it did not start."""
+    from apps.web_view import WebView, WebViewError
+
+    simulated = any(p["app"] == "plant_sim" for p in deployment.processes.values())
+    if simulated and deployment["sim"]["lockstep"] and not any(s.startswith("sim.pace") for s in sets):
+        sets = sets + ["sim.pace=1.0"]  # watched live: real time (and the CPU left for the browser)
+        print("blimp sim --web: lockstep paced at real time, to be watched (--set sim.pace=0 for full speed)")
+    try:
+        view = WebView(deployment.vehicles, run_dir / "logs" / "web.log", port)
+    except WebViewError as err:
+        print(f"error: --web: {err}", file=sys.stderr)
+        return None, None
+    print(f"live view: {view.url}   (open it in a browser; it ends with the run)")
+    return configmod.load(config_path, sets + [f'recording.viewer="{view.grpc_url}"']), view
+
+
 def run_sim(config_path: str, mission: str | None, overrides: list[str], out: str | None, realtime: bool,
-            viewer: bool, report: bool = False) -> int:
+            viewer: bool, report: bool = False, web: int | None = None) -> int:
     sets = list(overrides)
     if mission:
         sets.append(f'sequencer.mission="{mission}"')
@@ -232,11 +251,20 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         return 2
     run_dir = new_run_dir(deployment, out)
     blueprint = write_blueprint(run_dir, deployment.vehicles)
-    viewer_process = None
+    viewer_process = view = None
     if viewer:
         deployment, viewer_process = start_viewer(config_path, sets, run_dir, blueprint)
+    if web is not None:
+        deployment, view = start_web(config_path, sets, deployment, run_dir, web)
+        if view is None:
+            lock.release()
+            return 2
     print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
-    code, progress, wall = launch_with_progress(deployment, run_dir, lock)
+    try:
+        code, progress, wall = launch_with_progress(deployment, run_dir, lock)
+    finally:
+        if view is not None:
+            view.close()
     summary = summarise(deployment, run_dir, wall)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)

@@ -22,11 +22,11 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"], ["firmware_mac.py"]]
+        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"], ["firmware_mac.py"], ["web_view.py"]]
 QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
          ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
-         ["firmware_mac.py"]]
+         ["firmware_mac.py"], ["web_view.py", "--seconds", "20"]]
 
 
 def table(folder: Path = RESULTS) -> str:
@@ -75,6 +75,11 @@ def table(folder: Path = RESULTS) -> str:
     if m:
         rows.append(("radio MAC on the Fio's ATmega328P (8 MHz, simavr)", f"{m['us_per_mac_avr_8mhz']} us per "
                      f"{m['message_bytes']}-byte command", "well under 1000 us"))
+    w = load("web_view")
+    if w:
+        rows.append(("live view in a browser (`blimp sim --web`), latency", ", ".join(
+            f"{x['window']}: median {x['median_s']} s, max {x['max_s']} s" for x in w["runs"]) +
+            " (headless Chromium, software WebGL)", "< 1 s"))
     lines = ["| what | figure | target |", "|---|---|---|"] + [f"| {w} | {fig} | {t} |" for w, fig, t in rows]
     return "\n".join(lines)
 

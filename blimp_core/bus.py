@@ -275,8 +275,8 @@ class Node:
         self._health_pub = self.publisher(f"health/{name}", Health)
         self._health_queryable = self.session.declare_queryable(self.key(f"health/{name}"), self._on_health_query)
         rec = deployment["recording"]
-        self.recorder: Recorder | None = recorder_from_env(name, self.vehicle, rec["viewer"], rec["scalar_rate"]) \
-            if record and rec["enabled"] else None
+        self.recorder: Recorder | None = recorder_from_env(
+            name, self.vehicle, rec["viewer"], rec["scalar_rate"], rec["live_rate"]) if record and rec["enabled"] else None
 
     # ------------------------------------------------------------ keys, outputs, inputs
 

@@ -123,6 +123,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
                        "and failsafe); [] for none"),
         "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
                            "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
+        "live_rate": Key(float, 10.0, lo=0.0, hi=10000.0, doc="Hz: scalars streamed to the viewer (--viewer, "
+                         "--web) at most this often per series (0: as recorded; the file keeps scalar_rate); the "
+                         "web viewer keeps up at 10 (bench/web_view.py)"),
     },
     "launcher": {
         "backoff_initial": Key(float, 0.5, lo=0.0, hi=60.0, doc="s before the first restart"),
@@ -172,6 +175,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
                             "pose is sent again (a node whose subscription was not yet routed missed it; the "
                             "chain answers a repeat as before, so the run stays deterministic)"),
         "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),
+        "pace": Key(float, 0.0, lo=0.0, hi=100.0, doc="lockstep: at most this many simulated s per wall s (0: as "
+                    "fast as the chain answers); the same flight, only slower (blimp sim --web: 1, watched live)"),
         "duration": Key(float, 300.0, lo=0.1, doc="simulated s; the run fails if a mission is not done by then"),
         "start": Key(list, [0.0, 0.0, 1.5, 0.0], item=float, doc="x, y, z, yaw of each vehicle at rest", length=4),
         "spacing": Key(float, 2.0, lo=0.0, doc="m between vehicles' starts along y"),

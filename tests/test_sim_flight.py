@@ -63,9 +63,20 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     paths = recording.entity_paths(out / "recording.rrd")
     for expected in ("/v1/altitude/z", "/v1/altitude/z_ref", "/v1/altitude/d_z_hat", "/v1/planar/s",
                      "/v1/planar/s_ref", "/v1/planar/d_s_hat", "/v1/motors/M1", "/v1/motors/M4", "/v1/truth/path",
-                     "/v1/mission/waypoints"):
+                     "/v1/mission/waypoints",
+                     # issue 19, item 4: the bodies in 3D (true and estimated, each with its hull and Q), the
+                     # true x, y, psi, the planar commands, the modes
+                     "/v1/truth/body", "/v1/truth/body/hull", "/v1/truth/body/q", "/v1/estimate/body",
+                     "/v1/estimate/body/hull", "/v1/truth/x", "/v1/truth/y", "/v1/truth/psi", "/v1/planar/u",
+                     "/v1/planar/v_spin", "/v1/mode"):
         assert expected in paths, expected
     assert (out / "blueprint.rbl").exists() and (out / "logs" / "sim.log").exists()
+    from rerun.chunk import RrdReader
+
+    # compacted: the processes' ~50-row chunks merged (1950 chunks for 34 entities, the viewer's
+    # "unoptimized" warning); now a chunk or two per entity
+    chunks = list(RrdReader(str(out / "recording.rrd")).stream().to_chunks())
+    assert len(chunks) <= 2 * len(paths), (len(chunks), len(paths))
 
 
 def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoints_run):
@@ -325,3 +336,73 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         flown = truth(tmp_path / name / "truth.csv")
         assert len(flown) == len(solo) > 500
         assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
+
+
+def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
+    """Issue 19, item 3: blimp sim --web serves Rerun's web viewer with this project's layout and the
+    live stream, and prints its URL; headless Chromium opens that URL while the flight runs, and the
+    viewer's own API (save_recording, save_blueprint of its WebHandle) shows the flight's entities and
+    the layout arriving. The latency of the live view is printed (bench/web_view.py measures it)."""
+    import subprocess
+    import sys
+    import time
+
+    import pyarrow.compute as pc
+    from rerun.chunk import RrdReader
+
+    from browser import VIEWER_BLUEPRINT, DevTools, viewer_recording
+    from conftest import ROOT, wait_for
+
+    mission = iso.tmp / "up.toml"  # ~15 s of flight, watched at real time
+    mission.write_text('[mission]\nname = "up"\n[[waypoint]]\nname = "U"\nposition = [0.05, 0.0, 1.9]\n'
+                       'threshold = 0.1\nhold = 6.0\n')
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--web", "--mission", str(mission), "--out",
+                            str(iso.tmp / "run"), *iso.sets()], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    lines = []
+    while not any(line.startswith("live view: http") for line in lines):
+        line = sim.stdout.readline()
+        assert line, "".join(lines)  # ended without a URL
+        lines.append(line)
+    url = lines[-1].split()[2]
+    assert url.startswith("http://127.0.0.1:") and "?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in url, url
+    page = DevTools(url)
+    wanted = {"/v1/altitude/z", "/v1/altitude/z_ref", "/v1/planar/u", "/v1/truth/body", "/v1/truth/body/hull",
+              "/v1/estimate/body", "/v1/mission/waypoints", "/v1/mode"}
+    held: dict = {}
+
+    def viewer_has_the_flight() -> bool:
+        data = viewer_recording(page)
+        if data is None:
+            return False
+        (iso.tmp / "viewer.rrd").write_bytes(data)
+        try:
+            held["chunks"] = list(RrdReader(str(iso.tmp / "viewer.rrd")).stream().to_chunks())
+        except ValueError:  # the viewer's store not yet a recording's (its first messages)
+            return False
+        held["at"] = time.time()
+        return wanted <= {str(c.entity_path) for c in held["chunks"]}
+
+    try:
+        wait_for(viewer_has_the_flight, 60, "the flight's entities in the web viewer", poll=1.0)
+        assert sim.poll() is None  # live: the flight still runs
+        newest = max(pc.max(c.to_record_batch().column("log_time")).value / 1e9 for c in held["chunks"]
+                     if str(c.entity_path) == "/v1/altitude/z")
+        print(f"live view latency: {held['at'] - newest:.2f} s (the newest z the viewer holds, by its log time)")
+        layout = viewer_recording(page, VIEWER_BLUEPRINT)
+        assert layout is not None
+        (iso.tmp / "layout.rbl").write_bytes(layout)
+        names = set()
+        reader = RrdReader(str(iso.tmp / "layout.rbl"))
+        for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:display_name" in batch.schema.names:
+                names.update(batch.column("ViewBlueprint:display_name").flatten().to_pylist())
+        assert {"v1: z, z_ref, true z (m)", "v1: u, v (command units)"} <= names, names  # ours, not Rerun's guess
+        out, _ = sim.communicate(timeout=120)
+    finally:
+        page.close()
+        if sim.poll() is None:
+            sim.kill()
+            sim.communicate()
+    assert sim.returncode == 0 and "mission completed" in out, "".join(lines) + out
