@@ -122,6 +122,21 @@ def cmd_report(args) -> int:
     return main(args)
 
 
+def cmd_recover(args) -> int:
+    from apps.recover import RecoverError, recover
+
+    try:
+        said = recover(args.run_dir)
+    except RecoverError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for line in said:
+        print(line)
+    if not said:
+        print(f"{args.run_dir}: whole (summary.json and recording.rrd are there); nothing to recover")
+    return 0
+
+
 def cmd_bench(args) -> int:
     import subprocess
     from pathlib import Path
@@ -499,6 +514,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--out", help="folder for the page and figures (default: RUN_DIR/report, "
                                        "runs/comparison, runs/scenarios-report)")
     p.set_defaults(func=cmd_report)
+    p = sub.add_parser("recover", help="make a run directory whole after a kill: write its summary from what the "
+                                       "processes left, merge the per-process recordings (blimp report does it too)")
+    p.add_argument("run_dir", help="the run directory")
+    p.set_defaults(func=cmd_recover)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")
     p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))

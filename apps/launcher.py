@@ -85,7 +85,9 @@ def new_run_dir(deployment: Deployment, out: str | None) -> Path:
 class Launcher:
     def __init__(self, deployment: Deployment, run_dir: Path, echo_logs: bool = True,
                  recording_id: str | None = None, quiet: bool = False, host: str | None = None,
-                 on_router: Callable[[], None] | None = None):
+                 on_router: Callable[[], None] | None = None, command: str = "launch"):
+        self.command = command  # what started it (launch.json: blimp sim and experiment write a summary)
+        self.interrupted: str | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if one did
         self.quiet = quiet  # only failures on the terminal (blimp sim prints its own progress)
         self.on_router = on_router  # called once the first process's router answers (apps/ports.py's lock)
         self.deployment = deployment
@@ -243,9 +245,9 @@ class Launcher:
         """Start everything, supervise until stopped, stop in reverse order; returns the exit code."""
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self.stop_event.set())
+                signal.signal(sig, self._on_signal)
         (self.run_dir / "launch.json").write_text(json.dumps({
-            "deployment": self.deployment.name, "config": str(self.deployment.path),
+            "command": self.command, "deployment": self.deployment.name, "config": str(self.deployment.path),
             "overrides": list(self.deployment.overrides), "recording_id": self.recording_id,
             "processes": list(self.deployment.processes)}, indent=2))
         self._say(f"run directory {self.run_dir}")
@@ -262,6 +264,10 @@ class Launcher:
         finally:
             self.stop()
         return self.exit_code
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.interrupted = self.interrupted or signal.Signals(signum).name
+        self.stop_event.set()
 
     def _supervise(self) -> None:
         now = self.clock.now()

@@ -335,6 +335,7 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     out = Path(out_dir) if out_dir else run / "report"
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
+    recovered = recover_run(run)
     unread: list[str] = []
     launch, summary = read_json(run / "launch.json", unread), read_json(run / "summary.json", unread)
     facts = [("run", str(run)), ("deployment", launch.get("deployment", "-")), ("config", launch.get("config", "-")),
@@ -342,6 +343,10 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     if summary:
         what = f"experiment {summary['experiment']}" if "experiment" in summary else "mission"
         facts.append(("result", f"{what} completed" if summary.get("completed") else f"{what} NOT completed"))
+        if summary.get("ended") not in (None, "completed"):  # interrupted, killed, failed: said with its code
+            code = summary.get("exit_code")
+            facts.append(("ended", f"{summary['ended']}" + (f" (exit {code})" if code is not None else "")))
+    facts += [("recovered", line) for line in recovered]
     if "simulated_s" in summary:
         facts.append(("simulated", f"{summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s of wall time, "
                                    f"{summary['lockstep_timeouts']} lockstep timeouts"))
@@ -353,6 +358,19 @@ def run_report(run_dir: str, out_dir: str | None) -> Path:
     page = out / "index.html"
     page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
     return page
+
+
+def recover_run(run: Path) -> list[str]:
+    """A killed run made whole first (apps/recover.py), each line also said on the terminal."""
+    from apps.recover import RecoverError, recover
+
+    try:
+        said = recover(run)
+    except RecoverError:
+        return []  # not a run of ours: reported as it is
+    for line in said:
+        print(f"blimp report: {line}")
+    return said
 
 
 def identification_section(plt, run: Path, out: Path) -> report.Section:

@@ -97,9 +97,19 @@ class Progress:
         print("  ".join(parts), file=self.stream, flush=True)
 
 
+def whole_rows(path: Path) -> tuple[list[dict[str, str]], int]:
+    """The rows of a CSV up to its last whole one, and the bytes cut after it (a file written when the
+    run was killed: its last line unfinished)."""
+    data = path.read_bytes()
+    whole = data if data.endswith(b"\n") else data[:data.rfind(b"\n") + 1]
+    rows = list(csv.DictReader(whole.decode().splitlines()))
+    if rows and None in rows[-1].values():  # a line shorter than the header (not ended by a newline)
+        rows.pop()
+    return rows, len(data) - len(whole)
+
+
 def read_truth(path: Path) -> dict[str, list[float]]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
+    rows, _ = whole_rows(path)
     return {key: [float(r[key]) for r in rows] for key in ("t", "x", "y", "z", "psi")}
 
 
@@ -170,20 +180,53 @@ def certificates_hold(deployment: configmod.Deployment, host: str | None = None)
     return not found
 
 
-def launch_with_progress(deployment: configmod.Deployment, run_dir: Path,
-                         lock: ports.PortLock) -> tuple[int, Progress, float]:
-    """Run the deployment through the launcher with the progress lines; (exit code, progress, wall s).
-    The port lock is released once the router listens (or the launch ends)."""
+def launch_with_progress(deployment: configmod.Deployment, run_dir: Path, lock: ports.PortLock,
+                         command: str) -> tuple[Launcher, Progress, float]:
+    """Run the deployment through the launcher with the progress lines; (the launcher, which has its
+    exit code and what interrupted it, the progress, wall s). The port lock is released once the router
+    listens (or the launch ends)."""
     progress = Progress(deployment)
     progress.thread.start()
     start = elapsed()
+    launcher = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release, command=command)
     try:
-        code = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release).run()
+        launcher.run()
     finally:
         lock.release()
         progress.stop.set()
         progress.thread.join(5)
-    return code, progress, elapsed() - start
+    return launcher, progress, elapsed() - start
+
+
+INTERRUPT_CODES = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal, as a shell reports it
+
+
+def ending(launcher: Launcher, completed: bool, run_dir: Path, what: str) -> tuple[str, int, str]:
+    """How a run ended: (completed | interrupted | failed, the exit code, the line that says so and
+    what is there). Issue 19: after Ctrl-C it said "NOT completed (launcher exit 0)" and exited 1."""
+    if launcher.interrupted:
+        rc = INTERRUPT_CODES.get(launcher.interrupted, 1)
+        how = "Ctrl-C" if launcher.interrupted == "SIGINT" else launcher.interrupted
+        return "interrupted", rc, (f"{what} interrupted ({how}): the processes stopped and closed their files; "
+                                   f"{run_dir} holds what was flown until then (blimp report {run_dir}); exit {rc}")
+    if completed and launcher.exit_code == 0:
+        return "completed", 0, ""
+    why = [f"{c.name} {c.state}" + (f" (exit {c.exit_code})" if c.exit_code is not None else "")
+           for c in launcher.children if c.state == "failed"]
+    logged = last_error(run_dir / "logs" / "sim.log")
+    if logged:
+        why.append(f"the simulator: {logged}")
+    return "failed", 1, (f"{what} NOT completed: {'; '.join(why) or f'the launcher exited {launcher.exit_code}'}; "
+                         f"see {run_dir / 'logs'}; exit 1")
+
+
+def last_error(log: Path) -> str | None:
+    """The last ERROR line of a process's log, without its prefix (None if it has none)."""
+    if not log.exists():
+        return None
+    errors = [line.split(": ", 1)[-1].strip() for line in log.read_text(errors="replace").splitlines()
+              if line.startswith("ERROR")]
+    return errors[-1] if errors else None
 
 
 def claim_router(config_path: str, sets: list[str], overrides: list[str], deployment: configmod.Deployment,
@@ -261,19 +304,21 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
             return 2
     print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
     try:
-        code, progress, wall = launch_with_progress(deployment, run_dir, lock)
+        launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "sim")
     finally:
         if view is not None:
             view.close()
     summary = summarise(deployment, run_dir, wall)
+    ended, rc, line = ending(launcher, summary["completed"], run_dir, "mission")
+    summary.update(ended=ended, exit_code=rc)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)
-    if summary["completed"]:
+    if ended == "completed":
         print(f"mission completed: {summary['simulated_s']:.1f} s simulated in {summary['wall_s']:.1f} s "
               f"({summary['sim_per_wall']:.1f}x real time); lockstep timeouts {summary['lockstep_timeouts']}, "
               f"rejected samples {summary['rejected_samples']}")
     else:
-        print(f"mission NOT completed (launcher exit {code}); see {run_dir / 'logs'} and {run_dir / 'summary.json'}")
+        print(line)
     if viewer_process is not None:
         print("the viewer stays open; close its window when done")
     rrd = run_dir / "recording.rrd"
@@ -289,7 +334,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
             print(f"no report: {err}", file=sys.stderr)
     else:
         print(f"figures and tables: blimp report {run_dir}   (or blimp sim --report)")
-    return 0 if summary["completed"] and code == 0 else 1
+    return rc
 
 
 STAND_INS = ("sequencer", "altitude_controller", "planar_controller")  # what an experiment replaces
@@ -324,17 +369,19 @@ def run_experiment(config_path: str, kind: str, overrides: list[str], out: str |
         return 2
     run_dir = new_run_dir(deployment, out)
     print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}")
-    code, progress, wall = launch_with_progress(deployment, run_dir, lock)
+    launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "experiment")
     record = run_dir / "experiment.csv"
     rows = max(0, sum(1 for _ in open(record)) - 1) if record.exists() else 0
     done = progress.status.get(deployment.vehicles[0])
-    completed = code == 0 and done is not None and done.completed
-    (run_dir / "summary.json").write_text(json.dumps({"experiment": kind, "completed": completed, "rows": rows,
-                                                      "wall_s": wall}, indent=1))
+    completed = done is not None and done.completed
+    ended, rc, line = ending(launcher, completed, run_dir, "experiment")
+    (run_dir / "summary.json").write_text(json.dumps({"experiment": kind, "completed": ended == "completed",
+                                                      "rows": rows, "wall_s": wall, "ended": ended,
+                                                      "exit_code": rc}, indent=1))
     progress.print_line(final=True)
-    if not completed:
-        print(f"experiment NOT completed (launcher exit {code}); see {run_dir / 'logs'}")
-        return 1
+    if ended != "completed":
+        print(line)
+        return rc
     what = {"altitude-steps": "altitude", "forward": "planar", "spin": "yaw"}[kind]
     print(f"experiment completed: {rows} rows in {record}\nnext: blimp identify {what} {run_dir} -o params.toml")
     return 0

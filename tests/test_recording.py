@@ -66,3 +66,45 @@ def test_the_live_stream_is_thinned_and_the_file_is_not(tmp_path):
         assert alone.live is None and len(alone._streams(("x",), 0.0, alone.scalar_period)) == 1
     finally:
         alone.close()
+
+
+def test_a_killed_processs_recording_is_said_cut_and_still_merged(tmp_path):
+    """A process killed by SIGKILL leaves its .rrd without a footer: recover() says so and merges what
+    it holds (up to its last whole message) beside the whole ones."""
+    import json
+
+    import rerun as rr
+
+    from apps.recover import cut_recordings, recover
+    from blimp_core.recording import entity_paths
+
+    for node in ("whole", "killed"):
+        rec = Recorder(node, "v1", tmp_path, "rec", scalar_rate=0.0)
+        for k in range(2000):
+            rec.scalars(0.01 * k, **{f"{node}/z": float(k)})
+            if k % 250 == 249:
+                rec.stream.flush()  # as the batcher does every 200 ms of a run: chunk after chunk in the file
+        rec.log(0.0, f"{node}/note", rr.TextLog("hello"))
+        rec.close()
+    (killed,) = (tmp_path / "rrd").glob("killed.*.rrd")
+    data = killed.read_bytes()
+    killed.write_bytes(data[: len(data) * 2 // 3])  # as a SIGKILL leaves it: cut mid-stream, no footer
+    assert cut_recordings(tmp_path) == [killed.name]
+    (tmp_path / "launch.json").write_text(json.dumps({"command": "launch"}))  # not a blimp sim: no summary expected
+    said = recover(tmp_path)
+    assert said == [f"merged the 2 per-process recordings into {tmp_path / 'recording.rrd'}; cut short (killed), "
+                    f"read up to their last whole message: {killed.name}"]
+    assert {"/v1/whole/z", "/v1/killed/z"} <= entity_paths(tmp_path / "recording.rrd")
+    assert recover(tmp_path) == []  # whole now
+
+
+def test_a_csv_cut_short_is_read_up_to_its_last_whole_row(tmp_path):
+    from apps.simrun import read_truth, whole_rows
+
+    path = tmp_path / "truth.csv"
+    path.write_text("t,x,y,z,psi,m1\n0.0,1,2,3,0.1,0\n0.01,1,2,3,0.1,0\n0.02,1,2")
+    rows, cut = whole_rows(path)
+    assert len(rows) == 2 and cut == len("0.02,1,2")
+    assert read_truth(path)["t"] == [0.0, 0.01]
+    path.write_text("t,x,y,z,psi,m1\n0.0,1,2,3,0.1,0\n")
+    assert whole_rows(path) == ([{"t": "0.0", "x": "1", "y": "2", "z": "3", "psi": "0.1", "m1": "0"}], 0)

@@ -406,3 +406,62 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
             sim.kill()
             sim.communicate()
     assert sim.returncode == 0 and "mission completed" in out, "".join(lines) + out
+
+
+def _sim_until(iso, run: str, t: float, **popen):
+    """`blimp sim` started, read until its progress passes simulated t (its output so far, the process)."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(iso.tmp / run), *iso.sets()],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+    lines = []
+    while True:
+        line = sim.stdout.readline()
+        assert line, "".join(lines)
+        lines.append(line)
+        found = re.match(r"t = +([0-9.]+) s", line)
+        if found and float(found.group(1)) >= t:
+            return sim, lines
+
+
+def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
+    """Issue 19, item 5: after Ctrl-C blimp sim said "mission NOT completed (launcher exit 0)" and
+    exited 1; after a SIGKILL of blimp sim there was no recording.rrd and no summary.json, and nothing
+    said the per-process files could be merged. Now Ctrl-C says "interrupted" with its exit code (130,
+    as a shell has it) and the summary says so; a killed run is made whole by the next blimp report
+    (or blimp recover): its summary written from what the processes left, the recordings merged."""
+    import signal
+
+    from conftest import wait_for
+
+    sim, lines = _sim_until(iso, "ctrl-c", 3.0)
+    sim.send_signal(signal.SIGINT)
+    out, _ = sim.communicate(timeout=60)
+    out = "".join(lines) + out
+    assert sim.returncode == 130, out
+    assert "mission interrupted (Ctrl-C): the processes stopped and closed their files" in out and "exit 130" in out
+    summary = json.loads((iso.tmp / "ctrl-c" / "summary.json").read_text())
+    assert summary["ended"] == "interrupted" and summary["exit_code"] == 130 and not summary["completed"]
+    assert (iso.tmp / "ctrl-c" / "recording.rrd").exists()
+
+    run = iso.tmp / "killed"
+    sim, lines = _sim_until(iso, "killed", 3.0)
+    sim.kill()  # blimp sim itself, SIGKILL: its processes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
+    sim.communicate(timeout=60)
+    wait_for(lambda: len(list((run / "health").glob("*.json"))) == 8 and (run / "sim.json").exists(), 60,
+             "every process of the killed run closing its files")
+    assert not (run / "summary.json").exists() and not (run / "recording.rrd").exists()  # as issue 19 found it
+    report = blimp("report", str(run), timeout=120)
+    assert report.returncode == 0, report.stderr
+    assert "blimp report: the run was killed before its end (no summary.json): summary.json written" in report.stdout
+    assert "blimp report: merged the 7 per-process recordings into" in report.stdout, report.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["ended"] == "killed" and summary["recovered"] and summary["steps"] >= 300
+    assert {"/v1/altitude/z", "/v1/truth/body"} <= recording.entity_paths(run / "recording.rrd")
+    page = (run / "report" / "index.html").read_text()
+    assert "killed" in page and "merged the 7 per-process recordings" in page
+    again = blimp("recover", str(run), timeout=60)
+    assert again.returncode == 0 and "nothing to recover" in again.stdout, again.stdout
