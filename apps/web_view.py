@@ -11,6 +11,8 @@ tunnel of the two ports). The view ends with the run; the recording stays (rerun
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import subprocess
 import time
@@ -44,7 +46,8 @@ class WebView:
         try:
             self.process = subprocess.Popen(
                 [rerun_cli(), "--serve-web", "--bind", HOST, "--port", str(grpc_port), "--web-viewer-port",
-                 str(web_port)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(log_path, "w"))
+                 str(web_port)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(log_path, "w"),
+                start_new_session=True)  # .venv/bin/rerun is a wrapper that starts the binary: stop them both
         except OSError as err:
             raise WebViewError(f"cannot start the rerun binary ({err}): pip install rerun-sdk in this venv") from None
         deadline = elapsed() + START_TIMEOUT
@@ -62,13 +65,25 @@ class WebView:
         layout.disconnect()
 
     def close(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
+        for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
-                self.process.wait(10)
+                os.killpg(self.process.pid, sig)  # the group: the wrapper and the server it started
+            except ProcessLookupError:
+                break
+            try:
+                self.process.wait(5)
             except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+                continue
+            if not _group_alive(self.process.pid):
+                break
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 def _listens(port: int) -> bool:

@@ -110,13 +110,13 @@ def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoint
     assert "position" in modes and 0.5 < float(modes["turn"]) < 10.0
 
 
-def test_same_seed_same_flight_and_equal_to_the_in_process_flight(waypoints_run):
+def test_the_flight_equals_the_in_process_flight(waypoints_run):
+    """The waypoints over the seven processes are the flight composed in one process, step for step
+    (that the same seed gives the same flight, to the bit, is test_two_sims_at_once_...: two flights at
+    once, each on its own router, equal; a third waypoints flight here cost CI half a minute)."""
     iso, result, out = waypoints_run
     assert result.returncode == 0
-    again, out2 = fly(iso, "run2")
-    assert again.returncode == 0, again.stdout + again.stderr
-    first, second = truth(out / "truth.csv"), truth(out2 / "truth.csv")
-    assert first == second
+    first = truth(out / "truth.csv")
     rows, _ = run_flight(NAMED["waypoints"])
     assert len(rows) == len(first)
     worst = max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(rows, first))
@@ -336,6 +336,19 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         flown = truth(tmp_path / name / "truth.csv")
         assert len(flown) == len(solo) > 500
         assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
+    # the same seed, the same flight to the bit: truth.csv byte for byte, and every sample log sample for
+    # sample (but the answer to the last pose, which the chain may still send as the simulator stops, and
+    # the failsafe's periodic status, sent each wall second)
+    from blimp_core.messages import FailsafeStatus
+
+    assert (tmp_path / "a" / "truth.csv").read_bytes() == (tmp_path / "b" / "truth.csv").read_bytes()
+    logs = sorted(p.name for p in (tmp_path / "a" / "samples").glob("*.msgpack"))
+    assert len(logs) >= 6 and logs == sorted(p.name for p in (tmp_path / "b" / "samples").glob("*.msgpack"))
+    for log in logs:
+        a, b = (recording.read_sample_log(tmp_path / name / "samples" / log) for name in ("a", "b"))
+        if log.endswith(".failsafe.msgpack"):
+            a, b = ([s for s in x if FailsafeStatus.decode(s).why != "periodic"] for x in (a, b))
+        assert abs(len(a) - len(b)) <= 1 and a[:min(len(a), len(b))] == b[:min(len(a), len(b))], log
 
 
 def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
@@ -353,9 +366,9 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
     from browser import VIEWER_BLUEPRINT, DevTools, viewer_recording
     from conftest import ROOT, wait_for
 
-    mission = iso.tmp / "up.toml"  # ~15 s of flight, watched at real time
-    mission.write_text('[mission]\nname = "up"\n[[waypoint]]\nname = "U"\nposition = [0.05, 0.0, 1.9]\n'
-                       'threshold = 0.1\nhold = 6.0\n')
+    mission = iso.tmp / "up.toml"  # ~10 s of flight, watched at real time
+    mission.write_text('[mission]\nname = "up"\n[[waypoint]]\nname = "U"\nposition = [0.05, 0.0, 1.8]\n'
+                       'threshold = 0.1\nhold = 4.0\n')
     sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--web", "--mission", str(mission), "--out",
                             str(iso.tmp / "run"), *iso.sets()], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
@@ -406,6 +419,11 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
             sim.kill()
             sim.communicate()
     assert sim.returncode == 0 and "mission completed" in out, "".join(lines) + out
+    import socket
+
+    web_port = int(url.split("/")[2].split(":")[1])
+    with pytest.raises(OSError):  # the viewer's server ended with the run (its wrapper and the binary)
+        socket.create_connection(("127.0.0.1", web_port), timeout=1.0).close()
 
 
 def _sim_until(iso, run: str, t: float, **popen):
