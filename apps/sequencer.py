@@ -1,6 +1,7 @@
 """Mission sequencer: state -> setpoint (paired with the state by its pose_seq) and mission/status.
 Operator commands are requests on mission/command (queries, each answered with what the sequencer
-will do or why not): start, hold, goto, land, abort, estop, load (arm is the radio bridge's failsafe). Arrivals are written to <run>/mission-<vehicle>.json as they happen; a sequencer
+will do or why not): start, hold, goto, land, abort, estop, load (arm is the radio bridge's failsafe).
+Arrivals are written to <run>/mission-<vehicle>.json as they happen; a sequencer
 restarted by the launcher reads them back and carries the mission on (Sequencer.resume)."""
 
 from __future__ import annotations

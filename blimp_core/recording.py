@@ -82,14 +82,17 @@ class Recorder:
             for name, value in values.items():
                 stream.log(self.entity(name), rr.Scalars(float(value)))
 
+    def _every_stream(self) -> tuple[rr.RecordingStream, ...]:
+        return (self.stream,) if self.live is None else (self.stream, self.live)
+
     def log(self, stamp: float, path: str, archetype) -> None:
-        for stream in (self.stream, self.live) if self.live is not None else (self.stream,):
+        for stream in self._every_stream():
             stream.set_time(TIMELINE, duration=stamp)
             stream.log(self.entity(path), archetype)
 
     def static(self, path: str, archetype) -> None:
         """Log what does not change over the run (the hull's shape under a body's transform)."""
-        for stream in (self.stream, self.live) if self.live is not None else (self.stream,):
+        for stream in self._every_stream():
             stream.log(self.entity(path), archetype, static=True)
 
     def body(self, stamp: float, path: str, position, quaternion_xyzw) -> None:
@@ -111,9 +114,8 @@ class Recorder:
                                              colors=[color], labels=["Q"]))
 
     def close(self) -> None:
-        self.stream.disconnect()  # flushes and writes the footer
-        if self.live is not None:
-            self.live.disconnect()
+        for stream in self._every_stream():
+            stream.disconnect()  # flushes (and writes the file's footer)
 
 
 def recorder_from_env(node: str, vehicle: str, viewer_url: str = "", scalar_rate: float = 0.0,
