@@ -37,20 +37,21 @@ def cut_recordings(run_dir: Path) -> list[str]:
 
 def recover(run_dir: Path) -> list[str]:
     """Make `run_dir` whole as far as it can be; the lines saying what was done (none: it was whole)."""
+    from apps.report_cmd import read_json
     from apps.simrun import summarise, whole_rows
 
     run_dir = Path(run_dir)
     if not (run_dir / "launch.json").exists():
         raise RecoverError(f"{run_dir}: no launch.json, so not a run directory of blimp sim or blimp launch")
     said = []
-    launch = _json(run_dir / "launch.json")
+    launch = read_json(run_dir / "launch.json", said)
     if not (run_dir / "summary.json").exists() and launch.get("command") == "sim":
         try:
             deployment = configmod.load(launch["config"], launch.get("overrides", []))
         except (KeyError, OSError, configmod.ConfigError) as err:
             said.append(f"no summary.json, and none can be written: the run's deployment does not load ({err})")
         else:
-            sim = _json(run_dir / "sim.json")
+            sim = read_json(run_dir / "sim.json", said)
             summary = summarise(deployment, run_dir, float(sim.get("wall_s") or 0.0))
             summary.update(ended="killed", exit_code=None, recovered=True)
             (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -76,10 +77,3 @@ def recover(run_dir: Path) -> list[str]:
             line += f"; cut short (killed), read up to their last whole message: {', '.join(cut)}"
         said.append(line)
     return said
-
-
-def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}

@@ -90,8 +90,10 @@ _built: set[tuple[str, str]] = set()
 
 
 def ask(session: zenoh.Session, sample, key: str = "blimp/v1/mission/command", timeout: float = 5.0) -> list[Answer]:
-    """An operator's request (a query carrying `sample`), every answering node's Answer (refusals too)."""
-    replies = session.get(key, payload=sample.encode(), timeout=timeout, target=zenoh.QueryTarget.ALL,
+    """An operator's request (a query carrying `sample`, or raw bytes), every answering node's Answer
+    (refusals too)."""
+    payload = sample if isinstance(sample, bytes) else sample.encode()
+    replies = session.get(key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL,
                           consolidation=zenoh.ConsolidationMode.NONE)
     return [Answer.decode((r.ok or r.err).payload.to_bytes()) for r in replies]
 

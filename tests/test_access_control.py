@@ -26,7 +26,7 @@ from blimp_core.messages import AltitudeCommand, Answer, Clock, MissionCommand, 
 from blimp_core.radio import MotorPayload, motor_frame
 from apps.operator_link import OperatorLink
 from apps.report_cmd import security_line
-from conftest import ROOT, Isolation, blimp, wait_for
+from conftest import ROOT, Isolation, ask, blimp, wait_for
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -100,12 +100,10 @@ def test_rogue_peers_are_refused_and_the_mission_completes(secure):
         threading.Event().wait(0.01)
     # an operator's request from anyone else reaches no node (the router drops it): no answer, nothing done
     for session in (observer, altitude):
-        assert ask(session, MissionCommand(seq=1, stamp=0.0, command="abort"), 0.5) == []
+        assert ask(session, MissionCommand(seq=1, stamp=0.0, command="abort"), timeout=0.5) == []
     # the operator's gets through: a goto outside the room, which the sequencer refuses, saying why
     operator = client(dep, "operator")
-    (refusal,) = ask(operator, MissionCommand(seq=1, stamp=0.0, command="goto", target=(50.0, 0.0, 1.0)), 10.0)
-    assert refusal.err is not None
-    answer = Answer.decode(refusal.err.payload.to_bytes())
+    (answer,) = ask(operator, MissionCommand(seq=1, stamp=0.0, command="goto", target=(50.0, 0.0, 1.0)), timeout=10.0)
     assert answer.node == "sequencer" and not answer.accepted and "outside" in answer.text, answer
     out, _ = sim.communicate(timeout=300)
     for s in subs:
@@ -124,12 +122,6 @@ def test_rogue_peers_are_refused_and_the_mission_completes(secure):
     assert health["rejected"].get("blimp/v1/mission/command") == 1  # ...which it refused (outside the room)
     (router_health,) = (secure["run"] / "health").glob("router.*.json")
     assert json.loads(router_health.read_text())["events"].get("tls_refused", 0) >= 2  # the two refused handshakes
-
-
-def ask(session: zenoh.Session, command: MissionCommand, timeout: float) -> list:
-    """The answers to an operator's request (a query carrying the command), every node's."""
-    return list(session.get("blimp/v1/mission/command", payload=command.encode(), timeout=timeout,
-                            target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE))
 
 
 def _without_certificate(dep: config.Deployment) -> zenoh.Config:

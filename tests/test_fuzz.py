@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from blimp_core import messages as m
-from conftest import ROOT, Isolation, health, wait_for
+from conftest import ROOT, Isolation, ask, health, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -148,11 +148,9 @@ def test_malformed_samples_on_every_input(stack, data):
 
 def refused(session: zenoh.Session, key: str, payload: bytes, schema, answering: int) -> None:
     """A malformed request is refused by every node that answers it, each naming what was wrong."""
-    replies = list(session.get(key, payload=payload, timeout=10.0, target=zenoh.QueryTarget.ALL,
-                               consolidation=zenoh.ConsolidationMode.NONE))
-    assert len(replies) == answering and all(r.err is not None for r in replies), replies
-    for r in replies:
-        answer = m.Answer.decode(r.err.payload.to_bytes())
+    answers = ask(session, payload, key, timeout=10.0)
+    assert len(answers) == answering, answers
+    for answer in answers:
         assert not answer.accepted and answer.text.startswith(f"refused: {schema.__name__}."), answer
 
 
