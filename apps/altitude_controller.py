@@ -42,4 +42,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("altitude_controller", build)
+    app_main("altitude_controller", build, follows_clock=False)  # driven by its inputs: no clock sample per step

@@ -46,4 +46,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("estimator", build)
+    app_main("estimator", build, follows_clock=False)  # driven by its inputs: no clock sample per step

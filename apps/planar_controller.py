@@ -28,4 +28,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("planar_controller", build)
+    app_main("planar_controller", build, follows_clock=False)  # driven by its inputs: no clock sample per step

@@ -147,4 +147,4 @@ def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], 
 
 
 if __name__ == "__main__":
-    app_main("sequencer", build)
+    app_main("sequencer", build, follows_clock=False)  # driven by its inputs: no clock sample per step

@@ -236,7 +236,7 @@ class Node:
     """One process on the bus (see the module docstring)."""
 
     def __init__(self, name: str, deployment: configmod.Deployment, vehicle: str | None = None,
-                 record: bool = True):
+                 record: bool = True, follows_clock: bool = True):
         self.name = name
         self.deployment = deployment
         self.vehicle = vehicle or deployment.vehicles[0]
@@ -266,9 +266,14 @@ class Node:
         self.session = zenoh.open(zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
         self.sim_time = deployment["time"]["mode"] == "sim"
         self._owns_time = False  # publishes blimp/clock (the simulator): its inputs are never held back
+        # A node driven by data alone (no timers, no ages of its own: the estimator, the sequencer, the
+        # controllers) takes its simulated time from the stamps of the samples it handles and needs no
+        # blimp/clock sample per step (issue 21: each is a message event, ~100 us of CPU, in every node)
+        self.follows_clock = follows_clock or not deployment["time"]["data_driven"]
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()
-            self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
+            if self.follows_clock:
+                self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
         else:
             self.clock = WallClock()
         self._token = None  # declared when run() starts: alive means every input and output is declared
@@ -351,6 +356,8 @@ class Node:
         only the owner of simulated time paces itself on the wall), in the node loop. counted=False:
         its late ticks are not the node's deadline misses (a fine housekeeping tick: on the wall a
         100 Hz timer wakes > 5 ms late ~9 % of the time on a VM, which is not a missed control step)."""
+        if self.sim_time and not self.follows_clock and not wall:
+            raise ValueError(f"{self.name}: a timer on simulated time needs blimp/clock (follows_clock=True)")
         holder: list = [None]  # the FixedRate, created at the first clock reading
         self._timers.append((period, handler, holder, self.wall if wall else self.clock, counted))
 
@@ -478,7 +485,9 @@ class Node:
                 return
         self.received[inp.key] += 1
         self._handled += 1
-        if self.sim_time and not self._owns_time and not self.clock.started:
+        if self.sim_time and not self.follows_clock:
+            self.clock.advance(getattr(sample, "stamp", 0.0))  # the newest stamp handled is the time
+        elif self.sim_time and not self._owns_time and not self.clock.started:
             self.events["inputs_before_clock"] += 1
             return
         inp.latest = sample
@@ -576,7 +585,8 @@ class Node:
 # ---------------------------------------------------------------- process entry point
 
 
-def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None) -> None:
+def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None,
+             follows_clock: bool = True) -> None:
     """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
     the deployment, make the node, let `build` declare its inputs/outputs, run, exit."""
     parser = argparse.ArgumentParser(prog=f"python -m apps.{app}")
@@ -597,7 +607,7 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
         print("\n".join(f"error: {line}" for line in bad), file=sys.stderr)
         sys.exit(2)
     try:
-        node = Node(args.process, deployment, vehicle)
+        node = Node(args.process, deployment, vehicle, follows_clock=follows_clock)
     except configmod.ConfigError as err:  # e.g. a TLS certificate missing
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)

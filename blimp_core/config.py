@@ -111,6 +111,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
     },
     "time": {
         "mode": Key(str, "wall", choices=("wall", "sim"), doc="sim: time follows blimp/clock"),
+        "data_driven": Key(bool, True, doc="sim: the nodes driven by their inputs alone (estimator, sequencer, "
+                           "controllers) take simulated time from the stamps they handle and get no blimp/clock "
+                           "sample per step; false: every node follows blimp/clock (the same flight, slower)"),
     },
     "recording": {
         "enabled": Key(bool, True),

@@ -143,6 +143,37 @@ def test_a_clock_follower_takes_no_sample_before_its_first_clock_sample(network)
             node.close()
 
 
+def test_a_data_driven_node_takes_its_time_from_the_stamps_it_handles(network):
+    """Issue 21, item 1: a node that does not follow blimp/clock gets no clock sample, hands its inputs
+    on at once (nothing of it ages by a clock), reads the newest stamp it handled as its time, and may
+    have no timer on simulated time."""
+    iso, _ = network
+    sim = iso.deployment("deploy/demo.toml", "recording.enabled=false", "time.mode=sim")
+    driven, owner = Node("driven", sim, follows_clock=False), Node("owner", sim)
+    with pytest.raises(ValueError, match="a timer on simulated time needs blimp/clock"):
+        driven.every(0.1, lambda: None)
+    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    seen = []
+    driven.subscribe("pose", m.Pose, lambda p: seen.append((p.seq, driven.clock.now())))
+    threads = [run_in_thread(driven), run_in_thread(owner)]
+    try:
+        out = owner.publisher("pose", m.Pose)
+        wait_for(lambda: out.matching, 10, "the pose subscription")
+        clock.put(m.Clock(seq=1, stamp=48.0, step=1, dt=0.01))
+        out.put(pose(3))
+        out.put(pose(2))  # reordered: the time does not go back
+        wait_for(lambda: len(seen) == 2, 10, "both poses")
+        assert seen == [(3, 0.03), (2, 0.03)] and driven.events["inputs_before_clock"] == 0
+        assert "blimp/clock" not in driven.received
+    finally:
+        for node in (driven, owner):
+            node.finish()
+        for t in threads:
+            t.join(5)
+        for node in (driven, owner):
+            node.close()
+
+
 def test_recorder_keeps_scalars_to_its_rate(tmp_path):
     from rerun.chunk import RrdReader
 

@@ -313,7 +313,9 @@ def test_a_taken_router_port_stops_the_launch_before_anything_starts(tmp_path):
 def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
     """Issue 19: two `blimp sim` at once on one machine, from the same deployment file: the second finds
     the router's port taken (the first holds this machine's port lock until its router listens) and
-    moves to a free one, saying so; each flight equals the same flight alone (in-process) step for step."""
+    moves to a free one, saying so; each flight equals the same flight alone (in-process) step for step.
+    Issue 21: one of them with every node following blimp/clock, as before the data-driven nodes: the
+    two flights are the same to the bit."""
     import subprocess
     import sys
 
@@ -325,9 +327,11 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
     config = tmp_path / "sim.toml"
     config.write_text((MISSIONS.parent / "sim.toml").read_text().replace(
         'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{free_port()}"]'))
+    # b as every node followed blimp/clock before issue 21's data-driven nodes: the same flight, to the bit
     runs = [subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--config", str(config), "--mission", str(mission),
-                              "--out", str(tmp_path / name)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             text=True) for name in ("a", "b")]
+                              "--out", str(tmp_path / name), *sets], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+            for name, sets in (("a", []), ("b", ["--set", "time.data_driven=false"]))]
     outputs = [run.communicate(timeout=300)[0] for run in runs]
     assert all(run.returncode == 0 for run in runs), outputs
     assert sum("is taken by" in out and "this run's router is on" in out for out in outputs) == 1, outputs
@@ -336,9 +340,15 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         flown = truth(tmp_path / name / "truth.csv")
         assert len(flown) == len(solo) > 500
         assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
-    # the same seed, the same flight to the bit: truth.csv byte for byte, and every sample log sample for
-    # sample (but the answer to the last pose, which the chain may still send as the simulator stops, and
-    # the failsafe's periodic status, sent each wall second)
+    for name, clocked in (("a", False), ("b", True)):  # a: the chain's data-driven nodes got no clock sample
+        for node in ("estimator", "sequencer", "altitude", "planar"):
+            (figures,) = (tmp_path / name / "health").glob(f"{node}.*.json")
+            assert ("blimp/clock" in json.loads(figures.read_text())["received"]) == clocked, (name, node)
+        (radio,) = (tmp_path / name / "health").glob("radio.*.json")  # its failsafe timers follow the clock
+        assert json.loads(radio.read_text())["received"]["blimp/clock"] > 500
+    # the same seed, the same flight to the bit, data-driven or clocked: truth.csv byte for byte, and every
+    # sample log sample for sample (but the answer to the last pose, which the chain may still send as the
+    # simulator stops, and the failsafe's periodic status, sent each wall second)
     from blimp_core.messages import FailsafeStatus
 
     assert (tmp_path / "a" / "truth.csv").read_bytes() == (tmp_path / "b" / "truth.csv").read_bytes()
