@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{size[0]}x{size[1]}: latencies {latencies} s")
     return save({"name": "web_view", "target_s": 1.0, "runs": runs,
                  "note": "headless Chromium, SwiftShader WebGL (no GPU), the stack paced at real time; "
-                         "[recording] live_rate 10 Hz"})
+                         "[recording] live_rate 5 Hz (the default)"})
 
 
 if __name__ == "__main__":

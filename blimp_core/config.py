@@ -126,9 +126,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
                        "and failsafe); [] for none"),
         "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
                            "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
-        "live_rate": Key(float, 10.0, lo=0.0, hi=10000.0, doc="Hz: scalars streamed to the viewer (--viewer, "
-                         "--web) at most this often per series (0: as recorded; the file keeps scalar_rate); the "
-                         "web viewer keeps up at 10 (bench/web_view.py)"),
+        "live_rate": Key(float, 5.0, lo=0.0, hi=10000.0, doc="Hz: scalars and poses streamed to the viewer "
+                         "(--viewer, --web) at most this often per series (0: as recorded; the file keeps "
+                         "scalar_rate); a software-rendered web viewer keeps within a second at 5 (bench/web_view.py)"),
     },
     "launcher": {
         "backoff_initial": Key(float, 0.5, lo=0.0, hi=60.0, doc="s before the first restart"),

@@ -47,7 +47,8 @@ class Recorder:
         self.stream.set_sinks(rr.FileSink(str(self.path)))
         # The live view gets its own stream, its scalars at most live_rate Hz: the web viewer (WASM, a
         # software rasterizer here) fell ever further behind the file's 100 Hz (7 s after 25 s of flight,
-        # growing); at 10 Hz it stays within 0.6 s in an 800x600 window (bench/web_view.py)
+        # growing); at 10 Hz too in a 1280x800 window (2.5 s after 40 s); at 5 Hz it stays within a
+        # second (bench/web_view.py)
         self.live: rr.RecordingStream | None = None
         self.live_period = 1.0 / live_rate if live_rate > 0 else 0.0
         if viewer_url:
