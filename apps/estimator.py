@@ -8,14 +8,13 @@ board's range readings (blimp/<v>/range), altitude only."""
 
 from __future__ import annotations
 
-import math
-
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import estimator_stage
 from blimp_core.messages import Pose, Range, State
 from blimp_core.params import vehicle_params
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import ESTIMATE_COLOR
+from blimp_core.sixdof import quaternion_from_euler
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -37,7 +36,7 @@ def build(node: Node, cfg: dict) -> None:
             node.recorder.scalars(stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
                                             "yaw/psi": state.psi, "estimator/age": state.age})
             node.recorder.body(stamp, "estimate/body", (state.x, state.y, state.z),
-                               (0.0, 0.0, math.sin(state.psi / 2), math.cos(state.psi / 2)))  # the yaw it estimates
+                               quaternion_from_euler(0.0, 0.0, state.psi))  # the yaw it estimates, level
 
     if node.deployment["vehicle"]["sensing"] == "ultrasonic":
         node.subscribe("range", Range, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))

@@ -134,10 +134,10 @@ class Vehicle:
 
         def on_fault(fault: FaultCommand) -> str:
             self.injected.append(fault)
-            value = {"latency": f", {fault.value:g} s late", "outliers": f", {fault.value:.0%} of frames",
-                     "corruption": f", {fault.value:.0%} of frames", "frame_loss": f", {fault.value:.0%} of frames"}
-            return (f"{fault.kind}{value.get(fault.kind, '')} on {name} for {fault.duration:g} s of simulated time "
-                    f"from the next step (t = {node.clock.now():.2f} s)")
+            value = (f", {fault.value:g} s late" if fault.kind == "latency" else "" if fault.kind in
+                     ("mocap_dropout", "radio_outage") else f", {fault.value:.0%} of frames")
+            return (f"{fault.kind}{value} on {name} for {fault.duration:g} s of simulated time from the next step "
+                    f"(t = {node.clock.now():.2f} s)")
 
         node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
         node.answer(f"blimp/{name}/sim/fault", FaultCommand, on_fault, absolute=True)

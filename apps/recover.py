@@ -45,7 +45,8 @@ def recover(run_dir: Path) -> list[str]:
         raise RecoverError(f"{run_dir}: no launch.json, so not a run directory of blimp sim or blimp launch")
     said = []
     launch = read_json(run_dir / "launch.json", said)
-    if not (run_dir / "summary.json").exists() and launch.get("command") == "sim":
+    summarised = (run_dir / "summary.json").exists()
+    if not summarised and launch.get("command") == "sim":
         try:
             deployment = configmod.load(launch["config"], launch.get("overrides", []))
         except (KeyError, OSError, configmod.ConfigError) as err:
@@ -59,7 +60,7 @@ def recover(run_dir: Path) -> list[str]:
             without = f" (without {', '.join(missing)}: the simulator was killed too)" if missing else ""
             said.append(f"the run was killed before its end (no summary.json): summary.json written from what the "
                         f"processes left{without}; mission {'completed' if summary['completed'] else 'NOT completed'}")
-    elif not (run_dir / "summary.json").exists() and launch.get("command") == "experiment":
+    elif not summarised and launch.get("command") == "experiment":
         said.append("the experiment was killed before its end (no summary.json): experiment.csv holds what it "
                     "recorded; blimp identify reads it")
     for truth in sorted(run_dir.glob("truth*.csv")):

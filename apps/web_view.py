@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import time
 import urllib.parse
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import rerun as rr
 
-from apps.ports import free_port
+from apps.ports import free_port, listening
 from blimp_core.recording import APPLICATION_ID, blueprint, rerun_cli
 from blimp_core.timing import elapsed
 
@@ -51,7 +50,7 @@ class WebView:
         except OSError as err:
             raise WebViewError(f"cannot start the rerun binary ({err}): pip install rerun-sdk in this venv") from None
         deadline = elapsed() + START_TIMEOUT
-        while not (_listens(grpc_port) and _listens(web_port)):
+        while not (listening(HOST, grpc_port) and listening(HOST, web_port)):
             if self.process.poll() is not None or elapsed() > deadline:
                 self.close()
                 tail = log_path.read_text()[-500:].strip()
@@ -84,11 +83,3 @@ def _group_alive(pgid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
-
-
-def _listens(port: int) -> bool:
-    try:
-        with socket.create_connection((HOST, port), timeout=0.2):
-            return True
-    except OSError:
-        return False
