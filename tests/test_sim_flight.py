@@ -218,9 +218,15 @@ def test_operator_commands_and_status_on_a_running_stack(iso):
     try:
         wait_for(lambda: status() is not None and status().state in ("goto", "hold"), 90, "the hold mission")
         rows = {}
-        wait_for(lambda: len(rows.update(_status_rows(iso)) or rows) >= 8, 30, "every node in blimp status")
-        assert all(rows[n]["alive"] == "yes" for n in ("router", "sim", "mocap", "estimator", "sequencer", "altitude",
-                                                        "planar", "radio")), rows
+        nodes = ("router", "sim", "mocap", "estimator", "sequencer", "altitude", "planar", "radio")
+
+        def every_node_alive() -> bool:  # one status call may miss a liveliness token on a busy machine
+            rows.clear()
+            rows.update(_status_rows(iso))
+            return all(rows.get(n, {}).get("alive") == "yes" for n in nodes)
+
+        wait_for(every_node_alive, 30, "every node alive in blimp status", poll=0.5)
+        assert all(rows[n]["alive"] == "yes" for n in nodes), rows
         held = ask("mission", "hold")
         assert held.stdout.startswith("sequencer: holding (operator) at ("), held.stdout
         wait_for(lambda: status().state == "hold" and status().waypoint == -1, 30,  # a hold point, not P
