@@ -261,6 +261,7 @@ class Node:
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
         self._next_health = 0.0
+        self._run_dir = os.environ.get(ENV_RUN_DIR)  # the launcher's run: sample logs, health, traces
 
         app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
         self.session = zenoh.open(zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
@@ -298,7 +299,7 @@ class Node:
         if absolute and rel == CLOCK_KEY:
             self._owns_time = True
         log = None
-        run_dir = os.environ.get(ENV_RUN_DIR)
+        run_dir = self._run_dir
         if run_dir and not absolute and rel in self.deployment["recording"]["samples"]:
             log = SampleLog(sample_log_path(run_dir, self.vehicle, rel))
             self.on_close(log.close)
@@ -549,6 +550,8 @@ class Node:
         sample = self.health()
         self._handled = 0
         self._health_pub.put(sample)
+        if self._run_dir:  # also kept in the run each second: a node killed (SIGKILL, a crash) leaves its figures
+            write_health(self._run_dir, self.name, sample.to_map(), self.vehicle)
 
     def _on_health_query(self, query: zenoh.Query) -> None:  # Zenoh thread: the loop answers
         self._events.put((_QUERY, query))
@@ -566,7 +569,7 @@ class Node:
         self.stop_event.set()
         for release in self._on_close:  # sockets, serial ports, reader threads
             release()
-        run_dir = os.environ.get(ENV_RUN_DIR)
+        run_dir = self._run_dir
         if run_dir:  # the last figures, for the run's summary
             write_health(run_dir, self.name, self.health().to_map(), self.vehicle)
             if self.traces is not None:

@@ -206,10 +206,13 @@ SAMPLES_DIR = "samples"
 
 
 def write_health(run_dir: str | Path, node: str, health: dict, vehicle: str) -> None:
-    """A process's last health figures, <run>/health/<node>.<pid>.json (the run's summary and report read them)."""
+    """A process's last health figures, <run>/health/<node>.<pid>.json (the run's summary and report read them).
+    Written whole (a temporary file renamed), so a reader never sees half of one."""
     path = Path(run_dir) / "health" / f"{node}.{os.getpid()}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({**health, "vehicle": vehicle}, indent=1))
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({**health, "vehicle": vehicle}, indent=1))
+    os.replace(tmp, path)
 
 
 def sample_log_path(run_dir: str | Path, vehicle: str, rel: str) -> Path:

@@ -347,11 +347,13 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         assert len(flown) == len(solo) > 500
         assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
     for name, clocked in (("a", False), ("b", True)):  # a: the chain's data-driven nodes got no clock sample
-        for node in ("estimator", "sequencer", "altitude", "planar"):
-            (figures,) = (tmp_path / name / "health").glob(f"{node}.*.json")
-            assert ("blimp/clock" in json.loads(figures.read_text())["received"]) == clocked, (name, node)
-        (radio,) = (tmp_path / name / "health").glob("radio.*.json")  # its failsafe timers follow the clock
-        assert json.loads(radio.read_text())["received"]["blimp/clock"] > 500
+        health = {p.name: json.loads(p.read_text()) for p in (tmp_path / name / "health").glob("*.json")}
+        for node in ("estimator", "sequencer", "altitude", "planar", "radio"):
+            figures = [h for h in health.values() if h["node"] == node]  # one per process the node ran as
+            assert figures, (name, node, sorted(health), outputs)
+            assert all(("blimp/clock" in h["received"]) == (clocked or node == "radio") for h in figures), (name, node)
+        # the radio bridge's failsafe timers follow the clock in both
+        assert sum(h["received"]["blimp/clock"] for h in health.values() if h["node"] == "radio") > 500
     # the same seed, the same flight to the bit, data-driven or clocked: truth.csv byte for byte, and every
     # sample log sample for sample (but the answer to the last pose, which the chain may still send as the
     # simulator stops, and the failsafe's periodic status, sent each wall second)

@@ -95,8 +95,11 @@ def test_the_mission_completes_with_every_process_killed_once(supervised_run):
     assert figures["completed"] and json.loads((run / "summary.json").read_text())["completed"]
     assert [x["node"] for x in figures["chain_losses"]] == KILLS
     assert all(x["back"] is not None and x["back"] > x["lost"] for x in figures["chain_losses"])
+    health = [json.loads(p.read_text()) for p in (run / "health").glob("*.json")]
     for name in KILLS:
         assert f"{name} died (signal 9); restart 1/" in out
+        # the SIGKILLed process left its figures too (written each second, not only at a clean close)
+        assert len({h["pid"] for h in health if h["node"] == name}) == 2, (name, health)
     assert figures["degraded_steps"] > 0  # real-time pacing while a node was down
 
 
