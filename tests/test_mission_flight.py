@@ -377,3 +377,19 @@ def test_an_experiment_is_given_the_time_it_needs():
         assert needed == RUN_OVERHEAD + sum(RUN_OVERHEAD + 8.0 + r.duration + r.coast for r in runs)
         assert needed > 300.0 + len(runs) * MAX_WAIT, kind  # room beyond what the V2 used (297 s of 300)
     assert time_needed(plan("altitude-steps", [300, -300]), settle=8.0) == 224.0
+
+
+@pytest.mark.parametrize("name", ["short-waypoints", "altitude-1", "tracking"])
+def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
+    """Issue 20: the in-process flights (the 6-DOF plant under the whole chain, the altitude scenario of
+    Figure 3.10, the planar tracking of Chapter 4) byte for byte as tests/golden recorded them before
+    the refactors of the node graph (tests/golden.py)."""
+    from golden import GOLDEN, assert_same_rows
+
+    from blimp_core.scenarios import run
+
+    spec = replace(NAMED["waypoints"], mission=str(GOLDEN / "short.toml")) if name == "short-waypoints" else NAMED[name]
+    rows, columns = run(spec)
+    write_csv(rows, tmp_path / "rows.csv", columns)
+    assert len(rows) > 500
+    assert_same_rows((tmp_path / "rows.csv").read_text(), f"in-process-{name}")

@@ -17,6 +17,7 @@ from blimp_core import recording
 from blimp_core.mission import Volume, load_mission
 from blimp_core.scenarios import MISSIONS, NAMED, run_flight
 from conftest import blimp
+from golden import GOLDEN, assert_same_flight
 
 pytestmark = pytest.mark.timeout(600)
 ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
@@ -327,9 +328,7 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
 
     from conftest import ROOT, free_port
 
-    mission = tmp_path / "short.toml"
-    mission.write_text('[mission]\nname = "short"\nspeed = 0.08\n[[waypoint]]\nname = "A"\nposition = [0.3, 0.0, 1.8]\n'
-                       '[[waypoint]]\nname = "B"\nposition = [0.6, 0.0, 2.0]\n')
+    mission = GOLDEN / "short.toml"
     config = tmp_path / "sim.toml"
     config.write_text((MISSIONS.parent / "sim.toml").read_text().replace(
         'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{free_port()}"]'))
@@ -367,6 +366,9 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         if log.endswith(".failsafe.msgpack"):
             a, b = ([s for s in x if FailsafeStatus.decode(s).why != "periodic"] for x in (a, b))
         assert abs(len(a) - len(b)) <= 1 and a[:min(len(a), len(b))] == b[:min(len(a), len(b))], log
+    # issue 20: and the flight recorded before the refactors (tests/golden.py)
+    for name in ("a", "b"):
+        assert_same_flight(tmp_path / name, "short-flight")
 
 
 def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
