@@ -8,7 +8,6 @@ naming the file, the key and what was expected. `--set section.key=value` overri
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import tomllib
 from dataclasses import dataclass
@@ -316,8 +315,14 @@ SECTIONS: dict[str, dict[str, Key]] = {
     "demo_echo": {},
 }
 
+# The processes a deployment can run, each the module apps.<app> (run as `python -m apps.<app>`).
+# Named here, not found by importing apps: the library never depends on the processes built on it
+# (tests/test_layout.py holds this list to the modules of apps/).
+APPS = ("router", "plant_sim", "mocap_bridge", "estimator", "sequencer", "altitude_controller", "planar_controller",
+        "radio_bridge", "experiment", "demo_source", "demo_echo")
+
 PROCESS_KEYS: dict[str, Key] = {
-    "app": Key(str, doc="module apps.<app> that runs this process"),
+    "app": Key(str, doc="module apps.<app> that runs this process", choices=APPS),
     "vehicle": Key(str, "", doc="the vehicle this process serves; empty: the first vehicle"),
     "required": Key(bool, True, doc="failing for good stops the whole deployment"),
     "restart": Key(bool, True, doc="restart with backoff when it dies"),
@@ -429,8 +434,6 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
         if not isinstance(table, dict):
             raise ConfigError(f"{label}: must be a table")
         proc = _validate_table(table, PROCESS_KEYS, label)
-        if importlib.util.find_spec(f"apps.{proc['app']}") is None:
-            raise ConfigError(f"{label} app: no module apps/{proc['app']}.py")
         proc["vehicle"] = proc["vehicle"] or vehicles[0]
         if proc["vehicle"] not in vehicles:
             raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")

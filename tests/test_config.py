@@ -46,7 +46,7 @@ def test_overrides_parse_toml_values_and_plain_strings(tmp_path):
     (MINIMAL, ["zenoh.connect=[1, 2]"], "[zenoh] connect: expected a list of strings"),
     (MINIMAL, ["launcher.max_restarts=true"], "[launcher] max_restarts: expected an integer"),
     ('[processes.echo]\napp = "demo_echo"\n', [], "[deployment] name: missing, expected a string"),
-    ('[deployment]\nname = "t"\n[processes.x]\napp = "nope"\n', [], "[processes.x] app: no module apps/nope.py"),
+    ('[deployment]\nname = "t"\n[processes.x]\napp = "nope"\n', [], "[processes.x] app: expected one of 'router'"),
     (MINIMAL + '[processes.y]\napp = "demo_echo"\nvehicle = "v9"\n', [], "vehicle: 'v9' is not in"),
     (MINIMAL, ["deployment.vehicles=[\"Bad Name\"]"], "names are lower-case"),
     (MINIMAL, ["nodot"], "expected section.key=value"),
