@@ -4,10 +4,11 @@ model from [vehicle])."""
 
 from __future__ import annotations
 
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import altitude_stage
 from blimp_core.flight import FreshChain
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, Setpoint, State
+from blimp_core.messages import Setpoint, State
 
 
 def follow_failsafe(node: Node, chain: FreshChain) -> None:
@@ -21,13 +22,13 @@ def follow_failsafe(node: Node, chain: FreshChain) -> None:
         if name in bridges:
             chain.suspend(not alive)
 
-    node.subscribe("failsafe", FailsafeStatus, lambda status: chain.follows(status.mode))
-    node.watch_alive(node.key("alive/*"), on_alive)
+    node.subscribe(topics.FAILSAFE, lambda status: chain.follows(status.mode))
+    node.watch_alive(node.key(topics.ALIVE, "*"), on_alive)
 
 
 def build(node: Node, cfg: dict) -> None:
     stage = altitude_stage(node.deployment)
-    out = node.publisher("cmd/altitude", AltitudeCommand)
+    out = node.publisher(topics.CMD_ALTITUDE)
     follow_failsafe(node, stage.chain)
 
     def run(state: State, sp: Setpoint) -> None:
@@ -38,7 +39,7 @@ def build(node: Node, cfg: dict) -> None:
         if node.recorder and channel is not None:
             node.recorder.scalars(state.stamp, **{"altitude/d_z_hat": command.d_z_hat, "altitude/u_z": command.u_z})
 
-    node.subscribe_pair("state", State, lambda s: s.pose_seq, "setpoint", Setpoint, lambda s: s.state_seq, run)
+    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ import sys
 
 from blimp_core import __version__
 from blimp_core import config as configmod
+from blimp_core import topics
 
 
 def _load(args) -> configmod.Deployment:
@@ -224,7 +225,7 @@ def cmd_mission(args) -> int:
     if link is None:
         return 1
     with link:
-        return _request(link, f"blimp/{vehicle}/mission/command", sample.encode(), answering, args.action, args.timeout)
+        return _request(link, topics.key(vehicle, topics.MISSION_COMMAND), sample.encode(), answering, args.action, args.timeout)
 
 
 def _answering(deployment: configmod.Deployment, vehicle: str, apps: tuple[str, ...]) -> list[str]:
@@ -300,7 +301,7 @@ def cmd_fault(args) -> int:
             return 1
         sample = FaultCommand(seq=0, stamp=0.0, kind=args.kind.replace("-", "_"), duration=args.duration,
                               value=args.value or 0.0)
-        return _request(link, f"blimp/{vehicle}/sim/fault", sample.encode(), simulators, args.kind, args.timeout)
+        return _request(link, topics.key(vehicle, topics.SIM_FAULT), sample.encode(), simulators, args.kind, args.timeout)
     except ValueError as err:  # FaultCommand's checks: a duration or value out of range
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.messages import Pose
 
 
 def build(node: Node, cfg: dict) -> None:
-    echo = node.publisher("demo/echo", Pose, reliable=True)
+    echo = node.publisher(topics.DEMO_ECHO, reliable=True)
 
     def on_pose(pose: Pose) -> None:
         echo.put(pose)
         if node.recorder:
             node.recorder.scalars(pose.stamp, **{"demo/echo_z": pose.z})
 
-    node.subscribe("pose", Pose, on_pose)
+    node.subscribe(topics.POSE, on_pose)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 
-from blimp_core.bus import CLOCK_KEY, Node, app_main
+from blimp_core import topics
+from blimp_core.bus import Node, app_main
 from blimp_core.messages import Clock, Pose
 
 
@@ -27,8 +28,8 @@ def percentile(values: list[float], q: float) -> float:
 
 def build(node: Node, cfg: dict) -> None:
     period = 1.0 / cfg["rate_hz"]
-    poses = node.publisher("pose", Pose, reliable=True)  # the demo counts losses: block, never drop
-    clock = node.publisher(CLOCK_KEY, Clock, absolute=True, reliable=True) if node.sim_time else None
+    poses = node.publisher(topics.POSE, reliable=True)  # the demo counts losses: block, never drop
+    clock = node.publisher(topics.CLOCK, reliable=True) if node.sim_time else None
     pending: dict[int, Pose] = {}
     counts = {"sent": 0, "intact": 0, "mismatched": 0}
     round_trips: list[float] = []
@@ -86,7 +87,7 @@ def build(node: Node, cfg: dict) -> None:
                      f"p99 {1e3 * percentile(round_trips, 0.99):.2f} ms")
         print(line, flush=True)
 
-    node.subscribe("demo/echo", Pose, on_echo)
+    node.subscribe(topics.DEMO_ECHO, on_echo)
     node.every(period / cfg["sim_speed"] if node.sim_time else period, tick, wall=node.sim_time)
 
 

@@ -8,9 +8,9 @@ board's range readings (blimp/<v>/range), altitude only."""
 
 from __future__ import annotations
 
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import estimator_stage
-from blimp_core.messages import Pose, Range, State
 from blimp_core.params import vehicle_params
 from blimp_core.planar import Q_DISTANCE
 from blimp_core.recording import ESTIMATE_COLOR
@@ -18,7 +18,7 @@ from blimp_core.sixdof import quaternion_from_euler
 
 
 def build(node: Node, cfg: dict) -> None:
-    out = node.publisher("state", State)
+    out = node.publisher(topics.STATE)
     stage = estimator_stage(node.deployment)
     physical = vehicle_params(node.deployment["vehicle"]).physical
     if node.recorder and physical is not None:  # the hull as the controllers' model has it
@@ -39,9 +39,9 @@ def build(node: Node, cfg: dict) -> None:
                                quaternion_from_euler(0.0, 0.0, state.psi))  # the yaw it estimates, level
 
     if node.deployment["vehicle"]["sensing"] == "ultrasonic":
-        node.subscribe("range", Range, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))
+        node.subscribe(topics.RANGE, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))
     else:
-        node.subscribe("pose", Pose, lambda p: on_measurement(p.seq, p.stamp, lambda: stage.on_pose(p)))
+        node.subscribe(topics.POSE, lambda p: on_measurement(p.seq, p.stamp, lambda: stage.on_pose(p)))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import json
 import os
 from pathlib import Path
 
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.experiments import COLUMNS, Experiment, plan
 from blimp_core.flight import gains_from_config
@@ -37,9 +38,9 @@ def build(node: Node, cfg: dict) -> None:
     experiment = Experiment(runs, tuple(cfg["home"]), Volume.from_section(node.deployment["flight"]),
                             params.altitude, params.planar, period, altitude_gains, planar_gains, cfg["settle"],
                             heading=cfg["heading"])
-    alt_out = node.publisher("cmd/altitude", AltitudeCommand)
-    planar_out = node.publisher("cmd/planar", PlanarCommand)
-    status = node.publisher("mission/status", MissionStatus)
+    alt_out = node.publisher(topics.CMD_ALTITUDE)
+    planar_out = node.publisher(topics.CMD_PLANAR)
+    status = node.publisher(topics.MISSION_STATUS)
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
     (run_dir / "experiment.json").write_text(json.dumps(
         {"kind": cfg["kind"], "vehicle": node.vehicle, "model": node.deployment["vehicle"]["model"],
@@ -86,7 +87,7 @@ def build(node: Node, cfg: dict) -> None:
             node.recorder.scalars(state.stamp, **{"experiment/u_z": u_z, "experiment/u": u_left + u_right,
                                                   "experiment/v": u_left - u_right})
 
-    node.subscribe("state", State, on_state)
+    node.subscribe(topics.STATE, on_state)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ either: it is published invalid and counted as late.
 
 from __future__ import annotations
 
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.messages import Pose
 from blimp_core.mocap import LocalStamps, PoseGate
@@ -41,9 +42,9 @@ def stamps_on_clock(deployment) -> bool:
 
 
 def build(node: Node, cfg: dict) -> None:
-    out = node.publisher("pose", Pose)
+    out = node.publisher(topics.POSE)
     gate = PoseGate(cfg["max_speed"], cfg["max_acceleration"], cfg["gate_distance"], cfg["dropout_timeout"])
-    source_key = node.key("sim/mocap") if cfg["source"] == "sim" else f"natnet:{cfg['server'] or 'discovered'}"
+    source_key = node.key(topics.SIM_MOCAP) if cfg["source"] == "sim" else f"natnet:{cfg['server'] or 'discovered'}"
     tracking = [False]
     on_clock = stamps_on_clock(node.deployment)
 
@@ -83,7 +84,7 @@ def build(node: Node, cfg: dict) -> None:
             on_measurement(pose.seq, pose.stamp, (pose.x, pose.y, pose.z) if pose.valid else None,
                            (pose.qx, pose.qy, pose.qz, pose.qw))
 
-        node.subscribe("sim/mocap", Pose, on_sim_frame)
+        node.subscribe(topics.SIM_MOCAP, on_sim_frame)
     else:
         start_natnet(node, cfg, source_key, on_measurement)
 

@@ -5,14 +5,15 @@ point after a push for "return" (blimp_core/flight.py PlanarChannel); the chain 
 from __future__ import annotations
 
 from apps.altitude_controller import follow_failsafe
+from blimp_core import topics
 from blimp_core.bus import Node, app_main
 from blimp_core.chain import planar_stage
-from blimp_core.messages import PlanarCommand, Setpoint, State
+from blimp_core.messages import Setpoint, State
 
 
 def build(node: Node, cfg: dict) -> None:
     stage = planar_stage(node.deployment)
-    out = node.publisher("cmd/planar", PlanarCommand)
+    out = node.publisher(topics.CMD_PLANAR)
     follow_failsafe(node, stage.chain)
 
     def run(state: State, sp: Setpoint) -> None:
@@ -24,7 +25,7 @@ def build(node: Node, cfg: dict) -> None:
             node.recorder.scalars(state.stamp, **{"planar/d_s_hat": command.d_s_hat, "planar/d_r_hat": command.d_r_hat,
                                                   "planar/u": command.u, "planar/v_spin": command.v_spin})
 
-    node.subscribe_pair("state", State, lambda s: s.pose_seq, "setpoint", Setpoint, lambda s: s.state_seq, run)
+    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run)
 
 
 if __name__ == "__main__":

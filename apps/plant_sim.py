@@ -35,8 +35,8 @@ from pathlib import Path
 import rerun as rr
 
 from apps.mocap_bridge import rigid_body_of
-from blimp_core import natnet
-from blimp_core.bus import CLOCK_KEY, Node, app_main
+from blimp_core import natnet, topics
+from blimp_core.bus import Node, app_main
 from blimp_core.disturbances import parse_disturbances
 from blimp_core.board import Board
 from blimp_core.config import radio_key
@@ -100,9 +100,9 @@ class Vehicle:
                               board64=int(bridge["dest64"], 16))
         self.not_taken = 0  # frames that reached the board and drove nothing
         self.handshake_frames = 0  # with a key: the host's PROBEs and HELLOs, taken at once
-        self.rx_out = node.publisher(f"blimp/{name}/radio/rx", None, absolute=True)  # the board's answers
-        self.mocap_out = node.publisher(f"blimp/{name}/sim/mocap", Pose, absolute=True)
-        self.truth_out = node.publisher(f"blimp/{name}/sim/truth", Truth, absolute=True)
+        self.rx_out = node.publisher(topics.RADIO_RX, vehicle=name)  # the board's answers
+        self.mocap_out = node.publisher(topics.SIM_MOCAP, vehicle=name)
+        self.truth_out = node.publisher(topics.SIM_TRUTH, vehicle=name)
         self.frames: list[tuple[int, bytes]] = []
         self.published = False  # a pose went out at this step (so its answer is awaited)
         self.resent: dict[int, bytes | None] = {}  # steps whose pose was sent again -> the frame taken for it
@@ -123,7 +123,7 @@ class Vehicle:
         def on_radio_status(status: RadioStatus) -> None:
             self.link_up = status.link_up
 
-        node.subscribe(f"blimp/{name}/radio/status", RadioStatus, on_radio_status, absolute=True)
+        node.subscribe(topics.RADIO_STATUS, on_radio_status, vehicle=name)
 
         def on_frame(raw: bytes) -> None:
             self.frames.append((seq_of(raw), raw))
@@ -139,9 +139,9 @@ class Vehicle:
             return (f"{fault.kind}{value} on {name} for {fault.duration:g} s of simulated time from the next step "
                     f"(t = {node.clock.now():.2f} s)")
 
-        node.subscribe(f"blimp/{name}/radio/frame", None, on_frame, absolute=True)
-        node.answer(f"blimp/{name}/sim/fault", FaultCommand, on_fault, absolute=True)
-        node.subscribe(f"blimp/{name}/mission/status", MissionStatus, on_status, absolute=True)
+        node.subscribe(topics.RADIO_FRAME, on_frame, vehicle=name)
+        node.answer(topics.SIM_FAULT, on_fault, vehicle=name)
+        node.subscribe(topics.MISSION_STATUS, on_status, vehicle=name)
 
 
 def seq_of(raw: bytes) -> int:
@@ -193,7 +193,7 @@ def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
 
 def chain_nodes(node: Node) -> list[str]:
     """Key expressions of the liveliness tokens the simulator waits for."""
-    return [f"blimp/{p['vehicle']}/alive/{name}" for name, p in node.deployment.processes.items()
+    return [topics.key(p["vehicle"], topics.ALIVE, name) for name, p in node.deployment.processes.items()
             if p["app"] not in ("router", "plant_sim")]
 
 
@@ -217,14 +217,14 @@ def watch_chain(node: Node, now, losses: list[dict]) -> set[str]:
             losses.append({"node": name, "lost": now(), "back": None})
             node.log.warning("chain node %s lost at t = %.2f s: real-time pacing until it is back", name, now())
 
-    node.watch_alive("blimp/*/alive/*", on_alive)
+    node.watch_alive(topics.of_every_vehicle(topics.ALIVE, "*"), on_alive)
     return alive
 
 
 def wait_ready(node: Node, wanted: list[str]) -> bool:
     start = elapsed()
     while not node.stop_event.is_set() and elapsed() - start < READY_TIMEOUT:
-        alive = {str(r.ok.key_expr) for r in node.session.liveliness().get("blimp/*/alive/*", timeout=1.0) if r.ok}
+        alive = {str(r.ok.key_expr) for r in node.session.liveliness().get(topics.of_every_vehicle(topics.ALIVE, "*"), timeout=1.0) if r.ok}
         if set(wanted) <= alive:
             return True
         node.poll(0.2)
@@ -414,7 +414,7 @@ def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: 
 
 def main_loop(node: Node, cfg: dict) -> int:
     vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
-    clock = node.publisher(CLOCK_KEY, Clock, absolute=True)
+    clock = node.publisher(topics.CLOCK)
     period = 1.0 / cfg["rate"]
     clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
     run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))

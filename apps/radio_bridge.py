@@ -30,6 +30,7 @@ from pathlib import Path
 import rerun as rr
 
 from apps.mocap_bridge import stamps_on_clock
+from blimp_core import topics
 from blimp_core.bus import Node, Refused, app_main
 from blimp_core.config import radio_key
 from blimp_core.failsafe import Failsafe, FailsafeConfig
@@ -84,8 +85,8 @@ def build(node: Node, cfg: dict) -> None:
                            "baud higher (and [controllers] rate)", line)
             raise SystemExit(2)
         (node.log.warning if verdict == "warn" else node.log.info)("serial line: %s", line)
-    motors_out = node.publisher("motors", Motors)
-    status = node.publisher("radio/status", RadioStatus, reliable=False)
+    motors_out = node.publisher(topics.MOTORS)
+    status = node.publisher(topics.RADIO_STATUS, reliable=False)
     counts = {"sent": 0, "acked": 0, "failed": 0}
     outstanding: dict[int, float] = {}  # frame id -> wall time sent
     # held: the last motors passed while armed; out_at: when the last frame went out (node clock)
@@ -96,13 +97,13 @@ def build(node: Node, cfg: dict) -> None:
         node.log.warning("no radio key: the frames are open, anyone with an XBee on the channel and PAN ID can "
                          "command this blimp; set [radio_bridge] key_file (blimp radio provision)")
     failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
-    failsafe_out = node.publisher("failsafe", FailsafeStatus)
+    failsafe_out = node.publisher(topics.FAILSAFE)
     required = set(required_nodes(node))
     ultrasonic = node.deployment["vehicle"]["sensing"] == "ultrasonic"
     on_clock = stamps_on_clock(node.deployment) or ultrasonic  # range stamps are mapped onto our clock
     seen: set[str] = set()
     # the prototype: the board's range readings, from its telemetry, as altitude (blimp_core/rangefinder.py)
-    ranges = node.publisher("range", Range) if ultrasonic else None
+    ranges = node.publisher(topics.RANGE) if ultrasonic else None
     board_clock = BoardClock(fixed=node.deployment["time"]["mode"] == "sim")  # the simulator's board runs on its clock
     board = {"reading_seq": None, "rejected": None, "report": b""}
 
@@ -185,7 +186,7 @@ def build(node: Node, cfg: dict) -> None:
         return carrier_up() and (session is None or session.ready)
 
     if cfg["transport"] == "sim":
-        frames = node.publisher("radio/frame", None)
+        frames = node.publisher(topics.RADIO_FRAME)
 
         def transmit(raw: bytes) -> bool:
             frames.put(raw)
@@ -208,7 +209,7 @@ def build(node: Node, cfg: dict) -> None:
 
         if session is not None or ultrasonic:  # (handshakes carry no time: taken before the first clock sample too)
             node.radio_rx = node.session.declare_subscriber(
-                node.key("radio/rx"), lambda s: node.inject(on_board_frame, s.payload.to_bytes()))
+                node.key(topics.RADIO_RX), lambda s: node.inject(on_board_frame, s.payload.to_bytes()))
     else:
         from apps.serial_link import SerialLink
 
@@ -455,14 +456,14 @@ def build(node: Node, cfg: dict) -> None:
                                 d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=alt.state_age))
 
     if ultrasonic:
-        node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "setpoint", Setpoint,
+        node.subscribe_pair(topics.CMD_ALTITUDE, lambda c: c.state_seq, topics.SETPOINT,
                             lambda s: s.state_seq, send_altitude_only)
     else:
-        node.subscribe_pair("cmd/altitude", AltitudeCommand, lambda c: c.state_seq, "cmd/planar", PlanarCommand,
+        node.subscribe_pair(topics.CMD_ALTITUDE, lambda c: c.state_seq, topics.CMD_PLANAR,
                             lambda c: c.state_seq, send)
-    node.subscribe("state", State, on_state)
-    node.answer("mission/command", MissionCommand, on_operator)
-    node.watch_alive(node.key("alive/*"), on_alive)
+    node.subscribe(topics.STATE, on_state)
+    node.answer(topics.MISSION_COMMAND, on_operator)
+    node.watch_alive(node.key(topics.ALIVE, "*"), on_alive)
     node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), check, counted=False)  # its stamps say how late
     node.every(1.0, publish_status, wall=True)
     if session is not None:

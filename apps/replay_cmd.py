@@ -16,13 +16,13 @@ import sys
 from pathlib import Path
 
 from blimp_core import config as configmod
+from blimp_core import topics
 from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
                               sequencer_stage)
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, PlanarCommand, Pose, Range, Setpoint, State
-from blimp_core.recording import SampleLogError, read_samples, sample_log_path
+from blimp_core.recording import SampleLogError, read_topic, sample_log_path
 
 
-def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -> list:
+def load(run_dir: Path, vehicle: str, rel: str, required: bool = True) -> list:
     path = sample_log_path(run_dir, vehicle, rel)
     if not path.exists():
         if not required:
@@ -30,7 +30,7 @@ def load(run_dir: Path, vehicle: str, rel: str, schema, required: bool = True) -
         raise FileNotFoundError(f"{path}: no sample log of {rel} (the run needs [recording] samples with "
                                 f"\"{rel}\"; runs before this feature have none)")
     try:
-        return read_samples(path, schema)
+        return read_topic(run_dir, vehicle, rel)
     except SampleLogError as err:
         raise FileNotFoundError(str(err)) from None
 
@@ -55,12 +55,12 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
     vehicle = deployment.vehicles[0]
     altitude_only = deployment["vehicle"]["sensing"] == "ultrasonic"  # the prototype: range readings, no planar
     try:
-        poses = load(run, vehicle, "range", Range) if altitude_only else load(run, vehicle, "pose", Pose)
-        recorded_alt = load(run, vehicle, "cmd/altitude", AltitudeCommand)
-        recorded_planar = None if altitude_only else load(run, vehicle, "cmd/planar", PlanarCommand)
-        statuses = load(run, vehicle, "failsafe", FailsafeStatus, required=False)
-        states = load(run, vehicle, "state", State, required=False)
-        setpoints = load(run, vehicle, "setpoint", Setpoint, required=False)
+        poses = load(run, vehicle, topics.RANGE) if altitude_only else load(run, vehicle, topics.POSE)
+        recorded_alt = load(run, vehicle, topics.CMD_ALTITUDE)
+        recorded_planar = None if altitude_only else load(run, vehicle, topics.CMD_PLANAR)
+        statuses = load(run, vehicle, topics.FAILSAFE, required=False)
+        states = load(run, vehicle, topics.STATE, required=False)
+        setpoints = load(run, vehicle, topics.SETPOINT, required=False)
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

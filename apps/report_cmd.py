@@ -20,13 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from apps import simrun
-from blimp_core import report, scenarios
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, Motors, PlanarCommand, Setpoint, State, attack_counts
+from blimp_core import report, scenarios, topics
+from blimp_core.messages import attack_counts
 from blimp_core.planar import Q_DISTANCE
-from blimp_core.recording import SAMPLES_DIR, SampleLogError, cut_short, read_samples, sample_log_path
+from blimp_core.recording import SAMPLES_DIR, SampleLogError, cut_short, read_topic, sample_log_path
 
-LOGS = {"state": State, "setpoint": Setpoint, "cmd/altitude": AltitudeCommand, "cmd/planar": PlanarCommand,
-        "motors": Motors, "failsafe": FailsafeStatus}
+LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE)
 
 
 class ReportError(ValueError):
@@ -47,11 +46,10 @@ def pyplot():
 def load_logs(run: Path, vehicle: str) -> dict[str, list]:
     """The decoded sample logs of one vehicle (a log not written is absent from the result)."""
     out = {}
-    for rel, schema in LOGS.items():
-        path = sample_log_path(run, vehicle, rel)
-        if path.exists():
+    for rel in LOGS:
+        if sample_log_path(run, vehicle, rel).exists():
             try:
-                out[rel] = read_samples(path, schema)
+                out[rel] = read_topic(run, vehicle, rel)
             except SampleLogError as err:
                 raise ReportError(str(err)) from None
     if not out.get("state"):

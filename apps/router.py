@@ -23,6 +23,7 @@ from collections import Counter, deque
 import zenoh
 
 from blimp_core import config as configmod
+from blimp_core import topics
 from blimp_core.bus import open_router
 from blimp_core.certificates import problems
 from blimp_core.messages import Health
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
                       events=zenoh_log.events())
 
     namespace = deployment["zenoh"]["namespace"]
-    key = (f"{namespace}/" if namespace else "") + f"blimp/-/health/{args.process}"  # as the nodes see it
+    key = (f"{namespace}/" if namespace else "") + topics.key("-", topics.HEALTH, args.process)  # as the nodes see it
     queryable = session.declare_queryable(key, lambda query: query.reply(key, health().encode()))
     log.info("router listening on %s%s", ", ".join(listen),
              f", access control {deployment['router']['acl']}" if deployment["router"]["acl"] else "")

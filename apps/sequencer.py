@@ -14,17 +14,18 @@ from pathlib import Path
 
 import rerun as rr
 
+from blimp_core import topics
 from blimp_core.bus import Node, Refused, app_main
 from blimp_core.chain import sequencer_stage
 from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
-from blimp_core.messages import MissionCommand, MissionStatus, Setpoint, State
+from blimp_core.messages import MissionCommand, MissionStatus, State
 from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
 
 
 def build(node: Node, cfg: dict) -> None:
     volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
-    setpoints = node.publisher("setpoint", Setpoint)
-    status = node.publisher("mission/status", MissionStatus)
+    setpoints = node.publisher(topics.SETPOINT)
+    status = node.publisher(topics.MISSION_STATUS)
     run_dir = os.environ.get(ENV_RUN_DIR)
     progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
     restarted = int(os.environ.get(ENV_RESTARTS, "0")) > 0
@@ -110,8 +111,8 @@ def build(node: Node, cfg: dict) -> None:
         publish_status(t, q)  # the progress line shows it at once
         return said
 
-    node.subscribe("state", State, on_state)
-    node.answer("mission/command", MissionCommand, on_command)
+    node.subscribe(topics.STATE, on_state)
+    node.answer(topics.MISSION_COMMAND, on_command)
 
 
 def doing(seq: Sequencer, q) -> str:

@@ -19,6 +19,7 @@ import zenoh
 from apps import ports
 from apps.launcher import Launcher, new_run_dir
 from blimp_core import config as configmod
+from blimp_core import topics
 from blimp_core.bus import ROUTER_WAIT, zenoh_config
 from blimp_core.certificates import launch_problems
 from blimp_core.config import parse_override
@@ -44,9 +45,9 @@ class Progress:
 
     def _run(self) -> None:
         session = zenoh.open(zenoh_config(self.deployment["zenoh"], identity="observer", wait_for_router=ROUTER_WAIT))
-        subs = [session.declare_subscriber("blimp/*/mission/status", self._on_status),
-                session.declare_subscriber("blimp/clock", self._on_clock),
-                session.liveliness().declare_subscriber("blimp/*/alive/*", self._on_alive, history=True)]
+        subs = [session.declare_subscriber(topics.of_every_vehicle(topics.MISSION_STATUS), self._on_status),
+                session.declare_subscriber(topics.CLOCK, self._on_clock),
+                session.liveliness().declare_subscriber(topics.of_every_vehicle(topics.ALIVE, "*"), self._on_alive, history=True)]
         wall = WallClock()
         next_line = wall.now() + 1.0
         try:

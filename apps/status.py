@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from apps.operator_link import OperatorLink
+from blimp_core import topics
 from blimp_core.config import Deployment
 from blimp_core.messages import DecodeError, Health, ProcessStatus, attack_counts
 
@@ -21,11 +22,11 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
                                                  "rejected": "-", "attacks": "-", "uptime_s": "-"})
 
     try:
-        for reply in link.get("blimp/*/alive/*", timeout=timeout, liveliness=True):
+        for reply in link.get(topics.of_every_vehicle(topics.ALIVE, "*"), timeout=timeout, liveliness=True):
             if reply.key is not None:
                 _, vehicle, _, node = reply.key.split("/")
                 row(vehicle, node)["alive"] = "yes"
-        for reply in link.get("blimp/*/health/*", timeout=timeout):
+        for reply in link.get(topics.of_every_vehicle(topics.HEALTH, "*"), timeout=timeout):
             if reply.payload is None:
                 continue
             try:

@@ -36,6 +36,7 @@ from typing import Any, Callable
 import zenoh
 
 from . import config as configmod
+from . import topics
 from .certificates import problems as certificate_problems
 from .messages import Answer, Clock, DecodeError, Health, Sample
 from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path, write_health
@@ -43,7 +44,6 @@ from .timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
 
-CLOCK_KEY = "blimp/clock"
 HEALTH_PERIOD = 1.0  # s of wall time
 REJECT_LOG_FIRST = 5  # rejected samples logged in full per key, then every REJECT_LOG_EVERY-th
 REJECT_LOG_EVERY = 100
@@ -274,44 +274,49 @@ class Node:
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()
             if self.follows_clock:
-                self._clock_sub = self.session.declare_subscriber(CLOCK_KEY, self._on_clock)
+                self._clock_sub = self.session.declare_subscriber(topics.CLOCK, self._on_clock)
         else:
             self.clock = WallClock()
         self._token = None  # declared when run() starts: alive means every input and output is declared
-        self._health_pub = self.publisher(f"health/{name}", Health)
-        self._health_queryable = self.session.declare_queryable(self.key(f"health/{name}"), self._on_health_query)
+        self._health_pub = self.publisher(f"{topics.HEALTH}/{name}")
+        self._health_queryable = self.session.declare_queryable(self.key(topics.HEALTH, name), self._on_health_query)
         rec = deployment["recording"]
         self.recorder: Recorder | None = recorder_from_env(
             name, self.vehicle, rec["viewer"], rec["scalar_rate"], rec["live_rate"]) if record and rec["enabled"] else None
 
     # ------------------------------------------------------------ keys, outputs, inputs
 
-    def key(self, rel: str) -> str:
-        """The key expression of `rel` for this node's vehicle: blimp/<vehicle>/<rel>."""
-        return f"blimp/{self.vehicle}/{rel}"
+    def key(self, topic: str, node: str = "") -> str:
+        """The key of a topic of this node's vehicle: blimp/<vehicle>/<topic> (of one node's: .../<node>)."""
+        return topics.key(self.vehicle, topic, node)
 
-    def publisher(self, rel: str, schema: type[Sample] | None, *, absolute: bool = False,
-                  reliable: bool | None = None) -> Publisher:
-        """Declare an output. reliable=True blocks instead of dropping under congestion; the default
-        is reliable on simulated time (a lockstep run must lose nothing) and dropping on the wall
-        clock (a late control sample is worse than none)."""
+    def publisher(self, topic: str, *, vehicle: str | None = None, reliable: bool | None = None) -> Publisher:
+        """Declare an output on a topic of blimp_core/topics.py (its schema comes from the table), of this
+        node's vehicle or of `vehicle` (the simulator serves several). reliable=True blocks instead of
+        dropping under congestion; the default is reliable on simulated time (a lockstep run must lose
+        nothing) and dropping on the wall clock (a late control sample is worse than none)."""
+        schema = topics.schema(topic)
         reliable = self.sim_time if reliable is None else reliable
-        if absolute and rel == CLOCK_KEY:
+        if topic == topics.CLOCK:
             self._owns_time = True
         log = None
-        run_dir = self._run_dir
-        if run_dir and not absolute and rel in self.deployment["recording"]["samples"]:
-            log = SampleLog(sample_log_path(run_dir, self.vehicle, rel))
+        # every sample of the node's own vehicle's outputs chosen in [recording] samples, to <run>/samples
+        if self._run_dir and vehicle is None and topic in self.deployment["recording"]["samples"]:
+            log = SampleLog(sample_log_path(self._run_dir, self.vehicle, topic))
             self.on_close(log.close)
-        pub = Publisher(self.session, rel if absolute else self.key(rel), schema, reliable,
+        pub = Publisher(self.session, self._key(topic, vehicle), schema, reliable,
                         self._trace_sample if self.traces is not None else None, log)
         self._publishers.append(pub)
         return pub
 
-    def subscribe(self, rel: str, schema: type[Sample] | None, handler: Callable | None = None, *,
-                  queue_len: int = 0, absolute: bool = False) -> Input:
-        """Declare an input; handler(sample) runs in the node loop for each valid sample."""
-        inp = Input(rel if absolute else self.key(rel), schema, handler, queue_len)
+    def _key(self, topic: str, vehicle: str | None) -> str:
+        return topics.key(vehicle or self.vehicle, topic)
+
+    def subscribe(self, topic: str, handler: Callable | None = None, *, vehicle: str | None = None,
+                  queue_len: int = 0) -> Input:
+        """Declare an input on a topic (of this node's vehicle, or of `vehicle`); handler(sample) runs
+        in the node loop for each valid sample."""
+        inp = Input(self._key(topic, vehicle), topics.schema(topic), handler, queue_len)
         events = self._events
 
         def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand over, nothing more
@@ -321,20 +326,19 @@ class Node:
         self._inputs.append(inp)
         return inp
 
-    def answer(self, rel: str, schema: type[Sample], handler: Callable[[Any], str | None], *,
-               absolute: bool = False) -> None:
-        """Answer requests: queries on `rel` whose payload is a `schema` sample (the operator's commands).
-        handler(sample) runs in the node loop and returns what the node will do (the accepted answer),
-        None when the request is not this node's to answer (another node on the key acts on it), or
-        raises Refused(reason). Each answer is an Answer sample: a reply, or an error reply when refused;
-        a payload that does not decode is refused naming the bad field, and counted as rejected."""
-        key = rel if absolute else self.key(rel)
+    def answer(self, topic: str, handler: Callable[[Any], str | None], *, vehicle: str | None = None) -> None:
+        """Answer requests: queries on `topic` whose payload is a sample of its schema (the operator's
+        commands). handler(sample) runs in the node loop and returns what the node will do (the accepted
+        answer), None when the request is not this node's to answer (another node on the key acts on
+        it), or raises Refused(reason). Each answer is an Answer sample: a reply, or an error reply when
+        refused; a payload that does not decode is refused naming the bad field, and counted as rejected."""
+        key, schema = self._key(topic, vehicle), topics.schema(topic)
         events = self._events
         queryable = self.session.declare_queryable(key, lambda query: events.put((_ASK, (key, schema, handler, query))))
         self._queryables.append(queryable)
 
-    def subscribe_pair(self, rel_a: str, schema_a: type[Sample], key_a: Callable[[Any], int], rel_b: str,
-                       schema_b: type[Sample], key_b: Callable[[Any], int], handler: Callable[[Any, Any], None]) -> None:
+    def subscribe_pair(self, topic_a: str, key_a: Callable[[Any], int], topic_b: str, key_b: Callable[[Any], int],
+                       handler: Callable[[Any, Any], None]) -> None:
         """Two inputs joined by a key (the state seq both answer): handler(a, b) runs once per key,
         when its second half arrives, whichever comes first (the bus does not order two publishers)."""
         pairs = Pair()
@@ -349,8 +353,8 @@ class Node:
             if joined:
                 handler(*joined)
 
-        self.subscribe(rel_a, schema_a, on_a)
-        self.subscribe(rel_b, schema_b, on_b)
+        self.subscribe(topic_a, on_a)
+        self.subscribe(topic_b, on_b)
 
     def every(self, period: float, handler: Callable[[], None], *, wall: bool = False, counted: bool = True) -> None:
         """Run handler() every `period` seconds of the node's clock (of wall time if wall=True:
@@ -408,7 +412,7 @@ class Node:
     def announce(self) -> None:
         """Declare the liveliness token (once): the node is ready, its inputs and outputs declared."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.name}"))
+            self._token = self.session.liveliness().declare_token(self.key(topics.ALIVE, self.name))
             self._next_health = self.wall.now()
 
     def run(self) -> int:
@@ -460,12 +464,12 @@ class Node:
 
     def _dispatch(self, inp: Input | str, payload: Any) -> None:
         if inp is _TICK:  # simulated time moves in the loop, tick by tick, so timers see every step
-            self.received[CLOCK_KEY] += 1
+            self.received[topics.CLOCK] += 1
             self.clock.advance(payload)
             self._run_timers()
             return
         if inp is _REJECT:  # a bad clock sample, found on a Zenoh thread
-            self.reject(CLOCK_KEY, payload)
+            self.reject(topics.CLOCK, payload)
             return
         if inp is _QUERY:
             self._answer_health_query(payload)
@@ -558,7 +562,7 @@ class Node:
 
     def _answer_health_query(self, query: zenoh.Query) -> None:
         with query:  # replies with the figures as of now, computed in the loop (no data race)
-            query.reply(self.key(f"health/{self.name}"), self.health().encode())
+            query.reply(self.key(topics.HEALTH, self.name), self.health().encode())
 
     # ------------------------------------------------------------ shutdown
 

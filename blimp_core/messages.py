@@ -578,26 +578,7 @@ class ProcessStatus(Sample):
     exit_code: int | None = _f(Maybe(Int(-255, 255)), default=None)
 
 
-# Relative key (under blimp/<vehicle>/) -> schema. Keys not listed carry no msgpack sample
-# (radio/frame carries raw radio bytes). health/<node> is matched by prefix.
-VEHICLE_KEYS: dict[str, type[Sample]] = {
-    "pose": Pose,
-    "range": Range,
-    "state": State,
-    "setpoint": Setpoint,
-    "cmd/altitude": AltitudeCommand,
-    "cmd/planar": PlanarCommand,
-    "motors": Motors,
-    "radio/status": RadioStatus,
-    "failsafe": FailsafeStatus,
-    "mission/status": MissionStatus,
-    "mission/command": MissionCommand,
-    "sim/mocap": Pose,
-    "sim/truth": Truth,
-    "sim/fault": FaultCommand,
-    "health": Health,
-}
-
+# Every schema (which topic carries which: blimp_core/topics.py)
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
     Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
     FaultCommand, MissionStatus, MissionCommand, Answer, Health, Clock, Truth, ProcessStatus,

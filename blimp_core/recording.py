@@ -250,6 +250,13 @@ def read_samples(path: Path, schema) -> list:
         raise SampleLogError(f"{path}: a sample that does not decode ({err})") from None
 
 
+def read_topic(run_dir: str | Path, vehicle: str, topic: str) -> list:
+    """The decoded samples of a vehicle's topic as its run logged them (the schema from the topic table)."""
+    from .topics import schema
+
+    return read_samples(sample_log_path(run_dir, vehicle, topic), schema(topic))
+
+
 def _whole_samples(data: bytes) -> tuple[list[bytes], int]:
     """The payloads of a sample log's bytes, and where its last whole sample ends."""
     out, i = [], 0

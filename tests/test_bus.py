@@ -8,6 +8,7 @@ import threading
 import pytest
 
 from blimp_core import messages as m
+from blimp_core import topics
 from blimp_core.bus import Node
 from conftest import wait_for
 
@@ -36,9 +37,9 @@ def test_latest_queue_handler_and_rejections(network):
     iso, dep = network
     sender, receiver = Node("sender", dep), Node("receiver", dep)
     handled: list[m.Pose] = []
-    latest = receiver.subscribe("pose", m.Pose, handled.append, queue_len=3)
+    latest = receiver.subscribe(topics.POSE, handled.append, queue_len=3)
     threads = [run_in_thread(receiver)]
-    out = sender.publisher("pose", m.Pose)
+    out = sender.publisher(topics.POSE)
     try:
         wait_for(lambda: out.matching, 10, "the receiver's subscription")
         for k in range(5):
@@ -71,7 +72,7 @@ def test_timers_run_on_simulated_time(network):
     ticks: list[float] = []
     node.every(0.5, lambda: ticks.append(node.clock.now()))
     thread = run_in_thread(node)
-    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    clock = owner.publisher(topics.CLOCK, reliable=True)
     try:
         wait_for(lambda: clock.matching, 10, "the ticker's clock subscription")
         for k in range(1, 41):  # 4 s of simulated time in 0.1 s steps, as fast as we can send
@@ -94,7 +95,7 @@ def test_a_timer_not_counted_misses_ticks_but_not_the_nodes_deadlines(network):
     node.every(0.1, lambda: None, counted=False)  # a housekeeping tick (the radio bridge's failsafe step)
     (_, _, counted, _, _), (_, _, uncounted, _, _) = node._timers
     thread = run_in_thread(node)
-    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    clock = owner.publisher(topics.CLOCK, reliable=True)
     try:
         wait_for(lambda: clock.matching, 10, "the ticker's clock subscription")
         clock.put(m.Clock(seq=1, stamp=0.1, step=1, dt=0.1))
@@ -116,14 +117,14 @@ def test_a_clock_follower_takes_no_sample_before_its_first_clock_sample(network)
     iso, _ = network
     sim = iso.deployment("deploy/demo.toml", "recording.enabled=false", "time.mode=sim")
     follower, owner = Node("follower", sim), Node("owner", sim)
-    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    clock = owner.publisher(topics.CLOCK, reliable=True)
     followed, owned = [], []
-    follower.subscribe("pose", m.Pose, lambda p: followed.append((p.seq, follower.clock.now())))
-    owner.subscribe("echo", m.Pose, owned.append)
+    follower.subscribe(topics.POSE, lambda p: followed.append((p.seq, follower.clock.now())))
+    owner.subscribe(topics.DEMO_ECHO, owned.append)
     threads = [run_in_thread(follower), run_in_thread(owner)]
     sender = Node("sender", sim)
     try:
-        out, echo = sender.publisher("pose", m.Pose), sender.publisher("echo", m.Pose)
+        out, echo = sender.publisher(topics.POSE), sender.publisher(topics.DEMO_ECHO)
         wait_for(lambda: out.matching and echo.matching and clock.matching, 10, "the subscriptions")
         out.put(pose(1))
         echo.put(pose(1))
@@ -152,12 +153,12 @@ def test_a_data_driven_node_takes_its_time_from_the_stamps_it_handles(network):
     driven, owner = Node("driven", sim, follows_clock=False), Node("owner", sim)
     with pytest.raises(ValueError, match="a timer on simulated time needs blimp/clock"):
         driven.every(0.1, lambda: None)
-    clock = owner.publisher("blimp/clock", m.Clock, absolute=True, reliable=True)
+    clock = owner.publisher(topics.CLOCK, reliable=True)
     seen = []
-    driven.subscribe("pose", m.Pose, lambda p: seen.append((p.seq, driven.clock.now())))
+    driven.subscribe(topics.POSE, lambda p: seen.append((p.seq, driven.clock.now())))
     threads = [run_in_thread(driven), run_in_thread(owner)]
     try:
-        out = owner.publisher("pose", m.Pose)
+        out = owner.publisher(topics.POSE)
         wait_for(lambda: out.matching, 10, "the pose subscription")
         clock.put(m.Clock(seq=1, stamp=48.0, step=1, dt=0.01))
         out.put(pose(3))
@@ -197,7 +198,7 @@ def test_tracing_writes_every_output_with_its_frame(network, tmp_path, monkeypat
     monkeypatch.setenv("BLIMP_TRACE", "1")
     monkeypatch.setenv("BLIMP_RUN_DIR", str(tmp_path))
     node = Node("tracer", dep, record=False)
-    poses = node.publisher("pose", m.Pose)
+    poses = node.publisher(topics.POSE)
     for k in range(5):
         poses.put(pose(k))
         node.trace("handoff", k)
@@ -242,7 +243,7 @@ def test_an_answered_input_is_answered_again_the_same_and_logged_once(network, t
     node = Node("stage", dep, record=False)
     got = []
     listener = node.session.declare_subscriber("blimp/v1/pose", lambda s: got.append(s.payload.to_bytes()))
-    out = node.publisher("pose", m.Pose)
+    out = node.publisher(topics.POSE)
     wait_for(lambda: out.matching, 10, "the listener")
     assert not out.repeat(7)  # nothing answered yet
     out.put(pose(1), answers=7)

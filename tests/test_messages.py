@@ -166,9 +166,15 @@ def test_encode_refuses_invalid_samples():
 
 
 def test_every_key_of_the_design_has_a_schema():
+    from blimp_core import topics
+
     expected = {"pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "radio/status",
                 "mission/status", "mission/command", "sim/mocap", "sim/truth", "health"}
-    assert expected <= set(m.VEHICLE_KEYS)
+    assert expected <= set(topics.TOPICS)
+    assert topics.schema("health/estimator") is m.Health and topics.schema("radio/frame") is topics.RAW
+    with pytest.raises(KeyError, match="no topic 'pose/x'"):
+        topics.schema("pose/x")
+    assert set(topics.TOPICS.values()) - {topics.RAW} <= set(m.ALL_SCHEMAS)
     assert {s.__name__ for s in m.ALL_SCHEMAS} >= {"Pose", "State", "Setpoint", "AltitudeCommand", "PlanarCommand",
                                                    "Motors", "RadioStatus", "MissionStatus", "MissionCommand",
                                                    "Health", "Clock", "Truth"}
