@@ -236,7 +236,7 @@ class Node:
     """One process on the bus (see the module docstring)."""
 
     def __init__(self, name: str, deployment: configmod.Deployment, vehicle: str | None = None,
-                 record: bool = True, follows_clock: bool = True):
+                 record: bool = True, follows_clock: bool = True, session: Any = None):
         self.name = name
         self.deployment = deployment
         self.vehicle = vehicle or deployment.vehicles[0]
@@ -264,7 +264,9 @@ class Node:
         self._run_dir = os.environ.get(ENV_RUN_DIR)  # the launcher's run: sample logs, health, traces
 
         app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
-        self.session = zenoh.open(zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
+        # session: an in-process one (blimp_core/local_bus.py, the harness of the unit tests), else Zenoh's
+        self.session = session if session is not None else zenoh.open(
+            zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
         self.sim_time = deployment["time"]["mode"] == "sim"
         self._owns_time = False  # publishes blimp/clock (the simulator): its inputs are never held back
         # A node driven by data alone (no timers, no ages of its own: the estimator, the sequencer, the

@@ -1,7 +1,7 @@
 """The dependency rule of the layout (issue 20), checked on the imports as written: the library
 (blimp_core) never imports the processes and commands built on it (apps); of the library only the bus
-speaks Zenoh and only the recording speaks Rerun, so every algorithm runs and is tested without them;
-and the deployment's list of processes is the processes of apps/."""
+(bus.py, and local_bus.py, its in-process stand-in) speaks Zenoh and only the recording speaks Rerun,
+so every algorithm runs and is tested without them; and the deployment's processes are apps/'s."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def test_the_library_never_imports_the_apps():
 
 
 def test_only_the_bus_speaks_zenoh_and_only_the_recording_rerun():
-    assert offenders("blimp_core", lambda m: m.split(".")[0] == "zenoh", {"bus.py"}) == []
+    assert offenders("blimp_core", lambda m: m.split(".")[0] == "zenoh", {"bus.py", "local_bus.py"}) == []
     assert offenders("blimp_core", lambda m: m.split(".")[0] == "rerun", {"recording.py"}) == []
 
 

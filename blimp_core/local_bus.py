@@ -1,0 +1,194 @@
+"""An in-process stand-in for a Zenoh session: the part of zenoh.Session a Node uses (publishers,
+subscribers, queryables, liveliness), delivered by plain calls within one process (issue 20).
+
+What it is for: running a node's own code (its `build`, the bus's numbering, pairing, answering and
+counting) in milliseconds without a router or a thread, as `NodeHarness` does for the unit tests of
+every node's glue. It is not a transport: nothing leaves the process, and a put calls each matching
+subscriber at once, in the putting thread (a Node's subscriber only queues the sample for its loop).
+
+Key expressions match as Zenoh's do for the keys of this project: chunks split at '/', '*' is one
+chunk, '**' any number of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import zenoh
+
+
+def matches(expr: str, key: str) -> bool:
+    """True when the key expression `expr` (with * and **) matches the key `key` (or another expression)."""
+    return _match(expr.split("/"), key.split("/"))
+
+
+def _match(e: list[str], k: list[str]) -> bool:
+    if not e:
+        return not k
+    if e[0] == "**":
+        return any(_match(e[1:], k[i:]) for i in range(len(k) + 1))
+    if not k:
+        return False
+    return (e[0] == "*" or k[0] == "*" or e[0] == k[0]) and _match(e[1:], k[1:])
+
+
+@dataclass
+class Payload:
+    data: bytes
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@dataclass
+class LocalSample:
+    key_expr: str
+    payload: Payload
+    kind: Any = field(default_factory=lambda: zenoh.SampleKind.PUT)
+
+
+@dataclass
+class LocalReply:
+    ok: LocalSample | None = None
+    err: Payload | None = None
+
+
+@dataclass
+class LocalQuery:
+    """A query as a queryable gets it: its key, its payload, reply / reply_err, and `with` to end it."""
+
+    key_expr: str
+    payload: Payload | None
+    replies: list[LocalReply] = field(default_factory=list)
+
+    def reply(self, key: str, data: bytes) -> None:
+        self.replies.append(LocalReply(ok=LocalSample(key, Payload(bytes(data)))))
+
+    def reply_err(self, data: bytes) -> None:
+        self.replies.append(LocalReply(err=Payload(bytes(data))))
+
+    def __enter__(self) -> "LocalQuery":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+
+class _Declared:
+    def __init__(self, hub: "LocalHub", table: list, entry: Any):
+        self._hub, self._table, self._entry = hub, table, entry
+
+    def undeclare(self) -> None:
+        if self._entry in self._table:
+            self._table.remove(self._entry)
+
+
+class _MatchingStatus:
+    def __init__(self, matching: bool):
+        self.matching = matching
+
+
+class LocalPublisher(_Declared):
+    def __init__(self, hub: "LocalHub", key: str):
+        super().__init__(hub, [], None)
+        self.key = key
+
+    def put(self, data: bytes) -> None:
+        self._hub.put(self.key, bytes(data))
+
+    @property
+    def matching_status(self) -> _MatchingStatus:
+        return _MatchingStatus(any(matches(expr, self.key) for expr, _ in self._hub.subscribers))
+
+
+class LocalLiveliness:
+    def __init__(self, hub: "LocalHub"):
+        self._hub = hub
+
+    def declare_token(self, key: str) -> _Declared:
+        self._hub.tokens.append(key)
+        for expr, callback in list(self._hub.token_watchers):
+            if matches(expr, key):
+                callback(LocalSample(key, Payload(b"")))
+        return _Token(self._hub, key)
+
+    def declare_subscriber(self, expr: str, callback: Callable, history: bool = False) -> _Declared:
+        entry = (expr, callback)
+        self._hub.token_watchers.append(entry)
+        if history:
+            for key in list(self._hub.tokens):
+                if matches(expr, key):
+                    callback(LocalSample(key, Payload(b"")))
+        return _Declared(self._hub, self._hub.token_watchers, entry)
+
+    def get(self, expr: str, timeout: float = 0.0) -> list[LocalReply]:
+        return [LocalReply(ok=LocalSample(key, Payload(b""))) for key in self._hub.tokens if matches(expr, key)]
+
+
+class _Token(_Declared):
+    def __init__(self, hub: "LocalHub", key: str):
+        super().__init__(hub, hub.tokens, key)
+
+    def undeclare(self) -> None:
+        if self._entry in self._hub.tokens:
+            self._hub.tokens.remove(self._entry)
+            for expr, callback in list(self._hub.token_watchers):
+                if matches(expr, self._entry):
+                    callback(LocalSample(self._entry, Payload(b""), zenoh.SampleKind.DELETE))
+
+
+class LocalHub:
+    """What every LocalSession of one process shares: the declared subscribers, queryables, tokens."""
+
+    def __init__(self):
+        self.subscribers: list[tuple[str, Callable]] = []
+        self.queryables: list[tuple[str, Callable]] = []
+        self.tokens: list[str] = []
+        self.token_watchers: list[tuple[str, Callable]] = []
+
+    def put(self, key: str, data: bytes) -> None:
+        for expr, callback in list(self.subscribers):
+            if matches(expr, key):
+                callback(LocalSample(key, Payload(data)))
+
+    def get(self, key: str, payload: bytes | None = None) -> list[LocalReply]:
+        """Ask every matching queryable; its replies once it has handled the query (a Node's queryable
+        hands the query to its loop: poll the node before reading them)."""
+        query = LocalQuery(key, Payload(payload) if payload is not None else None)
+        for expr, callback in list(self.queryables):
+            if matches(expr, key):
+                callback(query)
+        return query.replies
+
+    def session(self) -> "LocalSession":
+        return LocalSession(self)
+
+
+class LocalSession:
+    """The zenoh.Session calls of blimp_core/bus.py, on a LocalHub."""
+
+    def __init__(self, hub: LocalHub):
+        self.hub = hub
+
+    def declare_publisher(self, key: str, encoding: Any = None, congestion_control: Any = None) -> LocalPublisher:
+        return LocalPublisher(self.hub, key)
+
+    def declare_subscriber(self, key: str, callback: Callable) -> _Declared:
+        entry = (key, callback)
+        self.hub.subscribers.append(entry)
+        return _Declared(self.hub, self.hub.subscribers, entry)
+
+    def declare_queryable(self, key: str, callback: Callable) -> _Declared:
+        entry = (key, callback)
+        self.hub.queryables.append(entry)
+        return _Declared(self.hub, self.hub.queryables, entry)
+
+    def liveliness(self) -> LocalLiveliness:
+        return LocalLiveliness(self.hub)
+
+    def put(self, key: str, data: bytes) -> None:
+        self.hub.put(key, bytes(data))
+
+    def close(self) -> None:
+        return None

@@ -1,0 +1,109 @@
+"""Each node's glue run by the harness (blimp_core/harness.py): its own build against given inputs,
+on an in-process bus, in milliseconds (issue 20). What the processes' tests show over Zenoh in tens of
+seconds, shown here for each node on its own: every pose answered by one state, a re-sent input
+answered again without stepping, pairs joined by their seq in either order, requests answered, and
+the chain of estimator -> sequencer -> controllers -> radio bridge passing samples along."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from apps import altitude_controller, estimator, planar_controller, radio_bridge, sequencer
+from blimp_core import config, topics
+from blimp_core.harness import NodeHarness
+from blimp_core.local_bus import matches
+from blimp_core.messages import MissionCommand, Pose
+from conftest import ROOT
+
+SIM = ROOT / "deploy" / "sim.toml"
+
+
+@pytest.fixture
+def deployment():
+    return config.load(SIM)
+
+
+def pose(seq: int, z: float = 1.5, x: float = 0.0) -> Pose:
+    return Pose(seq=seq, stamp=seq * 0.01, x=x, y=0.0, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=True)
+
+
+def test_key_expressions_match_as_zenohs_do():
+    assert matches("blimp/*/alive/*", "blimp/v1/alive/estimator")
+    assert not matches("blimp/*/alive/*", "blimp/v1/alive")
+    assert matches("**", "blimp/v1/pose") and matches("blimp/**", "blimp/clock")
+    assert not matches("blimp/v1/pose", "blimp/v2/pose")
+
+
+def test_the_estimator_answers_every_pose_with_one_state_and_a_resent_one_again(deployment):
+    h = NodeHarness(estimator.build, deployment, "estimator", follows_clock=False)
+    for k in range(5):
+        h.put(topics.POSE, pose(k, z=1.5 + 0.01 * k))
+    states = h.outputs(topics.STATE)
+    assert [s.pose_seq for s in states] == [0, 1, 2, 3, 4]
+    assert [s.seq for s in states] == [0, 1, 2, 3, 4]  # the bus numbers them
+    assert states[-1].z == pytest.approx(1.54) and not states[-1].stale
+    assert h.node.clock.now() == pytest.approx(0.04)  # data-driven: its time is the newest stamp
+    h.put(topics.POSE, pose(4, z=1.54))  # the simulator re-sent step 4: the same answer, not a new estimate
+    again = h.outputs(topics.STATE)[-1]
+    assert len(h.outputs(topics.STATE)) == 6 and again == states[-1]
+    h.put(topics.POSE, b"\x93not a pose")  # rejected, counted, nothing published
+    assert h.node.rejected[topics.key("v1", topics.POSE)] == 1 and len(h.outputs(topics.STATE)) == 6
+    h.close()
+
+
+def test_the_chain_passes_samples_node_to_node(deployment):
+    """estimator -> sequencer -> altitude and planar controllers -> radio bridge, each in its own
+    harness, the outputs of one the inputs of the next: a radio frame for the pose."""
+    nodes = {name: NodeHarness(app.build, deployment, name, follows_clock=follows)
+             for name, app, follows in (("estimator", estimator, False), ("sequencer", sequencer, False),
+                                        ("altitude", altitude_controller, False),
+                                        ("planar", planar_controller, False), ("radio", radio_bridge, True))}
+    nodes["radio"].tick(0.0)
+    for k in range(3):
+        nodes["estimator"].put(topics.POSE, pose(k))
+        state = nodes["estimator"].outputs(topics.STATE)[-1]
+        for name in ("sequencer", "altitude", "planar", "radio"):
+            nodes[name].put(topics.STATE, state)
+        setpoint = nodes["sequencer"].outputs(topics.SETPOINT)[-1]
+        assert setpoint.state_seq == k
+        nodes["planar"].put(topics.SETPOINT, setpoint)
+        nodes["altitude"].put(topics.SETPOINT, setpoint)  # the pair's second half, after the state
+        altitude, planar = nodes["altitude"].outputs(topics.CMD_ALTITUDE)[-1], nodes["planar"].outputs(topics.CMD_PLANAR)[-1]
+        assert altitude.state_seq == planar.state_seq == k
+        nodes["radio"].put(topics.CMD_PLANAR, planar)  # in the other order: the pair waits for its other half
+        assert len(nodes["radio"].raw(topics.RADIO_FRAME)) == k
+        nodes["radio"].put(topics.CMD_ALTITUDE, altitude)
+        assert len(nodes["radio"].raw(topics.RADIO_FRAME)) == k + 1
+        nodes["radio"].tick(0.01 * (k + 1))
+    motors = nodes["radio"].outputs(topics.MOTORS)
+    assert [m.state_seq for m in motors] == [0, 1, 2] and all(m.armed for m in motors)
+    status = nodes["sequencer"].outputs(topics.MISSION_STATUS)[-1]
+    assert (status.state, status.waypoint, status.message) == ("goto", 0, "W1")
+    for h in nodes.values():
+        h.close()
+
+
+def test_the_sequencer_answers_the_operator(deployment):
+    h = NodeHarness(sequencer.build, deployment, "sequencer", follows_clock=False)
+    h.put(topics.STATE, _state_at(deployment, 1.5))
+    (held,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=0, stamp=0.0, command="hold"))
+    assert held.accepted and held.node == "sequencer" and "hold" in held.text
+    (far,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=1, stamp=0.0, command="goto", target=(10.0, 10.0, 10.0)))
+    assert not far.accepted and "outside" in far.text
+    assert h.ask(topics.MISSION_COMMAND, MissionCommand(seq=2, stamp=0.0, command="arm")) == []  # the bridge's
+    (goto,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=3, stamp=0.0, command="goto", target=(1.0, 0.5, 2.0)))
+    assert goto.accepted and "(1.00, 0.50, 2.00)" in goto.text
+    assert h.outputs(topics.MISSION_STATUS)[-1].state == "goto"
+    assert h.node.rejected[topics.key("v1", topics.MISSION_COMMAND)] == 1  # the refused goto, counted
+    h.close()
+
+
+def _state_at(deployment, z: float):
+    h = NodeHarness(estimator.build, deployment, "estimator", follows_clock=False)
+    h.put(topics.POSE, pose(0, z=z))
+    (state,) = h.outputs(topics.STATE)
+    h.close()
+    assert math.isclose(state.z, z)
+    return state
