@@ -31,15 +31,14 @@ def build(node: Node, cfg: dict) -> None:
     out = node.publisher(topics.CMD_ALTITUDE)
     follow_failsafe(node, stage.chain)
 
-    def run(state: State, sp: Setpoint) -> None:
-        if out.repeat(state.pose_seq):  # re-sent: the same command, the chain not stepped again
-            return
+    def run(state: State, sp: Setpoint) -> None:  # once per pose: a re-sent one gets the same command
         command, channel = stage.on(state, sp)
-        out.put(command, answers=state.pose_seq)
+        out.put(command)
         if node.recorder and channel is not None:
             node.recorder.scalars(state.stamp, **{"altitude/d_z_hat": command.d_z_hat, "altitude/u_z": command.u_z})
 
-    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run)
+    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run,
+                        answered_by=(out,))
 
 
 if __name__ == "__main__":

@@ -25,13 +25,11 @@ def build(node: Node, cfg: dict) -> None:
         node.recorder.hull("estimate/body", physical.semi_axis_long, physical.semi_axis_short, Q_DISTANCE,
                            ESTIMATE_COLOR)
 
-    def on_measurement(seq: int, stamp: float, estimate) -> None:
-        if out.repeat(seq):  # re-sent: answered again as before
-            return
+    def on_measurement(stamp: float, estimate) -> None:
         state = estimate()
         if state is None:
             return  # an older frame, reordered: already answered
-        out.put(state, answers=seq)
+        out.put(state)
         if node.recorder and not stage.placeholder:
             node.recorder.scalars(stamp, **{"altitude/z": state.z, "planar/s": state.s, "planar/r": state.r,
                                             "yaw/psi": state.psi, "estimator/age": state.age})
@@ -39,9 +37,11 @@ def build(node: Node, cfg: dict) -> None:
                                quaternion_from_euler(0.0, 0.0, state.psi))  # the yaw it estimates, level
 
     if node.deployment["vehicle"]["sensing"] == "ultrasonic":
-        node.subscribe(topics.RANGE, lambda r: on_measurement(r.board_seq, r.stamp, lambda: stage.on_range(r)))
+        node.subscribe(topics.RANGE, lambda r: on_measurement(r.stamp, lambda: stage.on_range(r)),
+                       answered_by=(out,), seq_of=lambda r: r.board_seq)  # a re-sent one: answered again as before
     else:
-        node.subscribe(topics.POSE, lambda p: on_measurement(p.seq, p.stamp, lambda: stage.on_pose(p)))
+        node.subscribe(topics.POSE, lambda p: on_measurement(p.stamp, lambda: stage.on_pose(p)),
+                       answered_by=(out,), seq_of=lambda p: p.seq)
 
 
 if __name__ == "__main__":

@@ -52,8 +52,6 @@ def build(node: Node, cfg: dict) -> None:
     last = {"index": -2, "done_at": None}
 
     def on_state(state: State) -> None:
-        if alt_out.repeat(state.pose_seq) | planar_out.repeat(state.pose_seq):  # re-sent: answered as before
-            return
         if state.stale or experiment.completed:
             u_z = u_left = u_right = 0
             mode = "off" if state.stale else "position"
@@ -66,11 +64,10 @@ def build(node: Node, cfg: dict) -> None:
             u_z, u_left, u_right, mode = step.u_z, step.u_left, step.u_right, step.mode
         alt_out.put(AltitudeCommand(seq=alt_out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq,
                                     u_z=float(u_z), z_hat=state.z, z_dot_hat=state.z_dot, d_z_hat=0.0, d_z_pred=0.0,
-                                    sigma_hat=1, state_age=state.age), answers=state.pose_seq)
+                                    sigma_hat=1, state_age=state.age))
         planar_out.put(PlanarCommand(seq=planar_out.next_seq(), stamp=state.stamp, state_seq=state.pose_seq,
                                      mode=mode, u=float(u_left + u_right), v_spin=float(u_left - u_right),
-                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=state.age),
-                       answers=state.pose_seq)
+                                     d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=state.age))
         if experiment.index != last["index"] or experiment.completed:
             last["index"] = experiment.index
             record.flush()
@@ -87,7 +84,8 @@ def build(node: Node, cfg: dict) -> None:
             node.recorder.scalars(state.stamp, **{"experiment/u_z": u_z, "experiment/u": u_left + u_right,
                                                   "experiment/v": u_left - u_right})
 
-    node.subscribe(topics.STATE, on_state)
+    node.subscribe(topics.STATE, on_state, answered_by=(alt_out, planar_out),  # a re-sent state: answered as before
+                   seq_of=lambda state: state.pose_seq)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ either: it is published invalid and counted as late.
 from __future__ import annotations
 
 from blimp_core import topics
-from blimp_core.bus import Node, app_main
+from blimp_core.bus import Node, answer_once, app_main
 from blimp_core.messages import Pose
 from blimp_core.mocap import LocalStamps, PoseGate
 from blimp_core.natnet import Frame, to_world
@@ -58,9 +58,11 @@ def build(node: Node, cfg: dict) -> None:
             node.log.info("mocap tracking %s", "acquired" if tracking[0] else "dropped")
 
     def on_measurement(seq: int, stamp: float, position, quaternion) -> None:
-        """position None: not tracked in this frame."""
-        if out.repeat(seq):  # a frame re-sent by the simulator: the same pose again, the gate not stepped
-            return
+        """position None: not tracked in this frame. A frame re-sent by the simulator: the same pose
+        again, the gate not stepped."""
+        answer_once((out,), seq, lambda: measure(seq, stamp, position, quaternion))
+
+    def measure(seq: int, stamp: float, position, quaternion) -> None:
         late = on_clock and node.clock.now() - stamp > cfg["max_latency"]
         if late and position is not None:
             node.events["late_frames"] += 1
@@ -72,12 +74,12 @@ def build(node: Node, cfg: dict) -> None:
         if result.accepted:
             qx, qy, qz, qw = quaternion
             out.put(Pose(seq=seq, stamp=stamp, x=position[0], y=position[1], z=position[2], qx=qx, qy=qy, qz=qz,
-                         qw=qw, valid=True), answers=seq)
+                         qw=qw, valid=True))
             return
         if position is not None and not result.acquiring:
             node.reject(source_key, f"frame {seq}: {result.reason}")
         x, y, z = result.predicted or (0.0, 0.0, 0.0)
-        out.put(Pose(seq=seq, stamp=stamp, x=x, y=y, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=False), answers=seq)
+        out.put(Pose(seq=seq, stamp=stamp, x=x, y=y, z=z, qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=False))
 
     if cfg["source"] == "sim":
         def on_sim_frame(pose: Pose) -> None:

@@ -17,15 +17,14 @@ def build(node: Node, cfg: dict) -> None:
     follow_failsafe(node, stage.chain)
 
     def run(state: State, sp: Setpoint) -> None:
-        if out.repeat(state.pose_seq):  # re-sent: the same command, the chain not stepped again
-            return
         command, channel = stage.on(state, sp)
-        out.put(command, answers=state.pose_seq)
+        out.put(command)
         if node.recorder and channel is not None:
             node.recorder.scalars(state.stamp, **{"planar/d_s_hat": command.d_s_hat, "planar/d_r_hat": command.d_r_hat,
                                                   "planar/u": command.u, "planar/v_spin": command.v_spin})
 
-    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run)
+    node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.SETPOINT, lambda s: s.state_seq, run,
+                        answered_by=(out,))  # once per pose: a re-sent one gets the same command
 
 
 if __name__ == "__main__":

@@ -49,10 +49,8 @@ def build(node: Node, cfg: dict) -> None:
                  "waypoints": waypoints}, indent=1))
 
     def on_state(state: State) -> None:
-        if setpoints.repeat(state.pose_seq):  # re-sent: the same set point, the mission not stepped again
-            return
         sp = stage.on_state(state)
-        setpoints.put(sp, answers=state.pose_seq)
+        setpoints.put(sp)
         if state.stale:
             return
         if stage.resumed:
@@ -111,7 +109,8 @@ def build(node: Node, cfg: dict) -> None:
         publish_status(t, q)  # the progress line shows it at once
         return said
 
-    node.subscribe(topics.STATE, on_state)
+    node.subscribe(topics.STATE, on_state, answered_by=(setpoints,),  # once per pose: re-sent, the same set point
+                   seq_of=lambda state: state.pose_seq)
     node.answer(topics.MISSION_COMMAND, on_command)
 
 

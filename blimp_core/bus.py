@@ -138,6 +138,7 @@ class Publisher:
         self._seq = 0
         self.sent = 0
         self._answer: tuple[int, bytes] | None = None  # (the input seq, the payload that answered it)
+        self.answering: int | None = None  # the seq of the input being handled (answer_once)
         self.repeats = 0
 
     def next_seq(self) -> int:
@@ -147,7 +148,9 @@ class Publisher:
         return seq
 
     def put(self, sample: Sample | bytes, answers: int | None = None) -> None:
-        """Publish; `answers`: the seq of the input this sample answers (kept for repeat())."""
+        """Publish; `answers`: the seq of the input this sample answers (kept for repeat()); by default
+        the input being handled when this output answers it (answer_once)."""
+        answers = self.answering if answers is None else answers
         if self.schema is None:
             payload = bytes(sample)  # raw output (radio frame bytes)
         else:
@@ -180,6 +183,21 @@ class Publisher:
 
     def undeclare(self) -> None:
         self._pub.undeclare()
+
+
+def answer_once(outputs: tuple[Publisher, ...], seq: int, handle: Callable[[], None]) -> None:
+    """Handle the input `seq` once. Re-sent (lockstep: the simulator sent a step again that nobody
+    answered), each output publishes its answer to it again and the node does not step twice on one
+    input; fresh, handle() runs and what each output puts is kept as its answer to `seq`."""
+    if sum(out.repeat(seq) for out in outputs):  # every output's answer again, not only the first's
+        return
+    for out in outputs:
+        out.answering = seq
+    try:
+        handle()
+    finally:
+        for out in outputs:
+            out.answering = None
 
 
 class Input:
@@ -315,9 +333,13 @@ class Node:
         return topics.key(vehicle or self.vehicle, topic)
 
     def subscribe(self, topic: str, handler: Callable | None = None, *, vehicle: str | None = None,
-                  queue_len: int = 0) -> Input:
+                  queue_len: int = 0, answered_by: tuple[Publisher, ...] = (),
+                  seq_of: Callable[[Any], int] | None = None) -> Input:
         """Declare an input on a topic (of this node's vehicle, or of `vehicle`); handler(sample) runs
-        in the node loop for each valid sample."""
+        in the node loop for each valid sample. answered_by: the outputs that answer each sample, whose
+        seq is seq_of(sample): a sample re-sent is answered again without handling it (answer_once)."""
+        if answered_by:
+            handler = _answered(answered_by, seq_of, handler)
         inp = Input(self._key(topic, vehicle), topics.schema(topic), handler, queue_len)
         events = self._events
 
@@ -340,10 +362,13 @@ class Node:
         self._queryables.append(queryable)
 
     def subscribe_pair(self, topic_a: str, key_a: Callable[[Any], int], topic_b: str, key_b: Callable[[Any], int],
-                       handler: Callable[[Any, Any], None]) -> None:
+                       handler: Callable[[Any, Any], None], *, answered_by: tuple[Publisher, ...] = ()) -> None:
         """Two inputs joined by a key (the state seq both answer): handler(a, b) runs once per key,
-        when its second half arrives, whichever comes first (the bus does not order two publishers)."""
+        when its second half arrives, whichever comes first (the bus does not order two publishers).
+        answered_by: the outputs that answer each pair, by its key (answer_once)."""
         pairs = Pair()
+        if answered_by:
+            handler = _answered(answered_by, lambda a, _b: key_a(a), handler)
 
         def on_a(sample) -> None:
             joined = pairs.put_left(key_a(sample), sample)
@@ -589,6 +614,13 @@ class Node:
             self.session.close()
         finally:
             self.session = None
+
+
+def _answered(outputs: tuple[Publisher, ...], seq_of: Callable[..., int], handler: Callable) -> Callable:
+    def handle(*inputs) -> None:
+        answer_once(outputs, seq_of(*inputs), lambda: handler(*inputs))
+
+    return handle
 
 
 # ---------------------------------------------------------------- process entry point

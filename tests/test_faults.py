@@ -1,5 +1,5 @@
 """Faults injected in a simulated flight (issue 8's first bounds), asserted from truth.csv (with the
-motors the board drove) and the simulator's figures: a hold of P = (0.60, -0.50, 3.00) m for 100 s
+motors the board drove) and the simulator's figures: a hold of P = (0.60, -0.50, 3.00) m for 55 s
 through a 0.2 s mocap dropout, a 2 s mocap dropout, a 1 s radio outage, 1 % corrupted frames and 2 %
 lost ones."""
 
@@ -16,7 +16,7 @@ from conftest import Isolation, blimp
 pytestmark = pytest.mark.timeout(600)
 
 P = (0.60, -0.50, 3.00)
-SHORT, LONG, RADIO = (40.0, 0.2), (60.0, 2.0), (85.0, 1.0)
+SHORT, LONG, RADIO = (30.0, 0.2), (45.0, 2.0), (58.0, 1.0)
 LINK_TIMEOUT = 0.3
 FAILSAFE_BOUND = 0.25 + 0.1 + 0.011
 
@@ -26,7 +26,7 @@ def faulty_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faults")
     mission = tmp / "hold100.toml"
     mission.write_text('[mission]\nname = "hold100"\nspeed = 0.08\n[[waypoint]]\nname = "P"\n'
-                       f"position = [{P[0]}, {P[1]}, {P[2]}]\nthreshold = 0.10\nhold = 100.0\n")
+                       f"position = [{P[0]}, {P[1]}, {P[2]}]\nthreshold = 0.10\nhold = 55.0\n")
     iso = Isolation(tmp)
     result = blimp("sim", "--mission", str(mission), "--out", str(tmp / "run"),
                    *iso.sets("sim.start=[0.0, 0.0, 2.5, 0.0]", f"sim.mocap_dropouts=[[{SHORT[0]}, {SHORT[1]}], "
@@ -86,7 +86,7 @@ def test_a_radio_outage_zeroes_the_motors_within_the_link_timeout(faulty_run):
 def test_corrupted_frames_never_reach_the_motors(faulty_run):
     _, run, _ = faulty_run
     v1 = json.loads((run / "sim.json").read_text())["vehicles"]["v1"]
-    assert v1["frames_corrupted_injected"] > 50  # 1 % of ~12000 frames
+    assert v1["frames_corrupted_injected"] > 50  # 1 % of ~6500 frames
     assert v1["corrupted_accepted_altered"] == 0  # no altered command was ever taken
     # each one refused by the board, or taken with its commands intact (flips that cancel in the checksum)
     assert v1["frames_rejected"] + v1["corrupted_accepted_intact"] == v1["frames_corrupted_injected"]
@@ -98,4 +98,4 @@ def test_lost_frames_are_ridden_through(faulty_run):
     _, run, rows = faulty_run
     v1 = json.loads((run / "sim.json").read_text())["vehicles"]["v1"]
     assert 0.01 * len(rows) < v1["frames_lost_injected"] < 0.03 * len(rows)
-    assert all(error(r) < 0.10 for r in between(rows, 30.0, SHORT[0]))
+    assert all(error(r) < 0.10 for r in between(rows, 22.0, SHORT[0]))

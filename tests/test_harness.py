@@ -107,3 +107,25 @@ def _state_at(deployment, z: float):
     h.close()
     assert math.isclose(state.z, z)
     return state
+
+
+def test_a_resent_pair_gets_the_same_command_without_stepping_the_chain(deployment):
+    """The altitude controller's state + set point pair, joined by the pose's seq in either order; the
+    simulator's re-sent step (the same state and set point again) answered by the command it had."""
+    state = _state_at(deployment, 1.5)
+    seq = NodeHarness(sequencer.build, deployment, "sequencer", follows_clock=False)
+    seq.put(topics.STATE, state)
+    (setpoint,) = seq.outputs(topics.SETPOINT)
+    h = NodeHarness(altitude_controller.build, deployment, "altitude", follows_clock=False)
+    h.put(topics.SETPOINT, setpoint)  # the set point first: the pair waits for its state
+    assert h.outputs(topics.CMD_ALTITUDE) == []
+    h.put(topics.STATE, state)
+    (command,) = h.outputs(topics.CMD_ALTITUDE)
+    assert command.state_seq == state.pose_seq and command.seq == 0
+    stepped = h.node._publishers[-1].repeats
+    h.put(topics.STATE, state)
+    h.put(topics.SETPOINT, setpoint)
+    again = h.outputs(topics.CMD_ALTITUDE)
+    assert again == [command, command] and h.node._publishers[-1].repeats == stepped + 1
+    seq.close()
+    h.close()
