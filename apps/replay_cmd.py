@@ -1,6 +1,7 @@
 """`blimp replay RUN_DIR [--config F] [--set ...]`: a run's recorded pose stream through the estimator,
-the sequencer and the controllers again (blimp_core/chain.py, open loop, on the poses' stamps), and
-how the commands differ from the recorded ones. Unchanged code and config give no difference; a
+the sequencer and the controllers again (their nodes, as the processes run them, in this process on the
+in-process bus: blimp_core/harness.py; open loop, on the poses' stamps), and how the commands differ
+from the recorded ones. Unchanged code and config give no difference; a
 changed gain (--set controllers.planar_Kp=0.2) or changed code shows where and how much.
 
 It needs the sample logs the run wrote ([recording] samples: pose, cmd/altitude, cmd/planar,
@@ -14,11 +15,14 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Callable
 
+from apps import altitude_controller, estimator, planar_controller, sequencer
 from blimp_core import config as configmod
 from blimp_core import topics
-from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
-                              sequencer_stage)
+from blimp_core.chain import Starts, difference
+from blimp_core.harness import LocalGraph, Member
+from blimp_core.messages import AltitudeCommand, PlanarCommand, Range
 from blimp_core.recording import SampleLogError, read_topic, sample_log_path
 
 
@@ -33,6 +37,46 @@ def load(run_dir: Path, vehicle: str, rel: str, required: bool = True) -> list:
         return read_topic(run_dir, vehicle, rel)
     except SampleLogError as err:
         raise FileNotFoundError(str(err)) from None
+
+
+def replay(deployment: configmod.Deployment, poses: list, statuses: list, starts: Starts = Starts()
+           ) -> dict[int, tuple[AltitudeCommand, PlanarCommand | None]]:
+    """The chain's nodes over a recorded pose stream (open loop, on its stamps), the failsafe's recorded
+    modes published to them as they came (before the first pose stamped after them), each node taking
+    its inputs from its start on: the commands they compute, by pose seq (where both controllers
+    answered). Altitude only (the prototype): `poses` are its Range readings, no planar controller."""
+    altitude_only = deployment["vehicle"]["sensing"] == "ultrasonic"
+
+    def from_pose(start: int) -> Callable[[str, bytes], bool]:
+        """Admit the samples of pose `start` on (the failsafe's always)."""
+        def admit(key: str, payload: bytes) -> bool:
+            topic = key.split("/", 2)[2]
+            if topic == topics.FAILSAFE:
+                return True
+            sample = topics.schema(topic).decode(payload)
+            seq = getattr(sample, "board_seq", None) if topic == topics.RANGE else \
+                getattr(sample, "pose_seq", getattr(sample, "state_seq", sample.seq))
+            return seq >= start
+        return admit
+
+    members = [Member("estimator", estimator.build, False, from_pose(starts.estimator)),
+               Member("sequencer", sequencer.build, False, from_pose(starts.sequencer)),
+               Member("altitude", altitude_controller.build, False, from_pose(starts.altitude))]
+    if not altitude_only:
+        members.append(Member("planar", planar_controller.build, False, from_pose(starts.planar)))
+    graph = LocalGraph(deployment, members)
+    statuses = sorted(statuses, key=lambda s: s.stamp)
+    i = 0
+    for pose in poses:
+        while i < len(statuses) and statuses[i].stamp < pose.stamp:
+            graph.put(topics.FAILSAFE, statuses[i])
+            i += 1
+        graph.tick(pose.stamp)  # for nodes that follow blimp/clock ([time] data_driven = false)
+        graph.put(topics.RANGE if isinstance(pose, Range) else topics.POSE, pose)
+    altitude = {c.state_seq: c for c in graph.outputs(topics.CMD_ALTITUDE)}
+    planar = {c.state_seq: c for c in graph.outputs(topics.CMD_PLANAR)}
+    graph.close()
+    return {k: (a, planar.get(k)) for k, a in altitude.items() if altitude_only or k in planar}
 
 
 def first_answered(outputs: list, field: str) -> int:
@@ -66,8 +110,7 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         return 1
     starts = Starts(first_answered(states, "pose_seq"), first_answered(setpoints, "state_seq"),
                     first_answered(recorded_alt, "state_seq"), first_answered(recorded_planar or [], "state_seq"))
-    recomputed = replay(poses, statuses, estimator_stage(deployment), sequencer_stage(deployment),
-                        altitude_stage(deployment), None if altitude_only else planar_stage(deployment), starts)
+    recomputed = replay(deployment, poses, statuses, starts)
     diff = difference(recorded_alt, recorded_planar, recomputed)
     changed = f" with {' '.join(sets)}" if sets else ""
     what = "range readings" if altitude_only else "poses"

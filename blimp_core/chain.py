@@ -1,7 +1,7 @@
 """The chain's stages between the mocap bridge and the radio bridge, as pure objects: each process
 (apps/estimator.py, sequencer.py, altitude_controller.py, planar_controller.py) is one of them wired
-to the bus, and `blimp replay` runs the same objects over a recorded pose stream, so a replay
-recomputes exactly what flew. Each stage numbers its own outputs (seq) as its publisher would.
+to the bus, and `blimp replay` runs those nodes over a recorded pose stream (apps/replay_cmd.py), so a
+replay recomputes exactly what flew. Each stage numbers its own outputs (seq) as its publisher would.
 """
 
 from __future__ import annotations
@@ -215,33 +215,6 @@ class Starts:
     sequencer: int = 0
     altitude: int = 0
     planar: int = 0
-
-
-def replay(poses, statuses, estimator: EstimatorStage, sequencer: SequencerStage, altitude: AltitudeStage,
-           planar: PlanarStage | None, starts: Starts = Starts()) -> dict[int, tuple[AltitudeCommand, PlanarCommand | None]]:
-    """The chain over a recorded pose stream (open loop, on its stamps), the failsafe's recorded modes
-    applied to the controllers as they came (before the first pose stamped after them), each stage
-    from its start: the commands it computes, by pose seq (where both controllers answered).
-    Altitude only (the prototype): `poses` are its Range readings and planar is None."""
-    statuses = sorted(statuses, key=lambda s: s.stamp)
-    out, i = {}, 0
-    for pose in poses:
-        seq = pose.board_seq if isinstance(pose, Range) else pose.seq
-        while i < len(statuses) and statuses[i].stamp < pose.stamp:
-            altitude.chain.follows(statuses[i].mode)
-            if planar is not None:
-                planar.chain.follows(statuses[i].mode)
-            i += 1
-        measure = estimator.on_range if isinstance(pose, Range) else estimator.on_pose
-        state = measure(pose) if seq >= starts.estimator else None
-        if state is None or state.pose_seq < starts.sequencer:
-            continue
-        sp = sequencer.on_state(state)
-        alt = altitude.on(state, sp)[0] if state.pose_seq >= starts.altitude else None
-        pl = planar.on(state, sp)[0] if planar is not None and state.pose_seq >= starts.planar else None
-        if alt is not None and (pl is not None or planar is None):
-            out[state.pose_seq] = (alt, pl)
-    return out
 
 
 def difference(recorded_altitude, recorded_planar, recomputed: dict) -> Difference:

@@ -161,20 +161,28 @@ class LocalHub:
                 callback(query)
         return query.replies
 
-    def session(self) -> "LocalSession":
-        return LocalSession(self)
+    def session(self, admit: Callable[[str, bytes], bool] | None = None) -> "LocalSession":
+        return LocalSession(self, admit)
 
 
 class LocalSession:
-    """The zenoh.Session calls of blimp_core/bus.py, on a LocalHub."""
+    """The zenoh.Session calls of blimp_core/bus.py, on a LocalHub. admit(key, payload): False keeps a
+    sample from this session's subscribers (a replay starts a node where its process began)."""
 
-    def __init__(self, hub: LocalHub):
+    def __init__(self, hub: LocalHub, admit: Callable[[str, bytes], bool] | None = None):
         self.hub = hub
+        self.admit = admit
 
     def declare_publisher(self, key: str, encoding: Any = None, congestion_control: Any = None) -> LocalPublisher:
         return LocalPublisher(self.hub, key)
 
     def declare_subscriber(self, key: str, callback: Callable) -> _Declared:
+        if self.admit is not None:
+            admit, given = self.admit, callback
+
+            def callback(sample) -> None:
+                if admit(str(sample.key_expr), sample.payload.to_bytes()):
+                    given(sample)
         entry = (key, callback)
         self.hub.subscribers.append(entry)
         return _Declared(self.hub, self.hub.subscribers, entry)

@@ -81,23 +81,20 @@ def test_a_stage_that_began_one_pose_late_is_replayed_from_there():
     stage where its recorded outputs start, and then recomputes exactly what flew."""
     import math
 
+    from apps.replay_cmd import replay
     from blimp_core import config
-    from blimp_core.chain import (Starts, altitude_stage, difference, estimator_stage, planar_stage, replay,
-                                  sequencer_stage)
+    from blimp_core.chain import Starts, difference
 
     deployment = config.load("deploy/sim.toml", [])
     poses = [Pose(seq=k, stamp=0.01 * k, x=0.02 * math.sin(0.03 * k), y=0.01 * k / 300, z=1.5 + 0.002 * k / 30,
                   qx=0.0, qy=0.0, qz=0.0, qw=1.0, valid=True) for k in range(300)]
 
-    def chain():
-        return (estimator_stage(deployment), sequencer_stage(deployment), altitude_stage(deployment),
-                planar_stage(deployment))
-
-    flew = replay(poses[1:], [], *chain())  # the estimator's subscription missed pose 0
+    flew = replay(deployment, poses[1:], [])  # the estimator's subscription missed pose 0
+    assert len(flew) == 299
     recorded_alt, recorded_planar = [a for a, _ in flew.values()], [p for _, p in flew.values()]
     late = Starts(estimator=1, sequencer=1, altitude=1, planar=1)
-    assert difference(recorded_alt, recorded_planar, replay(poses, [], *chain(), late)).differing == 0
-    from_zero = difference(recorded_alt, recorded_planar, replay(poses, [], *chain()))
+    assert difference(recorded_alt, recorded_planar, replay(deployment, poses, [], late)).differing == 0
+    from_zero = difference(recorded_alt, recorded_planar, replay(deployment, poses, []))
     assert from_zero.differing > 0 and from_zero.missing == 1  # what the replay said before it knew the starts
 
 
