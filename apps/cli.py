@@ -8,6 +8,7 @@ import sys
 from blimp_core import __version__
 from blimp_core import config as configmod
 from blimp_core import topics
+from blimp_core.messages import FAULT_KINDS, MISSION_COMMANDS
 
 
 def _load(args) -> configmod.Deployment:
@@ -79,10 +80,10 @@ def cmd_sim(args) -> int:
     from apps.simrun import run_sim
 
     sets = list(args.set)
-    if args.mocap == "natnet":  # the simulator plays Motive; the bridge is the lab's NatNet client
-        sets += ['sim.mocap="natnet"', 'mocap_bridge.source="natnet"']
-    if args.radio == "serial":  # the simulator plays the XBee + board on a pty; the bridge opens it
-        sets += ['sim.radio="serial"', 'radio_bridge.transport="serial"']
+    if args.mocap == "natnet":  # the simulator plays Motive; the bridge is the lab's NatNet client (it follows)
+        sets += ['sim.mocap="natnet"']
+    if args.radio == "serial":  # the simulator plays the XBee + board on a pty; the bridge opens it (it follows)
+        sets += ['sim.radio="serial"']
         if not any(s.startswith("radio_bridge.serial_port") for s in args.set):
             sets.append('radio_bridge.serial_port="xbee"')  # in the run directory
     return run_sim(args.config, args.mission, sets, args.out, args.realtime, args.viewer, args.report, args.web)
@@ -261,7 +262,8 @@ def _request(link, key: str, payload: bytes, answering: list[str], what: str, ti
     return 1 if refused or silent else 0
 
 
-FAULTS = ("kill", "mocap-dropout", "latency", "outliers", "radio-outage", "corruption", "frame-loss")
+# the simulator's faults as the operator types them (mocap-dropout for mocap_dropout), and kill, the launcher's
+FAULTS = ("kill", *(kind.replace("_", "-") for kind in FAULT_KINDS))
 
 
 def cmd_fault(args) -> int:
@@ -521,7 +523,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_recover)
     p = sub.add_parser("mission", help="operator command to a running stack: hold, goto X Y Z, land, abort, "
                                        "estop, arm (after an estop or a latched failsafe), start, load FILE")
-    p.add_argument("action", choices=("start", "hold", "goto", "land", "abort", "estop", "arm", "load"))
+    p.add_argument("action", choices=MISSION_COMMANDS)
     p.add_argument("values", nargs="*", type=float, help="goto: X Y Z of the point Q (m)")
     p.add_argument("--file", help="load: the mission file")
     p.add_argument("--vehicle", help="default: the deployment's first vehicle")

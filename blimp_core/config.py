@@ -448,6 +448,9 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     room_problem = _outside_the_room(sections)
     if room_problem:
         raise ConfigError(f"{where}: {room_problem}")
+    switch_problem = _one_switch_each(raw, sections, processes)
+    if switch_problem:
+        raise ConfigError(f"{where}: {switch_problem}")
     _resolve_paths(sections, path, overrides)
     deployment = Deployment(path, sections, processes, overrides)
     if check_key:
@@ -464,6 +467,34 @@ def _outside_the_room(sections: dict[str, dict[str, Any]]) -> str | None:
     start = sections["sim"]["start"]
     if any(not a <= c <= b for a, c, b in zip(lo, start[:3], hi)):
         return (f"[sim] start {start}: x, y, z outside the room [flight] volume_min {lo} .. volume_max {hi}")
+    return None
+
+
+# The switches said from both ends in a simulated deployment: the simulator's key, the bridge's (its app,
+# section, key), and the bridge's value for each of the simulator's
+SWITCHES = (("mocap", "mocap_bridge", "source", {"zenoh": "sim", "natnet": "natnet"}),
+            ("radio", "radio_bridge", "transport", {"zenoh": "sim", "serial": "serial"}))
+
+
+def _one_switch_each(raw: dict, sections: dict[str, dict[str, Any]], processes: dict) -> str | None:
+    """In a deployment with the simulator and a bridge, how the simulated poses (or radio frames) travel
+    is one switch (issue 20), said from either end: [sim] mocap = "zenoh" | "natnet" and [mocap_bridge]
+    source = "sim" | "natnet" ([sim] radio and [radio_bridge] transport likewise), so the one given sets
+    the other (alone, [sim] mocap = "natnet" left a bridge waiting on blimp/<v>/sim/mocap for frames
+    that never came); both given and disagreeing: an error naming both."""
+    apps = {p["app"] for p in processes.values()}
+    for sim_key, bridge, bridge_key, bridge_value in SWITCHES:
+        if not {"plant_sim", bridge} <= apps:
+            continue
+        sim_value, value = sections["sim"][sim_key], sections[bridge][bridge_key]
+        given_sim, given_bridge = sim_key in raw.get("sim", {}), bridge_key in raw.get(bridge, {})
+        if given_sim and given_bridge and bridge_value[sim_value] != value:
+            return (f"[sim] {sim_key} = {sim_value!r} and [{bridge}] {bridge_key} = {value!r} disagree: give one of "
+                    "them (the other follows)")
+        if given_bridge and not given_sim:
+            sections["sim"][sim_key] = next(k for k, v in bridge_value.items() if v == value)
+        else:
+            sections[bridge][bridge_key] = bridge_value[sim_value]
     return None
 
 

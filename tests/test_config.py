@@ -116,3 +116,19 @@ def test_no_router_is_said_without_zenohs_source_paths():
     assert zenoh_message(raw) == "Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!"
     result = blimp("status", "--set", f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]', timeout=60)
     assert result.returncode != 0 and "no Zenoh router answers" in result.stderr and ".rs:" not in result.stderr
+
+
+def test_a_switch_said_at_one_end_sets_the_other():
+    """Issue 20: [sim] mocap / [mocap_bridge] source and [sim] radio / [radio_bridge] transport are one
+    switch each in a simulated deployment: the one given sets the other; both given and disagreeing is
+    an error naming both; a deployment without the simulator keeps its bridge's own."""
+    d = config.load("deploy/sim.toml", ['sim.mocap="natnet"', 'sim.radio="serial"'])
+    assert (d["mocap_bridge"]["source"], d["radio_bridge"]["transport"]) == ("natnet", "serial")
+    d = config.load("deploy/sim.toml", ['mocap_bridge.source="natnet"', 'radio_bridge.transport="serial"'])
+    assert (d["sim"]["mocap"], d["sim"]["radio"]) == ("natnet", "serial")
+    d = config.load("deploy/sim.toml")
+    assert (d["mocap_bridge"]["source"], d["radio_bridge"]["transport"]) == ("sim", "sim")
+    with pytest.raises(config.ConfigError, match=r"\[sim\] mocap = 'natnet' and \[mocap_bridge\] source = 'sim' disagree"):
+        config.load("deploy/sim.toml", ['sim.mocap="natnet"', 'mocap_bridge.source="sim"'])
+    lab = config.load("deploy/lab.toml", check_key=False)
+    assert (lab["mocap_bridge"]["source"], lab["radio_bridge"]["transport"]) == ("natnet", "serial")
