@@ -26,6 +26,9 @@ def follow_failsafe(node: Node, chain: FreshChain) -> None:
     node.watch_alive(node.key(topics.ALIVE, "*"), on_alive)
 
 
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+
+
 def build(node: Node, cfg: dict) -> None:
     stage = altitude_stage(node.deployment)
     out = node.publisher(topics.CMD_ALTITUDE)
@@ -42,4 +45,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("altitude_controller", build, follows_clock=False)  # driven by its inputs: no clock sample per step
+    app_main("altitude_controller", build, follows_clock=FOLLOWS_CLOCK)

@@ -17,6 +17,9 @@ from blimp_core.recording import ESTIMATE_COLOR
 from blimp_core.sixdof import quaternion_from_euler
 
 
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+
+
 def build(node: Node, cfg: dict) -> None:
     out = node.publisher(topics.STATE)
     stage = estimator_stage(node.deployment)
@@ -45,4 +48,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("estimator", build, follows_clock=False)  # driven by its inputs: no clock sample per step
+    app_main("estimator", build, follows_clock=FOLLOWS_CLOCK)

@@ -98,10 +98,10 @@ class Launcher:
         self.clock = WallClock()
         self.stop_event = threading.Event()
         # a deployment over several machines: one launcher per machine, each starting its own processes
-        self.children = [Child(name, spec) for name, spec in deployment.processes.items()
+        self.children = [Child(name, spec) for name, spec in deployment.started().items()
                          if host is None or spec["host"] == host]
         if not self.children:
-            hosts = sorted({p["host"] for p in deployment.processes.values()})
+            hosts = sorted({p["host"] for p in deployment.started().values()})
             raise ValueError(f"{deployment.path}: no process on host {host!r} (hosts: {', '.join(map(repr, hosts))})")
         self.exit_code = 0
         self._print_lock = threading.Lock()
@@ -201,7 +201,7 @@ class Launcher:
                 query.reply(f"blimp/launcher/{self.deployment.name}/{child.name}", self._status(child).encode())
 
     def _on_kill(self, query: zenoh.Query) -> None:
-        name = str(query.key_expr).rsplit("/", 1)[-1]
+        name = self.deployment.process_of(str(query.key_expr).rsplit("/", 1)[-1])  # a composed node: its process
         with query:
             child = next((c for c in self.children if c.name == name), None)
             if child is None:

@@ -11,6 +11,9 @@ from blimp_core.chain import planar_stage
 from blimp_core.messages import Setpoint, State
 
 
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+
+
 def build(node: Node, cfg: dict) -> None:
     stage = planar_stage(node.deployment)
     out = node.publisher(topics.CMD_PLANAR)
@@ -28,4 +31,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("planar_controller", build, follows_clock=False)  # driven by its inputs: no clock sample per step
+    app_main("planar_controller", build, follows_clock=FOLLOWS_CLOCK)

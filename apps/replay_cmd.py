@@ -59,11 +59,11 @@ def replay(deployment: configmod.Deployment, poses: list, statuses: list, starts
             return seq >= start
         return admit
 
-    members = [Member("estimator", estimator.build, False, from_pose(starts.estimator)),
-               Member("sequencer", sequencer.build, False, from_pose(starts.sequencer)),
-               Member("altitude", altitude_controller.build, False, from_pose(starts.altitude))]
+    stages = [("estimator", estimator, starts.estimator), ("sequencer", sequencer, starts.sequencer),
+              ("altitude", altitude_controller, starts.altitude)]
     if not altitude_only:
-        members.append(Member("planar", planar_controller.build, False, from_pose(starts.planar)))
+        stages.append(("planar", planar_controller, starts.planar))
+    members = [Member(name, module.build, module.FOLLOWS_CLOCK, from_pose(start)) for name, module, start in stages]
     graph = LocalGraph(deployment, members)
     statuses = sorted(statuses, key=lambda s: s.stamp)
     i = 0

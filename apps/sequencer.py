@@ -22,6 +22,9 @@ from blimp_core.messages import MissionCommand, MissionStatus, State
 from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
 
 
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+
+
 def build(node: Node, cfg: dict) -> None:
     volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
     setpoints = node.publisher(topics.SETPOINT)
@@ -147,4 +150,4 @@ def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], 
 
 
 if __name__ == "__main__":
-    app_main("sequencer", build, follows_clock=False)  # driven by its inputs: no clock sample per step
+    app_main("sequencer", build, follows_clock=FOLLOWS_CLOCK)

@@ -1,6 +1,6 @@
-"""Lockstep speed: simulated seconds per wall second of `blimp sim` (seven processes, waypoints),
-beside the same flight composed in one process, and where each step's wall time goes (per link,
-from the nodes' traces). Target: >= 10x real time for one vehicle.
+"""Lockstep speed: simulated seconds per wall second of `blimp sim` (seven processes, waypoints), beside
+the same flight with composed nodes (deploy/sim-composed.toml, sim-compact.toml) and in one process,
+and where each step's wall time goes (per link, from the nodes' traces). Target: >= 10x real time.
 
     python bench/lockstep_speed.py      prints the figures, writes bench/results/lockstep_speed.json
 """
@@ -19,6 +19,7 @@ from blimp_core.timing import elapsed
 # one step: the simulator's clock and pose, then the chain, then the frame back to the simulator
 CHAIN = [("clock", "mocap"), ("mocap", "pose"), ("pose", "state"), ("state", "setpoint"), ("setpoint", "altitude"),
          ("setpoint", "planar"), ("altitude", "handoff"), ("planar", "handoff")]
+COMPOSED = ("sim-composed", "sim-compact")
 CRITICAL = ["clock->mocap", "mocap->pose", "pose->state", "state->setpoint", "setpoint->altitude", "altitude->handoff",
             "handoff->next clock"]
 
@@ -33,12 +34,15 @@ def main() -> dict:
     common = sorted(set(tr.get("handoff", {})) & set(following))[100:]
     links["handoff->next clock"] = percentiles([following[k] - tr["handoff"][k] for k in common])
     critical_ms = round(sum(links[name].get("mean_ms", 0.0) for name in CRITICAL), 3)
+    with tempfile.TemporaryDirectory() as tmp:  # the same flight with composed nodes (issue 21)
+        composed = {name: round(sim(Path(tmp) / name, config=f"deploy/{name}.toml", trace=False)["sim_per_wall"], 2)
+                    for name in COMPOSED}
     start = elapsed()
     rows, _ = run_flight(NAMED["waypoints"])
     in_process = rows[-1]["t"] / (elapsed() - start)
     result = {"name": "lockstep_speed", "target_x": 10.0, "multi_process_x": round(summary["sim_per_wall"], 2),
               "in_process_x": round(in_process, 1), "ratio": round(in_process / summary["sim_per_wall"], 1),
-              "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
+              "composed_x": composed, "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
               "links_ms": links, "critical_path_mean_ms": critical_ms,
               "where_the_time_goes": "a 10 ms step is a chain of seven links (the means in links_ms add up to "
                                      "critical_path_mean_ms); each is one Zenoh delivery (raw hop ~0.2-0.5 ms p50, "
@@ -46,12 +50,16 @@ def main() -> dict:
                                      "validation, step, encode + put (~0.4-0.9 ms of CPU a message per node: "
                                      "bench/profile_nodes.py); the controllers' and the radio's links are the longest "
                                      "because they wait for both of their inputs",
-              "what_would_fix_it": "(1) in simulation, compose the middle of the chain (estimator, sequencer, "
-                                   "controllers) in one process per vehicle, as ROS 2 composable nodes do, keeping the "
-                                   "process boundary where the lab has it (mocap bridge, radio bridge): 4 of 7 links "
-                                   "go; (2) msgspec Structs for the schemas (decode + encode + validation is ~30 % of "
-                                   "a node's Python time); tried and not kept: handlers on the Zenoh callback thread "
-                                   "(one thread wake-up less per link) gave 2.72x against 2.57x, within noise"}
+              "what_would_fix_it": "composing nodes (composed_x: deploy/sim-composed.toml, the middle of the chain "
+                                   "in one process; deploy/sim-compact.toml, every node between the simulator and "
+                                   "the board in one) takes the Zenoh hops between them away but not their Python "
+                                   "work: each composed node still decodes, validates, steps and encodes every "
+                                   "sample (~0.2 ms a node a step in one process: blimp replay of the waypoints, 4 "
+                                   "nodes, 4.5 s for 5792 poses); next: hand composed nodes the sample itself, not "
+                                   "its bytes, and msgspec Structs for the schemas (decode + encode + validation is "
+                                   "~30 % of a node's Python time); tried and not kept: handlers on the Zenoh "
+                                   "callback thread (one thread wake-up less per link) gave 2.72x against 2.57x, "
+                                   "within noise"}
     result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
           f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step")

@@ -65,7 +65,8 @@ def table(folder: Path = RESULTS) -> str:
                      f"(misses {shares}); answer within one period: {rate(r.get('sustained_hz'))}", ">= 1000 Hz"))
     ls = load("lockstep_speed")
     if ls:
-        rows.append(("lockstep `blimp sim`, waypoints", f"{ls['multi_process_x']}x real time (in one process "
+        composed = "".join(f", {name} {x}x" for name, x in ls.get("composed_x", {}).items())
+        rows.append(("lockstep `blimp sim`, waypoints", f"{ls['multi_process_x']}x real time{composed} (in one process "
                      f"{ls['in_process_x']}x, ratio {ls['ratio']})", ">= 10x"))
     fl = load("fleet")
     if fl:

@@ -185,6 +185,16 @@ class Publisher:
         self._pub.undeclare()
 
 
+class _Tagged:
+    """A composed node's event queue: the process's one queue, each event with the node it is for."""
+
+    def __init__(self, shared: queue.SimpleQueue, node: "Node"):
+        self._shared, self._node = shared, node
+
+    def put(self, event: tuple) -> None:
+        self._shared.put((self._node, event))
+
+
 def answer_once(outputs: tuple[Publisher, ...], seq: int, handle: Callable[[], None]) -> None:
     """Handle the input `seq` once. Re-sent (lockstep: the simulator sent a step again that nobody
     answered), each output publishes its answer to it again and the node does not step twice on one
@@ -254,7 +264,7 @@ class Node:
     """One process on the bus (see the module docstring)."""
 
     def __init__(self, name: str, deployment: configmod.Deployment, vehicle: str | None = None,
-                 record: bool = True, follows_clock: bool = True, session: Any = None):
+                 record: bool = True, follows_clock: bool = True, session: Any = None, events: Any = None):
         self.name = name
         self.deployment = deployment
         self.vehicle = vehicle or deployment.vehicles[0]
@@ -263,7 +273,8 @@ class Node:
         self.exit_code = 0
         self.wall = WallClock()
         self._started_wall = self.wall.now()
-        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        # events: a composed process's one queue (apps/compose.py), each event put there with this node
+        self._events: Any = queue.SimpleQueue() if events is None else _Tagged(events, self)
         self._inputs: list[Input] = []
         self._publishers: list[Publisher] = []
         # (period, handler, holder of its FixedRate, clock, counted in deadline_misses)
@@ -449,8 +460,12 @@ class Node:
                 signal.signal(sig, lambda *_: self.stop_event.set())
         self.announce()
         while not self.stop_event.is_set():
-            self.poll(max(0.0, min(self._next_health - self.wall.now(), self._next_timer_wait(), 0.1)))
+            self.poll(self.wait())
         return self.exit_code
+
+    def wait(self) -> float:
+        """Wall seconds the loop may wait for an event before its next timer or health is due."""
+        return max(0.0, min(self._next_health - self.wall.now(), self._next_timer_wait(), 0.1))
 
     def poll(self, timeout: float) -> None:
         """One turn of the loop: wait up to `timeout` s for events, handle all that are queued, run
@@ -466,10 +481,18 @@ class Node:
                 event = self._events.get_nowait()
             except queue.Empty:
                 event = None
+        self.housekeeping()
+
+    def housekeeping(self) -> None:
+        """Run the timers that are due, publish health when due (after the events of a turn)."""
         self._run_timers()
         if self.wall.now() >= self._next_health:
             self.publish_health()
             self._next_health += HEALTH_PERIOD
+
+    def handle(self, event: tuple) -> None:
+        """One event of this node, taken from a composed process's queue (apps/compose.py)."""
+        self._dispatch(*event)
 
     def _next_timer_wait(self) -> float:
         """Wall seconds until the next wall-clock timer (simulated-time timers are woken by ticks)."""

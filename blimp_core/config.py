@@ -319,7 +319,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
 # Named here, not found by importing apps: the library never depends on the processes built on it
 # (tests/test_layout.py holds this list to the modules of apps/).
 APPS = ("router", "plant_sim", "mocap_bridge", "estimator", "sequencer", "altitude_controller", "planar_controller",
-        "radio_bridge", "experiment", "demo_source", "demo_echo")
+        "radio_bridge", "experiment", "demo_source", "demo_echo", "compose")
+COMPOSABLE = ("mocap_bridge", "estimator", "sequencer", "altitude_controller", "planar_controller", "radio_bridge")
 
 PROCESS_KEYS: dict[str, Key] = {
     "app": Key(str, doc="module apps.<app> that runs this process", choices=APPS),
@@ -332,6 +333,9 @@ PROCESS_KEYS: dict[str, Key] = {
     "host": Key(str, "", doc="the machine it runs on when the deployment spans several: `blimp launch F "
                 "--host NAME` starts only the processes of NAME (deploy/multihost.toml)"),
     "args": Key(list, [], item=str, doc="extra command-line arguments"),
+    "nodes": Key(list, [], item=str, doc="app = \"compose\": the processes of this file it runs, in one process on "
+                 "one Zenoh session, their samples to each other delivered in-process (each still on Zenoh for "
+                 "whoever else subscribes); the launcher starts this one instead of them"),
 }
 
 
@@ -342,11 +346,22 @@ class Deployment:
     """A validated deployment: sections with every default filled, and the process table."""
 
     def __init__(self, path: Path, sections: dict[str, dict[str, Any]], processes: dict[str, dict[str, Any]],
-                 overrides: tuple[str, ...]):
+                 overrides: tuple[str, ...], composed: dict[str, dict[str, Any]] | None = None):
         self.path = path
         self.sections = sections
-        self.processes = processes
+        self.processes = processes  # every node of the graph, by name (also those run by a composed process)
         self.overrides = overrides
+        self.composed = composed or {}  # app = "compose": name -> its table, whose "nodes" it runs
+
+    def started(self) -> dict[str, dict[str, Any]]:
+        """The processes the launcher starts: each node on its own, but those a composed process runs,
+        and the composed processes."""
+        inside = {name for spec in self.composed.values() for name in spec["nodes"]}
+        return {**{n: p for n, p in self.processes.items() if n not in inside}, **self.composed}
+
+    def process_of(self, node: str) -> str:
+        """The name of the process that runs a node (itself, or the composed process it is in)."""
+        return next((name for name, spec in self.composed.items() if node in spec["nodes"]), node)
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.sections[section]
@@ -439,6 +454,8 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
             raise ConfigError(f"{label} vehicle: {proc['vehicle']!r} is not in [deployment] vehicles {vehicles}")
         if proc["enabled"]:
             processes[pname] = proc
+    disabled = set(procs_raw) - set(processes)
+    composed = _composed(processes, disabled, sections, where)
     half_secure = _half_secure(sections)
     if half_secure:
         raise ConfigError(f"{where}: [zenoh] has TLS keys but is half-secure: {'; '.join(half_secure)}")
@@ -452,7 +469,7 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     if switch_problem:
         raise ConfigError(f"{where}: {switch_problem}")
     _resolve_paths(sections, path, overrides)
-    deployment = Deployment(path, sections, processes, overrides)
+    deployment = Deployment(path, sections, processes, overrides, composed)
     if check_key:
         radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
     return deployment
@@ -468,6 +485,41 @@ def _outside_the_room(sections: dict[str, dict[str, Any]]) -> str | None:
     if any(not a <= c <= b for a, c, b in zip(lo, start[:3], hi)):
         return (f"[sim] start {start}: x, y, z outside the room [flight] volume_min {lo} .. volume_max {hi}")
     return None
+
+
+def _composed(processes: dict[str, dict[str, Any]], disabled: set[str], sections: dict[str, dict[str, Any]],
+              where: str) -> dict:
+    """Take the composed processes (app = "compose") out of the node table, checking what they run: nodes
+    of this file, each in one composed process at most, of its vehicle, that can share a loop. Nodes
+    disabled ([processes.<n>] enabled = false: blimp experiment's) are not run; nor is a composed
+    process left with none."""
+    composed = {name: processes.pop(name) for name in [n for n, p in processes.items() if p["app"] == "compose"]}
+    taken: dict[str, str] = {}
+    for name, spec in list(composed.items()):
+        label = f"{where}: [processes.{name}] nodes"
+        if spec["nodes"] and all(node in disabled for node in spec["nodes"]):
+            del composed[name]
+            continue
+        spec["nodes"] = [node for node in spec["nodes"] if node not in disabled]
+        if not spec["nodes"]:
+            raise ConfigError(f"{label}: a composed process runs at least one node of [processes]")
+        for node in spec["nodes"]:
+            member = processes.get(node)
+            if member is None:
+                raise ConfigError(f"{label}: {node!r} is not a process of this file ({', '.join(processes)})")
+            if member["app"] not in COMPOSABLE:
+                raise ConfigError(f"{label}: {node!r} ({member['app']}) runs a loop of its own; composable: "
+                                  f"{', '.join(COMPOSABLE)}")
+            if node in taken:
+                raise ConfigError(f"{label}: {node!r} is run by [processes.{taken[node]}] already")
+            if member["vehicle"] != spec["vehicle"] or member["host"] != spec["host"]:
+                raise ConfigError(f"{label}: {node!r} is of vehicle {member['vehicle']!r} on host {member['host']!r}, "
+                                  f"not {spec['vehicle']!r} on {spec['host']!r} as the composed process")
+            taken[node] = name
+        if sections["zenoh"]["tls_root_ca"]:  # one session, one certificate: the ACL could not tell the nodes apart
+            raise ConfigError(f"{label}: composed nodes share one Zenoh session, so one TLS identity; not with "
+                              "[zenoh] tls_root_ca (run them as processes of their own)")
+    return composed
 
 
 # The switches said from both ends in a simulated deployment: the simulator's key, the bridge's (its app,

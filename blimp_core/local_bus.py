@@ -200,3 +200,57 @@ class LocalSession:
 
     def close(self) -> None:
         return None
+
+
+class _CompositePublisher:
+    def __init__(self, remote: Any, hub: LocalHub, key: str):
+        self._remote, self._hub, self.key = remote, hub, key
+
+    def put(self, data: bytes) -> None:
+        self._hub.put(self.key, bytes(data))  # the process's own nodes, in this thread
+        self._remote.put(data)  # everyone else
+
+    @property
+    def matching_status(self) -> Any:
+        return self._remote.matching_status
+
+    def undeclare(self) -> None:
+        self._remote.undeclare()
+
+
+class _Both:
+    def __init__(self, *declared: Any):
+        self._declared = declared
+
+    def undeclare(self) -> None:
+        for d in self._declared:
+            d.undeclare()
+
+
+class CompositeSession:
+    """The one Zenoh session of a composed process (apps/compose.py), shared by its nodes, with their
+    samples to each other delivered in-process: a publisher puts on this process's hub (its nodes'
+    subscribers, at once, in the putting thread) and on Zenoh for the other processes only (allowed
+    destination REMOTE, so Zenoh does not hand the same sample to this session's subscribers again);
+    a subscriber takes both. Queryables and liveliness are Zenoh's, as for a node of its own."""
+
+    def __init__(self, session: zenoh.Session):
+        self.zenoh = session
+        self.hub = LocalHub()
+        self._local = LocalSession(self.hub)
+
+    def declare_publisher(self, key: str, **options: Any) -> _CompositePublisher:
+        remote = self.zenoh.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE, **options)
+        return _CompositePublisher(remote, self.hub, key)
+
+    def declare_subscriber(self, key: str, callback: Callable) -> _Both:
+        return _Both(self.zenoh.declare_subscriber(key, callback), self._local.declare_subscriber(key, callback))
+
+    def declare_queryable(self, key: str, callback: Callable) -> Any:
+        return self.zenoh.declare_queryable(key, callback)
+
+    def liveliness(self) -> Any:
+        return self.zenoh.liveliness()
+
+    def close(self) -> None:
+        return None  # the composed process closes the Zenoh session once, after every node

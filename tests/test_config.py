@@ -57,6 +57,15 @@ def test_overrides_parse_toml_values_and_plain_strings(tmp_path):
     (MINIMAL, ["sim.start=[0.0, 0.0, 9.0, 0.0]"], "[sim] start [0.0, 0.0, 9.0, 0.0]: x, y, z outside the room"),
     (MINIMAL, ["flight.volume_max=[3, 3]"], "[flight] volume_max: expected a list of 3 numbers, got [3, 3]"),
     (MINIMAL, ["flight.volume_max=[3, 3, -1]"], "[flight] volume_min [-3.0, -3.0, 0.0] must be below volume_max"),
+    # issue 21: what a composed process runs
+    (MINIMAL + '[processes.c]\napp = "compose"\nnodes = ["e"]\n', [], "[processes.c] nodes: 'e' is not a process"),
+    (MINIMAL + '[processes.c]\napp = "compose"\n', [], "[processes.c] nodes: a composed process runs at least one"),
+    (MINIMAL + '[processes.s]\napp = "plant_sim"\n[processes.c]\napp = "compose"\nnodes = ["s"]\n', [],
+     "'s' (plant_sim) runs a loop of its own"),
+    (MINIMAL + '[processes.e]\napp = "estimator"\n[processes.c]\napp = "compose"\nnodes = ["e"]\n'
+     '[processes.d]\napp = "compose"\nnodes = ["e"]\n', [], "'e' is run by [processes.c] already"),
+    (MINIMAL + '[zenoh]\ntls_root_ca = "ca.pem"\n[processes.e]\napp = "estimator"\n[processes.c]\napp = "compose"\n'
+     'nodes = ["e"]\n', [], "composed nodes share one Zenoh session, so one TLS identity"),
 ])
 def test_errors_name_file_and_key(tmp_path, text, overrides, message):
     path = write(tmp_path, text)
@@ -132,3 +141,16 @@ def test_a_switch_said_at_one_end_sets_the_other():
         config.load("deploy/sim.toml", ['sim.mocap="natnet"', 'mocap_bridge.source="sim"'])
     lab = config.load("deploy/lab.toml", check_key=False)
     assert (lab["mocap_bridge"]["source"], lab["radio_bridge"]["transport"]) == ("natnet", "serial")
+
+
+def test_a_composed_process_is_started_instead_of_its_nodes():
+    d = config.load("deploy/sim-composed.toml")
+    assert list(d.started()) == ["router", "sim", "mocap", "radio", "chain"]
+    assert {"estimator", "sequencer", "altitude", "planar"} <= set(d.processes)  # each still a node of the graph
+    assert d.process_of("altitude") == "chain" and d.process_of("radio") == "radio"
+    # blimp experiment disables the sequencer and the controllers: the composed process runs what is left
+    d = config.load("deploy/sim-composed.toml", [f"processes.{n}.enabled=false" for n in ("sequencer", "altitude", "planar")])
+    assert d.composed["chain"]["nodes"] == ["estimator"]
+    d = config.load("deploy/sim-composed.toml", [f"processes.{n}.enabled=false"
+                                                 for n in ("estimator", "sequencer", "altitude", "planar")])
+    assert "chain" not in d.started()

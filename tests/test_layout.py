@@ -45,7 +45,7 @@ def test_only_the_bus_speaks_zenoh_and_only_the_recording_rerun():
 
 def test_the_deployments_processes_are_the_modules_of_apps():
     runnable = {p.stem for p in (ROOT / "apps").glob("*.py")
-                if "app_main(" in p.read_text() and p.stem not in ("__init__",)} | {"router"}
+                if "app_main(" in p.read_text() and p.stem not in ("__init__",)} | {"router", "compose"}
     assert set(APPS) == runnable, (sorted(set(APPS) - runnable), sorted(runnable - set(APPS)))
     for app in APPS:
         assert 'if __name__ == "__main__":' in (ROOT / "apps" / f"{app}.py").read_text(), app

@@ -371,6 +371,28 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
         assert_same_flight(tmp_path / name, "short-flight")
 
 
+@pytest.mark.parametrize("config, composed", [
+    ("sim-composed", {"chain": ["estimator", "sequencer", "altitude", "planar"]}),
+    ("sim-compact", {"stack": ["mocap", "estimator", "sequencer", "altitude", "planar", "radio"]})])
+def test_composed_nodes_fly_the_flight_recorded_before(config, composed, iso):
+    """Issue 21's composition: the middle of the chain (or every node between the simulator and the
+    board) in one process, its nodes' samples to each other in-process: the flight recorded before
+    issue 20's refactors, truth.csv and every sample log byte for byte; each node still its own on
+    Zenoh (its health figures, its token), in the one process the launcher started for them."""
+    run = iso.tmp / config
+    result = blimp("sim", "--config", f"deploy/{config}.toml", "--mission", str(GOLDEN / "short.toml"), "--out", str(run),
+                   *iso.sets(), timeout=300)
+    assert result.returncode == 0 and "mission completed" in result.stdout, result.stdout + result.stderr
+    assert_same_flight(run, "short-flight")
+    (process, nodes), = composed.items()
+    started = {p.stem for p in (run / "logs").glob("*.log")}
+    assert process in started and not started & set(nodes), started  # one process for them, none of their own
+    health = [json.loads(p.read_text()) for p in (run / "health").glob("*.json")]
+    pids = {h["node"]: h["pid"] for h in health}
+    assert set(nodes) <= set(pids) and len({pids[n] for n in nodes}) == 1  # each node's figures, one process
+    assert all(sum(h["received"].values()) > 500 for h in health if h["node"] in nodes)
+
+
 def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
     """Issue 19, item 3: blimp sim --web serves Rerun's web viewer with this project's layout and the
     live stream, and prints its URL; headless Chromium opens that URL while the flight runs, and the

@@ -1,0 +1,94 @@
+"""A composed process: several nodes of the deployment in one process (issue 21, on issue 20's graph).
+
+    [processes.chain]
+    app = "compose"
+    nodes = ["estimator", "sequencer", "altitude", "planar"]   # processes of the same file
+
+Each node is the same code as when it runs as a process of its own (its module's `build`), with its own
+name, health, liveliness token, sample logs and recording; they share one Zenoh session and one loop.
+What one publishes, the others that subscribe take at once, in this process (blimp_core/local_bus.py
+CompositeSession), and everyone else over Zenoh as before (`blimp status`, the recording, a remote
+viewer, the processes outside). Their events are handled one at a time in one thread, in the order
+they came: no thread wakes for a sample between two of them, which is where the time of a message goes
+(bench/put_cost.py, profile_nodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import queue
+import signal
+import sys
+
+import zenoh
+
+from blimp_core import config as configmod
+from blimp_core.bus import ROUTER_WAIT, Node, zenoh_config
+from blimp_core.local_bus import CompositeSession
+
+
+def run(nodes: list[Node], events: queue.SimpleQueue) -> int:
+    """The one loop of the composed nodes until one of them stops (SIGTERM stops them all); the first
+    non-zero exit code among them."""
+    for node in nodes:
+        node.announce()
+    while not any(node.stop_event.is_set() for node in nodes):
+        try:
+            node, event = events.get(timeout=min(node.wait() for node in nodes))
+        except queue.Empty:
+            node = None
+        while node is not None and not node.stop_event.is_set():
+            node.handle(event)
+            try:
+                node, event = events.get_nowait()
+            except queue.Empty:
+                node = None
+        for each in nodes:
+            each.housekeeping()
+    return next((node.exit_code for node in nodes if node.exit_code), 0)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m apps.compose")
+    parser.add_argument("--config", required=True, help="deployment file (deploy/*.toml)")
+    parser.add_argument("--process", required=True, help="the composed process's name in [processes]")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        deployment = configmod.load(args.config, args.set)
+    except configmod.ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    spec = deployment.composed.get(args.process)
+    if spec is None:
+        print(f"error: {deployment.path}: no composed process {args.process!r} (app = \"compose\": "
+              f"{', '.join(deployment.composed) or 'none'})", file=sys.stderr)
+        sys.exit(2)
+    session = zenoh.open(zenoh_config(deployment["zenoh"], identity="compose", wait_for_router=ROUTER_WAIT))
+    shared = CompositeSession(session)
+    events: queue.SimpleQueue = queue.SimpleQueue()
+    nodes: list[Node] = []
+    code = 1
+    try:
+        for name in spec["nodes"]:
+            app = deployment.processes[name]["app"]
+            module = importlib.import_module(f"apps.{app}")
+            node = Node(name, deployment, deployment.processes[name]["vehicle"],
+                        follows_clock=getattr(module, "FOLLOWS_CLOCK", True), session=shared, events=events)
+            nodes.append(node)
+            module.build(node, deployment.sections.get(app, {}))
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: [node.stop_event.set() for node in nodes])
+        code = run(nodes, events)
+    finally:
+        for node in reversed(nodes):
+            node.close()
+        session.close()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()
