@@ -135,6 +135,7 @@ class Publisher:
         congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, encoding="application/msgpack" if schema else None,
                                               congestion_control=congestion)
+        self._composed = getattr(self._pub, "composed", False)  # a CompositeSession's (local_bus.py)
         self._seq = 0
         self.sent = 0
         self._answer: tuple[int, bytes] | None = None  # (the input seq, the payload that answered it)
@@ -157,7 +158,10 @@ class Publisher:
             if not isinstance(sample, self.schema):
                 raise TypeError(f"{self.key} publishes {self.schema.__name__}, not {type(sample).__name__}")
             payload = sample.encode()
-        self._pub.put(payload)
+        if self._composed:
+            self._pub.put(payload, sample)  # the process's own nodes take the sample itself
+        else:
+            self._pub.put(payload)
         self.sent += 1
         if answers is not None:
             self._answer = (answers, payload)
@@ -355,7 +359,8 @@ class Node:
         events = self._events
 
         def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand over, nothing more
-            events.put((inp, sample.payload.to_bytes()))
+            # from a node composed in this process: the sample itself (validated when it was encoded)
+            events.put((inp, getattr(sample, "sample", None) or sample.payload.to_bytes()))
 
         inp.subscriber = self.session.declare_subscriber(inp.key, on_sample)
         self._inputs.append(inp)
@@ -530,7 +535,7 @@ class Node:
         if inp is _ASK:
             self._answer_request(*payload)
             return
-        if inp.schema is None:
+        if inp.schema is None or isinstance(payload, inp.schema):  # raw, or a composed node's own sample
             sample: Any = payload
         else:
             try:

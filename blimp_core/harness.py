@@ -48,7 +48,7 @@ class LocalGraph:
         self.vehicle = vehicle or deployment.vehicles[0]
         self._published: dict[str, list[bytes]] = defaultdict(list)
         self._putting = False
-        self.hub.subscribers.append(("**", self._capture))
+        self.hub.subscribe("**", self._capture)
         self.nodes: dict[str, Node] = {}
         for m in members:
             node = Node(m.name, deployment, self.vehicle, record=False, follows_clock=m.follows_clock,

@@ -46,6 +46,7 @@ class LocalSample:
     key_expr: str
     payload: Payload
     kind: Any = field(default_factory=lambda: zenoh.SampleKind.PUT)
+    sample: Any = None  # the decoded sample, when its publisher is in this process (CompositeSession)
 
 
 @dataclass
@@ -82,6 +83,7 @@ class _Declared:
     def undeclare(self) -> None:
         if self._entry in self._table:
             self._table.remove(self._entry)
+            self._hub.changed()
 
 
 class _MatchingStatus:
@@ -146,11 +148,24 @@ class LocalHub:
         self.queryables: list[tuple[str, Callable]] = []
         self.tokens: list[str] = []
         self.token_watchers: list[tuple[str, Callable]] = []
+        self._routes: dict[str, list[Callable]] = {}  # key -> the callbacks of its subscribers (as declared now)
 
-    def put(self, key: str, data: bytes) -> None:
-        for expr, callback in list(self.subscribers):
-            if matches(expr, key):
-                callback(LocalSample(key, Payload(data)))
+    def subscribe(self, expr: str, callback: Callable) -> tuple[str, Callable]:
+        entry = (expr, callback)
+        self.subscribers.append(entry)
+        self.changed()
+        return entry
+
+    def changed(self) -> None:
+        """A subscriber came or went: the routes are worked out again."""
+        self._routes.clear()
+
+    def put(self, key: str, data: bytes, sample: Any = None) -> None:
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = [callback for expr, callback in self.subscribers if matches(expr, key)]
+        for callback in route:
+            callback(LocalSample(key, Payload(data), sample=sample))
 
     def get(self, key: str, payload: bytes | None = None) -> list[LocalReply]:
         """Ask every matching queryable; its replies once it has handled the query (a Node's queryable
@@ -183,9 +198,7 @@ class LocalSession:
             def callback(sample) -> None:
                 if admit(str(sample.key_expr), sample.payload.to_bytes()):
                     given(sample)
-        entry = (key, callback)
-        self.hub.subscribers.append(entry)
-        return _Declared(self.hub, self.hub.subscribers, entry)
+        return _Declared(self.hub, self.hub.subscribers, self.hub.subscribe(key, callback))
 
     def declare_queryable(self, key: str, callback: Callable) -> _Declared:
         entry = (key, callback)
@@ -203,11 +216,13 @@ class LocalSession:
 
 
 class _CompositePublisher:
+    composed = True  # put(data, sample): the process's own nodes take the sample itself, not its bytes
+
     def __init__(self, remote: Any, hub: LocalHub, key: str):
         self._remote, self._hub, self.key = remote, hub, key
 
-    def put(self, data: bytes) -> None:
-        self._hub.put(self.key, bytes(data))  # the process's own nodes, in this thread
+    def put(self, data: bytes, sample: Any = None) -> None:
+        self._hub.put(self.key, bytes(data), sample)  # the process's own nodes, in this thread
         self._remote.put(data)  # everyone else
 
     @property

@@ -24,6 +24,7 @@ TIMELINE = "source_time"
 ENV_RECORDING_ID = "BLIMP_RECORDING_ID"
 ENV_RESTARTS = "BLIMP_RESTARTS"  # set by the launcher: how often this process was restarted
 ENV_RUN_DIR = "BLIMP_RUN_DIR"
+COLUMN_BATCH = 100  # scalars of an entity sent to the file at once (1 s at 100 Hz; the rest at close)
 POSE_RATE = 10.0  # Hz of a body's 3D transform: smooth to the eye, a tenth of the scalars' cost
 TRUE_COLOR, ESTIMATE_COLOR = (80, 200, 120), (240, 160, 40)
 
@@ -40,6 +41,7 @@ class Recorder:
         # and Rerun logging costs ~20 us a scalar, more than the control step itself
         self.scalar_period = 1.0 / scalar_rate if scalar_rate > 0 else 0.0
         self._last_logged: dict[tuple, float] = {}
+        self._columns: dict[str, tuple[list[float], list[float]]] = {}  # entity -> (times, values) not yet sent
         self.stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         rrd_dir = Path(run_dir) / "rrd"
         rrd_dir.mkdir(parents=True, exist_ok=True)
@@ -77,11 +79,29 @@ class Recorder:
         return out
 
     def scalars(self, stamp: float, **values: float) -> None:
-        """Log scalars under /<vehicle>/<name> at source time `stamp` (names may contain '/')."""
-        for stream in self._streams(tuple(values), stamp, self.scalar_period):
-            stream.set_time(TIMELINE, duration=stamp)
+        """Log scalars under /<vehicle>/<name> at source time `stamp` (names may contain '/'). The file
+        gets them in columns of COLUMN_BATCH samples an entity (rr.send_columns): one Rerun call per
+        entity and batch instead of one per sample, which was the largest cost of a lockstep step in a
+        composed process (~20 us a scalar, ~18 a step: cProfile of deploy/sim-compact.toml's nodes);
+        the live view gets each sample as it comes, at its own rate."""
+        site = tuple(values)
+        if self._due(site, stamp, self.scalar_period):
             for name, value in values.items():
-                stream.log(self.entity(name), rr.Scalars(float(value)))
+                entity = self.entity(name)
+                times, column = self._columns.setdefault(entity, ([], []))
+                times.append(stamp)
+                column.append(float(value))
+                if len(times) >= COLUMN_BATCH:
+                    self._send_column(entity)
+        if self.live is not None and self._due(("live", site), stamp, max(self.scalar_period, self.live_period)):
+            self.live.set_time(TIMELINE, duration=stamp)
+            for name, value in values.items():
+                self.live.log(self.entity(name), rr.Scalars(float(value)))
+
+    def _send_column(self, entity: str) -> None:
+        times, column = self._columns.pop(entity)
+        rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                        columns=rr.Scalars.columns(scalars=column), recording=self.stream)
 
     def _every_stream(self) -> tuple[rr.RecordingStream, ...]:
         return (self.stream,) if self.live is None else (self.stream, self.live)
@@ -115,6 +135,8 @@ class Recorder:
                                              colors=[color], labels=["Q"]))
 
     def close(self) -> None:
+        for entity in list(self._columns):
+            self._send_column(entity)
         for stream in self._every_stream():
             stream.disconnect()  # flushes (and writes the file's footer)
 
