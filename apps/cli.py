@@ -118,6 +118,19 @@ def cmd_replay(args) -> int:
     return run_replay(args.run_dir, args.config, args.set, args.json)
 
 
+def cmd_graph(args) -> int:
+    from apps.graph_cmd import equation_index, run_graph
+
+    if args.equations:
+        print(equation_index(), end="")
+        return 0
+    if not args.run_dir:
+        print("error: blimp graph RUN_DIR (a run of blimp sim or blimp launch), or blimp graph --equations",
+              file=sys.stderr)
+        return 2
+    return run_graph(args.run_dir)
+
+
 def cmd_report(args) -> int:
     from apps.report_cmd import main
 
@@ -508,6 +521,11 @@ def parser() -> argparse.ArgumentParser:
                    help="change one value for the replay (repeatable), e.g. controllers.planar_Kp=0.2")
     p.add_argument("--json", help="also write the figures to this file")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("graph", help="a run's nodes and the topics between them, as they declared them (Mermaid); "
+                                     "--equations: the thesis's equations and the functions implementing them")
+    p.add_argument("run_dir", nargs="?", metavar="RUN_DIR")
+    p.add_argument("--equations", action="store_true", help="print the index of equations instead")
+    p.set_defaults(func=cmd_graph)
     p = sub.add_parser("report", help="figures and an HTML page of a run (z, Q, disturbances, commands, path, "
                                       "arrivals), or of the thesis's chapter 3 and 4 simulations")
     p.add_argument("run_dir", nargs="*", metavar="RUN_DIR", help="a run directory of blimp sim or blimp launch; "

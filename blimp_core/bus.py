@@ -39,7 +39,8 @@ from . import config as configmod
 from . import topics
 from .certificates import problems as certificate_problems
 from .messages import Answer, Clock, DecodeError, Health, Sample
-from .recording import ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path, write_health
+from .recording import (ENV_RUN_DIR, Recorder, SampleLog, recorder_from_env, sample_log_path, write_graph,
+                        write_health)
 from .timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
@@ -288,6 +289,7 @@ class Node:
         self.events: Counter = Counter()  # named things the node counts of itself (in Health)
         self._on_close: list[Callable[[], None]] = []
         self._queryables: list = []  # kept, as the subscribers are
+        self._answers: list[str] = []  # the keys of the requests it answers
         self._liveliness_subs: list = []  # kept: an undeclared subscriber would stop reporting
         # BLIMP_TRACE=1: (monotonic s, event, pose seq) of every output, written at close for the benchmarks
         self.traces: list[tuple[float, str, int]] | None = [] if os.environ.get(ENV_TRACE) == "1" else None
@@ -376,6 +378,7 @@ class Node:
         events = self._events
         queryable = self.session.declare_queryable(key, lambda query: events.put((_ASK, (key, schema, handler, query))))
         self._queryables.append(queryable)
+        self._answers.append(key)
 
     def subscribe_pair(self, topic_a: str, key_a: Callable[[Any], int], topic_b: str, key_b: Callable[[Any], int],
                        handler: Callable[[Any, Any], None], *, answered_by: tuple[Publisher, ...] = ()) -> None:
@@ -457,6 +460,15 @@ class Node:
         if self._token is None:
             self._token = self.session.liveliness().declare_token(self.key(topics.ALIVE, self.name))
             self._next_health = self.wall.now()
+            if self._run_dir:  # what it declared, for `blimp graph` (recording.write_graph)
+                write_graph(self._run_dir, self.name, self.vehicle, self.declared())
+
+    def declared(self) -> dict[str, list[str]]:
+        """The keys of its outputs, inputs and answered requests (health and liveliness left out: every node has them)."""
+        health = self.key(topics.HEALTH, self.name)
+        return {"outputs": [p.key for p in self._publishers if p.key != health],
+                "inputs": [i.key for i in self._inputs] + ([topics.CLOCK] if self.sim_time and self.follows_clock else []),
+                "answers": list(self._answers)}
 
     def run(self) -> int:
         """Handle inputs and timers until stopped (SIGINT/SIGTERM or finish()); returns the exit code."""

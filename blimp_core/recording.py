@@ -237,6 +237,22 @@ def write_health(run_dir: str | Path, node: str, health: dict, vehicle: str) -> 
     os.replace(tmp, path)
 
 
+def write_graph(run_dir: str | Path, node: str, vehicle: str, declared: dict[str, list[str]]) -> None:
+    """What a node declared when it came up, <run>/graph/<node>.<pid>.json (`blimp graph RUN` draws them)."""
+    path = Path(run_dir) / "graph" / f"{node}.{os.getpid()}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"node": node, "vehicle": vehicle, "pid": os.getpid(), **declared}, indent=1))
+
+
+def read_graph(run_dir: str | Path) -> list[dict]:
+    """Each node's declarations in a run (the last of a node restarted)."""
+    nodes: dict[str, dict] = {}
+    for path in sorted((Path(run_dir) / "graph").glob("*.json"), key=lambda p: p.stat().st_mtime):
+        entry = json.loads(path.read_text())
+        nodes[f"{entry['vehicle']}/{entry['node']}"] = entry
+    return list(nodes.values())
+
+
 def sample_log_path(run_dir: str | Path, vehicle: str, rel: str) -> Path:
     """<run>/samples/<vehicle>.<rel with / as _>.msgpack: every sample one output published."""
     return Path(run_dir) / SAMPLES_DIR / f"{vehicle}.{rel.replace('/', '_')}.msgpack"

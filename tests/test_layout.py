@@ -49,3 +49,12 @@ def test_the_deployments_processes_are_the_modules_of_apps():
     assert set(APPS) == runnable, (sorted(set(APPS) - runnable), sorted(runnable - set(APPS)))
     for app in APPS:
         assert 'if __name__ == "__main__":' in (ROOT / "apps" / f"{app}.py").read_text(), app
+
+
+def test_the_readme_indexes_every_equation_implemented():
+    """The README's index of equations is `blimp graph --equations` as the code is now (issue 20)."""
+    from apps.graph_cmd import equation_index
+
+    index = equation_index()
+    assert index.count("\n") > 40 and "| (3.23) |" in index and "`planar.point_q`" in index
+    assert index in (ROOT / "README.md").read_text()

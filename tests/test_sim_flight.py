@@ -43,6 +43,26 @@ def waypoints_run(tmp_path_factory):
     return iso, result, out
 
 
+def test_the_graph_is_the_one_its_nodes_declared_and_the_readme_draws(waypoints_run):
+    """Issue 20: `blimp graph RUN` draws what the run's nodes declared as they came up (every link of
+    the chain, the operator's requests, the clock to the nodes that follow it); the README's picture is
+    that output, so it shows the graph as it is."""
+    from apps.graph_cmd import mermaid
+    from blimp_core.recording import read_graph
+    from conftest import ROOT
+
+    _, _, out = waypoints_run
+    drawn = blimp("graph", str(out))
+    assert drawn.returncode == 0 and drawn.stdout == mermaid(read_graph(out)), drawn.stderr
+    for edge in ("v1_mocap -->|pose| v1_estimator", "v1_estimator -->|state| v1_sequencer",
+                 "v1_sequencer -->|setpoint| v1_altitude", "v1_altitude -->|cmd/altitude| v1_radio",
+                 "v1_planar -->|cmd/planar| v1_radio", "v1_radio -->|radio/frame| v1_sim",
+                 "v1_sim -->|blimp/clock| v1_radio", "operator -.->|mission/command| v1_sequencer"):
+        assert edge in drawn.stdout, edge
+    assert "v1_sim -->|blimp/clock| v1_estimator" not in drawn.stdout  # data-driven: no clock (issue 21)
+    assert f"```mermaid\n{drawn.stdout}```" in (ROOT / "README.md").read_text()
+
+
 def test_blimp_sim_flies_the_waypoints(waypoints_run):
     iso, result, out = waypoints_run
     assert result.returncode == 0, result.stdout + result.stderr
