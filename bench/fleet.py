@@ -1,8 +1,9 @@
 """Fleet: 1, 2, 5 and 10 simulated blimps in one Zenoh network (one simulator, six processes per
-vehicle), lockstep: simulated seconds per wall second, and CPU per vehicle (all processes' user +
-system time over the run, startup included, divided by the vehicles).
+vehicle, or with --composed the middle of each chain or each whole chain in one process), lockstep:
+simulated seconds per wall second, and CPU per vehicle (all processes' user + system time over the
+run, startup included, divided by the vehicles).
 
-    python bench/fleet.py [--sizes 1 2 5 10] [--seconds 10]
+    python bench/fleet.py [--sizes 1 2 5 10] [--seconds 10] [--composed processes|middle|chain]
 """
 
 from __future__ import annotations
@@ -19,13 +20,22 @@ CHAIN = (("mocap", "mocap_bridge"), ("estimator", "estimator"), ("sequencer", "s
          ("altitude", "altitude_controller"), ("planar", "planar_controller"), ("radio", "radio_bridge"))
 
 
-def fleet_config(n: int, path: Path) -> Path:
+# composed (issue 21): per vehicle, the middle of its chain in one process, or its whole chain
+COMPOSED = {"processes": (), "middle": ("estimator", "sequencer", "altitude", "planar"),
+            "chain": tuple(process for process, _ in CHAIN)}
+
+
+def fleet_config(n: int, path: Path, composed: str = "processes") -> Path:
     names = [f"v{i + 1}" for i in range(n)]
     text = (ROOT / "deploy/sim.toml").read_text().replace('vehicles = ["v1"]', f"vehicles = {names!r}".replace("'", '"'))
     text = text.replace('mission = "deploy/missions/waypoints.toml"', f'mission = "{ROOT / "deploy/missions/hold.toml"}"')
     for name in names[1:]:
         for process, app in CHAIN:
             text += f'\n[processes.{process}-{name}]\napp = "{app}"\nvehicle = "{name}"\n'
+    for i, name in enumerate(names):
+        if COMPOSED[composed]:
+            nodes = [process if i == 0 else f"{process}-{name}" for process in COMPOSED[composed]]
+            text += f'\n[processes.composed-{name}]\napp = "compose"\nvehicle = "{name}"\nnodes = {nodes!r}\n'.replace("'", '"')
     path.write_text(text)
     return path
 
@@ -39,11 +49,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 5, 10])
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--composed", choices=tuple(COMPOSED), default="processes",
+                        help="per vehicle: six processes, the middle of the chain composed, or the chain in one")
     args = parser.parse_args(argv)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
-            config = fleet_config(n, Path(tmp) / f"fleet-{n}.toml")
+            config = fleet_config(n, Path(tmp) / f"fleet-{n}.toml", args.composed)
             before = cpu_children()
             s = sim(Path(tmp) / f"run-{n}", f"sim.duration={args.seconds}", "sim.spacing=0.3", "sim.step_timeout=10.0",
                     config=str(config), trace=False)
@@ -54,10 +66,14 @@ def main(argv: list[str] | None = None) -> dict:
                          "cpu_s_per_vehicle": round(cpu / n, 1)})
             print(f"  {n:2d} vehicle(s): {runs[-1]['sim_per_wall']}x real time, {runs[-1]['cpu_s_per_vehicle']} CPU s "
                   f"per vehicle", flush=True)
-    result = save({"name": "fleet", "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0}, "runs": runs,
-                   "where_the_time_goes": "a lockstep step waits for every vehicle's chain, and each vehicle adds six "
-                                          "processes' CPU a step to two cores: " + WHERE_THE_TIME_GOES,
-                   "what_would_fix_it": WHAT_WOULD_FIX_IT})
+    name = "fleet" if args.composed == "processes" else f"fleet-{args.composed}"
+    where = ("a lockstep step waits for every vehicle's chain, and each vehicle adds six processes' CPU a step to two "
+             "cores: " + WHERE_THE_TIME_GOES) if args.composed == "processes" else (
+             "each vehicle's chain in one process (no Zenoh hop inside it, each node's own Python work left); the "
+             "simulator steps every vehicle's plant and board in its one loop and waits for every chain: with more "
+             "vehicles than cores the chains take turns")
+    result = save({"name": name, "composed": args.composed, "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0},
+                   "runs": runs, "where_the_time_goes": where, "what_would_fix_it": WHAT_WOULD_FIX_IT})
     return result
 
 

@@ -22,10 +22,12 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["fleet.py"], ["profile_nodes.py"], ["firmware_mac.py"], ["web_view.py"]]
+        ["lockstep_speed.py"], ["fleet.py"], ["fleet.py", "--composed", "chain"], ["profile_nodes.py"],
+        ["firmware_mac.py"], ["web_view.py"]]
 QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
-         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
+         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"],
+         ["fleet.py", "--composed", "chain", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
          ["firmware_mac.py"], ["web_view.py", "--seconds", "20"]]
 
 
@@ -72,6 +74,11 @@ def table(folder: Path = RESULTS) -> str:
     if fl:
         rows.append(("fleet, lockstep", ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} "
                                                   f"CPU s/vehicle)" for x in fl["runs"]), ">= 2x for 10"))
+    fc = load("fleet-chain")
+    if fc:
+        rows.append(("fleet, lockstep, each chain composed", ", ".join(
+            f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} CPU s/vehicle)" for x in fc["runs"]),
+            ">= 1x for 10"))
     m = load("firmware_mac")
     if m:
         rows.append(("radio MAC on the Fio's ATmega328P (8 MHz, simavr)", f"{m['us_per_mac_avr_8mhz']} us per "
