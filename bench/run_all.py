@@ -22,11 +22,11 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["fleet.py"], ["fleet.py", "--composed", "chain"], ["profile_nodes.py"],
+        ["lockstep_speed.py"], ["realtime_cpu.py"], ["fleet.py"], ["fleet.py", "--composed", "chain"], ["profile_nodes.py"],
         ["firmware_mac.py"], ["web_view.py"]]
 QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
-         ["lockstep_speed.py"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"],
+         ["lockstep_speed.py"], ["realtime_cpu.py", "--window", "5"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"],
          ["fleet.py", "--composed", "chain", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
          ["firmware_mac.py"], ["web_view.py", "--seconds", "20"]]
 
@@ -74,6 +74,10 @@ def table(folder: Path = RESULTS) -> str:
     if fl:
         rows.append(("fleet, lockstep", ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} "
                                                   f"CPU s/vehicle)" for x in fl["runs"]), ">= 2x for 10"))
+    rt = load("realtime_cpu")
+    if rt:
+        rows.append(("cores to fly one blimp at 100 Hz in real time", ", ".join(
+            f"{x['config']} {x['cores']} ({x['processes']} processes)" for x in rt["runs"]), "<= 0.25, composed <= 0.10"))
     fc = load("fleet-chain")
     if fc:
         rows.append(("fleet, lockstep, each chain composed", ", ".join(

@@ -15,10 +15,12 @@ def test_blimp_bench_table_lists_every_saved_result():
     saved = {p.stem for p in (ROOT / "bench" / "results").glob("*.json")}
     expected = {"plant_step": "6-DOF plant", "altitude_step": "altitude chain", "flight_step": "planar chain",
                 "pipeline_latency": "pose -> radio frame", "rate_limit": "highest rate", "lockstep_speed": "lockstep",
-                "fleet": "fleet", "firmware_mac": "radio MAC", "web_view": "live view in a browser"}
+                "fleet": "fleet", "firmware_mac": "radio MAC", "web_view": "live view in a browser",
+                "fleet-chain": "each chain composed", "realtime_cpu": "cores to fly one blimp"}
     for name, words in expected.items():
         assert (name in saved) == any(words in line for line in lines), name
-    for name in ("pipeline_latency", "rate_limit", "lockstep_speed", "fleet", "firmware_mac"):  # missed targets say why
+    for name in ("pipeline_latency", "rate_limit", "lockstep_speed", "fleet", "fleet-chain", "firmware_mac",
+                 "realtime_cpu"):  # missed targets say why
         data = json.loads((ROOT / "bench" / "results" / f"{name}.json").read_text())
         assert data.get("where_the_time_goes") and data.get("what_would_fix_it"), name
 
