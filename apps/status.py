@@ -48,6 +48,11 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
             except DecodeError:
                 continue
             vehicle = proc.vehicle if proc.app != "router" else "-"
+            if proc.app == "compose":  # a composed process: its state is its nodes' (it has no row of its own)
+                for node in deployment.composed.get(proc.name, {}).get("nodes", []):
+                    row(deployment.processes[node]["vehicle"], node).update(state=f"{proc.state} in {proc.name}",
+                                                                          restarts=proc.restarts)
+                continue
             r = row(vehicle, proc.name)
             r.update(state=proc.state, restarts=proc.restarts)
             if proc.app == "router" and proc.state == "running":
