@@ -224,7 +224,8 @@ def watch_chain(node: Node, now, losses: list[dict]) -> set[str]:
 def wait_ready(node: Node, wanted: list[str]) -> bool:
     start = elapsed()
     while not node.stop_event.is_set() and elapsed() - start < READY_TIMEOUT:
-        alive = {str(r.ok.key_expr) for r in node.session.liveliness().get(topics.of_every_vehicle(topics.ALIVE, "*"), timeout=1.0) if r.ok}
+        replies = node.session.liveliness().get(topics.of_every_vehicle(topics.ALIVE, "*"), timeout=1.0)
+        alive = {str(r.ok.key_expr) for r in replies if r.ok}
         if set(wanted) <= alive:
             return True
         node.poll(0.2)

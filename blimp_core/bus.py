@@ -1,7 +1,9 @@
 """The node layer every process stands on: a Zenoh session, typed inputs and outputs, one loop.
 
 A process is a `Node`: declare outputs (`publisher`) and inputs (`subscribe`, with a handler, a
-latest-value slot or a queue), optional timers (`every`), then `run()`. Zenoh callbacks only hand
+latest-value slot or a queue) by topic (blimp_core/topics.py gives each its key and schema), optional
+timers (`every`), then `run()`. An input answered by outputs (`answered_by`) is handled once: a
+re-sent one gets the same answers again (`answer_once`). Zenoh callbacks only hand
 the raw payload to the node's own loop (a queue); decoding, validation and handlers run there, in
 one thread, so algorithms never see concurrency. A sample that fails validation is counted as
 rejected for its key and dropped, with its reason logged; it is never passed on. On simulated time
@@ -16,6 +18,10 @@ stops cleanly on SIGINT/SIGTERM.
 Operator commands are requests (`answer`): a Zenoh query carrying the command's sample, answered
 by the node that acts on it with an `Answer` (what it will do, or why not), so `blimp mission` and
 `blimp fault` can say what happened instead of "sent" (issue 19). A put could not be refused.
+
+The session need not be Zenoh's: blimp_core/local_bus.py's in-process stand-in runs nodes without a
+router (harness.py: the unit tests, `blimp replay`), and a composed process (apps/compose.py) gives
+several nodes one Zenoh session and one queue, their samples to each other handed over in-process.
 """
 
 from __future__ import annotations
