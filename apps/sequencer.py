@@ -25,35 +25,44 @@ from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
 
 
-def build(node: Node, cfg: dict) -> None:
-    volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
-    setpoints = node.publisher(topics.SETPOINT)
-    status = node.publisher(topics.MISSION_STATUS)
-    run_dir = os.environ.get(ENV_RUN_DIR)
-    progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
-    restarted = int(os.environ.get(ENV_RESTARTS, "0")) > 0
-    try:
-        stage = sequencer_stage(node.deployment)
-    except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
-        raise SystemExit(f"error: {err}") from None
-    seq = stage.sequencer
-    if restarted:
-        stage.resume = earlier_progress(progress_file, seq)
-    written = [None]  # the file exists from the first state on, even if no waypoint is ever reached
-    modes = [None]  # (mission state, set point mode) last recorded
+class SequencerNode:
+    """The sequencer's glue: its stage on the state input, the set point (one per pose) and the status
+    out, the operator's requests answered, the progress file kept (issue 20: state in an object)."""
 
-    def write_arrivals() -> None:
-        if progress_file:
+    def __init__(self, node: Node, cfg: dict):
+        self.node = node
+        self.volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
+        self.setpoints = node.publisher(topics.SETPOINT)
+        self.status = node.publisher(topics.MISSION_STATUS)
+        run_dir = os.environ.get(ENV_RUN_DIR)
+        self.progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
+        try:
+            self.stage = sequencer_stage(node.deployment)
+        except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
+            raise SystemExit(f"error: {err}") from None
+        self.seq = self.stage.sequencer
+        if int(os.environ.get(ENV_RESTARTS, "0")) > 0:
+            self.stage.resume = earlier_progress(self.progress_file, self.seq)
+        self.written = None  # progress last written: the file exists from the first state on
+        self.mode = None  # (mission state, set point mode) last recorded
+        node.subscribe(topics.STATE, self.on_state, answered_by=(self.setpoints,),  # re-sent: the same set point
+                       seq_of=lambda state: state.pose_seq)
+        node.answer(topics.MISSION_COMMAND, self.on_command)
+
+    def write_arrivals(self) -> None:
+        if self.progress_file:
+            seq = self.seq
             rows = [a.__dict__ for a in seq.arrivals]
             waypoints = [{"name": w.name, "position": w.position, "threshold": w.threshold}
                          for w in seq.mission.waypoints]  # for blimp report's path figure
-            progress_file.write_text(json.dumps(
+            self.progress_file.write_text(json.dumps(
                 {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows,
                  "waypoints": waypoints}, indent=1))
 
-    def on_state(state: State) -> None:
+    def on_state(self, state: State) -> None:
+        node, stage, seq = self.node, self.stage, self.seq
         sp = stage.on_state(state)
-        setpoints.put(sp)
+        self.setpoints.put(sp)
         if state.stale:
             return
         if stage.resumed:
@@ -63,18 +72,19 @@ def build(node: Node, cfg: dict) -> None:
                 [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
                 radii=[w.threshold for w in seq.mission.waypoints]))
         progress = (len(seq.arrivals), seq.index, seq.completed)  # the index: a waypoint left is written
-        if progress != written[0]:
-            written[0] = progress
-            write_arrivals()
-        publish_status(state.stamp, (state.s, state.r, state.z))
+        if progress != self.written:
+            self.written = progress
+            self.write_arrivals()
+        self.publish_status(state.stamp, (state.s, state.r, state.z))
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"altitude/z_ref": sp.z, "planar/s_ref": sp.s, "planar/r_ref": sp.r})
-            if (seq.state, sp.mode) != modes[0]:  # the near-point logic's mode, as it changes
-                modes[0] = (seq.state, sp.mode)
+            if (seq.state, sp.mode) != self.mode:  # the near-point logic's mode, as it changes
+                self.mode = (seq.state, sp.mode)
                 node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {seq.state}, set point {sp.mode}"
                                                                   f"{f' ({seq.message})' if seq.message else ''}"))
 
-    def publish_status(stamp: float, q) -> None:
+    def publish_status(self, stamp: float, q) -> None:
+        seq, status = self.seq, self.status
         wp = seq.waypoint
         target = seq.target or (0.0, 0.0, 0.0)
         distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if seq.target else 0.0
@@ -83,9 +93,9 @@ def build(node: Node, cfg: dict) -> None:
                                  target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,
                                  message=(wp.name if wp else seq.message)[:256]))
 
-    def on_command(cmd: MissionCommand) -> str | None:
+    def on_command(self, cmd: MissionCommand) -> str | None:
         """The operator's request: carried out and said what it does, or refused (Refused) saying why."""
-        state = stage.latest
+        seq, state = self.seq, self.stage.latest
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
         if cmd.command == "arm":
@@ -102,19 +112,19 @@ def build(node: Node, cfg: dict) -> None:
             elif cmd.command in ("abort", "estop"):
                 seq.abort()
             elif cmd.command == "load":
-                new = parse_mission(tomllib.loads(cmd.mission), volume, "loaded mission")
-                seq.__init__(new, volume)  # a fresh state machine on the same object the handlers hold
+                new = parse_mission(tomllib.loads(cmd.mission), self.volume, "loaded mission")
+                seq.__init__(new, self.volume)  # a fresh state machine on the same object the stage holds
                 seq.start(t, q)
         except (MissionError, tomllib.TOMLDecodeError) as err:
             raise Refused(str(err)) from None
-        node.log.info("operator: %s", cmd.command)
+        self.node.log.info("operator: %s", cmd.command)
         said = doing(seq, q)
-        publish_status(t, q)  # the progress line shows it at once
+        self.publish_status(t, q)  # the progress line shows it at once
         return said
 
-    node.subscribe(topics.STATE, on_state, answered_by=(setpoints,),  # once per pose: re-sent, the same set point
-                   seq_of=lambda state: state.pose_seq)
-    node.answer(topics.MISSION_COMMAND, on_command)
+
+def build(node: Node, cfg: dict) -> SequencerNode:
+    return SequencerNode(node, cfg)
 
 
 def doing(seq: Sequencer, q) -> str:

@@ -65,6 +65,11 @@ def table(folder: Path = RESULTS) -> str:
         shares = ", ".join(f"{x['rate_hz']:.0f} Hz {100 * (x['pipelined_share'] or 0):.1f} %" for x in r["runs"])
         rows.append(("highest rate, < 0.1 % misses", f"pipelined: {rate(r.get('sustained_pipelined_hz'))} "
                      f"(misses {shares}); answer within one period: {rate(r.get('sustained_hz'))}", ">= 1000 Hz"))
+    pl = load("pipeline_latency")
+    if pl.get("composed_100hz"):
+        rows.append(("pose -> radio frame, free-running 100 Hz, composed", ", ".join(
+            f"{name} p50 {e.get('p50_ms')} ms, p99 {e.get('p99_ms')} ms" for name, e in pl["composed_100hz"].items()),
+            "p50 <= 0.5 ms, p99 <= 2 ms"))
     ls = load("lockstep_speed")
     if ls:
         composed = "".join(f", {name} {x}x" for name, x in ls.get("composed_x", {}).items())

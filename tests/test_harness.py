@@ -6,6 +6,7 @@ the chain of estimator -> sequencer -> controllers -> radio bridge passing sampl
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -129,3 +130,26 @@ def test_a_resent_pair_gets_the_same_command_without_stepping_the_chain(deployme
     assert again == [command, command] and h.node._publishers[-1].repeats == stepped + 1
     seq.close()
     h.close()
+
+
+def test_the_sequencer_writes_its_progress_and_a_restarted_one_carries_on(deployment, tmp_path, monkeypatch):
+    """The sequencer's progress file (<run>/mission-<v>.json) from the first state on; a sequencer the
+    launcher restarted (BLIMP_RESTARTS > 0) reads it back and flies on from the waypoint after the last
+    arrival, as its process does after a SIGKILL (test_supervision), here in milliseconds."""
+    from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
+
+    monkeypatch.setenv(ENV_RUN_DIR, str(tmp_path))
+    state = _state_at(deployment, 1.5)
+    first = NodeHarness(sequencer.build, deployment, "sequencer", follows_clock=False)
+    first.put(topics.STATE, state)
+    saved = json.loads((tmp_path / "mission-v1.json").read_text())
+    assert (saved["mission"], saved["state"], saved["arrivals"]) == ("waypoints", "goto", [])
+    first.close()
+    saved["arrivals"] = [{"waypoint": "W1", "time": 12.0, "error": 0.05, "left_at": 15.0}]
+    (tmp_path / "mission-v1.json").write_text(json.dumps(saved))
+    monkeypatch.setenv(ENV_RESTARTS, "1")
+    again = NodeHarness(sequencer.build, deployment, "sequencer", follows_clock=False)
+    again.put(topics.STATE, state)
+    status = again.outputs(topics.MISSION_STATUS)[-1]
+    assert (status.state, status.waypoint, status.message) == ("goto", 1, "W2")
+    again.close()
