@@ -153,3 +153,36 @@ def test_the_sequencer_writes_its_progress_and_a_restarted_one_carries_on(deploy
     status = again.outputs(topics.MISSION_STATUS)[-1]
     assert (status.state, status.waypoint, status.message) == ("goto", 1, "W2")
     again.close()
+
+
+def test_the_radio_bridge_answers_each_pair_with_one_frame_and_the_operator_stops_it(deployment):
+    """The radio bridge's glue (apps/radio_bridge.py RadioBridge): every command pair answered by one
+    frame and its Motors sample, mixed (M2 = M4 = u_z, M3 = (u + v)/2, M1 = (u - v)/2); the operator's
+    estop answered and the motors zero from the next pair on; arm answered, the commands flown again."""
+    from blimp_core.messages import AltitudeCommand, PlanarCommand
+
+    h = NodeHarness(radio_bridge.build, deployment, "radio")
+
+    def pair(k: int) -> None:
+        t = 0.01 * (k + 1)
+        h.tick(t)
+        h.put(topics.CMD_ALTITUDE, AltitudeCommand(seq=k, stamp=t, state_seq=k, u_z=300.0, z_hat=1.5, z_dot_hat=0.0,
+                                                   d_z_hat=0.0, d_z_pred=0.0, sigma_hat=1, state_age=0.0))
+        h.put(topics.CMD_PLANAR, PlanarCommand(seq=k, stamp=t, state_seq=k, mode="position", u=200.0, v_spin=100.0,
+                                               d_s_hat=0.0, d_r_hat=0.0, d_psi_hat=0.0, state_age=0.0))
+
+    h.tick(0.0)
+    pair(0)
+    (flown,) = h.outputs(topics.MOTORS)
+    assert flown.armed and flown.commands == (50, 300, 150, 300) and len(h.raw(topics.RADIO_FRAME)) == 1
+    (stop,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=0, stamp=0.0, command="estop"))
+    assert stop.accepted and stop.node == "radio" and "estop" in stop.text
+    pair(1)
+    assert h.outputs(topics.MOTORS)[-1].commands == (0, 0, 0, 0) and not h.outputs(topics.MOTORS)[-1].armed
+    (armed,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=1, stamp=0.0, command="arm"))
+    assert armed.accepted and "armed" in armed.text
+    pair(2)
+    assert h.outputs(topics.MOTORS)[-1].commands == (50, 300, 150, 300)
+    assert [m.state_seq for m in h.outputs(topics.MOTORS)][-3:] == [0, 1, 2]
+    assert len(h.raw(topics.RADIO_FRAME)) >= 3  # one per pair (and the disarmed ones of the stop)
+    h.close()
