@@ -15,17 +15,14 @@ they came: no thread wakes for a sample between two of them, which is where the 
 
 from __future__ import annotations
 
-import argparse
 import importlib
-import logging
 import queue
 import signal
 import sys
 
 import zenoh
 
-from blimp_core import config as configmod
-from blimp_core.bus import ROUTER_WAIT, Node, zenoh_config
+from blimp_core.bus import ROUTER_WAIT, Node, process_arguments, zenoh_config
 from blimp_core.local_bus import CompositeSession
 
 
@@ -51,17 +48,7 @@ def run(nodes: list[Node], events: queue.SimpleQueue) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m apps.compose")
-    parser.add_argument("--config", required=True, help="deployment file (deploy/*.toml)")
-    parser.add_argument("--process", required=True, help="the composed process's name in [processes]")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    try:
-        deployment = configmod.load(args.config, args.set)
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+    args, deployment = process_arguments("compose", argv)
     spec = deployment.composed.get(args.process)
     if spec is None:
         print(f"error: {deployment.path}: no composed process {args.process!r} (app = \"compose\": "

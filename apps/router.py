@@ -11,7 +11,6 @@ every message it allows: they are not counted here (tests/test_access_control.py
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import re
@@ -24,7 +23,7 @@ import zenoh
 
 from blimp_core import config as configmod
 from blimp_core import topics
-from blimp_core.bus import open_router
+from blimp_core.bus import open_router, process_arguments
 from blimp_core.certificates import problems
 from blimp_core.messages import Health
 from blimp_core.recording import ENV_RUN_DIR, write_health
@@ -82,17 +81,7 @@ class ZenohLog:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m apps.router")
-    parser.add_argument("--config", required=True)
-    parser.add_argument("--process", default="router")
-    parser.add_argument("--set", action="append", default=[])
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        deployment = configmod.load(args.config, args.set)
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+    args, deployment = process_arguments("router", argv, process="router")
     bad = problems(deployment, ["router"])
     if bad:  # Zenoh would listen anyway, and refuse every node
         print("\n".join(f"error: {line}" for line in bad), file=sys.stderr)

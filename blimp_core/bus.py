@@ -672,21 +672,30 @@ def _answered(outputs: tuple[Publisher, ...], seq_of: Callable[..., int], handle
 # ---------------------------------------------------------------- process entry point
 
 
-def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None,
-             follows_clock: bool = True) -> None:
-    """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
-    the deployment, make the node, let `build` declare its inputs/outputs, run, exit."""
+def process_arguments(app: str, argv: list[str] | None, process: str | None = None
+                      ) -> tuple[argparse.Namespace, configmod.Deployment]:
+    """The standard arguments of a process the launcher starts (--config, --process, --set), logging set
+    up, and the deployment loaded and validated (a bad one: the error said, exit 2). process: the
+    default --process (the app's name; None: required)."""
     parser = argparse.ArgumentParser(prog=f"python -m apps.{app}")
     parser.add_argument("--config", required=True, help="deployment file (deploy/*.toml)")
-    parser.add_argument("--process", default=app, help="process name in the deployment's [processes]")
+    parser.add_argument("--process", required=process is None, default=process,
+                        help="process name in the deployment's [processes]")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        deployment = configmod.load(args.config, args.set)
+        return args, configmod.load(args.config, args.set)
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None,
+             follows_clock: bool = True) -> None:
+    """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
+    the deployment, make the node, let `build` declare its inputs/outputs, run, exit."""
+    args, deployment = process_arguments(app, argv, process=app)
     proc = deployment.processes.get(args.process)
     vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
     bad = certificate_problems(deployment, [proc["app"] if proc else app])
