@@ -383,8 +383,9 @@ class SimTransport:
         self.bridge = bridge
         node = bridge.node
         self.frames = node.publisher(topics.RADIO_FRAME)
-        if bridge.session is not None or bridge.ultrasonic:  # (handshakes carry no time: taken before the first
-            node.radio_rx = node.session.declare_subscriber(  # clock sample too)
+        self.rx = None  # the board's answers, kept while the bridge runs (handshakes carry no time: a raw
+        if bridge.session is not None or bridge.ultrasonic:  # subscriber takes them before the first clock sample)
+            self.rx = node.session.declare_subscriber(
                 node.key(topics.RADIO_RX), lambda s: node.inject(self.on_board_frame, s.payload.to_bytes()))
 
     def transmit(self, raw: bytes) -> bool:
