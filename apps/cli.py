@@ -403,6 +403,7 @@ def print_push_sweep(spec, results) -> int:
 def cmd_scenario(args) -> int:
     from dataclasses import replace
 
+    from apps import inprocess
     from blimp_core import scenarios
 
     try:
@@ -421,8 +422,8 @@ def cmd_scenario(args) -> int:
                 return 2
             spec = replace(spec, compensation=False)
         if isinstance(spec, scenarios.FlightScenario) and spec.push_directions:
-            return print_push_sweep(spec, scenarios.push_sweep(spec))
-        rows, columns = scenarios.run(spec)
+            return print_push_sweep(spec, inprocess.push_sweep(spec))
+        rows, columns = inprocess.run_scenario(spec)
         if args.csv:
             scenarios.write_csv(rows, args.csv, columns)
         if args.plot:

@@ -30,6 +30,7 @@ import csv
 import json
 import os
 import signal
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import rerun as rr
@@ -37,7 +38,7 @@ import rerun as rr
 from apps.mocap_bridge import rigid_body_of
 from blimp_core import natnet, topics
 from blimp_core.bus import Node, app_main
-from blimp_core.disturbances import parse_disturbances
+from blimp_core.disturbances import Disturbances, parse_disturbances
 from blimp_core.board import Board
 from blimp_core.config import radio_key
 from blimp_core.messages import Clock, FaultCommand, MissionStatus, Pose, RadioStatus, Truth
@@ -55,11 +56,12 @@ READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
 
 class Vehicle:
-    def __init__(self, node: Node, name: str, index: int, cfg: dict):
+    def __init__(self, node: Node, name: str, index: int, cfg: dict, disturbances: Disturbances | None = None):
         params = plant_params(node.deployment["vehicle"], cfg)  # the simulated blimp, not the controllers' models
         x, y, z, yaw = cfg["start"]
         self.name = name
-        disturbances = parse_disturbances(cfg["disturbance"], "[sim] disturbance")
+        if disturbances is None:
+            disturbances = parse_disturbances(cfg["disturbance"], "[sim] disturbance")
         start = (x, y + index * cfg["spacing"], z)
         if cfg["plant"] == "altitude":  # the prototype: (3.1) with its delay, nothing planar
             self.plant = AltitudeOnlyPlant(ALTITUDE_SETS[cfg["altitude_plant"]], DelaySpec(*cfg["delay"]),
@@ -177,7 +179,7 @@ def serve_handshakes(v: Vehicle, t: float) -> None:
         v.rx_out.put(reply)
 
 
-def answered(v: Vehicle, k: int, t: float, cfg: dict) -> bool:
+def answered(v: Vehicle, k: int, t: float) -> bool:
     """Has the frame answering pose k come? Over the emulated serial line the board takes it
     (and it cannot come while the cable is pulled). No pose went out (a latency spike): nothing to await."""
     serve_handshakes(v, t)
@@ -394,35 +396,200 @@ def natnet_frame(server, k: int, vehicles: list[Vehicle]) -> None:
         server.send_frame(k, stamp - restarted, poses)
 
 
-def resend(node: Node, k: int, vehicles: list[Vehicle], server, clock, figures: dict, after: float) -> None:
-    """Step k's clock and poses again, for the vehicles whose answer has not come: the chain answers a
-    repeat with what it answered before (Publisher.repeat) and processes a pose it never got, so a
-    sample lost to a subscription routed late (at start-up) costs a delay, not a different run."""
-    clock.repeat(k)
-    if server is not None:
-        natnet_frame(server, k, vehicles)  # one frame carries every vehicle
-    for v in vehicles:
-        if not any(seq == k for seq, _ in v.frames):
-            if v.ultrasonic:
-                v.rx_out.repeat(k)  # the step's report again
-            elif server is None:
-                v.mocap_out.repeat(k)
-            v.resent.setdefault(k, None)
-    if not figures["resent_steps"] or figures["resent_steps"][-1] != k:  # k only grows
-        figures["resent_steps"].append(k)
-        node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
+@dataclass
+class Figures:
+    """What a run of the simulator counts (<run>/sim.json, in this order)."""
+
+    steps: int = 0
+    lockstep_timeouts: int = 0
+    late_steps: int = 0  # free-running: the answer to pose k missed the next step (a deadline miss)
+    degraded_steps: int = 0  # lockstep paced at real time: a node down, poses held back, the cable out
+    completed: bool = False
+    resent_steps: list[int] = field(default_factory=list)
+    repeats_dropped: int = 0
+    faults_injected: list[dict] = field(default_factory=list)
+    chain_losses: list[dict] = field(default_factory=list)
+
+
+class Simulator:
+    """The simulator's state and its step, in three parts the process's loop waits between (and an
+    in-process graph settles between, apps/inprocess.py): `publish` step k's clock, truth and poses;
+    the chain answers (`answered`, `resend`); `apply` the frames that came to the boards and step
+    the plants. `disturbances` (per vehicle name) replaces [sim] disturbance (a scenario's own)."""
+
+    def __init__(self, node: Node, cfg: dict, disturbances: dict | None = None):
+        self.node, self.cfg = node, cfg
+        self.vehicles = [Vehicle(node, name, i, cfg, (disturbances or {}).get(name))
+                         for i, name in enumerate(node.deployment.vehicles)]
+        self.clock = node.publisher(topics.CLOCK)
+        self.period = 1.0 / cfg["rate"]
+        self.clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
+        self.figures = Figures()
+        self.k = 0  # the step being flown
+        self.server = None  # the emulated Motive, [sim] mocap = "natnet"
+
+    def publish(self, k: int) -> None:
+        """Step k begins: the clock (at most clock_rate Hz), each vehicle's faults, truth (and its
+        truth.csv row), mocap pose or range reading, the NatNet frame, the serial cable's state."""
+        self.k = k
+        t, node = k * self.period, self.node
+        if k % self.clock_every == 0:  # every node follows this; more than clock_rate Hz is wasted on it
+            self.clock.put(Clock(seq=k, stamp=t, step=k, dt=self.period * self.clock_every), answers=k)
+        for v in self.vehicles:
+            apply_faults(v, t, self.figures.faults_injected)
+            tr = v.truth
+            v.rows.append([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
+                           repr(tr.euler[2])])
+            v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
+                                  angular_velocity=tr.angular_velocity, motors=tr.motors))
+            v.published = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
+            if v.pending and self.server is None and not v.ultrasonic:
+                f = v.pending[-1]
+                qx, qy, qz, qw = f.quaternion
+                v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
+                                     qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid), answers=k)
+            if node.recorder and k % 10 == 0:  # 10 Hz: logging costs ~0.1 ms
+                v.path.append(tr.position)
+                truth = f"/{v.name}/truth"  # each vehicle's own (the recorder's default is the first)
+                node.recorder.scalars(t, **{f"{truth}/z": tr.position[2], f"{truth}/x": tr.position[0],
+                                            f"{truth}/y": tr.position[1], f"{truth}/psi": tr.euler[2]})
+                node.recorder.body(t, f"{truth}/body", tr.position, quaternion_from_euler(*tr.euler))
+                if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
+                    node.recorder.log(t, f"{truth}/path", rr.LineStrips3D([v.path]))
+        if self.server is not None:
+            natnet_frame(self.server, k, self.vehicles)
+        for v in self.vehicles:
+            if v.board is not None and inside(v.serial_outages, t) == v.board.plugged:  # the cable pulled, or back
+                v.board.unplug() if v.board.plugged else v.board.plug()
+                node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
+                                 "plugged back", t)
+
+    def answered(self, k: int) -> bool:
+        """Has every vehicle's frame answering pose k come?"""
+        return all(answered(v, k, k * self.period) for v in self.vehicles)
+
+    def held_back(self) -> bool:
+        """No pose went out for some vehicle (a latency spike) or its serial cable is out."""
+        return not all(v.published for v in self.vehicles) or any(v.board is not None and not v.board.plugged
+                                                                  for v in self.vehicles)
+
+    def resend(self, k: int, after: float) -> None:
+        """Step k's clock and poses again, for the vehicles whose answer has not come: the chain answers a
+        repeat with what it answered before (Publisher.repeat) and processes a pose it never got, so a
+        sample lost to a subscription routed late (at start-up) costs a delay, not a different run."""
+        self.clock.repeat(k)
+        if self.server is not None:
+            natnet_frame(self.server, k, self.vehicles)  # one frame carries every vehicle
+        for v in self.vehicles:
+            if not any(seq == k for seq, _ in v.frames):
+                if v.ultrasonic:
+                    v.rx_out.repeat(k)  # the step's report again
+                elif self.server is None:
+                    v.mocap_out.repeat(k)
+                v.resent.setdefault(k, None)
+        if not self.figures.resent_steps or self.figures.resent_steps[-1] != k:  # k only grows
+            self.figures.resent_steps.append(k)
+            self.node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
+
+    def apply(self, k: int) -> None:
+        """Step k ends: the frames that came go through the XBees (and the injected faults) to each
+        board, whose motors drive the plant one period on; the next poses are sampled."""
+        t, node = k * self.period, self.node
+        for v in self.vehicles:
+            if v.board is not None:
+                v.board.poll(t)
+            for seq, raw in v.frames:
+                if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
+                    if v.resent[seq] == raw:
+                        self.figures.repeats_dropped += 1
+                        continue
+                    v.resent[seq] = v.resent[seq] or raw
+                uart = v.radio.to_board(raw)  # None: the host's XBee refused it, or it is not for this blimp
+                received = None if uart is None else v.faults.apply(t, uart)
+                if received is None:
+                    continue
+                if not v.firmware.receive(t, received):
+                    v.not_taken += 1
+                elif received != uart:  # corrupted on the board's UART, yet taken
+                    v.faults.check_accepted(raw, v.firmware.payload)
+            v.frames.clear()
+            node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
+            for done in [seq for seq in v.resent if seq < k - 100]:
+                del v.resent[done]
+            motors = v.firmware.motors(t)
+            v.rows[-1].extend(repr(m) for m in motors)
+            v.truth = v.plant.step(self.period, motors)
+            v.pending = v.mocap.sample(v.truth)
+        node.events["board_refused"] = sum(node.events[f"{v.name}_frames_rejected"] for v in self.vehicles)  # attacks
+        self.figures.steps = k + 1
+
+    def completed(self) -> bool:
+        """Every vehicle's mission said completed (the run ends)."""
+        self.figures.completed = all(v.completed_at is not None for v in self.vehicles)
+        return self.figures.completed
+
+    def steps_flown(self) -> int:
+        """The steps of the run: up to the one at which the last mission completed (which step its
+        status reached us in depends on timing, the step it answers does not: deterministic files)."""
+        if not self.figures.completed:
+            return self.figures.steps
+        return round(max(v.completed_at for v in self.vehicles) / self.period) + 1
+
+    def truth_rows(self, v: Vehicle) -> list[list[str]]:
+        """The vehicle's truth.csv rows (of the steps flown)."""
+        return v.rows[:self.steps_flown()] if self.figures.completed else v.rows
+
+    def write(self, run_dir: Path, wall: float) -> None:
+        """truth.csv (truth-<v>.csv for each of several vehicles) and sim.json."""
+        figures = self.figures
+        figures.steps = self.steps_flown()
+        for v in self.vehicles:
+            path = run_dir / ("truth.csv" if len(self.vehicles) == 1 else f"truth-{v.name}.csv")
+            with open(path, "w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(TRUTH_COLUMNS)
+                writer.writerows(self.truth_rows(v))
+        out = asdict(figures)
+        if self.server is not None:
+            out["natnet_frames_sent"] = self.server.frames_sent
+        for v in self.vehicles:
+            if v.board is not None:  # bytes on the serial line that made no valid frame
+                out["serial_bytes_discarded"] = v.board.reader.discarded
+        out.update({"simulated_s": figures.steps * self.period, "wall_s": wall,
+                    "sim_per_wall": figures.steps * self.period / wall if wall > 0 else 0.0,
+                    "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
+                                          "frames_rejected": frames_rejected(v),
+                                          "radio_refusals": dict(v.radio.refused),
+                                          "board_rejections": dict(v.firmware.rejected),
+                                          "handshake_frames": v.handshake_frames,
+                                          "sessions": v.firmware.stats.sessions,
+                                          "board_bytes_discarded": v.firmware.discarded,
+                                          "frames_dropped_injected": v.faults.dropped,
+                                          "frames_lost_injected": v.faults.lost,
+                                          "frames_corrupted_injected": v.faults.corrupted,
+                                          "corrupted_accepted_intact": v.faults.accepted_intact,
+                                          "corrupted_accepted_altered": v.faults.accepted_altered,
+                                          "completed": v.completed_at is not None} for v in self.vehicles}})
+        (run_dir / "sim.json").write_text(json.dumps(out, indent=1))
+
+
+TRUTH_COLUMNS = ("t", "x", "y", "z", "psi", "m1", "m2", "m3", "m4")  # m: what the board drives
+
+
+def wait_real_time(node: Node, target: float, most: float | None = None) -> None:
+    """Handle the node's events until the wall reaches `target` (in waits of at most `most` s)."""
+    while elapsed() < target and not node.stop_event.is_set():
+        wait = max(0.0, target - elapsed())
+        node.poll(wait if most is None else min(most, wait))
 
 
 def main_loop(node: Node, cfg: dict) -> int:
-    vehicles = [Vehicle(node, name, i, cfg) for i, name in enumerate(node.deployment.vehicles)]
-    clock = node.publisher(topics.CLOCK)
-    period = 1.0 / cfg["rate"]
-    clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
-    run_dir = Path(os.environ.get(ENV_RUN_DIR, "."))
-    figures = {"steps": 0, "lockstep_timeouts": 0, "late_steps": 0, "degraded_steps": 0, "completed": False,
-               "resent_steps": [], "repeats_dropped": 0, "faults_injected": [], "chain_losses": []}
-    step = [0]
-    alive = watch_chain(node, lambda: step[0] * period, figures["chain_losses"])
+    """The process: wait for the chain, then fly step by step, in lockstep (each step's answer awaited)
+    or free-running (paced to the wall at [sim] speed), until every mission completed (0) or [sim]
+    duration passed (3)."""
+    sim = Simulator(node, cfg)
+    vehicles, period, figures = sim.vehicles, sim.period, sim.figures
+    alive = watch_chain(node, lambda: sim.k * period, figures.chain_losses)
     chain_size = len(chain_nodes(node))
     if cfg["radio"] == "serial":
         start_boards(node, vehicles, cfg)
@@ -434,10 +601,9 @@ def main_loop(node: Node, cfg: dict) -> int:
                        "session with the board: do the bridge and the simulated board have the same [radio_bridge] "
                        "key_file?)", READY_TIMEOUT)
         return 4
-    server = None
     if cfg["mocap"] == "natnet":
-        server = start_natnet(node, vehicles, cfg)
-        if server is None:
+        sim.server = start_natnet(node, vehicles, cfg)
+        if sim.server is None:
             node.log.error("no mocap bridge connected to the NatNet emulator within %.0f s", READY_TIMEOUT)
             return 4
     # the liveliness query said every node is up; our own watch of the tokens may not have heard them
@@ -452,101 +618,35 @@ def main_loop(node: Node, cfg: dict) -> int:
     try:
         while not node.stop_event.is_set():
             t = k * period
-            step[0] = k
-            if k % clock_every == 0:  # every node follows this; more than clock_rate Hz is wasted on it
-                clock.put(Clock(seq=k, stamp=t, step=k, dt=period * clock_every), answers=k)
-            for v in vehicles:
-                apply_faults(v, t, figures["faults_injected"])
-                tr = v.truth
-                v.rows.append([f"{t:.6f}", repr(tr.position[0]), repr(tr.position[1]), repr(tr.position[2]),
-                               repr(tr.euler[2])])
-                v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
-                                      angular_velocity=tr.angular_velocity, motors=tr.motors))
-                v.published = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
-                if v.pending and server is None and not v.ultrasonic:
-                    f = v.pending[-1]
-                    qx, qy, qz, qw = f.quaternion
-                    v.mocap_out.put(Pose(seq=k, stamp=f.stamp, x=f.position[0], y=f.position[1], z=f.position[2],
-                                         qx=qx, qy=qy, qz=qz, qw=qw, valid=f.valid), answers=k)
-                if node.recorder and k % 10 == 0:  # 10 Hz: logging costs ~0.1 ms
-                    v.path.append(tr.position)
-                    truth = f"/{v.name}/truth"  # each vehicle's own (the recorder's default is the first)
-                    node.recorder.scalars(t, **{f"{truth}/z": tr.position[2], f"{truth}/x": tr.position[0],
-                                                f"{truth}/y": tr.position[1], f"{truth}/psi": tr.euler[2]})
-                    node.recorder.body(t, f"{truth}/body", tr.position, quaternion_from_euler(*tr.euler))
-                    if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
-                        node.recorder.log(t, f"{truth}/path", rr.LineStrips3D([v.path]))
-            if server is not None:
-                natnet_frame(server, k, vehicles)
-            for v in vehicles:
-                if v.board is not None:
-                    if inside(v.serial_outages, t) == v.board.plugged:  # the cable pulled, or back
-                        v.board.unplug() if v.board.plugged else v.board.plug()
-                        node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
-                                         "plugged back", t)
+            sim.publish(k)
             # a node is down, a latency spike holds the poses back or the serial cable is out: real time,
             # answers or not (racing ahead, the clock would make every NatNet frame look late)
-            degraded = cfg["lockstep"] and (len(alive) < chain_size or not all(v.published for v in vehicles)
-                                            or any(v.board is not None and not v.board.plugged for v in vehicles))
-            if degraded:
-                figures["degraded_steps"] += 1
-                target = elapsed() + period
-                while elapsed() < target and not node.stop_event.is_set():
-                    node.poll(max(0.0, target - elapsed()))
+            if cfg["lockstep"] and (len(alive) < chain_size or sim.held_back()):
+                figures.degraded_steps += 1
+                wait_real_time(node, elapsed() + period)
             elif cfg["lockstep"]:
                 waited = sent = elapsed()
-                while not all(answered(v, k, t, cfg) for v in vehicles):
+                while not sim.answered(k):
                     if node.stop_event.is_set() or len(alive) < chain_size:
                         break
                     if elapsed() - waited > cfg["step_timeout"]:
-                        figures["lockstep_timeouts"] += 1
+                        figures.lockstep_timeouts += 1
                         node.log.warning("step %d: no answering frame within %.1f s", k, cfg["step_timeout"])
                         break
                     if elapsed() - sent > cfg["resend_after"]:
                         sent = elapsed()
-                        resend(node, k, vehicles, server, clock, figures, cfg["resend_after"])
+                        sim.resend(k, cfg["resend_after"])
                     node.poll(0.05 if all(v.board is None for v in vehicles) else 0.0005)
                 if cfg["pace"]:  # lockstep no faster than this (a live view): the same steps, later
-                    target = start_wall + (t + period) / cfg["pace"]
-                    while elapsed() < target and not node.stop_event.is_set():
-                        node.poll(min(0.05, max(0.0, target - elapsed())))
+                    wait_real_time(node, start_wall + (t + period) / cfg["pace"], 0.05)
             else:
-                target = start_wall + (t + period) / cfg["speed"]
-                while elapsed() < target and not node.stop_event.is_set():
-                    node.poll(min(0.05, max(0.0, target - elapsed())))
+                wait_real_time(node, start_wall + (t + period) / cfg["speed"], 0.05)
                 node.poll(0.0)
-                if not all(answered(v, k, t, cfg) for v in vehicles):
-                    figures["late_steps"] += 1  # the answer to pose k missed the next step: a deadline miss
+                if not sim.answered(k):
+                    figures.late_steps += 1
             node.poll(0.0)
-            for v in vehicles:
-                if v.board is not None:
-                    v.board.poll(t)
-                for seq, raw in v.frames:
-                    if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
-                        if v.resent[seq] == raw:
-                            figures["repeats_dropped"] += 1
-                            continue
-                        v.resent[seq] = v.resent[seq] or raw
-                    uart = v.radio.to_board(raw)  # None: the host's XBee refused it, or it is not for this blimp
-                    received = None if uart is None else v.faults.apply(t, uart)
-                    if received is None:
-                        continue
-                    if not v.firmware.receive(t, received):
-                        v.not_taken += 1
-                    elif received != uart:  # corrupted on the board's UART, yet taken
-                        v.faults.check_accepted(raw, v.firmware.payload)
-                v.frames.clear()
-                node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
-                for done in [seq for seq in v.resent if seq < k - 100]:
-                    del v.resent[done]
-                motors = v.firmware.motors(t)
-                v.rows[-1].extend(repr(m) for m in motors)
-                v.truth = v.plant.step(period, motors)
-                v.pending = v.mocap.sample(v.truth)
-            node.events["board_refused"] = sum(node.events[f"{v.name}_frames_rejected"] for v in vehicles)  # attacks
-            figures["steps"] = k + 1
-            if all(v.completed_at is not None for v in vehicles):
-                figures["completed"] = True
+            sim.apply(k)
+            if sim.completed():
                 code = 0
                 break
             if t >= cfg["duration"]:
@@ -554,39 +654,7 @@ def main_loop(node: Node, cfg: dict) -> int:
                 break
             k += 1
     finally:
-        # the run ends at the step where the last mission completed: which step the status reached
-        # us in depends on timing, the step it answers does not (deterministic files)
-        end = max((v.completed_at for v in vehicles), default=None) if figures["completed"] else None
-        if end is not None:
-            figures["steps"] = round(end / period) + 1
-        for v in vehicles:
-            path = run_dir / ("truth.csv" if len(vehicles) == 1 else f"truth-{v.name}.csv")
-            with open(path, "w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(["t", "x", "y", "z", "psi", "m1", "m2", "m3", "m4"])  # m: what the board drives
-                writer.writerows(v.rows[:figures["steps"]] if end is not None else v.rows)
-        wall = elapsed() - start_wall
-        if server is not None:
-            figures["natnet_frames_sent"] = server.frames_sent
-        for v in vehicles:
-            if v.board is not None:  # bytes on the serial line that made no valid frame
-                figures["serial_bytes_discarded"] = v.board.reader.discarded
-        figures.update({"simulated_s": figures["steps"] * period, "wall_s": wall,
-                        "sim_per_wall": figures["steps"] * period / wall if wall > 0 else 0.0,
-                        "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,
-                                              "frames_rejected": frames_rejected(v),
-                                              "radio_refusals": dict(v.radio.refused),
-                                              "board_rejections": dict(v.firmware.rejected),
-                                              "handshake_frames": v.handshake_frames,
-                                              "sessions": v.firmware.stats.sessions,
-                                              "board_bytes_discarded": v.firmware.discarded,
-                                              "frames_dropped_injected": v.faults.dropped,
-                                              "frames_lost_injected": v.faults.lost,
-                                              "frames_corrupted_injected": v.faults.corrupted,
-                                              "corrupted_accepted_intact": v.faults.accepted_intact,
-                                              "corrupted_accepted_altered": v.faults.accepted_altered,
-                                              "completed": v.completed_at is not None} for v in vehicles}})
-        (run_dir / "sim.json").write_text(json.dumps(figures, indent=1))
+        sim.write(Path(os.environ.get(ENV_RUN_DIR, ".")), elapsed() - start_wall)
     return code
 
 

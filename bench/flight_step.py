@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 from results_io import save, seconds_per_call
 
+from apps.inprocess import run_flight
 from blimp_core.flight import FlightController, PlanarChannel
 from blimp_core.mission import Reference
 from blimp_core.params import V2_ALTITUDE, V2_PLANAR
-from blimp_core.scenarios import NAMED, run_flight
+from blimp_core.scenarios import NAMED
 from blimp_core.timing import elapsed
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 from common import percentiles, sim, stage_delays, traces
 from results_io import save
 
-from blimp_core.scenarios import NAMED, run_flight
+from apps.inprocess import run_flight
+from blimp_core.scenarios import NAMED
 from blimp_core.timing import elapsed
 
 # one step: the simulator's clock and pose, then the chain, then the frame back to the simulator

@@ -34,27 +34,31 @@ Build = Callable[[Node, dict[str, Any]], None]
 @dataclass(frozen=True)
 class Member:
     """One node of a LocalGraph: its process name (in the deployment), its build, whether it follows
-    blimp/clock, and optionally which samples it takes (admit(key, payload))."""
+    blimp/clock, optionally which samples it takes (admit(key, payload)) and the vehicle it serves."""
 
     name: str
     build: Build
     follows_clock: bool = True
     admit: Callable[[str, bytes], bool] | None = None
+    vehicle: str | None = None  # the vehicle it serves; None: the graph's
 
 
 class LocalGraph:
-    def __init__(self, deployment: Deployment, members: list[Member], *, vehicle: str | None = None):
+    def __init__(self, deployment: Deployment, members: list[Member], *, vehicle: str | None = None,
+                 capture: bool = True):
         self.hub = LocalHub()
         self.vehicle = vehicle or deployment.vehicles[0]
         self._published: dict[str, list[bytes]] = defaultdict(list)
         self._putting = False
-        self.hub.subscribe("**", self._capture)
+        if capture:  # what the nodes publish, for outputs() (a long flight takes its own: apps/inprocess.py)
+            self.hub.subscribe("**", self._capture)
         self.nodes: dict[str, Node] = {}
+        self.built: dict[str, Any] = {}  # what each build returned (a node's object, when it is a class)
         for m in members:
-            node = Node(m.name, deployment, self.vehicle, record=False, follows_clock=m.follows_clock,
+            node = Node(m.name, deployment, m.vehicle or self.vehicle, record=False, follows_clock=m.follows_clock,
                         session=self.hub.session(m.admit))
             app = deployment.processes.get(m.name, {}).get("app", m.name)
-            m.build(node, deployment.sections.get(app, {}))
+            self.built[m.name] = m.build(node, deployment.sections.get(app, {}))
             self.nodes[m.name] = node
         for node in self.nodes.values():
             node.announce()

@@ -92,12 +92,14 @@ class _MatchingStatus:
 
 
 class LocalPublisher(_Declared):
+    composed = True  # put(data, sample): the subscribers take the sample itself, as a composed process's do
+
     def __init__(self, hub: "LocalHub", key: str):
         super().__init__(hub, [], None)
         self.key = key
 
-    def put(self, data: bytes) -> None:
-        self._hub.put(self.key, bytes(data))
+    def put(self, data: bytes, sample: Any = None) -> None:
+        self._hub.put(self.key, bytes(data), sample)
 
     @property
     def matching_status(self) -> _MatchingStatus:

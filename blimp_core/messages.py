@@ -214,9 +214,9 @@ class Sample:
 
     def to_map(self) -> dict:
         out: dict[str, Any] = {"v": self.VERSION}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else value
+        for name in _declared(type(self)):  # the fields, in their order (cached: fields() costs 4 us a call)
+            value = getattr(self, name)
+            out[name] = list(value) if isinstance(value, tuple) else value
         return out
 
     def encode(self) -> bytes:

@@ -36,20 +36,17 @@ import csv
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from .altitude import AltitudeController, AltitudeGains, IntegralController
 from .config import read_toml
-from .disturbances import Disturbances, Signal, parse_disturbances
-from .failsafe import Failsafe, FailsafeConfig
+from .disturbances import Disturbances, parse_disturbances
+from .failsafe import FailsafeConfig
 from .flight import disturbance_scaled
 from .nominal import AltitudePlant
 from .params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
-
-if TYPE_CHECKING:
-    from .mission import Sequencer
 
 ALTITUDE_COLUMNS = ("t", "z", "z_ref", "z_dot_hat", "sigma", "sigma_hat", "d_z", "d_z_hat", "d_z_pred", "u_z")
 
@@ -483,9 +480,10 @@ def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
 
 
 def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
-    """Run any scenario; returns its rows and its CSV columns."""
+    """Run an altitude or planar scenario (the thesis's in-process loops); returns its rows and its CSV
+    columns. A FlightScenario is flown by the stack's own nodes on the in-process bus (apps/inprocess.py)."""
     if isinstance(spec, FlightScenario):
-        return run_flight(spec)[0], FLIGHT_COLUMNS
+        raise TypeError(f"flight scenario {spec.name!r}: flown by the graph of nodes, apps.inprocess.run_scenario")
     if isinstance(spec, PlanarScenario):
         return run_planar(spec), PLANAR_COLUMNS
     return run_altitude(spec), ALTITUDE_COLUMNS
@@ -558,32 +556,6 @@ class PushResult:
     heading_excursion: float  # rad
 
 
-def push_flight(spec: FlightScenario, degrees: float) -> PushResult:
-    """The scenario flown with its push from `degrees` added to its disturbances (on Q's held point:
-    the mission's last waypoint)."""
-    a = math.radians(degrees)
-    impulse = {"type": "impulse", "time": spec.push_time, "duration": spec.push_duration}
-    push = parse_disturbances({"force_x": [{**impulse, "value": spec.push * math.cos(a)}],
-                               "force_y": [{**impulse, "value": spec.push * math.sin(a)}]})
-    channels = dict(spec.disturbances.channels)
-    for name, signal in push.channels.items():
-        channels[name] = Signal([*(channels[name].terms if name in channels else ()), *signal.terms])
-    pushed = Disturbances(channels)
-    rows, sequencer = run_flight(replace(spec, disturbances=pushed, stop_when_done=False))
-    point = sequencer.mission.waypoints[-1].position
-    t = np.array([r["t"] for r in rows])
-    err = np.hypot(np.array([r["s"] for r in rows]) - point[0], np.array([r["r"] for r in rows]) - point[1])
-    psi = np.unwrap([r["psi"] for r in rows])
-    after = t >= spec.push_time
-    out = t[after & (err >= 0.10)]
-    return PushResult(degrees, float(err[after].max()), float(out.max() - spec.push_time) if out.size else 0.0,
-                      float(np.max(np.abs(psi[after] - psi[after][0]))))
-
-
-def push_sweep(spec: FlightScenario) -> list[PushResult]:
-    return [push_flight(spec, 360.0 * i / spec.push_directions) for i in range(spec.push_directions)]
-
-
 def _flight_named() -> dict[str, FlightScenario]:
     d = parse_disturbances
     return {
@@ -600,76 +572,3 @@ def _flight_named() -> dict[str, FlightScenario]:
 
 
 NAMED.update(_flight_named())
-
-
-def run_flight(spec: FlightScenario) -> tuple[list[dict[str, float]], "Sequencer"]:
-    """Fly a mission on the 6-DOF V2 plant, composed in-process from the pieces the processes run:
-    mocap (noise, false detections) -> gate -> estimator -> sequencer -> controllers, at `rate`."""
-    from .estimator import PoseEstimator
-    from .flight import V2_ALTITUDE_GAINS, FlightController, FreshChain, disturbance_scale_for, with_altitude_gains
-    from .mission import Sequencer, load_mission
-    from .mocap import PoseGate
-    from .params import plant_params, vehicle_params
-    from .planar import Q_DISTANCE
-    from .sensors import MocapSensor
-    from .sixdof import SixDofPlant
-
-    volume = default_volume()
-    path = Path(spec.mission)
-    mission = load_mission(path if path.is_absolute() or path.exists() else MISSIONS / path, volume)
-    x0, y0, z0, yaw0 = spec.start
-    physical = plant_params({"model": "v2"}, {"plant_params": spec.plant_params}).physical
-    plant = SixDofPlant(physical, spec.disturbances, position=(x0, y0, z0), yaw=yaw0, floor=0.0)
-    mocap = MocapSensor(rate=spec.rate, noise_std=spec.mocap_noise, yaw_noise_std=spec.mocap_noise,
-                        outlier_rate=spec.outlier_rate, outlier_distance=spec.outlier_distance, seed=spec.seed)
-    period = 1.0 / spec.rate
-    gate, estimator = PoseGate(), PoseEstimator()
-    models = vehicle_params({"model": "v2", "params_file": spec.params_file})
-    altitude_gains = disturbance_scaled(with_altitude_gains(V2_ALTITUDE_GAINS, models.gains),  # as the stack's
-                                        disturbance_scale_for(spec.mocap_noise, spec.rate))
-    controller = FreshChain(lambda: FlightController(models.altitude, models.planar, period, altitude_gains),
-                            spec.failsafe.mocap_timeout)
-    failsafe, held = Failsafe(spec.failsafe), (0.0, 0.0, 0.0, 0.0)
-    sequencer = Sequencer(mission, volume)
-    truth = plant.truth()
-    frame = mocap.sample(truth)[-1]
-    rows, ref = [], None
-    for k in range(int(round(spec.duration * spec.rate)) + 1):
-        t = k * period
-        accepted = gate.step(frame.stamp, frame.position if frame.valid else None).accepted
-        e = estimator.step(frame.stamp, (*frame.position, *frame.quaternion) if accepted else None)
-        if e is not None and not e.stale:
-            if sequencer.state == "idle":
-                sequencer.start(t, (e.s, e.r, e.z))
-            ref = sequencer.step(t, (e.s, e.r, e.z), e.psi, (e.rates["s"], e.rates["r"]))
-        commanded = e is not None and ref is not None  # the processes would answer this frame
-        controller.follows(failsafe.mode)  # as the controllers follow the radio bridge's failsafe status
-        flown = controller.get(e.age, t) if commanded else None
-        if flown is None:
-            motors, out = (0.0, 0.0, 0.0, 0.0), None
-        else:
-            out = flown.step(period, e.x, e.y, e.z, e.psi, ref)
-            motors = out.motors
-        if commanded:  # as the radio bridge: armed passes, hold repeats the last passed, else zero
-            failsafe.on_command(t, e.age)
-            mode = failsafe.step(t)
-            held = motors if mode == "armed" else held
-            motors = motors if mode == "armed" else held if mode == "hold" else (0.0, 0.0, 0.0, 0.0)
-        tx, ty, tz = truth.position
-        tpsi = truth.euler[2]
-        nan = float("nan")
-        rows.append({"t": t, "s": tx + Q_DISTANCE * math.cos(tpsi), "r": ty + Q_DISTANCE * math.sin(tpsi),
-                     "s_ref": ref.s if ref else nan, "r_ref": ref.r if ref else nan, "d_s": nan, "d_r": nan,
-                     "d_s_hat": out.d_s_hat if out else nan, "d_r_hat": out.d_r_hat if out else nan, "psi": tpsi,
-                     "u": out.u if out else 0.0, "v": out.v if out else 0.0, "x": tx, "y": ty, "z": tz,
-                     "z_ref": ref.z if ref else nan, "d_z_hat": out.d_z_hat if out else nan,
-                     "u_z": out.u_z if out else 0.0, "stale": bool(e is None or e.stale),
-                     "waypoint": sequencer.index if sequencer.waypoint is not None else -1})
-        if spec.stop_when_done and sequencer.completed:
-            break
-        for _ in range(int(round(period / 0.01))):
-            truth = plant.step(0.01, motors)
-        frames = mocap.sample(truth)
-        if frames:
-            frame = frames[-1]
-    return rows, sequencer

@@ -122,3 +122,15 @@ def assert_same_rows(text: str, name: str) -> None:
         assert now["sha256"] == was["sha256"], f"the flight differs from the one recorded in tests/golden/{name}.json"
     else:
         _close_rows(now, was, "csv", name)
+
+
+def assert_same_truth(text: str, name: str) -> None:
+    """A truth.csv (an in-process flight's) is the one of the flight recorded in tests/golden/<name>.json
+    by the processes, byte for byte (read only: the processes' run records it)."""
+    was = json.loads((GOLDEN / f"{name}.json").read_text())
+    text = text.replace("\r\n", "\n")  # as flight_record reads the file (read_text: universal newlines)
+    now = {"versions": _versions(), "truth_sha256": _sha(text), "truth_csv": _thinned(text)}
+    if now["versions"] == was["versions"]:
+        assert now["truth_sha256"] == was["truth_sha256"], f"truth.csv differs from tests/golden/{name}.json"
+    else:
+        _close_rows(now, was, "truth_csv", name)

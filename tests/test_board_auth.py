@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from siphash24 import siphash24 as reference_siphash
 
+from apps.inprocess import run_flight
 from blimp_core import radio
 from blimp_core.board import Board, siphash24
 from blimp_core.radio import AuthCommand, HostSession, MotorPayload
@@ -192,7 +193,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     import threading
     from dataclasses import replace
 
-    from blimp_core.scenarios import NAMED, run_flight
+    from blimp_core.scenarios import NAMED
     from conftest import ROOT, Isolation
 
     (tmp_path / "blimp.key").write_text(os.urandom(16).hex() + "\n")

@@ -21,12 +21,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apps.identify_cmd import read_record, write_params
+from apps.inprocess import run_flight
 from blimp_core.altitude import AltitudeGains
 from blimp_core.experiments import Experiment, plan, run_experiment
 from blimp_core.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
 from blimp_core.nominal import NominalPlant3D
 from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR, load_param_file
-from blimp_core.scenarios import NAMED, default_volume, run_flight
+from blimp_core.scenarios import NAMED, default_volume
 from blimp_core.sixdof import SixDofPlant, equivalent_nominal
 from conftest import blimp
 

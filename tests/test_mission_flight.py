@@ -11,9 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from apps.inprocess import run_flight
 from blimp_core.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
 from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
-from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, run_flight, write_csv
+from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, write_csv
 from blimp_core.sixdof import quaternion_from_euler
 from conftest import ROOT, blimp
 
@@ -331,7 +332,8 @@ def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(direction)
     not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
     worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
     1.14 rad of where it was (goal < pi/2)."""
-    from blimp_core.scenarios import load_scenario_file, push_flight
+    from apps.inprocess import push_flight
+    from blimp_core.scenarios import load_scenario_file
 
     spec = load_scenario_file(PUSH_SWEEP)
     result = push_flight(spec, 360.0 * direction / spec.push_directions)
@@ -386,10 +388,26 @@ def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
     the refactors of the node graph (tests/golden.py)."""
     from golden import GOLDEN, assert_same_rows
 
-    from blimp_core.scenarios import run
+    from apps.inprocess import run_scenario as run
 
     spec = replace(NAMED["waypoints"], mission=str(GOLDEN / "short.toml")) if name == "short-waypoints" else NAMED[name]
     rows, columns = run(spec)
     write_csv(rows, tmp_path / "rows.csv", columns)
     assert len(rows) > 500
     assert_same_rows((tmp_path / "rows.csv").read_text(), f"in-process-{name}")
+
+
+def test_the_graph_in_one_process_flies_the_flight_of_the_processes():
+    """Issue 20: the deployment's graph of nodes in one process (apps/inprocess.py: the simulator and the
+    chain's own nodes on the in-process bus) flies the flight the seven processes flew when
+    tests/golden/short-flight.json was recorded: truth.csv byte for byte, every step answered."""
+    from golden import GOLDEN, assert_same_truth
+
+    from apps.inprocess import fly
+    from blimp_core import config as configmod
+
+    deployment = configmod.load(ROOT / "deploy" / "sim.toml", [f'sequencer.mission="{GOLDEN / "short.toml"}"'])
+    flight = fly(deployment)
+    assert flight.sequencer.completed and not flight.unanswered
+    assert len(flight.rows) > 500 and flight.simulator.figures.steps == len(flight.rows)
+    assert_same_truth(flight.truth_csv(), "short-flight")

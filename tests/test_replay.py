@@ -11,9 +11,10 @@ from dataclasses import replace
 
 import pytest
 
+from apps.inprocess import run_flight
 from blimp_core.messages import Pose
 from blimp_core.recording import read_sample_log, sample_log_path
-from blimp_core.scenarios import NAMED, run_flight
+from blimp_core.scenarios import NAMED
 from conftest import Isolation, blimp
 
 pytestmark = pytest.mark.timeout(300)

@@ -13,9 +13,10 @@ import re
 
 import pytest
 
+from apps.inprocess import run_flight
 from blimp_core import recording
 from blimp_core.mission import Volume, load_mission
-from blimp_core.scenarios import MISSIONS, NAMED, run_flight
+from blimp_core.scenarios import MISSIONS, NAMED
 from conftest import blimp
 from golden import GOLDEN, assert_same_flight
 
@@ -132,16 +133,15 @@ def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoint
 
 
 def test_the_flight_equals_the_in_process_flight(waypoints_run):
-    """The waypoints over the seven processes are the flight composed in one process, step for step
-    (that the same seed gives the same flight, to the bit, is test_two_sims_at_once_...: two flights at
-    once, each on its own router, equal; a third waypoints flight here cost CI half a minute)."""
+    """The waypoints over the seven processes are the waypoints scenario flown by the same graph of nodes
+    in one process (apps/inprocess.py), to the bit (its whole truth.csv byte for byte is
+    test_the_graph_in_one_process_flies_the_flight_of_the_processes; that the same seed gives the same
+    flight is test_two_sims_at_once_...: two flights at once, each on its own router, equal)."""
     iso, result, out = waypoints_run
     assert result.returncode == 0
-    first = truth(out / "truth.csv")
     rows, _ = run_flight(NAMED["waypoints"])
-    assert len(rows) == len(first)
-    worst = max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(rows, first))
-    assert worst < 0.001
+    first = truth(out / "truth.csv")
+    assert len(rows) == len(first) and all((r["x"], r["y"], r["z"]) == tuple(row[1:4]) for r, row in zip(rows, first))
 
 
 def test_two_vehicles_fly_their_own_missions(tmp_path, iso):
