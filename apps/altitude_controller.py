@@ -1,29 +1,13 @@
 """Altitude controller: state + setpoint (paired by the state's pose_seq) -> cmd/altitude, with the
-chain of chapter 3 (blimp_core/chain.py AltitudeStage; V2: tau_nom = 0, Remark 3.1; the vehicle's
+chain of chapter 3 (blimp_core/gnc/chain.py AltitudeStage; V2: tau_nom = 0, Remark 3.1; the vehicle's
 model from [vehicle])."""
 
 from __future__ import annotations
 
-from blimp_core import topics
-from blimp_core.bus import Node, app_main
-from blimp_core.chain import altitude_stage
-from blimp_core.flight import FreshChain
-from blimp_core.messages import Setpoint, State
-
-
-def follow_failsafe(node: Node, chain: FreshChain) -> None:
-    """Suspend the chain while the radio bridge's failsafe has the motors at zero, and while no radio
-    bridge is alive (the board's link timeout zeroes them then); resume at its "armed", or when a
-    (restarted) bridge comes alive: it starts armed."""
-    bridges = {name for name, p in node.deployment.processes.items()
-               if p["app"] == "radio_bridge" and p["vehicle"] == node.vehicle}
-
-    def on_alive(name: str, alive: bool) -> None:
-        if name in bridges:
-            chain.suspend(not alive)
-
-    node.subscribe(topics.FAILSAFE, lambda status: chain.follows(status.mode))
-    node.watch_alive(node.key(topics.ALIVE, "*"), on_alive)
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, app_main
+from blimp_core.gnc.chain import altitude_stage, follow_failsafe
+from blimp_core.base.messages import Setpoint, State
 
 
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)

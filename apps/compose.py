@@ -6,7 +6,7 @@
 
 Each node is the same code as when it runs as a process of its own (its module's `build`), with its own
 name, health, liveliness token, sample logs and recording; they share one Zenoh session and one loop.
-What one publishes, the others that subscribe take at once, in this process (blimp_core/local_bus.py
+What one publishes, the others that subscribe take at once, in this process (blimp_core/bus/local_bus.py
 CompositeSession), and everyone else over Zenoh as before (`blimp status`, the recording, a remote
 viewer, the processes outside). Their events are handled one at a time in one thread, in the order
 they came: no thread wakes for a sample between two of them, which is where the time of a message goes
@@ -22,8 +22,8 @@ import sys
 
 import zenoh
 
-from blimp_core.bus import ROUTER_WAIT, Node, process_arguments, zenoh_config
-from blimp_core.local_bus import CompositeSession
+from blimp_core.bus.node import ROUTER_WAIT, Node, process_arguments, zenoh_config
+from blimp_core.bus.local_bus import CompositeSession
 
 
 def run(nodes: list[Node], events: queue.SimpleQueue) -> int:

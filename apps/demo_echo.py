@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from blimp_core import topics
-from blimp_core.bus import Node, app_main
-from blimp_core.messages import Pose
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, app_main
+from blimp_core.base.messages import Pose
 
 
 def build(node: Node, cfg: dict) -> None:

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 
-from blimp_core import topics
-from blimp_core.bus import Node, app_main
-from blimp_core.messages import Clock, Pose
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, app_main
+from blimp_core.base.messages import Clock, Pose
 
 
 def demo_pose(seq: int, t: float) -> Pose:

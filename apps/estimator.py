@@ -1,4 +1,4 @@
-"""Estimator: pose -> state (blimp_core/chain.py EstimatorStage: HOMD rates (3.23), the point Q (4.5),
+"""Estimator: pose -> state (blimp_core/gnc/chain.py EstimatorStage: HOMD rates (3.23), the point Q (4.5),
 coasting over invalid frames). The pose is passed on as measured (yaw in (-pi, pi]); the controllers run
 their own observers on it, as in the thesis's diagram. Every pose is answered by one state, so the
 chain answers every frame; before the first measurement (or after a gap of reset_after s) the state
@@ -8,13 +8,13 @@ board's range readings (blimp/<v>/range), altitude only."""
 
 from __future__ import annotations
 
-from blimp_core import topics
-from blimp_core.bus import Node, app_main
-from blimp_core.chain import estimator_stage
-from blimp_core.params import vehicle_params
-from blimp_core.planar import Q_DISTANCE
-from blimp_core.recording import ESTIMATE_COLOR
-from blimp_core.sixdof import quaternion_from_euler
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, app_main
+from blimp_core.gnc.chain import estimator_stage
+from blimp_core.models.params import vehicle_params
+from blimp_core.gnc.planar import Q_DISTANCE
+from blimp_core.bus.recording import ESTIMATE_COLOR
+from blimp_core.models.sixdof import quaternion_from_euler
 
 
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)

@@ -1,12 +1,12 @@
 """Mocap bridge: one pose per mocap frame on blimp/<v>/pose.
 
 Sources: "sim" (the simulator's blimp/<v>/sim/mocap over Zenoh) or "natnet" (an OptiTrack Motive
-server, or the emulator of apps/natnet_server.py; the rigid body by id or name, Motive's axes mapped
+server, or the emulator of apps/sim/natnet_server.py; the rigid body by id or name, Motive's axes mapped
 to the world by up_axis, the pose stamped with the frame's camera time, tracking-valid honoured).
 
 Every frame gives exactly one pose, so the chain answers every frame (and a lockstep run never
 waits): a measurement the gate accepts is published valid; one it rejects (false detection:
-blimp_core/mocap.py), or an untracked body, is published valid=False, without its position (the
+blimp_core/gnc/mocap.py), or an untracked body, is published valid=False, without its position (the
 gate's prediction is put there instead, for the record), and counted. The estimator coasts on
 invalid poses. A dropout (no accepted pose for dropout_timeout) and the recovery are logged and
 counted in the health figures. Where the stamps are on the node's clock (simulated time, or
@@ -16,29 +16,12 @@ either: it is published invalid and counted as late.
 
 from __future__ import annotations
 
-from blimp_core import topics
-from blimp_core.bus import Node, answer_once, app_main
-from blimp_core.messages import Pose
-from blimp_core.mocap import LocalStamps, PoseGate
-from blimp_core.natnet import Frame, to_world
-
-
-def rigid_body_of(deployment, vehicle: str) -> int | str:
-    """The configured rigid body of a vehicle (id or name); default: its place in the vehicle list."""
-    chosen = deployment["mocap_bridge"]["rigid_body"].get(vehicle, deployment.vehicles.index(vehicle) + 1)
-    return int(chosen) if isinstance(chosen, int) or str(chosen).isdigit() else str(chosen)
-
-
-def natnet_stamps(deployment) -> str:
-    """"camera" or "local": [mocap_bridge] stamps, auto being camera on simulated time."""
-    stamps = deployment["mocap_bridge"]["stamps"]
-    return stamps if stamps != "auto" else ("camera" if deployment["time"]["mode"] == "sim" else "local")
-
-
-def stamps_on_clock(deployment) -> bool:
-    """Are the pose stamps on the nodes' clock (so a pose's age is now - stamp)? On simulated time,
-    and with NatNet stamps moved onto the local clock; not with Motive's camera time on the wall."""
-    return deployment["time"]["mode"] == "sim" or natnet_stamps(deployment) == "local"
+from blimp_core.base import topics
+from blimp_core.base.config import natnet_stamps, rigid_body_of, stamps_on_clock
+from blimp_core.bus.node import Node, answer_once, app_main
+from blimp_core.base.messages import Pose
+from blimp_core.gnc.mocap import LocalStamps, PoseGate
+from blimp_core.hw.natnet import Frame, to_world
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -100,7 +83,7 @@ def build(node: Node, cfg: dict) -> None:
 
 def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None:
     """Start the NatNet client."""
-    from apps.natnet_client import NatNetClient
+    from blimp_core.hw.natnet_client import NatNetClient
 
     wanted = rigid_body_of(node.deployment, node.vehicle)
     stamps = natnet_stamps(node.deployment)

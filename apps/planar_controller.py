@@ -1,14 +1,13 @@
 """Planar controller: state + setpoint (paired by pose_seq) -> cmd/planar. Q control of chapter 4, or
 the yaw hold of 5.5 when the set point asks for "yaw", the turn at a point for "turn", the return to a
-point after a push for "return" (blimp_core/flight.py PlanarChannel); the chain works in the world frame."""
+point after a push for "return" (blimp_core/gnc/flight.py PlanarChannel); the chain works in the world frame."""
 
 from __future__ import annotations
 
-from apps.altitude_controller import follow_failsafe
-from blimp_core import topics
-from blimp_core.bus import Node, app_main
-from blimp_core.chain import planar_stage
-from blimp_core.messages import Setpoint, State
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, app_main
+from blimp_core.gnc.chain import follow_failsafe, planar_stage
+from blimp_core.base.messages import Setpoint, State
 
 
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)

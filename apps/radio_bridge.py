@@ -3,16 +3,16 @@ u_z, M3 = (u + v)/2, M1 = (u - v)/2), saturation, the XBee frame, sent; blimp/<v
 was sent, blimp/<v>/radio/status how the link is, blimp/<v>/failsafe the failsafe's mode.
 
 Transports: "sim" puts the frame bytes on blimp/<v>/radio/frame for the simulator's firmware;
-"serial" writes them to the host's XBee (apps/serial_link.py; API 1 or 2, to dest64), with a frame
+"serial" writes them to the host's XBee (blimp_core/hw/serial_link.py; API 1 or 2, to dest64), with a frame
 id per frame so every transmit status (0x8B) is counted as acked or failed; the port is reopened when
 it comes back after a loss, and each loss is logged, counted (events.radio_link_losses) and published.
 
 The prototype ([vehicle] sensing = "ultrasonic"): each range reading in the board's telemetry goes out on
-blimp/<v>/range (blimp_core/rangefinder.py: the pulse as an altitude, board time on our clock with the
+blimp/<v>/range (blimp_core/hw/rangefinder.py: the pulse as an altitude, board time on our clock with the
 radio's delay; with a key only reports with the session's MAC); cmd/altitude is paired with the set
 point (no planar controller) and the planar motors are zero.
 
-Failsafe: the state machine of blimp_core/failsafe.py, here because this is the last process before
+Failsafe: the state machine of blimp_core/gnc/failsafe.py, here because this is the last process before
 the motors and it sees every trigger: the commands' state age (mocap stale), the states (estimator
 stale), the command pairs (command stale), the serial link, the required nodes' liveliness and the
 operator's estop/arm on mission/command. Every command pair is answered by one frame (so a lockstep
@@ -25,24 +25,23 @@ only stop the motors).
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import rerun as rr
 
-from apps.mocap_bridge import stamps_on_clock
-from blimp_core import topics
-from blimp_core.bus import Node, Refused, app_main
-from blimp_core.config import radio_key
-from blimp_core.failsafe import Failsafe, FailsafeConfig
-from blimp_core.flight import mix_motors
-from blimp_core.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
+from blimp_core.base.config import stamps_on_clock
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, Refused, app_main
+from blimp_core.base.config import radio_key
+from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
+from blimp_core.gnc.flight import mix_motors
+from blimp_core.base.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     Range, Setpoint, State
-from blimp_core.params import vehicle_params
-from blimp_core.rangefinder import BoardClock, reading_of
-from blimp_core.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, FrameError, \
+from blimp_core.models.params import vehicle_params
+from blimp_core.hw.rangefinder import BoardClock, reading_of
+from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, FrameError, \
     HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
-from blimp_core.recording import ENV_RUN_DIR
-from blimp_core.timing import elapsed
+from blimp_core.bus.rundir import in_run
+from blimp_core.base.timing import elapsed
 
 STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then counts as failed
 # s between steps of the failsafe machine while no command pair comes (each pair steps it too): a hold
@@ -51,17 +50,6 @@ STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then coun
 # (on the wall each transition's stamp says when it came)
 FAILSAFE_TICK = 0.01
 HANDSHAKE_PERIOD = 0.2  # wall s between session requests while the board has none with us
-
-
-def serial_port_path(node: Node, cfg: dict) -> str:
-    """[radio_bridge] serial_port; a relative path is taken in the run directory (where the
-    simulator's emulated board links its pseudo-terminal)."""
-    import os
-
-    port = Path(cfg["serial_port"])
-    if port.is_absolute() or not os.environ.get(ENV_RUN_DIR):
-        return str(port)
-    return str(Path(os.environ[ENV_RUN_DIR]) / port)
 
 
 def required_nodes(node: Node) -> list[str]:
@@ -112,7 +100,7 @@ class RadioBridge:
         self.ultrasonic = node.deployment["vehicle"]["sensing"] == "ultrasonic"
         self.on_clock = stamps_on_clock(node.deployment) or self.ultrasonic  # range stamps are mapped onto our clock
         self.seen: set[str] = set()
-        # the prototype: the board's range readings, from its telemetry, as altitude (blimp_core/rangefinder.py)
+        # the prototype: the board's range readings, from its telemetry, as altitude (blimp_core/hw/rangefinder.py)
         self.ranges = node.publisher(topics.RANGE) if self.ultrasonic else None
         # the simulator's board runs on its clock
         self.board_clock = BoardClock(fixed=node.deployment["time"]["mode"] == "sim")
@@ -410,11 +398,11 @@ class SimTransport:
 
 
 class SerialTransport:
-    """The host's XBee on a serial port (apps/serial_link.py): frames with ids and their transmit
+    """The host's XBee on a serial port (blimp_core/hw/serial_link.py): frames with ids and their transmit
     statuses, the module identified by AT queries (family "auto"), the link's losses and returns."""
 
     def __init__(self, bridge: RadioBridge):
-        from apps.serial_link import SerialLink
+        from blimp_core.hw.serial_link import SerialLink
 
         self.bridge = bridge
         node, cfg = bridge.node, bridge.cfg
@@ -422,7 +410,7 @@ class SerialTransport:
         self.answers: dict[bytes, bytes | None] = {}
         self.asked_at = -10.0
         self.said = ""
-        self.link = SerialLink(serial_port_path(node, cfg), cfg["baud"], bridge.mode.escaped,
+        self.link = SerialLink(in_run(cfg["serial_port"], node.run_dir), cfg["baud"], bridge.mode.escaped,
                                on_frame=lambda d: node.inject(self.on_frame, d),
                                on_state=lambda up, why: node.inject(lambda a: self.on_link(*a), (up, why)),
                                on_error=lambda why: node.inject(self.on_error, why))

@@ -21,13 +21,14 @@ from collections import Counter, deque
 
 import zenoh
 
-from blimp_core import config as configmod
-from blimp_core import topics
-from blimp_core.bus import open_router, process_arguments
-from blimp_core.certificates import problems
-from blimp_core.messages import Health
-from blimp_core.recording import ENV_RUN_DIR, write_health
-from blimp_core.timing import elapsed
+from blimp_core.base import config as configmod
+from blimp_core.base import topics
+from blimp_core.bus.node import open_router, process_arguments
+from blimp_core.bus.certificates import problems
+from blimp_core.base.messages import Health
+from blimp_core.bus import rundir
+from blimp_core.bus.rundir import write_health
+from blimp_core.base.timing import elapsed
 
 log = logging.getLogger("blimp.router")
 FLOOD_WINDOW = 10.0  # s
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
         while not stop.wait(0.5):  # a timeout keeps signal delivery prompt
             pass
     finally:
-        run_dir = os.environ.get(ENV_RUN_DIR)
+        run_dir = rundir.current()
         if run_dir:
             write_health(run_dir, args.process, health().to_map(), "-")
         queryable.undeclare()

@@ -8,18 +8,17 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import tomllib
 from pathlib import Path
 
 import rerun as rr
 
-from blimp_core import topics
-from blimp_core.bus import Node, Refused, app_main
-from blimp_core.chain import sequencer_stage
-from blimp_core.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
-from blimp_core.messages import MissionCommand, MissionStatus, State
-from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
+from blimp_core.base import topics
+from blimp_core.bus.node import Node, Refused, app_main
+from blimp_core.gnc.chain import sequencer_stage
+from blimp_core.gnc.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
+from blimp_core.base.messages import MissionCommand, MissionStatus, State
+from blimp_core.bus.rundir import progress_path, restarts
 
 
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
@@ -34,14 +33,13 @@ class SequencerNode:
         self.volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
         self.setpoints = node.publisher(topics.SETPOINT)
         self.status = node.publisher(topics.MISSION_STATUS)
-        run_dir = os.environ.get(ENV_RUN_DIR)
-        self.progress_file = Path(run_dir, f"mission-{node.vehicle}.json") if run_dir else None
+        self.progress_file = progress_path(node.run_dir, node.vehicle) if node.run_dir else None
         try:
             self.stage = sequencer_stage(node.deployment)
         except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
             raise SystemExit(f"error: {err}") from None
         self.seq = self.stage.sequencer
-        if int(os.environ.get(ENV_RESTARTS, "0")) > 0:
+        if restarts() > 0:
             self.stage.resume = earlier_progress(self.progress_file, self.seq)
         self.written = None  # progress last written: the file exists from the first state on
         self.mode = None  # (mission state, set point mode) last recorded

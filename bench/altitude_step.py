@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from results_io import save, seconds_per_call
 
-from blimp_core.altitude import AltitudeController
-from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE
+from blimp_core.gnc.altitude import AltitudeController
+from blimp_core.models.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE
 
 
 def cost(model, rate: float, steps: int) -> float:

@@ -30,7 +30,7 @@ def sim(out: Path, *sets: str, config: str = "deploy/sim.toml", mission: str | N
         trace: bool = True, timeout: float = 1800) -> dict:
     """Run `blimp sim` (its exit code is not checked: a timed hold ends by [sim] duration) and return
     its summary.json with the run directory."""
-    args = [sys.executable, "-m", "apps.cli", "sim", "--config", config, "--out", str(out)]
+    args = [sys.executable, "-m", "apps.cli.main", "sim", "--config", config, "--out", str(out)]
     if mission:
         args += ["--mission", mission]
     if realtime:

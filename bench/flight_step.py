@@ -10,12 +10,12 @@ from __future__ import annotations
 import math
 from results_io import save, seconds_per_call
 
-from apps.inprocess import run_flight
-from blimp_core.flight import FlightController, PlanarChannel
-from blimp_core.mission import Reference
-from blimp_core.params import V2_ALTITUDE, V2_PLANAR
-from blimp_core.scenarios import NAMED
-from blimp_core.timing import elapsed
+from apps.cli.inprocess import run_flight
+from blimp_core.gnc.flight import FlightController, PlanarChannel
+from blimp_core.gnc.mission import Reference
+from blimp_core.models.params import V2_ALTITUDE, V2_PLANAR
+from blimp_core.analysis.scenarios import NAMED
+from blimp_core.base.timing import elapsed
 
 
 def main() -> dict:

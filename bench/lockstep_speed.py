@@ -13,9 +13,9 @@ from pathlib import Path
 from common import percentiles, sim, stage_delays, traces
 from results_io import save
 
-from apps.inprocess import run_flight
-from blimp_core.scenarios import NAMED
-from blimp_core.timing import elapsed
+from apps.cli.inprocess import run_flight
+from blimp_core.analysis.scenarios import NAMED
+from blimp_core.base.timing import elapsed
 
 # one step: the simulator's clock and pose, then the chain, then the frame back to the simulator
 CHAIN = [("clock", "mocap"), ("mocap", "pose"), ("pose", "state"), ("state", "setpoint"), ("setpoint", "altitude"),

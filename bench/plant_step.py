@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from results_io import save, seconds_per_call
 
-from blimp_core.params import V2_PHYSICAL
-from blimp_core.sixdof import SixDofPlant
+from blimp_core.models.params import V2_PHYSICAL
+from blimp_core.models.sixdof import SixDofPlant
 
 STEPS = 20_000
 DT = 0.01

@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> dict:
     profiles = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "apps.cli", "sim", "--realtime", "--mission", "deploy/missions/hold.toml", "--out",
+        cmd = [sys.executable, "-m", "apps.cli.main", "sim", "--realtime", "--mission", "deploy/missions/hold.toml", "--out",
                str(out)]
         for item in isolation(Path(tmp) / "runs") + [f"sim.rate={args.rate}", f"controllers.rate={args.rate}",
                                                      f"sim.duration={args.seconds + 15}", "recording.enabled=false"]:

@@ -17,7 +17,7 @@ import zenoh
 from common import free_port
 from results_io import save
 
-from blimp_core.timing import elapsed
+from blimp_core.base.timing import elapsed
 
 
 def session(port: int, listen: bool) -> zenoh.Session:

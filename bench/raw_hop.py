@@ -17,10 +17,10 @@ import zenoh
 from common import ROOT, free_port
 from results_io import save
 
-from blimp_core import config
-from blimp_core.bus import open_router, zenoh_config
-from blimp_core.messages import State
-from blimp_core.timing import elapsed
+from blimp_core.base import config
+from blimp_core.bus.node import open_router, zenoh_config
+from blimp_core.base.messages import State
+from blimp_core.base.timing import elapsed
 
 
 
@@ -52,8 +52,8 @@ def measure(rate: float, seconds: float) -> dict:
     sub = session.declare_subscriber("bench/hop", on_sample)
     code = ("import struct, sys, threading, zenoh\n"
             "from blimp_core import config\n"
-            "from blimp_core.bus import zenoh_config\n"
-            "from blimp_core.timing import RateLoop, WallClock, elapsed\n"
+            "from blimp_core.bus.node import zenoh_config\n"
+            "from blimp_core.base.timing import RateLoop, WallClock, elapsed\n"
             f"dep = config.load({str(ROOT / 'deploy/sim.toml')!r}, {sets!r})\n"
             "s = zenoh.open(zenoh_config(dep['zenoh']))\n"
             "pub = s.declare_publisher('bench/hop', congestion_control=zenoh.CongestionControl.DROP)\n"

@@ -19,7 +19,7 @@ from pathlib import Path
 from common import ROOT, isolation
 from results_io import save
 
-from blimp_core.timing import elapsed
+from blimp_core.base.timing import elapsed
 
 CONFIGS = ("sim", "sim-composed", "sim-compact")
 TICK = os.sysconf("SC_CLK_TCK")
@@ -64,7 +64,7 @@ def cpu_seconds(pids: list[int]) -> dict[int, float]:
 
 def measure(config: str, window: float, settle: float, tmp: Path) -> dict:
     run = tmp / config
-    args = [sys.executable, "-m", "apps.cli", "sim", "--config", f"deploy/{config}.toml", "--realtime",
+    args = [sys.executable, "-m", "apps.cli.main", "sim", "--config", f"deploy/{config}.toml", "--realtime",
             "--mission", "deploy/missions/hold.toml", "--out", str(run)]
     for item in isolation(tmp / "runs") + [f"sim.duration={settle + window + 5.0}"]:
         args += ["--set", item]

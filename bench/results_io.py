@@ -21,7 +21,7 @@ def results_dir() -> Path:
 def seconds_per_call(call, calls: int, repeats: int = 3) -> float:
     """call(k) for k in range(calls), `repeats` times; the best mean: the run least disturbed by
     whatever else the other core is doing."""
-    from blimp_core.timing import elapsed
+    from blimp_core.base.timing import elapsed
 
     best = float("inf")
     for _ in range(repeats):

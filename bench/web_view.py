@@ -42,7 +42,7 @@ def newest_log_time(rrd: Path, entity: str) -> float | None:
 def watch(size: tuple[int, int], seconds: float, tmp: Path, sets: list[str]) -> list[float]:
     """Latencies (s) read every 4 s over `seconds` of a waypoints flight at real time."""
     out = tmp / f"run-{size[0]}"
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--web", "--out", str(out), *sets], cwd=ROOT,
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--web", "--out", str(out), *sets], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     url = None
     while url is None:

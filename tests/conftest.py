@@ -15,9 +15,9 @@ from typing import Callable
 import pytest
 import zenoh
 
-from blimp_core import config
-from blimp_core.bus import open_router, zenoh_config
-from blimp_core.messages import Answer, Health
+from blimp_core.base import config
+from blimp_core.bus.node import open_router, zenoh_config
+from blimp_core.base.messages import Answer, Health
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -76,7 +76,7 @@ def iso(tmp_path) -> Isolation:
 
 def blimp(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:
     """Run the `blimp` command as a user would (same interpreter, project root as cwd)."""
-    return subprocess.run([sys.executable, "-m", "apps.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "apps.cli.main", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, **kw)
 
 
@@ -150,7 +150,7 @@ class LabBridge:
     that collects its radio/status samples (`statuses`); close() stops it all and returns its log."""
 
     def __init__(self, iso: Isolation, port, *sets: str):
-        from blimp_core.messages import RadioStatus
+        from blimp_core.base.messages import RadioStatus
 
         self.router = iso.router("deploy/lab.toml")
         self.session = iso.session("deploy/lab.toml")

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from blimp_core import recording
-from blimp_core.messages import FailsafeStatus
+from blimp_core.bus import rundir
+from blimp_core.base.messages import FailsafeStatus
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 
@@ -35,7 +35,7 @@ def _versions() -> dict[str, str]:
 def _samples(path: Path) -> list[bytes]:
     """A sample log's samples as the flight decides them: the failsafe's periodic status (sent each
     wall second) left out."""
-    samples = recording.read_sample_log(path)
+    samples = rundir.read_sample_log(path)
     if path.name.endswith(".failsafe.msgpack"):
         samples = [s for s in samples if FailsafeStatus.decode(s).why != "periodic"]
     return samples

@@ -1,6 +1,6 @@
 """NatNet messages built from the layout of OptiTrack's NatNet SDK (its NatNetClient.py sample, the
 reading order of __unpack_mocap_data and __unpack_data_descriptions), written apart from
-blimp_core/natnet.py so that the tests do not check our decoder against itself.
+blimp_core/hw/natnet.py so that the tests do not check our decoder against itself.
 
 One function per SDK unpack routine, read in reverse: what the routine reads, in its order, under the
 same version conditions (`major`, `minor` as the sample has them). The content is rich on purpose:

@@ -20,12 +20,12 @@ import time
 import pytest
 import zenoh
 
-from blimp_core import config
-from blimp_core.bus import zenoh_config
-from blimp_core.messages import AltitudeCommand, Answer, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
-from blimp_core.radio import MotorPayload, motor_frame
-from apps.operator_link import OperatorLink
-from apps.report_cmd import security_line
+from blimp_core.base import config
+from blimp_core.bus.node import zenoh_config
+from blimp_core.base.messages import AltitudeCommand, Answer, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
+from blimp_core.hw.radio import MotorPayload, motor_frame
+from apps.cli.operator_link import OperatorLink
+from apps.cli.report_cmd import security_line
 from conftest import ROOT, Isolation, ask, blimp, wait_for
 
 pytestmark = pytest.mark.timeout(400)
@@ -45,7 +45,7 @@ def _secure_sim(tmp, hold: float):
     iso.overrides += [f'zenoh.connect=["tls/localhost:{iso.port}"]', f'zenoh.tls_root_ca="{certs / "ca.pem"}"',
                       f'zenoh.tls_identity_dir="{certs}"']
     dep = iso.deployment("deploy/sim-secure.toml")
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--config", "deploy/sim-secure.toml",
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--config", "deploy/sim-secure.toml",
                             "--mission", str(mission), "--out", str(tmp / "run"), *iso.sets()],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     return {"iso": iso, "dep": dep, "sim": sim, "certs": certs, "other": other, "run": tmp / "run"}

@@ -8,11 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from blimp_core import gains, params
-from blimp_core.altitude import (AltitudeController, CommandQuantizer, SmithPredictor, control_law, disturbance_altitude,
+from blimp_core.gnc import gains
+
+from blimp_core.models import params
+from blimp_core.gnc.altitude import (AltitudeController, CommandQuantizer, SmithPredictor, control_law, disturbance_altitude,
                                  mode_matrices, saturate)
-from blimp_core.differentiators import high_gain, homd, hosm, homogeneous_exponents, signed_power
-from blimp_core.scenarios import (NAMED, differentiator_comparison, differentiator_errors, read_csv, run_altitude,
+from blimp_core.gnc.differentiators import (HomogeneousDifferentiator, high_gain, homd, homogeneous_exponents, hosm,
+                                            signed_power)
+from blimp_core.analysis.scenarios import (NAMED, differentiator_comparison, differentiator_errors, read_csv, run_altitude,
                                   write_csv)
 from conftest import blimp
 
@@ -40,6 +43,44 @@ def test_differentiators_are_stable_and_exact_on_a_parabola(make, rate):
     assert est[0] == pytest.approx(0.01 * t * t + 0.2 * t + 1.0, abs=2e-3)
     assert est[1] == pytest.approx(0.02 * t + 0.2, abs=5e-3)
     assert est[2] == pytest.approx(0.02, abs=5e-3)
+
+
+def euler_3_23(gains, alpha, scale, samples):
+    """(3.23) stepped as the module's docstring says (Euler sub-steps of at most 1 ms, the sample line
+    interpolated), written here from the equation: the reference for the module's unrolled loop."""
+    n = len(gains)
+    p = [i * alpha - (i - 1) for i in range(1, n + 1)]
+    x, last, out = None, 0.0, []
+    for dt, y in samples:
+        y = y * scale
+        if x is None:
+            x, last = [y] + [0.0] * (n - 1), y
+            out.append(tuple(v / scale for v in x))
+            continue
+        m = max(1, math.ceil(dt / 0.001 - 1e-9))
+        for j in range(m):
+            e = x[0] - (last + (y - last) * (j / m))
+            power = [0.0 if e == 0.0 else math.copysign(abs(e) ** a, e) if a != 0.0 else math.copysign(1.0, e)
+                     for a in p]
+            dx = [-gains[i] * power[i] + (x[i + 1] if i + 1 < n else 0.0) for i in range(n)]
+            x = [x[i] + (dt / m) * dx[i] for i in range(n)]
+        last = y
+        out.append(tuple(v / scale for v in x))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["HG", "HOSM", "HOMD"])
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
+def test_the_differentiator_is_3_23_to_the_bit(kind, n):
+    """The module's loops (three and four states written out, the chains' cases, and any other n) give exactly
+    what (3.23) stepped from its definition gives: noise, exact zeros of the error, uneven periods."""
+    gains = (5.0, 10.0, 5.0, 2.0, 1.0)[:n]
+    alpha = {"HG": 1.0, "HOSM": (n - 1) / n, "HOMD": 5 / 6}[kind]
+    rng = np.random.default_rng(n)
+    samples = [(float(rng.choice([0.01, 0.1, 0.0105])), 0.0 if k % 97 == 0 else float(rng.normal(0, 0.05)))
+               for k in range(400)]
+    d = HomogeneousDifferentiator(gains, alpha, unit_scale=100.0)
+    assert [d.step(dt, y) for dt, y in samples] == euler_3_23(gains, alpha, 100.0, samples)
 
 
 def test_same_answer_whatever_unit_the_signal_is_in():
@@ -237,7 +278,7 @@ def test_scenario_file_and_its_errors(tmp_path):
 def test_disturbance_predictor_running_sums_equal_the_direct_fit_over_hours():
     from collections import deque
 
-    from blimp_core.altitude import DisturbancePredictor
+    from blimp_core.gnc.altitude import DisturbancePredictor
 
     rng = np.random.default_rng(5)
     predictor, times, values = DisturbancePredictor(1.0), deque(), deque()
@@ -270,8 +311,8 @@ def settled_rms(rows) -> float:
 
 def test_the_differentiator_speed_follows_the_noise_and_the_rate():
     """f ~ (rate / sigma^2)^(1/5) from V2 on mocap (1 mm at 100 Hz: 0.4); noise-free, the thesis's f = 1."""
-    from blimp_core import config
-    from blimp_core.flight import disturbance_scale_for, gains_from_config
+    from blimp_core.base import config
+    from blimp_core.gnc.flight import disturbance_scale_for, gains_from_config
 
     assert disturbance_scale_for(0.001, 100.0) == pytest.approx(0.4)
     assert disturbance_scale_for(0.01, 10.0) == pytest.approx(0.4 * (0.1 * 0.01) ** 0.2)  # 0.100
@@ -298,9 +339,9 @@ def test_compensation_never_hurts_at_the_noise_configured(name, noise, sensor, d
     rate (disturbance_scale_for), compensation is better wherever there is a disturbance (the prototype's
     plant differs from its model, so there is one even at d_z = 0: 4.7 against 10.5 cm). V2's plant is its
     model: at d_z = 0 there is nothing to compensate and it costs d-hat's own noise (0.5 mm at 1 cm)."""
-    from blimp_core.altitude import AltitudeGains
-    from blimp_core.disturbances import Disturbances
-    from blimp_core.flight import SENSING_NOISE, V2_ALTITUDE_GAINS, disturbance_scale_for, disturbance_scaled
+    from blimp_core.gnc.altitude import AltitudeGains
+    from blimp_core.models.disturbances import Disturbances
+    from blimp_core.gnc.flight import SENSING_NOISE, V2_ALTITUDE_GAINS, disturbance_scale_for, disturbance_scaled
 
     gains = V2_ALTITUDE_GAINS if NAMED[name].vehicle == "v2" else AltitudeGains()  # as gains_from_config
     spec = replace(NAMED[name], noise_std=noise, sensor=sensor, gains=gains)
@@ -318,8 +359,8 @@ def test_compensation_never_hurts_at_the_noise_configured(name, noise, sensor, d
 def test_the_noisy_altitude_scenario_file():
     """scenarios/altitude-noise.toml: 3.5.3's disturbance, 1 cm of noise, f "auto" (0.10): 4.2 cm rms
     against 23.8 without compensation and 20.4 with the thesis's f = 1."""
-    from blimp_core.altitude import AltitudeGains
-    from blimp_core.scenarios import load_scenario_file
+    from blimp_core.gnc.altitude import AltitudeGains
+    from blimp_core.analysis.scenarios import load_scenario_file
 
     spec = load_scenario_file("scenarios/altitude-noise.toml")
     assert spec.noise_std == 0.01
@@ -333,8 +374,8 @@ def test_gains_synthesised_for_an_identified_model_go_into_its_file_and_the_cont
     wrote) and writes [gains]; the controllers take them from [vehicle] params_file ([controllers] altitude_K
     still overrides, the vehicle's by name is the fallback). A blimp whose vertical motors are 20 % weaker gets
     a larger K_z than V2's for the same decay."""
-    from blimp_core import config
-    from blimp_core.flight import V2_ALTITUDE_GAINS, gains_from_config
+    from blimp_core.base import config
+    from blimp_core.gnc.flight import V2_ALTITUDE_GAINS, gains_from_config
 
     weaker = tmp_path / "weaker.toml"
     b = [round(0.8 * v, 8) for v in params.V2_ALTITUDE.b]

@@ -14,10 +14,10 @@ from digi.xbee.packets.raw import RX16Packet, RX64Packet, TX64Packet
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from blimp_core import radio
-from blimp_core.board import Board, MotorDrive, drive_of
-from blimp_core.radio import MotorPayload
-from blimp_core.xbee_link import HOST16, HOST64, receive_frame
+from blimp_core.hw import radio
+from blimp_core.hw.board import Board, MotorDrive, drive_of
+from blimp_core.hw.radio import MotorPayload
+from blimp_core.hw.xbee_link import HOST16, HOST64, receive_frame
 
 FORMS = [("digimesh", "api1"), ("digimesh", "api2"), ("802.15.4", "api1"), ("802.15.4", "api2"),
          ("802.15.4-16", "api1"), ("802.15.4-16", "api2"), ("transparent", "transparent")]

@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from siphash24 import siphash24 as reference_siphash
 
-from apps.inprocess import run_flight
-from blimp_core import radio
-from blimp_core.board import Board, siphash24
-from blimp_core.radio import AuthCommand, HostSession, MotorPayload
-from blimp_core.xbee_link import HOST16, HOST64, receive_frame
+from apps.cli.inprocess import run_flight
+from blimp_core.hw import radio
+from blimp_core.hw.board import Board, siphash24
+from blimp_core.hw.radio import AuthCommand, HostSession, MotorPayload
+from blimp_core.hw.xbee_link import HOST16, HOST64, receive_frame
 
 KEY = bytes.fromhex("3f1a9c0d5e7b2846a1c3e5f7092b4d6e")
 
@@ -193,7 +193,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     import threading
     from dataclasses import replace
 
-    from blimp_core.scenarios import NAMED
+    from blimp_core.analysis.scenarios import NAMED
     from conftest import ROOT, Isolation
 
     (tmp_path / "blimp.key").write_text(os.urandom(16).hex() + "\n")
@@ -202,7 +202,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
                        'position = [0.3, 0.1, 1.7]\nthreshold = 0.1\nhold = 5.0\n')
     iso = Isolation(tmp_path)
     run = tmp_path / "run"
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--mission", str(mission), "--out", str(run),
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--mission", str(mission), "--out", str(run),
                             *iso.sets(f'radio_bridge.key_file="{tmp_path / "blimp.key"}"')], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     attacker = iso.session("deploy/sim.toml")
@@ -250,7 +250,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     refused = v1["board_rejections"]
     assert refused.get("unauthenticated", 0) > 50 and refused.get("mac", 0) > 50 and refused.get("replay", 0) > 0
     assert v1["sessions"] == 1  # no replayed handshake made a session
-    from apps.report_cmd import security_line
+    from apps.cli.report_cmd import security_line
 
     assert "sim: board_refused" in security_line(run)  # the report's attacks line (the board's refusals)
     rows, _ = run_flight(replace(NAMED["waypoints"], mission=str(mission)))

@@ -7,9 +7,9 @@ import threading
 
 import pytest
 
-from blimp_core import messages as m
-from blimp_core import topics
-from blimp_core.bus import Node
+from blimp_core.base import messages as m
+from blimp_core.base import topics
+from blimp_core.bus.node import Node
 from conftest import wait_for
 
 pytestmark = pytest.mark.timeout(60)
@@ -178,7 +178,7 @@ def test_a_data_driven_node_takes_its_time_from_the_stamps_it_handles(network):
 def test_recorder_keeps_scalars_to_its_rate(tmp_path):
     from rerun.chunk import RrdReader
 
-    from blimp_core.recording import Recorder
+    from blimp_core.bus.recording import Recorder
 
     rec = Recorder("node", "v1", tmp_path, "rec-id", scalar_rate=100.0)
     for k in range(1000):  # 1 s of a 1 kHz loop
@@ -216,10 +216,10 @@ def test_a_killed_process_loses_none_of_its_logged_samples(tmp_path):
     import subprocess
     import sys
 
-    from blimp_core.recording import read_sample_log
+    from blimp_core.bus.rundir import read_sample_log
 
     path = tmp_path / "v1.pose.msgpack"
-    script = ("import sys, time\nfrom blimp_core import messages as m\nfrom blimp_core.recording import SampleLog\n"
+    script = ("import sys, time\nfrom blimp_core import messages as m\nfrom blimp_core.bus.recording import SampleLog\n"
               f"log = SampleLog(__import__('pathlib').Path({str(path)!r}))\n"
               "for k in range(20):\n"
               "    log.write(m.Pose(seq=k, stamp=0.01 * k, x=0.0, y=0.0, z=1.0, qx=0.0, qy=0.0, qz=0.0, qw=1.0,"
@@ -238,7 +238,7 @@ def test_a_killed_process_loses_none_of_its_logged_samples(tmp_path):
 def test_an_answered_input_is_answered_again_the_same_and_logged_once(network, tmp_path, monkeypatch):
     iso, dep = network
     monkeypatch.setenv("BLIMP_RUN_DIR", str(tmp_path))
-    from blimp_core.recording import read_sample_log, sample_log_path
+    from blimp_core.bus.rundir import read_sample_log, sample_log_path
 
     node = Node("stage", dep, record=False)
     got = []

@@ -13,7 +13,9 @@ import sys
 
 import pytest
 
-from blimp_core import certificates, config
+from blimp_core.bus import certificates
+
+from blimp_core.base import config
 from conftest import ROOT, blimp
 
 MADE = len(("router launcher operator observer plant_sim mocap_bridge estimator sequencer altitude_controller "

@@ -1,4 +1,4 @@
-"""The failsafe state machine (blimp_core/failsafe.py): every trigger, the hold, the bound, the latch,
+"""The failsafe state machine (blimp_core/gnc/failsafe.py): every trigger, the hold, the bound, the latch,
 estop and re-arm, and a property: whatever happens, the motors are zero no later than the bound."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from blimp_core.failsafe import TRIGGERS, Failsafe, FailsafeConfig
+from blimp_core.gnc.failsafe import TRIGGERS, Failsafe, FailsafeConfig
 
 DT = 0.01
 

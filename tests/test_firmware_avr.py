@@ -13,9 +13,9 @@ import tty
 
 import pytest
 
-from apps.board_emulator import BoardEmulator
-from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand
-from blimp_core.xbee_link import XBeeLink
+from apps.sim.board_emulator import BoardEmulator
+from blimp_core.base.messages import AltitudeCommand, MissionCommand, PlanarCommand
+from blimp_core.hw.xbee_link import XBeeLink
 from conftest import LabBridge, ask, firmware_build, wait_for
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
@@ -257,7 +257,7 @@ def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tm
     """The harness plays the EZ1: each rise of PB1 (its RX) answered by a pulse on ICP1 100 us later. A
     23.457 ms pulse (159.6 inches) spans 23 of Timer 1's millisecond periods: timed to the microsecond
     across them; without a sensor (no pulse) every reading is reported lost (width 0)."""
-    from blimp_core import radio
+    from blimp_core.hw import radio
 
     fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us)
     board = SerialBoard(tmp_path / "fio-uart")

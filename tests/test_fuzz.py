@@ -18,7 +18,7 @@ import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from blimp_core import messages as m
+from blimp_core.base import messages as m
 from conftest import ROOT, Isolation, ask, health, wait_for
 
 pytestmark = pytest.mark.timeout(300)
@@ -91,7 +91,7 @@ def without_processes(config: Path, *names: str) -> Path:
 
 def launch(config, iso: Isolation, *sets: str) -> subprocess.Popen:
     """`blimp launch` of a cut-down deployment, into iso.tmp/run, its output in iso.tmp/launcher.out."""
-    return subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", str(config), "--out", str(iso.tmp / "run"),
+    return subprocess.Popen([sys.executable, "-m", "apps.cli.main", "launch", str(config), "--out", str(iso.tmp / "run"),
                              *iso.sets(*sets)], cwd=ROOT, stdout=open(iso.tmp / "launcher.out", "w"),
                             stderr=subprocess.STDOUT)
 
@@ -188,7 +188,7 @@ sim_sent: Counter = Counter()
 def bad_frames():
     """Radio frames that must not drive the motors: noise; an armed full-thrust frame with one byte
     changed; its payload spoiled (magic, version, flags, length) under a correct CRC and checksum."""
-    from blimp_core import radio
+    from blimp_core.hw import radio
 
     good = radio.MotorPayload(seq=5, armed=True, estop=False, motors=(900, 900, 900, 900))
     frame = radio.motor_frame(good)

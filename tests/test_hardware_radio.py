@@ -18,12 +18,12 @@ from digi.xbee.models.address import XBee16BitAddress
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apps.board_emulator import BoardEmulator
-from apps.serial_link import SerialLink
-from blimp_core import radio
-from blimp_core.board import Board as CoreBoard
-from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
-from blimp_core.radio import MotorPayload, motor_frame
+from apps.sim.board_emulator import BoardEmulator
+from blimp_core.hw.serial_link import SerialLink
+from blimp_core.hw import radio
+from blimp_core.hw.board import Board as CoreBoard
+from blimp_core.hw.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
+from blimp_core.hw.radio import MotorPayload, motor_frame
 from conftest import LabBridge, ask, wait_for
 
 pytestmark = pytest.mark.timeout(120)
@@ -156,10 +156,10 @@ def test_a_stale_disarm_is_taken_a_stale_command_is_not():
 
 
 def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):
-    from apps.natnet_server import NatNetServer
-    from blimp_core import natnet
+    from apps.sim.natnet_server import NatNetServer
+    from blimp_core.hw import natnet
     from conftest import blimp, free_port
-    from blimp_core.sixdof import quaternion_from_euler
+    from blimp_core.models.sixdof import quaternion_from_euler
 
     server = NatNetServer([natnet.RigidBodyDef("blimp", 1)], "127.0.0.1", 0, data_port=free_port())
     stop = threading.Event()
@@ -201,7 +201,7 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
 
 
 def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_statuses(tmp_path, iso):
-    from blimp_core.messages import AltitudeCommand, MissionCommand, PlanarCommand
+    from blimp_core.base.messages import AltitudeCommand, MissionCommand, PlanarCommand
 
     board = Board(tmp_path / "xbee", escaped=True, telemetry=False)
     frames: list[MotorPayload] = []

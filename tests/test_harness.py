@@ -1,4 +1,4 @@
-"""Each node's glue run by the harness (blimp_core/harness.py): its own build against given inputs,
+"""Each node's glue run by the harness (blimp_core/bus/harness.py): its own build against given inputs,
 on an in-process bus, in milliseconds (issue 20). What the processes' tests show over Zenoh in tens of
 seconds, shown here for each node on its own: every pose answered by one state, a re-sent input
 answered again without stepping, pairs joined by their seq in either order, requests answered, and
@@ -12,10 +12,10 @@ import math
 import pytest
 
 from apps import altitude_controller, estimator, planar_controller, radio_bridge, sequencer
-from blimp_core import config, topics
-from blimp_core.harness import NodeHarness
-from blimp_core.local_bus import matches
-from blimp_core.messages import MissionCommand, Pose
+from blimp_core.base import config, topics
+from blimp_core.bus.harness import LocalGraph, Member, NodeHarness
+from blimp_core.bus.local_bus import matches
+from blimp_core.base.messages import MissionCommand, Pose
 from conftest import ROOT
 
 SIM = ROOT / "deploy" / "sim.toml"
@@ -86,6 +86,23 @@ def test_the_chain_passes_samples_node_to_node(deployment):
         h.close()
 
 
+def test_one_graph_settles_whatever_the_order_of_its_nodes(deployment):
+    """The whole chain as one LocalGraph, listed against the flow (the radio bridge first, the
+    estimator last): a pose put is answered by its radio frame before put returns (a node's output to
+    one listed before it is handled in the next round of the same settle, not at the next input)."""
+    order = [("radio", radio_bridge), ("planar", planar_controller), ("altitude", altitude_controller),
+             ("sequencer", sequencer), ("estimator", estimator)]
+    graph = LocalGraph(deployment, [Member(name, app.build, getattr(app, "FOLLOWS_CLOCK", True)) for name, app in order])
+    graph.tick(0.0)
+    for k in range(3):
+        graph.put(topics.POSE, pose(k))
+        frames = graph.raw(topics.RADIO_FRAME)
+        assert len(frames) == k + 1, (k, len(frames))
+        graph.tick(0.01 * (k + 1))
+    assert [m.state_seq for m in graph.outputs(topics.MOTORS)] == [0, 1, 2]
+    graph.close()
+
+
 def test_the_sequencer_answers_the_operator(deployment):
     h = NodeHarness(sequencer.build, deployment, "sequencer", follows_clock=False)
     h.put(topics.STATE, _state_at(deployment, 1.5))
@@ -136,7 +153,7 @@ def test_the_sequencer_writes_its_progress_and_a_restarted_one_carries_on(deploy
     """The sequencer's progress file (<run>/mission-<v>.json) from the first state on; a sequencer the
     launcher restarted (BLIMP_RESTARTS > 0) reads it back and flies on from the waypoint after the last
     arrival, as its process does after a SIGKILL (test_supervision), here in milliseconds."""
-    from blimp_core.recording import ENV_RESTARTS, ENV_RUN_DIR
+    from blimp_core.bus.rundir import ENV_RESTARTS, ENV_RUN_DIR
 
     monkeypatch.setenv(ENV_RUN_DIR, str(tmp_path))
     state = _state_at(deployment, 1.5)
@@ -159,7 +176,7 @@ def test_the_radio_bridge_answers_each_pair_with_one_frame_and_the_operator_stop
     """The radio bridge's glue (apps/radio_bridge.py RadioBridge): every command pair answered by one
     frame and its Motors sample, mixed (M2 = M4 = u_z, M3 = (u + v)/2, M1 = (u - v)/2); the operator's
     estop answered and the motors zero from the next pair on; arm answered, the commands flown again."""
-    from blimp_core.messages import AltitudeCommand, PlanarCommand
+    from blimp_core.base.messages import AltitudeCommand, PlanarCommand
 
     h = NodeHarness(radio_bridge.build, deployment, "radio")
 
@@ -186,3 +203,44 @@ def test_the_radio_bridge_answers_each_pair_with_one_frame_and_the_operator_stop
     assert [m.state_seq for m in h.outputs(topics.MOTORS)][-3:] == [0, 1, 2]
     assert len(h.raw(topics.RADIO_FRAME)) >= 3  # one per pair (and the disarmed ones of the stop)
     h.close()
+
+
+def test_the_simulator_steps_on_the_frame_that_answers_its_pose(deployment):
+    """The simulator's glue (apps/sim/simulator.py): step k publishes the clock, the truth and the pose
+    of seq k; it is answered once a radio frame for that seq has come; the board takes the frame and
+    drives the motors for the step; a frame that comes again for a re-sent pose is dropped, not taken
+    twice; the truth rows are the steps flown."""
+    from apps.sim.simulator import Simulator
+    from blimp_core.base.messages import Clock, Truth
+    from blimp_core.hw.radio import MotorPayload, transmit_request
+
+    harness = NodeHarness(lambda node, _: Simulator(node, node.deployment["sim"]), deployment, "sim",
+                          follows_clock=False)
+    sim = harness.built["sim"]
+    bridge = deployment["radio_bridge"]
+
+    def frame(seq: int, motors=(120, -40, 30, -40)) -> bytes:
+        return transmit_request(MotorPayload(seq, True, False, motors).encode(), int(bridge["dest64"], 16),
+                                frame_id=1 + seq % 255, escaped=bridge["api_mode"] == 2)
+
+    sim.publish(0)
+    harness.settle()
+    (clock,), (truth,), (mocap,) = (harness.outputs(t) for t in (topics.CLOCK, topics.SIM_TRUTH, topics.SIM_MOCAP))
+    assert isinstance(clock, Clock) and clock.step == 0 and isinstance(truth, Truth) and truth.seq == 0
+    assert mocap.seq == 0 and abs(mocap.z - 1.5) < 0.01  # the start, as measured
+    assert not sim.answered(0)
+    harness.put(topics.RADIO_FRAME, frame(0))
+    assert sim.answered(0)
+    sim.apply(0)
+    assert [float(m) for m in sim.vehicles[0].rows[0][5:]] == [120, -40, 30, -40] and sim.figures.steps == 1
+    sim.publish(1)
+    harness.settle()
+    sim.resend(1, 0.05)  # its answer late: the pose again, and the chain answers twice
+    assert harness.outputs(topics.SIM_MOCAP)[-1].seq == 1 and sim.figures.resent_steps == [1]
+    harness.put(topics.RADIO_FRAME, frame(1, (200, 0, 0, 0)))
+    harness.put(topics.RADIO_FRAME, frame(1, (200, 0, 0, 0)))
+    sim.apply(1)
+    assert sim.figures.repeats_dropped == 1 and sim.vehicles[0].firmware.accepted == 2
+    assert [float(m) for m in sim.vehicles[0].rows[1][5:]] == [200, 0, 0, 0]
+    assert len(sim.truth_rows(sim.vehicles[0])) == 2 and not sim.completed()
+    harness.close()

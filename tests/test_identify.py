@@ -1,5 +1,5 @@
-"""Parameter identification (issue 9, thesis 2.6): the experiments of blimp_core/experiments.py flown
-on simulated blimps, fitted by blimp_core/identify.py, against the parameters the plants really have.
+"""Parameter identification (issue 9, thesis 2.6): the experiments of blimp_core/analysis/experiments.py flown
+on simulated blimps, fitted by blimp_core/analysis/identify.py, against the parameters the plants really have.
 
 - V2 on the 6-DOF plant: altitude steps, forward runs and spins recover the nominal parameters the
   physical set implies (sixdof.equivalent_nominal) within 10 %, the delay within one sample of the
@@ -20,20 +20,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apps.identify_cmd import read_record, write_params
-from apps.inprocess import run_flight
-from blimp_core.altitude import AltitudeGains
-from blimp_core.experiments import Experiment, plan, run_experiment
-from blimp_core.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
-from blimp_core.nominal import NominalPlant3D
-from blimp_core.params import PROTOTYPE_ALTITUDE, V2_ALTITUDE, V2_PHYSICAL, V2_PLANAR, load_param_file
-from blimp_core.scenarios import NAMED, default_volume
-from blimp_core.sixdof import SixDofPlant, equivalent_nominal
-from conftest import blimp
+from apps.cli.identify_cmd import read_record, write_params
+from apps.cli.inprocess import fly_experiment, run_flight
+from apps.cli.simrun import experiment_deployment
+from blimp_core.analysis.experiments import plan
+from blimp_core.analysis.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
+from blimp_core.models.params import PROTOTYPE_ALTITUDE, V2_PHYSICAL, load_param_file
+from blimp_core.analysis.scenarios import NAMED
+from blimp_core.models.sixdof import equivalent_nominal
+from conftest import ROOT, blimp
 
 pytestmark = pytest.mark.timeout(600)
 
-HOME = (0.05, 0.0, 1.7)
 SAMPLE = 0.01  # s, at 100 Hz
 TRUE = equivalent_nominal(V2_PHYSICAL)
 
@@ -51,12 +49,18 @@ def test_the_integrated_model_is_2_31_for_a_step_from_rest(a, b, tau, n):
     assert np.allclose(altitude_response(t, u, 1.0, 0.0, (a, a), (b, b), tau), expected, atol=1e-9)
 
 
-def v2_experiment(kind: str, seed: int = 0) -> list[dict]:
-    plant = SixDofPlant(V2_PHYSICAL, position=(0.0, 0.0, HOME[2]), yaw=0.0, floor=0.0)
-    experiment = Experiment(plan(kind), HOME, default_volume(), V2_ALTITUDE, V2_PLANAR, SAMPLE)
-    rows = run_experiment(experiment, plant, seed=seed)
-    assert experiment.completed
-    return rows
+def experiment_rows(kind: str, *sets: str) -> list[dict]:
+    """An experiment flown by the stack's own nodes (the experiment node, estimator, mocap and radio
+    bridges, the simulator and the board's core) in one process (apps/cli/inprocess.py): the rows
+    `blimp experiment KIND --set ...` on deploy/sim.toml writes over the processes, to the bit."""
+    deployment, _ = experiment_deployment(ROOT / "deploy" / "sim.toml", kind, list(sets))
+    node = fly_experiment(deployment)
+    assert node.experiment.completed, kind
+    return node.rows
+
+
+def v2_experiment(kind: str) -> list[dict]:
+    return experiment_rows(kind)
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +99,7 @@ def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
     from its measured start: within 1 cm (the fits themselves match to the 1 mm of noise; what the
     prediction adds is the measured initial rate and the other steps' a, b); the true values lie in the
     95 % intervals of Table 2.1 (a the V2's plant's linear part: its quadratic damping lies outside the model)."""
-    from blimp_core.identify import held_out_errors, held_out_predictions
+    from blimp_core.analysis.identify import held_out_errors, held_out_predictions
 
     altitude, _, _, _ = v2_identified
     held_out = held_out_errors(held_out_predictions(v2_steps, altitude))
@@ -109,7 +113,7 @@ def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
 def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, v2_forward, v2_identified):
     """Issue 22: the planar and yaw figures were bar charts of per-run gains; now every run's measured
     position against its model with the residual beside it, labelled, with units and intervals."""
-    from apps.identify_cmd import fit, plot
+    from apps.cli.identify_cmd import fit, plot
 
     _, forward, _, _ = v2_identified
     tables, report, r = fit("planar", v2_forward, [{"kind": "forward"}])
@@ -117,7 +121,7 @@ def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, 
     (path,) = plot("planar", v2_forward, r, tmp_path)
     assert path.name == "identify-planar.png" and path.stat().st_size > 50_000  # eight runs, two panels each
     # cross-validation: each run predicted with the others' parameter, about as well as by its own fit
-    from blimp_core.identify import held_out_planar
+    from blimp_core.analysis.identify import held_out_planar
 
     held = held_out_planar(r)
     assert len(held) == len(r.curves) == 8 and all(e is not None for e in held)
@@ -146,12 +150,15 @@ def test_the_identified_file_loads_and_flies_the_waypoints(v2_identified):
     assert [a.waypoint for a in sequencer.arrivals] == [f"W{i}" for i in range(1, 7)]
 
 
-def test_prototype_delay_and_asymmetric_motors_are_recovered():
-    plant = NominalPlant3D(PROTOTYPE_ALTITUDE, V2_PLANAR, position=(0.0, 0.0, HOME[2]))
-    runs = tuple(r for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70)  # 70 and 100 of 255
-    experiment = Experiment(runs, HOME, default_volume(), PROTOTYPE_ALTITUDE, V2_PLANAR, SAMPLE,
-                            altitude_gains=AltitudeGains())
-    result = identify_altitude(run_experiment(experiment, plant, seed=3))
+def test_prototype_delay_and_asymmetric_motors_are_recovered(tmp_path):
+    """The prototype's altitude model (Table 2.1: its 0.6 s delay, asymmetric motors) on the nominal plant,
+    measured by mocap, its planar motion the V2's (held still by the V2's planar model meanwhile)."""
+    v2_planar = tmp_path / "v2-planar.toml"
+    v2_planar.write_text('[planar]\nbase = "v2"\n')
+    runs = [r.value for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70]  # 70 and 100 of 255
+    result = identify_altitude(experiment_rows(
+        "altitude-steps", 'vehicle.model="prototype"', f'vehicle.params_file="{v2_planar}"', 'sim.plant="nominal"',
+        f'sim.plant_params="{v2_planar}"', f"experiment.values={runs}", "sim.seed=3"))
     a_up, a_down = PROTOTYPE_ALTITUDE.a[0], PROTOTYPE_ALTITUDE.a[1]  # z' >= 0, z' < 0 (sigma 1, 2)
     b_pos, b_neg = PROTOTYPE_ALTITUDE.b[0], PROTOTYPE_ALTITUDE.b[2]  # u >= 0, u < 0 (sigma 1, 3)
     assert close(result.a_up, a_up) and close(result.a_down, a_down)
@@ -248,7 +255,7 @@ def test_a_motor_lag_is_told_from_a_delay():
 def test_sway_is_told_apart_from_surge():
     """Issue 22: a_y was forced equal to a_x. A hull held near one heading while its speed, mostly across it,
     decays with a_y (and its surge with a_x): fit_sway recovers a_y within its 95 % interval."""
-    from blimp_core.identify import fit_sway
+    from blimp_core.analysis.identify import fit_sway
 
     rng = np.random.default_rng(2)
     t = np.arange(0.0, 8.0, SAMPLE)
@@ -276,8 +283,8 @@ def test_each_fit_says_how_well_it_determines_its_parameters():
     """Issue 22: a_z came out +18 % while every fit matched its record to 1 mm: the intervals show it.
     Steps simulated by (2.31) with 1 mm of noise: the true values lie in the 95 % intervals; a step short
     against the time constant determines a much worse than a long one, and `blimp identify` says so."""
-    from apps.identify_cmd import poorly_determined
-    from blimp_core.identify import AltitudeResult, fit_altitude_step, step_response
+    from apps.cli.identify_cmd import poorly_determined
+    from blimp_core.analysis.identify import AltitudeResult, fit_altitude_step, step_response
 
     rng = np.random.default_rng(1)
     a, b, tau = -0.05, 8e-4, 0.05
@@ -326,7 +333,7 @@ def assert_the_heavier_blimp_identified(path) -> None:
              "b-": (planar.b_neg, true.b_neg), "a_psi": (planar.a_psi, true.a_psi), "b_psi": (planar.b_psi, true.b_psi),
              "motor lag": (planar.motor_lag, physical.motor_lag)}
     off = {name: (value - want) / want for name, (value, want) in found.items()}
-    assert all(abs(e) <= 0.05 for e in off.values()), off
+    assert all(abs(e) <= 0.05 for e in off.values()), ", ".join(f"{k} {100 * e:+.1f} %" for k, e in off.items())
     assert abs(altitude.tau_nom - physical.motor_lag) <= SAMPLE + 1e-9
     assert loaded["gains"]["controller_decay"] == float(DESIGN_DECAY)
 
@@ -364,14 +371,11 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
     import json
     from dataclasses import replace
 
-    from blimp_core.experiments import COLUMNS
+    from blimp_core.analysis.experiments import COLUMNS
 
-    physical = load_param_file(HEAVY)["physical"]
     runs = {}
     for kind in ("altitude-steps", "forward", "spin"):
-        experiment = Experiment(plan(kind), HOME, default_volume(), V2_ALTITUDE, V2_PLANAR, SAMPLE)
-        rows = run_experiment(experiment, SixDofPlant(physical, position=(0.0, 0.0, HOME[2])), seed=1)
-        assert experiment.completed, kind
+        rows = experiment_rows(kind, f'sim.plant_params="{ROOT / HEAVY}"')
         runs[kind] = tmp_path / kind  # as apps/experiment.py writes a run
         runs[kind].mkdir()
         (runs[kind] / "experiment.json").write_text(json.dumps({"kind": kind, "model": "v2", "u_max": 1000,
@@ -404,8 +408,8 @@ def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
     into one file with --gains, `blimp gains` for the exact models, three `blimp sim` of the waypoints;
     the z and Q rms of each from its sample logs (state against set point, as `blimp report`). ~7 min:
     outside the CI's 15-minute budget, run it with `scripts/test -m long`."""
-    from apps.report_cmd import load_logs, tracked
-    from blimp_core.report import rms
+    from apps.cli.report_cmd import load_logs, tracked
+    from blimp_core.analysis.report import rms
     from conftest import ROOT, Isolation
 
     iso = Isolation(tmp_path)

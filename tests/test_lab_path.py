@@ -11,8 +11,8 @@ import math
 
 import pytest
 
-from blimp_core.mission import Volume, load_mission
-from blimp_core.scenarios import MISSIONS
+from blimp_core.gnc.mission import Volume, load_mission
+from blimp_core.analysis.scenarios import MISSIONS
 from conftest import blimp, free_port
 
 pytestmark = pytest.mark.timeout(600)
@@ -117,8 +117,8 @@ def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_pat
         assert "802.15.4 firmware 10EF" in bridge_log and "0x00/0x89/0x80" in bridge_log
         assert mocap["events"].get("natnet_version_3.1") == 1
     else:
-        from blimp_core.messages import Pose
-        from blimp_core.recording import read_samples
+        from blimp_core.base.messages import Pose
+        from blimp_core.bus.rundir import read_samples
 
         assert mocap["events"].get("natnet_version_4.1") == 1 and mocap["events"]["natnet_clock_resets"] >= 1
         poses = read_samples(out / "samples" / "v1.pose.msgpack", Pose)

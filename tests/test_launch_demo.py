@@ -14,8 +14,8 @@ import msgpack
 import pytest
 import zenoh
 
-from blimp_core import messages as m
-from blimp_core import recording
+from blimp_core.base import messages as m
+from blimp_core.bus import recording
 from conftest import ROOT, blimp, wait_for
 
 pytestmark = pytest.mark.timeout(180)
@@ -76,7 +76,7 @@ class Probe:
 
 def start_launcher(iso, *extra: str) -> subprocess.Popen:
     out = open(iso.tmp / "launcher.out", "w")
-    return subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", "deploy/demo.toml",
+    return subprocess.Popen([sys.executable, "-m", "apps.cli.main", "launch", "deploy/demo.toml",
                              "--out", str(iso.tmp / "run"), *iso.sets(*extra)],
                             cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from blimp_core import messages as m
+from blimp_core.base import messages as m
 
 
 def kind_strategy(kind: m.Kind) -> st.SearchStrategy:
@@ -166,7 +166,7 @@ def test_encode_refuses_invalid_samples():
 
 
 def test_every_key_of_the_design_has_a_schema():
-    from blimp_core import topics
+    from blimp_core.base import topics
 
     expected = {"pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "radio/status",
                 "mission/status", "mission/command", "sim/mocap", "sim/truth", "health"}

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apps.inprocess import run_flight
-from blimp_core.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
-from blimp_core.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
-from blimp_core.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, write_csv
-from blimp_core.sixdof import quaternion_from_euler
+from apps.cli.inprocess import run_flight
+from blimp_core.gnc.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
+from blimp_core.gnc.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, write_csv
+from blimp_core.models.sixdof import quaternion_from_euler
 from conftest import ROOT, blimp
 
 ROOM = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
@@ -279,7 +279,7 @@ def test_flight_and_planar_scenario_files(tmp_path):
 
 
 def test_flight_volume_from_the_deployment():
-    from blimp_core import config
+    from blimp_core.base import config
 
     dep = config.load(ROOT / "deploy/demo.toml", ["flight.volume_max=[2.0, 2.0, 2.5]"])
     room = Volume.from_section(dep["flight"])
@@ -289,8 +289,8 @@ def test_flight_volume_from_the_deployment():
 
 
 def test_controller_gains_come_from_the_deployment():
-    from blimp_core import config
-    from blimp_core.flight import V2_ALTITUDE_GAINS, disturbance_scaled, gains_from_config
+    from blimp_core.base import config
+    from blimp_core.gnc.flight import V2_ALTITUDE_GAINS, disturbance_scaled, gains_from_config
 
     dep = config.load(ROOT / "deploy/sim.toml")
     altitude, planar = gains_from_config(dep["controllers"], "v2")
@@ -309,7 +309,7 @@ PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
 def test_the_push_sweep_scenario_file(tmp_path):
     """scenarios/push-sweep.toml: 8 directions of 0.1 N for 0.5 s at 50 s on `hold` (with its excess lift);
     `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions)."""
-    from blimp_core.scenarios import load_scenario_file
+    from blimp_core.analysis.scenarios import load_scenario_file
 
     spec = load_scenario_file(PUSH_SWEEP)
     assert (spec.push, spec.push_time, spec.push_duration, spec.push_directions) == (0.1, 50.0, 0.5, 8)
@@ -332,8 +332,8 @@ def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(direction)
     not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
     worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
     1.14 rad of where it was (goal < pi/2)."""
-    from apps.inprocess import push_flight
-    from blimp_core.scenarios import load_scenario_file
+    from apps.cli.inprocess import push_flight
+    from blimp_core.analysis.scenarios import load_scenario_file
 
     spec = load_scenario_file(PUSH_SWEEP)
     result = push_flight(spec, 360.0 * direction / spec.push_directions)
@@ -346,7 +346,7 @@ def test_a_square_with_a_90_degree_turn_at_each_corner():
     """scenarios/turns.toml (deploy/missions/turns.toml): each corner reached heading along its leg and
     turned by 90 degrees to the next. With Q brought back to W (the Q law) the centre stood 7 cm from C*,
     outside the turn's gate for good (stuck at A); brought back to C* each turn takes 1.8-2.4 s."""
-    from blimp_core.scenarios import load_scenario_file
+    from blimp_core.analysis.scenarios import load_scenario_file
 
     spec = load_scenario_file(ROOT / "scenarios/turns.toml")
     rows, seq = run_flight(spec)
@@ -371,7 +371,7 @@ def test_an_experiment_is_given_the_time_it_needs():
     """Issue 22: [sim] duration (300 s) ended a heavier blimp's altitude steps before their last brake, and
     the V2's forward experiment took 297 of its 300 s; `blimp experiment` now gives the simulation a bound
     from the experiment's own runs (the first leg home, then each run with braking, leg and settle)."""
-    from blimp_core.experiments import MAX_WAIT, RUN_OVERHEAD, plan, time_needed
+    from blimp_core.analysis.experiments import MAX_WAIT, RUN_OVERHEAD, plan, time_needed
 
     for kind in ("altitude-steps", "forward", "spin"):
         runs = plan(kind, u_max=1000)
@@ -388,7 +388,7 @@ def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
     the refactors of the node graph (tests/golden.py)."""
     from golden import GOLDEN, assert_same_rows
 
-    from apps.inprocess import run_scenario as run
+    from apps.cli.inprocess import run_scenario as run
 
     spec = replace(NAMED["waypoints"], mission=str(GOLDEN / "short.toml")) if name == "short-waypoints" else NAMED[name]
     rows, columns = run(spec)
@@ -398,16 +398,17 @@ def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
 
 
 def test_the_graph_in_one_process_flies_the_flight_of_the_processes():
-    """Issue 20: the deployment's graph of nodes in one process (apps/inprocess.py: the simulator and the
+    """Issue 20: the deployment's graph of nodes in one process (apps/cli/inprocess.py: the simulator and the
     chain's own nodes on the in-process bus) flies the flight the seven processes flew when
-    tests/golden/short-flight.json was recorded: truth.csv byte for byte, every step answered."""
+    tests/golden/short-flight.json was recorded: truth.csv byte for byte (every pose answered within its step:
+    fly raises otherwise)."""
     from golden import GOLDEN, assert_same_truth
 
-    from apps.inprocess import fly
-    from blimp_core import config as configmod
+    from apps.cli.inprocess import fly
+    from blimp_core.base import config as configmod
 
     deployment = configmod.load(ROOT / "deploy" / "sim.toml", [f'sequencer.mission="{GOLDEN / "short.toml"}"'])
     flight = fly(deployment)
-    assert flight.sequencer.completed and not flight.unanswered
+    assert flight.sequencer.completed
     assert len(flight.rows) > 500 and flight.simulator.figures.steps == len(flight.rows)
     assert_same_truth(flight.truth_csv(), "short-flight")

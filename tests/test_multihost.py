@@ -55,7 +55,7 @@ def two_hosts():
 
 def launch(ns: str, host: str, subnet: str, out, extra=()) -> subprocess.Popen:
     sets = [f'zenoh.connect=["tcp/{subnet}.1:7447"]', "recording.enabled=false", *extra]
-    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "apps.cli", "launch", "deploy/multihost.toml",
+    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "apps.cli.main", "launch", "deploy/multihost.toml",
            "--host", host, "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]

@@ -18,13 +18,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apps.natnet_client import NatNetClient
-from apps.natnet_server import NatNetServer
-from blimp_core import natnet
-from blimp_core.flight import yaw_from_quaternion
-from blimp_core.messages import Pose
-from blimp_core.mocap import PoseGate
-from blimp_core.sixdof import quaternion_from_euler
+from blimp_core.hw.natnet_client import NatNetClient
+from apps.sim.natnet_server import NatNetServer
+from blimp_core.hw import natnet
+from blimp_core.gnc.flight import yaw_from_quaternion
+from blimp_core.base.messages import Pose
+from blimp_core.gnc.mocap import PoseGate
+from blimp_core.models.sixdof import quaternion_from_euler
 from conftest import ROOT, free_port, wait_for
 
 pytestmark = pytest.mark.timeout(120)
@@ -344,7 +344,7 @@ def test_multicast_joins_the_interface_that_reaches_the_server():
 
 
 def test_local_stamps_start_afresh_when_motives_clock_goes_back():
-    from blimp_core.mocap import LocalStamps
+    from blimp_core.gnc.mocap import LocalStamps
 
     local = LocalStamps()
     stamps = [local.step(1000.0 + 0.01 * k + 0.002, 303.0 + 0.01 * k, 30300 + k) for k in range(100)]

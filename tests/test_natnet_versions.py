@@ -12,7 +12,7 @@ import pytest
 from natnet.packet_buffer import PacketBuffer
 
 import natnet_sdk as sdk
-from blimp_core import natnet
+from blimp_core.hw import natnet
 
 VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
 IDS = [f"{a}.{b}" for a, b in VERSIONS]

@@ -8,12 +8,12 @@ import tomllib
 import numpy as np
 import pytest
 
-from blimp_core import params as P
-from blimp_core.disturbances import DisturbanceError, parse_disturbances
-from blimp_core.nominal import (AltitudePlant, PlanarPlant, PlanarState, kappa_1, kappa_2, kappa_3,
+from blimp_core.models import params as P
+from blimp_core.models.disturbances import DisturbanceError, parse_disturbances
+from blimp_core.models.nominal import (AltitudePlant, PlanarPlant, PlanarState, kappa_1, kappa_2, kappa_3,
                                 planar_accelerations, switching_signal)
-from blimp_core.sensors import Dropout, MocapSensor, UltrasonicSensor
-from blimp_core.sixdof import SixDofPlant
+from blimp_core.models.sensors import Dropout, MocapSensor, UltrasonicSensor
+from blimp_core.models.sixdof import SixDofPlant
 
 
 def test_switching_rule_3_3():
@@ -168,7 +168,7 @@ def test_parameter_file_with_base_and_errors(tmp_path):
 
 
 def test_vehicle_section_of_a_deployment(tmp_path):
-    from blimp_core import config
+    from blimp_core.base import config
 
     (tmp_path / "ident.toml").write_text('[altitude]\nbase = "v2"\ntau_nom = 0.03\n')
     config_path = tmp_path / "d.toml"
@@ -186,7 +186,7 @@ def test_parameter_files_are_found_beside_the_deployment_and_say_what_they_are(t
     """Issue 22: a relative params_file is the deployment file's neighbour, whatever folder a process runs in
     (with --set, the working directory's, as a shell would take it); the controllers' models and the
     simulated blimp are separate keys, and a [physical] table in the controllers' file is refused."""
-    from blimp_core import config
+    from blimp_core.base import config
 
     (tmp_path / "deploy").mkdir()
     (tmp_path / "deploy" / "ident.toml").write_text('[altitude]\nbase = "v2"\ntau_nom = 0.03\n')
@@ -213,7 +213,7 @@ def test_parameter_files_are_found_beside_the_deployment_and_say_what_they_are(t
 
 
 def test_identify_merges_into_its_own_file_and_refuses_a_plant_file(tmp_path):
-    from apps.identify_cmd import IdentifyError, write_params
+    from apps.cli.identify_cmd import IdentifyError, write_params
 
     path = tmp_path / "params.toml"
     write_params(path, {"altitude": {"base": "v2", "tau_nom": 0.05}, "fit": {"altitude_rms": 0.001}})

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from blimp_core import params
-from blimp_core.planar import (CubicTrajectory, PlanarController, PlanarGains, applied_inputs, delta, delta_c,
+from blimp_core.models import params
+from blimp_core.gnc.planar import (CubicTrajectory, PlanarController, PlanarGains, applied_inputs, delta, delta_c,
                                inputs_from_virtual, motor_split, point_q, theta_matrix, virtual_input)
-from blimp_core.scenarios import NAMED, PLANAR_COLUMNS, read_csv, run_planar, write_csv
+from blimp_core.analysis.scenarios import NAMED, PLANAR_COLUMNS, read_csv, run_planar, write_csv
 from conftest import blimp
 
 V2 = params.V2_PLANAR
@@ -48,7 +48,7 @@ def test_delta_terms_vanish_without_rotation_and_match_4_7():
 
 def horizontal_thrusts(u_left: int, u_right: int) -> tuple[float, float]:
     """The plant's thrusts (N) of the left (M3) and right (M1) motors, from the 6-DOF model's own map."""
-    from blimp_core.sixdof import motor_thrusts
+    from blimp_core.models.sixdof import motor_thrusts
     right, _, left, _ = motor_thrusts(params.V2_PHYSICAL, (u_right, 0, u_left, 0))
     return left, right
 

@@ -14,12 +14,16 @@ import pytest
 from digi.xbee.models.mode import OperatingMode
 from digi.xbee.packets.common import TransmitPacket
 
-from blimp_core import config, radio, scenarios
-from blimp_core.altitude import AltitudeGains
-from blimp_core.flight import disturbance_scaled
-from blimp_core.board import Board
-from blimp_core.mission import MissionError, Sequencer, Volume, parse_mission
-from blimp_core.rangefinder import BoardClock, pulse_width_us, reading_of
+from blimp_core.base import config
+
+from blimp_core.hw import radio
+
+from blimp_core.analysis import scenarios
+from blimp_core.gnc.altitude import AltitudeGains
+from blimp_core.gnc.flight import disturbance_scaled
+from blimp_core.hw.board import Board
+from blimp_core.gnc.mission import MissionError, Sequencer, Volume, parse_mission
+from blimp_core.hw.rangefinder import BoardClock, pulse_width_us, reading_of
 
 HOST = 0x0013A20040000001
 KEY = bytes(range(16))
@@ -74,7 +78,7 @@ def test_the_boards_range_report_is_protocol_mds_layout_and_decodes():
 
 
 def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused():
-    from blimp_core.xbee_link import receive_frame
+    from blimp_core.hw.xbee_link import receive_frame
 
     board = Board(u_max=255, telemetry=True, ultrasonic=True, host64=HOST, key=KEY, boot_id=7)
     host = radio.HostSession(KEY)

@@ -3,7 +3,7 @@ simulated altitude -> the board's firmware core (its range reading) -> the emula
 bridge -> estimator -> sequencer -> altitude controller -> radio bridge -> XBees -> board -> motors.
 
 The thesis's altitude tests 3.5.2-3.5.4 through that path fly exactly what the in-process twin of the
-path computes (`blimp_core/scenarios.py` with sensor = "ultrasonic": the same readings and chain), so
+path computes (`blimp_core/analysis/scenarios.py` with sensor = "ultrasonic": the same readings and chain), so
 the path adds no error of its own; the twin's settled errors are the path's, within SETTLED of 2 m
 (tests/test_prototype.py). A reading lost or out of range is counted and not flown on; no telemetry
 zeroes the motors within the failsafe's bound; with a radio key, a forged report is not flown on."""
@@ -20,12 +20,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from blimp_core import scenarios
-from blimp_core.altitude import AltitudeGains
-from blimp_core.flight import disturbance_scaled
-from blimp_core.messages import FailsafeStatus, Range, State
-from blimp_core.recording import read_samples
-from blimp_core.xbee_link import receive_frame
+from blimp_core.analysis import scenarios
+from blimp_core.gnc.altitude import AltitudeGains
+from blimp_core.gnc.flight import disturbance_scaled
+from blimp_core.base.messages import FailsafeStatus, Range, State
+from blimp_core.bus.rundir import read_samples
+from blimp_core.hw.xbee_link import receive_frame
 from conftest import ROOT, Isolation, blimp
 from test_prototype import SCALE, SETTLED, protocol_report
 
@@ -43,7 +43,7 @@ def start_sim(tmp: Path, *sets: str, mission: Path | None = None) -> tuple[subpr
     tmp.mkdir(parents=True, exist_ok=True)
     iso = Isolation(tmp)
     run = tmp / "run"
-    args = [sys.executable, "-m", "apps.cli", "sim", "--config", "deploy/sim-prototype.toml", "--out", str(run),
+    args = [sys.executable, "-m", "apps.cli.main", "sim", "--config", "deploy/sim-prototype.toml", "--out", str(run),
             *iso.sets(*sets)] + (["--mission", str(mission)] if mission else [])
     return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), iso, run
 
@@ -131,10 +131,10 @@ def test_lost_and_out_of_range_readings_are_not_flown_on_and_no_telemetry_zeroes
 
 
 def test_doctor_hears_the_emulated_boards_readings_at_10_hz_and_names_a_dead_sensor(tmp_path):
-    from apps.board_emulator import BoardEmulator
-    from blimp_core.board import Board
-    from blimp_core.rangefinder import pulse_width_us
-    from blimp_core.xbee_link import HOST64, XBeeLink
+    from apps.sim.board_emulator import BoardEmulator
+    from blimp_core.hw.board import Board
+    from blimp_core.hw.rangefinder import pulse_width_us
+    from blimp_core.hw.xbee_link import HOST64, XBeeLink
 
     link = tmp_path / "xbee"
     firmware = Board(u_max=255, link="api2", host64=HOST64, telemetry=True, telemetry_period=0.1, ultrasonic=True)

@@ -10,8 +10,8 @@ from digi.xbee.packets.common import TransmitPacket
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from blimp_core import radio
-from blimp_core.radio import FrameError, MotorPayload, motor_frame, parse_motor_frame
+from blimp_core.hw import radio
+from blimp_core.hw.radio import FrameError, MotorPayload, motor_frame, parse_motor_frame
 
 DEST = 0x0013A20040A1B2C3  # a Digi address: always contains a byte API mode 2 escapes
 

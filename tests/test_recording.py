@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from blimp_core.recording import Recorder, blueprint
+from blimp_core.bus.recording import Recorder, blueprint
 
 # every series the apps record, by the panel that shows it (the units of the panel's name)
 SERIES = {
@@ -75,8 +75,8 @@ def test_a_killed_processs_recording_is_said_cut_and_still_merged(tmp_path):
 
     import rerun as rr
 
-    from apps.recover import cut_recordings, recover
-    from blimp_core.recording import entity_paths
+    from apps.cli.recover import cut_recordings, recover
+    from blimp_core.bus.recording import entity_paths
 
     for node in ("whole", "killed"):
         rec = Recorder(node, "v1", tmp_path, "rec", scalar_rate=0.0)
@@ -99,7 +99,7 @@ def test_a_killed_processs_recording_is_said_cut_and_still_merged(tmp_path):
 
 
 def test_a_csv_cut_short_is_read_up_to_its_last_whole_row(tmp_path):
-    from apps.simrun import read_truth, whole_rows
+    from blimp_core.bus.rundir import read_truth, whole_rows
 
     path = tmp_path / "truth.csv"
     path.write_text("t,x,y,z,psi,m1\n0.0,1,2,3,0.1,0\n0.01,1,2,3,0.1,0\n0.02,1,2")

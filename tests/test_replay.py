@@ -11,10 +11,10 @@ from dataclasses import replace
 
 import pytest
 
-from apps.inprocess import run_flight
-from blimp_core.messages import Pose
-from blimp_core.recording import read_sample_log, sample_log_path
-from blimp_core.scenarios import NAMED
+from apps.cli.inprocess import run_flight
+from blimp_core.base.messages import Pose
+from blimp_core.bus.rundir import read_sample_log, sample_log_path
+from blimp_core.analysis.scenarios import NAMED
 from conftest import Isolation, blimp
 
 pytestmark = pytest.mark.timeout(300)
@@ -82,9 +82,9 @@ def test_a_stage_that_began_one_pose_late_is_replayed_from_there():
     stage where its recorded outputs start, and then recomputes exactly what flew."""
     import math
 
-    from apps.replay_cmd import replay
-    from blimp_core import config
-    from blimp_core.chain import Starts, difference
+    from apps.cli.replay_cmd import replay
+    from blimp_core.base import config
+    from blimp_core.gnc.chain import Starts, difference
 
     deployment = config.load("deploy/sim.toml", [])
     poses = [Pose(seq=k, stamp=0.01 * k, x=0.02 * math.sin(0.03 * k), y=0.01 * k / 300, z=1.5 + 0.002 * k / 30,

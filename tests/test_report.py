@@ -1,4 +1,4 @@
-"""blimp report: the pure tables and series of blimp_core/report.py, the errors of a run directory that
+"""blimp report: the pure tables and series of blimp_core/analysis/report.py, the errors of a run directory that
 cannot be reported, the comparison of two runs and the thesis-figure page of --scenarios, both opened
 in headless Chromium (the report of a blimp sim run is checked beside that flight, in test_sim_flight.py)."""
 
@@ -10,9 +10,9 @@ import re
 import numpy as np
 import pytest
 
-from blimp_core import report
-from blimp_core.messages import FailsafeStatus, Setpoint, State
-from blimp_core.recording import SampleLog, read_sample_log, sample_log_path
+from blimp_core.analysis import report
+from blimp_core.base.messages import FailsafeStatus, Setpoint, State
+from blimp_core.bus.rundir import SampleLog, read_sample_log, sample_log_path
 from browser import png_size, rendered
 from conftest import blimp
 
@@ -144,7 +144,7 @@ def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
 
 
 def test_sample_outputs_are_checked_by_name(tmp_path):
-    from blimp_core import config
+    from blimp_core.base import config
 
     try:
         config.load("deploy/sim.toml", ['recording.samples=["pose", "stat"]'])

@@ -13,10 +13,10 @@ import re
 
 import pytest
 
-from apps.inprocess import run_flight
-from blimp_core import recording
-from blimp_core.mission import Volume, load_mission
-from blimp_core.scenarios import MISSIONS, NAMED
+from apps.cli.inprocess import run_flight
+from blimp_core.bus import recording, rundir
+from blimp_core.gnc.mission import Volume, load_mission
+from blimp_core.analysis.scenarios import MISSIONS, NAMED
 from conftest import blimp
 from golden import GOLDEN, assert_same_flight
 
@@ -48,8 +48,8 @@ def test_the_graph_is_the_one_its_nodes_declared_and_the_readme_draws(waypoints_
     """Issue 20: `blimp graph RUN` draws what the run's nodes declared as they came up (every link of
     the chain, the operator's requests, the clock to the nodes that follow it); the README's picture is
     that output, so it shows the graph as it is."""
-    from apps.graph_cmd import mermaid
-    from blimp_core.recording import read_graph
+    from apps.cli.graph_cmd import mermaid
+    from blimp_core.bus.rundir import read_graph
     from conftest import ROOT
 
     _, _, out = waypoints_run
@@ -134,7 +134,7 @@ def test_report_of_the_run_opens_in_headless_chromium_with_every_figure(waypoint
 
 def test_the_flight_equals_the_in_process_flight(waypoints_run):
     """The waypoints over the seven processes are the waypoints scenario flown by the same graph of nodes
-    in one process (apps/inprocess.py), to the bit (its whole truth.csv byte for byte is
+    in one process (apps/cli/inprocess.py), to the bit (its whole truth.csv byte for byte is
     test_the_graph_in_one_process_flies_the_flight_of_the_processes; that the same seed gives the same
     flight is test_two_sims_at_once_...: two flights at once, each on its own router, equal)."""
     iso, result, out = waypoints_run
@@ -199,11 +199,11 @@ def test_operator_commands_and_status_on_a_running_stack(iso):
     import sys
     import threading
 
-    from blimp_core import messages as m
+    from blimp_core.base import messages as m
     from conftest import ROOT, wait_for
 
     out = open(iso.tmp / "launch.out", "w")
-    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli", "launch", "deploy/sim.toml", "--out",
+    launcher = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "launch", "deploy/sim.toml", "--out",
                                  str(iso.tmp / "run"), *iso.sets('sequencer.mission="deploy/missions/hold.toml"')],
                                 cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
     session = iso.session("deploy/sim.toml")
@@ -353,7 +353,7 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
     config.write_text((MISSIONS.parent / "sim.toml").read_text().replace(
         'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{free_port()}"]'))
     # b as every node followed blimp/clock before issue 21's data-driven nodes: the same flight, to the bit
-    runs = [subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--config", str(config), "--mission", str(mission),
+    runs = [subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--config", str(config), "--mission", str(mission),
                               "--out", str(tmp_path / name), *sets], cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True)
             for name, sets in (("a", []), ("b", ["--set", "time.data_driven=false"]))]
@@ -376,13 +376,13 @@ def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
     # the same seed, the same flight to the bit, data-driven or clocked: truth.csv byte for byte, and every
     # sample log sample for sample (but the answer to the last pose, which the chain may still send as the
     # simulator stops, and the failsafe's periodic status, sent each wall second)
-    from blimp_core.messages import FailsafeStatus
+    from blimp_core.base.messages import FailsafeStatus
 
     assert (tmp_path / "a" / "truth.csv").read_bytes() == (tmp_path / "b" / "truth.csv").read_bytes()
     logs = sorted(p.name for p in (tmp_path / "a" / "samples").glob("*.msgpack"))
     assert len(logs) >= 6 and logs == sorted(p.name for p in (tmp_path / "b" / "samples").glob("*.msgpack"))
     for log in logs:
-        a, b = (recording.read_sample_log(tmp_path / name / "samples" / log) for name in ("a", "b"))
+        a, b = (rundir.read_sample_log(tmp_path / name / "samples" / log) for name in ("a", "b"))
         if log.endswith(".failsafe.msgpack"):
             a, b = ([s for s in x if FailsafeStatus.decode(s).why != "periodic"] for x in (a, b))
         assert abs(len(a) - len(b)) <= 1 and a[:min(len(a), len(b))] == b[:min(len(a), len(b))], log
@@ -431,7 +431,7 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
     mission = iso.tmp / "up.toml"  # ~10 s of flight, watched at real time
     mission.write_text('[mission]\nname = "up"\n[[waypoint]]\nname = "U"\nposition = [0.05, 0.0, 1.8]\n'
                        'threshold = 0.1\nhold = 4.0\n')
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--web", "--mission", str(mission), "--out",
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--web", "--mission", str(mission), "--out",
                             str(iso.tmp / "run"), *iso.sets()], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     lines = []
@@ -495,7 +495,7 @@ def _sim_until(iso, run: str, t: float, **popen):
 
     from conftest import ROOT
 
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(iso.tmp / run), *iso.sets()],
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--out", str(iso.tmp / run), *iso.sets()],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
     lines = []
     while True:

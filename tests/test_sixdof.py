@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from blimp_core import params as P
-from blimp_core.disturbances import parse_disturbances
-from blimp_core.sixdof import (SixDofPlant, coriolis_force, coriolis_matrix, damping_matrix, equivalent_nominal,
+from blimp_core.models import params as P
+from blimp_core.models.disturbances import parse_disturbances
+from blimp_core.models.sixdof import (SixDofPlant, coriolis_force, coriolis_matrix, damping_matrix, equivalent_nominal,
                                euler_rate_matrix, lamb_k_factors, restoring_forces, rotation_body_to_ned)
 
 V2 = P.V2_PHYSICAL

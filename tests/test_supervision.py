@@ -16,8 +16,8 @@ import sys
 import pytest
 
 from apps.radio_bridge import FAILSAFE_TICK
-from blimp_core import recording
-from blimp_core.messages import AltitudeCommand, Clock, FailsafeStatus, Motors, PlanarCommand
+from blimp_core.bus import recording, rundir
+from blimp_core.base.messages import AltitudeCommand, Clock, FailsafeStatus, Motors, PlanarCommand
 from conftest import ROOT, Isolation, blimp, health, wait_for
 
 pytestmark = pytest.mark.timeout(600)
@@ -46,7 +46,7 @@ def supervised_run(tmp_path_factory):
     iso = Isolation(tmp)
     run = tmp / "run"
     # the blimp's XBee in transparent mode: the payloads in their own envelope on the board's UART
-    sim = subprocess.Popen([sys.executable, "-m", "apps.cli", "sim", "--out", str(run),
+    sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--out", str(run),
                             *iso.sets('sim.board_xbee="transparent"')], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     session = iso.session("deploy/sim.toml")
@@ -105,7 +105,7 @@ def test_the_mission_completes_with_every_process_killed_once(supervised_run):
 
 def failsafe_transitions(run) -> list[FailsafeStatus]:
     """The radio bridge's failsafe transitions, as its sample log has them (stamps on its clock)."""
-    logged = recording.read_sample_log(recording.sample_log_path(run, "v1", "failsafe"))
+    logged = rundir.read_sample_log(rundir.sample_log_path(run, "v1", "failsafe"))
     return [s for s in map(FailsafeStatus.decode, logged) if s.why != "periodic"]
 
 

@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from blimp_core.timing import FixedRate, RateLoop, SimClock, WallClock
+from blimp_core.base.timing import FixedRate, RateLoop, SimClock, WallClock
 from conftest import ROOT
 
 
@@ -81,7 +81,7 @@ def test_nothing_else_reads_the_wall_clock():
     offenders = []
     for folder in ("blimp_core", "apps"):
         for path in (ROOT / folder).rglob("*.py"):
-            if path.name == "timing.py" and path.parent.name == "blimp_core":
+            if path == ROOT / "blimp_core" / "base" / "timing.py":
                 continue
             for n, line in enumerate(path.read_text().splitlines(), 1):
                 if WALL_READS.search(line):

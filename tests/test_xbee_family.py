@@ -19,13 +19,13 @@ from digi.xbee.models.status import TransmitStatus
 from digi.xbee.packets.base import XBeePacket
 from digi.xbee.packets.raw import RX64Packet, TX64Packet, TXStatusPacket
 
-from apps.board_emulator import BoardEmulator
-from apps.serial_link import open_failure
-from blimp_core import radio
-from blimp_core.board import Board
-from blimp_core.messages import AltitudeCommand, PlanarCommand
-from blimp_core.radio import MotorPayload, XBeeMode
-from blimp_core.xbee_link import BOARD64, HOST64, XBeeLink
+from apps.sim.board_emulator import BoardEmulator
+from blimp_core.hw.serial_link import open_failure
+from blimp_core.hw import radio
+from blimp_core.hw.board import Board
+from blimp_core.base.messages import AltitudeCommand, PlanarCommand
+from blimp_core.hw.radio import MotorPayload, XBeeMode
+from blimp_core.hw.xbee_link import BOARD64, HOST64, XBeeLink
 from conftest import ROOT, LabBridge, blimp, health, wait_for
 
 pytestmark = pytest.mark.timeout(120)

@@ -1,0 +1,565 @@
+"""`blimp report RUN_DIR [-o DIR]`: a run as the thesis shows a flight - PNG figures and one HTML page
+(index.html): altitude z against z_ref, Q against its reference, the disturbance estimates, the
+commands and motors, the 3D path of Q with the waypoints, the arrival and failsafe tables.
+`blimp report RUN_DIR RUN_DIR ... [-o DIR]`: several runs side by side (another gain, compensation
+off, a lab flight against its simulation): per vehicle a table line each (outcome, arrivals, tracking
+errors, time out of armed), the tracking errors over time and the paths drawn over one another.
+`blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
+in-process scenarios, with and without disturbance compensation, and the differentiators of 3.3.4.
+
+A run is read from its sample logs ([recording] samples; state is needed, the others add their
+figures), mission-<v>.json (the sequencer's arrivals and waypoints), launch.json, summary.json and
+truth*.csv (the simulator's, drawn where present): the same on simulated and on real flights."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from blimp_core.bus import rundir
+from blimp_core.analysis import report, scenarios
+from blimp_core.analysis import figures
+from blimp_core.base import topics
+from blimp_core.base.messages import attack_counts
+from blimp_core.gnc.planar import Q_DISTANCE
+from blimp_core.bus.rundir import SAMPLES_DIR, SampleLogError, cut_short, read_topic, sample_log_path
+
+LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE)
+
+
+class ReportError(ValueError):
+    pass
+
+
+def pyplot():
+    try:
+        return figures.pyplot("blimp report")
+    except figures.NoMatplotlib as err:
+        raise ReportError(str(err)) from None
+
+
+def load_logs(run: Path, vehicle: str) -> dict[str, list]:
+    """The decoded sample logs of one vehicle (a log not written is absent from the result)."""
+    out = {}
+    for rel in LOGS:
+        if sample_log_path(run, vehicle, rel).exists():
+            try:
+                out[rel] = read_topic(run, vehicle, rel)
+            except SampleLogError as err:
+                raise ReportError(str(err)) from None
+    if not out.get(topics.STATE):
+        raise ReportError(f"{sample_log_path(run, vehicle, topics.STATE)}: no states of {vehicle} (the run needs "
+                          f"[recording] samples with \"state\", the default since blimp report exists)")
+    return out
+
+
+def vehicles_of(run: Path) -> list[str]:
+    """The vehicles with a state log, by name."""
+    found = sorted(p.name.split(".")[0] for p in (run / SAMPLES_DIR).glob("*.state.msgpack"))
+    if not found:
+        raise ReportError(f"{run}: no sample logs of states in {run / SAMPLES_DIR} (a run of blimp sim or blimp "
+                          f"launch with [recording] samples including \"state\")")
+    return found
+
+
+def read_json(path: Path, unread: list[str] | None = None) -> dict:
+    """A run's JSON file (launch, summary, a vehicle's progress) as a map; {} when the run has none, and
+    when it is not whole JSON (written as the run was stopped: issue 19, a half-written summary.json
+    blocked the whole report while a missing one was accepted), said in `unread`."""
+    if not path.exists():
+        return {}
+    try:
+        content = json.loads(path.read_text())
+    except ValueError as err:
+        if unread is None:
+            raise ReportError(f"{path}: not JSON ({err})") from None
+        unread.append(f"{path.name}: not whole JSON ({err}; written as the run was stopped?): reported without it")
+        return {}
+    if not isinstance(content, dict):
+        raise ReportError(f"{path}: a JSON {type(content).__name__}, not the map blimp writes there")
+    return content
+
+
+def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] | None:
+    """The simulator's true pose of the vehicle (truth-<v>.csv when it flew several, else truth.csv)."""
+    path = rundir.truth_path(run, vehicle, 2)
+    if not path.exists():
+        path = rundir.truth_path(run, vehicle, 1)
+        if not (single and path.exists()):
+            return None
+    truth = {k: np.array(v) for k, v in rundir.read_truth(path).items()}
+    truth["s"] = truth["x"] + Q_DISTANCE * np.cos(truth["psi"])
+    truth["r"] = truth["y"] + Q_DISTANCE * np.sin(truth["psi"])
+    return truth
+
+
+def _marks(axes, transitions: list[dict]) -> None:
+    """The failsafe's transitions as vertical lines on every panel (red: to zero or latched)."""
+    for tr in transitions:
+        for ax in axes:
+            ax.axvline(tr["time"], color="red" if tr["to"] in ("zero", "latched") else "orange", lw=0.8, alpha=0.6)
+
+
+def _phases(axes, spans: list[tuple[float, float, str]]) -> None:
+    """The near-point phases (set-point modes turn, return, yaw) shaded on every panel, labelled once."""
+    labelled = set()
+    for start, end, mode in spans:
+        if mode in report.NEAR_POINT_MODES:
+            color, label = report.NEAR_POINT_MODES[mode]
+            for ax in axes:
+                ax.axvspan(start, end, color=color, alpha=0.12, lw=0,
+                           label=label if ax is axes[0] and mode not in labelled else None)
+            labelled.add(mode)
+
+
+def _write(plt, fig, path: Path, title: str) -> None:
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _save(plt, fig, axes, path: Path, title: str) -> None:
+    """A figure of panels over time: legends, grids, the time axis, written."""
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t (s)")
+    _write(plt, fig, path, title)
+
+
+def _from_above(plt, top, waypoints: list[dict]) -> None:
+    """The waypoints and their arrival thresholds on a view of the plane from above, its axes set."""
+    for w in waypoints:
+        x, y, _ = w["position"]
+        top.plot([x], [y], "r.", ms=8)
+        top.annotate(w["name"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        if w.get("threshold"):
+            top.add_patch(plt.Circle((x, y), w["threshold"], fill=False, color="red", lw=0.6))
+    top.set_xlabel("s (m)")
+    top.set_ylabel("r (m)")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(alpha=0.3)
+    top.legend(loc="best", fontsize=8)
+
+
+def tracked(logs: dict, t0: float):
+    """The measured states, the set points (None when not recorded) and the errors between them."""
+    st = report.columns([s for s in logs[topics.STATE] if not s.stale], ("pose_seq", "z", "s", "r"))
+    st["t"] = st["t"] - t0
+    sp = report.setpoint_columns(logs[topics.SETPOINT]) if logs.get(topics.SETPOINT) else None
+    if sp is None:
+        return st, None, None
+    sp["t"] = sp["t"] - t0
+    return st, sp, report.tracking_errors(st, sp)
+
+
+def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: list[dict],
+                 transitions: list[dict], t0: float) -> list[report.Figure]:
+    """The figures of one vehicle, drawn into out/<v>-*.png."""
+    st, sp, err = series
+    spans = []
+    if sp is not None:
+        ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
+        spans = report.mode_spans(sp["t"], sp["mode"])
+    figures = []
+
+    def save(fig, axes, what: str, title: str, caption: str) -> None:
+        """The near-point phases shaded and the failsafe's transitions marked, out/<v>-<what>.png written
+        and listed for the page."""
+        _phases(axes, spans)
+        _marks(axes, transitions)
+        path = out / f"{v}-{what}.png"
+        _save(plt, fig, axes, path, f"{v}: {title}")
+        figures.append(report.Figure(path.name, f"{v}: {caption}"))
+
+    panels = 1 if sp is None else 2
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 3 * panels + 0.5), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    axes[0].plot(st["t"], st["z"], label="z (measured)")
+    if truth is not None:
+        axes[0].plot(truth["t"] - t0, truth["z"], lw=0.8, alpha=0.7, label="z (true)")
+    axes[0].set_ylabel("altitude (m)")
+    if sp is not None:
+        axes[0].plot(sp["t"], ref["z"], "--", label="z_ref")
+        axes[1].plot(err["t"], 100 * err["z"], label="z - z_ref")
+        axes[1].set_ylabel("error (cm)")
+    save(fig, axes, "altitude", "altitude z and its reference",
+         "altitude z (measured, and true where simulated) against z_ref; the tracking error (as Figures 5.12 "
+         "and 5.14)")
+
+    panels = 2 if sp is None else 3
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 2.7 * panels), sharex=True)
+    for ax, name in zip(axes, ("s", "r")):
+        ax.plot(st["t"], st[name], label=f"{name} (measured)")
+        if truth is not None:
+            ax.plot(truth["t"] - t0, truth[name], lw=0.8, alpha=0.7, label=f"{name} (true)")
+        if sp is not None:
+            ax.plot(sp["t"], ref[name], "--", label=f"{name}_ref")
+        ax.set_ylabel(f"Q {name} (m)")
+    if sp is not None:
+        axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
+        axes[2].set_ylabel("error (cm)")
+    save(fig, axes, "planar", "the point Q and its reference",
+         "Q = (s, r) against its reference, and the planar distance between them (as Figure 5.16); shaded, "
+         "the near-point phases: turn (green), return after a push (orange), yaw hold (blue)")
+
+    alt, pl = logs.get(topics.CMD_ALTITUDE), logs.get(topics.CMD_PLANAR)
+    if alt or pl:
+        a = report.columns(alt or [], ("u_z", "d_z_hat", "d_z_pred"))
+        p = report.columns(pl or [], ("u", "v_spin", "d_s_hat", "d_r_hat", "d_psi_hat"))
+        a["t"], p["t"] = a["t"] - t0, p["t"] - t0
+        fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        axes[0].plot(a["t"], a["d_z_hat"], label="d_z_hat")
+        axes[0].plot(a["t"], a["d_z_pred"], alpha=0.7, label="d_z_hat(t + tau)")
+        axes[0].set_ylabel("altitude")
+        axes[1].plot(p["t"], p["d_s_hat"], label="d_s_hat")
+        axes[1].plot(p["t"], p["d_r_hat"], label="d_r_hat")
+        axes[1].set_ylabel("planar (m/s^2)")
+        axes[2].plot(p["t"], p["d_psi_hat"], label="d_psi_hat")
+        axes[2].set_ylabel("yaw (rad/s^2)")
+        save(fig, axes, "disturbances", "disturbance estimates",
+             "the controllers' disturbance estimates (as Figures 5.15 and 5.17)")
+
+        motors = logs.get(topics.MOTORS)
+        fig, axes = plt.subplots(3 if motors else 2, 1, figsize=(9, 8 if motors else 6), sharex=True)
+        axes[0].plot(a["t"], a["u_z"], label="u_z")
+        axes[0].set_ylabel("altitude command")
+        axes[1].plot(p["t"], p["u"], label="u")
+        axes[1].plot(p["t"], p["v_spin"], label="v (spin)")
+        axes[1].set_ylabel("planar commands")
+        if motors:
+            t = np.array([m.stamp for m in motors]) - t0
+            m = np.array([m.commands for m in motors], dtype=float)
+            for i in range(4):
+                axes[2].plot(t, m[:, i], lw=0.8, label=f"M{i + 1}")
+            axes[2].set_ylabel("motors sent")
+        save(fig, axes, "commands", "commands",
+             "the controllers' commands and the four motor commands the radio bridge sent (as Figure 5.13; red "
+             "lines: the failsafe zeroed the motors)")
+
+    fig = plt.figure(figsize=(11, 5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
+    ax3.plot(st["s"], st["r"], st["z"], lw=1.0, label="Q (measured)")
+    top.plot(st["s"], st["r"], lw=1.0, label="Q (measured)")
+    if len(st["t"]):
+        ax3.scatter([st["s"][0]], [st["r"][0]], [st["z"][0]], marker="^", color="k", label="start")
+        top.plot([st["s"][0]], [st["r"][0]], "k^", label="start")
+    for w in waypoints:
+        x, y, z = w["position"]
+        ax3.scatter([x], [y], [z], color="red", s=25)
+        ax3.text(x, y, z, " " + w["name"], fontsize=8)
+    ax3.set_xlabel("s (m)")
+    ax3.set_ylabel("r (m)")
+    ax3.set_zlabel("z (m)")
+    _from_above(plt, top, waypoints)
+    path = out / f"{v}-path.png"
+    _write(plt, fig, path, f"{v}: path of Q with the waypoints ({len(waypoints)})")
+    figures.append(report.Figure(path.name, f"{v}: the path of Q in 3D and seen from above, with the mission's "
+                                 "waypoints and their arrival thresholds (as Figure 5.18)"))
+    return figures
+
+
+def bad_progress(path: Path, err: Exception) -> ReportError:
+    return ReportError(f"{path}: not a progress file of the sequencer ({type(err).__name__}: {err})")
+
+
+def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
+    logs = load_logs(run, v)
+    progress_path = rundir.progress_path(run, v)
+    unread: list[str] = []
+    progress = read_json(progress_path, unread)
+    t0 = logs[topics.STATE][0].stamp  # simulated runs start at 0; real ones on the lab's clock
+    transitions = report.failsafe_transitions(logs.get(topics.FAILSAFE, []), t0)
+    truth = read_truth(run, v, single)
+    sv = summary.get("vehicles", {}).get(v)
+    states = logs[topics.STATE]
+    flown = (f"{progress.get('mission', '?')}: {progress.get('state', '?')}"
+             + (", completed" if progress.get("completed") else "")
+             if progress else "no mission (no mission-<v>.json: not run by the sequencer)")
+    facts = [("mission", flown),
+             ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
+             ("sample logs", ", ".join(sorted(logs)))]
+    missing = [rel for rel in LOGS if rel not in logs]
+    notes = [f"Not recorded in this run, so not drawn: {', '.join(missing)} ([recording] samples)."] if missing else []
+    for rel in logs:
+        path = sample_log_path(run, v, rel)
+        extra = cut_short(path)
+        if extra:
+            notes.append(f"{path.name}: read up to its last whole sample ({len(logs[rel])}); the {extra} bytes "
+                         "after it are a sample cut short (a process stopped while writing it)")
+    notes += unread
+    try:
+        arrivals = report.arrival_rows(progress, sv, t0)
+        waypoints = report.mission_waypoints(progress)
+    except (KeyError, TypeError, ValueError) as err:
+        raise bad_progress(progress_path, err) from None
+    tables = [
+        report.Table("Arrivals", ("waypoint", "target (m)", "time (s)", "error measured (m)", "error true (m)",
+                                  "yaw when left (rad)"),
+                     [(a["waypoint"], a["target"], a["time"], a["error"], a["error_true"], a["yaw_when_left"])
+                      for a in arrivals], empty="no waypoint reached"),
+        report.Table("Failsafe transitions", ("time (s)", "from", "to", "triggers", "why"),
+                     [(f["time"], f["from"], f["to"], f["triggers"], f["why"]) for f in transitions],
+                     empty="none (armed throughout)"),
+    ]
+    series = tracked(logs, t0)
+    if series[2] is not None:
+        tables.insert(0, report.Table("Tracking while flying (cm)", ("error", "RMS", "largest"),
+                                      report.tracking_rows(series[2])))
+        sp = series[1]
+        tables.insert(1, report.Table("Set-point modes (the near-point phases shaded on the figures)",
+                                      ("mode", "time (s)", "entered"),
+                                      report.time_in_modes(report.mode_spans(sp["t"], sp["mode"]))))
+    not_armed = report.time_not_armed(transitions, states[-1].stamp - t0)
+    facts.append(("failsafe", f"{len(transitions)} transitions, {not_armed:.2f} s out of armed"))
+    figures = draw_vehicle(plt, out, v, logs, series, truth, waypoints, transitions, t0)
+    return report.Section(f"Vehicle {v}", facts, tables, figures, notes)
+
+
+def run_report(run_dir: str, out_dir: str | None) -> Path:
+    """Write the report of a run; the page's path."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ReportError(f"{run}: no such run directory")
+    vehicles = vehicles_of(run)
+    out = Path(out_dir) if out_dir else run / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    plt = pyplot()
+    recovered = recover_run(run)
+    unread: list[str] = []
+    launch, summary = read_json(run / rundir.LAUNCH, unread), read_json(run / rundir.SUMMARY, unread)
+    facts = [("run", str(run)), ("deployment", launch.get("deployment", "-")), ("config", launch.get("config", "-")),
+             ("overrides", " ".join(launch.get("overrides", [])) or "none")]
+    if summary:
+        what = f"experiment {summary['experiment']}" if "experiment" in summary else "mission"
+        facts.append(("result", f"{what} completed" if summary.get("completed") else f"{what} NOT completed"))
+        if summary.get("ended") not in (None, "completed"):  # interrupted, killed, failed: said with its code
+            code = summary.get("exit_code")
+            facts.append(("ended", f"{summary['ended']}" + (f" (exit {code})" if code is not None else "")))
+    facts += [("recovered", line) for line in recovered]
+    if "simulated_s" in summary:
+        facts.append(("simulated", f"{summary['simulated_s']:.1f} s in {summary['wall_s']:.1f} s of wall time, "
+                                   f"{summary['lockstep_timeouts']} lockstep timeouts"))
+    sections = [vehicle_section(plt, run, out, v, len(vehicles) == 1, summary) for v in vehicles]
+    if (run / rundir.EXPERIMENT_ROWS).exists():
+        sections.insert(0, identification_section(plt, run, out))
+    facts.append(("attacks", security_line(run)))
+    facts += [("not read", line) for line in unread]
+    page = out / "index.html"
+    page.write_text(report.page(f"blimp report: {run.name}", facts, sections))
+    return page
+
+
+def recover_run(run: Path) -> list[str]:
+    """A killed run made whole first (apps/cli/recover.py), each line also said on the terminal."""
+    from apps.cli.recover import RecoverError, recover
+
+    try:
+        said = recover(run)
+    except RecoverError:
+        return []  # not a run of ours: reported as it is
+    for line in said:
+        print(f"blimp report: {line}")
+    return said
+
+
+def identification_section(plt, run: Path, out: Path) -> report.Section:
+    """What `blimp identify` makes of an experiment's record: the parameters with their intervals, each
+    run's fit and its held-out error, and the figure of measured against model (thesis Figure 2.7)."""
+    from apps.cli.identify_cmd import EXPERIMENT_OF, IdentifyError, fit, plot, read_record, summary_tables
+
+    try:
+        rows, meta = read_record(run, 0)
+    except IdentifyError as err:
+        raise ReportError(str(err)) from None
+    kind = {experiment: k for k, experiment in EXPERIMENT_OF.items()}.get(meta.get("kind"))
+    if kind is None:
+        raise ReportError(f"{run / 'experiment.json'}: kind {meta.get('kind')!r} is not an experiment of "
+                          f"blimp identify ({', '.join(EXPERIMENT_OF.values())})")
+    try:
+        tables, text, r = fit(kind, rows, [meta])
+    except (IdentifyError, ValueError) as err:
+        return report.Section("Identification", notes=[f"The record does not fit: {err}"])
+    facts = [("fitted", f"blimp identify {kind} {run}")]
+    if kind == "altitude":
+        facts.append(("the motors", r.structure()))
+    notes = [line.strip() for line in text.splitlines() if "POORLY DETERMINED" in line]
+    (figure,) = plot(kind, rows, r, out)
+    return report.Section("Identification (thesis 2.6)", facts,
+                          [report.Table(*t) for t in summary_tables(kind, r)],
+                          [report.Figure(figure.name, f"{kind}: measured against the model, per run, with the residual")],
+                          notes)
+
+
+def security_line(run: Path) -> str:
+    """What the run's nodes counted of attacks (their last health, health/*.json), e.g. "router:
+    tls_refused 312, connection_flood 3"; "none seen" when nothing was counted."""
+    seen = []
+    for path in sorted((run / "health").glob("*.json")):
+        health = read_json(path)
+        counted = attack_counts(health.get("events", {}))
+        if counted:
+            seen.append(f"{health.get('node', path.stem)}: {', '.join(f'{name} {n}' for name, n in counted)}")
+    return "; ".join(seen) or "none seen (refused TLS links, radio handshakes, frames refused by the board)"
+
+
+def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Section:
+    """Vehicle v in each run: a line of the table each, the errors over time and the paths overlaid."""
+    rows, flights, notes = [], [], []
+    for i, run in enumerate(runs, 1):
+        logs = load_logs(run, v)
+        t0 = logs[topics.STATE][0].stamp
+        st, _, err = tracked(logs, t0)
+        transitions = report.failsafe_transitions(logs.get(topics.FAILSAFE, []), t0)
+        rows.append(report.comparison_row(str(i), read_json(rundir.progress_path(run, v)), err, transitions,
+                                          logs[topics.STATE][-1].stamp - t0))
+        flights.append((f"run {i}", st, err))
+        if err is None:
+            notes.append(f"Run {i} recorded no set points of {v}: no tracking errors ([recording] samples).")
+    table = report.Table(f"{v} in each run (tracking while flying)", report.COMPARISON_HEADER, rows)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for label, _, err in flights:
+        if err is not None:
+            axes[0].plot(err["t"], 100 * err["z"], lw=0.9, label=label)
+            axes[1].plot(err["t"], 100 * err["q"], lw=0.9, label=label)
+    axes[0].set_ylabel("z - z_ref (cm)")
+    axes[1].set_ylabel("|Q - Q_ref| (cm)")
+    errors = out / f"{v}-errors.png"
+    _save(plt, fig, axes, errors, f"{v}: tracking errors, run by run")
+    fig, top = plt.subplots(figsize=(7, 6))
+    for label, st, _ in flights:
+        top.plot(st["s"], st["r"], lw=0.9, label=label)
+    progress_path = rundir.progress_path(runs[0], v)
+    try:
+        waypoints = report.mission_waypoints(read_json(progress_path))
+    except (KeyError, TypeError, ValueError) as err:
+        raise bad_progress(progress_path, err) from None
+    _from_above(plt, top, waypoints)
+    paths = out / f"{v}-paths.png"
+    _write(plt, fig, paths, f"{v}: path of Q seen from above, run by run (waypoints of run 1)")
+    figures = [report.Figure(errors.name, f"{v}: z - z_ref and the planar distance |Q - Q_ref| of each run"),
+               report.Figure(paths.name, f"{v}: the path of Q of each run, from above")]
+    return report.Section(f"Vehicle {v}", [], [table], figures, notes)
+
+
+def compare_report(run_dirs: list[str], out_dir: str | None) -> Path:
+    """Write the comparison of several runs (the vehicles that flew in all of them); the page's path."""
+    runs = [Path(d) for d in run_dirs]
+    for run in runs:
+        if not run.is_dir():
+            raise ReportError(f"{run}: no such run directory")
+    if len({run.resolve() for run in runs}) < len(runs):
+        raise ReportError("a run directory is given twice: compare different runs")
+    flown = {run: vehicles_of(run) for run in runs}
+    common = sorted(set.intersection(*(set(v) for v in flown.values())))
+    if not common:
+        raise ReportError("no vehicle flew in every run (" + "; ".join(f"{run}: {', '.join(v)}"
+                                                                        for run, v in flown.items()) + ")")
+    out = Path(out_dir or "runs/comparison")
+    out.mkdir(parents=True, exist_ok=True)
+    plt = pyplot()
+    facts = []
+    for i, run in enumerate(runs, 1):
+        overrides = " ".join(read_json(run / rundir.LAUNCH).get("overrides", [])) or "none"
+        facts.append((f"run {i}", f"{run} (overrides: {overrides})"))
+    sections = [comparison_section(plt, runs, out, v) for v in common]
+    page = out / "index.html"
+    page.write_text(report.page(f"blimp report: {len(runs)} runs compared", facts, sections))
+    return page
+
+
+# ---------------------------------------------------------------- the thesis figures (chapters 3 and 4)
+
+COMPARISON = "differentiators"  # 3.3.4, Figures 3.1-3.2: not a closed loop, drawn once
+THESIS_FIGURES = {  # scenario: (thesis section, the figures it reproduces)
+    "altitude-1": ("3.5.2, d_z = 5", "3.4-3.8"),
+    "altitude-2": ("3.5.3, d_z 5 -> -10 at 100 s", "3.9-3.11"),
+    "altitude-3": ("3.5.4, d_z = 2 + 8 sin 0.1t", "3.12-3.13"),
+    "planar-1": ("4.5.2.1, wind steps at 50/100 s", "4.3-4.6"),
+    "planar-2": ("4.5.2.2, switching sines", "4.7-4.9"),
+    "planar-3": ("4.5.2.3, as 2 on the mismatched plant", "4.10-4.12"),
+    "tracking": ("4.5.3, cubic to (-2, 2) m at 30 s", "4.13-4.14"),
+}
+
+
+def differentiator_section(out: Path) -> tuple[report.Table, report.Figure]:
+    data = scenarios.differentiator_comparison()
+    path = out / f"{COMPARISON}.png"
+    scenarios.plot_differentiators(data, path, "3.3.4: HG, HOSM and HOMD on a noisy step response (25 dB SNR)")
+    errors = scenarios.differentiator_errors(data)
+    print("  differentiators: RMS velocity error " + ", ".join(f"{n} {100 * e[1]:.2f} cm/s" for n, e in errors.items()))
+    table = report.Table("3.3.4: RMS error after 5 s of the three differentiators, same gains (5, 10, 5)",
+                         ("differentiator", "altitude (cm)", "velocity (cm/s)"),
+                         [(n, 100 * ez, 100 * ev) for n, (ez, ev) in errors.items()])
+    return table, report.Figure(path.name, "3.3.4: altitude and velocity estimated by HG, HOSM and HOMD from the "
+                                           "same noisy measurement (thesis Figures 3.1-3.2)")
+
+
+def scenario_report(names: list[str], out_dir: str | None) -> Path:
+    """Run each scenario with and without compensation, draw both, write the page; its path."""
+    from dataclasses import replace
+
+    unknown = [n for n in names if n not in THESIS_FIGURES and n != COMPARISON]
+    if unknown:
+        raise ReportError(f"unknown scenario {', '.join(unknown)} for --scenarios (known: {COMPARISON}, "
+                          f"{', '.join(THESIS_FIGURES)})")
+    names = names or [COMPARISON, *THESIS_FIGURES]
+    out = Path(out_dir or "runs/scenarios-report")
+    out.mkdir(parents=True, exist_ok=True)
+    pyplot()
+    tables, rows_of_table, figures = [], [], []
+    if COMPARISON in names:
+        table, figure = differentiator_section(out)
+        tables.append(table)
+        figures.append(figure)
+    for name in (n for n in names if n in THESIS_FIGURES):
+        spec = scenarios.NAMED[name]
+        section, thesis = THESIS_FIGURES[name]
+        results = []
+        for comp in (True, False):
+            rows, _ = scenarios.run(replace(spec, compensation=comp))
+            path = out / f"{name}{'' if comp else '-without'}.png"
+            plot = scenarios.plot_altitude if isinstance(spec, scenarios.AltitudeScenario) else scenarios.plot_planar
+            plot(rows, path, f"{name} ({'with' if comp else 'without'} disturbance compensation)")
+            figures.append(report.Figure(path.name, f"{name}, {section}, {'with' if comp else 'without'} "
+                                         f"disturbance compensation (thesis Figures {thesis})"))
+            results.append(scenarios.settled_error(spec, rows))
+        rows_of_table.append((name, section, thesis, 100 * results[0], 100 * results[1]))
+        print(f"  {name}: {100 * results[0]:.2f} cm with compensation, {100 * results[1]:.2f} cm without")
+    if rows_of_table:
+        tables.append(report.Table("Largest error over the last 50 s (cm): |z - z_ref| for altitude, |Q - Q_ref| "
+                                   "for planar", ("scenario", "thesis", "figures", "with compensation", "without"),
+                                   rows_of_table))
+    section = report.Section("Chapters 3 and 4", tables=tables, figures=figures)
+    page = out / "index.html"
+    page.write_text(report.page("blimp report: the thesis's simulations", [("scenarios", ", ".join(names))], [section]))
+    return page
+
+
+def main(args) -> int:
+    try:
+        if args.scenarios is not None:
+            if args.run_dir:
+                raise ReportError("give a RUN_DIR or --scenarios, not both")
+            page = scenario_report(args.scenarios, args.out)
+        elif len(args.run_dir) > 1:
+            page = compare_report(args.run_dir, args.out)
+        elif args.run_dir:
+            page = run_report(args.run_dir[0], args.out)
+        else:
+            raise ReportError("give a RUN_DIR (e.g. the runs/<time>-sim of blimp sim) or --scenarios")
+    except (ReportError, scenarios.ScenarioError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"report: {page} ({page.read_text().count('<img ')} figures); open it in a browser")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit("run it as: blimp report RUN_DIR | blimp report --scenarios")

@@ -1,0 +1,572 @@
+"""In-process closed loops reproducing the thesis's simulations, as data.
+
+A scenario file (`blimp scenario --file F.toml`) gives everything; the named scenarios are the same
+data, written here:
+
+    [scenario]
+    kind = "altitude"           # the chain under test: altitude | planar | flight
+    vehicle = "prototype"        # the nominal model the controller uses: prototype | v2
+    plant = "prototype-real"     # the "real system": prototype | prototype-real | v2
+    delay = {mean = 0.6, amplitude = 0.2, omega = 1.0}    # tau_r(t); default: the vehicle's tau_nom
+    rate = 10.0                  # Hz
+    duration = 200.0             # s
+    z0 = 0.0                     # m, start (on the floor)
+    z_ref = 2.0                  # m
+    controller = "thesis"        # thesis | integral
+    compensation = true
+    noise_std = 0.0              # m, white measurement noise
+    sensor = "ideal"             # ideal | ultrasonic: the EZ1's whole inches (6 at least) and the board's PWM
+    disturbance_scale = 1.0      # the d_z differentiator's speed, as [controllers] altitude_disturbance_scale;
+                                 # "auto": chosen from noise_std (and the sensor's) and the rate
+    seed = 0
+    [disturbance]
+    d_z = [{type = "constant", value = 5.0}]
+
+kind = "planar" takes vehicle, plant (v2 | v2-real), rate, duration, start = [s, r, psi],
+target = [s, r], trajectory_end (s: a cubic (4.19) to the target), compensation; disturbances
+d_x, d_y, d_psi. kind = "flight" (the composed controller on the 6-DOF plant) takes mission (a file
+of deploy/missions/ or a path), start = [x, y, z, yaw], duration, rate, mocap_noise, seed;
+disturbances force_x/y/z, torque_z, buoyancy; push_directions = N (with push, push_time, push_duration)
+makes it a push sweep, one flight per direction (scenarios/push-sweep.toml).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, IntegralController
+from blimp_core.analysis.figures import NoMatplotlib, pyplot
+from blimp_core.base.config import read_toml
+from blimp_core.models.disturbances import Disturbances, parse_disturbances
+from blimp_core.gnc.failsafe import FailsafeConfig
+from blimp_core.gnc.flight import disturbance_scaled
+from blimp_core.models.nominal import AltitudePlant
+from blimp_core.models.params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
+
+ALTITUDE_COLUMNS = ("t", "z", "z_ref", "z_dot_hat", "sigma", "sigma_hat", "d_z", "d_z_hat", "d_z_pred", "u_z")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run (names the key)."""
+
+
+@dataclass
+class AltitudeScenario:
+    name: str
+    vehicle: str = "prototype"
+    plant: str = "prototype-real"
+    delay: DelaySpec | None = PROTOTYPE_REAL_DELAY
+    rate: float = 10.0
+    duration: float = 200.0
+    z0: float = 0.0
+    z_ref: float = 2.0
+    controller: str = "thesis"
+    compensation: bool = True
+    noise_std: float = 0.0
+    sensor: str = "ideal"
+    seed: int = 0
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    gains: AltitudeGains = field(default_factory=AltitudeGains)
+
+
+# The thesis's altitude disturbances, as [disturbance] tables (a deployment's [sim] disturbance takes them
+# too: tests/test_prototype.py flies them through the prototype's lab path)
+ALTITUDE_DISTURBANCES = {
+    "altitude-1": {"d_z": [{"type": "constant", "value": 5.0}]},  # 3.5.2: buoyancy above weight
+    "altitude-2": {"d_z": [{"type": "constant", "value": 5.0},  # 3.5.3: d_z = 5, then -10 from t = 100 s
+                           {"type": "step", "time": 100.0, "value": -15.0}]},
+    "altitude-3": {"d_z": [{"type": "constant", "value": 2.0},  # 3.5.4: d_z = 2 + 8 sin(0.1 t)
+                           {"type": "sine", "amplitude": 8.0, "omega": 0.1, "phase": 0.0}]},
+}
+
+
+def _altitude_named() -> dict[str, AltitudeScenario]:
+    d = parse_disturbances
+    return {
+        **{name: AltitudeScenario(name, disturbances=d(table)) for name, table in ALTITUDE_DISTURBANCES.items()},
+        # the same chain for V2 (Remark 3.1): Table 2.2, tau_nom = 0, 100 Hz, OptiTrack-like 1 mm noise
+        "altitude-v2": AltitudeScenario("altitude-v2", vehicle="v2", plant="v2", delay=None, rate=100.0,
+                                        noise_std=0.001, disturbances=d({"d_z": [
+                                            {"type": "constant", "value": 20.0},
+                                            {"type": "step", "time": 100.0, "value": -40.0}]})),
+    }
+
+
+NAMED = _altitude_named()
+
+SCENARIO_KEYS = {
+    "altitude": {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
+                 "compensation", "noise_std", "sensor", "disturbance_scale", "seed"},
+    "planar": {"kind", "vehicle", "plant", "rate", "duration", "start", "target", "trajectory_end", "compensation"},
+    "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed", "push", "push_time",
+               "push_duration", "push_directions"},
+}
+
+
+def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        raise ScenarioError(f"{where}: expected a list of {n} numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _parameter_sets(table: dict, values: dict, sets, where: str) -> None:
+    """[scenario] vehicle / plant: the parameter set the controller is designed for / the plant runs."""
+    for key in ("vehicle", "plant"):
+        if key in table:
+            if table[key] not in sets:
+                raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(sets)}")
+            values[key] = table[key]
+
+
+def load_scenario_file(path: str | Path):
+    """A scenario file of any kind (altitude, planar, flight); ScenarioError names the key."""
+    path = Path(path)
+    raw = read_toml(path, ScenarioError, "scenario file")
+    table = raw.get("scenario")
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{path}: needs a [scenario] table")
+    for key in raw:
+        if key not in ("scenario", "disturbance"):
+            raise ScenarioError(f"{path}: unknown table [{key}] (known: scenario, disturbance)")
+    kind = table.get("kind", "altitude")
+    if kind not in SCENARIO_KEYS:
+        raise ScenarioError(f"{path}: [scenario] kind: {kind!r} is not known (known: {', '.join(SCENARIO_KEYS)})")
+    for key in table:
+        if key not in SCENARIO_KEYS[kind]:
+            raise ScenarioError(f"{path}: [scenario] unknown key {key!r} for kind {kind!r} "
+                                f"(known: {', '.join(sorted(SCENARIO_KEYS[kind]))})")
+    where = f"{path}: [scenario]"
+    values: dict[str, Any] = {}
+    auto_scale = table.get("disturbance_scale") == "auto"  # from the noise and the rate, as [controllers] 0
+    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise", "disturbance_scale",
+                "push", "push_time", "push_duration"):
+        if key in table and not (key == "disturbance_scale" and auto_scale):
+            value = table[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ScenarioError(f"{where} {key}: expected a number, got {value!r}")
+            values[key] = float(value)
+    if values.get("rate", 1.0) <= 0 or values.get("duration", 1.0) <= 0:
+        raise ScenarioError(f"{where} rate and duration must be > 0")
+    if "compensation" in table:
+        if not isinstance(table["compensation"], bool):
+            raise ScenarioError(f"{where} compensation: expected true or false")
+        values["compensation"] = table["compensation"]
+    if "seed" in table:
+        values["seed"] = int(table["seed"])
+    values["disturbances"] = parse_disturbances(raw.get("disturbance"), f"{path}: disturbance")
+    if kind == "flight":
+        if "mission" in table:
+            values["mission"] = str(table["mission"])
+        if "start" in table:
+            values["start"] = _numbers(table["start"], 4, f"{where} start [x, y, z, yaw]")
+        if "push_directions" in table:
+            n = table["push_directions"]
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 360:
+                raise ScenarioError(f"{where} push_directions: expected a whole number of directions, 1 to 360")
+            values["push_directions"] = n
+        return replace(FlightScenario(name=path.stem, mission="waypoints.toml"), **values)
+    if kind == "planar":
+        from blimp_core.models.params import PLANAR_SETS
+
+        _parameter_sets(table, values, PLANAR_SETS, where)
+        if "start" in table:
+            values["start"] = _numbers(table["start"], 3, f"{where} start [s, r, psi]")
+        if "target" in table:
+            values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
+        return replace(PlanarScenario(name=path.stem), **values)
+    _parameter_sets(table, values, ALTITUDE_SETS, where)
+    for key, choices in (("sensor", ("ideal", "ultrasonic")), ("controller", ("thesis", "integral"))):
+        if key in table:
+            if table[key] not in choices:
+                raise ScenarioError(f"{where} {key}: expected {' or '.join(repr(c) for c in choices)}")
+            values[key] = table[key]
+    if auto_scale:
+        from blimp_core.gnc.flight import SENSING_NOISE, disturbance_scale_for
+
+        noise = math.hypot(values.get("noise_std", 0.0), SENSING_NOISE["ultrasonic"] if values.get("sensor") == "ultrasonic" else 0.0)
+        values["disturbance_scale"] = disturbance_scale_for(noise, values.get("rate", AltitudeScenario.rate))
+    if "disturbance_scale" in values:
+        if not values["disturbance_scale"] > 0:
+            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0 or \"auto\"")
+        values["gains"] = disturbance_scaled(AltitudeGains(), values.pop("disturbance_scale"))
+    if "delay" in table:
+        delay = table["delay"]
+        try:
+            values["delay"] = DelaySpec(**delay) if isinstance(delay, dict) else DelaySpec(float(delay))
+        except (TypeError, ValueError):
+            raise ScenarioError(f"{where} delay: expected a number or {{mean, amplitude, omega}}") from None
+    elif "plant" in values:
+        values["delay"] = None
+    return replace(AltitudeScenario(name=path.stem), **values)
+
+
+def measured_altitude(spec: AltitudeScenario, z: float) -> float:
+    """What the controller is given for the altitude z: z itself, or (sensor = "ultrasonic") the EZ1's
+    reading of it as the radio bridge converts the board's pulse (blimp_core/hw/rangefinder.py)."""
+    if spec.sensor == "ultrasonic":
+        from blimp_core.hw.rangefinder import pulse_width_us, reading_of
+
+        return reading_of(pulse_width_us(z)).z
+    return z
+
+
+def applied_command(spec: AltitudeScenario, u_z: int) -> float:
+    """What the vertical motors get for u_z: u_z, or through the board (Table B.1's duty counts)."""
+    if spec.sensor == "ultrasonic":
+        from blimp_core.hw.board import drive_of
+
+        return drive_of(u_z, ALTITUDE_SETS[spec.vehicle].u_max).command(ALTITUDE_SETS[spec.vehicle].u_max)
+    return u_z
+
+
+def run_altitude(spec: AltitudeScenario) -> list[dict[str, float]]:
+    """Fly the scenario; one row per control step (columns ALTITUDE_COLUMNS, SI, commands in units).
+    sensor = "ultrasonic" is the lab prototype's path computed in one process: the readings the
+    multi-process run gets through the board, the radio and the bridge (tests/test_prototype.py)."""
+    model = ALTITUDE_SETS[spec.vehicle]
+    plant_model = ALTITUDE_SETS[spec.plant]
+    period = 1.0 / spec.rate
+    plant = AltitudePlant(plant_model, spec.delay or DelaySpec(plant_model.tau_nom), spec.disturbances, z0=spec.z0)
+    if spec.controller == "integral":
+        controller = IntegralController(model, period, gains=spec.gains)
+    else:
+        controller = AltitudeController(model, period, spec.gains, spec.compensation)
+    rng = np.random.default_rng(spec.seed)
+    rows = []
+    for k in range(int(round(spec.duration * spec.rate)) + 1):
+        t = k * period
+        y = measured_altitude(spec, plant.z) + (rng.normal(0.0, spec.noise_std) if spec.noise_std else 0.0)
+        out = controller.step(period, y, spec.z_ref)
+        rows.append({"t": t, "z": plant.z, "z_ref": spec.z_ref, "z_dot_hat": out.z_dot_hat, "sigma": plant.sigma,
+                     "sigma_hat": out.sigma_hat, "d_z": plant.d_z, "d_z_hat": out.d_z_hat,
+                     "d_z_pred": out.d_z_pred, "u_z": out.u_z})
+        plant.step(period, applied_command(spec, out.u_z))
+    return rows
+
+
+def write_csv(rows: list[dict[str, float]], path: str | Path, columns=ALTITUDE_COLUMNS) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({c: (f"{row[c]:.9g}" if isinstance(row[c], float) else row[c]) for c in columns})
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        reader = csv.DictReader(f)
+        data: dict[str, list[float]] = {name: [] for name in reader.fieldnames or []}
+        for row in reader:
+            for name, value in row.items():
+                data[name].append(float(value))
+    return {name: np.array(values) for name, values in data.items()}
+
+
+def _panels(n: int, height: float):
+    """A figure of n panels sharing the time axis (matplotlib, without a display)."""
+    try:
+        plt = pyplot("--plot")
+    except NoMatplotlib as err:
+        raise ScenarioError(str(err)) from None
+    return plt, *plt.subplots(n, 1, figsize=(9, height), sharex=True)
+
+
+def _finish(plt, fig, axes, path: str | Path, title: str) -> None:
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+DIFFERENTIATORS = ("HG", "HOSM", "HOMD")
+
+
+def differentiator_comparison(seed: int = 0, gains=(5.0, 10.0, 5.0), duration: float = 30.0) -> dict[str, np.ndarray]:
+    """3.3.4 (Figures 3.1, 3.2): the prototype's nominal step response (N = 100, from rest, at 100 Hz)
+    measured with white noise at 25 dB SNR, through HG, HOSM and HOMD with the same gains (the thesis
+    gives none of its own): t, the true z and z_dot, the measurement y, and <name>_z, <name>_z_dot."""
+    from blimp_core.gnc.differentiators import high_gain, homd, hosm
+    from blimp_core.models.params import PROTOTYPE_ALTITUDE
+
+    plant = AltitudePlant(PROTOTYPE_ALTITUDE, DelaySpec(0.0), z0=0.0, floor=None)
+    truth = []
+    for _ in range(int(round(duration / 0.01))):
+        truth.append((plant.z, plant.z_dot))
+        plant.step(0.01, 100)
+    truth = np.array(truth)
+    noise_std = math.sqrt(np.mean(truth[:, 0] ** 2) / 10 ** (25 / 10))
+    y = truth[:, 0] + np.random.default_rng(seed).normal(0, noise_std, len(truth))
+    out = {"t": 0.01 * np.arange(len(truth)), "z": truth[:, 0], "z_dot": truth[:, 1], "y": y,
+           "noise_std": np.array(noise_std)}
+    for name, make in zip(DIFFERENTIATORS, (high_gain, hosm, homd)):
+        d = make(gains, unit_scale=100.0)  # gains tuned in cm, as the thesis's
+        est = np.array([d.step(0.01, v)[:2] for v in y])
+        out[f"{name}_z"], out[f"{name}_z_dot"] = est[:, 0], est[:, 1]
+    return out
+
+
+def differentiator_errors(data: dict[str, np.ndarray], after: float = 5.0) -> dict[str, tuple[float, float]]:
+    """RMS error of each differentiator's z and z_dot after `after` s (m, m/s)."""
+    keep = data["t"] >= after
+    return {name: (math.sqrt(np.mean((data[f"{name}_z"][keep] - data["z"][keep]) ** 2)),
+                   math.sqrt(np.mean((data[f"{name}_z_dot"][keep] - data["z_dot"][keep]) ** 2)))
+            for name in DIFFERENTIATORS}
+
+
+def plot_differentiators(data: dict[str, np.ndarray], path: str | Path, title: str) -> None:
+    """Figures 3.1 (altitude estimation) and 3.2 (velocity estimation), and each one's error."""
+    t = data["t"]
+    plt, fig, axes = _panels(3, 10)
+    axes[0].plot(t, 100 * data["y"], ".", ms=1, color="0.7", label="measurement")
+    axes[0].plot(t, 100 * data["z"], "k", lw=1.2, label="real")
+    axes[1].plot(t, 100 * data["z_dot"], "k", lw=1.2, label="real")
+    for name in DIFFERENTIATORS:
+        axes[0].plot(t, 100 * data[f"{name}_z"], lw=0.8, label=name)
+        axes[1].plot(t, 100 * data[f"{name}_z_dot"], lw=0.8, label=name)
+        axes[2].plot(t, 100 * (data[f"{name}_z_dot"] - data["z_dot"]), lw=0.8, label=f"{name} velocity error")
+    axes[0].set_ylabel("altitude (cm)")
+    axes[1].set_ylabel("velocity (cm/s)")
+    axes[2].set_ylabel("error (cm/s)")
+    axes[2].set_xlabel("t (s)")
+    for ax in axes[1:]:
+        ax.set_ylim(*np.percentile(100 * data["z_dot"], [0, 100]) + np.array([-15.0, 15.0]))
+    axes[2].set_ylim(-15.0, 15.0)
+    _finish(plt, fig, axes, path, title)
+
+
+def settled_error(spec, rows: list[dict[str, float]], window: float = 50.0) -> float:
+    """The largest error over the last `window` s: |z - z_ref| (altitude), |Q - Q_ref| (planar), in m."""
+    tail = [r for r in rows if r["t"] >= rows[-1]["t"] - window]
+    if isinstance(spec, AltitudeScenario):
+        return max(abs(r["z"] - r["z_ref"]) for r in tail)
+    return max(math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in tail)
+
+
+def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
+    """The panels of Figures 3.4-3.13: altitude, velocity estimate, switching signal, disturbance, command."""
+    data = {c: np.array([r[c] for r in rows]) for c in ALTITUDE_COLUMNS}
+    t = data["t"]
+    plt, fig, axes = _panels(5, 12)
+    axes[0].plot(t, 100 * data["z"], label="z")
+    axes[0].plot(t, 100 * data["z_ref"], "--", label="z_ref")
+    axes[0].set_ylabel("altitude (cm)")
+    axes[1].plot(t, 100 * data["z_dot_hat"], label="z_dot_hat")
+    axes[1].set_ylabel("velocity (cm/s)")
+    axes[2].step(t, data["sigma"], where="post", label="sigma")
+    axes[2].step(t, data["sigma_hat"], "--", where="post", label="sigma_hat")
+    axes[2].set_ylabel("mode")
+    axes[3].plot(t, data["d_z"], label="d_z")
+    axes[3].plot(t, data["d_z_hat"], alpha=0.6, label="d_z_hat")
+    axes[3].plot(t, data["d_z_pred"], label="d_z_hat(t + tau)")
+    axes[3].set_ylabel("disturbance")
+    axes[4].plot(t, data["u_z"], label="u_z")
+    axes[4].set_ylabel("command")
+    axes[4].set_xlabel("t (s)")
+    _finish(plt, fig, axes, path, title)
+
+
+# ---------------------------------------------------------------- planar (chapter 4)
+
+PLANAR_COLUMNS = ("t", "s", "r", "s_ref", "r_ref", "d_s", "d_r", "d_s_hat", "d_r_hat", "psi", "u", "v")
+CM_S2 = 0.01  # m/s^2 per cm/s^2
+NOISE_STD = math.sqrt(0.001) * CM_S2  # "variance 0.001" (cm/s^2)^2 on d_x, d_y (4.5.2)
+
+
+@dataclass
+class PlanarScenario:
+    name: str
+    vehicle: str = "v2"
+    plant: str = "v2"
+    rate: float = 100.0
+    duration: float = 150.0
+    start: tuple[float, float, float] = (0.0, 0.0, -math.pi / 4)  # Q at (s, r), yaw psi
+    target: tuple[float, float] = (2.0, 2.0)
+    trajectory_end: float | None = None  # cubic (4.19) to the target, ending at this time
+    compensation: bool = True
+    disturbances: Disturbances = field(default_factory=Disturbances)
+
+
+def _cm(terms: list[dict]) -> list[dict]:
+    """Terms written in the thesis's cm/s^2, converted to m/s^2."""
+    return [{k: (v * CM_S2 if k in ("value", "amplitude", "std") else v) for k, v in t.items()} for t in terms]
+
+
+def _noise(seed: int) -> dict:
+    return {"type": "noise", "std": math.sqrt(0.001), "seed": seed, "period": 0.01}  # cm/s^2, via _cm
+
+
+def _piecewise_sine(switch: float, before: tuple[float, float, float], after: tuple[float, float, float]) -> list[dict]:
+    """A sin(w t) + c before `switch`, then A' sin(w' t) + c' (4.5.2.2), with windowed terms."""
+    (a0, w0, c0), (a1, w1, c1) = before, after
+    return [{"type": "sine", "amplitude": a0, "omega": w0, "end": switch}, {"type": "constant", "value": c0, "end": switch},
+            {"type": "sine", "amplitude": a1, "omega": w1, "start": switch}, {"type": "constant", "value": c1, "start": switch}]
+
+
+DEG = math.pi / 180
+
+
+def _planar_named() -> dict[str, PlanarScenario]:
+    d = parse_disturbances
+    test2_x = _piecewise_sine(150.0, (2.0, 0.2, 1.0), (-4.0, 0.1, -2.0))
+    test2_y = _piecewise_sine(100.0, (-4.0, 0.1, -2.0), (2.0, 0.2, 1.0))
+    return {
+        # 4.5.2.1: d_x = 2, then -1 from 100 s; d_y = -1, then 2 from 50 s (cm/s^2); white noise on both
+        "planar-1": PlanarScenario("planar-1", duration=150.0, disturbances=d({
+            "d_x": _cm([{"type": "constant", "value": 2.0}, {"type": "step", "time": 100.0, "value": -3.0}, _noise(1)]),
+            "d_y": _cm([{"type": "constant", "value": -1.0}, {"type": "step", "time": 50.0, "value": 3.0}, _noise(2)])})),
+        # 4.5.2.2: slowly varying sines that switch at 150 s (d_x) and 100 s (d_y)
+        "planar-2": PlanarScenario("planar-2", duration=200.0, disturbances=d({
+            "d_x": _cm(test2_x + [_noise(1)]), "d_y": _cm(test2_y + [_noise(2)])})),
+        # 4.5.2.3: test 2 against the mismatched "real system"
+        "planar-3": PlanarScenario("planar-3", plant="v2-real", duration=200.0, disturbances=d({
+            "d_x": _cm(test2_x + [_noise(1)]), "d_y": _cm(test2_y + [_noise(2)])})),
+        # 4.5.3: cubic (4.19) to (-2, 2) m at t_f = 30 s; d_x = -1, d_y = 2 cm/s^2; d_psi = -0.2, read in
+        # the unit b_psi is read in (deg/s^2); white noise on all three
+        "tracking": PlanarScenario("tracking", duration=60.0, target=(-2.0, 2.0), trajectory_end=30.0, disturbances=d({
+            "d_x": _cm([{"type": "constant", "value": -1.0}, _noise(1)]),
+            "d_y": _cm([{"type": "constant", "value": 2.0}, _noise(2)]),
+            "d_psi": [{"type": "constant", "value": -0.2 * DEG},
+                      {"type": "noise", "std": math.sqrt(0.001) * DEG, "seed": 3, "period": 0.01}]})),
+    }
+
+
+NAMED.update(_planar_named())
+
+
+def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
+    """Fly a planar scenario on the nominal plant (4.1); one row per step (PLANAR_COLUMNS)."""
+    from blimp_core.models.nominal import PlanarPlant, PlanarState
+    from blimp_core.models.params import PLANAR_SETS
+    from blimp_core.gnc.planar import CubicTrajectory, PlanarController, PlanarReference, Q_DISTANCE
+
+    model, plant_model = PLANAR_SETS[spec.vehicle], PLANAR_SETS[spec.plant]
+    s0, r0, psi0 = spec.start
+    plant = PlanarPlant(plant_model, spec.disturbances,
+                        PlanarState(x=s0 - Q_DISTANCE * math.cos(psi0), y=r0 - Q_DISTANCE * math.sin(psi0), psi=psi0))
+    controller = PlanarController(model, compensation=spec.compensation)
+    period = 1.0 / spec.rate
+    if spec.trajectory_end is not None:
+        paths = (CubicTrajectory(0.0, spec.trajectory_end, s0, spec.target[0]),
+                 CubicTrajectory(0.0, spec.trajectory_end, r0, spec.target[1]))
+    rows = []
+    for k in range(int(round(spec.duration * spec.rate)) + 1):
+        t = k * period
+        if spec.trajectory_end is not None:
+            (sr, sd, sdd), (rr, rd, rdd) = paths[0].sample(t), paths[1].sample(t)
+            ref = PlanarReference(sr, rr, sd, rd, sdd, rdd)
+        else:
+            ref = PlanarReference(*spec.target)
+        st = plant.state
+        out = controller.step(period, st.x, st.y, st.psi, ref)
+        d_x, d_y, d_psi = plant.disturbance(t)
+        rows.append({"t": t, "s": out.s, "r": out.r, "s_ref": ref.s, "r_ref": ref.r,
+                     "d_s": d_x - Q_DISTANCE * math.sin(st.psi) * d_psi,  # (4.11)
+                     "d_r": d_y + Q_DISTANCE * math.cos(st.psi) * d_psi,
+                     "d_s_hat": out.d_s_hat, "d_r_hat": out.d_r_hat, "psi": st.psi, "u": out.u, "v": out.v})
+        plant.step(period, out.u, out.v)
+    return rows
+
+
+def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
+    """Run an altitude or planar scenario (the thesis's in-process loops); returns its rows and its CSV
+    columns. A FlightScenario is flown by the stack's own nodes on the in-process bus (apps/cli/inprocess.py)."""
+    if isinstance(spec, FlightScenario):
+        raise TypeError(f"flight scenario {spec.name!r}: flown by the graph of nodes, apps.cli.inprocess.run_scenario")
+    if isinstance(spec, PlanarScenario):
+        return run_planar(spec), PLANAR_COLUMNS
+    return run_altitude(spec), ALTITUDE_COLUMNS
+
+
+def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
+    """The panels of Figures 4.3-4.14: Q position and reference, disturbances and estimates, yaw, inputs."""
+    data = {c: np.array([r[c] for r in rows]) for c in PLANAR_COLUMNS}
+    t = data["t"]
+    plt, fig, axes = _panels(4, 10)
+    for name, ref in (("s", "s_ref"), ("r", "r_ref")):
+        axes[0].plot(t, 100 * data[name], label=name)
+        axes[0].plot(t, 100 * data[ref], "--", label=ref)
+    axes[0].set_ylabel("Q (cm)")
+    for name in ("d_s", "d_r"):
+        axes[1].plot(t, 100 * data[name], alpha=0.5, label=name)
+        axes[1].plot(t, 100 * data[name + "_hat"], label=name + "_hat")
+    axes[1].set_ylabel("disturbance (cm/s^2)")
+    axes[2].plot(t, data["psi"], label="psi")
+    axes[2].set_ylabel("yaw (rad)")
+    axes[3].plot(t, data["u"], label="u")
+    axes[3].plot(t, data["v"], label="v")
+    axes[3].set_ylabel("command")
+    axes[3].set_xlabel("t (s)")
+    _finish(plt, fig, axes, path, title)
+
+
+# ---------------------------------------------------------------- 3D flights on the 6-DOF plant (5.5)
+
+FLIGHT_COLUMNS = PLANAR_COLUMNS + ("x", "y", "z", "z_ref", "d_z_hat", "u_z", "waypoint")
+MISSIONS = Path(__file__).resolve().parents[2] / "deploy" / "missions"
+def default_volume():
+    """The flight volume of a deployment that keeps the [flight] defaults (a 6 x 6 x 3.5 m room)."""
+    from blimp_core.base.config import SECTIONS
+    from blimp_core.gnc.mission import Volume
+
+    return Volume.from_section({key: spec.default for key, spec in SECTIONS["flight"].items()})
+
+
+@dataclass
+class FlightScenario:
+    name: str
+    mission: str  # a file under deploy/missions/ or a path
+    start: tuple[float, float, float, float] = (0.0, 0.0, 1.5, 0.0)  # x, y, z, yaw of the body centre
+    duration: float = 120.0
+    rate: float = 100.0
+    mocap_noise: float = 0.001
+    seed: int = 0
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    stop_when_done: bool = True
+    outlier_rate: float = 0.0  # share of mocap frames displaced by outlier_distance (false detections)
+    outlier_distance: float = 0.5
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
+    params_file: str = ""  # as [vehicle] params_file: the models the controllers use (e.g. from blimp identify)
+    plant_params: str = ""  # as [sim] plant_params: the blimp flown (its [physical] set; V2's by default)
+    push: float = 0.1  # N, a push sweep's horizontal force (push_directions > 0: one flight per direction)
+    push_time: float = 50.0  # s
+    push_duration: float = 0.5  # s
+    push_directions: int = 0  # evenly spaced from +x, counter-clockwise
+
+
+@dataclass(frozen=True)
+class PushResult:
+    """One flight of a push sweep: how far Q went from the held point, when it was back within 10 cm
+    for good (s after the push; 0 if it never left), and how far the heading turned from its value at the push."""
+
+    degrees: float
+    peak: float  # m
+    back_after: float  # s
+    heading_excursion: float  # rad
+
+
+def _flight_named() -> dict[str, FlightScenario]:
+    d = parse_disturbances
+    return {
+        # 5.5 first test: from rest at (0, 0, 2.50) m hold (0.60, -0.50, 3.00) m, lighter than air
+        # (+0.01 N of lift) and pushed horizontally at 50 s and 110 s (0.1 N for 0.5 s each)
+        "hold": FlightScenario("hold", "hold.toml", start=(0.0, 0.0, 2.5, 0.0), duration=150.0, stop_when_done=False,
+                               disturbances=d({
+                                   "buoyancy": [{"type": "constant", "value": 0.01}],
+                                   "force_x": [{"type": "impulse", "time": 50.0, "value": 0.1, "duration": 0.5}],
+                                   "force_y": [{"type": "impulse", "time": 110.0, "value": -0.1, "duration": 0.5}]})),
+        # 5.5 second test: from rest at (0, 0, 1.50) m through W1..W6
+        "waypoints": FlightScenario("waypoints", "waypoints.toml", start=(0.0, 0.0, 1.5, 0.0), duration=120.0),
+    }
+
+
+NAMED.update(_flight_named())

@@ -1,0 +1,528 @@
+"""Missions and the waypoint sequencer (thesis 5.5), as a pure state machine.
+
+A mission file (deploy/missions/*.toml):
+
+    [mission]
+    name = "waypoints"
+    loop = false               # once, or around again
+    speed = 0.15               # m/s: the legs are cubic time polynomials (4.19) of this mean speed
+    yaw_tolerance = 0.1        # rad
+    [[waypoint]]
+    name = "W1"
+    position = [0.30, 0.0, 1.80]   # of the point Q: s, r, z (m, world frame)
+    threshold = 0.10           # m, arrival
+    hold = 0.0                 # s to stay once arrived (and aligned)
+    yaw = 1.57                 # optional, rad: align before going on
+    # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
+
+An altitude mission (the prototype, no planar sensing: [vehicle] sensing = "ultrasonic") has set points
+in z only, each a step of the reference (the thesis's tests 3.5.2-3.5.4) unless [mission] speed is
+given (then cubic legs of that mean speed):
+
+    [mission]
+    name = "altitude"
+    kind = "altitude"
+    [[setpoint]]
+    name = "Z1"
+    z = 2.0                    # m
+    threshold = 0.10           # m, arrival
+    hold = 200.0               # s to stay once arrived
+
+The flight volume (the room, a box shrunk by a margin) comes from the deployment. A mission with a
+bad waypoint is refused at load with the waypoint and the problem named; no set point outside the
+volume is ever produced (legs between two points inside a box stay inside it, and operator targets
+are checked the same way).
+
+States: idle -> (takeoff) -> goto -> [align_yaw] -> hold -> goto ... -> done (holding the last
+point and a heading); land (-> done, motors off); abort (motors off).
+In goto the planar chain regulates Q ("position"); in align_yaw the yaw controller turns the blimp
+about its centre, thrust holding the centre ("turn"), and the blimp is brought back ("return") when
+the centre drifts out of the threshold; holding a point (hold, and once done: _station) the Q law
+holds Q, "turn" keeps a heading where one is held, and "return" brings the blimp back after a push.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from blimp_core.base.config import read_toml
+from blimp_core.gnc.planar import Q_DISTANCE, CubicTrajectory, point_q
+
+
+RETURN_LOOKAHEAD = 1.0  # s: a hold returns when Q is heading out of 0.6 of the threshold within this (_station)
+RETURN_RANGE = 4.0  # thresholds: farther than this from the point the Q law flies back (its legs, chapter 4)
+
+
+class MissionError(ValueError):
+    """A mission (or an operator target) that must not be flown; names the waypoint and the problem."""
+
+
+@dataclass(frozen=True)
+class Volume:
+    """The flight volume: a box [lo, hi] shrunk by `margin` on every side."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+    margin: float = 0.0
+
+    @classmethod
+    def from_section(cls, section: dict) -> "Volume":
+        """From a deployment's [flight] section (volume_min, volume_max, margin)."""
+        lo, hi = tuple(section["volume_min"]), tuple(section["volume_max"])
+        if len(lo) != 3 or len(hi) != 3 or any(a >= b for a, b in zip(lo, hi)):
+            raise MissionError(f"[flight] volume_min {list(lo)} and volume_max {list(hi)} must be 3 coordinates, "
+                               "min < max on every axis")
+        if any(b - a <= 2 * section["margin"] for a, b in zip(lo, hi)):
+            raise MissionError(f"[flight] margin {section['margin']} leaves no room to fly")
+        return cls(lo, hi, section["margin"])
+
+    def problem(self, p) -> str | None:
+        """Why p is not inside the volume, or None."""
+        for axis, value, lo, hi in zip("xyz", p, self.lo, self.hi):
+            if not lo + self.margin <= value <= hi - self.margin:
+                return (f"{axis} = {value:g} m is outside the flight volume "
+                        f"[{lo + self.margin:g}, {hi - self.margin:g}] (room minus a {self.margin:g} m margin)")
+        return None
+
+    def clamp(self, p) -> tuple[float, float, float]:
+        return tuple(min(hi - self.margin, max(lo + self.margin, v)) for v, lo, hi in zip(p, self.lo, self.hi))
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    name: str
+    position: tuple[float, float, float]
+    threshold: float = 0.10
+    hold: float = 0.0
+    yaw: float | None = None
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    waypoints: tuple[Waypoint, ...]
+    loop: bool = False
+    speed: float = 0.15
+    yaw_tolerance: float = 0.1
+    takeoff_altitude: float | None = None
+    arrival_margin: float = 0.005  # m: arrival needs the measured Q within threshold - margin (3 sigma
+    # of 1 mm mocap noise on three axes), so that the true Q is within the threshold
+    altitude_only: bool = False  # set points in z (s = r = 0): no yaw alignment, no yaw hold
+    steps: bool = False  # the reference jumps to each point (no cubic legs)
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MissionError(f"{where}: expected a number, got {value!r}")
+    return float(value)
+
+
+def _altitude_waypoints(raw: dict, volume: Volume, where: str) -> list[dict]:
+    """[[setpoint]] z, threshold, hold -> waypoints at (0, 0, z), z checked against the volume's heights."""
+    items = raw.get("setpoint", [])
+    if not isinstance(items, list) or not items:
+        raise MissionError(f"{where}: an altitude mission needs at least one [[setpoint]]")
+    out = []
+    for i, item in enumerate(items, 1):
+        label = f"{where}: setpoint {item.get('name', f'#{i}') if isinstance(item, dict) else f'#{i}'}"
+        if not isinstance(item, dict):
+            raise MissionError(f"{label}: must be a table")
+        for key in item:
+            if key not in ("name", "z", "threshold", "hold"):
+                raise MissionError(f"{label}: unknown key {key!r} (known: name, z, threshold, hold)")
+        if "z" not in item:
+            raise MissionError(f"{label}: needs z, the altitude in m")
+        z = _number(item["z"], f"{label} z")
+        problem = _Heights(volume).problem((0.0, 0.0, z))
+        if problem:
+            raise MissionError(f"{label}: {problem}")
+        out.append({"name": item.get("name", f"#{i}"), "position": [0.0, 0.0, z],
+                    **{k: item[k] for k in ("threshold", "hold") if k in item}})
+    return out
+
+
+def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
+    head = raw.get("mission", {})
+    if not isinstance(head, dict):
+        raise MissionError(f"{where}: [mission] must be a table")
+    kind = head.get("kind", "waypoints")
+    if kind not in ("waypoints", "altitude"):
+        raise MissionError(f"{where}: [mission] kind {kind!r}: expected 'waypoints' or 'altitude'")
+    if kind == "altitude":
+        for key in raw:
+            if key not in ("mission", "setpoint"):
+                raise MissionError(f"{where}: unknown table [{key}] for an altitude mission (known: mission, setpoint)")
+        if "takeoff_altitude" in head:
+            raise MissionError(f"{where}: [mission] takeoff_altitude: an altitude mission's first set point is its takeoff")
+        plain = {k: v for k, v in head.items() if k != "kind"}
+        mission = parse_mission({"mission": {"speed": 1.0, **plain},
+                                 "waypoint": _altitude_waypoints(raw, volume, where)}, _Heights(volume), where)
+        return replace(mission, altitude_only=True, steps="speed" not in head)
+    for key in head:
+        if key not in ("name", "kind", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin"):
+            raise MissionError(f"{where}: [mission] unknown key {key!r}")
+    for key in raw:
+        if key not in ("mission", "waypoint"):
+            raise MissionError(f"{where}: unknown table [{key}] (known: mission, waypoint)")
+    items = raw.get("waypoint", [])
+    if not isinstance(items, list) or not items:
+        raise MissionError(f"{where}: needs at least one [[waypoint]]")
+    waypoints = []
+    for i, item in enumerate(items, 1):
+        name = str(item.get("name", f"#{i}")) if isinstance(item, dict) else f"#{i}"
+        label = f"{where}: waypoint {name}"
+        if not isinstance(item, dict):
+            raise MissionError(f"{label}: must be a table")
+        for key in item:
+            if key not in ("name", "position", "threshold", "hold", "yaw"):
+                raise MissionError(f"{label}: unknown key {key!r} (known: name, position, threshold, hold, yaw)")
+        pos = item.get("position")
+        if not isinstance(pos, list) or len(pos) != 3:
+            got = "nothing" if pos is None else (f"{len(pos)} coordinates" if isinstance(pos, list) else repr(pos))
+            raise MissionError(f"{label}: position needs 3 coordinates [s, r, z] in m, got {got}")
+        position = tuple(_number(v, f"{label} position") for v in pos)
+        threshold = _number(item.get("threshold", 0.10), f"{label} threshold")
+        if threshold <= 0:
+            raise MissionError(f"{label}: threshold must be > 0, got {threshold:g}")
+        hold = _number(item.get("hold", 0.0), f"{label} hold")
+        if hold < 0:
+            raise MissionError(f"{label}: hold must be >= 0, got {hold:g}")
+        yaw = _number(item["yaw"], f"{label} yaw") if "yaw" in item else None
+        problem = volume.problem(position)
+        if problem:
+            raise MissionError(f"{label}: {problem}")
+        waypoints.append(Waypoint(name, position, threshold, hold, yaw))
+    speed = _number(head.get("speed", 0.15), f"{where}: [mission] speed")
+    if speed <= 0:
+        raise MissionError(f"{where}: [mission] speed must be > 0")
+    takeoff = head.get("takeoff_altitude")
+    if takeoff is not None:
+        takeoff = _number(takeoff, f"{where}: [mission] takeoff_altitude")
+    margin = _number(head.get("arrival_margin", 0.005), f"{where}: [mission] arrival_margin")
+    if not 0 <= margin < min(w.threshold for w in waypoints):
+        raise MissionError(f"{where}: [mission] arrival_margin must be >= 0 and below every threshold")
+    return Mission(str(head.get("name", where)), tuple(waypoints), bool(head.get("loop", False)), speed,
+                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff, margin)
+
+
+class _Heights(Volume):
+    """A volume that checks only z (an altitude mission's points stand at s = r = 0)."""
+
+    def __init__(self, volume: Volume):
+        super().__init__(volume.lo, volume.hi, volume.margin)
+
+    def problem(self, p) -> str | None:
+        centre = tuple((a + b) / 2 for a, b in zip(self.lo, self.hi))
+        return Volume.problem(self, (centre[0], centre[1], p[2]))
+
+
+def load_mission(path: str | Path, volume: Volume) -> Mission:
+    path = Path(path)
+    raw = read_toml(path, MissionError, "mission file (the ones shipped are in deploy/missions/)")
+    return parse_mission(raw, volume, str(path))
+
+
+def centre_error(q, psi: float, target, psi_target: float) -> float:
+    """How far the body centre is, in the plane, from where it stands when Q is at `target` with the
+    heading psi_target: |C - C*|, C = Q - q e(psi), C* = target - q e(psi_target) ((4.5) backwards)."""
+    cx, cy = point_q(q[0], q[1], psi, -Q_DISTANCE)
+    tx, ty = point_q(target[0], target[1], psi_target, -Q_DISTANCE)
+    return math.hypot(cx - tx, cy - ty)
+
+
+def wrap_angle(a: float) -> float:
+    """a in (-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@dataclass
+class Reference:
+    """What the sequencer asks of the controllers at one step."""
+
+    mode: str  # off | position | yaw | turn
+    s: float = 0.0
+    r: float = 0.0
+    z: float = 0.0
+    s_dot: float = 0.0
+    r_dot: float = 0.0
+    z_dot: float = 0.0
+    s_ddot: float = 0.0
+    r_ddot: float = 0.0
+    z_ddot: float = 0.0
+    psi: float = 0.0
+
+
+@dataclass
+class Arrival:
+    waypoint: str
+    time: float
+    error: float  # m, distance of Q at arrival
+    left_at: float | None = None  # s, when the sequencer moved on (after alignment and hold)
+    yaw_when_left: float | None = None
+    target: tuple[float, float, float] | None = None
+
+
+OPERATOR_HOLD_THRESHOLD = 0.10  # m: the station keeping of an operator's hold (as a waypoint's default)
+
+
+@dataclass
+class Sequencer:
+    """The mission state machine: step(t, s, r, z, psi) -> Reference."""
+
+    mission: Mission
+    volume: Volume
+    min_leg_time: float = 4.0
+    state: str = "idle"
+    index: int = 0
+    arrivals: list[Arrival] = field(default_factory=list)
+    _legs: tuple | None = None
+    _hold_since: float | None = None
+    _hold_heading: float | None = None  # held at a point (a hold, and once the mission is done)
+    _returning: bool = False  # to the point after a push (_station)
+    _target: tuple[float, float, float] | None = None
+    _yaw_target: float | None = None
+    _operator_hold: bool = False  # holding where the operator said (hold_here), not at a mission waypoint
+    _paused_at: int | None = None  # the mission waypoint an operator's hold or goto interrupted (carry_on)
+    message: str = ""
+
+    @property
+    def completed(self) -> bool:
+        return self.state == "done"
+
+    @property
+    def waypoint(self) -> Waypoint | None:
+        if self._operator_hold:
+            return None
+        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints):
+            return self.mission.waypoints[self.index]
+        return None
+
+    def held_for(self, t: float) -> float:
+        """s the sequencer has been holding its waypoint at time t (0 when not holding)."""
+        return t - self._hold_since if self.state == "hold" and self._hold_since is not None else 0.0
+
+    @property
+    def target(self) -> tuple[float, float, float] | None:
+        """Where the sequencer is taking Q now (a waypoint, an operator's goto, the landing spot)."""
+        return self._target if self.state not in ("idle", "abort") else None
+
+    def start(self, t: float, q: tuple[float, float, float]) -> None:
+        if self.mission.takeoff_altitude is not None and q[2] < self.mission.takeoff_altitude:
+            self.state = "takeoff"
+            self._leg(t, q, self.volume.clamp((q[0], q[1], self.mission.takeoff_altitude)))
+        else:
+            self._go(t, q, 0)
+
+    def resume(self, t: float, q: tuple[float, float, float], arrivals: list[Arrival], completed: bool) -> None:
+        """Carry on after a restart of the sequencer, from the arrivals it had written: the waypoints
+        left are done; the one it was at or flying to is flown to again, from where Q is now."""
+        left = [a for a in arrivals if a.left_at is not None]
+        self.arrivals = left
+        if completed:
+            self.arrivals = list(arrivals)
+            self.state, self.message = "done", "mission completed"
+            self._legs, self._target = None, self.mission.waypoints[-1].position
+        elif not left:
+            self.start(t, q)
+        else:
+            self._go(t, q, len(left) % len(self.mission.waypoints))
+
+    def _leg(self, t: float, q, target) -> None:
+        if self.mission.steps:  # the reference jumps there (the thesis's step tests)
+            self._legs, self._target = None, tuple(target)
+            return
+        distance = math.dist(q, target)
+        duration = max(self.min_leg_time, distance / self.mission.speed)
+        self._legs = tuple(CubicTrajectory(t, t + duration, a, b) for a, b in zip(q, target))
+        self._target = tuple(target)
+
+    def _go(self, t: float, q, index: int) -> None:
+        self.index = index
+        self.state = "goto"
+        self._hold_since = None
+        self._yaw_target = self._hold_heading = None
+        self._returning = False
+        self._operator_hold, self._paused_at = False, None
+        self._leg(t, q, self.mission.waypoints[index].position)
+
+    def _pause(self) -> None:
+        """The operator takes over: remember the mission waypoint being flown to (or held at) for carry_on."""
+        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints) \
+                and not self._operator_hold:
+            self._paused_at = self.index
+
+    def hold_here(self, t: float, q) -> None:
+        """The operator's hold: Q kept where it is now, with the heading it has, until carry_on, a goto, a
+        landing or an abort (issue 19: it kept the mission's waypoint, whose hold time had passed, and the
+        next step flew on to the waypoint after it)."""
+        if self.state in ("idle", "abort") or (self.state == "done" and self._target is None):
+            what = {"idle": "not started", "abort": "aborted (motors off)"}.get(self.state, "landed")
+            raise MissionError(f"hold: the mission is {what}, nothing to hold (blimp mission start)")
+        self._pause()
+        self.state, self._operator_hold = "hold", True
+        self._legs, self._target, self._hold_since = None, tuple(self.volume.clamp(q)), None
+        self._yaw_target = self._hold_heading = None
+        self._returning = False
+        self.message = "holding (operator) at ({:.2f}, {:.2f}, {:.2f})".format(*self._target)
+
+    def carry_on(self, t: float, q) -> None:
+        """The operator's start: after a hold or a goto, on to the mission waypoint they interrupted (its
+        arrival, if it had one, kept); otherwise the mission from its start."""
+        if self._paused_at is None:
+            self.start(t, q)
+            return
+        self._go(t, q, self._paused_at)
+
+    def goto(self, t: float, q, target) -> None:
+        problem = self.volume.problem(target)
+        if problem:
+            raise MissionError(f"goto {tuple(target)}: {problem}")
+        self._pause()
+        self.state, self._operator_hold = "goto", False
+        self.index = len(self.mission.waypoints)  # an operator target is not a mission waypoint
+        self._leg(t, q, target)
+        self.message = "goto ({:.2f}, {:.2f}, {:.2f}) (operator)".format(*target)
+
+    def land(self, t: float, q) -> None:
+        self._pause()
+        self.state, self._operator_hold = "land", False
+        floor = self.volume.lo[2] + self.volume.margin
+        self._leg(t, q, (q[0], q[1], floor))
+        self.message = "landing (operator)"
+
+    def abort(self) -> None:
+        self.state, self._operator_hold = "abort", False
+        self.message = "aborted: motors off"
+
+    def _reference(self, t: float, mode: str, psi: float) -> Reference:
+        if self._legs is None:
+            s, r, z = self._target
+            return Reference(mode, s, r, z, psi=psi)
+        (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in self._legs)
+        return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
+
+    def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
+        """Advance the state machine with Q = (s, r, z), the yaw and Q's planar rates (s', r'); return the reference."""
+        if self.state in ("idle", "abort"):
+            return Reference("off")
+        if self.state == "done":  # completed: keep holding the last point and a heading; landed: motors off
+            if self._target is None:
+                return Reference("off")
+            if self.mission.altitude_only:
+                return self._reference(t, "position", psi)
+            last = self.mission.waypoints[-1]
+            if self._hold_heading is None:  # the last point's yaw, or the heading the mission ended with
+                self._hold_heading = last.yaw if last.yaw is not None else psi
+            return self._station(t, q, q_rate, psi, self._target, last.threshold, keep_heading=True)
+        if self.state == "land":
+            ref = self._reference(t, "position", psi)
+            if q[2] <= self.volume.lo[2] + self.volume.margin + 0.05:
+                self.state, self.message = "done", "landed"
+                self._legs, self._target = None, None
+                return Reference("off")
+            return ref
+        if self.state == "takeoff":
+            if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
+                self._go(t, q, 0)
+            return self._reference(t, "position", psi)
+        if self._operator_hold:  # where the operator said, with the heading the blimp had then
+            if self.mission.altitude_only:
+                return self._reference(t, "position", psi)
+            if self._hold_heading is None:
+                self._hold_heading = psi
+            return self._station(t, q, q_rate, psi, self._target, OPERATOR_HOLD_THRESHOLD, keep_heading=True)
+        if self.index >= len(self.mission.waypoints):  # an operator goto: hold there once arrived
+            return self._reference(t, "position", psi)
+        wp = self.mission.waypoints[self.index]
+        distance = math.dist(q, wp.position)
+        arrived = distance <= wp.threshold - self.mission.arrival_margin
+        if self.state == "goto" and arrived:
+            again = self.arrivals and self.arrivals[-1].waypoint == wp.name and self.arrivals[-1].left_at is None
+            if not again:  # (again: reached before an operator's hold or goto; its first arrival stands)
+                self.arrivals.append(Arrival(wp.name, t, distance, target=wp.position))
+            self.state = "align_yaw" if wp.yaw is not None else "hold"
+            self._hold_since = None
+        if self.state == "align_yaw":
+            # 5.5: turn with the yaw controller inside the threshold, and bring the blimp back when it drifts
+            # out (_alternate_turn). The gate is on the body centre against where it stands when Q is at the
+            # point with the heading wanted (C* = W - q e(psi*)): a turn about the centre does not move it,
+            # the altitude does not enter it; Q's own distance would swing by 2 q sin(dpsi / 2) through the
+            # turn (7 cm for 90 degrees). Back is to C* ("return", the centre's PD), not Q to W (the Q law):
+            # with Q at W before a 90-degree turn the centre stands 7 cm from C*, outside the gate for good
+            centre = centre_error(q, psi, wp.position, wp.yaw)
+            if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and centre <= wp.threshold:
+                self.state = "hold"
+                self._yaw_target = None
+            else:
+                self._alternate_turn(centre, wp.threshold, wp.yaw)
+                return self._reference(t, "turn" if self._yaw_target is not None else "return", wp.yaw)
+        if self.state == "hold":
+            if self._hold_since is None:
+                self._hold_since = t
+            if t - self._hold_since >= wp.hold:
+                return self._next(t, q, psi)
+            if self.mission.altitude_only:  # nothing planar to hold
+                return self._reference(t, "position", psi)
+            if wp.yaw is not None:
+                self._hold_heading = wp.yaw  # else _station follows the Q law's
+            return self._station(t, q, q_rate, psi, wp.position, wp.threshold, keep_heading=wp.yaw is not None)
+        return self._reference(t, "position", psi)
+
+    def _station(self, t: float, q, q_rate, psi: float, target, threshold: float, keep_heading: bool) -> Reference:
+        """Keep Q at `target` (a hold, and once done), and the heading _hold_heading if keep_heading.
+
+        The Q law (position) holds a point best (0.9 cm rms quiet) but leaves the heading free, and a
+        push makes it spin the hull round Q (7 rad, answering Q's sideways drift with the weak sideways
+        authority of q b_psi). So, beyond 0.6 of the threshold from C* (where the body centre stands with
+        Q at the point and the hold heading), or heading there within RETURN_LOOKAHEAD (Q's rate: the Q
+        law spins within the first second of a push), the blimp returns (mode "return": it turns toward
+        the push back, never more than 1.4 rad from the hold heading) until it and Q are within 0.3 of
+        it; farther than RETURN_RANGE thresholds the Q law flies back. A heading kept is taken by the yaw
+        controller with thrust holding the centre (mode "turn", as 5.5 alternates near the point) once
+        the centre is within 0.1 of the threshold (0.5 while the heading is off by more than the
+        tolerance), until a return. A heading not kept follows the Q law's until a push."""
+        if not keep_heading and not self._returning:
+            self._hold_heading = psi  # C* is then where the centre is with Q at the point: |C - C*| = |Q - W|
+        heading = self._hold_heading
+        centre = centre_error(q, psi, target, heading)
+        ahead = centre_error((q[0] + q_rate[0] * RETURN_LOOKAHEAD, q[1] + q_rate[1] * RETURN_LOOKAHEAD), psi, target, heading)
+        if self._returning and (max(centre, ahead, math.dist(q[:2], target[:2])) < 0.3 * threshold
+                                or centre > RETURN_RANGE * threshold):
+            self._returning = False
+        elif not self._returning and 0.6 * threshold < max(centre, ahead) and centre <= RETURN_RANGE * threshold:
+            self._returning, self._yaw_target = True, None
+        if self._returning:
+            return self._reference(t, "return", heading)
+        if keep_heading:
+            aligned = abs(wrap_angle(psi - heading)) <= self.mission.yaw_tolerance
+            if self._yaw_target is None and centre < (0.1 if aligned else 0.5) * threshold:
+                self._yaw_target = heading  # held until a return
+            if self._yaw_target is not None:
+                return self._reference(t, "turn", heading)
+        return self._reference(t, "position", psi)
+
+    def _alternate_turn(self, distance: float, threshold: float, yaw: float) -> None:
+        """The alignment's turn (mode "turn") on within half the threshold, off beyond it; `distance` is
+        the body centre's from C* (centre_error). The yaw controller turns in ~5 s (poles -0.37, -0.73)
+        while the surge loop holds the centre along its heading, so the centre wanders a few cm meanwhile:
+        the thesis's 0.3 in / 0.6 out cut the turn off at every wander (W6: 24.8 s, now 3.8 s to align)."""
+        if self._yaw_target is None and distance < 0.5 * threshold:
+            self._yaw_target = yaw
+        elif self._yaw_target is not None and distance > threshold:
+            self._yaw_target = None
+
+    def _next(self, t: float, q, psi: float) -> Reference:
+        if self.arrivals:
+            self.arrivals[-1].left_at, self.arrivals[-1].yaw_when_left = t, psi
+        nxt = self.index + 1
+        if nxt >= len(self.mission.waypoints):
+            if not self.mission.loop:
+                self.state, self.message = "done", "mission completed"
+                self._legs, self._target = None, self.mission.waypoints[-1].position
+                return self._reference(t, "position", psi)
+            nxt = 0
+        self._go(t, q, nxt)
+        return self._reference(t, "position", psi)
