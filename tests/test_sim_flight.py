@@ -528,7 +528,7 @@ def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
     assert (iso.tmp / "ctrl-c" / "recording.rrd").exists()
 
     run = iso.tmp / "killed"
-    sim, lines = _sim_until(iso, "killed", 3.0)
+    sim, lines = _sim_until(iso, "killed", 3.1)  # the progress line has one decimal: "3.1" is past step 305
     sim.kill()  # blimp sim itself, SIGKILL: its processes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
     sim.communicate(timeout=60)
     wait_for(lambda: len(list((run / "health").glob("*.json"))) == 8 and (run / "sim.json").exists(), 60,
