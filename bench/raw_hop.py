@@ -51,7 +51,7 @@ def measure(rate: float, seconds: float) -> dict:
 
     sub = session.declare_subscriber("bench/hop", on_sample)
     code = ("import struct, sys, threading, zenoh\n"
-            "from blimp_core import config\n"
+            "from blimp_core.base import config\n"
             "from blimp_core.bus.node import zenoh_config\n"
             "from blimp_core.base.timing import RateLoop, WallClock, elapsed\n"
             f"dep = config.load({str(ROOT / 'deploy/sim.toml')!r}, {sets!r})\n"

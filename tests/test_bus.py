@@ -219,7 +219,7 @@ def test_a_killed_process_loses_none_of_its_logged_samples(tmp_path):
     from blimp_core.bus.rundir import read_sample_log
 
     path = tmp_path / "v1.pose.msgpack"
-    script = ("import sys, time\nfrom blimp_core import messages as m\nfrom blimp_core.bus.recording import SampleLog\n"
+    script = ("import sys, time\nfrom blimp_core.base import messages as m\nfrom blimp_core.bus.rundir import SampleLog\n"
               f"log = SampleLog(__import__('pathlib').Path({str(path)!r}))\n"
               "for k in range(20):\n"
               "    log.write(m.Pose(seq=k, stamp=0.01 * k, x=0.0, y=0.0, z=1.0, qx=0.0, qy=0.0, qz=0.0, qw=1.0,"
