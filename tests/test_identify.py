@@ -21,8 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apps.cli.identify_cmd import read_record, write_params
-from apps.cli.inprocess import fly_experiment, run_flight
-from apps.cli.simrun import experiment_deployment
+from apps.cli.inprocess import experiment_rows, in_parallel, run_flight
 from blimp_core.analysis.experiments import plan
 from blimp_core.analysis.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
 from blimp_core.models.params import PROTOTYPE_ALTITUDE, V2_PHYSICAL, load_param_file
@@ -49,35 +48,38 @@ def test_the_integrated_model_is_2_31_for_a_step_from_rest(a, b, tau, n):
     assert np.allclose(altitude_response(t, u, 1.0, 0.0, (a, a), (b, b), tau), expected, atol=1e-9)
 
 
-def experiment_rows(kind: str, *sets: str) -> list[dict]:
-    """An experiment flown by the stack's own nodes (the experiment node, estimator, mocap and radio
-    bridges, the simulator and the board's core) in one process (apps/cli/inprocess.py): the rows
-    `blimp experiment KIND --set ...` on deploy/sim.toml writes over the processes, to the bit."""
-    deployment, _ = experiment_deployment(ROOT / "deploy" / "sim.toml", kind, list(sets))
-    node = fly_experiment(deployment)
-    assert node.experiment.completed, kind
-    return node.rows
+SIM = str(ROOT / "deploy" / "sim.toml")
+KINDS = ("altitude-steps", "forward", "spin")
 
 
-def v2_experiment(kind: str) -> list[dict]:
-    return experiment_rows(kind)
-
-
-@pytest.fixture(scope="module")
-def v2_steps():
-    return v2_experiment("altitude-steps")
+def experiments(*sets: str) -> dict[str, list[dict]]:
+    """The three experiments flown by the stack's own nodes (the experiment node, estimator, mocap and
+    radio bridges, the simulator and the board's core) in one process each, at once
+    (apps/cli/inprocess.py): the rows `blimp experiment KIND --set ...` on deploy/sim.toml writes over
+    the processes, to the bit."""
+    return dict(zip(KINDS, in_parallel(experiment_rows, [(SIM, kind, list(sets)) for kind in KINDS])))
 
 
 @pytest.fixture(scope="module")
-def v2_forward():
-    return v2_experiment("forward")
+def v2_runs():
+    return experiments()
 
 
 @pytest.fixture(scope="module")
-def v2_identified(tmp_path_factory, v2_steps, v2_forward):
+def v2_steps(v2_runs):
+    return v2_runs["altitude-steps"]
+
+
+@pytest.fixture(scope="module")
+def v2_forward(v2_runs):
+    return v2_runs["forward"]
+
+
+@pytest.fixture(scope="module")
+def v2_identified(tmp_path_factory, v2_runs, v2_steps, v2_forward):
     altitude = identify_altitude(v2_steps)
     forward = identify_planar(v2_forward, "forward")
-    spin = identify_planar(v2_experiment("spin"), "spin")
+    spin = identify_planar(v2_runs["spin"], "spin")
     path = tmp_path_factory.mktemp("identified") / "v2.toml"
     write_params(path, {"altitude": {"base": "v2", **altitude.model_table(1000, SAMPLE)}})
     write_params(path, {"planar": {"base": "v2", "a_x": forward.a, "a_y": forward.a, "b_pos": forward.b_pos,
@@ -156,9 +158,9 @@ def test_prototype_delay_and_asymmetric_motors_are_recovered(tmp_path):
     v2_planar = tmp_path / "v2-planar.toml"
     v2_planar.write_text('[planar]\nbase = "v2"\n')
     runs = [r.value for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70]  # 70 and 100 of 255
-    result = identify_altitude(experiment_rows(
-        "altitude-steps", 'vehicle.model="prototype"', f'vehicle.params_file="{v2_planar}"', 'sim.plant="nominal"',
-        f'sim.plant_params="{v2_planar}"', f"experiment.values={runs}", "sim.seed=3"))
+    result = identify_altitude(experiment_rows(SIM, "altitude-steps", [
+        'vehicle.model="prototype"', f'vehicle.params_file="{v2_planar}"', 'sim.plant="nominal"',
+        f'sim.plant_params="{v2_planar}"', f"experiment.values={runs}", "sim.seed=3"]))
     a_up, a_down = PROTOTYPE_ALTITUDE.a[0], PROTOTYPE_ALTITUDE.a[1]  # z' >= 0, z' < 0 (sigma 1, 2)
     b_pos, b_neg = PROTOTYPE_ALTITUDE.b[0], PROTOTYPE_ALTITUDE.b[2]  # u >= 0, u < 0 (sigma 1, 3)
     assert close(result.a_up, a_up) and close(result.a_down, a_down)
@@ -374,8 +376,7 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
     from blimp_core.analysis.experiments import COLUMNS
 
     runs = {}
-    for kind in ("altitude-steps", "forward", "spin"):
-        rows = experiment_rows(kind, f'sim.plant_params="{ROOT / HEAVY}"')
+    for kind, rows in experiments(f'sim.plant_params="{ROOT / HEAVY}"').items():
         runs[kind] = tmp_path / kind  # as apps/experiment.py writes a run
         runs[kind].mkdir()
         (runs[kind] / "experiment.json").write_text(json.dumps({"kind": kind, "model": "v2", "u_max": 1000,
@@ -389,15 +390,16 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
     assert_the_heavier_blimp_identified(identified)
     exact_file(exact)
 
-    def flown(params_file: str) -> tuple[float, float]:
-        rows, sequencer = run_flight(replace(NAMED["waypoints"], params_file=params_file, plant_params=HEAVY,
-                                             duration=200.0))
-        assert sequencer.completed, params_file
+    def rms(flight) -> tuple[float, float]:
+        rows, sequencer = flight
+        assert sequencer.completed
         z = [r["z"] - r["z_ref"] for r in rows if not math.isnan(r["z_ref"])]
         q = [math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in rows if not math.isnan(r["s_ref"])]
         return float(np.sqrt(np.mean(np.square(z)))), float(np.sqrt(np.mean(np.square(q))))
 
-    assert_flown_better(flown(""), flown(str(identified)), flown(str(exact)))
+    flights = in_parallel(run_flight, [(replace(NAMED["waypoints"], params_file=params_file, plant_params=HEAVY,
+                                                duration=200.0),) for params_file in ("", str(identified), str(exact))])
+    assert_flown_better(*(rms(flight) for flight in flights))
 
 
 @pytest.mark.long

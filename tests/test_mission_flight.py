@@ -308,14 +308,16 @@ PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
 
 def test_the_push_sweep_scenario_file(tmp_path):
     """scenarios/push-sweep.toml: 8 directions of 0.1 N for 0.5 s at 50 s on `hold` (with its excess lift);
-    `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions)."""
+    `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions,
+    pushed at 10 s of a 12 s flight: what is printed is under test, the recovery is the test above)."""
     from blimp_core.analysis.scenarios import load_scenario_file
 
     spec = load_scenario_file(PUSH_SWEEP)
     assert (spec.push, spec.push_time, spec.push_duration, spec.push_directions) == (0.1, 50.0, 0.5, 8)
     assert spec.mission == "hold.toml" and "buoyancy" in spec.disturbances
     two = tmp_path / "push-sweep.toml"
-    two.write_text(PUSH_SWEEP.read_text().replace("push_directions = 8", "push_directions = 2"))
+    two.write_text(PUSH_SWEEP.read_text().replace("push_directions = 8", "push_directions = 2")
+                   .replace("duration = 100.0", "duration = 12.0").replace("push_time = 50.0", "push_time = 10.0"))
     result = blimp("scenario", "--file", str(two), timeout=120)
     assert result.returncode == 0, result.stderr
     rows = [line.split() for line in result.stdout.splitlines() if line.strip()[:1].isdigit()]
@@ -326,20 +328,19 @@ def test_the_push_sweep_scenario_file(tmp_path):
     assert result.returncode == 2 and "push_directions" in result.stderr
 
 
-@pytest.mark.parametrize("direction", range(8))
-def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(direction):
-    """Issue 18's push sweep (scenarios/push-sweep.toml), one direction per test. Was: worst peak 45 cm,
+def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s():
+    """Issue 18's push sweep (scenarios/push-sweep.toml): its eight directions, one flight each, at once
+    on every core (inprocess.push_sweep, as `blimp scenario --file` flies it). Was: worst peak 45 cm,
     not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
     worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
     1.14 rad of where it was (goal < pi/2)."""
-    from apps.cli.inprocess import push_flight
+    from apps.cli.inprocess import push_sweep
     from blimp_core.analysis.scenarios import load_scenario_file
 
-    spec = load_scenario_file(PUSH_SWEEP)
-    result = push_flight(spec, 360.0 * direction / spec.push_directions)
-    assert result.peak <= 0.25
-    assert result.back_after <= 10.0
-    assert result.heading_excursion < math.pi / 2
+    results = push_sweep(load_scenario_file(PUSH_SWEEP))
+    assert [r.degrees for r in results] == [45.0 * i for i in range(8)]
+    missed = [r for r in results if not (r.peak <= 0.25 and r.back_after <= 10.0 and r.heading_excursion < math.pi / 2)]
+    assert missed == [], missed
 
 
 def test_a_square_with_a_90_degree_turn_at_each_corner():

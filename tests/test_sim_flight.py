@@ -531,8 +531,15 @@ def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
     sim, lines = _sim_until(iso, "killed", 3.1)  # the progress line has one decimal: "3.1" is past step 305
     sim.kill()  # blimp sim itself, SIGKILL: its processes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
     sim.communicate(timeout=60)
-    wait_for(lambda: len(list((run / "health").glob("*.json"))) == 8 and (run / "sim.json").exists(), 60,
-             "every process of the killed run closing its files")
+    def closed() -> bool:
+        return len(list((run / "health").glob("*.json"))) == 8 and (run / "sim.json").exists()
+
+    try:
+        wait_for(closed, 120, "every process of the killed run closing its files")
+    except AssertionError as err:  # say which (a CI run once waited 60 s in vain here; alone it takes 1 s)
+        logs = {p.name: p.read_text()[-600:] for p in (run / "logs").glob("*.log")}
+        raise AssertionError(f"{err}: health of {sorted(p.name for p in (run / 'health').glob('*.json'))}, "
+                             f"sim.json {'written' if (run / 'sim.json').exists() else 'missing'}; logs {logs}") from None
     assert not (run / "summary.json").exists() and not (run / "recording.rrd").exists()  # as issue 19 found it
     report = blimp("report", str(run), timeout=120)
     assert report.returncode == 0, report.stderr

@@ -16,12 +16,15 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import multiprocessing
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from apps.cli.simrun import experiment_deployment
 from apps.experiment import ExperimentNode
 from apps.sequencer import SequencerNode
 from apps.sim.simulator import Simulator
@@ -272,4 +275,27 @@ def push_flight(spec: FlightScenario, degrees: float) -> PushResult:
 
 
 def push_sweep(spec: FlightScenario) -> list[PushResult]:
-    return [push_flight(spec, 360.0 * i / spec.push_directions) for i in range(spec.push_directions)]
+    """One push flight per direction, at once on every core (in_parallel)."""
+    return in_parallel(push_flight, [(spec, 360.0 * i / spec.push_directions) for i in range(spec.push_directions)])
+
+
+def experiment_rows(config: str | Path, kind: str, sets: list[str]) -> list[dict]:
+    """The rows `blimp experiment KIND --config CONFIG --set ...` writes, flown in this process."""
+    deployment, _ = experiment_deployment(config, kind, sets)
+    node = fly_experiment(deployment)
+    if not node.experiment.completed:
+        raise InProcessError(f"{deployment.path}: experiment {kind} did not complete within [sim] duration "
+                             f"{deployment['sim']['duration']:g} s")
+    return node.rows
+
+
+def in_parallel(function: Callable, calls: list[tuple], workers: int | None = None) -> list:
+    """[function(*call) for call in calls], the calls at once in worker processes, one per core: flights
+    are independent and each takes one core (the graph is one thread). The workers are fresh
+    interpreters (spawn: a fork would copy the Zenoh threads a caller may run); `function` and what it
+    returns must pickle (a module-level function, samples, rows, dataclasses)."""
+    workers = min(len(calls), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [function(*call) for call in calls]
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        return pool.starmap(function, calls)
