@@ -20,8 +20,13 @@ The prototype ([vehicle] sensing = "ultrasonic", [sim] plant = "altitude"): no m
 simulated altitude is the range sensor's pulse, handed to the firmware core (its range input), whose
 report goes through the XBees to the radio bridge on blimp/<v>/radio/rx: the step's sample.
 
+Pipelined ([sim] loop_delay > 0, d steps): step k awaits the frame answering pose k - d, not pose k,
+and a frame that comes early waits for its step; the poses of the next d steps go out meanwhile.
+
 It starts when every node of the chain is alive (liveliness), and ends (exit 0) when every vehicle's
-mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures.
+mission is completed; exit 3 if [sim] duration passes first. <run>/sim.json has the figures. The
+step itself is apps/sim/simulator.py's (publish, answered, resend, apply), each vehicle
+apps/sim/vehicle.py's; this module is the process: waiting for the chain, pacing, the loop.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ import rerun as rr
 
 from blimp_core.base.config import stamps_on_clock
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, Refused, app_main
+from blimp_core.bus.node import ANSWERS_KEPT, Node, Refused, app_main
 from blimp_core.base.config import radio_key
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
@@ -87,7 +87,7 @@ class RadioBridge:
         self.frame_id = 0
         self.held: tuple = ((0, 0, 0, 0), False)  # the last motors passed while armed
         self.out_at = -1.0  # when the last frame went out (node clock)
-        self.answered: tuple[int, bytes] | None = None  # (pose seq, the frame that answered it)
+        self.answered: dict[int, bytes] = {}  # pose seq -> the frame that answered it (the last few)
         self.last_raw = b""
         key = radio_key(node.deployment)
         self.session = HostSession(key) if key else None  # the authenticated link: PROTOCOL.md 3.2
@@ -270,9 +270,9 @@ class RadioBridge:
 
     def send(self, alt: AltitudeCommand, planar: PlanarCommand) -> None:
         node = self.node
-        if self.answered and self.answered[0] == alt.state_seq:  # re-sent down the chain: the same
+        if alt.state_seq in self.answered:  # re-sent down the chain: the same
             node.events["frames_repeated"] += 1  # frame again, the failsafe not stepped on it twice
-            self.transport.transmit(self.answered[1])
+            self.transport.transmit(self.answered[alt.state_seq])
             return
         clip = self.clip
         u_left = clip((planar.u + planar.v_spin) / 2)
@@ -293,7 +293,9 @@ class RadioBridge:
         else:
             motors, armed = (0, 0, 0, 0), False
         self.out(alt.state_seq, alt.stamp, motors, armed, state)
-        self.answered = (alt.state_seq, self.last_raw)  # the frame that answered this pose
+        self.answered[alt.state_seq] = self.last_raw  # the frame that answered this pose
+        if len(self.answered) > ANSWERS_KEPT:
+            del self.answered[next(iter(self.answered))]
         node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
 
     def send_altitude_only(self, alt: AltitudeCommand, sp: Setpoint) -> None:

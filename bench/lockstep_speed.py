@@ -21,6 +21,7 @@ from blimp_core.base.timing import elapsed
 CHAIN = [("clock", "mocap"), ("mocap", "pose"), ("pose", "state"), ("state", "setpoint"), ("setpoint", "altitude"),
          ("setpoint", "planar"), ("altitude", "handoff"), ("planar", "handoff")]
 COMPOSED = ("sim-composed", "sim-compact")
+PIPELINED_DELAY = 0.03  # s, the V2's OptiTrack-radio loop (thesis 3.5): 3 steps ahead at 100 Hz
 CRITICAL = ["clock->mocap", "mocap->pose", "pose->state", "state->setpoint", "setpoint->altitude", "altitude->handoff",
             "handoff->next clock"]
 
@@ -38,12 +39,16 @@ def main() -> dict:
     with tempfile.TemporaryDirectory() as tmp:  # the same flight with composed nodes (issue 21)
         composed = {name: round(sim(Path(tmp) / name, config=f"deploy/{name}.toml", trace=False)["sim_per_wall"], 2)
                     for name in COMPOSED}
+    with tempfile.TemporaryDirectory() as tmp:  # pipelined: the V2's 30 ms loop delay (issue 21 item 3)
+        pipelined = {name: round(sim(Path(tmp) / name, f"sim.loop_delay={PIPELINED_DELAY}",
+                                     config=f"deploy/{name}.toml", trace=False)["sim_per_wall"], 2)
+                     for name in ("sim",) + COMPOSED}
     start = elapsed()
     rows, _ = run_flight(NAMED["waypoints"])
     in_process = rows[-1]["t"] / (elapsed() - start)
     result = {"name": "lockstep_speed", "target_x": 10.0, "multi_process_x": round(summary["sim_per_wall"], 2),
               "in_process_x": round(in_process, 1), "ratio": round(in_process / summary["sim_per_wall"], 1),
-              "composed_x": composed, "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
+              "composed_x": composed, "pipelined_30ms_x": pipelined, "steps": summary["steps"], "wall_s": round(summary["wall_s"], 1),
               "links_ms": links, "critical_path_mean_ms": critical_ms,
               "where_the_time_goes": "a 10 ms step is a chain of seven links (the means in links_ms add up to "
                                      "critical_path_mean_ms); each is one Zenoh delivery (raw hop ~0.2-0.5 ms p50, "
@@ -63,7 +68,8 @@ def main() -> dict:
                                    "within noise"}
     result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
-          f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step")
+          f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step; "
+          f"composed {composed}; pipelined (30 ms loop delay) {pipelined}")
     return result
 
 

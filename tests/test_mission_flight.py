@@ -412,3 +412,34 @@ def test_the_graph_in_one_process_flies_the_flight_of_the_processes():
     assert flight.sequencer.completed
     assert len(flight.rows) > 500 and flight.simulator.figures.steps == len(flight.rows)
     assert_same_truth(flight.truth_csv(), "short-flight")
+
+
+def test_a_pipelined_flight_drives_each_command_three_steps_later_and_completes_the_waypoints():
+    """Issue 21 item 3: [sim] loop_delay = 0.03 (the V2's OptiTrack-radio loop, thesis 3.5) in one process:
+    the frame answering pose k drives the motors at step k + 3 (the vertical motors M2, M4 of each truth
+    row are the u_z the chain answered three steps before), the first three steps drive nothing, the
+    waypoints complete with the delay unmodelled; a different flight from strict lockstep."""
+    from apps.cli.inprocess import fly
+    from blimp_core.base import config as configmod
+
+    strict = fly(configmod.load(ROOT / "deploy" / "sim.toml"))
+    flight = fly(configmod.load(ROOT / "deploy" / "sim.toml", ["sim.loop_delay=0.03"]))
+    assert flight.sequencer.completed and [a.waypoint for a in flight.sequencer.arrivals] == [f"W{i}" for i in range(1, 7)]
+    assert flight.simulator.figures.loop_delay_steps == 3
+    truth = flight.simulator.truth_rows(flight.simulator.vehicles[0])
+    assert all(float(m) == 0.0 for row in truth[:3] for m in row[5:])
+    driven = [(float(row[6]), float(row[8])) for row in truth[3:]]
+    answered = [(r["u_z"], r["u_z"]) for r in flight.rows[:-3]]
+    assert len(driven) == len(answered) and sum(d == a for d, a in zip(driven, answered)) >= 0.99 * len(driven)
+    assert flight.truth_csv() != strict.truth_csv()
+
+
+def test_a_pipelined_deployment_says_what_it_needs():
+    """loop_delay is a whole number of steps, in lockstep, with poses and frames on the bus."""
+    from blimp_core.base import config as configmod
+
+    for sets, said in ((["sim.loop_delay=0.025"], "whole number of steps"),
+                       (["sim.loop_delay=0.03", "sim.lockstep=false"], "free-running"),
+                       (["sim.loop_delay=0.03", 'sim.mocap="natnet"'], 'mocap = "zenoh"')):
+        with pytest.raises(configmod.ConfigError, match=said):
+            configmod.load(ROOT / "deploy" / "sim.toml", sets)

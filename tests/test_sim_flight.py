@@ -413,6 +413,25 @@ def test_composed_nodes_fly_the_flight_recorded_before(config, composed, iso):
     assert all(sum(h["received"].values()) > 500 for h in health if h["node"] in nodes)
 
 
+def test_a_pipelined_flight_over_the_processes_is_the_one_in_one_process(iso):
+    """Issue 21 item 3: `blimp sim --set sim.loop_delay=0.03`: the simulator runs three steps ahead of
+    the chain's answers while the chain works, each frame driving the motors three steps after its pose;
+    the flight is the same whatever the timing: truth.csv byte for byte the flight of the same graph in
+    one process, which has no timing at all."""
+    from apps.cli.inprocess import fly
+    from blimp_core.base import config as configmod
+    from conftest import ROOT
+
+    run = iso.tmp / "pipelined"
+    result = blimp("sim", "--mission", str(GOLDEN / "short.toml"), "--out", str(run), *iso.sets("sim.loop_delay=0.03"),
+                   timeout=300)
+    assert result.returncode == 0 and "mission completed" in result.stdout, result.stdout + result.stderr
+    assert json.loads((run / "sim.json").read_text())["loop_delay_steps"] == 3
+    flight = fly(configmod.load(ROOT / "deploy" / "sim.toml",
+                                ["sim.loop_delay=0.03", f'sequencer.mission="{GOLDEN / "short.toml"}"']))
+    assert (run / "truth.csv").read_bytes().decode() == flight.truth_csv()
+
+
 def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
     """Issue 19, item 3: blimp sim --web serves Rerun's web viewer with this project's layout and the
     live stream, and prints its URL; headless Chromium opens that URL while the flight runs, and the

@@ -131,7 +131,8 @@ class InProcessGraph:
             if not sim.answered(k):  # a handshake answered by the board: what it opened, handled
                 graph.settle()
                 if not sim.answered(k):  # in one thread nothing is late: a node that does not answer
-                    raise InProcessError(f"{self.deployment.path}: step {k}: no radio frame answered pose {k} (the "
+                    raise InProcessError(f"{self.deployment.path}: step {k}: no radio frame answered pose "
+                                         f"{sim.awaited(k)} (the "
                                          f"nodes: {', '.join(graph.nodes)}); a deployment whose chain does not "
                                          "answer each pose cannot fly in-process")
             if answered is not None:

@@ -13,6 +13,7 @@ import rerun as rr
 
 from apps.sim.vehicle import Vehicle, answered, apply_faults, frames_rejected, inside, range_reading
 from blimp_core.base import topics
+from blimp_core.base.config import loop_delay_steps
 from blimp_core.base.messages import Clock, Pose, Truth
 from blimp_core.bus.node import Node
 from blimp_core.bus.rundir import SIM_FIGURES, truth_path
@@ -44,6 +45,7 @@ class Figures:
     repeats_dropped: int = 0
     faults_injected: list[dict] = field(default_factory=list)
     chain_losses: list[dict] = field(default_factory=list)
+    loop_delay_steps: int = 0  # [sim] loop_delay: the steps from a pose to the step its frame drives
 
 
 class Simulator:
@@ -59,7 +61,8 @@ class Simulator:
         self.clock = node.publisher(topics.CLOCK)
         self.period = 1.0 / cfg["rate"]
         self.clock_every = max(1, round(cfg["rate"] / cfg["clock_rate"]))
-        self.figures = Figures()
+        self.delay = loop_delay_steps(cfg)  # steps from a pose to the step its frame drives the motors
+        self.figures = Figures(loop_delay_steps=self.delay)
         self.k = 0  # the step being flown
         self.server = None  # the emulated Motive, [sim] mocap = "natnet"
 
@@ -77,7 +80,7 @@ class Simulator:
                            repr(tr.euler[2])])
             v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                   angular_velocity=tr.angular_velocity, motors=tr.motors))
-            v.published = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
+            v.published = v.sent[k] = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
             if v.pending and self.server is None and not v.ultrasonic:
                 f = v.pending[-1]
                 qx, qy, qz, qw = f.quaternion
@@ -99,9 +102,13 @@ class Simulator:
                 node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
                                  "plugged back", t)
 
+    def awaited(self, k: int) -> int:
+        """The pose whose frame drives the motors at step k: k, or k - loop_delay's steps (pipelined)."""
+        return k - self.delay
+
     def answered(self, k: int) -> bool:
-        """Has every vehicle's frame answering pose k come?"""
-        return all(answered(v, k, k * self.period) for v in self.vehicles)
+        """Has every vehicle's frame for step k come (the one answering pose awaited(k))?"""
+        return all(answered(v, self.awaited(k), k * self.period) for v in self.vehicles)
 
     def held_back(self) -> bool:
         """No pose went out for some vehicle (a latency spike) or its serial cable is out."""
@@ -109,31 +116,38 @@ class Simulator:
                                                                   for v in self.vehicles)
 
     def resend(self, k: int, after: float) -> None:
-        """Step k's clock and poses again, for the vehicles whose answer has not come: the chain answers a
-        repeat with what it answered before (Publisher.repeat) and processes a pose it never got, so a
-        sample lost to a subscription routed late (at start-up) costs a delay, not a different run."""
+        """Step k's clock and the awaited poses again, for the vehicles whose answer has not come: the
+        chain answers a repeat with what it answered before (Publisher.repeat) and processes a pose it
+        never got, so a sample lost to a subscription routed late (at start-up) costs a delay, not a
+        different run."""
         self.clock.repeat(k)
         if self.server is not None:
             natnet_frame(self.server, k, self.vehicles)  # one frame carries every vehicle
+        awaited = self.awaited(k)
         for v in self.vehicles:
-            if not any(seq == k for seq, _ in v.frames):
+            if not any(seq == awaited for seq, _ in v.frames):
                 if v.ultrasonic:
-                    v.rx_out.repeat(k)  # the step's report again
+                    v.rx_out.repeat(awaited)  # the step's report again
                 elif self.server is None:
-                    v.mocap_out.repeat(k)
-                v.resent.setdefault(k, None)
+                    v.mocap_out.repeat(awaited)
+                v.resent.setdefault(awaited, None)
         if not self.figures.resent_steps or self.figures.resent_steps[-1] != k:  # k only grows
             self.figures.resent_steps.append(k)
             self.node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
 
     def apply(self, k: int) -> None:
-        """Step k ends: the frames that came go through the XBees (and the injected faults) to each
-        board, whose motors drive the plant one period on; the next poses are sampled."""
+        """Step k ends: the frames that came for it (answering poses up to awaited(k); a later one is
+        kept for its own step) go through the XBees (and the injected faults) to each board, whose
+        motors drive the plant one period on; the next poses are sampled."""
         t, node = k * self.period, self.node
+        due = self.awaited(k)
         for v in self.vehicles:
             if v.board is not None:
                 v.board.poll(t)
+            later = [(seq, raw) for seq, raw in v.frames if seq > due]
             for seq, raw in v.frames:
+                if seq > due:
+                    continue
                 if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
                     if v.resent[seq] == raw:
                         self.figures.repeats_dropped += 1
@@ -147,10 +161,12 @@ class Simulator:
                     v.not_taken += 1
                 elif received != uart:  # corrupted on the board's UART, yet taken
                     v.faults.check_accepted(raw, v.firmware.payload)
-            v.frames.clear()
+            v.frames[:] = later
             node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
             for done in [seq for seq in v.resent if seq < k - 100]:
                 del v.resent[done]
+            for done in [seq for seq in v.sent if seq < due - 100]:
+                del v.sent[done]
             motors = v.firmware.motors(t)
             v.rows[-1].extend(repr(m) for m in motors)
             v.truth = v.plant.step(self.period, motors)

@@ -75,6 +75,7 @@ class Vehicle:
         self.truth_out = node.publisher(topics.SIM_TRUTH, vehicle=name)
         self.frames: list[tuple[int, bytes]] = []
         self.published = False  # a pose went out at this step (so its answer is awaited)
+        self.sent: dict[int, bool] = {}  # step -> whether its pose went out ([sim] loop_delay: awaited later)
         self.resent: dict[int, bytes | None] = {}  # steps whose pose was sent again -> the frame taken for it
         self.injected: list[FaultCommand] = []  # faults injected at run time (blimp fault), applied at a step
         self.completed_at: float | None = None  # stamp of the first "completed" status
@@ -149,9 +150,10 @@ def serve_handshakes(v: Vehicle, t: float) -> None:
 
 def answered(v: Vehicle, k: int, t: float) -> bool:
     """Has the frame answering pose k come? Over the emulated serial line the board takes it
-    (and it cannot come while the cable is pulled). No pose went out (a latency spike): nothing to await."""
+    (and it cannot come while the cable is pulled). No pose went out (a latency spike), or none yet
+    (k < 0: the first steps of a pipelined run): nothing to await."""
     serve_handshakes(v, t)
-    if not v.published:
+    if not v.sent.get(k, False):
         return True
     if v.board is None:
         return any(s == k for s, _ in v.frames)

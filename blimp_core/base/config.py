@@ -179,6 +179,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
                             "pose is sent again (a node whose subscription was not yet routed missed it; the "
                             "chain answers a repeat as before, so the run stays deterministic)"),
         "speed": Key(float, 1.0, lo=0.01, hi=100.0, doc="free-running: simulated s per wall s"),
+        "loop_delay": Key(float, 0.0, lo=0.0, hi=0.2, doc="lockstep: s from a pose to the step its command drives "
+                          "the motors (the V2's OptiTrack-radio loop: 0.03, thesis 3.5 and Figure 5.10), a whole "
+                          "number of steps; the simulator runs that many steps ahead while the chain works "
+                          "(pipelined, still deterministic); 0: strict lockstep"),
         "pace": Key(float, 0.0, lo=0.0, hi=100.0, doc="lockstep: at most this many simulated s per wall s (0: as "
                     "fast as the chain answers); the same flight, only slower (blimp sim --web: 1, watched live)"),
         "duration": Key(float, 300.0, lo=0.1, doc="simulated s; the run fails if a mission is not done by then"),
@@ -468,7 +472,7 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     room_problem = _outside_the_room(sections)
     if room_problem:
         raise ConfigError(f"{where}: {room_problem}")
-    switch_problem = _one_switch_each(raw, sections, processes)
+    switch_problem = _one_switch_each(raw, sections, processes) or _pipelining_problem(sections)
     if switch_problem:
         raise ConfigError(f"{where}: {switch_problem}")
     _resolve_paths(sections, path, overrides)
@@ -569,6 +573,30 @@ def _resolve_paths(sections: dict[str, dict[str, Any]], path: Path, overrides: t
 
 
 ULTRASONIC_RATE = 10.0  # Hz: the board ranges every 100 ms (firmware/avr/main.c), the thesis's rate
+
+
+def loop_delay_steps(sim: dict[str, Any]) -> int:
+    """[sim] loop_delay in steps of the simulator."""
+    return round(sim["loop_delay"] * sim["rate"])
+
+
+def _pipelining_problem(sections: dict[str, dict[str, Any]]) -> str | None:
+    """[sim] loop_delay: a whole number of steps, in lockstep, with the poses and frames on the bus (the
+    simulator holds each frame for its step and sends an older pose again; NatNet frames and the
+    emulated serial line carry only the newest)."""
+    sim = sections["sim"]
+    if not sim["loop_delay"]:
+        return None
+    steps = sim["loop_delay"] * sim["rate"]
+    if abs(steps - round(steps)) > 1e-6:
+        return (f"[sim] loop_delay: {sim['loop_delay']} s is {steps:.2f} steps at [sim] rate {sim['rate']:g} Hz; "
+                f"make it a whole number of steps (e.g. {round(steps) / sim['rate']:g})")
+    if not sim["lockstep"]:
+        return "[sim] loop_delay pipelines lockstep; free-running (lockstep = false) has the real delay already"
+    if sim["mocap"] != "zenoh" or sim["radio"] != "zenoh":
+        return (f"[sim] loop_delay needs [sim] mocap = \"zenoh\" and radio = \"zenoh\" (not {sim['mocap']!r} / "
+                f"{sim['radio']!r}): NatNet frames and the emulated serial line carry only the newest step")
+    return None
 
 
 def _ultrasonic_problem(sections: dict[str, dict[str, Any]], processes: dict) -> str | None:

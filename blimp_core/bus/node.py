@@ -131,6 +131,11 @@ class Refused(Exception):
     """An operator's request a node will not carry out; the text is the reason, sent back as the answer."""
 
 
+# Inputs a publisher keeps its answers to: a pipelined simulator ([sim] loop_delay) runs a few steps
+# ahead of the chain, so the step it sends again may be one the stage has answered since
+ANSWERS_KEPT = 16
+
+
 class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
@@ -146,7 +151,7 @@ class Publisher:
         self._composed = getattr(self._pub, "composed", False)  # a CompositeSession's (local_bus.py)
         self._seq = 0
         self.sent = 0
-        self._answer: tuple[int, bytes] | None = None  # (the input seq, the payload that answered it)
+        self._answers: dict[int, bytes] = {}  # input seq -> the payload that answered it (the last few)
         self.answering: int | None = None  # the seq of the input being handled (answer_once)
         self.repeats = 0
 
@@ -172,7 +177,9 @@ class Publisher:
             self._pub.put(payload)
         self.sent += 1
         if answers is not None:
-            self._answer = (answers, payload)
+            self._answers[answers] = payload
+            if len(self._answers) > ANSWERS_KEPT:
+                del self._answers[next(iter(self._answers))]
         if self.log is not None:
             self.log.write(payload)
         if self.tracer is not None:
@@ -181,10 +188,12 @@ class Publisher:
     def repeat(self, answers: int) -> bool:
         """An input already answered, again (the simulator re-sent a step nobody answered: somewhere
         down the chain a subscription was not yet routed): publish the same answer again, unlogged,
-        and say so; the stage must not step twice on one input. False for any other input."""
-        if self._answer is None or self._answer[0] != answers:
+        and say so; the stage must not step twice on one input. False for an input it has not answered
+        (or not among its last ANSWERS_KEPT)."""
+        payload = self._answers.get(answers)
+        if payload is None:
             return False
-        self._pub.put(self._answer[1])
+        self._pub.put(payload)
         self.repeats += 1
         return True
 
