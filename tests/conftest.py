@@ -130,6 +130,7 @@ SYSTEM_TESTS = {"test_doctor_passes_against_the_emulators_and_says_what_to_fix_w
                 "test_scenario_command_flies_a_3d_scenario", "test_waypoints_flight",
                 "test_the_heading_is_held_once_the_mission_is_done",
                 "test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s",
+                "test_a_pipelined_flight_drives_each_command_three_steps_later_and_completes_the_waypoints",
                 "test_the_quiet_hold_wanders_under_2_cm", "test_compensation_never_hurts_at_the_noise_configured",
                 "test_the_noisy_altitude_scenario_file", "test_the_push_sweep_scenario_file",
                 "test_a_square_with_a_90_degree_turn_at_each_corner",

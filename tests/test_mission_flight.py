@@ -419,11 +419,10 @@ def test_a_pipelined_flight_drives_each_command_three_steps_later_and_completes_
     """Issue 21 item 3: [sim] loop_delay = 0.03 (the V2's OptiTrack-radio loop, thesis 3.5) in one process:
     the frame answering pose k drives the motors at step k + 3 (the vertical motors M2, M4 of each truth
     row are the u_z the chain answered three steps before), the first three steps drive nothing, the
-    waypoints complete with the delay unmodelled; a different flight from strict lockstep."""
+    waypoints complete with the delay unmodelled."""
     from apps.cli.inprocess import fly
     from blimp_core.base import config as configmod
 
-    strict = fly(configmod.load(ROOT / "deploy" / "sim.toml"))
     flight = fly(configmod.load(ROOT / "deploy" / "sim.toml", ["sim.loop_delay=0.03"]))
     assert flight.sequencer.completed and [a.waypoint for a in flight.sequencer.arrivals] == [f"W{i}" for i in range(1, 7)]
     assert flight.simulator.figures.loop_delay_steps == 3
@@ -432,7 +431,8 @@ def test_a_pipelined_flight_drives_each_command_three_steps_later_and_completes_
     driven = [(float(row[6]), float(row[8])) for row in truth[3:]]
     answered = [(r["u_z"], r["u_z"]) for r in flight.rows[:-3]]
     assert len(driven) == len(answered) and sum(d == a for d, a in zip(driven, answered)) >= 0.99 * len(driven)
-    assert flight.truth_csv() != strict.truth_csv()
+    now = [(r["u_z"], r["u_z"]) for r in flight.rows[3:]]  # strict lockstep's pairing: not this flight's
+    assert sum(d == a for d, a in zip(driven, now)) < 0.5 * len(driven)
 
 
 def test_a_pipelined_deployment_says_what_it_needs():

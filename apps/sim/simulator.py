@@ -102,9 +102,15 @@ class Simulator:
                 node.log.warning("serial link %s at t = %.2f s", "pulled" if not v.board.plugged else
                                  "plugged back", t)
 
-    def awaited(self, k: int) -> int:
+    def due(self, k: int) -> int:
         """The pose whose frame drives the motors at step k: k, or k - loop_delay's steps (pipelined)."""
         return k - self.delay
+
+    def awaited(self, k: int) -> int:
+        """The pose whose frame step k waits for: the one due, and in the first steps of a pipelined run the
+        first pose (a pose lost at start-up, to a subscription not yet routed, is sent again before any
+        later one goes out: re-sent after them, the chain would take it out of order)."""
+        return max(self.due(k), 0) if self.delay else k
 
     def answered(self, k: int) -> bool:
         """Has every vehicle's frame for step k come (the one answering pose awaited(k))?"""
@@ -140,7 +146,7 @@ class Simulator:
         kept for its own step) go through the XBees (and the injected faults) to each board, whose
         motors drive the plant one period on; the next poses are sampled."""
         t, node = k * self.period, self.node
-        due = self.awaited(k)
+        due = self.due(k)
         for v in self.vehicles:
             if v.board is not None:
                 v.board.poll(t)
