@@ -74,7 +74,10 @@ def table(folder: Path = RESULTS) -> str:
     if ls:
         composed = "".join(f", {name} {x}x" for name, x in ls.get("composed_x", {}).items())
         rows.append(("lockstep `blimp sim`, waypoints", f"{ls['multi_process_x']}x real time{composed} (in one process "
-                     f"{ls['in_process_x']}x, ratio {ls['ratio']})", ">= 10x"))
+                     f"{ls['in_process_x']}x, ratio {ls['ratio']})", ">= 5x, composed >= 15x"))
+        if ls.get("pipelined_30ms_x"):
+            rows.append(("lockstep, waypoints, pipelined (the V2's 30 ms loop delay)", ", ".join(
+                f"{name} {x}x" for name, x in ls["pipelined_30ms_x"].items()), ">= 8x, composed >= 20x"))
     fl = load("fleet")
     if fl:
         rows.append(("fleet, lockstep", ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} "
