@@ -243,4 +243,10 @@ def test_the_simulator_steps_on_the_frame_that_answers_its_pose(deployment):
     assert sim.figures.repeats_dropped == 1 and sim.vehicles[0].firmware.accepted == 2
     assert [float(m) for m in sim.vehicles[0].rows[1][5:]] == [200, 0, 0, 0]
     assert len(sim.truth_rows(sim.vehicles[0])) == 2 and not sim.completed()
+    sim.publish(2)
+    harness.settle()
+    harness.put(topics.RADIO_FRAME, frame(2))
+    harness.put(topics.RADIO_FRAME, frame(10**6, (0, 0, 0, 0)))  # no pose of that seq went out: not held back
+    sim.apply(2)
+    assert sim.vehicles[0].frames == [] and sim.vehicles[0].firmware.payload.seq == 10**6
     harness.close()

@@ -52,17 +52,32 @@ SIM = str(ROOT / "deploy" / "sim.toml")
 KINDS = ("altitude-steps", "forward", "spin")
 
 
-def experiments(*sets: str) -> dict[str, list[dict]]:
-    """The three experiments flown by the stack's own nodes (the experiment node, estimator, mocap and
-    radio bridges, the simulator and the board's core) in one process each, at once
-    (apps/cli/inprocess.py): the rows `blimp experiment KIND --set ...` on deploy/sim.toml writes over
-    the processes, to the bit."""
-    return dict(zip(KINDS, in_parallel(experiment_rows, [(SIM, kind, list(sets)) for kind in KINDS])))
+HEAVY = "deploy/plants/v2-heavy.toml"  # issue 22's different blimp
+V2_PLANAR_FILE = ROOT / "tests" / "data" / "v2-planar.toml"  # [planar] base = "v2"
+PROTOTYPE_STEPS = [r.value for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70]  # 70 and 100 of 255
+FLOWN = {  # every experiment of this module: its sets on deploy/sim.toml
+    **{("v2", kind): [] for kind in KINDS},
+    **{("heavy", kind): [f'sim.plant_params="{ROOT / HEAVY}"'] for kind in KINDS},
+    # the prototype's altitude model on the nominal plant, measured by mocap, its planar motion the V2's
+    ("prototype", "altitude-steps"): ['vehicle.model="prototype"', f'vehicle.params_file="{V2_PLANAR_FILE}"',
+                                      'sim.plant="nominal"', f'sim.plant_params="{V2_PLANAR_FILE}"',
+                                      f"experiment.values={PROTOTYPE_STEPS}", "sim.seed=3"],
+}
 
 
 @pytest.fixture(scope="module")
-def v2_runs():
-    return experiments()
+def flown():
+    """Every experiment of the module flown by the stack's own nodes (the experiment node, estimator,
+    mocap and radio bridges, the simulator and the board's core) in one process each, all at once on
+    every core (apps/cli/inprocess.py): the rows `blimp experiment KIND --set ...` on deploy/sim.toml
+    writes over the processes, to the bit."""
+    rows = in_parallel(experiment_rows, [(SIM, kind, sets) for (_, kind), sets in FLOWN.items()])
+    return dict(zip(FLOWN, rows))
+
+
+@pytest.fixture(scope="module")
+def v2_runs(flown):
+    return {kind: flown["v2", kind] for kind in KINDS}
 
 
 @pytest.fixture(scope="module")
@@ -152,15 +167,10 @@ def test_the_identified_file_loads_and_flies_the_waypoints(v2_identified):
     assert [a.waypoint for a in sequencer.arrivals] == [f"W{i}" for i in range(1, 7)]
 
 
-def test_prototype_delay_and_asymmetric_motors_are_recovered(tmp_path):
+def test_prototype_delay_and_asymmetric_motors_are_recovered(flown):
     """The prototype's altitude model (Table 2.1: its 0.6 s delay, asymmetric motors) on the nominal plant,
     measured by mocap, its planar motion the V2's (held still by the V2's planar model meanwhile)."""
-    v2_planar = tmp_path / "v2-planar.toml"
-    v2_planar.write_text('[planar]\nbase = "v2"\n')
-    runs = [r.value for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70]  # 70 and 100 of 255
-    result = identify_altitude(experiment_rows(SIM, "altitude-steps", [
-        'vehicle.model="prototype"', f'vehicle.params_file="{v2_planar}"', 'sim.plant="nominal"',
-        f'sim.plant_params="{v2_planar}"', f"experiment.values={runs}", "sim.seed=3"]))
+    result = identify_altitude(flown["prototype", "altitude-steps"])
     a_up, a_down = PROTOTYPE_ALTITUDE.a[0], PROTOTYPE_ALTITUDE.a[1]  # z' >= 0, z' < 0 (sigma 1, 2)
     b_pos, b_neg = PROTOTYPE_ALTITUDE.b[0], PROTOTYPE_ALTITUDE.b[2]  # u >= 0, u < 0 (sigma 1, 3)
     assert close(result.a_up, a_up) and close(result.a_down, a_down)
@@ -309,7 +319,6 @@ def test_each_fit_says_how_well_it_determines_its_parameters():
     assert any("POORLY DETERMINED: a_up" in line and "time constant 1/|a| = 20 s" in line for line in said)
 
 
-HEAVY = "deploy/plants/v2-heavy.toml"  # issue 22's different blimp
 DESIGN_DECAY = "0.4"  # the controller decay the heavier blimp's gains are solved for (3.35)
 
 
@@ -360,7 +369,7 @@ def assert_flown_better(v2: tuple[float, float], mine: tuple[float, float], best
     assert mine[0] <= 1.2 * best[0] and mine[1] <= 1.2 * best[1]
 
 
-def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
+def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flown):
     """Issue 22, from a new blimp to a tuned flight: deploy/plants/v2-heavy.toml (30 % more volume and
     mass, 50 % more surge and vertical drag, motors 20 % weaker, a 0.12 s motor lag) flies the three
     experiments (the V2's models and gains, as a lab starts); `blimp identify` with --gains (3.4's LMIs at
@@ -376,7 +385,8 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path):
     from blimp_core.analysis.experiments import COLUMNS
 
     runs = {}
-    for kind, rows in experiments(f'sim.plant_params="{ROOT / HEAVY}"').items():
+    for kind in KINDS:
+        rows = flown["heavy", kind]
         runs[kind] = tmp_path / kind  # as apps/experiment.py writes a run
         runs[kind].mkdir()
         (runs[kind] / "experiment.json").write_text(json.dumps({"kind": kind, "model": "v2", "u_max": 1000,

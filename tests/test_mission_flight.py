@@ -197,17 +197,37 @@ def test_mixing_and_yaw_helpers():
     assert [round(unwrap(a), 3) for a in (3.0, -3.1, -2.9, 3.1)] == [3.0, 3.183, 3.383, 3.1]
 
 
-def flight_csv(tmp_path, name):
-    rows, seq = run_flight(NAMED[name])
+PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """The module's in-process flights (the stack's own nodes in one process each), all at once on every
+    core: the waypoints, the waypoints held on for 85 s, the 150 s hold of 5.5, the square of turns, and
+    the push sweep's eight directions."""
+    from apps.cli.inprocess import call, in_parallel, push_flight
+    from blimp_core.analysis.scenarios import load_scenario_file
+
+    sweep = load_scenario_file(PUSH_SWEEP)
+    flights = {"waypoints": NAMED["waypoints"], "held": replace(NAMED["waypoints"], stop_when_done=False, duration=85.0),
+               "hold": NAMED["hold"], "turns": load_scenario_file(ROOT / "scenarios/turns.toml")}
+    pushes = [360.0 * i / sweep.push_directions for i in range(sweep.push_directions)]
+    done = in_parallel(call, [(run_flight, spec) for spec in flights.values()] +
+                       [(push_flight, sweep, degrees) for degrees in pushes])
+    return {**dict(zip(flights, done)), "pushes": done[len(flights):]}
+
+
+def flight_csv(tmp_path, flown, name):
+    rows, seq = flown[name]
     path = tmp_path / f"{name}.csv"
     write_csv(rows, path, FLIGHT_COLUMNS)
     return read_csv(path), seq
 
 
-def test_waypoints_flight(tmp_path):
+def test_waypoints_flight(tmp_path, flown):
     """5.5: from rest at (0, 0, 1.50) m, W1..W6 in order with a 10 cm threshold, on the 6-DOF plant
     with 1 mm mocap noise; Q checked from the true pose (the CSV's s, r, z)."""
-    data, seq = flight_csv(tmp_path, "waypoints")
+    data, seq = flight_csv(tmp_path, flown, "waypoints")
     mission = load_mission(MISSIONS / "waypoints.toml", ROOM)
     assert seq.completed
     assert [a.waypoint for a in seq.arrivals] == ["W1", "W2", "W3", "W4", "W5", "W6"]
@@ -228,19 +248,18 @@ def test_waypoints_flight(tmp_path):
     assert np.sqrt(np.mean(np.diff(data["v"]) ** 2)) <= 145.1 / 3
 
 
-def test_the_heading_is_held_once_the_mission_is_done():
+def test_the_heading_is_held_once_the_mission_is_done(flown):
     """The mission done, the last point held with its heading (W6's yaw): it drifted 1 rad in 20 s; now it
     only closes the 0.1 rad the alignment's tolerance left (issue 18's goal: < 0.1 rad in 20 s)."""
-    spec = replace(NAMED["waypoints"], stop_when_done=False, duration=85.0)
-    rows, seq = run_flight(spec)
+    rows, seq = flown["held"]
     done = next(a.left_at for a in seq.arrivals if a.waypoint == "W6")
     psi = np.array([r["psi"] for r in rows if done <= r["t"] <= done + 20.0])
     assert seq.completed and np.max(np.abs(psi - psi[0])) < 0.1 and abs(psi[-1] + 1.5708) < 0.05
 
 
-def test_hold_flight_with_buoyancy_and_pushes(tmp_path):
+def test_hold_flight_with_buoyancy_and_pushes(tmp_path, flown):
     """5.5 first test: hold (0.60, -0.50, 3.00) m, lighter than air, pushed at 50 s and 110 s."""
-    data, _ = flight_csv(tmp_path, "hold")
+    data, _ = flight_csv(tmp_path, flown, "hold")
     t = data["t"]
     err = np.sqrt((data["s"] - 0.6) ** 2 + (data["r"] + 0.5) ** 2 + (data["z"] - 3.0) ** 2)
     assert t[np.argmax(err < 0.10)] <= 20.0
@@ -303,9 +322,6 @@ def test_controller_gains_come_from_the_deployment():
     assert proto.K == (33.2, 154.0)  # the thesis's (3.36), per m
 
 
-PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
-
-
 def test_the_push_sweep_scenario_file(tmp_path):
     """scenarios/push-sweep.toml: 8 directions of 0.1 N for 0.5 s at 50 s on `hold` (with its excess lift);
     `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions,
@@ -328,29 +344,23 @@ def test_the_push_sweep_scenario_file(tmp_path):
     assert result.returncode == 2 and "push_directions" in result.stderr
 
 
-def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s():
+def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(flown):
     """Issue 18's push sweep (scenarios/push-sweep.toml): its eight directions, one flight each, at once
-    on every core (inprocess.push_sweep, as `blimp scenario --file` flies it). Was: worst peak 45 cm,
+    on every core (with the module's other flights; `blimp scenario --file` flies them so too). Was: worst peak 45 cm,
     not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
     worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
     1.14 rad of where it was (goal < pi/2)."""
-    from apps.cli.inprocess import push_sweep
-    from blimp_core.analysis.scenarios import load_scenario_file
-
-    results = push_sweep(load_scenario_file(PUSH_SWEEP))
+    results = flown["pushes"]
     assert [r.degrees for r in results] == [45.0 * i for i in range(8)]
     missed = [r for r in results if not (r.peak <= 0.25 and r.back_after <= 10.0 and r.heading_excursion < math.pi / 2)]
     assert missed == [], missed
 
 
-def test_a_square_with_a_90_degree_turn_at_each_corner():
+def test_a_square_with_a_90_degree_turn_at_each_corner(flown):
     """scenarios/turns.toml (deploy/missions/turns.toml): each corner reached heading along its leg and
     turned by 90 degrees to the next. With Q brought back to W (the Q law) the centre stood 7 cm from C*,
     outside the turn's gate for good (stuck at A); brought back to C* each turn takes 1.8-2.4 s."""
-    from blimp_core.analysis.scenarios import load_scenario_file
-
-    spec = load_scenario_file(ROOT / "scenarios/turns.toml")
-    rows, seq = run_flight(spec)
+    rows, seq = flown["turns"]
     mission = load_mission(MISSIONS / "turns.toml", ROOM)
     assert seq.completed and [a.waypoint for a in seq.arrivals] == ["A", "B", "C", "D"]
     for arrival, wp in zip(seq.arrivals, mission.waypoints):
@@ -359,12 +369,13 @@ def test_a_square_with_a_90_degree_turn_at_each_corner():
     assert rows[-1]["t"] <= 45.0
 
 
-def test_the_quiet_hold_wanders_under_2_cm():
+def test_the_quiet_hold_wanders_under_2_cm(flown):
     """Issue 18: holding P before the first push (30-50 s), Q's rms distance from P was 3.9 cm (5.5's
     alternation: the yaw hold, without thrust, took over within 3 cm and let Q sit there); the Q law
-    holding the point (its heading free, a push answered by a return) keeps it at 0.87 cm."""
-    rows, _ = run_flight(replace(NAMED["hold"], duration=50.0))
-    quiet = [math.hypot(r["s"] - 0.6, r["r"] + 0.5) for r in rows if r["t"] >= 30.0]
+    holding the point (its heading free, a push answered by a return) keeps it at 0.87 cm (the hold
+    flight's first 50 s: the flight is deterministic, so they are those of a 50 s flight)."""
+    rows, _ = flown["hold"]
+    quiet = [math.hypot(r["s"] - 0.6, r["r"] + 0.5) for r in rows if 30.0 <= r["t"] <= 50.0]
     assert math.sqrt(np.mean(np.square(quiet))) <= 0.02
 
 

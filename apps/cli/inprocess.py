@@ -5,9 +5,9 @@
 This is the lockstep of `blimp sim` without a router or a process: each step the simulator publishes
 (`Simulator.publish`), every node handles what came until nothing is queued (the chain's answer to the
 step's pose reaches the simulated board), and the simulator applies the frames and steps the plant
-(`Simulator.apply`). So the flight is the one the processes fly, step for step and to the bit (same
-truth.csv: test_sim_flight), at ~1 ms a step: what `blimp scenario` flights, the push sweeps and the
-suite's flight tests use. The rows it gives (FLIGHT_COLUMNS) are the truth at each step with what the
+(`Simulator.apply`). So the flight is the one the processes fly, step for step and to the bit (the same
+truth.csv: tests/test_mission_flight.py), at ~0.6 ms a step: what `blimp scenario` flights, the push
+sweeps, the suite's flight tests and the identification's experiments use. The rows it gives (FLIGHT_COLUMNS) are the truth at each step with what the
 chain answered to that step's pose.
 """
 
@@ -27,7 +27,7 @@ import numpy as np
 from apps.cli.simrun import experiment_deployment
 from apps.experiment import ExperimentNode
 from apps.sequencer import SequencerNode
-from apps.sim.simulator import Simulator
+from apps.sim.simulator import TRUTH_COLUMNS, Simulator
 from apps.sim.vehicle import serve_handshakes
 from blimp_core.base import config as configmod
 from blimp_core.analysis import scenarios
@@ -60,7 +60,7 @@ class Flight:
     def truth_csv(self, vehicle: int = 0) -> str:
         """The truth.csv `blimp sim` writes for this flight (its bytes)."""
         v = self.simulator.vehicles[vehicle]
-        lines = [",".join(("t", "x", "y", "z", "psi", "m1", "m2", "m3", "m4"))]
+        lines = [",".join(TRUTH_COLUMNS)]
         lines += [",".join(row) for row in self.simulator.truth_rows(v)]
         return "\r\n".join(lines) + "\r\n"  # csv.writer's line ends, as the process writes them
 
@@ -101,7 +101,7 @@ ROW_TOPICS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLA
 
 class InProcessGraph:
     """A deployment's graph in this process (the simulator and every node), stepped as the simulator's
-    lockstep steps the processes: `step(k)` publishes step k, lets every node handle what came until
+    lockstep steps the processes: `run` publishes each step, lets every node handle what came until
     nothing is queued (the chain's answer reaches the simulated board), applies the frames and steps
     the plants."""
 
@@ -288,6 +288,11 @@ def experiment_rows(config: str | Path, kind: str, sets: list[str]) -> list[dict
         raise InProcessError(f"{deployment.path}: experiment {kind} did not complete within [sim] duration "
                              f"{deployment['sim']['duration']:g} s")
     return node.rows
+
+
+def call(function: Callable, *args):
+    """function(*args): in_parallel's worker when the calls are of different functions."""
+    return function(*args)
 
 
 def in_parallel(function: Callable, calls: list[tuple], workers: int | None = None) -> list:

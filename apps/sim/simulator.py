@@ -142,17 +142,19 @@ class Simulator:
             self.node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
 
     def apply(self, k: int) -> None:
-        """Step k ends: the frames that came for it (answering poses up to awaited(k); a later one is
-        kept for its own step) go through the XBees (and the injected faults) to each board, whose
+        """Step k ends: the frames that came for it (answering poses up to due(k); one for a pose sent
+        since is kept for its own step) go through the XBees (and the injected faults) to each board, whose
         motors drive the plant one period on; the next poses are sampled."""
         t, node = k * self.period, self.node
         due = self.due(k)
         for v in self.vehicles:
             if v.board is not None:
                 v.board.poll(t)
-            later = [(seq, raw) for seq, raw in v.frames if seq > due]
+            # a frame answering a pose published but not yet due waits for its step; any other (seq beyond
+            # the poses sent: no honest answer, e.g. an attacker's) goes to the board at once, which refuses it
+            later = [(seq, raw) for seq, raw in v.frames if due < seq <= k]
             for seq, raw in v.frames:
-                if seq > due:
+                if due < seq <= k:
                     continue
                 if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
                     if v.resent[seq] == raw:
