@@ -61,7 +61,13 @@ class Real(Kind):
     lo: float
     hi: float
 
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi)):  # check's shortcut relies on it
+            raise ValueError(f"Real bounds must be finite, got [{self.lo}, {self.hi}]")
+
     def check(self, value: Any) -> float:
+        if type(value) is float and self.lo <= value <= self.hi:  # the common case (a NaN or inf fails it)
+            return value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _Bad(f"expected a number, got {_type_name(value)}")
         value = float(value)
@@ -78,6 +84,8 @@ class Int(Kind):
     hi: int
 
     def check(self, value: Any) -> int:
+        if type(value) is int and self.lo <= value <= self.hi:  # the common case
+            return value
         if isinstance(value, bool) or not isinstance(value, int):
             raise _Bad(f"expected an integer, got {_type_name(value)}")
         if not self.lo <= value <= self.hi:

@@ -3,7 +3,7 @@
 A blimp is safe with its motors at zero: it floats near neutral buoyancy (thesis 1.1). So every fault
 ends in correct flight or in zero motors, within a bound, and never in commands computed from stale
 or bad data. The radio bridge runs this machine between the controllers and the radio (the last
-process before the motors); `run_flight` composes the same machine in-process.
+process before the motors), over the processes and in the in-process graph alike (apps/cli/inprocess.py).
 
 Triggers (each with its threshold in [failsafe]):
   mocap_stale      the pose behind the commands is older than mocap_timeout (the estimator coasted)
