@@ -30,7 +30,7 @@ import rerun as rr
 
 from blimp_core.base.config import stamps_on_clock
 from blimp_core.base import topics
-from blimp_core.bus.node import ANSWERS_KEPT, Node, Refused, app_main
+from blimp_core.bus.node import Node, Refused, app_main, remember
 from blimp_core.base.config import radio_key
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
@@ -293,9 +293,7 @@ class RadioBridge:
         else:
             motors, armed = (0, 0, 0, 0), False
         self.out(alt.state_seq, alt.stamp, motors, armed, state)
-        self.answered[alt.state_seq] = self.last_raw  # the frame that answered this pose
-        if len(self.answered) > ANSWERS_KEPT:
-            del self.answered[next(iter(self.answered))]
+        remember(self.answered, alt.state_seq, self.last_raw)  # the frame that answered this pose
         node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
 
     def send_altitude_only(self, alt: AltitudeCommand, sp: Setpoint) -> None:

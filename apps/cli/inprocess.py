@@ -27,7 +27,7 @@ import numpy as np
 from apps.cli.simrun import experiment_deployment
 from apps.experiment import ExperimentNode
 from apps.sequencer import SequencerNode
-from apps.sim.simulator import TRUTH_COLUMNS, Simulator
+from apps.sim.simulator import Simulator
 from apps.sim.vehicle import serve_handshakes
 from blimp_core.base import config as configmod
 from blimp_core.analysis import scenarios
@@ -59,10 +59,7 @@ class Flight:
 
     def truth_csv(self, vehicle: int = 0) -> str:
         """The truth.csv `blimp sim` writes for this flight (its bytes)."""
-        v = self.simulator.vehicles[vehicle]
-        lines = [",".join(TRUTH_COLUMNS)]
-        lines += [",".join(row) for row in self.simulator.truth_rows(v)]
-        return "\r\n".join(lines) + "\r\n"  # csv.writer's line ends, as the process writes them
+        return self.simulator.truth_csv(self.simulator.vehicles[vehicle])
 
 
 def members(deployment: configmod.Deployment, disturbances: dict | None) -> list[Member]:

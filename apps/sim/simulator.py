@@ -5,6 +5,7 @@ the frames and step the plants; and the files of the run it writes at the end.""
 from __future__ import annotations
 
 import csv
+import io
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -80,7 +81,7 @@ class Simulator:
                            repr(tr.euler[2])])
             v.truth_out.put(Truth(seq=k, stamp=t, position=tr.position, euler=tr.euler, velocity=tr.velocity,
                                   angular_velocity=tr.angular_velocity, motors=tr.motors))
-            v.published = v.sent[k] = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
+            v.sent[k] = range_reading(v, k, t) if v.ultrasonic else bool(v.pending)
             if v.pending and self.server is None and not v.ultrasonic:
                 f = v.pending[-1]
                 qx, qy, qz, qw = f.quaternion
@@ -118,7 +119,7 @@ class Simulator:
 
     def held_back(self) -> bool:
         """No pose went out for some vehicle (a latency spike) or its serial cable is out."""
-        return not all(v.published for v in self.vehicles) or any(v.board is not None and not v.board.plugged
+        return not all(v.sent[self.k] for v in self.vehicles) or any(v.board is not None and not v.board.plugged
                                                                   for v in self.vehicles)
 
     def resend(self, k: int, after: float) -> None:
@@ -152,9 +153,10 @@ class Simulator:
                 v.board.poll(t)
             # a frame answering a pose published but not yet due waits for its step; any other (seq beyond
             # the poses sent: no honest answer, e.g. an attacker's) goes to the board at once, which refuses it
-            later = [(seq, raw) for seq, raw in v.frames if due < seq <= k]
+            later = []
             for seq, raw in v.frames:
                 if due < seq <= k:
+                    later.append((seq, raw))
                     continue
                 if seq in v.resent:  # the answer to a re-sent pose may come twice: the board takes it once
                     if v.resent[seq] == raw:
@@ -173,8 +175,7 @@ class Simulator:
             node.events[f"{v.name}_frames_rejected"] = frames_rejected(v)  # in health, as it goes
             for done in [seq for seq in v.resent if seq < k - 100]:
                 del v.resent[done]
-            for done in [seq for seq in v.sent if seq < due - 100]:
-                del v.sent[done]
+            v.sent.pop(due - 101, None)  # the window of steps whose pose may still be sent again
             motors = v.firmware.motors(t)
             v.rows[-1].extend(repr(m) for m in motors)
             v.truth = v.plant.step(self.period, motors)
@@ -198,15 +199,20 @@ class Simulator:
         """The vehicle's truth.csv rows (of the steps flown)."""
         return v.rows[:self.steps_flown()] if self.figures.completed else v.rows
 
+    def truth_csv(self, v: Vehicle) -> str:
+        """The vehicle's truth.csv, as its text."""
+        text = io.StringIO()
+        writer = csv.writer(text)
+        writer.writerow(TRUTH_COLUMNS)
+        writer.writerows(self.truth_rows(v))
+        return text.getvalue()
+
     def write(self, run_dir: Path, wall: float) -> None:
         """truth.csv (truth-<v>.csv for each of several vehicles) and sim.json."""
         figures = self.figures
         figures.steps = self.steps_flown()
         for v in self.vehicles:
-            with open(truth_path(run_dir, v.name, len(self.vehicles)), "w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(TRUTH_COLUMNS)
-                writer.writerows(self.truth_rows(v))
+            truth_path(run_dir, v.name, len(self.vehicles)).write_text(self.truth_csv(v), newline="")
         out = asdict(figures)
         if self.server is not None:
             out["natnet_frames_sent"] = self.server.frames_sent

@@ -74,8 +74,7 @@ class Vehicle:
         self.mocap_out = node.publisher(topics.SIM_MOCAP, vehicle=name)
         self.truth_out = node.publisher(topics.SIM_TRUTH, vehicle=name)
         self.frames: list[tuple[int, bytes]] = []
-        self.published = False  # a pose went out at this step (so its answer is awaited)
-        self.sent: dict[int, bool] = {}  # step -> whether its pose went out ([sim] loop_delay: awaited later)
+        self.sent: dict[int, bool] = {}  # step -> whether its pose went out (so its answer is awaited)
         self.resent: dict[int, bytes | None] = {}  # steps whose pose was sent again -> the frame taken for it
         self.injected: list[FaultCommand] = []  # faults injected at run time (blimp fault), applied at a step
         self.completed_at: float | None = None  # stamp of the first "completed" status

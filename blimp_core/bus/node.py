@@ -136,6 +136,13 @@ class Refused(Exception):
 ANSWERS_KEPT = 16
 
 
+def remember(answers: dict[int, Any], seq: int, answer: Any) -> None:
+    """Keep `answer` as the one to input `seq`, among the last ANSWERS_KEPT inputs (the oldest forgotten)."""
+    answers[seq] = answer
+    if len(answers) > ANSWERS_KEPT:
+        del answers[next(iter(answers))]
+
+
 class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
@@ -177,9 +184,7 @@ class Publisher:
             self._pub.put(payload)
         self.sent += 1
         if answers is not None:
-            self._answers[answers] = payload
-            if len(self._answers) > ANSWERS_KEPT:
-                del self._answers[next(iter(self._answers))]
+            remember(self._answers, answers, payload)
         if self.log is not None:
             self.log.write(payload)
         if self.tracer is not None:
