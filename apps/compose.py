@@ -58,13 +58,15 @@ def main(argv: list[str] | None = None) -> None:
     shared = CompositeSession(session)
     events: queue.SimpleQueue = queue.SimpleQueue()
     nodes: list[Node] = []
+    devices: dict = {}  # what the nodes share: a fleet's host XBee, one NatNet client (Node.devices)
     code = 1
     try:
         for name in spec["nodes"]:
             app = deployment.processes[name]["app"]
             module = importlib.import_module(f"apps.{app}")
             node = Node(name, deployment, deployment.processes[name]["vehicle"],
-                        follows_clock=getattr(module, "FOLLOWS_CLOCK", True), session=shared, events=events)
+                        follows_clock=getattr(module, "FOLLOWS_CLOCK", True), session=shared, events=events,
+                        devices=devices)
             nodes.append(node)
             module.build(node, deployment.sections.get(app, {}))
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -9,8 +9,9 @@ waits): a measurement the gate accepts is published valid; one it rejects (false
 blimp_core/gnc/mocap.py), or an untracked body, is published valid=False, without its position (the
 gate's prediction is put there instead, for the record), and counted. The estimator coasts on
 invalid poses. A dropout (no accepted pose for dropout_timeout) and the recovery are logged and
-counted in the health figures. Where the stamps are on the node's clock (simulated time, or
-stamps = "local"), a frame older than max_latency when it arrives (a latency spike) is not used
+counted in the health figures. A fleet's bridges composed in one process (app = "compose") share one
+NatNet client (SharedNatNet): Motive sends every rigid body in one frame. Where the stamps are on the
+node's clock (simulated time, or stamps = "local"), a frame older than max_latency when it arrives (a latency spike) is not used
 either: it is published invalid and counted as late.
 """
 
@@ -82,12 +83,12 @@ def build(node: Node, cfg: dict) -> None:
 
 
 def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None:
-    """Start the NatNet client."""
-    from blimp_core.hw.natnet_client import NatNetClient
-
+    """Take this vehicle's rigid body from the process's NatNet client (SharedNatNet)."""
     wanted = rigid_body_of(node.deployment, node.vehicle)
     stamps = natnet_stamps(node.deployment)
     local = LocalStamps()
+    shared = SharedNatNet.of(node, cfg)
+    client = shared.client
 
     def on_frame(frame: Frame) -> None:  # node loop
         node.events["natnet_frames"] += 1
@@ -121,13 +122,53 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None
         node.events["natnet_version_" + ".".join(map(str, client.version))] = 1  # in health: what is read
         local.reset("the NatNet client (re)connected")  # a new session: its clock may be another
 
-    client = NatNetClient(cfg["server"], cfg["command_port"], cfg["multicast"], cfg["interface"],
-                          cfg["discovery_address"], bitstream=cfg["natnet_version"],
-                          on_frame=lambda f: node.inject(on_frame, f),
-                          on_reject=lambda reason: node.inject(lambda r: node.reject(source_key, r), reason),
-                          on_info=lambda info, addr: node.inject(lambda a: on_info(*a), (info, addr)))
-    client.start()
-    node.on_close(client.stop)
+    shared.join(node, on_frame, lambda reason: node.reject(source_key, reason), lambda a: on_info(*a))
+
+
+class SharedNatNet:
+    """The process's one NatNet client (issue 21, a fleet as a lab has it: Motive sends every rigid body
+    in one frame, so one client serves each mocap bridge composed in the process, each taking its own
+    body). Its callbacks come on the client's thread and are handed to each node's loop."""
+
+    def __init__(self, cfg: dict):
+        from blimp_core.hw.natnet_client import NatNetClient
+
+        self.members: list[tuple[Node, tuple]] = []  # (node, (on_frame, on_reject, on_info))
+        self.info = None  # the server's last description (a bridge that joins later gets it too)
+        self.client = NatNetClient(cfg["server"], cfg["command_port"], cfg["multicast"], cfg["interface"],
+                                   cfg["discovery_address"], bitstream=cfg["natnet_version"],
+                                   on_frame=lambda f: self.hand(0, f), on_reject=lambda r: self.hand(1, r),
+                                   on_info=lambda info, addr: self.hand(2, (info, addr)))
+
+    @staticmethod
+    def of(node: Node, cfg: dict) -> "SharedNatNet":
+        """The process's client, made by the first mocap bridge that asks (node.devices)."""
+        if "natnet" not in node.devices:
+            node.devices["natnet"] = SharedNatNet(cfg)
+        return node.devices["natnet"]
+
+    def hand(self, which: int, value) -> None:  # the client's thread
+        if which == 2:
+            self.info = value
+        for node, handlers in list(self.members):
+            node.inject(handlers[which], value)
+
+    def join(self, node: Node, on_frame, on_reject, on_info) -> None:
+        """A node takes the frames from now; the client starts with the first and stops after the last."""
+        self.members.append((node, (on_frame, on_reject, on_info)))
+        if len(self.members) == 1:
+            self.client.start()
+        else:
+            node.log.info("NatNet: the client of %s serves this bridge too", self.members[0][0].name)
+            if self.info is not None:
+                node.inject(on_info, self.info)
+        node.on_close(lambda: self.leave(node))
+
+    def leave(self, node: Node) -> None:
+        self.members = [m for m in self.members if m[0] is not node]
+        if not self.members:
+            self.client.stop()
+            node.devices.pop("natnet", None)
 
 
 if __name__ == "__main__":

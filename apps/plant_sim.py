@@ -37,6 +37,7 @@ from pathlib import Path
 from apps.sim.simulator import Simulator
 from apps.sim.vehicle import Vehicle, serve_handshakes, windows
 from blimp_core.base import topics
+from blimp_core.base.config import vehicle_value
 from blimp_core.base.timing import elapsed
 from blimp_core.bus.node import Node, app_main
 from blimp_core.bus.rundir import in_run
@@ -96,7 +97,10 @@ def start_natnet(node: Node, vehicles: list[Vehicle], cfg: dict):
     server.restarts = sorted(cfg["natnet_restarts"])  # simulated s at which its clock restarts from 0
     node.on_close(server.close)
     start = elapsed()
-    while len(server.modeldef_clients) < len(vehicles):
+    # one NatNet client per process of mocap bridges (composed bridges share one: a fleet's)
+    clients = len({node.deployment.process_of(name) for name, p in node.deployment.processes.items()
+                   if p["app"] == "mocap_bridge"})
+    while len(server.modeldef_clients) < clients:
         if node.stop_event.is_set() or elapsed() - start > READY_TIMEOUT:
             return None
         server.serve()
@@ -107,15 +111,20 @@ def start_natnet(node: Node, vehicles: list[Vehicle], cfg: dict):
 
 
 def start_boards(node: Node, vehicles: list[Vehicle], cfg: dict) -> None:
-    """[sim] radio = "serial": the vehicle's board answers on a pty linked at [radio_bridge] serial_port."""
+    """[sim] radio = "serial": each vehicle's board answers behind a host XBee emulated on a pty linked at its
+    [radio_bridge] serial_port; the vehicles of one port share its host XBee (a fleet: each its own dest64)."""
     from apps.sim.board_emulator import BoardEmulator
 
-    if len(vehicles) != 1:
-        raise SystemExit("error: [sim] radio = \"serial\" emulates one board; fly one vehicle")
-    v = vehicles[0]
-    v.board = BoardEmulator(v.firmware, v.radio, in_run(node.deployment["radio_bridge"]["serial_port"], node.run_dir))
-    v.serial_outages = windows(cfg, "serial_outages")
-    node.on_close(v.board.close)
+    hosts: dict[str, BoardEmulator] = {}
+    for v in vehicles:
+        port = vehicle_value(node.deployment.sections, "radio_bridge", "serial_port", v.name)
+        if port in hosts:
+            hosts[port].add_board(v.firmware, v.radio)
+        else:
+            hosts[port] = BoardEmulator(v.firmware, v.radio, in_run(port, node.run_dir))
+            node.on_close(hosts[port].close)
+        v.board = hosts[port]
+        v.serial_outages = windows(cfg, "serial_outages")
 
 
 def wait_radio_links(node: Node, vehicles: list[Vehicle]) -> bool:

@@ -28,18 +28,18 @@ from __future__ import annotations
 
 import rerun as rr
 
-from blimp_core.base.config import stamps_on_clock
+from blimp_core.base.config import radio_key, stamps_on_clock, vehicle_value
 from blimp_core.base import topics
 from blimp_core.bus.node import Node, Refused, app_main, remember
-from blimp_core.base.config import radio_key
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
 from blimp_core.base.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     Range, Setpoint, State
 from blimp_core.models.params import vehicle_params
 from blimp_core.hw.rangefinder import BoardClock, reading_of
-from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, FrameError, \
-    HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, identify_module, parse_api_frame, receive_payload
+from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, \
+    TRANSMIT_STATUS, TX_STATUS_802154, FrameError, HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, \
+    identify_module, parse_api_frame, receive_payload
 from blimp_core.bus.rundir import in_run
 from blimp_core.base.timing import elapsed
 
@@ -69,7 +69,7 @@ class RadioBridge:
     def __init__(self, node: Node, cfg: dict):
         self.node, self.cfg = node, cfg
         self.u_max = vehicle_params(node.deployment["vehicle"]).altitude.u_max
-        self.dest64 = int(cfg["dest64"], 16)
+        self.dest64 = int(vehicle_value(node.deployment.sections, "radio_bridge", "dest64", node.vehicle), 16)
         self.detect = cfg["transport"] == "serial" and cfg["family"] == "auto" and cfg["api_mode"] != 0
         self.mode = XBeeMode("digimesh" if cfg["family"] == "auto" else cfg["family"], cfg["api_mode"])
         if cfg["transport"] == "serial":
@@ -84,12 +84,11 @@ class RadioBridge:
         self.counts = {"sent": 0, "acked": 0, "failed": 0}
         self.outstanding: dict[int, float] = {}  # frame id -> wall time sent
         self.last_seq = 0  # the pose seq of the last frame out
-        self.frame_id = 0
         self.held: tuple = ((0, 0, 0, 0), False)  # the last motors passed while armed
         self.out_at = -1.0  # when the last frame went out (node clock)
         self.answered: dict[int, bytes] = {}  # pose seq -> the frame that answered it (the last few)
         self.last_raw = b""
-        key = radio_key(node.deployment)
+        key = radio_key(node.deployment, node.vehicle)
         self.session = HostSession(key) if key else None  # the authenticated link: PROTOCOL.md 3.2
         if self.session is None and cfg["transport"] == "serial":
             node.log.warning("no radio key: the frames are open, anyone with an XBee on the channel and PAN ID can "
@@ -217,8 +216,7 @@ class RadioBridge:
     def next_frame_id(self) -> int:
         if self.cfg["transport"] == "sim" or self.mode.transparent:
             return 0  # the simulator's board sends no status, nor does a module in transparent mode
-        self.frame_id = self.frame_id % 255 + 1
-        return self.frame_id
+        return self.transport.xbee.next_frame_id()  # the host XBee's: its statuses say whose frame they answer
 
     def send_frame(self, payload: MotorPayload) -> None:
         session = self.session
@@ -397,25 +395,109 @@ class SimTransport:
             bridge.on_board_report(received[1])
 
 
-class SerialTransport:
-    """The host's XBee on a serial port (blimp_core/hw/serial_link.py): frames with ids and their transmit
-    statuses, the module identified by AT queries (family "auto"), the link's losses and returns."""
+class HostXBee:
+    """The host's XBee on one serial port (blimp_core/hw/serial_link.py), shared by every radio bridge of the
+    process that names the port (issue 21, a fleet as a lab has it: one host XBee, each blimp its own
+    dest64). Frame ids are the module's, so each transmit status goes to the bridge whose frame it
+    answers; a receive frame goes to the bridge of its source address (a 16-bit-only 0x81 report cannot
+    be told apart, so with several blimps it is refused, named); AT responses and the link's state to
+    every bridge. Opened by the first bridge, closed after the last."""
 
-    def __init__(self, bridge: RadioBridge):
+    def __init__(self, bridge: "RadioBridge", port: str):
         from blimp_core.hw.serial_link import SerialLink
 
-        self.bridge = bridge
         node, cfg = bridge.node, bridge.cfg
+        self.members: list[SerialTransport] = []
+        self.frame_id = 0
+        self.port = port
+        self.link = SerialLink(in_run(port, node.run_dir), cfg["baud"], bridge.mode.escaped,
+                               on_frame=lambda d: self.hand(self.route, d),
+                               on_state=lambda up, why: self.hand(self.link_state, (up, why)),
+                               on_error=lambda why: self.hand(self.error, why))
+
+    @staticmethod
+    def of(bridge: "RadioBridge") -> "HostXBee":
+        node = bridge.node
+        port = vehicle_value(node.deployment.sections, "radio_bridge", "serial_port", node.vehicle)
+        xbee = node.devices.get(f"xbee:{port}")
+        if xbee is None:
+            xbee = node.devices[f"xbee:{port}"] = HostXBee(bridge, port)
+        return xbee
+
+    def join(self, member: "SerialTransport") -> None:
+        self.members.append(member)
+        node = member.bridge.node
+        if len(self.members) == 1:
+            self.link.start()
+        else:
+            node.log.info("the host XBee on %s serves %s too (dest64 %016X)", self.port, node.vehicle,
+                          member.bridge.dest64)
+        node.on_close(lambda: self.leave(member))
+
+    def leave(self, member: "SerialTransport") -> None:
+        self.members.remove(member)
+        if not self.members:
+            self.link.stop()
+            member.bridge.node.devices.pop(f"xbee:{self.port}", None)
+
+    def next_frame_id(self) -> int:
+        self.frame_id = self.frame_id % 255 + 1
+        return self.frame_id
+
+    def hand(self, handler, value) -> None:  # the serial reader's thread: into the (composed) nodes' loop
+        if self.members:
+            self.members[0].bridge.node.inject(handler, value)
+
+    def route(self, data: bytes) -> None:  # node loop
+        members = self.members
+        if len(members) == 1 or not data:
+            members[0].on_frame(data)
+            return
+        if data[0] == AT_RESPONSE:
+            for member in members:
+                member.on_frame(data)
+            return
+        if data[0] in (TRANSMIT_STATUS, TX_STATUS_802154) and len(data) > 1:
+            owner = next((m for m in members if data[1] in m.bridge.outstanding), members[0])
+            owner.on_frame(data)
+            return
+        received = receive_payload(data)
+        if received is None:
+            members[0].on_frame(data)  # not for any one blimp: the first says what it is
+            return
+        source = received[0]
+        owner = next((m for m in members if m.bridge.dest64 == source), None)
+        if owner is None:
+            members[0].bridge.node.reject("radio/serial", "a report from " + (
+                f"XBee {source:016X}, no blimp of this process has that address" if source is not None else
+                "a 16-bit address only (0x81): with several blimps on one host XBee the boards' modules need "
+                "64-bit addressing (MY = FFFE)"))
+            return
+        owner.on_frame(data)
+
+    def link_state(self, change: tuple[bool, str]) -> None:
+        for member in list(self.members):
+            member.on_link(*change)
+
+    def error(self, why: str) -> None:
+        for member in list(self.members):
+            member.on_error(why)
+
+
+class SerialTransport:
+    """One blimp's side of the host's XBee (HostXBee): frames with ids and their transmit statuses, the
+    module identified by AT queries (family "auto"), the link's losses and returns."""
+
+    def __init__(self, bridge: RadioBridge):
+        self.bridge = bridge
+        node = bridge.node
         self.identified = not bridge.detect
         self.answers: dict[bytes, bytes | None] = {}
         self.asked_at = -10.0
         self.said = ""
-        self.link = SerialLink(in_run(cfg["serial_port"], node.run_dir), cfg["baud"], bridge.mode.escaped,
-                               on_frame=lambda d: node.inject(self.on_frame, d),
-                               on_state=lambda up, why: node.inject(lambda a: self.on_link(*a), (up, why)),
-                               on_error=lambda why: node.inject(self.on_error, why))
-        self.link.start()
-        node.on_close(self.link.stop)
+        self.xbee = HostXBee.of(bridge)
+        self.link = self.xbee.link
+        self.xbee.join(self)
         if bridge.detect:
             node.every(0.2, self.ask_module, wall=True, counted=False)
 

@@ -35,7 +35,7 @@ class SequencerNode:
         self.status = node.publisher(topics.MISSION_STATUS)
         self.progress_file = progress_path(node.run_dir, node.vehicle) if node.run_dir else None
         try:
-            self.stage = sequencer_stage(node.deployment)
+            self.stage = sequencer_stage(node.deployment, vehicle=node.vehicle)
         except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
             raise SystemExit(f"error: {err}") from None
         self.seq = self.stage.sequencer

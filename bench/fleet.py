@@ -1,5 +1,7 @@
 """Fleet: 1, 2, 5 and 10 simulated blimps in one Zenoh network (one simulator, six processes per
-vehicle, or with --composed the middle of each chain or each whole chain in one process), lockstep:
+vehicle, or with --composed the middle of each chain or each whole chain in one process, or "bridges":
+as a lab flies a fleet, the middle of each chain in one process and every vehicle's mocap and radio
+bridges in one process for all), lockstep:
 simulated seconds per wall second, and CPU per vehicle (all processes' user + system time over the
 run, startup included, divided by the vehicles).
 
@@ -22,7 +24,8 @@ CHAIN = (("mocap", "mocap_bridge"), ("estimator", "estimator"), ("sequencer", "s
 
 # composed (issue 21): per vehicle, the middle of its chain in one process, or its whole chain
 COMPOSED = {"processes": (), "middle": ("estimator", "sequencer", "altitude", "planar"),
-            "chain": tuple(process for process, _ in CHAIN)}
+            "chain": tuple(process for process, _ in CHAIN),
+            "bridges": ("estimator", "sequencer", "altitude", "planar")}  # and one process of every bridge
 
 
 def fleet_config(n: int, path: Path, composed: str = "processes") -> Path:
@@ -36,6 +39,9 @@ def fleet_config(n: int, path: Path, composed: str = "processes") -> Path:
         if COMPOSED[composed]:
             nodes = [process if i == 0 else f"{process}-{name}" for process in COMPOSED[composed]]
             text += f'\n[processes.composed-{name}]\napp = "compose"\nvehicle = "{name}"\nnodes = {nodes!r}\n'.replace("'", '"')
+    if composed == "bridges":  # deploy/sim-fleet.toml's shape: one process serves the room's mocap and radio
+        nodes = [process if i == 0 else f"{process}-{name}" for i, name in enumerate(names) for process in ("mocap", "radio")]
+        text += f'\n[processes.bridges]\napp = "compose"\nnodes = {nodes!r}\n'.replace("'", '"')
     path.write_text(text)
     return path
 
@@ -71,7 +77,9 @@ def main(argv: list[str] | None = None) -> dict:
              "cores: " + WHERE_THE_TIME_GOES) if args.composed == "processes" else (
              "each vehicle's chain in one process (no Zenoh hop inside it, each node's own Python work left); the "
              "simulator steps every vehicle's plant and board in its one loop and waits for every chain: with more "
-             "vehicles than cores the chains take turns")
+             "vehicles than cores the chains take turns" + (
+                 "; every vehicle's bridges in one process: its one loop handles each vehicle's pose and command "
+                 "pair in turn" if args.composed == "bridges" else ""))
     result = save({"name": name, "composed": args.composed, "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0},
                    "runs": runs, "where_the_time_goes": where, "what_would_fix_it": WHAT_WOULD_FIX_IT})
     return result

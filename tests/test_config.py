@@ -154,3 +154,47 @@ def test_a_composed_process_is_started_instead_of_its_nodes():
     d = config.load("deploy/sim-composed.toml", [f"processes.{n}.enabled=false"
                                                  for n in ("estimator", "sequencer", "altitude", "planar")])
     assert "chain" not in d.started()
+
+
+def test_every_shipped_deployment_loads():
+    """deploy/*.toml as shipped (the lab's radio keys are the lab's to make: not read)."""
+    for path in sorted((ROOT / "deploy").glob("*.toml")):
+        assert config.load(path, check_key=False).processes, path
+
+
+FLEET = ROOT / "deploy/sim-fleet.toml"
+
+
+def test_a_fleet_names_each_blimps_address_mission_and_key():
+    """Issue 21 item 4: [radio_bridge] dest64, key_file, serial_port and [sequencer] mission as a table by
+    vehicle; the bridges of both vehicles composed in one process."""
+    d = config.load(FLEET)
+    assert config.vehicle_value(d.sections, "radio_bridge", "dest64", "v2") == "0013A20040B1A2D4"
+    assert config.vehicle_value(d.sections, "sequencer", "mission", "v1").endswith("fleet-west.toml")
+    assert d.composed["bridges"]["nodes"] == ["mocap", "mocap-2", "radio", "radio-2"]
+    assert {d.processes[n]["vehicle"] for n in d.composed["bridges"]["nodes"]} == {"v1", "v2"}
+    one = config.load(ROOT / "deploy/sim.toml")  # a string: every vehicle's
+    assert config.vehicle_value(one.sections, "radio_bridge", "dest64", "v1") == "000000000000FFFF"
+
+
+@pytest.mark.parametrize("sets, message", [
+    (['radio_bridge.dest64={ v1 = "0013A20040B1A2C3" }'], "[radio_bridge] dest64: no value for vehicle 'v2'"),
+    (['radio_bridge.dest64={ v1 = "0013A20040B1A2C3", v2 = "0013A20040B1A2D4", v3 = "0013A20040B1A2D5" }'],
+     "[radio_bridge] dest64: 'v3' is not in [deployment] vehicles"),
+    (['radio_bridge.dest64={ v1 = "0013A20040B1A2C3", v2 = "13A2" }'],
+     "[radio_bridge] dest64 of v2: '13A2' is not a 64-bit address (16 hex digits"),
+    (['radio_bridge.dest64="0013A20040B1A2C3"'], "the blimps of v1, v2 share serial_port 'xbee' but not each its own "
+                                                 "address"),
+    (["radio_bridge.api_mode=0"], "a module in transparent mode sends to its one DH/DL"),
+    (['processes.bridges.nodes=["mocap", "mocap-2", "radio"]', 'processes.radios.app="compose"',
+      'processes.radios.nodes=["radio-2"]'], "the radio bridges radio, radio-2 share serial_port 'xbee'"),
+    (['radio_bridge.dest64=[1, 2]'], "[radio_bridge] dest64: expected a string, or a table of strings by vehicle"),
+])
+def test_a_fleet_deployment_that_cannot_fly_is_refused_naming_the_key(sets, message):
+    with pytest.raises(config.ConfigError) as err:
+        config.load(FLEET, sets)
+    assert message in str(err.value) and "sim-fleet.toml" in str(err.value)
+    # each blimp through its own host XBee (one port each) needs no composed process
+    config.load(FLEET, ['radio_bridge.serial_port={ v1 = "xbee-1", v2 = "xbee-2" }',
+                        'processes.bridges.nodes=["mocap", "mocap-2", "radio"]', 'processes.radios.app="compose"',
+                        'processes.radios.nodes=["radio-2"]'])

@@ -125,3 +125,45 @@ def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_pat
         assert all(p.stamp >= 0.0 for p in poses)
         after = [p for p in poses if 5.0 <= p.stamp < 6.0]
         assert after and sum(p.valid for p in after) >= 0.9 * len(after)  # flying on valid poses through it
+
+
+def test_a_fleet_through_one_mocap_bridge_and_one_host_xbee(tmp_path):
+    """Issue 21 item 4, a fleet as a lab has it (deploy/sim-fleet.toml, the twin of deploy/lab-fleet.toml):
+    two blimps, ONE process for both mocap bridges (one NatNet client: Motive sends both rigid bodies in
+    one frame) and both radio bridges (one host XBee on one serial port, each blimp its own dest64); the
+    emulated host module hands each transmit request to the blimp it is addressed to and gives each board's
+    reports from its own address. Both missions complete; every frame reached its own board only; each
+    bridge got the transmit statuses of its own frames."""
+    from blimp_core.base.messages import RadioStatus
+    from blimp_core.bus.rundir import read_samples
+    from conftest import Isolation
+
+    iso = Isolation(tmp_path)
+    out = tmp_path / "run"
+    samples = '["pose", "state", "setpoint", "cmd/altitude", "cmd/planar", "motors", "failsafe", "radio/status"]'
+    result = blimp("sim", "--config", "deploy/sim-fleet.toml", "--out", str(out),
+                   *iso.sets(f"mocap_bridge.command_port={free_port()}", f"recording.samples={samples}"), timeout=300)
+    assert result.returncode == 0 and "mission completed" in result.stdout, result.stdout + result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [a["waypoint"] for a in summary["vehicles"]["v1"]["arrivals"]] == ["W1", "W2"]
+    assert [a["waypoint"] for a in summary["vehicles"]["v2"]["arrivals"]] == ["E1", "E2"]
+    assert summary["rejected_samples"] == 0 and summary["lockstep_timeouts"] == 0
+    # one process ran the four bridges: one log, one pid in the health files of all four
+    assert (out / "logs" / "bridges.log").exists() and not (out / "logs" / "mocap.log").exists()
+    pids = {p.name.split(".")[1] for node in ("mocap", "mocap-2", "radio", "radio-2")
+            for p in (out / "health").glob(f"{node}.*.json")}
+    assert len(pids) == 1
+    assert "NatNet emulator on 127.0.0.1" in (sim_log := (out / "logs" / "sim.log").read_text()) and \
+        ", 1 client(s)" in sim_log  # one NatNet client for both rigid bodies
+    sim = json.loads((out / "sim.json").read_text())
+    for vehicle, bridge in (("v1", "mocap"), ("v2", "mocap-2")):
+        board = sim["vehicles"][vehicle]
+        assert board["frames_accepted"] >= sim["steps"] - 1, vehicle  # every step's frame reached its board...
+        assert board["frames_rejected"] == 0 and board["radio_refusals"] == {}, vehicle  # ...and no other's
+        assert health(out, bridge)["events"]["natnet_frames"] >= sim["steps"] - 1
+        status = read_samples(out / "samples" / f"{vehicle}.radio_status.msgpack", RadioStatus)
+        last = max(status, key=lambda s: s.sent)
+        assert last.sent >= 0.9 * sim["steps"] and last.failed == 0 and last.acked >= last.sent - 10, (vehicle, last)
+    log = (out / "logs" / "bridges.log").read_text()
+    assert "the host XBee on xbee serves v2 too (dest64 0013A20040B1A2D4)" in log
+    assert "NatNet: the client of mocap serves this bridge too" in log

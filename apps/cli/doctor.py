@@ -52,9 +52,9 @@ def check_certificates(deployment, host: str | None = None) -> list[Check]:
             for f in certificates.check(deployment, certificates.identities(deployment, host))]
 
 
-def radio_security(deployment, ee: bytes | None) -> Check:
+def radio_security(deployment, ee: bytes | None, vehicle: str | None = None) -> Check:
     """The radio's two layers: our SipHash key (blimp radio provision) and the XBee's AES (EE = 1, KY)."""
-    key = configmod.radio_key_path(deployment)
+    key = configmod.radio_key_path(deployment, vehicle)
     aes_on = ee is not None and ee[:1] == b"\x01"
     aes = "unknown (no answer)" if ee is None else "on (EE = 1)" if aes_on else "off (EE = 0)"
     fix = ("set EE = 1 and the same 16-byte KY on both XBees with XCTU (AES of the air link: a second layer; it "
@@ -132,7 +132,9 @@ def check_natnet(deployment) -> list[Check]:
         client.stop()
 
 
-def check_radio(deployment) -> list[Check]:
+def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
+    """The host's XBee on the vehicle's (the first's) serial port, and its blimp: a disarmed frame to its
+    dest64 acknowledged (a fleet: each blimp in turn through the one module)."""
     import serial
 
     from blimp_core.hw.serial_link import SerialLink, open_failure
@@ -140,7 +142,9 @@ def check_radio(deployment) -> list[Check]:
     cfg = deployment["radio_bridge"]
     if cfg["transport"] != "serial":
         return [Check(True, "radio", f"transport is {cfg['transport']!r}: no serial port to check")]
-    path = cfg["serial_port"]
+    vehicle = vehicle or deployment.vehicles[0]
+    path = configmod.vehicle_value(deployment.sections, "radio_bridge", "serial_port", vehicle)
+    address = configmod.vehicle_value(deployment.sections, "radio_bridge", "dest64", vehicle)
     try:
         serial.Serial(path, cfg["baud"], exclusive=True).close()
     except (serial.SerialException, OSError) as err:
@@ -148,7 +152,7 @@ def check_radio(deployment) -> list[Check]:
         return [Check(False, "serial port", why.split(": ", 1)[0] if ": " in why else why,
                       why.split(": ", 1)[1] if ": " in why else "see the error above")]
     checks = [Check(True, "serial port", f"{path} opens at {cfg['baud']} baud")]
-    dest64 = int(cfg["dest64"], 16)
+    dest64 = int(address, 16)
     mode = radio.XBeeMode("digimesh" if cfg["family"] == "auto" else cfg["family"], cfg["api_mode"])
     verdict, line = radio.baud_check(mode, dest64, deployment["controllers"]["rate"], cfg["baud"])
     checks.append(Check(verdict != "fail", "serial rate", line + (" (warning)" if verdict == "warn" else ""),
@@ -213,13 +217,14 @@ def check_radio(deployment) -> list[Check]:
             return checks
         mode = radio.XBeeMode(found[0], cfg["api_mode"])
         checks.append(Check(True, "xbee module", f"{what}, AP = {ap}: {mode.describe()}"))
-        checks.append(radio_security(deployment, at.get(b"EE")))
+        checks.append(radio_security(deployment, at.get(b"EE"), vehicle))
         link.send(mode.frame(disarmed, dest64, 9))
         status_type = radio.TX_STATUS_802154 if found[0] == "802.15.4" else radio.TRANSMIT_STATUS
         wait(lambda: status_type in answers, 2.0)
         status = answers.get(status_type)
         delivered = mode.delivery(status) if status else None
-        checks.append(Check(bool(delivered and delivered[1]), "blimp radio", f"{cfg['dest64']} acknowledged a "
+        checks.append(Check(bool(delivered and delivered[1]), "blimp radio" + (
+            f" {vehicle}" if len(deployment.vehicles) > 1 else ""), f"{address} acknowledged a "
                             "disarmed frame" if delivered and delivered[1] else
                             (f"delivery status {status[-2 if status_type == radio.TRANSMIT_STATUS else 2]:#04x}"
                              if status else "no transmit status"),
@@ -275,7 +280,8 @@ def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> in
         print(f"FAIL  config: {err}\n      fix: correct the file and run blimp doctor again")
         return 1
     print(f"ok    config: {config_path} ({deployment['deployment']['name']}, vehicles {', '.join(deployment.vehicles)})")
-    checks = check_certificates(deployment, host) + check_natnet(deployment) + check_radio(deployment)
+    checks = check_certificates(deployment, host) + check_natnet(deployment) + [
+        c for vehicle in deployment.vehicles for c in check_radio(deployment, vehicle)]
     for c in checks:
         print(c.line(), flush=True)
     failed = [c for c in checks if not c.ok]

@@ -177,10 +177,15 @@ def cmd_radio(args) -> int:
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    path = Path(args.key_file) if args.key_file else configmod.radio_key_path(deployment)
+    vehicle = args.vehicle or deployment.vehicles[0]
+    if vehicle not in deployment.vehicles:
+        print(f"error: --vehicle {vehicle}: not in {args.config}'s [deployment] vehicles {deployment.vehicles}",
+              file=sys.stderr)
+        return 2
+    path = Path(args.key_file) if args.key_file else configmod.radio_key_path(deployment, vehicle)
     if path is None:
         print(f"error: {args.config}: [radio_bridge] key_file is empty: set it (e.g. key_file = "
-              f"\"keys/{deployment.vehicles[0]}.key\", relative to the file's folder) or give --key-file",
+              f"\"keys/{vehicle}.key\", relative to the file's folder) or give --key-file",
               file=sys.stderr)
         return 2
     if path.exists() and not args.force:
@@ -195,7 +200,8 @@ def cmd_radio(args) -> int:
     os.chmod(path, 0o600)
     defs = ",".join(f"0x{b:02x}" for b in key)
     print(f"radio key written to {path} (mode 600; keep it out of version control)")
-    print("flash the blimp's board with the same key:")
+    print(f"flash the board of {vehicle} with the same key:" if len(deployment.vehicles) > 1 else
+          "flash the blimp's board with the same key:")
     print(f"  Fio:  make -C firmware -B avr BOARD_DEFS='-DBLIMP_KEY={defs}'")
     print(f"  V2:   make -C firmware -B stm32 BOARD_DEFS='-DBLIMP_KEY={defs}'")
     print("then flash it (firmware/README.md): the radio bridge opens a session with it at start")
@@ -565,6 +571,7 @@ def parser() -> argparse.ArgumentParser:
                                      "line to flash it with")
     p.add_argument("action", choices=("provision",))
     p.add_argument("--key-file", help="where (default: the deployment's [radio_bridge] key_file)")
+    p.add_argument("--vehicle", help="whose key, in a fleet (default: the first vehicle's)")
     p.add_argument("--force", action="store_true", help="replace an existing key (the blimp must be flashed again)")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_radio)

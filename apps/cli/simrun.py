@@ -269,7 +269,8 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     from blimp_core.gnc.mission import MissionError
 
     try:
-        sequencer_stage(deployment)  # the mission loads, and is one this vehicle can fly
+        for vehicle in deployment.vehicles:
+            sequencer_stage(deployment, vehicle=vehicle)  # each mission loads, and is one its vehicle can fly
     except MissionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -14,6 +14,11 @@ On the slave side of the pty (linked at `link_path`, which is what the radio bri
 - What the board writes back (its telemetry, when its core is configured to send it) reaches the host
   as a receive packet (0x90) from the blimp's XBee.
 `unplug()` closes the pty and removes the link (a USB radio pulled out); `plug()` makes a new one.
+
+A fleet through one host XBee (issue 21): `add_board` puts another blimp (its XBee at its own 64-bit
+address, its board) in range of the same host module; each transmit request reaches the board it is
+addressed to (a broadcast every board), and what every board sends back comes to the host from its
+own address.
 """
 
 from __future__ import annotations
@@ -21,12 +26,13 @@ from __future__ import annotations
 import os
 import struct
 import tty
+from dataclasses import dataclass
 from pathlib import Path
 
 from blimp_core.hw import radio
 from blimp_core.hw.board import Board
 from blimp_core.base.timing import elapsed
-from blimp_core.hw.xbee_link import HOST64, XBeeLink
+from blimp_core.hw.xbee_link import HOST64, XBeeLink, parse_transmit
 
 REPLY_DELAY = 0.005  # wall s
 HARDWARE_VERSION = b"\x17\x41"  # XB24-Axx-xx (Series 1) ...
@@ -34,15 +40,23 @@ FIRMWARE_VERSION = {"digimesh": b"\x80\x75",  # ... with DigiMesh 2.4 firmware: 
                     "802.15.4": b"\x10\xef"}  # ... with the legacy 802.15.4 firmware: 0x00 / 0x89 / 0x80
 
 
+@dataclass
+class Blimp:
+    """A blimp in range of the host's module: the radio to its XBee, its board, and what it refused."""
+
+    firmware: Board
+    link: XBeeLink
+    not_taken: int = 0  # transmit requests that reached the board and drove nothing
+
+
 class BoardEmulator:
     def __init__(self, firmware: Board, link: XBeeLink, link_path: str | os.PathLike):
         """`firmware`: the board behind the blimp's XBee, anything with receive(t, uart_bytes) -> taken
         and take_output(t) -> bytes (the C core in-process, or a serial line to a real or simulated MCU)."""
-        self.firmware = firmware
-        self.link = link
+        self.blimps = [Blimp(firmware, link)]
         self.link_path = Path(link_path)
         self.escaped = link.host_escaped
-        self.not_taken = 0  # transmit requests that reached the board and drove nothing
+        self.unaddressed = 0  # transmit requests for an address no blimp in range has
         self.dropped = 0  # frames the emulated module does not know (0x10 on a Series 1 802.15.4 module)
         self.reader = radio.FrameReader(self.escaped)
         self.master: int | None = None
@@ -50,6 +64,26 @@ class BoardEmulator:
         self.replies: list[tuple[float, bytes]] = []
         self.at_commands = 0
         self.plug()
+
+    def add_board(self, firmware: Board, link: XBeeLink) -> None:
+        """Another blimp in range of the same host module (its XBee at link.board64)."""
+        self.blimps.append(Blimp(firmware, link))
+
+    @property
+    def firmware(self) -> Board:  # the first blimp's (one blimp: the only one)
+        return self.blimps[0].firmware
+
+    @property
+    def link(self) -> XBeeLink:
+        return self.blimps[0].link
+
+    @property
+    def not_taken(self) -> int:
+        return sum(b.not_taken for b in self.blimps)
+
+    def not_taken_by(self, firmware: Board) -> int:
+        """What one blimp's board refused of what reached it."""
+        return next(b.not_taken for b in self.blimps if b.firmware is firmware)
 
     # ------------------------------------------------------------ the cable
 
@@ -99,8 +133,9 @@ class BoardEmulator:
                 break
             for raw in self.reader.feed(data):
                 accepted += self._handle(t, raw)
-        for reply in self.link.to_host(self.firmware.take_output(t)):  # what the board sent back
-            self._reply(reply)
+        for blimp in self.blimps:  # what each board sent back, from its XBee's address
+            for reply in blimp.link.to_host(blimp.firmware.take_output(t)):
+                self._reply(reply)
         self.flush()
         return accepted
 
@@ -137,12 +172,30 @@ class BoardEmulator:
         return self._to_board(t, raw)
 
     def _to_board(self, t: float, raw: bytes) -> int:
-        uart = self.link.to_board(raw)
-        if uart is None:
-            return 0
-        ok = self.firmware.receive(t, uart)
-        self.not_taken += not ok
-        return int(ok)
+        taken = 0
+        for blimp in self._addressed(raw):
+            uart = blimp.link.to_board(raw)
+            if uart is None:
+                continue
+            ok = blimp.firmware.receive(t, uart)
+            blimp.not_taken += not ok
+            taken += ok
+        return taken
+
+    def _addressed(self, raw: bytes) -> list[Blimp]:
+        """The blimps a frame reaches: the one its 64-bit address names (a broadcast, or a 16-bit address,
+        every one); one blimp in range: it (its module refuses a frame not for it, and counts why)."""
+        if len(self.blimps) == 1 or self.link.host_transparent:
+            return self.blimps
+        try:
+            dest64, _, _ = parse_transmit(radio.parse_api_frame(raw, self.escaped))
+        except radio.FrameError:
+            return self.blimps[:1]  # the first module refuses it, and counts why
+        if dest64 is None or dest64 == radio.BROADCAST64:
+            return self.blimps
+        chosen = [b for b in self.blimps if b.link.board64 == dest64]
+        self.unaddressed += not chosen
+        return chosen
 
     def _at_value(self, command: bytes) -> bytes:
         return {

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 
 from blimp_core.base import topics
-from blimp_core.base.config import radio_key, rigid_body_of
+from blimp_core.base.config import radio_key, rigid_body_of, vehicle_value
 from blimp_core.base.messages import FaultCommand, MissionStatus, RadioStatus
 from blimp_core.bus.node import Node
 from blimp_core.bus.recording import TRUE_COLOR
@@ -51,7 +51,7 @@ class Vehicle:
         host_escaped = bridge["api_mode"] == 2
         board_link = "transparent" if cfg["board_xbee"] == "transparent" else f"api{cfg['board_api_mode']}"
         # the board: the firmware's core, taking commands from the host's XBee only
-        self.key = radio_key(node.deployment)  # the simulated blimp is flashed with the deployment's key
+        self.key = radio_key(node.deployment, name)  # the simulated blimp is flashed with its key of the deployment
         # the prototype: its board reads the range sensor and reports each reading (the lab's only altitude)
         self.ultrasonic = node.deployment["vehicle"]["sensing"] == "ultrasonic"
         self.ultrasonic_lost = windows(cfg, "ultrasonic_lost")
@@ -67,7 +67,7 @@ class Vehicle:
         self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
                               host_family=cfg["host_xbee"],
                               host_transparent=bridge["api_mode"] == 0, board_escaped=board_link == "api2",
-                              board64=int(bridge["dest64"], 16))
+                              board64=int(vehicle_value(node.deployment.sections, "radio_bridge", "dest64", name), 16))
         self.not_taken = 0  # frames that reached the board and drove nothing
         self.handshake_frames = 0  # with a key: the host's PROBEs and HELLOs, taken at once
         self.rx_out = node.publisher(topics.RADIO_RX, vehicle=name)  # the board's answers
@@ -86,7 +86,7 @@ class Vehicle:
                                Q_DISTANCE, TRUE_COLOR)
         self.pending = self.mocap.sample(self.truth)
 
-        self.board = None  # the emulated XBee + board on a pty, when [sim] radio = "serial"
+        self.board = None  # the emulated host XBee on a pty (this board behind it), when [sim] radio = "serial"
         self.serial_outages: list[tuple[float, float]] = []
         self.link_up = False  # as the radio bridge last said
 
@@ -124,7 +124,7 @@ def seq_of(raw: bytes) -> int:
 def frames_rejected(v: Vehicle) -> int:
     """Frames that drove nothing: refused by an XBee (not a whole transmit request, not for this
     blimp) or by the board's firmware (a frame without a valid command on its UART)."""
-    return v.radio.refused_total + v.not_taken + (v.board.not_taken if v.board is not None else 0)
+    return v.radio.refused_total + v.not_taken + (v.board.not_taken_by(v.firmware) if v.board is not None else 0)
 
 
 def serve_handshakes(v: Vehicle, t: float) -> None:

@@ -36,8 +36,11 @@ class Key:
     item: type | None = None  # item type of a list
     doc: str = ""
     length: int | None = None  # items a list must have
+    per_vehicle: bool = False  # a string, or a table of them by vehicle (one for each: vehicle_value)
 
     def expected(self) -> str:
+        if self.per_vehicle:
+            return "a string, or a table of strings by vehicle (v1 = \"...\")"
         if self.choices:
             one_of = "one of " + ", ".join(repr(c) for c in self.choices)
             return f"a list, each item {one_of}" if self.type is list else one_of
@@ -52,6 +55,8 @@ class Key:
 
     def check(self, value: Any) -> Any:
         """The value, normalised (int -> float where a number is expected), or None if invalid."""
+        if self.per_vehicle and isinstance(value, dict):
+            return value if all(isinstance(v, str) for v in value.values()) else None
         if self.type is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 return None
@@ -252,23 +257,27 @@ SECTIONS: dict[str, dict[str, Key]] = {
                            "restart the filters at the next one"),
     },
     "sequencer": {
-        "mission": Key(str, "deploy/missions/waypoints.toml", doc="mission file"),
+        "mission": Key(str, "deploy/missions/waypoints.toml", per_vehicle=True, doc="mission file (or a table of "
+                       "them by vehicle: a fleet's processes composed in one share this section)"),
         "autostart": Key(bool, True, doc="start the mission at the first state"),
     },
     "radio_bridge": {
         "transport": Key(str, "sim", choices=("sim", "serial"), doc="sim: frames on blimp/<v>/radio/frame; "
                          "serial: the host's XBee on serial_port"),
-        "serial_port": Key(str, "/dev/ttyUSB0", doc="the XBee's serial device; a relative path is taken in the "
-                           "run directory (the simulator's emulated board links its pty there)"),
+        "serial_port": Key(str, "/dev/ttyUSB0", per_vehicle=True, doc="the host XBee's serial device (or a table "
+                           "by vehicle: blimps through one port share one host XBee, their radio bridges composed "
+                           "in one process); a relative path is taken in the run directory (the simulator's "
+                           "emulated XBee links its pty there)"),
         "baud": Key(int, 115200, choices=(9600, 19200, 38400, 57600, 115200, 230400), doc="the XBee's BD rate"),
         "failsafe_period": Key(float, 0.05, lo=0.005, hi=1.0, doc="s between the disarmed frames the failsafe "
                                "sends while no command pair comes"),
-        "dest64": Key(str, "000000000000FFFF", doc="64-bit address of the blimp's XBee (hex)"),
+        "dest64": Key(str, "000000000000FFFF", per_vehicle=True, doc="64-bit address of the blimp's XBee (16 hex "
+                      "digits: SH+SL printed on it), or a table of them by vehicle (a fleet: v1 = \"...\", v2 = ...)"),
         "api_mode": Key(int, 1, lo=0, hi=2, doc="the host XBee's AP: 1 API, 2 API with escapes, 0 transparent "
                         "(the module passes bytes: no AT queries, no transmit statuses; commands in the payload's "
                         "envelope, firmware/PROTOCOL.md)"),
-        "key_file": Key(str, "", doc="this blimp's radio key (32 hex digits; blimp radio provision writes one), "
-                        "relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
+        "key_file": Key(str, "", per_vehicle=True, doc="this blimp's radio key file (32 hex digits; blimp radio "
+                        "provision writes one; a fleet: a table of them by vehicle, each blimp its own key), relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
                         "and a counter of a session the board opened (firmware/PROTOCOL.md 3.2); empty: open, "
                         "unauthenticated frames (anyone on the channel can command the blimp)"),
         "ultrasonic_offset": Key(float, 0.0, lo=-10.0, hi=10.0, doc="m from the range sensor up to the point "
@@ -472,13 +481,15 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
     room_problem = _outside_the_room(sections)
     if room_problem:
         raise ConfigError(f"{where}: {room_problem}")
-    switch_problem = _one_switch_each(raw, sections, processes) or _pipelining_problem(sections)
+    switch_problem = _one_switch_each(raw, sections, processes) or _pipelining_problem(sections) or \
+        _per_vehicle_problem(sections) or _shared_port_problem(sections, processes, composed)
     if switch_problem:
         raise ConfigError(f"{where}: {switch_problem}")
     _resolve_paths(sections, path, overrides)
     deployment = Deployment(path, sections, processes, overrides, composed)
-    if check_key:
-        radio_key(deployment)  # a key file that is missing or not a key stops here, before anything starts
+    if check_key:  # a key file that is missing or not a key stops here, before anything starts
+        for vehicle in deployment.vehicles:
+            radio_key(deployment, vehicle)
     return deployment
 
 
@@ -519,9 +530,9 @@ def _composed(processes: dict[str, dict[str, Any]], disabled: set[str], sections
                                   f"{', '.join(COMPOSABLE)}")
             if node in taken:
                 raise ConfigError(f"{label}: {node!r} is run by [processes.{taken[node]}] already")
-            if member["vehicle"] != spec["vehicle"] or member["host"] != spec["host"]:
-                raise ConfigError(f"{label}: {node!r} is of vehicle {member['vehicle']!r} on host {member['host']!r}, "
-                                  f"not {spec['vehicle']!r} on {spec['host']!r} as the composed process")
+            if member["host"] != spec["host"]:  # nodes of several vehicles may share one (a fleet's bridges)
+                raise ConfigError(f"{label}: {node!r} runs on host {member['host']!r}, not {spec['host']!r} as the "
+                                  "composed process")
             taken[node] = name
         if sections["zenoh"]["tls_root_ca"]:  # one session, one certificate: the ACL could not tell the nodes apart
             raise ConfigError(f"{label}: composed nodes share one Zenoh session, so one TLS identity; not with "
@@ -558,6 +569,62 @@ def _one_switch_each(raw: dict, sections: dict[str, dict[str, Any]], processes: 
 
 
 PATH_KEYS = (("vehicle", "params_file"), ("sim", "plant_params"))
+
+
+def vehicle_value(sections, section: str, key: str, vehicle: str) -> str:
+    """A per-vehicle key's value for one vehicle (the string for every vehicle, or the vehicle's of its table)."""
+    value = sections[section][key]
+    return value[vehicle] if isinstance(value, dict) else value
+
+
+def _per_vehicle_problem(sections: dict[str, dict[str, Any]]) -> str | None:
+    """A per-vehicle table names each vehicle, and no other; every dest64 is 16 hex digits (issue 21: a fleet
+    through one host XBee, each blimp its own address and key)."""
+    vehicles = sections["deployment"]["vehicles"]
+    for section, keys in SECTIONS.items():
+        for key in [k for k, spec in keys.items() if spec.per_vehicle and isinstance(sections[section][k], dict)]:
+            table = sections[section][key]
+            unknown = [v for v in table if v not in vehicles]
+            if unknown:
+                return f"[{section}] {key}: {unknown[0]!r} is not in [deployment] vehicles {vehicles}"
+            missing = [v for v in vehicles if v not in table]
+            if missing:
+                return f"[{section}] {key}: no value for vehicle {missing[0]!r} (a table names every vehicle)"
+    for vehicle in vehicles:
+        dest64 = vehicle_value(sections, "radio_bridge", "dest64", vehicle)
+        if not re.fullmatch(r"[0-9A-Fa-f]{16}", dest64):
+            return (f"[radio_bridge] dest64{'' if len(vehicles) == 1 else f' of {vehicle}'}: {dest64!r} is not a 64-bit "
+                    "address (16 hex digits: SH then SL of the blimp's XBee, e.g. \"0013A20040B1A2C3\")")
+    return None
+
+
+def _shared_port_problem(sections: dict[str, dict[str, Any]], processes: dict, composed: dict) -> str | None:
+    """Blimps reached through one serial port share its host XBee: their radio bridges run in one process
+    (one of them can open the port) and each has its own address (the host routes their reports by it)."""
+    if sections["radio_bridge"]["transport"] != "serial":
+        return None
+    by_port: dict[str, list[str]] = {}
+    for name, proc in processes.items():
+        if proc["app"] == "radio_bridge":
+            by_port.setdefault(vehicle_value(sections, "radio_bridge", "serial_port", proc["vehicle"]), []).append(name)
+    for port, names in by_port.items():
+        if len(names) < 2:
+            continue
+        holders = {next((c for c, spec in composed.items() if name in spec["nodes"]), name) for name in names}
+        if len(holders) > 1:
+            return (f"[processes.{', '.join(sorted(holders))}]: the radio bridges {', '.join(names)} share serial_port "
+                    f"{port!r} (one host XBee), which one process can open: run them in one composed process "
+                    f"(app = \"compose\", nodes = {names})")
+        vehicles = [processes[name]["vehicle"] for name in names]
+        if sections["radio_bridge"]["api_mode"] == 0:
+            return (f"[radio_bridge] api_mode = 0: a module in transparent mode sends to its one DH/DL, so the blimps "
+                    f"of {', '.join(vehicles)} cannot share serial_port {port!r}: api_mode = 1 or 2")
+        addresses = [vehicle_value(sections, "radio_bridge", "dest64", v).upper() for v in vehicles]
+        if len(set(vehicles)) < len(vehicles) or len(set(addresses)) < len(addresses):
+            return (f"[radio_bridge] dest64: the blimps of {', '.join(vehicles)} share serial_port {port!r} but not "
+                    "each its own address (the host XBee tells them apart by it): dest64 = { "
+                    + ", ".join(f'{v} = "..."' for v in vehicles) + " }")
+    return None
 
 
 def _resolve_paths(sections: dict[str, dict[str, Any]], path: Path, overrides: tuple[str, ...]) -> None:
@@ -663,20 +730,21 @@ def stamps_on_clock(deployment) -> bool:
     return deployment["time"]["mode"] == "sim" or natnet_stamps(deployment) == "local"
 
 
-def radio_key_path(deployment: Deployment) -> Path | None:
-    """Where [radio_bridge] key_file is: relative to the deployment file's folder."""
-    name = deployment["radio_bridge"]["key_file"]
+def radio_key_path(deployment: Deployment, vehicle: str | None = None) -> Path | None:
+    """Where a vehicle's (the first's) [radio_bridge] key_file is: relative to the deployment file's folder."""
+    name = vehicle_value(deployment.sections, "radio_bridge", "key_file", vehicle or deployment.vehicles[0])
     if not name:
         return None
     return Path(name) if Path(name).is_absolute() else Path(deployment.path).parent / name
 
 
-def radio_key(deployment: Deployment) -> bytes | None:
-    """The blimp's 16-byte radio key from [radio_bridge] key_file (None when there is none)."""
-    path = radio_key_path(deployment)
+def radio_key(deployment: Deployment, vehicle: str | None = None) -> bytes | None:
+    """A blimp's (the first vehicle's) 16-byte radio key from [radio_bridge] key_file (None: none)."""
+    vehicle = vehicle or deployment.vehicles[0]
+    path = radio_key_path(deployment, vehicle)
     if path is None:
         return None
-    label = f"{deployment.path}: [radio_bridge] key_file"
+    label = f"{deployment.path}: [radio_bridge] key_file" + (f" of {vehicle}" if len(deployment.vehicles) > 1 else "")
     try:
         text = path.read_text().strip()
     except OSError as err:

@@ -290,7 +290,8 @@ class Node:
     """One process on the bus (see the module docstring)."""
 
     def __init__(self, name: str, deployment: configmod.Deployment, vehicle: str | None = None,
-                 record: bool = True, follows_clock: bool = True, session: Any = None, events: Any = None):
+                 record: bool = True, follows_clock: bool = True, session: Any = None, events: Any = None,
+                 devices: dict | None = None):
         self.name = name
         self.deployment = deployment
         self.vehicle = vehicle or deployment.vehicles[0]
@@ -318,6 +319,9 @@ class Node:
         self._handled = 0
         self._next_health = 0.0
         self.run_dir = rundir.current()  # the launcher's run: sample logs, health, traces, the nodes' files
+        # hardware the nodes of one process share, opened by the first that needs it (a fleet's one host
+        # XBee, one NatNet client for every rigid body): a composed process gives its nodes one dict
+        self.devices: dict[str, Any] = {} if devices is None else devices
 
         app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
         # session: an in-process one (blimp_core/bus/local_bus.py, the harness of the unit tests), else Zenoh's

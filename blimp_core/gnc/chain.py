@@ -162,14 +162,17 @@ def estimator_stage(deployment) -> EstimatorStage:
     return EstimatorStage(cfg["gains"], cfg["reset_after"])
 
 
-def sequencer_stage(deployment, resume=None) -> SequencerStage:
+def sequencer_stage(deployment, resume=None, vehicle: str | None = None) -> SequencerStage:
+    """The vehicle's (the first's) mission, checked against the room and what the vehicle measures."""
+    from blimp_core.base.config import vehicle_value
     from blimp_core.gnc.mission import MissionError, Volume, load_mission
 
     volume = Volume.from_section(deployment["flight"])
     cfg = deployment["sequencer"]
-    mission = load_mission(cfg["mission"], volume)
+    path = vehicle_value(deployment.sections, "sequencer", "mission", vehicle or deployment.vehicles[0])
+    mission = load_mission(path, volume)
     if deployment["vehicle"]["sensing"] == "ultrasonic" and not mission.altitude_only:
-        raise MissionError(f"{cfg['mission']}: [vehicle] sensing = \"ultrasonic\" measures altitude only: fly an "
+        raise MissionError(f"{path}: [vehicle] sensing = \"ultrasonic\" measures altitude only: fly an "
                            "altitude mission ([mission] kind = \"altitude\", deploy/missions/altitude.toml)")
     return SequencerStage(Sequencer(mission, volume), cfg["autostart"], resume)
 
