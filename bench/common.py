@@ -81,7 +81,12 @@ WHERE_THE_TIME_GOES = ("every link of the chain is a Zenoh hop (bench/raw_hop.py
                        "10-45 ms at 100 Hz on this VM, where a sleeping thread wakes slowly) plus the receiving "
                        "node's thread wake-ups, decode + validation, step, encode + put: ~0.4-0.9 ms of CPU a message "
                        "per node (bench/profile_nodes.py), so near 500 Hz the seven processes fill both cores")
-WHAT_WOULD_FIX_IT = ("compose the middle of the chain (estimator, sequencer, controllers) in one process per vehicle "
-                     "where no hardware boundary needs a process (4 of 7 links go); msgspec Structs for the schemas "
-                     "(~30 % of a node's Python time is decode/encode/validation); handlers on the Zenoh callback "
-                     "thread (one wake-up less per link); a machine whose idle cores wake promptly")
+WHAT_WOULD_FIX_IT = ("done: composing the nodes between the hardware boundaries (deploy/sim-composed.toml, "
+                     "sim-compact.toml: no hop, no decode between composed nodes) and the fleet's bridges in one "
+                     "process (deploy/sim-fleet.toml); not the codec: msgspec Structs would save ~12 us a message "
+                     "(bench/codec.py: State decode 8.1 -> 0.5 us, encode 4.4 -> 0.2 us, the same bytes) against "
+                     "~190-390 us of CPU a message costs on the bus (bench/floor.py); needed: fewer messages a step "
+                     "(each a put and a delivery: the nodes across a process boundary are the ones a lab needs, so "
+                     "the simulator's own parts in the process of the bridges it stands in for), or a bus whose "
+                     "message costs less than zenoh-python's (zenoh-c or shared memory between the processes), and a "
+                     "machine whose idle cores wake promptly (the p99s)")

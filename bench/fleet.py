@@ -5,7 +5,10 @@ bridges in one process for all), lockstep:
 simulated seconds per wall second, and CPU per vehicle (all processes' user + system time over the
 run, startup included, divided by the vehicles).
 
-    python bench/fleet.py [--sizes 1 2 5 10] [--seconds 10] [--composed processes|middle|chain]
+    python bench/fleet.py [--sizes 1 2 5 10] [--seconds 10] [--composed processes|middle|chain|bridges] [--realtime]
+
+--realtime: the same fleets free-running at 100 Hz (`blimp sim --realtime`): the share of late steps
+(a frame not back by the next step, sim.json late_steps), and the most blimps flown with < 1 % late.
 """
 
 from __future__ import annotations
@@ -56,7 +59,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 5, 10])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--composed", choices=tuple(COMPOSED), default="processes",
-                        help="per vehicle: six processes, the middle of the chain composed, or the chain in one")
+                        help="per vehicle: six processes, the middle of the chain composed, or the chain in one; "
+                             "bridges: the middle composed and every vehicle's bridges in one process")
+    parser.add_argument("--realtime", action="store_true", help="free-running at 100 Hz: late steps, not speed")
     args = parser.parse_args(argv)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -64,15 +69,19 @@ def main(argv: list[str] | None = None) -> dict:
             config = fleet_config(n, Path(tmp) / f"fleet-{n}.toml", args.composed)
             before = cpu_children()
             s = sim(Path(tmp) / f"run-{n}", f"sim.duration={args.seconds}", "sim.spacing=0.3", "sim.step_timeout=10.0",
-                    config=str(config), trace=False)
+                    config=str(config), trace=False, realtime=args.realtime)
             cpu = cpu_children() - before
+            steps = s["sim"].get("steps") or 1
             runs.append({"vehicles": n, "sim_per_wall": round(s.get("sim_per_wall") or 0.0, 2),
                          "simulated_s": s.get("simulated_s"), "wall_s": round(s.get("wall_s") or 0.0, 1),
                          "lockstep_timeouts": s.get("lockstep_timeouts"), "cpu_s": round(cpu, 1),
-                         "cpu_s_per_vehicle": round(cpu / n, 1)})
+                         "cpu_s_per_vehicle": round(cpu / n, 1),
+                         **({"late_steps": s["sim"].get("late_steps"), "late_share": round(
+                             (s["sim"].get("late_steps") or 0) / steps, 4)} if args.realtime else {})})
             print(f"  {n:2d} vehicle(s): {runs[-1]['sim_per_wall']}x real time, {runs[-1]['cpu_s_per_vehicle']} CPU s "
-                  f"per vehicle", flush=True)
-    name = "fleet" if args.composed == "processes" else f"fleet-{args.composed}"
+                  f"per vehicle" + (f", {100 * runs[-1]['late_share']:.1f} % late steps" if args.realtime else ""),
+                  flush=True)
+    name = ("fleet" if args.composed == "processes" else f"fleet-{args.composed}") + ("-realtime" if args.realtime else "")
     where = ("a lockstep step waits for every vehicle's chain, and each vehicle adds six processes' CPU a step to two "
              "cores: " + WHERE_THE_TIME_GOES) if args.composed == "processes" else (
              "each vehicle's chain in one process (no Zenoh hop inside it, each node's own Python work left); the "
@@ -80,7 +89,15 @@ def main(argv: list[str] | None = None) -> dict:
              "vehicles than cores the chains take turns" + (
                  "; every vehicle's bridges in one process: its one loop handles each vehicle's pose and command "
                  "pair in turn" if args.composed == "bridges" else ""))
-    result = save({"name": name, "composed": args.composed, "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0},
+    if args.realtime:
+        where = ("free-running, each vehicle's chain must answer its pose within the 10 ms step; every vehicle adds its "
+                 "nodes' CPU per step (cores_by_process in realtime_cpu.json) to two cores, and a step is late once "
+                 "the cores are full or a woken thread is slow: " + WHERE_THE_TIME_GOES)
+    flown = [r["vehicles"] for r in runs if args.realtime and r["late_share"] < 0.01]
+    result = save({"name": name, "composed": args.composed, "realtime": args.realtime,
+                   "targets": {"one_vehicle_x": 10.0, "ten_vehicles_x": 2.0} if not args.realtime else
+                   {"blimps_below_1_percent_late": {"processes": 3, "bridges": 10}.get(args.composed, 3)},
+                   **({"most_blimps_below_1_percent_late": max(flown, default=0)} if args.realtime else {}),
                    "runs": runs, "where_the_time_goes": where, "what_would_fix_it": WHAT_WOULD_FIX_IT})
     return result
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from common import percentiles, sim, stage_delays, traces
+from common import WHAT_WOULD_FIX_IT, percentiles, sim, stage_delays, traces
 from results_io import save
 
 from apps.cli.inprocess import run_flight
@@ -56,16 +56,10 @@ def main() -> dict:
                                      "validation, step, encode + put (~0.4-0.9 ms of CPU a message per node: "
                                      "bench/profile_nodes.py); the controllers' and the radio's links are the longest "
                                      "because they wait for both of their inputs",
-              "what_would_fix_it": "composing nodes (composed_x: deploy/sim-composed.toml, the middle of the chain "
-                                   "in one process; deploy/sim-compact.toml, every node between the simulator and "
-                                   "the board in one) takes the Zenoh hops between them away but not their Python "
-                                   "work: each composed node still decodes, validates, steps and encodes every "
-                                   "sample (~0.2 ms a node a step in one process: blimp replay of the waypoints, 4 "
-                                   "nodes, 4.5 s for 5792 poses); next: hand composed nodes the sample itself, not "
-                                   "its bytes, and msgspec Structs for the schemas (decode + encode + validation is "
-                                   "~30 % of a node's Python time); tried and not kept: handlers on the Zenoh "
-                                   "callback thread (one thread wake-up less per link) gave 2.72x against 2.57x, "
-                                   "within noise"}
+              "what_would_fix_it": WHAT_WOULD_FIX_IT + "; pipelining (pipelined_30ms_x, [sim] loop_delay) lets "
+                                   "the stages of the chain work at once: each node's work is still serial within "
+                                   "its process; tried and not kept: handlers on the Zenoh callback thread (one "
+                                   "thread wake-up less per link) gave 2.72x against 2.57x, within noise"}
     result = save(result)
     print(f"lockstep blimp sim: {result['multi_process_x']}x real time (target {result['target_x']}x); "
           f"the same flight in one process: {result['in_process_x']}x; critical path {critical_ms} ms a step; "

@@ -16,7 +16,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from common import ROOT, isolation
+from common import WHAT_WOULD_FIX_IT, ROOT, isolation
 from results_io import save
 
 from blimp_core.base.timing import elapsed
@@ -102,9 +102,7 @@ def main() -> None:
                                  "its Python decode, validation, step and encode plus Zenoh's hand-over (composed "
                                  "nodes skip the hand-over and the decode); the simulator steps the 6-DOF plant, "
                                  "the board's firmware core and the emulated XBees every 10 ms",
-          "what_would_fix_it": "msgspec Structs for the schemas (validation and encoding are most of a node's own "
-                               "time, bench/profile_nodes.py), composing the simulator's parts with the nodes, and "
-                               "recording less often than each step"})
+          "what_would_fix_it": WHAT_WOULD_FIX_IT})
 
 
 if __name__ == "__main__":

@@ -21,13 +21,19 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
-FULL = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
-        ["lockstep_speed.py"], ["realtime_cpu.py"], ["fleet.py"], ["fleet.py", "--composed", "chain"], ["profile_nodes.py"],
+FULL = [["floor.py"], ["codec.py"], ["plant_step.py"], ["altitude_step.py"], ["flight_step.py"], ["pipeline_latency.py"], ["rate_limit.py"],
+        ["lockstep_speed.py"], ["realtime_cpu.py"], ["fleet.py"], ["fleet.py", "--composed", "chain"],
+        ["fleet.py", "--composed", "bridges", "--sizes", "1", "5", "10"],
+        ["fleet.py", "--realtime", "--sizes", "1", "2", "3"],
+        ["fleet.py", "--realtime", "--composed", "bridges", "--sizes", "1", "3", "5", "10"], ["profile_nodes.py"],
         ["firmware_mac.py"], ["web_view.py"]]
-QUICK = [["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
+QUICK = [["floor.py", "--count", "1000"], ["codec.py"], ["plant_step.py"], ["altitude_step.py"], ["flight_step.py"],
          ["pipeline_latency.py", "--seconds", "10"], ["rate_limit.py", "--seconds", "5", "--rates", "100", "200", "500"],
          ["lockstep_speed.py"], ["realtime_cpu.py", "--window", "5"], ["fleet.py", "--sizes", "1", "2", "--seconds", "5"],
-         ["fleet.py", "--composed", "chain", "--sizes", "1", "2", "--seconds", "5"], ["profile_nodes.py"],
+         ["fleet.py", "--composed", "chain", "--sizes", "1", "2", "--seconds", "5"],
+         ["fleet.py", "--composed", "bridges", "--sizes", "1", "10", "--seconds", "5"],
+         ["fleet.py", "--realtime", "--sizes", "1", "3", "--seconds", "5"],
+         ["fleet.py", "--realtime", "--composed", "bridges", "--sizes", "3", "10", "--seconds", "5"], ["profile_nodes.py"],
          ["firmware_mac.py"], ["web_view.py", "--seconds", "20"]]
 
 
@@ -104,6 +110,95 @@ def table(folder: Path = RESULTS) -> str:
     return "\n".join(lines)
 
 
+def goals(folder: Path = RESULTS, write: bool = False) -> tuple[list[dict], str]:
+    """Issue 21's goals against the figures of one run in `folder`, each divided by the zenoh-python
+    ping-pong floor measured in the same run (floor.json), and for each miss where the time goes and
+    what would be needed (from the result file the figure came from). Returned with its markdown table;
+    `write`: also to goals.json in the folder (a run's, never bench/results/ on --table)."""
+    def load(name: str) -> dict:
+        path = folder / f"{name}.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+    floor = load("floor")
+    rtt = (floor.get("flat_out") or {}).get("rtt", {}).get("p50_ms")  # ms a message there and back, flat out
+    rtt_paced = (floor.get("paced") or {}).get("rtt", {}).get("p50_ms")
+    per_message = (floor.get("paced") or {}).get("cpu_us_per_message")  # us of CPU one message costs, at 100 Hz
+    rows: list[dict] = []
+
+    def add(what: str, deployment: str, value, goal, met: bool, floor_ratio: str, source: dict) -> None:
+        row = {"goal": what, "deployment": deployment, "figure": value, "target": goal, "met": met,
+               "against_the_floor": floor_ratio, "source": source.get("name", "")}
+        if not met:
+            row["where_the_time_goes"] = source.get("where_the_time_goes", "")
+            row["what_would_be_needed"] = source.get("what_would_fix_it", "")
+        rows.append(row)
+
+    def steps_worth(x: float) -> str:  # lockstep speed as round trips of the floor per 10 ms step
+        return f"{10.0 / x / rtt:.1f} floor round trips ({rtt} ms) a step" if rtt and x else "no floor measured"
+
+    rt = {r["config"]: r for r in load("realtime_cpu").get("runs", [])}
+    for name, target in (("sim", 0.25), ("sim-compact", 0.10)):
+        if name in rt:
+            cores = rt[name]["cores"]
+            add("cores to fly one blimp at 100 Hz in real time", name, cores, f"<= {target}", cores <= target,
+                f"{cores * 1e4 / per_message:.0f} messages' CPU ({per_message} us each) a 10 ms step" if per_message
+                else "no floor measured", load("realtime_cpu"))
+    ls = load("lockstep_speed")
+    if ls:
+        composed = max(ls.get("composed_x", {}).items(), key=lambda kv: kv[1], default=(None, None))
+        for label, name, x, target in (("lockstep, waypoints, strict", "sim", ls["multi_process_x"], 5.0),
+                                       ("lockstep, waypoints, strict", composed[0], composed[1], 15.0)):
+            if x is not None:
+                add(label, name, x, f">= {target}x", x >= target, steps_worth(x), ls)
+        piped = ls.get("pipelined_30ms_x", {})
+        best = max(((k, v) for k, v in piped.items() if k != "sim"), key=lambda kv: kv[1], default=(None, None))
+        for name, x, target in (("sim", piped.get("sim"), 8.0), (best[0], best[1], 20.0)):
+            if x is not None:
+                add("lockstep with the V2's 30 ms loop delay", name, x, f">= {target}x", x >= target, steps_worth(x), ls)
+    pl = load("pipeline_latency")
+    hop = rtt_paced / 2 if rtt_paced else None
+    for run in pl.get("runs", []):
+        if run["rate_hz"] == 100:
+            e = run["pose_to_radio"]
+            add("pose -> radio frame p50 / p99 at 100 Hz", "sim", f"{e.get('p50_ms')} / {e.get('p99_ms')} ms",
+                "<= 1.5 / 5 ms", e.get("p50_ms", 99) <= 1.5 and e.get("p99_ms", 99) <= 5.0,
+                f"p50 {e['p50_ms'] / hop:.1f} one-way floor hops ({hop:.3f} ms)" if hop else "no floor measured", pl)
+    if pl.get("composed_100hz"):
+        name, e = min(pl["composed_100hz"].items(), key=lambda kv: kv[1].get("p50_ms", 99))
+        add("pose -> radio frame p50 / p99 at 100 Hz", name, f"{e.get('p50_ms')} / {e.get('p99_ms')} ms",
+            "<= 0.5 / 2 ms", e.get("p50_ms", 99) <= 0.5 and e.get("p99_ms", 99) <= 2.0,
+            f"p50 {e['p50_ms'] / hop:.1f} one-way floor hops ({hop:.3f} ms)" if hop else "no floor measured", pl)
+    for name, label, target in (("fleet-realtime", "sim", 3), ("fleet-bridges-realtime", "the fleet's bridges in one "
+                                                                                            "process, chains composed", 10)):
+        fr = load(name)
+        if fr:
+            most = fr.get("most_blimps_below_1_percent_late", 0)
+            tried = max((r["vehicles"] for r in fr["runs"]), default=0)
+            add("blimps flown in real time at 100 Hz, < 1 % late steps", label, most, f">= {target}",
+                most >= target, f"tried up to {tried}: " + ", ".join(
+                    f"{r['vehicles']}: {100 * r['late_share']:.1f} % late" for r in fr["runs"]), fr)
+    ten = [(name, r) for name in ("fleet-bridges", "fleet-chain") for r in load(name).get("runs", [])
+           if r["vehicles"] == 10]
+    if ten:
+        name, r = max(ten, key=lambda nr: nr[1]["sim_per_wall"])
+        x = r["sim_per_wall"]
+        add("lockstep, 10 vehicles", name, x, ">= 1x", x >= 1.0,
+            f"{10.0 / x / (10 * rtt):.1f} floor round trips a vehicle a step" if rtt and x else "no floor measured",
+            load(name))
+    if write:
+        (folder / "goals.json").write_text(json.dumps({"floor": floor, "goals": rows}, indent=2) + "\n")
+    lines = ["| goal (issue 21) | deployment | figure | target | met | against the floor |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['goal']} | {r['deployment']} | {r['figure']} | {r['target']} | {'yes' if r['met'] else 'no'} | "
+              f"{r['against_the_floor']} |" for r in rows]
+    if floor:
+        paced, flat = floor["paced"], floor["flat_out"]
+        lines.append(f"\nThe floor, this run: zenoh-python ping-pong through a router, RTT p50 {paced['rtt'].get('p50_ms')} "
+                     f"ms at 100 Hz and {flat['rtt'].get('p50_ms')} ms flat out; {paced['cpu_us_per_message']} us of "
+                     f"CPU a message at 100 Hz, {flat['cpu_us_per_message']} us flat out (floor.json). Each miss's "
+                     "where_the_time_goes and what_would_be_needed: goals.json.")
+    return rows, "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="blimp bench")
     parser.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
@@ -125,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
                 failed.append(script[0])
         print(f"figures: {folder}")
     print(table(folder))
+    print()
+    print(goals(folder, write=not args.table)[1])
     if failed:
         print(f"failed: {', '.join(failed)}")
     return 1 if failed else 0
