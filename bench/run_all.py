@@ -97,6 +97,23 @@ def table(folder: Path = RESULTS) -> str:
         rows.append(("fleet, lockstep, each chain composed", ", ".join(
             f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} CPU s/vehicle)" for x in fc["runs"]),
             ">= 1x for 10"))
+    fb = load("fleet-bridges")
+    if fb:
+        rows.append(("fleet, lockstep, every bridge in one process, chains composed (deploy/sim-fleet.toml's shape)",
+                     ", ".join(f"{x['vehicles']}: {x['sim_per_wall']}x ({x['cpu_s_per_vehicle']} CPU s/vehicle)"
+                               for x in fb["runs"]), ">= 1x for 10"))
+    for name, label in (("fleet-realtime", "six processes each"), ("fleet-bridges-realtime", "every bridge in one "
+                                                                                              "process, chains composed")):
+        fr = load(name)
+        if fr:
+            rows.append((f"blimps in real time at 100 Hz, {label}", ", ".join(
+                f"{x['vehicles']}: {100 * x['late_share']:.1f} % late steps" for x in fr["runs"]),
+                ">= 3 below 1 %" if name == "fleet-realtime" else ">= 10 below 1 %"))
+    c = load("codec")
+    if c and isinstance(c.get("msgspec"), dict):
+        rows.append(("State decode / encode, ours and msgspec Structs (the same bytes)",
+                     f"{c['ours']['decode_us']} / {c['ours']['encode_us']} us; msgspec {c['msgspec']['decode_us']} / "
+                     f"{c['msgspec']['encode_us']} us", "against ~115-355 us a message on the bus"))
     m = load("firmware_mac")
     if m:
         rows.append(("radio MAC on the Fio's ATmega328P (8 MHz, simavr)", f"{m['us_per_mac_avr_8mhz']} us per "
