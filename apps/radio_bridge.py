@@ -450,7 +450,9 @@ class HostXBee:
 
     def route(self, data: bytes) -> None:  # node loop
         members = self.members
-        if len(members) == 1 or not data:
+        if not members or not data:  # every bridge gone (closing), or a frame of no bytes: nothing for anyone
+            return
+        if len(members) == 1:
             members[0].on_frame(data)
             return
         if data[0] == AT_RESPONSE:

@@ -161,6 +161,9 @@ def test_a_fleet_through_one_mocap_bridge_and_one_host_xbee(tmp_path):
         assert board["frames_accepted"] >= sim["steps"] - 1, vehicle  # every step's frame reached its board...
         assert board["frames_rejected"] == 0 and board["radio_refusals"] == {}, vehicle  # ...and no other's
         assert health(out, bridge)["events"]["natnet_frames"] >= sim["steps"] - 1
+        # each board's telemetry (one report per frame it took) came to its own blimp's bridge, by source address
+        radio = health(out, bridge.replace("mocap", "radio"))
+        assert radio["events"]["telemetry"] >= sim["steps"] - 2 and not radio["rejected"], (vehicle, radio)
         status = read_samples(out / "samples" / f"{vehicle}.radio_status.msgpack", RadioStatus)
         last = max(status, key=lambda s: s.sent)
         assert last.sent >= 0.9 * sim["steps"] and last.failed == 0 and last.acked >= last.sent - 10, (vehicle, last)
