@@ -5,7 +5,7 @@ msgspec; this measures what it would save before the project takes on the depend
     python bench/codec.py      writes results/codec.json (needs msgspec installed for its half)
 
 The figures are compared with what one message costs on the bus (floor.json: one put and one delivered
-callback, ~190-390 us of CPU) and with the messages a node handles a step.
+callback, ~100-400 us of CPU on this VM) and with the messages a node handles a step.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def main() -> dict:
                              "same_bytes": same_bytes}
         saved = ours["decode_us"] + ours["encode_us"] - theirs["decode_us"] - theirs["encode_us"]
         result["saved_us_per_message"] = round(saved, 2)
-    result["where_the_time_goes"] = ("a message costs its sender and receiver ~190-390 us of CPU on the bus before any "
+    result["where_the_time_goes"] = ("a message costs its sender and receiver ~100-400 us of CPU on the bus before any "
                                      "of our code (floor.json); the codec's share is the figures here")
     save(result)
     print(f"State, {len(raw)} bytes: ours decode {result['ours']['decode_us']} us, encode {result['ours']['encode_us']} "

@@ -113,7 +113,7 @@ def table(folder: Path = RESULTS) -> str:
     if c and isinstance(c.get("msgspec"), dict):
         rows.append(("State decode / encode, ours and msgspec Structs (the same bytes)",
                      f"{c['ours']['decode_us']} / {c['ours']['encode_us']} us; msgspec {c['msgspec']['decode_us']} / "
-                     f"{c['msgspec']['encode_us']} us", "against ~115-355 us a message on the bus"))
+                     f"{c['msgspec']['encode_us']} us", "against the floor's CPU a message (floor.json)"))
     m = load("firmware_mac")
     if m:
         rows.append(("radio MAC on the Fio's ATmega328P (8 MHz, simavr)", f"{m['us_per_mac_avr_8mhz']} us per "
