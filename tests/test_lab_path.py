@@ -156,6 +156,7 @@ def test_a_fleet_through_one_mocap_bridge_and_one_host_xbee(tmp_path):
     assert "NatNet emulator on 127.0.0.1" in (sim_log := (out / "logs" / "sim.log").read_text()) and \
         ", 1 client(s)" in sim_log  # one NatNet client for both rigid bodies
     sim = json.loads((out / "sim.json").read_text())
+    assert sim["serial_frames_unaddressed"] == 0  # every frame the host XBee got named a blimp in range
     for vehicle, bridge in (("v1", "mocap"), ("v2", "mocap-2")):
         board = sim["vehicles"][vehicle]
         assert board["frames_accepted"] >= sim["steps"] - 1, vehicle  # every step's frame reached its board...

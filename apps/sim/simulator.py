@@ -219,6 +219,7 @@ class Simulator:
         for v in self.vehicles:
             if v.board is not None:  # bytes on the serial line that made no valid frame
                 out["serial_bytes_discarded"] = v.board.reader.discarded
+                out["serial_frames_unaddressed"] = v.board.unaddressed  # for no blimp behind the host XBee
         out.update({"simulated_s": figures.steps * self.period, "wall_s": wall,
                     "sim_per_wall": figures.steps * self.period / wall if wall > 0 else 0.0,
                     "vehicles": {v.name: {"frames_accepted": v.firmware.accepted,

@@ -277,7 +277,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
                         "(the module passes bytes: no AT queries, no transmit statuses; commands in the payload's "
                         "envelope, firmware/PROTOCOL.md)"),
         "key_file": Key(str, "", per_vehicle=True, doc="this blimp's radio key file (32 hex digits; blimp radio "
-                        "provision writes one; a fleet: a table of them by vehicle, each blimp its own key), relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
+                        "provision writes one; a fleet: a table of them by vehicle, each blimp its own key), "
+                        "relative to the deployment file's folder: every command then carries a SipHash-2-4 MAC "
                         "and a counter of a session the board opened (firmware/PROTOCOL.md 3.2); empty: open, "
                         "unauthenticated frames (anyone on the channel can command the blimp)"),
         "ultrasonic_offset": Key(float, 0.0, lo=-10.0, hi=10.0, doc="m from the range sensor up to the point "
@@ -508,7 +509,8 @@ def _outside_the_room(sections: dict[str, dict[str, Any]]) -> str | None:
 def _composed(processes: dict[str, dict[str, Any]], disabled: set[str], sections: dict[str, dict[str, Any]],
               where: str) -> dict:
     """Take the composed processes (app = "compose") out of the node table, checking what they run: nodes
-    of this file, each in one composed process at most, of its vehicle, that can share a loop. Nodes
+    of this file, each in one composed process at most, on its host, that can share a loop (of any vehicle:
+    a fleet's bridges share one process). Nodes
     disabled ([processes.<n>] enabled = false: blimp experiment's) are not run; nor is a composed
     process left with none."""
     composed = {name: processes.pop(name) for name in [n for n, p in processes.items() if p["app"] == "compose"]}
