@@ -200,6 +200,56 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
     assert missing.returncode == 1 and "does not exist" in missing.stdout and "no answer from" in missing.stdout
 
 
+def test_doctor_checks_each_blimp_of_a_fleet_through_one_host_xbee(tmp_path):
+    """deploy/lab-fleet.toml: two blimps behind one host XBee (the emulator's second board at its own
+    address, BoardEmulator.add_board), both rigid bodies in one NatNet stream; doctor says the module's
+    checks once and then each blimp's acknowledgement, and each board got its own disarmed frame; a blimp
+    whose XBee is not there fails by name with its fix."""
+    from apps.sim.natnet_server import NatNetServer
+    from blimp_core.hw import natnet
+    from conftest import blimp, free_port
+    from blimp_core.models.sixdof import quaternion_from_euler
+
+    server = NatNetServer([natnet.RigidBodyDef("one", 1), natnet.RigidBodyDef("two", 2)], "127.0.0.1", 0,
+                          data_port=free_port())
+    stop = threading.Event()
+
+    def stream():
+        k = 0
+        while not stop.wait(0.01):
+            server.send_frame(k, 0.01 * k, {i: ((0.0, 2.0 * i, 1.5), quaternion_from_euler(0.0, 0.0, 0.0)) for i in (1, 2)})
+            k += 1
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    board = Board(tmp_path / "xbee", escaped=True)
+    second = CoreBoard(link="api2", host64=HOST64)
+    with board.lock:
+        board.emulator.add_board(second, XBeeLink(host_escaped=True, board_escaped=True, board64=0x0013A20040B1A2D4))
+    sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={server.command_port}",
+            "--set", f'radio_bridge.serial_port="{tmp_path / "xbee"}"', "--set", 'radio_bridge.key_file=""',
+            "--set", 'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A20040B1A2D4"}']
+    try:
+        good = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, timeout=60)
+        lost = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, "--set",
+                     'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A200400000EE"}', timeout=60)
+    finally:
+        stop.set()
+        streamer.join(2)
+        server.close()
+        board.close()
+    assert good.returncode == 0, good.stdout + good.stderr
+    lines = good.stdout.splitlines()
+    assert sum("xbee module" in line for line in lines) == 1  # the one module, said once
+    for vehicle, address in (("v1", "0013A20040B1A2C3"), ("v2", "0013A20040B1A2D4")):
+        assert any(line.startswith(f"ok    blimp radio {vehicle}: {address} acknowledged") for line in lines), good.stdout
+    assert board.firmware.accepted >= 1 and second.accepted >= 1  # each its own disarmed frame
+    assert board.firmware.motors(0.0) == (0, 0, 0, 0) and second.motors(0.0) == (0, 0, 0, 0)
+    assert lost.returncode == 1 and "ok    blimp radio v1" in lost.stdout
+    assert "FAIL  blimp radio v2: delivery status" in lost.stdout or "FAIL  blimp radio v2: no transmit status" in lost.stdout
+    assert "check [radio_bridge] dest64 = SH+SL of the blimp's XBee" in lost.stdout
+
+
 def test_radio_bridge_over_serial_disarms_on_stale_commands_latches_and_counts_statuses(tmp_path, iso):
     from blimp_core.base.messages import AltitudeCommand, MissionCommand, PlanarCommand
 

@@ -280,8 +280,10 @@ def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> in
         print(f"FAIL  config: {err}\n      fix: correct the file and run blimp doctor again")
         return 1
     print(f"ok    config: {config_path} ({deployment['deployment']['name']}, vehicles {', '.join(deployment.vehicles)})")
-    checks = check_certificates(deployment, host) + check_natnet(deployment) + [
-        c for vehicle in deployment.vehicles for c in check_radio(deployment, vehicle)]
+    radio: list[Check] = []  # each blimp in turn (a fleet through one port: the module's checks said once)
+    for vehicle in deployment.vehicles:
+        radio += [c for c in check_radio(deployment, vehicle) if c not in radio]
+    checks = check_certificates(deployment, host) + check_natnet(deployment) + radio
     for c in checks:
         print(c.line(), flush=True)
     failed = [c for c in checks if not c.ok]

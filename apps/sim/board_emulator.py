@@ -9,7 +9,8 @@ On the slave side of the pty (linked at `link_path`, which is what the radio bri
   AT frames: the bytes go on the air as they are.
 - Transmit requests go over the emulated radio (blimp_core/hw/xbee_link.py) to the board's UART as the
   receive frame of the blimp's XBee; each gets a transmit status (0x8B; 0x89 on 802.15.4) when its
-  frame id is not 0: delivered, as a radio in range would say. An 802.15.4 module drops a 0x10. Bytes
+  frame id is not 0: delivered, as a radio in range would say, or no ACK (0x21; 1 on 802.15.4) when
+  no blimp's XBee has the address it names. An 802.15.4 module drops a 0x10. Bytes
   that make no whole, checksummed frame are counted by the reader (`reader.discarded`).
 - What the board writes back (its telemetry, when its core is configured to send it) reaches the host
   as a receive packet (0x90) from the blimp's XBee.
@@ -167,8 +168,10 @@ class BoardEmulator:
             self.dropped += 1
             return 0
         if len(data) > 1 and data[1] and kind in (radio.TRANSMIT_REQUEST, radio.TX64_REQUEST, radio.TX16_REQUEST):
-            self._reply(radio.api_frame(bytes((radio.TX_STATUS_802154, data[1], 0)), self.escaped) if legacy
-                        else radio.transmit_status(data[1], 0, escaped=self.escaped))
+            # delivered when a blimp in range has the address; else no ACK (802.15.4: 1; DigiMesh: 0x21)
+            acked = self._in_range(data)
+            self._reply(radio.api_frame(bytes((radio.TX_STATUS_802154, data[1], 0 if acked else 1)), self.escaped)
+                        if legacy else radio.transmit_status(data[1], 0 if acked else 0x21, escaped=self.escaped))
         return self._to_board(t, raw)
 
     def _to_board(self, t: float, raw: bytes) -> int:
@@ -181,6 +184,14 @@ class BoardEmulator:
             blimp.not_taken += not ok
             taken += ok
         return taken
+
+    def _in_range(self, frame_data: bytes) -> bool:
+        """Does a blimp's XBee answer this transmit request's address (a broadcast, or a 16-bit MY, any)?"""
+        try:
+            dest64, _, _ = parse_transmit(frame_data)
+        except radio.FrameError:
+            return False
+        return dest64 is None or dest64 == radio.BROADCAST64 or any(b.link.board64 == dest64 for b in self.blimps)
 
     def _addressed(self, raw: bytes) -> list[Blimp]:
         """The blimps a frame reaches: the one its 64-bit address names (a broadcast, or a 16-bit address,

@@ -751,7 +751,8 @@ def radio_key(deployment: Deployment, vehicle: str | None = None) -> bytes | Non
         text = path.read_text().strip()
     except OSError as err:
         raise ConfigError(f"{label}: cannot read {path} ({err.strerror}); make one with blimp radio provision "
-                          f"--config {deployment.path}") from None
+                          f"--config {deployment.path}" + (f" --vehicle {vehicle}" if len(deployment.vehicles) > 1
+                                                           else "")) from None
     if not re.fullmatch(r"[0-9a-fA-F]{32}", text):
         raise ConfigError(f"{label}: {path} is not a radio key (32 hex digits on one line)")
     return bytes.fromhex(text)

@@ -289,7 +289,7 @@ class Telemetry:
 
 
 def transmit_status(frame_id: int, delivery: int = 0, retries: int = 0, escaped: bool = False) -> bytes:
-    """A 0x8B Transmit Status: delivery 0x00 ok, 0x21 no ACK, 0x24 address not found."""
+    """A 0x8B Transmit Status: delivery 0x00 ok, 0x21 no (network) ACK, 0x24 address not found."""
     return api_frame(bytes((TRANSMIT_STATUS, frame_id, 0xFF, 0xFE, retries, delivery, 0)), escaped)
 
 
