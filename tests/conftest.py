@@ -125,6 +125,7 @@ SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_certifi
 
 
 SYSTEM_TESTS = {"test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them",
+                "test_doctor_checks_each_blimp_of_a_fleet_through_one_host_xbee",
                 "test_planar_2_and_3_hold_the_point", "test_planar_1_estimates_follow_the_steps",
                 "test_hold_flight_with_buoyancy_and_pushes", "test_flight_and_planar_scenario_files",
                 "test_scenario_command_flies_a_3d_scenario", "test_waypoints_flight",
