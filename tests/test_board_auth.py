@@ -212,8 +212,8 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     sent = {"lockout": 0, "forged": 0, "replayed": 0}
     stop = threading.Event()
 
-    def attack():
-        while not stop.wait(0.05):
+    def attack():  # every 20 ms of wall time: some hundreds of each kind over the flight, however fast it flies
+        while not stop.wait(0.02):
             commands = [h for h in heard if radio.AuthCommand.seq_of(radio.parse_api_frame(h)[14:]) is not None]
             pub.put(radio.motor_frame(MotorPayload(10**9, True, False, (1000,) * 4)))
             sent["lockout"] += 1
@@ -248,6 +248,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     assert sent["lockout"] > 50 and sent["forged"] > 50 and sent["replayed"] > 50
     v1 = json.loads((run / "sim.json").read_text())["vehicles"]["v1"]
     refused = v1["board_rejections"]
+    # refused for what each is (those sent after the simulator stopped reach no board)
     assert refused.get("unauthenticated", 0) > 50 and refused.get("mac", 0) > 50 and refused.get("replay", 0) > 0
     assert v1["sessions"] == 1  # no replayed handshake made a session
     from apps.cli.report_cmd import security_line
