@@ -155,34 +155,53 @@ def test_a_stale_disarm_is_taken_a_stale_command_is_not():
     assert fw.receive(0.03, frame(MotorPayload(11, True, False, (100, 0, 0, 0)))) and fw.motors(0.03)[0] == 100
 
 
-def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):
-    from apps.sim.natnet_server import NatNetServer
-    from blimp_core.hw import natnet
-    from conftest import blimp, free_port
-    from blimp_core.models.sixdof import quaternion_from_euler
+class Motive:
+    """An emulated Motive streaming its rigid bodies at 100 Hz from a thread (each at rest, body i at y = 2 (i - 1)),
+    for `blimp doctor` to find: `with Motive(["blimp"]) as server: ... server.command_port`."""
 
-    server = NatNetServer([natnet.RigidBodyDef("blimp", 1)], "127.0.0.1", 0, data_port=free_port())
-    stop = threading.Event()
+    def __init__(self, names: list[str]):
+        from apps.sim.natnet_server import NatNetServer
+        from blimp_core.hw import natnet
+        from conftest import free_port
 
-    def stream():
+        self.server = NatNetServer([natnet.RigidBodyDef(n, i + 1) for i, n in enumerate(names)], "127.0.0.1", 0,
+                                   data_port=free_port())
+        self.ids = range(1, len(names) + 1)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.stream, daemon=True)
+
+    def stream(self) -> None:
+        from blimp_core.models.sixdof import quaternion_from_euler
+
         k = 0
-        while not stop.wait(0.01):
-            server.send_frame(k, 0.01 * k, {1: ((0.0, 0.0, 1.5), quaternion_from_euler(0.0, 0.0, 0.0))})
+        while not self.stop.wait(0.01):
+            self.server.send_frame(k, 0.01 * k, {i: ((0.0, 2.0 * (i - 1), 1.5), quaternion_from_euler(0.0, 0.0, 0.0))
+                                                 for i in self.ids})
             k += 1
 
-    streamer = threading.Thread(target=stream, daemon=True)
-    streamer.start()
+    def __enter__(self):
+        self.thread.start()
+        return self.server
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.server.close()
+
+
+def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):
+    from conftest import blimp, free_port
+
     board = Board(tmp_path / "xbee", escaped=True)
-    sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={server.command_port}",
-            "--set", f'radio_bridge.serial_port="{tmp_path / "xbee"}"']
     try:
-        good = blimp("doctor", "--config", "deploy/lab.toml", *sets, timeout=60)
-        wrong = blimp("doctor", "--config", "deploy/lab.toml", *sets, "--set", "mocap_bridge.rigid_body={v1=4}",
-                      "--set", "radio_bridge.api_mode=1", timeout=60)
+        with Motive(["blimp"]) as server:
+            sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set",
+                    f"mocap_bridge.command_port={server.command_port}", "--set",
+                    f'radio_bridge.serial_port="{tmp_path / "xbee"}"']
+            good = blimp("doctor", "--config", "deploy/lab.toml", *sets, timeout=60)
+            wrong = blimp("doctor", "--config", "deploy/lab.toml", *sets, "--set", "mocap_bridge.rigid_body={v1=4}",
+                          "--set", "radio_bridge.api_mode=1", timeout=60)
     finally:
-        stop.set()
-        streamer.join(2)
-        server.close()
         board.close()
     assert good.returncode == 0, good.stdout + good.stderr
     lines = good.stdout.splitlines()
@@ -205,38 +224,22 @@ def test_doctor_checks_each_blimp_of_a_fleet_through_one_host_xbee(tmp_path):
     address, BoardEmulator.add_board), both rigid bodies in one NatNet stream; doctor says the module's
     checks once and then each blimp's acknowledgement, and each board got its own disarmed frame; a blimp
     whose XBee is not there fails by name with its fix."""
-    from apps.sim.natnet_server import NatNetServer
-    from blimp_core.hw import natnet
-    from conftest import blimp, free_port
-    from blimp_core.models.sixdof import quaternion_from_euler
+    from conftest import blimp
 
-    server = NatNetServer([natnet.RigidBodyDef("one", 1), natnet.RigidBodyDef("two", 2)], "127.0.0.1", 0,
-                          data_port=free_port())
-    stop = threading.Event()
-
-    def stream():
-        k = 0
-        while not stop.wait(0.01):
-            server.send_frame(k, 0.01 * k, {i: ((0.0, 2.0 * i, 1.5), quaternion_from_euler(0.0, 0.0, 0.0)) for i in (1, 2)})
-            k += 1
-
-    streamer = threading.Thread(target=stream, daemon=True)
-    streamer.start()
     board = Board(tmp_path / "xbee", escaped=True)
     second = CoreBoard(link="api2", host64=HOST64)
     with board.lock:
         board.emulator.add_board(second, XBeeLink(host_escaped=True, board_escaped=True, board64=0x0013A20040B1A2D4))
-    sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set", f"mocap_bridge.command_port={server.command_port}",
-            "--set", f'radio_bridge.serial_port="{tmp_path / "xbee"}"', "--set", 'radio_bridge.key_file=""',
-            "--set", 'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A20040B1A2D4"}']
     try:
-        good = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, timeout=60)
-        lost = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, "--set",
-                     'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A200400000EE"}', timeout=60)
+        with Motive(["one", "two"]) as server:
+            sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set",
+                    f"mocap_bridge.command_port={server.command_port}", "--set",
+                    f'radio_bridge.serial_port="{tmp_path / "xbee"}"', "--set", 'radio_bridge.key_file=""',
+                    "--set", 'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A20040B1A2D4"}']
+            good = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, timeout=60)
+            lost = blimp("doctor", "--config", "deploy/lab-fleet.toml", *sets, "--set",
+                         'radio_bridge.dest64={v1 = "0013A20040B1A2C3", v2 = "0013A200400000EE"}', timeout=60)
     finally:
-        stop.set()
-        streamer.join(2)
-        server.close()
         board.close()
     assert good.returncode == 0, good.stdout + good.stderr
     lines = good.stdout.splitlines()
