@@ -377,7 +377,7 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flo
     (equivalent_nominal), the lag is told from a delay; the waypoints flown with that file have a lower
     z and Q rms than with the V2's models and gains, and within 20 % of the exact models with gains
     solved for them the same way. In-process (the flights equal the processes', test_sim_flight); the
-    same over the processes: the long test below (7 min, outside the CI's budget: scripts/test -m long)."""
+    same over the processes: the long test below (~5 min, outside the CI's budget: scripts/test -m long)."""
     import csv
     import json
     from dataclasses import replace
@@ -418,7 +418,7 @@ def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
     """Issue 22's item 3 as a lab types it, every step over the simulated stack's processes: `blimp
     experiment altitude-steps|forward|spin` on the heavier blimp ([sim] plant_params), `blimp identify`
     into one file with --gains, `blimp gains` for the exact models, three `blimp sim` of the waypoints;
-    the z and Q rms of each from its sample logs (state against set point, as `blimp report`). ~7 min:
+    the z and Q rms of each from its sample logs (state against set point, as `blimp report`). ~5 min:
     outside the CI's 15-minute budget, run it with `scripts/test -m long`."""
     from apps.cli.report_cmd import load_logs, tracked
     from blimp_core.analysis.report import rms
