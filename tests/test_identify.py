@@ -63,6 +63,10 @@ FLOWN = {  # every experiment of this module: its sets on deploy/sim.toml
                                       'sim.plant="nominal"', f'sim.plant_params="{V2_PLANAR_FILE}"',
                                       f"experiment.values={PROTOTYPE_STEPS}", "sim.seed=3"],
 }
+# the order they are handed to the two workers: the longest first, so that neither core waits at the end
+# (measured one by one: prototype 20 s, V2 forward 18, heavy forward 16, the altitude steps 14, spins 10-13)
+EXPERIMENT_ORDER = [("prototype", "altitude-steps"), ("v2", "forward"), ("heavy", "altitude-steps"), ("heavy", "forward"),
+                ("v2", "altitude-steps"), ("v2", "spin"), ("heavy", "spin")]
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +75,9 @@ def flown():
     mocap and radio bridges, the simulator and the board's core) in one process each, all at once on
     every core (apps/cli/inprocess.py): the rows `blimp experiment KIND --set ...` on deploy/sim.toml
     writes over the processes, to the bit."""
-    rows = in_parallel(experiment_rows, [(SIM, kind, sets) for (_, kind), sets in FLOWN.items()])
-    return dict(zip(FLOWN, rows))
+    assert sorted(EXPERIMENT_ORDER) == sorted(FLOWN)
+    rows = in_parallel(experiment_rows, [(SIM, key[1], FLOWN[key]) for key in EXPERIMENT_ORDER])
+    return dict(zip(EXPERIMENT_ORDER, rows))
 
 
 @pytest.fixture(scope="module")
