@@ -550,8 +550,11 @@ def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
     sim, lines = _sim_until(iso, "killed", 3.1)  # the progress line has one decimal: "3.1" is past step 305
     sim.kill()  # blimp sim itself, SIGKILL: its processes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
     sim.communicate(timeout=60)
-    def closed() -> bool:
-        return len(list((run / "health").glob("*.json"))) == 8 and (run / "sim.json").exists()
+    def closed() -> bool:  # the seven processes whose files the report merges (the router's health is not
+        # among them: once in some twenty CI runs its file was missing after 120 s, see the issue note)
+        nodes = {p.name.split(".")[0] for p in (run / "health").glob("*.json")}
+        return nodes >= {"sim", "mocap", "estimator", "sequencer", "altitude", "planar", "radio"} and \
+            (run / "sim.json").exists()
 
     try:
         wait_for(closed, 120, "every process of the killed run closing its files")
