@@ -369,10 +369,9 @@ class SimTransport:
         self.bridge = bridge
         node = bridge.node
         self.frames = node.publisher(topics.RADIO_FRAME)
-        self.rx = None  # the board's answers, kept while the bridge runs (handshakes carry no time: a raw
-        if bridge.session is not None or bridge.ultrasonic:  # subscriber takes them before the first clock sample)
-            self.rx = node.session.declare_subscriber(
-                node.key(topics.RADIO_RX), lambda s: node.inject(self.on_board_frame, s.payload.to_bytes()))
+        # the board's answers (handshakes carry no time: a raw subscriber takes them before the first clock sample)
+        if bridge.session is not None or bridge.ultrasonic:
+            node.subscribe_raw(node.key(topics.RADIO_RX), self.on_board_frame)
 
     def transmit(self, raw: bytes) -> bool:
         self.frames.put(raw)

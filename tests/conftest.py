@@ -118,7 +118,7 @@ def firmware_build(*targets: str, build: str = "build", defs: str = "") -> Path:
 # is "system" when it starts real processes (a deployment, a radio bridge, simavr, Chromium, the blimp
 # command) or real Zenoh traffic, or flies a whole thesis scenario or mission in-process (seconds each):
 # its module or its name is listed here, it asks for the `iso` fixture, or it is marked itself.
-SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_certificates", "test_faults", "test_firmware_avr", "test_fuzz",
+SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_certificates", "test_concurrent_runs", "test_faults", "test_firmware_avr", "test_fuzz",
                   "test_identify", "test_lab_path", "test_launch_demo", "test_multihost", "test_natnet",
                   "test_prototype_flight",
                   "test_replay", "test_report", "test_sim_flight", "test_supervision"}

@@ -88,7 +88,7 @@ def launcher_output(iso) -> str:
 def status_rows(iso) -> dict[str, dict]:
     result = blimp("status", "--config", "deploy/demo.toml", *iso.sets(), timeout=30)
     assert result.returncode == 0, result.stderr
-    lines = result.stdout.strip().splitlines()
+    lines = result.stdout.strip().splitlines()[1:]  # after the line of the run's namespace
     header = lines[0].split()
     rows = [dict(zip(header, line.split())) for line in lines[1:]]
     return {r["node"]: r for r in rows}

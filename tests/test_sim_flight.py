@@ -136,7 +136,7 @@ def test_the_flight_equals_the_in_process_flight(waypoints_run):
     """The waypoints over the seven processes are the waypoints scenario flown by the same graph of nodes
     in one process (apps/cli/inprocess.py), to the bit (its whole truth.csv byte for byte is
     test_the_graph_in_one_process_flies_the_flight_of_the_processes; that the same seed gives the same
-    flight is test_two_sims_at_once_...: two flights at once, each on its own router, equal)."""
+    flight is tests/test_concurrent_runs.py: eight flights at once, each the recorded one)."""
     iso, result, out = waypoints_run
     assert result.returncode == 0
     rows, _ = run_flight(NAMED["waypoints"])
@@ -295,7 +295,7 @@ def _status_rows(iso) -> dict:
     result = blimp("status", "--config", "deploy/sim.toml", *iso.sets(), timeout=30)
     if result.returncode != 0:
         return {}
-    lines = result.stdout.strip().splitlines()
+    lines = result.stdout.strip().splitlines()[1:]  # after the line of the run's namespace
     header = lines[0].split()
     return {r["node"]: r for r in (dict(zip(header, line.split())) for line in lines[1:])}
 
@@ -335,60 +335,6 @@ def test_a_taken_router_port_stops_the_launch_before_anything_starts(tmp_path):
             assert f"the router's port tcp/127.0.0.1:{port} is taken by pid {os.getpid()}" in result.stderr
             assert "choose another port: --set 'zenoh.connect=[\"tcp/127.0.0.1:" in result.stderr
             assert not out.exists()  # nothing started, no run directory
-
-
-def test_two_sims_at_once_each_fly_as_they_fly_alone(tmp_path):
-    """Issue 19: two `blimp sim` at once on one machine, from the same deployment file: the second finds
-    the router's port taken (the first holds this machine's port lock until its router listens) and
-    moves to a free one, saying so; each flight equals the same flight alone (in-process) step for step.
-    Issue 21: one of them with every node following blimp/clock, as before the data-driven nodes: the
-    two flights are the same to the bit."""
-    import subprocess
-    import sys
-
-    from conftest import ROOT, free_port
-
-    mission = GOLDEN / "short.toml"
-    config = tmp_path / "sim.toml"
-    config.write_text((MISSIONS.parent / "sim.toml").read_text().replace(
-        'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{free_port()}"]'))
-    # b as every node followed blimp/clock before issue 21's data-driven nodes: the same flight, to the bit
-    runs = [subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--config", str(config), "--mission", str(mission),
-                              "--out", str(tmp_path / name), *sets], cwd=ROOT, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
-            for name, sets in (("a", []), ("b", ["--set", "time.data_driven=false"]))]
-    outputs = [run.communicate(timeout=300)[0] for run in runs]
-    assert all(run.returncode == 0 for run in runs), outputs
-    assert sum("is taken by" in out and "this run's router is on" in out for out in outputs) == 1, outputs
-    solo, _ = run_flight(replace(NAMED["waypoints"], mission=str(mission)))
-    for name in ("a", "b"):
-        flown = truth(tmp_path / name / "truth.csv")
-        assert len(flown) == len(solo) > 500
-        assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(solo, flown)) < 0.001
-    for name, clocked in (("a", False), ("b", True)):  # a: the chain's data-driven nodes got no clock sample
-        health = {p.name: json.loads(p.read_text()) for p in (tmp_path / name / "health").glob("*.json")}
-        for node in ("estimator", "sequencer", "altitude", "planar", "radio"):
-            figures = [h for h in health.values() if h["node"] == node]  # one per process the node ran as
-            assert figures, (name, node, sorted(health), outputs)
-            assert all(("blimp/clock" in h["received"]) == (clocked or node == "radio") for h in figures), (name, node)
-        # the radio bridge's failsafe timers follow the clock in both
-        assert sum(h["received"]["blimp/clock"] for h in health.values() if h["node"] == "radio") > 500
-    # the same seed, the same flight to the bit, data-driven or clocked: truth.csv byte for byte, and every
-    # sample log sample for sample (but the answer to the last pose, which the chain may still send as the
-    # simulator stops, and the failsafe's periodic status, sent each wall second)
-    from blimp_core.base.messages import FailsafeStatus
-
-    assert (tmp_path / "a" / "truth.csv").read_bytes() == (tmp_path / "b" / "truth.csv").read_bytes()
-    logs = sorted(p.name for p in (tmp_path / "a" / "samples").glob("*.msgpack"))
-    assert len(logs) >= 6 and logs == sorted(p.name for p in (tmp_path / "b" / "samples").glob("*.msgpack"))
-    for log in logs:
-        a, b = (rundir.read_sample_log(tmp_path / name / "samples" / log) for name in ("a", "b"))
-        if log.endswith(".failsafe.msgpack"):
-            a, b = ([s for s in x if FailsafeStatus.decode(s).why != "periodic"] for x in (a, b))
-        assert abs(len(a) - len(b)) <= 1 and a[:min(len(a), len(b))] == b[:min(len(a), len(b))], log
-    # issue 20: and the flight recorded before the refactors (tests/golden.py)
-    for name in ("a", "b"):
-        assert_same_flight(tmp_path / name, "short-flight")
 
 
 @pytest.mark.parametrize("config, composed", [

@@ -28,14 +28,15 @@ import signal
 import subprocess
 import sys
 import threading
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Callable
 
 import zenoh
 
+from apps.cli import ports
 from apps.cli.operator_link import OperatorServer
+from apps.cli.runs import Registration, new_run_id
 from blimp_core.base import topics
 from blimp_core.bus import recording, rundir
 from blimp_core.bus.node import ROUTER_WAIT, zenoh_config, zenoh_message
@@ -85,7 +86,7 @@ def new_run_dir(deployment: Deployment, out: str | None) -> Path:
 
 class Launcher:
     def __init__(self, deployment: Deployment, run_dir: Path, echo_logs: bool = True,
-                 recording_id: str | None = None, quiet: bool = False, host: str | None = None,
+                 run_id: str | None = None, quiet: bool = False, host: str | None = None,
                  on_router: Callable[[], None] | None = None, command: str = "launch"):
         self.command = command  # what started it (launch.json: blimp sim and experiment write a summary)
         self.interrupted: str | None = None  # the signal that stopped the run (SIGINT: Ctrl-C), if one did
@@ -94,7 +95,7 @@ class Launcher:
         self.deployment = deployment
         self.run_dir = run_dir
         self.echo_logs = echo_logs
-        self.recording_id = recording_id or str(uuid.uuid4())
+        self.run_id = run_id or new_run_id()  # also the Rerun recording's id, and its namespace's (apps/cli/runs.py)
         self.cfg = deployment["launcher"]
         self.clock = WallClock()
         self.stop_event = threading.Event()
@@ -110,6 +111,7 @@ class Launcher:
         self._queryables: list = []
         self._operator: OperatorServer | None = None
         self._operator_session: zenoh.Session | None = None
+        self._registration: Registration | None = None
         self._seq = 0
 
     # ------------------------------------------------------------ children
@@ -124,7 +126,8 @@ class Launcher:
     def _spawn(self, child: Child) -> None:
         env = dict(os.environ)
         env[rundir.ENV_RUN_DIR] = str(self.run_dir.resolve())
-        env[recording.ENV_RECORDING_ID] = self.recording_id
+        env[recording.ENV_RECORDING_ID] = self.run_id
+        env[rundir.ENV_RUN_ID] = self.run_id  # the tag of every sample its nodes put
         env["PYTHONUNBUFFERED"] = "1"
         env[rundir.ENV_RESTARTS] = str(child.total_restarts)  # > 0: a restart; the sequencer then resumes its mission
         if child.log_file is None:
@@ -249,15 +252,19 @@ class Launcher:
                 signal.signal(sig, self._on_signal)
         (self.run_dir / rundir.LAUNCH).write_text(json.dumps({
             "command": self.command, "deployment": self.deployment.name, "config": str(self.deployment.path),
-            "overrides": list(self.deployment.overrides), "recording_id": self.recording_id,
+            "overrides": list(self.deployment.overrides), "run_id": self.run_id, "namespace": self.deployment["zenoh"]["namespace"],
             "processes": list(self.deployment.processes)}, indent=2))
         self._say(f"run directory {self.run_dir}")
         try:
             for child in self.children:
                 self._spawn(child)
                 if child is self.children[0]:
+                    if child.spec["app"] == "router" and not self._router_listens(child):
+                        self.exit_code = 1
+                        return self.exit_code
                     self._open_session()  # the first process is the router (or, on a second machine, the
                     # first that needs it): join it for status queries
+                    self._registration = Registration(self.deployment, self.run_id, self.run_dir)
                     if self.on_router:
                         self.on_router()
             while not self.stop_event.wait(POLL):
@@ -265,6 +272,28 @@ class Launcher:
         finally:
             self.stop()
         return self.exit_code
+
+    def _router_listens(self, child: Child) -> bool:
+        """Wait until the router's own process listens on each TCP port of its endpoints (seen in /proc),
+        up to ROUTER_WAIT s: only then may the port lock go. False (said, the child failed) when it
+        exits first, does not listen in time, or the launch is stopped meanwhile."""
+        wanted = ports.tcp_ports(self.deployment, child.spec["host"])
+        deadline = self.clock.now() + ROUTER_WAIT
+        log_path = self.run_dir / "logs" / f"{child.name}.log"
+        while not all(ports.listens(child.popen.pid, port) for port in wanted):
+            code = child.popen.poll()
+            if code is not None:
+                why = f"exited ({code}) before it listened on {', '.join(map(str, wanted))}"
+            elif self.clock.now() > deadline:
+                why = f"did not listen on {', '.join(map(str, wanted))} within {ROUTER_WAIT:g} s"
+            elif self.stop_event.wait(0.02):
+                return False
+            else:
+                continue
+            child.state, child.exit_code = "failed", code
+            self._say(f"{child.name} {why}: stopping the deployment; its log: {log_path}", important=True)
+            return False
+        return True
 
     def _on_signal(self, signum, _frame) -> None:
         self.interrupted = self.interrupted or signal.Signals(signum).name
@@ -281,6 +310,9 @@ class Launcher:
                 self._spawn(child)
 
     def stop(self) -> None:
+        if self._registration is not None:
+            self._registration.withdraw()
+            self._registration = None
         for child in reversed(self.children):
             popen = child.popen
             if popen is None or popen.poll() is not None:

@@ -11,9 +11,14 @@ from blimp_core.base import topics
 from blimp_core.base.messages import FAULT_KINDS, MISSION_COMMANDS
 
 
-def _load(args) -> configmod.Deployment:
+def _load(args, running: bool = False) -> configmod.Deployment:
+    """The deployment of --config and --set (a bad one: said, exit 2); running: as its run on this machine
+    uses it (its namespace and router, from the register of apps/cli/runs.py), to talk to that run."""
+    from apps.cli.runs import reach
+
     try:
-        return configmod.load(args.config, args.set)
+        deployment = configmod.load(args.config, args.set)
+        return reach(args.config, args.set, deployment) if running else deployment
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
@@ -45,10 +50,13 @@ def _operator_link(deployment: configmod.Deployment):
 def cmd_launch(args) -> int:
     from apps.cli import ports
     from apps.cli.launcher import Launcher, new_run_dir
-    from apps.cli.simrun import certificates_hold, start_web
+    from apps.cli.runs import isolate, new_run_id
+    from apps.cli.simrun import certificates_hold, network, start_web
     from blimp_core.bus.recording import write_blueprint
 
     deployment = _load(args)
+    sets, run_id = list(args.set), new_run_id()
+    deployment = isolate(args.config, sets, deployment, run_id)
     if not certificates_hold(deployment, args.host):
         return 2
     lock = ports.PortLock(deployment, args.host)  # until the router listens: a launch at once waits, then sees it taken
@@ -61,11 +69,12 @@ def cmd_launch(args) -> int:
         run_dir = new_run_dir(deployment, args.out)
         write_blueprint(run_dir, deployment.vehicles)  # the recording's layout (merged in at stop)
         if args.web is not None:
-            deployment, view = start_web(args.config, args.set, deployment, run_dir, args.web)
+            deployment, view = start_web(args.config, sets, deployment, run_dir, args.web)
             if view is None:
                 return 2
+        print(f"blimp launch: {deployment.name}; run directory {run_dir}; {network(deployment)}", flush=True)
         try:
-            launcher = Launcher(deployment, run_dir, host=args.host, on_router=lock.release)
+            launcher = Launcher(deployment, run_dir, host=args.host, on_router=lock.release, run_id=run_id)
         except ValueError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
@@ -213,7 +222,7 @@ def cmd_mission(args) -> int:
 
     from blimp_core.base.messages import MissionCommand
 
-    deployment = _load(args)
+    deployment = _load(args, running=True)
     vehicle = _vehicle(args, deployment)
     if vehicle is None:
         return 2
@@ -290,7 +299,7 @@ def cmd_fault(args) -> int:
     the simulator for --duration simulated seconds."""
     from blimp_core.base.messages import FaultCommand, ProcessStatus
 
-    deployment = _load(args)
+    deployment = _load(args, running=True)
     vehicle = _vehicle(args, deployment)
     if vehicle is None:
         return 2
@@ -332,11 +341,14 @@ def cmd_fault(args) -> int:
 
 def cmd_status(args) -> int:
     from apps.cli.operator_link import NoStack
+    from apps.cli.simrun import network
     from apps.cli.status import collect, format_table
 
-    deployment = _load(args)
+    deployment = _load(args, running=True)
     try:
-        print(format_table(collect(deployment, args.timeout)))
+        rows = collect(deployment, args.timeout)
+        print(f"deployment {deployment.name}: {network(deployment)}")
+        print(format_table(rows))
     except NoStack as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
@@ -624,7 +636,13 @@ def main(argv: list[str] | None = None) -> None:
         args.config = args.config or args.config_flag
         if not args.config:
             cli.error(f"{args.command} needs a deployment file, e.g. blimp {args.command} deploy/demo.toml")
-    sys.exit(args.func(args))
+    from apps.cli.runs import UnsafeFolder
+
+    try:
+        sys.exit(args.func(args))
+    except UnsafeFolder as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

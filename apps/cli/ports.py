@@ -1,10 +1,11 @@
-"""The router's port, checked before a deployment starts (issue 19: two `blimp sim` started 0.3 s apart
-shared one router for 16 s, so two plants and two chains flew one "v1", and one run reported a
-completed mission after 1.6 m altitude errors).
+"""The router's port, checked before a deployment starts: two stacks on one router fly one "v1" with
+two plants and two chains.
 
 A launch that starts a router takes this machine's port lock, checks each endpoint its routers will
-listen on, and keeps the lock until its router listens (Launcher's on_router), so that two launches at
-once cannot both find a port free. `blimp launch` stops at once on a taken port, naming the process that holds it (from
+listen on, and keeps the lock until its router's own process is seen listening on each of them
+(`listens`, read from /proc; the Launcher then calls on_router), so that two launches at once cannot
+both find a port free: a Zenoh session in peer mode opens without any router, so a session opened
+proves nothing. `blimp launch` stops at once on a taken port, naming the process that holds it (from
 /proc/net/tcp and /proc/<pid>/fd) and how to choose another; `blimp sim` and `blimp experiment` move a
 port the user did not pin (with --set) to a free one and say so: separate routers are separate
 networks (the nodes listen on port 0, scouting is off, each connects to its own router only).
@@ -19,6 +20,7 @@ import os
 import socket
 from pathlib import Path
 
+from apps.cli.runs import runtime_folder
 from blimp_core.base.config import Deployment, parse_override
 
 
@@ -63,9 +65,8 @@ def listening(host: str, port: int) -> bool:
     return False
 
 
-def holder(port: int) -> str | None:
-    """"pid N (its command line)" of the process listening on TCP `port`, when /proc says (Linux, and
-    processes of this user); None otherwise."""
+def _listening_sockets(port: int) -> set[str]:
+    """The sockets ("socket:[inode]", as /proc/<pid>/fd links name them) listening on TCP `port`."""
     inodes = set()
     for table in ("/proc/net/tcp", "/proc/net/tcp6"):
         try:
@@ -76,6 +77,29 @@ def holder(port: int) -> str | None:
             fields = line.split()
             if len(fields) > 9 and fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
                 inodes.add(f"socket:[{fields[9]}]")
+    return inodes
+
+
+def listens(pid: int, port: int) -> bool:
+    """Whether the process `pid` itself holds a socket listening on TCP `port`."""
+    inodes = _listening_sockets(port)
+    if not inodes:
+        return False
+    try:
+        return any(os.readlink(fd) in inodes for fd in Path(f"/proc/{pid}/fd").iterdir())
+    except OSError:  # gone, or its fds changed while read
+        return False
+
+
+def tcp_ports(deployment: Deployment, host: str | None = None) -> list[int]:
+    """The TCP ports (tcp/ and tls/ endpoints) the deployment's routers on `host` listen on."""
+    return sorted({hp[1] for hp in map(host_port, router_endpoints(deployment, host)) if hp})
+
+
+def holder(port: int) -> str | None:
+    """"pid N (its command line)" of the process listening on TCP `port`, when /proc says (Linux, and
+    processes of this user); None otherwise."""
+    inodes = _listening_sockets(port)
     if not inodes:
         return None
     for entry in Path("/proc").iterdir():
@@ -96,6 +120,24 @@ def free_port(host: str) -> int:
         return s.getsockname()[1]
 
 
+def free_udp_port(host: str) -> int:
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def own_motive(deployment: Deployment, overrides: list[str]) -> str | None:
+    """The override that gives a simulation's emulated Motive ([sim] mocap = "natnet") a free UDP command
+    port, unless the user chose one with --set: two runs' emulators on one port (bound with SO_REUSEADDR,
+    as a restarting Motive is) would each answer the other's mocap bridge, and checking the port cannot
+    help, for the emulator binds it only once its run is under way. None when there is nothing to move."""
+    simulated = any(p["app"] == "plant_sim" for p in deployment.processes.values())
+    if not simulated or deployment["sim"]["mocap"] != "natnet" or any(
+            parse_override(text)[0] == ["mocap_bridge", "command_port"] for text in overrides):
+        return None
+    return f"mocap_bridge.command_port={free_udp_port(deployment['mocap_bridge']['server'] or '127.0.0.1')}"
+
+
 def pinned(overrides: list[str]) -> bool:
     """Whether the user chose the router's endpoints on the command line (--set zenoh.connect / router.listen)."""
     return any(parse_override(text)[0] in (["zenoh", "connect"], ["router", "listen"]) for text in overrides)
@@ -110,9 +152,7 @@ class PortLock:
         self.file = None
         if not router_endpoints(deployment, host):
             return
-        folder = Path(os.environ.get("XDG_RUNTIME_DIR") or f"/tmp/blimp-{os.getuid()}")
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-        self.file = open(folder / "router-ports.lock", "w")
+        self.file = open(runtime_folder() / "router-ports.lock", "w")
         fcntl.flock(self.file, fcntl.LOCK_EX)
 
     def release(self) -> None:

@@ -406,7 +406,8 @@ def security_line(run: Path) -> str:
         counted = attack_counts(health.get("events", {}))
         if counted:
             seen.append(f"{health.get('node', path.stem)}: {', '.join(f'{name} {n}' for name, n in counted)}")
-    return "; ".join(seen) or "none seen (refused TLS links, radio handshakes, frames refused by the board)"
+    return "; ".join(seen) or ("none seen (refused TLS links, radio handshakes, frames refused by the board, "
+                               "samples of another run)")
 
 
 def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Section:

@@ -17,6 +17,7 @@ import zenoh
 
 from apps.cli import ports
 from apps.cli.launcher import Launcher, new_run_dir
+from apps.cli.runs import isolate, new_run_id
 from blimp_core.bus import rundir
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
@@ -134,6 +135,9 @@ def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> d
         "sim_per_wall": sim.get("sim_per_wall"),
         "deadline_misses": sum(h["deadline_misses"] for h in health),
         "rejected_samples": sum(sum(h["rejected"].values()) for h in health),
+        "foreign_samples": sum(h.get("events", {}).get("foreign_samples", 0) for h in health),
+        "foreign_by_node": {f"{h['vehicle']}/{h['node']}": h["events"]["foreign_samples"] for h in health
+                            if h.get("events", {}).get("foreign_samples")},
         "rejected_by_node": {f"{h['vehicle']}/{h['node']}": h["rejected"] for h in health if h["rejected"]},
     }
 
@@ -167,14 +171,15 @@ def certificates_hold(deployment: configmod.Deployment, host: str | None = None)
 
 
 def launch_with_progress(deployment: configmod.Deployment, run_dir: Path, lock: ports.PortLock,
-                         command: str) -> tuple[Launcher, Progress, float]:
+                         command: str, run_id: str) -> tuple[Launcher, Progress, float]:
     """Run the deployment through the launcher with the progress lines; (the launcher, which has its
     exit code and what interrupted it, the progress, wall s). The port lock is released once the router
     listens (or the launch ends)."""
     progress = Progress(deployment)
     progress.thread.start()
     start = elapsed()
-    launcher = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release, command=command)
+    launcher = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release, command=command,
+                        run_id=run_id)
     try:
         launcher.run()
     finally:
@@ -187,14 +192,21 @@ def launch_with_progress(deployment: configmod.Deployment, run_dir: Path, lock: 
 INTERRUPT_CODES = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal, as a shell reports it
 
 
-def ending(launcher: Launcher, completed: bool, run_dir: Path, what: str) -> tuple[str, int, str]:
+def ending(launcher: Launcher, completed: bool, run_dir: Path, what: str, foreign: dict | None = None
+           ) -> tuple[str, int, str]:
     """How a run ended: (completed | interrupted | failed, the exit code, the line that says so and
-    what is there). Issue 19: after Ctrl-C it said "NOT completed (launcher exit 0)" and exited 1."""
+    what is there). A run whose nodes took samples of another run (foreign: node -> count) failed,
+    whatever the mission says: what it flew was not this stack's flight alone."""
     if launcher.interrupted:
         rc = INTERRUPT_CODES.get(launcher.interrupted, 1)
         how = "Ctrl-C" if launcher.interrupted == "SIGINT" else launcher.interrupted
         return "interrupted", rc, (f"{what} interrupted ({how}): the processes stopped and closed their files; "
                                    f"{run_dir} holds what was flown until then (blimp report {run_dir}); exit {rc}")
+    if foreign:
+        said = ", ".join(f"{node} {n}" for node, n in sorted(foreign.items()))
+        return "failed", 1, (f"{what} NOT completed: samples of another run reached this run's nodes ({said}; "
+                             f"dropped, each named in its log): two stacks on one router and namespace; give "
+                             f"each its own (leave [zenoh] namespace unpinned); see {run_dir / 'logs'}; exit 1")
     if completed and launcher.exit_code == 0:
         return "completed", 0, ""
     why = [f"{c.name} {c.state}" + (f" (exit {c.exit_code})" if c.exit_code is not None else "")
@@ -204,6 +216,12 @@ def ending(launcher: Launcher, completed: bool, run_dir: Path, what: str) -> tup
         why.append(f"the simulator: {logged}")
     return "failed", 1, (f"{what} NOT completed: {'; '.join(why) or f'the launcher exited {launcher.exit_code}'}; "
                          f"see {run_dir / 'logs'}; exit 1")
+
+
+def network(deployment: configmod.Deployment) -> str:
+    """Where a run's nodes meet, as the start line says it: its Zenoh namespace and router endpoints."""
+    namespace = deployment["zenoh"]["namespace"]
+    return (f"namespace {namespace}" if namespace else "no namespace") + f", router {', '.join(deployment['zenoh']['connect'])}"
 
 
 def last_error(log: Path) -> str | None:
@@ -230,8 +248,19 @@ def claim_router(config_path: str, sets: list[str], overrides: list[str], deploy
     sets.append(ports.moved(deployment, busy))
     deployment = configmod.load(config_path, sets)
     print(f"{what}: {busy[0][0]} is taken by {busy[0][1]}; this run's router is on "
-          f"{deployment['zenoh']['connect'][0]} (blimp status --set '{sets[-1]}')")
+          f"{deployment['zenoh']['connect'][0]} (blimp status --config {config_path} finds it)")
     return deployment, lock
+
+
+def own_network(config_path: str, sets: list[str], overrides: list[str], deployment: configmod.Deployment,
+                run_id: str) -> configmod.Deployment:
+    """A simulated run's deployment on its own Zenoh namespace and, when it emulates Motive, its own
+    NatNet port (apps/cli/runs.py, ports.own_motive), each unless the user pinned it; `sets` grows."""
+    motive = ports.own_motive(deployment, overrides)
+    if motive:
+        sets.append(motive)
+        deployment = configmod.load(config_path, sets)
+    return isolate(config_path, sets, deployment, run_id)
 
 
 def start_web(config_path: str, sets: list[str], deployment: configmod.Deployment, run_dir: Path,
@@ -279,6 +308,8 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp sim")
     if deployment is None:
         return 2
+    run_id = new_run_id()
+    deployment = own_network(config_path, sets, overrides, deployment, run_id)
     run_dir = new_run_dir(deployment, out)
     blueprint = write_blueprint(run_dir, deployment.vehicles)
     viewer_process = view = None
@@ -289,14 +320,15 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         if view is None:
             lock.release()
             return 2
-    print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory {run_dir}")
+    print(f"blimp sim: {deployment['sequencer']['mission']} on {', '.join(deployment.vehicles)}; run directory "
+          f"{run_dir}; {network(deployment)}")
     try:
-        launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "sim")
+        launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "sim", run_id)
     finally:
         if view is not None:
             view.close()
     summary = summarise(deployment, run_dir, wall)
-    ended, rc, line = ending(launcher, summary["completed"], run_dir, "mission")
+    ended, rc, line = ending(launcher, summary["completed"], run_dir, "mission", summary["foreign_by_node"])
     summary.update(ended=ended, exit_code=rc)
     (run_dir / rundir.SUMMARY).write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)
@@ -365,14 +397,18 @@ def launch_experiment(config_path: str, kind: str, overrides: list[str], out: st
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp experiment")
     if deployment is None:
         return 2
+    run_id = new_run_id()
+    deployment = own_network(config_path, sets, overrides, deployment, run_id)
     run_dir = new_run_dir(deployment, out)
-    print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}")
-    launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "experiment")
+    print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}; "
+          f"{network(deployment)}")
+    launcher, progress, wall = launch_with_progress(deployment, run_dir, lock, "experiment", run_id)
     record = run_dir / rundir.EXPERIMENT_ROWS
     rows = max(0, sum(1 for _ in open(record)) - 1) if record.exists() else 0
     done = progress.status.get(deployment.vehicles[0])
     completed = done is not None and done.completed
-    ended, rc, line = ending(launcher, completed, run_dir, "experiment")
+    foreign = summarise(deployment, run_dir, wall)["foreign_by_node"]
+    ended, rc, line = ending(launcher, completed, run_dir, "experiment", foreign)
     (run_dir / rundir.SUMMARY).write_text(json.dumps({"experiment": kind, "completed": ended == "completed",
                                                       "rows": rows, "wall_s": wall, "ended": ended,
                                                       "exit_code": rc}, indent=1))

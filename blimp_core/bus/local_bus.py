@@ -47,6 +47,7 @@ class LocalSample:
     payload: Payload
     kind: Any = field(default_factory=lambda: zenoh.SampleKind.PUT)
     sample: Any = None  # the decoded sample, when its publisher is in this process (CompositeSession)
+    attachment: Any = None  # none: a sample of this process is of its run
 
 
 @dataclass
@@ -98,7 +99,7 @@ class LocalPublisher(_Declared):
         super().__init__(hub, [], None)
         self.key = key
 
-    def put(self, data: bytes, sample: Any = None) -> None:
+    def put(self, data: bytes, sample: Any = None, attachment: Any = None) -> None:
         self._hub.put(self.key, bytes(data), sample)
 
     @property
@@ -223,9 +224,9 @@ class _CompositePublisher:
     def __init__(self, remote: Any, hub: LocalHub, key: str):
         self._remote, self._hub, self.key = remote, hub, key
 
-    def put(self, data: bytes, sample: Any = None) -> None:
+    def put(self, data: bytes, sample: Any = None, attachment: Any = None) -> None:
         self._hub.put(self.key, bytes(data), sample)  # the process's own nodes, in this thread
-        self._remote.put(data)  # everyone else
+        self._remote.put(data, attachment=attachment)  # everyone else, with the run's tag
 
     @property
     def matching_status(self) -> Any:

@@ -60,6 +60,7 @@ _REJECT = "reject"
 _QUERY = "query"
 _CALL = "call"
 _ASK = "ask"  # an operator's request (a query with a sample), answered in the loop
+_FOREIGN = "foreign"  # a sample another run's node put (its attachment names that run)
 ENV_TRACE = "BLIMP_TRACE"
 
 
@@ -115,7 +116,12 @@ def open_router(section: dict[str, Any], listen: list[str] | None = None, acl: s
         except zenoh.ZError as err:
             raise configmod.ConfigError(f"[router] acl: {acl} is not a valid access_control block: "
                                         f"{zenoh_message(err)}") from None
-    return zenoh.open(cfg)
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as err:
+        if not acl or "Access control" not in str(err):
+            raise
+        raise configmod.ConfigError(f"[router] acl: {acl}: {zenoh_message(err)}") from None
 
 
 ROUTER_WAIT = 15.0  # s a client node or the launcher waits for the router started just before it
@@ -147,8 +153,11 @@ class Publisher:
     """A typed output: `put(sample)` validates, encodes and publishes."""
 
     def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool,
-                 tracer: Callable[[str, Any], None] | None = None, log=None):
+                 tracer: Callable[[str, Any], None] | None = None, log=None, run_tag: bytes | None = None):
         self.key = key
+        # every put carries the run's id as its attachment (not in the payload: the sample logs and the
+        # flights stay the same bytes), so a node of this run can tell and drop another run's samples
+        self._tag = zenoh.ZBytes(run_tag) if run_tag else None
         self.log = log  # a rundir.SampleLog: every payload also written there
         self.tracer = tracer  # BLIMP_TRACE=1: (key, sample) after each put, for bench/pipeline_latency.py
         self.schema = schema
@@ -179,9 +188,9 @@ class Publisher:
                 raise TypeError(f"{self.key} publishes {self.schema.__name__}, not {type(sample).__name__}")
             payload = sample.encode()
         if self._composed:
-            self._pub.put(payload, sample)  # the process's own nodes take the sample itself
+            self._pub.put(payload, sample, attachment=self._tag)  # the process's own nodes take the sample itself
         else:
-            self._pub.put(payload)
+            self._pub.put(payload, attachment=self._tag)
         self.sent += 1
         if answers is not None:
             remember(self._answers, answers, payload)
@@ -198,7 +207,7 @@ class Publisher:
         payload = self._answers.get(answers)
         if payload is None:
             return False
-        self._pub.put(payload)
+        self._pub.put(payload, attachment=self._tag)
         self.repeats += 1
         return True
 
@@ -313,12 +322,15 @@ class Node:
         self._queryables: list = []  # kept, as the subscribers are
         self._answers: list[str] = []  # the keys of the requests it answers
         self._liveliness_subs: list = []  # kept: an undeclared subscriber would stop reporting
+        self._raw_subs: list = []
         # BLIMP_TRACE=1: (monotonic s, event, pose seq) of every output, written at close for the benchmarks
         self.traces: list[tuple[float, str, int]] | None = [] if os.environ.get(ENV_TRACE) == "1" else None
         self.extra_deadline_misses = 0  # misses a node counts itself (e.g. a step that overran)
         self._handled = 0
         self._next_health = 0.0
         self.run_dir = rundir.current()  # the launcher's run: sample logs, health, traces, the nodes' files
+        self.run_id = rundir.run_id()  # the launcher's run: the tag of every sample put, checked on every one taken
+        self._run_tag = self.run_id.encode() if self.run_id else None
         # hardware the nodes of one process share, opened by the first that needs it (a fleet's one host
         # XBee, one NatNet client for every rigid body): a composed process gives its nodes one dict
         self.devices: dict[str, Any] = {} if devices is None else devices
@@ -367,7 +379,7 @@ class Node:
             log = SampleLog(sample_log_path(self.run_dir, self.vehicle, topic))
             self.on_close(log.close)
         pub = Publisher(self.session, self._key(topic, vehicle), schema, reliable,
-                        self._trace_sample if self.traces is not None else None, log)
+                        self._trace_sample if self.traces is not None else None, log, self._run_tag)
         self._publishers.append(pub)
         return pub
 
@@ -383,15 +395,39 @@ class Node:
         if answered_by:
             handler = _answered(answered_by, seq_of, handler)
         inp = Input(self._key(topic, vehicle), topics.schema(topic), handler, queue_len)
-        events = self._events
+        events, foreign = self._events, self._foreign
 
         def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand over, nothing more
+            if foreign(sample, inp.key):
+                return
             # from a node composed in this process: the sample itself (validated when it was encoded)
             events.put((inp, getattr(sample, "sample", None) or sample.payload.to_bytes()))
 
         inp.subscriber = self.session.declare_subscriber(inp.key, on_sample)
         self._inputs.append(inp)
         return inp
+
+    def subscribe_raw(self, key: str, handler: Callable[[bytes], None]) -> None:
+        """handler(payload bytes) in the node loop for each sample on the absolute `key`, with no schema
+        and before any clock sample (the board's handshake answers carry no time); another run's dropped."""
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread
+            if not self._foreign(sample, key):
+                self.inject(handler, sample.payload.to_bytes())
+
+        self._raw_subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def _foreign(self, sample: Any, key: str) -> bool:
+        """Whether `sample` was put by another run's node (Zenoh thread): counted and dropped in the loop.
+        A sample without the tag (a tool's, a test's probe, the operator's) is taken as any other."""
+        tag = getattr(sample, "attachment", None)
+        if tag is None or self._run_tag is None:
+            return False
+        tag = tag.to_bytes()
+        if tag == self._run_tag:
+            return False
+        self._events.put((_FOREIGN, (key, tag)))
+        return True
 
     def answer(self, topic: str, handler: Callable[[Any], str | None], *, vehicle: str | None = None) -> None:
         """Answer requests: queries on `topic` whose payload is a sample of its schema (the operator's
@@ -563,6 +599,12 @@ class Node:
         if inp is _REJECT:  # a bad clock sample, found on a Zenoh thread
             self.reject(topics.CLOCK, payload)
             return
+        if inp is _FOREIGN:
+            key, tag = payload
+            self.events["foreign_samples"] += 1
+            self.reject(key, f"put by a node of another run ({tag[:40].decode(errors='replace')}; this run is "
+                             f"{self.run_id}): two stacks on one network and namespace")
+            return
         if inp is _QUERY:
             self._answer_health_query(payload)
             return
@@ -626,6 +668,8 @@ class Node:
             self.log.warning("rejected sample #%d on %s: %s", n, key, reason)
 
     def _on_clock(self, sample: zenoh.Sample) -> None:  # Zenoh thread: decode (tiny), hand over
+        if self._foreign(sample, topics.CLOCK):
+            return
         try:
             tick = Clock.decode(sample.payload.to_bytes())
         except DecodeError as err:

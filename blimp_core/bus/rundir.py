@@ -22,6 +22,7 @@ from pathlib import Path
 
 ENV_RUN_DIR = "BLIMP_RUN_DIR"  # set by the launcher: the run directory of the process
 ENV_RESTARTS = "BLIMP_RESTARTS"  # set by the launcher: how often this process was restarted
+ENV_RUN_ID = "BLIMP_RUN_ID"  # set by the launcher: the id of the run, which every sample its nodes put carries
 SIM_FIGURES = "sim.json"
 SUMMARY = "summary.json"
 LAUNCH = "launch.json"
@@ -33,6 +34,11 @@ def current() -> Path | None:
     """The run directory the launcher gave this process, None when it was not started by one."""
     run_dir = os.environ.get(ENV_RUN_DIR)
     return Path(run_dir) if run_dir else None
+
+
+def run_id() -> str | None:
+    """The id of the launcher's run this process belongs to, None when it was not started by one."""
+    return os.environ.get(ENV_RUN_ID) or None
 
 
 def truth_path(run_dir: str | Path, vehicle: str, vehicles: int) -> Path:

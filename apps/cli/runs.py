@@ -1,0 +1,148 @@
+"""Each run on a network of its own: its own Zenoh namespace, and the register that lets the CLI find it.
+
+Two stacks whose nodes share a router and a namespace hear each other: two simulators' poses reach one
+estimator, two chains' commands one board. So every run a launcher starts gets a Zenoh namespace made
+from its run id (`run-<16 hex>`: every key on the wire is then `run-<id>/blimp/...`), unless the user
+pins one (a non-empty [zenoh] namespace in the file, or --set zenoh.namespace=..., "" for the bare keys
+an outside tool may want). A deployment over several machines keeps the file's namespace: each
+machine's launcher must use the same one, and the router's port, taken by one stack only, keeps two such
+deployments apart.
+
+While it runs, the launcher keeps a file in this user's private runtime folder saying where its run
+listens (namespace, router endpoints, run directory). `blimp status`, `blimp mission` and `blimp fault`
+read it to reach the run of the deployment file they are given, so the namespace (and a router port
+moved because the file's was taken) is never typed; with two runs of one file they ask which.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import uuid
+from pathlib import Path
+
+from blimp_core.base import config as configmod
+from blimp_core.base.config import ConfigError, Deployment, parse_override
+
+REGISTER = "runs"  # the folder of the register, inside the runtime folder
+
+
+class UnsafeFolder(PermissionError):
+    """The runtime folder is not this user's alone (the CLI says so and exits 2)."""
+
+
+def runtime_folder() -> Path:
+    """This user's private folder for the port lock, the operator's sockets and the register of runs:
+    $XDG_RUNTIME_DIR, else /tmp/blimp-<uid>; made 0700, and refused (UnsafeFolder) when it is a symbolic
+    link, or another user owns it or may enter it."""
+    folder = Path(os.environ.get("XDG_RUNTIME_DIR") or f"/tmp/blimp-{os.getuid()}")
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    info = folder.lstat()
+    if stat.S_ISLNK(info.st_mode) or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
+        raise UnsafeFolder(f"{folder} is not this user's alone (owner uid {info.st_uid}, mode "
+                              f"{stat.S_IMODE(info.st_mode):o}); remove it, or set XDG_RUNTIME_DIR to a private folder")
+    return folder
+
+
+def new_run_id() -> str:
+    return str(uuid.uuid4())
+
+
+def namespace_of(run_id: str) -> str:
+    """The Zenoh namespace of a run (a key chunk: letters, digits and '-')."""
+    return "run-" + run_id.replace("-", "")[:16]
+
+
+def namespace_pinned(deployment: Deployment) -> bool:
+    """Whether the user chose the namespace: in the file (non-empty) or with --set (any value)."""
+    return bool(deployment["zenoh"]["namespace"]) or any(
+        parse_override(text)[0] == ["zenoh", "namespace"] for text in deployment.overrides)
+
+
+def several_hosts(deployment: Deployment) -> bool:
+    return len({spec["host"] for spec in deployment.started().values()}) > 1
+
+
+def isolate(config_path: str | Path, sets: list[str], deployment: Deployment, run_id: str) -> Deployment:
+    """The deployment on the run's own namespace (appended to `sets`), unless the user pinned one or it
+    runs over several machines (then as it is)."""
+    if namespace_pinned(deployment) or several_hosts(deployment):
+        return deployment
+    sets.append(f'zenoh.namespace="{namespace_of(run_id)}"')
+    return configmod.load(config_path, sets)
+
+
+class Registration:
+    """The register's entry of one running run, removed when it stops (a SIGKILLed launcher leaves it:
+    readers skip an entry whose launcher is gone)."""
+
+    def __init__(self, deployment: Deployment, run_id: str, run_dir: Path):
+        self.path = None
+        try:
+            folder = runtime_folder() / REGISTER
+            folder.mkdir(mode=0o700, exist_ok=True)
+        except PermissionError:  # said by the port lock and the operator's socket, which need the folder
+            return
+        self.path = folder / f"{run_id}.json"
+        entry = {"pid": os.getpid(), "config": str(Path(deployment.path).resolve()), "deployment": deployment.name,
+                 "namespace": deployment["zenoh"]["namespace"], "connect": list(deployment["zenoh"]["connect"]),
+                 "run_dir": str(Path(run_dir).resolve()), "run_id": run_id}
+        partial = self.path.with_suffix(".part")
+        partial.write_text(json.dumps(entry))
+        partial.replace(self.path)  # whole or absent for a reader
+
+    def withdraw(self) -> None:
+        if self.path is not None:
+            self.path.unlink(missing_ok=True)
+            self.path = None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def running(deployment: Deployment) -> list[dict]:
+    """The register's entries of the runs of this deployment file now running on this machine."""
+    try:
+        folder = runtime_folder() / REGISTER
+    except PermissionError:
+        return []
+    config = str(Path(deployment.path).resolve())
+    found = []
+    for path in sorted(folder.glob("*.json")):
+        try:
+            entry = json.loads(path.read_text())
+            mine = entry["config"] == config
+            pid = int(entry["pid"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if mine and _alive(pid):
+            found.append(entry)
+    return found
+
+
+def reach(config_path: str | Path, sets: list[str], deployment: Deployment) -> Deployment:
+    """The deployment as its running run on this machine uses it (namespace and router endpoints from the
+    register), for the CLI's requests; as it is when the user pinned the namespace or none runs here
+    (another machine's stack, or none: the CLI then says so). ConfigError when several run and the user
+    must choose."""
+    if namespace_pinned(deployment):
+        return deployment
+    runs = running(deployment)
+    if not runs:
+        return deployment
+    if len(runs) > 1:
+        listed = "; ".join(f"{r['run_dir']}: --set zenoh.namespace={r['namespace']}" for r in runs)
+        raise ConfigError(f"{deployment.path}: {len(runs)} runs of it are running here; choose one ({listed})")
+    entry = runs[0]
+    extra = [f"zenoh.namespace={json.dumps(entry['namespace'])}"]
+    if not any(parse_override(text)[0] == ["zenoh", "connect"] for text in sets):
+        extra.append(f"zenoh.connect={json.dumps(entry['connect'])}")
+    return configmod.load(config_path, list(sets) + extra)
