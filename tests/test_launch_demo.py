@@ -128,7 +128,12 @@ def test_demo_round_trip_restart_rejects_and_clean_stop(iso):
         assert gap["echo"]["alive"] == "no" and gap["echo"]["state"] == "backoff"
         assert gap["source"]["alive"] == "yes"
         wait_for(lambda: probe.events("echo").count("SampleKind.PUT") >= 2, 30, "echo to come back")
-        back = status_rows(iso)
+        # the probe's session saw the new token; the launcher's session (through which blimp status asks)
+        # learns of it through the router a moment later or sooner: each session's view is its own
+        rows: list[dict] = []
+        wait_for(lambda: rows.append(status_rows(iso)) or rows[-1]["echo"]["alive"] == "yes", 30,
+                 "blimp status to show echo alive again", poll=0.2)
+        back = rows[-1]
         assert back["echo"]["alive"] == "yes" and back["echo"]["state"] == "running"
         assert back["echo"]["restarts"] == "1" and int(back["echo"]["pid"]) != pids["echo"]
         assert "echo died (signal 9); restart 1/5" in launcher_output(iso)
