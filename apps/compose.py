@@ -22,7 +22,7 @@ import sys
 
 import zenoh
 
-from blimp_core.bus.node import ROUTER_WAIT, Node, process_arguments, zenoh_config
+from blimp_core.bus.node import ROUTER_WAIT, Node, open_session, process_arguments
 from blimp_core.bus.local_bus import CompositeSession
 
 
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {deployment.path}: no composed process {args.process!r} (app = \"compose\": "
               f"{', '.join(deployment.composed) or 'none'})", file=sys.stderr)
         sys.exit(2)
-    session = zenoh.open(zenoh_config(deployment["zenoh"], identity="compose", wait_for_router=ROUTER_WAIT))
+    session = open_session(deployment["zenoh"], identity="compose", wait_for_router=ROUTER_WAIT)
     shared = CompositeSession(session)
     events: queue.SimpleQueue = queue.SimpleQueue()
     nodes: list[Node] = []

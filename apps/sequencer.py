@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from pathlib import Path
 
 import rerun as rr
 
 from blimp_core.base import topics
+from blimp_core.base.config import parse_toml
 from blimp_core.bus.node import Node, Refused, app_main
 from blimp_core.gnc.chain import sequencer_stage
 from blimp_core.gnc.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
@@ -110,10 +110,11 @@ class SequencerNode:
             elif cmd.command in ("abort", "estop"):
                 seq.abort()
             elif cmd.command == "load":
-                new = parse_mission(tomllib.loads(cmd.mission), self.volume, "loaded mission")
+                new = parse_mission(parse_toml(cmd.mission, MissionError, "loaded mission", "mission"), self.volume,
+                                    "loaded mission")
                 seq.__init__(new, self.volume)  # a fresh state machine on the same object the stage holds
                 seq.start(t, q)
-        except (MissionError, tomllib.TOMLDecodeError) as err:
+        except MissionError as err:
             raise Refused(str(err)) from None
         self.node.log.info("operator: %s", cmd.command)
         said = doing(seq, q)

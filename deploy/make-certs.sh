@@ -78,13 +78,20 @@ for h in "${hosts[@]}"; do
   h="${h#[}"; h="${h%]}"
   if [[ "$h" =~ ^[0-9.]+$ || "$h" == *:* ]]; then san+="IP:$h,"; else san+="DNS:$h,"; fi
 done
-printf "subjectAltName=%s\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n" \
-  "${san%,}" > "$scratch/ext"
+# The router's certificate alone is a server's (serverAuth) and names the hosts the nodes reach it by;
+# every other identity's is a client's only (clientAuth, no host names): a node's TLS then refuses a
+# "router" that shows any other identity's certificate, so holding one (a dashboard's observer) is not
+# enough to pose as the router to the nodes.
+printf "subjectAltName=%s\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n" \
+  "${san%,}" > "$scratch/router.ext"
+printf "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=clientAuth\n" > "$scratch/client.ext"
 for id in "${identities[@]}"; do
+  ext="$scratch/client.ext"
+  [[ "$id" == router ]] && ext="$scratch/router.ext"
   openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$scratch/$id.key" \
     -out "$scratch/$id.csr" -subj "/CN=$id" >>"$log" 2>&1
   openssl x509 -req -in "$scratch/$id.csr" -CA "$ca_dir/ca.pem" -CAkey "$ca_dir/ca.key" \
-    -CAserial "$ca_dir/ca.srl" -CAcreateserial -days "$days" -out "$scratch/$id.pem" -extfile "$scratch/ext" >>"$log" 2>&1
+    -CAserial "$ca_dir/ca.srl" -CAcreateserial -days "$days" -out "$scratch/$id.pem" -extfile "$ext" >>"$log" 2>&1
 done
 chmod 600 "$scratch"/*.key
 cp "$ca_dir/ca.pem" "$scratch/ca.pem"

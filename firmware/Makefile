@@ -17,6 +17,17 @@ HOST_CC ?= cc
 # a board's settings, e.g. BOARD_DEFS='-DBLIMP_LINK=BB_API2 -DBLIMP_HOST64=0x0013A20040A1B2C3ULL' (README.md);
 # add -B to rebuild with new ones
 BOARD_DEFS ?=
+# KEY=deploy/keys/v1.key: a keyed image (the file `blimp radio provision` writes, 32 hex digits). The key is
+# read from the file by this Makefile into a header of the build, never put on a command line (which any
+# user sees in ps), and the images holding it are built into $(BUILD)/keyed-<key file's name>, a folder
+# of this user's alone (0700; every file there 0600, umask 077).
+KEY ?=
+ifneq ($(KEY),)
+override BUILD := $(BUILD)/keyed-$(basename $(notdir $(KEY)))
+KEY_H := $(BUILD)/key.h
+KEY_FLAGS := -include $(KEY_H)
+SECRET := umask 077;
+endif
 
 FIO := $(BUILD)/avr/blimp-fio
 V2 := $(BUILD)/stm32f103/blimp-v2
@@ -27,19 +38,25 @@ all: avr stm32 test sizes
 avr: $(FIO).hex
 stm32: $(V2).bin
 
-$(FIO).elf: avr/main.c $(CORE) $(CORE_H)
-	@mkdir -p $(dir $@)
-	avr-gcc $(AVR_FLAGS) $(BOARD_DEFS) -o $@ avr/main.c $(CORE)
+$(FIO).elf: avr/main.c $(CORE) $(CORE_H) $(KEY_H)
+	@$(SECRET) mkdir -p $(dir $@)
+	$(SECRET) avr-gcc $(AVR_FLAGS) $(KEY_FLAGS) $(BOARD_DEFS) -o $@ avr/main.c $(CORE)
 
 $(FIO).hex: $(FIO).elf
-	avr-objcopy -O ihex -R .eeprom $< $@
+	$(SECRET) avr-objcopy -O ihex -R .eeprom $< $@
 
-$(V2).elf: stm32f103/main.c stm32f103/startup.c stm32f103/regs.h stm32f103/stm32f103ve.ld $(CORE) $(CORE_H)
-	@mkdir -p $(dir $@)
-	arm-none-eabi-gcc $(ARM_FLAGS) $(BOARD_DEFS) -o $@ stm32f103/startup.c stm32f103/main.c $(CORE)
+$(V2).elf: stm32f103/main.c stm32f103/startup.c stm32f103/regs.h stm32f103/stm32f103ve.ld $(CORE) $(CORE_H) $(KEY_H)
+	@$(SECRET) mkdir -p $(dir $@)
+	$(SECRET) arm-none-eabi-gcc $(ARM_FLAGS) $(KEY_FLAGS) $(BOARD_DEFS) -o $@ stm32f103/startup.c stm32f103/main.c $(CORE)
 
 $(V2).bin: $(V2).elf
-	arm-none-eabi-objcopy -O binary $< $@
+	$(SECRET) arm-none-eabi-objcopy -O binary $< $@
+
+# the key as the boards' BLIMP_KEY (16 comma-separated bytes), from KEY's hex digits
+$(KEY_H): $(KEY)
+	@umask 077; mkdir -p $(BUILD); chmod 700 $(BUILD)
+	@tr -d ' \t\r\n' < $(KEY) | grep -qxE '[0-9a-fA-F]{32}' || { echo "error: KEY=$(KEY) is not a radio key (32 hex digits, as blimp radio provision writes)" >&2; exit 2; }
+	@umask 077; tr -d ' \t\r\n' < $(KEY) | sed 's/\(..\)/0x\1,/g; s/,$$//; s/^/#define BLIMP_KEY /' > $@
 
 # the core built for this host, and its C tests (the Python tests call the same source through ctypes)
 host: $(BUILD)/host/test_core

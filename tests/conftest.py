@@ -98,19 +98,24 @@ def ask(session: zenoh.Session, sample, key: str = "blimp/v1/mission/command", t
     return [Answer.decode((r.ok or r.err).payload.to_bytes()) for r in replies]
 
 
-def firmware_build(*targets: str, build: str = "build", defs: str = "") -> Path:
-    """`make -C firmware TARGET...` once a session (into firmware/<build>, with BOARD_DEFS=defs); its build
-    folder. A missing toolchain fails the test with what to install (scripts/test installs it)."""
-    wanted = [t for t in targets if (build, t) not in _built]
+def firmware_build(*targets: str, build: str = "build", defs: str = "", key: Path | None = None) -> Path:
+    """`make -C firmware TARGET...` once a session (into firmware/<build>, with BOARD_DEFS=defs, keyed by the
+    key file `key`: then into <build>/keyed-<its name>); its build folder. A missing toolchain fails the
+    test with what to install (scripts/test installs it)."""
+    if key is not None:
+        build_dir = f"{build}/keyed-{key.stem}"
+    wanted = [t for t in targets if ((build_dir if key else build), t) not in _built]
     if wanted:
-        extra = [f"BUILD={build}", f"BOARD_DEFS={defs}"] + (["-B"] if defs else [])
+        extra = [f"BUILD={build}", f"BOARD_DEFS={defs}"] + ([f"KEY={key}"] if key else []) + (["-B"] if defs or key else [])
         done = subprocess.run(["make", "-C", str(ROOT / "firmware"), *extra, *wanted], capture_output=True,
                               text=True)
         if done.returncode != 0:
             pytest.fail(f"make -C firmware {' '.join(wanted)} failed (the firmware needs Debian's gcc-avr avr-libc "
                         f"gcc-arm-none-eabi libnewlib-arm-none-eabi simavr libsimavr-dev; ./scripts/test installs "
                         f"them):\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
-        _built.update((build, t) for t in wanted)
+    if key is not None:
+        build = build_dir
+    _built.update((build, t) for t in wanted)
     return ROOT / "firmware" / build
 
 
@@ -118,8 +123,8 @@ def firmware_build(*targets: str, build: str = "build", defs: str = "") -> Path:
 # is "system" when it starts real processes (a deployment, a radio bridge, simavr, Chromium, the blimp
 # command) or real Zenoh traffic, or flies a whole thesis scenario or mission in-process (seconds each):
 # its module or its name is listed here, it asks for the `iso` fixture, or it is marked itself.
-SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_certificates", "test_concurrent_runs", "test_faults", "test_firmware_avr", "test_fuzz",
-                  "test_identify", "test_lab_path", "test_launch_demo", "test_multihost", "test_natnet",
+SYSTEM_MODULES = {"test_access_control", "test_bench", "test_bus", "test_certificates", "test_concurrent_runs", "test_damaged_runs", "test_faults", "test_firmware_avr", "test_fuzz",
+                  "test_file_bounds", "test_identify", "test_key_secrecy", "test_lab_path", "test_operator_link", "test_launch_demo", "test_multihost", "test_natnet",
                   "test_prototype_flight",
                   "test_replay", "test_report", "test_sim_flight", "test_supervision"}
 

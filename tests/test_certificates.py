@@ -172,3 +172,59 @@ def test_the_secure_lab_and_multihost_deployments_are_whole_and_check_per_host(s
     assert launch.returncode == 2, launch.stdout + launch.stderr
     assert "certificate of router" in launch.stderr and "10.77.0.1" in launch.stderr
     assert "--host 10.77.0.1 --force" in launch.stderr
+
+
+def test_only_the_routers_certificate_is_a_servers_and_a_rogue_router_is_refused_by_everyone(tmp_path):
+    """deploy/make-certs.sh gives server use and the host names to the router's certificate alone. A
+    rogue router on the deployment's port showing another identity's certificate (a dashboard's
+    observer, which it holds) is refused by every node, by the operator's CLI and by the launcher, each
+    exiting 2 and naming what answered and why; the certificate check refuses an identity's certificate
+    that could pass for the router's (as every one made by an older make-certs.sh could)."""
+    import os
+
+    import zenoh
+
+    from blimp_core.bus.node import zenoh_config
+    from conftest import Isolation
+
+    certs = tmp_path / "certs"
+    make_certs(certs)
+    found = {f.identity: f for f in certificates.check(secure(certs), ["router", "observer", "estimator"])}
+    assert all(f.ok for f in found.values()), found
+    assert "the router's, for localhost" in found["router"].detail and "a client's" in found["observer"].detail
+    iso = Isolation(tmp_path)
+    iso.overrides += [f'zenoh.connect=["tls/localhost:{iso.port}"]', f'zenoh.tls_root_ca="{certs / "ca.pem"}"',
+                      f'zenoh.tls_identity_dir="{certs}"']
+    dep = iso.deployment("deploy/sim-secure.toml")
+    rogue = zenoh.open(zenoh_config(dep["zenoh"], mode="router", listen=dep["zenoh"]["connect"], connect=[],
+                                    namespace=False, identity="observer"))
+    try:
+        nodes = {name: subprocess.Popen([sys.executable, "-m", f"apps.{spec['app']}", "--config", "deploy/sim-secure.toml",
+                                         "--process", name, *iso.sets()], cwd=ROOT, stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True)
+                 for name, spec in dep.processes.items() if spec["app"] != "router"}
+        launch = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "launch", "deploy/sim-secure.toml", "--out",
+                                   str(tmp_path / "run"), *iso.sets("processes.router.enabled=false")], cwd=ROOT,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        status = blimp("status", "--config", "deploy/sim-secure.toml", *iso.sets(), timeout=60)
+        said = {name: (p.communicate(timeout=120)[0], p.returncode) for name, p in {**nodes, "launcher": launch}.items()}
+    finally:
+        rogue.close()
+    said["operator"] = (status.stderr, status.returncode)
+    why = f"refused the router: tls/localhost:{iso.port} answers with the certificate of 'observer'"
+    assert len(said) == len(dep.processes) - 1 + 2
+    for name, (out, code) in said.items():
+        assert code == 2 and why in out and "Traceback" not in out, (name, out)
+    # an identity's certificate with server use and the router's host names is refused by the check
+    old = tmp_path / "old"
+    shutil.copytree(certs, old)
+    ext = tmp_path / "ext"
+    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
+    subprocess.run(["openssl", "x509", "-req", "-in", "/dev/stdin", "-CA", str(tmp_path / "certs-ca" / "ca.pem"),
+                    "-CAkey", str(tmp_path / "certs-ca" / "ca.key"), "-days", "30", "-out", str(old / "observer.pem"),
+                    "-extfile", str(ext), "-set_serial", "7"], check=True, capture_output=True,
+                   input=subprocess.run(["openssl", "req", "-new", "-key", str(old / "observer.key"), "-subj",
+                                         "/CN=observer"], check=True, capture_output=True).stdout)
+    (finding,) = certificates.check(secure(old), ["observer"])
+    assert not finding.ok and "could pass for the router's" in finding.detail and "make-certs.sh" in finding.fix
+    assert os.stat(old / "observer.key").st_mode & 0o077 == 0

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import os
 import subprocess
+import tempfile
 import threading
 import time
 import tty
+from pathlib import Path
 
 import pytest
 
@@ -23,6 +25,17 @@ pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
 U_MAX = 255  # the Fio image's command range (the prototype's)
 LINK_TIMEOUT = 0.3  # s, BLIMP_LINK_TIMEOUT_MS
 REPORT_SLICE = 0.0005  # s of AVR time between the harness's looks at the registers
+KEYS = Path(tempfile.mkdtemp(prefix="blimp-test-keys-"))  # 0700: the test's radio keys, as provision writes them
+
+
+def key_file(key: bytes) -> Path:
+    """A key file of `key` (hex, mode 600) for `make KEY=...`, named by the key (its own build folder)."""
+    path = KEYS / f"test-{key[:4].hex()}.key"
+    if not path.exists():
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(key.hex() + "\n")
+    return path
 
 
 class SimulatedFio:
@@ -30,8 +43,7 @@ class SimulatedFio:
 
     def __init__(self, link_path, key: bytes | None = None, pulse_us: int = 0):
         harness = firmware_build("simavr") / "simavr" / "blimp-avr-sim"
-        image = (firmware_build("avr", build="build/keyed", defs="-DBLIMP_KEY=" + ",".join(f"0x{b:02x}" for b in key))
-                 if key else firmware_build("avr")) / "avr" / "blimp-fio.elf"
+        image = (firmware_build("avr", key=key_file(key)) if key else firmware_build("avr")) / "avr" / "blimp-fio.elf"
         self.proc = subprocess.Popen([str(harness), str(image), str(link_path), str(pulse_us)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
         self.pins: list[tuple[float, list[int]]] = []  # (AVR s, registers)

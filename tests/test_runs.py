@@ -17,9 +17,10 @@ from conftest import ROOT
 
 @pytest.fixture
 def runtime(tmp_path, monkeypatch):
-    folder = tmp_path / "runtime"
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(folder))
-    return folder
+    session = tmp_path / "xdg"  # as a login manager makes it
+    session.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(session))
+    return session / "blimp"
 
 
 def test_a_run_gets_its_own_namespace_unless_one_is_pinned_or_it_spans_machines():
@@ -68,15 +69,14 @@ def test_a_run_whose_launcher_is_gone_is_not_reached(runtime, tmp_path):
 
 
 def test_a_runtime_folder_another_user_may_enter_is_refused(tmp_path, monkeypatch):
-    folder = tmp_path / "shared"
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    folder = tmp_path / "blimp"
     folder.mkdir(mode=0o755)
     os.chmod(folder, 0o755)
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(folder))
-    with pytest.raises(runs.UnsafeFolder, match="is not this user's alone .*mode 755"):
+    with pytest.raises(runs.UnsafeFolder, match=r"blimp \(XDG_RUNTIME_DIR\) is not this user's alone .*mode 755"):
         runs.runtime_folder()
-    link = tmp_path / "link"
-    link.symlink_to(tmp_path / "runtime-elsewhere")
-    (tmp_path / "runtime-elsewhere").mkdir(mode=0o700)
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(link))
-    with pytest.raises(runs.UnsafeFolder):
+    folder.rmdir()
+    (tmp_path / "elsewhere").mkdir(mode=0o700)
+    folder.symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(runs.UnsafeFolder, match="is not a folder but a link or a file"):
         runs.runtime_folder()

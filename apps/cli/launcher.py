@@ -36,10 +36,10 @@ import zenoh
 
 from apps.cli import ports
 from apps.cli.operator_link import OperatorServer
-from apps.cli.runs import Registration, new_run_id
+from apps.cli.runs import Registration, UnsafeFolder, new_run_id, runtime_folder
 from blimp_core.base import topics
 from blimp_core.bus import recording, rundir
-from blimp_core.bus.node import ROUTER_WAIT, zenoh_config, zenoh_message
+from blimp_core.bus.node import ROUTER_WAIT, open_session, zenoh_message
 from blimp_core.base.config import Deployment
 from blimp_core.base.messages import ProcessStatus
 from blimp_core.base.timing import WallClock, calendar_stamp
@@ -220,8 +220,7 @@ class Launcher:
             query.reply(str(query.key_expr), self._status(child).encode())
 
     def _open_session(self) -> None:
-        self._session = zenoh.open(zenoh_config(self.deployment["zenoh"], identity="launcher",
-                                                    wait_for_router=ROUTER_WAIT))
+        self._session = open_session(self.deployment["zenoh"], identity="launcher", wait_for_router=ROUTER_WAIT)
         name = self.deployment.name
         self._queryables = [self._session.declare_queryable(topics.launcher_key(name), self._on_query),
                             self._session.declare_queryable(topics.launcher_key(name, kill=True), self._on_kill)]
@@ -235,8 +234,10 @@ class Launcher:
             self._say("no operator certificate on this machine: the blimp CLI will open its own sessions")
             return
         try:
-            self._operator_session = zenoh.open(zenoh_config(z, identity="operator", wait_for_router=ROUTER_WAIT))
+            self._operator_session = open_session(z, identity="operator", wait_for_router=ROUTER_WAIT)
             self._operator = OperatorServer(self.deployment, self._operator_session)
+        except UnsafeFolder:
+            raise  # never served where another user could be: the launch stops (checked at start, so rarely here)
         except (OSError, zenoh.ZError) as err:
             self._say(f"the operator's socket is not served ({zenoh_message(err)}): the blimp CLI will open its own sessions",
                       important=True)
@@ -246,7 +247,10 @@ class Launcher:
     # ------------------------------------------------------------ run and stop
 
     def run(self) -> int:
-        """Start everything, supervise until stopped, stop in reverse order; returns the exit code."""
+        """Start everything, supervise until stopped, stop in reverse order; returns the exit code.
+        UnsafeFolder, before anything starts, when this user's runtime folder is not private: the
+        operator's socket would be served where another user can reach it."""
+        runtime_folder()
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, self._on_signal)

@@ -50,14 +50,15 @@ def _operator_link(deployment: configmod.Deployment):
 def cmd_launch(args) -> int:
     from apps.cli import ports
     from apps.cli.launcher import Launcher, new_run_dir
-    from apps.cli.runs import isolate, new_run_id
-    from apps.cli.simrun import certificates_hold, network, start_web
+    from apps.cli.runs import isolate, new_run_id, runtime_folder
+    from apps.cli.simrun import certificates_hold, files_hold, network, start_web
     from blimp_core.bus.recording import write_blueprint
 
     deployment = _load(args)
+    runtime_folder()  # private, or the launch stops here (UnsafeFolder, exit 2) before anything starts
     sets, run_id = list(args.set), new_run_id()
     deployment = isolate(args.config, sets, deployment, run_id)
-    if not certificates_hold(deployment, args.host):
+    if not files_hold(deployment, args.host) or not certificates_hold(deployment, args.host):
         return 2
     lock = ports.PortLock(deployment, args.host)  # until the router listens: a launch at once waits, then sees it taken
     view = None
@@ -148,11 +149,15 @@ def cmd_report(args) -> int:
 
 def cmd_recover(args) -> int:
     from apps.cli.recover import RecoverError, recover
+    from apps.cli.report_cmd import DAMAGE, ReportError, damaged
 
     try:
         said = recover(args.run_dir)
-    except RecoverError as err:
+    except (RecoverError, ReportError) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except DAMAGE as err:
+        print(f"error: {damaged(err, args.run_dir)}", file=sys.stderr)
         return 2
     for line in said:
         print(line)
@@ -207,20 +212,23 @@ def cmd_radio(args) -> int:
     with os.fdopen(fd, "w") as f:
         f.write(key.hex() + "\n")
     os.chmod(path, 0o600)
-    defs = ",".join(f"0x{b:02x}" for b in key)
+    # the key itself is never printed (a terminal's scroll-back, a shared screen) nor put on a make line
+    # (ps shows every user the arguments): the Makefile reads the file
     print(f"radio key written to {path} (mode 600; keep it out of version control)")
-    print(f"flash the board of {vehicle} with the same key:" if len(deployment.vehicles) > 1 else
-          "flash the blimp's board with the same key:")
-    print(f"  Fio:  make -C firmware -B avr BOARD_DEFS='-DBLIMP_KEY={defs}'")
-    print(f"  V2:   make -C firmware -B stm32 BOARD_DEFS='-DBLIMP_KEY={defs}'")
-    print("then flash it (firmware/README.md): the radio bridge opens a session with it at start")
+    print(f"build the board of {vehicle} with the same key:" if len(deployment.vehicles) > 1 else
+          "build the blimp's board with the same key:")
+    keyed = f"firmware/build/keyed-{path.stem}"
+    print(f"  Fio:  make -C firmware -B avr KEY={path.resolve()}     -> {keyed}/avr/blimp-fio.hex")
+    print(f"  V2:   make -C firmware -B stm32 KEY={path.resolve()}   -> {keyed}/stm32f103/blimp-v2.bin")
+    print(f"then flash it (firmware/README.md; {keyed} is yours alone, 0700): the radio bridge opens a session "
+          "with it at start")
     return 0
 
 
 def cmd_mission(args) -> int:
-    import tomllib
+    from pathlib import Path
 
-    from blimp_core.base.messages import MissionCommand
+    from blimp_core.base.messages import MISSION_TEXT, MissionCommand
 
     deployment = _load(args, running=True)
     vehicle = _vehicle(args, deployment)
@@ -237,11 +245,13 @@ def cmd_mission(args) -> int:
             print("error: load needs --file MISSION.toml, e.g. blimp mission load --file deploy/missions/patrol.toml",
                   file=sys.stderr)
             return 2
-        try:
-            mission = open(args.file).read()
-            tomllib.loads(mission)
-        except (OSError, tomllib.TOMLDecodeError, TypeError) as err:
-            print(f"error: load needs a readable mission TOML file: {err}", file=sys.stderr)
+        from blimp_core.gnc.mission import MissionError
+
+        try:  # what the sequencer takes: a mission command carries up to MISSION_TEXT bytes
+            mission = configmod.read_regular(Path(args.file), MISSION_TEXT, MissionError, "mission file to load")
+            configmod.parse_toml(mission, MissionError, args.file, "mission")
+        except MissionError as err:
+            print(f"error: load needs a mission TOML file: {err}", file=sys.stderr)
             return 2
     sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
     apps = {"arm": ("radio_bridge",), "estop": ("sequencer", "radio_bridge")}.get(args.action, ("sequencer",))
@@ -640,7 +650,7 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         sys.exit(args.func(args))
-    except UnsafeFolder as err:
+    except (UnsafeFolder, configmod.ConfigError) as err:  # e.g. the launcher refused a rogue router
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
 

@@ -8,9 +8,13 @@ launcher opens the operator's session when the stack starts and serves it on a l
 the `blimp` CLI (mission, fault, status) goes through that socket when there is one on this machine,
 and opens a session of its own only when there is none (a machine with no launcher of the stack).
 
-The socket is in a folder only this user may enter (0700) and is itself 0600: the same bar as the
-operator's private key, which is also readable by this user alone. One request per connection, one
-JSON line each way:
+Both ends prove the other. The socket is in this user's runtime folder (apps/cli/runs.py: a folder only
+this user may enter, 0700, under a name another user cannot foresee or make first) and is itself 0600:
+the same bar as the operator's private key. Before connecting, the client checks the folder (a real
+folder, this user's, 0700) and the socket (a socket, this user's), and after, with SO_PEERCRED, that the
+process serving it runs as this user; the launcher answers only a peer of its own uid or root. A folder
+or socket that fails is refused with UnsafeFolder naming it (the CLI exits 2 saying how to mend it), not
+used and not passed over for another way in. One request per connection, one JSON line each way:
     {"op": "put", "key": K, "payload": BASE64}                 -> {"ok": true}
     {"op": "get", "key": K, "timeout": S, "liveliness": false, "payload": BASE64 | null}
         -> {"ok": true, "replies": [[key, BASE64 | null, ERROR | null], ...]}
@@ -25,13 +29,15 @@ import logging
 import os
 import socket
 import stat
+import struct
 import threading
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from blimp_core.bus.node import zenoh_config, zenoh_message
+from apps.cli.runs import UnsafeFolder, runtime_folder
+from blimp_core.bus.node import open_session, zenoh_message
 from blimp_core.bus.certificates import problems
 from blimp_core.base.config import ConfigError, Deployment
 
@@ -43,21 +49,37 @@ class NoStack(RuntimeError):
     """Nothing answers: no launcher socket here and no router at the deployment's endpoints."""
 
 
-def socket_path(deployment: Deployment) -> Path:
-    """Where this machine's launcher of `deployment` serves the operator: one per deployment name,
-    namespace and router endpoints, so two stacks (two test runs) never share one."""
+def socket_name(deployment: Deployment) -> str:
+    """The operator socket's name in the runtime folder: one per deployment name, namespace and router
+    endpoints, so two stacks (two test runs) never share one."""
     z = deployment["zenoh"]
     ident = hashlib.sha256(json.dumps([deployment.name, z["namespace"], z["connect"]]).encode()).hexdigest()[:16]
-    base = Path(os.environ.get("XDG_RUNTIME_DIR") or f"/tmp/blimp-{os.getuid()}")
-    return base / f"blimp-{ident}.sock"  # short: a Unix socket path has 107 bytes at most
+    return f"op-{ident}.sock"  # short: a Unix socket path has 107 bytes at most
 
 
-def _private_folder(folder: Path) -> None:
-    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-    info = folder.stat()
-    if info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
-        raise PermissionError(f"{folder} is not this user's alone (mode {stat.S_IMODE(info.st_mode):o}); "
-                              "the operator's socket needs a private folder")
+def socket_path(deployment: Deployment) -> Path:
+    """Where this machine's launcher of `deployment` serves the operator (UnsafeFolder when this user's
+    runtime folder is not private)."""
+    return runtime_folder() / socket_name(deployment)
+
+
+def peer_uid(conn: socket.socket) -> int:
+    """The uid of the process at the other end of a connected Unix socket (SO_PEERCRED: pid, uid, gid)."""
+    _, uid, _ = struct.unpack("3i", conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))
+    return uid
+
+
+def trusted_socket(path: Path) -> bool:
+    """Whether `path` is there to connect to: False when absent; True when it is a socket of this user's;
+    UnsafeFolder when something else is there (a file, a link, another user's socket)."""
+    try:
+        info = path.lstat()
+    except FileNotFoundError:
+        return False
+    if not stat.S_ISSOCK(info.st_mode) or info.st_uid != os.getuid():
+        raise UnsafeFolder(f"{path} is not a socket of this user's (owner uid {info.st_uid}, mode "
+                           f"{stat.S_IMODE(info.st_mode):o}): not used; remove it, and see who made it")
+    return True
 
 
 # ------------------------------------------------------------------ the launcher's side
@@ -68,9 +90,9 @@ class OperatorServer:
 
     def __init__(self, deployment: Deployment, session: zenoh.Session):
         self.session = session
-        self.path = socket_path(deployment)
-        _private_folder(self.path.parent)
-        if self.path.exists():
+        self.path = socket_path(deployment)  # in the checked runtime folder (UnsafeFolder otherwise)
+        self.refused = 0  # connections of another user, not answered
+        if trusted_socket(self.path):
             _remove_if_stale(self.path)
         self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         old = os.umask(0o177)
@@ -92,6 +114,12 @@ class OperatorServer:
 
     def _serve(self, conn: socket.socket) -> None:
         with conn:
+            uid = peer_uid(conn)
+            if uid not in (os.getuid(), 0):
+                self.refused += 1
+                log.warning("operator socket: a connection of uid %d refused (only uid %d or root is answered)",
+                            uid, os.getuid())
+                return
             try:
                 line = _read_line(conn)
                 if not line:  # a client's probe: is anyone serving?
@@ -190,7 +218,7 @@ class OperatorLink:
     (NoStack when nothing answers, ConfigError when our own certificate is not good)."""
 
     def __init__(self, deployment: Deployment):
-        self.path = socket_path(deployment)
+        self.path = socket_path(deployment)  # the folder checked (UnsafeFolder)
         self.session: zenoh.Session | None = None
         self.via = "launcher socket"
         if not self._socket_answers():
@@ -200,26 +228,40 @@ class OperatorLink:
             if bad:  # said as what it is, not as "no router" (the router would refuse the handshake)
                 raise ConfigError("; ".join(bad))
             try:
-                self.session = zenoh.open(zenoh_config(z, mode="client"))
+                self.session = open_session(z, mode="client")  # ConfigError: a rogue router, named
             except zenoh.ZError as err:
                 raise NoStack(f"no launcher of {deployment.name!r} on this machine and no Zenoh router answers at "
                               f"{', '.join(z['connect'])} ({zenoh_message(err)}); is a deployment running? start one with: "
                               f"blimp launch --config {deployment.path}") from None
 
     def _socket_answers(self) -> bool:
-        if not self.path.exists():
+        if not trusted_socket(self.path):
             return False
         try:
-            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
-                probe.connect(str(self.path))
-        except OSError:
+            with self._connect(5.0):
+                return True
+        except (ConnectionRefusedError, FileNotFoundError):  # a killed launcher's, or just removed: nobody serves it
             return False
-        return True
+
+    def _connect(self, timeout: float) -> socket.socket:
+        """A connection to the launcher's socket, its serving process proven to be of this user."""
+        trusted_socket(self.path)
+        conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            conn.settimeout(timeout)
+            conn.connect(str(self.path))
+            uid = peer_uid(conn)
+        except BaseException:
+            conn.close()
+            raise
+        if uid != os.getuid():
+            conn.close()
+            raise UnsafeFolder(f"{self.path} is served by a process of uid {uid}, not this user's ({os.getuid()}): "
+                               "not used; stop that process and remove the socket")
+        return conn
 
     def _ask(self, request: dict[str, Any], timeout: float) -> dict[str, Any]:
-        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
-            conn.settimeout(timeout + 5.0)
-            conn.connect(str(self.path))
+        with self._connect(timeout + 5.0) as conn:
             conn.sendall(json.dumps(request).encode() + b"\n")
             answer = json.loads(_read_line(conn) or b"{}")
         if not answer.get("ok"):

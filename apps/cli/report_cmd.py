@@ -65,21 +65,59 @@ def vehicles_of(run: Path) -> list[str]:
     return found
 
 
+# The JSON files of a run the report reads, and the type of each value blimp writes there (a map's or a
+# list's items too): a file that says otherwise is named as damaged, not met as an AttributeError later.
+_NUMBER = (int, float)
+_COUNTS = (dict, _NUMBER)
+SHAPES: dict[str, dict[str, tuple]] = {
+    rundir.LAUNCH: {"command": (str,), "deployment": (str,), "config": (str,), "overrides": (list, str),
+                    "run_id": (str,), "namespace": (str,), "processes": (list, str)},
+    rundir.SUMMARY: {"completed": (bool,), "vehicles": (dict, dict), "lockstep_timeouts": ((int, type(None)),),
+                     "simulated_s": ((*_NUMBER, type(None)),), "wall_s": (_NUMBER,), "ended": (str,),
+                     "rejected_by_node": (dict, dict), "foreign_by_node": (dict, int)},
+    rundir.SIM_FIGURES: {"completed": (bool,), "vehicles": (dict, dict), "wall_s": (_NUMBER,),
+                         "simulated_s": (_NUMBER,), "lockstep_timeouts": (int,)},
+    "mission": {"mission": ((str, type(None)),), "state": (str,), "completed": (bool,), "arrivals": (list, dict),
+                "waypoints": (list, dict)},
+    "health": {"node": (str,), "vehicle": (str,), "pid": (int,), "deadline_misses": (int,), "received": _COUNTS,
+               "rejected": _COUNTS, "events": _COUNTS},
+}
+
+
+def _shape_of(path: Path) -> dict[str, tuple]:
+    if path.parent.name == "health":
+        return SHAPES["health"]
+    return SHAPES["mission"] if path.name.startswith("mission-") else SHAPES.get(path.name, {})
+
+
 def read_json(path: Path, unread: list[str] | None = None) -> dict:
-    """A run's JSON file (launch, summary, a vehicle's progress) as a map; {} when the run has none, and
-    when it is not whole JSON (written as the run was stopped: issue 19, a half-written summary.json
-    blocked the whole report while a missing one was accepted), said in `unread`."""
+    """A run's JSON file (launch, summary, a vehicle's progress, a node's health) as a map; {} when the
+    run has none, and when it is not whole JSON (written as the run was stopped: a half-written
+    summary.json must not block the whole report while a missing one is accepted), said in `unread`.
+    ReportError naming the file and the value when it is not what blimp writes there (SHAPES)."""
+    rundir.reading(path)
     if not path.exists():
         return {}
     try:
         content = json.loads(path.read_text())
-    except ValueError as err:
+    except (ValueError, RecursionError) as err:
+        why = "nested deeper than Python reads" if isinstance(err, RecursionError) else str(err)
         if unread is None:
-            raise ReportError(f"{path}: not JSON ({err})") from None
-        unread.append(f"{path.name}: not whole JSON ({err}; written as the run was stopped?): reported without it")
+            raise ReportError(f"{path}: not JSON ({why})") from None
+        unread.append(f"{path.name}: not whole JSON ({why}; written as the run was stopped?): reported without it")
         return {}
+    except OSError as err:
+        raise ReportError(f"{path}: cannot read it ({err.strerror})") from None
     if not isinstance(content, dict):
         raise ReportError(f"{path}: a JSON {type(content).__name__}, not the map blimp writes there")
+    for key, (kind, *item) in _shape_of(path).items():
+        if key not in content:
+            continue
+        value = content[key]
+        items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+        if (isinstance(value, bool) and kind != bool and bool not in (kind if isinstance(kind, tuple) else (kind,))) \
+                or not isinstance(value, kind) or (item and not all(isinstance(v, item[0]) for v in items)):
+            raise ReportError(f"{path}: {key} is {json.dumps(value)[:60]}, not what blimp writes there")
     return content
 
 
@@ -543,6 +581,19 @@ def scenario_report(names: list[str], out_dir: str | None) -> Path:
     return page
 
 
+# What a file of a run that blimp did not write so raises as it is read or used (a folder where a file
+# was, wrong types deep in a map, a 20 MB CSV field, bytes that are no sample): the run is damaged
+DAMAGE = (ValueError, TypeError, KeyError, AttributeError, IndexError, RecursionError, OverflowError, OSError)
+
+
+def damaged(err: Exception, runs: list[str] | str) -> str:
+    """The error line for a damaged run folder: the file read last (where it went wrong, or just before)."""
+    where = rundir.read_last() or (runs if isinstance(runs, str) else " ".join(runs))
+    what = str(err) if str(where) in str(err) else f"{type(err).__name__}: {err}"
+    return (f"{where}: not as blimp writes it ({what[:300]}); the run folder is damaged (the file named is the "
+            "one read last)")
+
+
 def main(args) -> int:
     try:
         if args.scenarios is not None:
@@ -557,6 +608,9 @@ def main(args) -> int:
             raise ReportError("give a RUN_DIR (e.g. the runs/<time>-sim of blimp sim) or --scenarios")
     except (ReportError, scenarios.ScenarioError) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except DAMAGE as err:
+        print(f"error: {damaged(err, args.run_dir)}", file=sys.stderr)
         return 2
     print(f"report: {page} ({page.read_text().count('<img ')} figures); open it in a browser")
     return 0

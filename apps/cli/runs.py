@@ -16,9 +16,11 @@ moved because the file's was taken) is never typed; with two runs of one file th
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import stat
+import tempfile
 import uuid
 from pathlib import Path
 
@@ -33,16 +35,65 @@ class UnsafeFolder(PermissionError):
 
 
 def runtime_folder() -> Path:
-    """This user's private folder for the port lock, the operator's sockets and the register of runs:
-    $XDG_RUNTIME_DIR, else /tmp/blimp-<uid>; made 0700, and refused (UnsafeFolder) when it is a symbolic
-    link, or another user owns it or may enter it."""
-    folder = Path(os.environ.get("XDG_RUNTIME_DIR") or f"/tmp/blimp-{os.getuid()}")
-    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-    info = folder.lstat()
-    if stat.S_ISLNK(info.st_mode) or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
-        raise UnsafeFolder(f"{folder} is not this user's alone (owner uid {info.st_uid}, mode "
-                              f"{stat.S_IMODE(info.st_mode):o}); remove it, or set XDG_RUNTIME_DIR to a private folder")
+    """This user's private folder for the port lock, the operator's sockets and the register of runs.
+
+    $XDG_RUNTIME_DIR/blimp when the session has one (the login manager makes it, 0700, for this user
+    alone). Else a folder in /tmp under a random name (mkdtemp), found again through a pointer file in
+    ~/.cache/blimp: a fixed name in /tmp (/tmp/blimp-<uid>) is one another user can make first and serve a
+    socket in. Whichever it is, it is checked at each use: a real folder (no symbolic link), owned by this
+    user, mode 0700; UnsafeFolder, naming it and how to mend it, when it is not."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg:
+        folder = Path(xdg) / "blimp"
+        try:
+            folder.mkdir(mode=0o700, exist_ok=True)
+        except OSError as err:
+            raise UnsafeFolder(f"cannot make {folder} ({err.strerror}): set XDG_RUNTIME_DIR to a folder of yours") from None
+        return private(folder, "XDG_RUNTIME_DIR")
+    return _temporary_folder()
+
+
+def private(folder: Path, where: str) -> Path:
+    """`folder`, when it is a real folder of this user's that nobody else may enter; else UnsafeFolder."""
+    try:
+        info = folder.lstat()
+    except OSError as err:
+        raise UnsafeFolder(f"{folder} ({where}): {err.strerror}") from None
+    if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode):
+        raise UnsafeFolder(f"{folder} ({where}) is not a folder but a link or a file; remove it")
+    if info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
+        raise UnsafeFolder(f"{folder} ({where}) is not this user's alone (owner uid {info.st_uid}, mode "
+                           f"{stat.S_IMODE(info.st_mode):o}): another user could serve a socket there; remove it, "
+                           "or set XDG_RUNTIME_DIR to a private folder")
     return folder
+
+
+def _temporary_folder() -> Path:
+    """The mkdtemp folder this user's pointer names, made (and the pointer written) under a lock when
+    there is none or it is gone (a reboot empties /tmp)."""
+    home = Path.home() / ".cache" / "blimp"
+    try:
+        home.mkdir(mode=0o700, parents=True, exist_ok=True)
+        private(home, "the pointer's folder")
+        with open(home / "runtime.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # two launches at once must agree on one folder (one port lock)
+            pointer = home / "runtime"
+            try:
+                named = Path(pointer.read_text().strip())
+                if named.is_absolute() and named.parent == Path(tempfile.gettempdir()) and named.exists():
+                    return private(named, f"named in {pointer}")
+            except FileNotFoundError:
+                pass
+            folder = Path(tempfile.mkdtemp(prefix=f"blimp-{os.getuid()}-"))  # 0700, a name nobody can foresee
+            partial = pointer.with_suffix(".part")
+            partial.write_text(str(folder))
+            partial.replace(pointer)
+            return folder
+    except OSError as err:
+        if isinstance(err, UnsafeFolder):
+            raise
+        raise UnsafeFolder(f"cannot keep this user's runtime folder under {home} ({err.strerror}); set "
+                           "XDG_RUNTIME_DIR to a private folder") from None
 
 
 def new_run_id() -> str:

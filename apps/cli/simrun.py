@@ -162,6 +162,28 @@ def start_viewer(config_path: str, sets: list[str], run_dir: Path, blueprint: Pa
     return configmod.load(config_path, sets + [f'recording.viewer="{VIEWER_URL}"']), process
 
 
+def files_hold(deployment: configmod.Deployment, host: str | None = None) -> bool:
+    """Every file the deployment's processes (on `host`) will read loads: each vehicle's mission (one it
+    can fly), the controllers' parameter file, the simulated blimp's; else each problem is said (exit 2,
+    before anything starts: a node would die on it with every other node waiting)."""
+    from blimp_core.gnc.chain import sequencer_stage
+    from blimp_core.gnc.mission import MissionError
+    from blimp_core.models.params import ParamError, plant_params, vehicle_params
+
+    apps = {p["app"] for p in deployment.processes.values() if host is None or p["host"] == host}
+    try:
+        vehicle_params(deployment["vehicle"])
+        if "plant_sim" in apps:
+            plant_params(deployment["vehicle"], deployment["sim"])
+        if "sequencer" in apps:
+            for vehicle in deployment.vehicles:
+                sequencer_stage(deployment, vehicle=vehicle)  # each mission loads, and is one its vehicle can fly
+    except (MissionError, ParamError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return False
+    return True
+
+
 def certificates_hold(deployment: configmod.Deployment, host: str | None = None) -> bool:
     """Every TLS certificate a launch (on `host`) needs is good (else each problem is said, with its fix)."""
     found = launch_problems(deployment, host)
@@ -294,16 +316,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     except configmod.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from blimp_core.gnc.chain import sequencer_stage
-    from blimp_core.gnc.mission import MissionError
-
-    try:
-        for vehicle in deployment.vehicles:
-            sequencer_stage(deployment, vehicle=vehicle)  # each mission loads, and is one its vehicle can fly
-    except MissionError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if not certificates_hold(deployment):
+    if not files_hold(deployment) or not certificates_hold(deployment):
         return 2
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp sim")
     if deployment is None:
@@ -392,7 +405,7 @@ def launch_experiment(config_path: str, kind: str, overrides: list[str], out: st
     if said:
         print(said)
     sets = list(deployment.overrides)
-    if not certificates_hold(deployment):
+    if not files_hold(deployment) or not certificates_hold(deployment):
         return 2
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp experiment")
     if deployment is None:

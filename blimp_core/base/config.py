@@ -8,7 +8,9 @@ naming the file, the key and what was expected. `--set section.key=value` overri
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -407,17 +409,74 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
-def read_toml(path: Path, error: type[Exception], what: str) -> dict[str, Any]:
-    """One TOML file of the project (deployment, mission, parameters, scenario); `error` (naming the
-    file and the problem) when it is missing, unreadable or not TOML."""
+# Bounds on the files a deployment names: each is trusted, but a wrong name (/dev/zero, a FIFO, a huge or
+# pathological file) must be an error naming it, not a hang, a MemoryError or a RecursionError.
+TOML_LIMIT = 1 << 20  # bytes of a deployment, mission, parameter or scenario file (the shipped ones: a few KB)
+KEY_LIMIT = 64  # bytes of a radio key file (32 hex digits and a newline)
+NESTING_LIMIT = 16  # tables and arrays within one another in such a file (the shipped ones: 3)
+
+
+def read_regular(path: Path, limit: int, error: type[Exception], what: str) -> str:
+    """The text of `path`, a regular file of at most `limit` bytes of UTF-8; `error` naming the file and
+    the problem otherwise. Opened without blocking and checked before a byte is read: a FIFO (which
+    would wait for a writer for ever) or a device (/dev/zero: no end) is refused at once."""
     try:
-        return tomllib.loads(path.read_text())
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
         raise error(f"{path}: no such {what}") from None
     except OSError as err:
         raise error(f"{path}: cannot read it ({err.strerror})") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a folder" if stat.S_ISDIR(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a file")
+        raise error(f"{path}: {kind}, not a regular file: a {what} must be a file")
+    with os.fdopen(fd, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise error(f"{path}: larger than a {what} may be ({limit} bytes)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: not UTF-8 text (byte {err.start})") from None
+
+
+def nesting(value: Any) -> int:
+    """How deep tables and arrays are nested in a parsed TOML value (0 for a scalar), without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
+        if children is None:
+            continue
+        deepest = max(deepest, depth + 1)
+        if deepest > NESTING_LIMIT:
+            break
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
+
+
+def read_toml(path: Path, error: type[Exception], what: str) -> dict[str, Any]:
+    """One TOML file of the project (deployment, mission, parameters, scenario); `error` (naming the
+    file and the problem) when it is missing, unreadable, not a regular file, over TOML_LIMIT, not TOML,
+    or nested deeper than NESTING_LIMIT."""
+    return parse_toml(read_regular(path, TOML_LIMIT, error, what), error, str(path), what)
+
+
+def parse_toml(text: str, error: type[Exception], where: str, what: str) -> dict[str, Any]:
+    """TOML text (a file's, or a mission sent with `blimp mission load`); `error` naming `where` when it
+    is not TOML or is nested deeper than NESTING_LIMIT (tomllib recurses: deep enough, it would raise
+    RecursionError out of whatever node parses it)."""
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise error(f"{path}: not valid TOML: {err}") from None
+        raise error(f"{where}: not valid TOML: {err}") from None
+    except RecursionError:
+        raw = None
+    if raw is None or nesting(raw) > NESTING_LIMIT:
+        raise error(f"{where}: nested deeper than a {what} may be ({NESTING_LIMIT} levels)")
+    return raw
 
 
 def load(path: str | Path, overrides: Iterable[str] = (), check_key: bool = True) -> Deployment:
@@ -748,11 +807,10 @@ def radio_key(deployment: Deployment, vehicle: str | None = None) -> bytes | Non
         return None
     label = f"{deployment.path}: [radio_bridge] key_file" + (f" of {vehicle}" if len(deployment.vehicles) > 1 else "")
     try:
-        text = path.read_text().strip()
-    except OSError as err:
-        raise ConfigError(f"{label}: cannot read {path} ({err.strerror}); make one with blimp radio provision "
-                          f"--config {deployment.path}" + (f" --vehicle {vehicle}" if len(deployment.vehicles) > 1
-                                                           else "")) from None
+        text = read_regular(path, KEY_LIMIT, ConfigError, "radio key file").strip()
+    except ConfigError as err:
+        raise ConfigError(f"{label}: {err}; make one with blimp radio provision --config {deployment.path}" +
+                          (f" --vehicle {vehicle}" if len(deployment.vehicles) > 1 else "")) from None
     if not re.fullmatch(r"[0-9a-fA-F]{32}", text):
         raise ConfigError(f"{label}: {path} is not a radio key (32 hex digits on one line)")
     return bytes.fromhex(text)

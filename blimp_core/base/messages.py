@@ -511,13 +511,16 @@ class MissionStatus(Sample):
 MISSION_COMMANDS = ("start", "hold", "goto", "land", "abort", "estop", "arm", "load")
 
 
+MISSION_TEXT = 65536  # bytes of a mission sent with `blimp mission load` (a mission file is a few KB)
+
+
 @dataclass(frozen=True)
 class MissionCommand(Sample):
     """blimp/<v>/mission/command: an operator command; goto carries a target, load a mission text."""
 
     command: str = text(16, MISSION_COMMANDS)
     target: tuple | None = _f(Maybe(Array(3, Real(-MAX_POSITION, MAX_POSITION))), default=None)
-    mission: str | None = _f(Maybe(Text(65536)), default=None)
+    mission: str | None = _f(Maybe(Text(MISSION_TEXT)), default=None)
 
     def _check_whole(self) -> None:
         if self.command == "goto" and self.target is None:

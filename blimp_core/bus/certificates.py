@@ -4,14 +4,18 @@ Zenoh says nothing useful when a certificate is wrong: the client gives up with 
 router listens anyway. So each identity is checked here the way the TLS link will use it, by a real
 handshake in memory (Python's ssl, OpenSSL) with the identity's certificate and key on both ends:
 the key matches the certificate, it chains to the deployment's CA (tls_root_ca), it is valid now,
-its common name is the identity (what the router's ACL grants rights to), and the router's is valid
-for every host name or address in the endpoints the nodes connect to. Each problem names the file,
+its common name is the identity (what the router's ACL grants rights to), the router's is a server's,
+valid for every host name or address in the endpoints the nodes connect to, and every other is a
+client's that could not pass for the router's. Each problem names the file,
 what is wrong, and the command that remakes it.
 """
 
 from __future__ import annotations
 
+import os
+import socket
 import ssl
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,29 +94,37 @@ def launch_problems(deployment: Deployment, host: str | None = None) -> list[str
 
 
 def _check_one(deployment: Deployment, ca: Path, name: str, hosts: list[str], now: float) -> Finding:
+    """The router's certificate checked as the nodes' TLS sees it (a server's, valid at each of `hosts`);
+    any other as the router sees it (a client's), and refused when it could also pass for the router's
+    (server use and the router's host names: its holder could pose as the router to every node)."""
     folder = Path(deployment["zenoh"]["tls_identity_dir"] or ".")
     cert, key = folder / f"{name}.pem", folder / f"{name}.key"
     fix = _remake(deployment)
     for path in (cert, key):
         if not path.is_file():
             return Finding(name, False, f"no file {path}", fix)
+    router = name == "router"
     try:
         server = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
         server.load_cert_chain(cert, key)
-        server.verify_mode = ssl.CERT_REQUIRED  # as the router: the peer's certificate must chain to the CA
-        server.load_verify_locations(ca)
         client = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
-        client.load_verify_locations(ca)
-        client.load_cert_chain(cert, key)
+        if router:  # the client verifies it: chain, dates, server use, host names
+            client.load_verify_locations(ca)
+        else:  # the router verifies it: chain, dates, client use
+            server.verify_mode = ssl.CERT_REQUIRED
+            server.load_verify_locations(ca)
+            client.check_hostname = False
+            client.verify_mode = ssl.CERT_NONE
+            client.load_cert_chain(cert, key)
     except ssl.SSLError as err:
         why = "its key does not match it" if "KEY_VALUES_MISMATCH" in str(err) else f"not usable ({err.reason or err})"
         return Finding(name, False, f"{cert}: {why}", fix)
     except OSError as err:
         return Finding(name, False, f"cannot read {cert} or {key} ({err.strerror})", fix)
     peer = None
-    for host in hosts or [None]:
-        client.check_hostname = host is not None
-        error, peer = _handshake(server, client, host)
+    for host in (hosts or [None]) if router else [None]:
+        client.check_hostname = router and host is not None
+        error, peer = _handshake(server, client, host, seen_by_client=router)
         if error:
             if "expired" in error or "not yet valid" in error:
                 error = f"{error} (valid {_dates(peer or _decode(cert))})"
@@ -120,23 +132,39 @@ def _check_one(deployment: Deployment, ca: Path, name: str, hosts: list[str], no
                 error = f"{error}: it is not signed by the CA {ca}"
             if "mismatch" in error:
                 error = f"{error}; the nodes connect to the router at {host} ([zenoh] connect)"
+            if "unsupported certificate purpose" in error:
+                error = f"{error}: it is not a {'server' if router else 'client'}'s certificate"
             return Finding(name, False, f"{cert}: {error}", fix)
+    if not router and _passes_for_router(deployment, ca, cert, key):
+        return Finding(name, False, f"{cert}: it could pass for the router's (server use and the router's host "
+                       f"names): whoever holds it could pose as the router to every node", fix)
     subject = dict(pair[0] for pair in peer.get("subject", ()))
     if subject.get("commonName") != name:
         return Finding(name, False, f"{cert}: common name {subject.get('commonName')!r}, the ACL knows this identity as "
                        f"{name!r}", fix)
     expires = ssl.cert_time_to_seconds(peer["notAfter"])
     days = (expires - now) / 86400
-    detail = f"{cert}: signed by {ca.name}, valid until {peer['notAfter']} ({days:.0f} days)" + (
-        f", for {', '.join(hosts)}" if hosts else "")
+    detail = f"{cert}: signed by {ca.name}, valid until {peer['notAfter']} ({days:.0f} days), " + (
+        f"the router's, for {', '.join(hosts)}" if router and hosts else "the router's" if router else "a client's")
     if expires - now < EXPIRY_WARNING:
         return Finding(name, False, f"{cert} expires in {days:.1f} days ({peer['notAfter']})", fix, expiring=True)
     return Finding(name, True, detail)
 
 
-def _handshake(server_ctx: ssl.SSLContext, client_ctx: ssl.SSLContext, host: str | None) -> tuple[str, dict | None]:
-    """A TLS handshake between the two contexts in memory: ("", the server's certificate as the client
-    saw it) or (what failed, None)."""
+def _passes_for_router(deployment: Deployment, ca: Path, cert: Path, key: Path) -> bool:
+    """Whether a node's TLS would take this certificate for the router's at the router's address."""
+    server = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    server.load_cert_chain(cert, key)
+    client = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    client.load_verify_locations(ca)
+    return any(not _handshake(server, client, host, seen_by_client=True)[0]
+               for host in router_hosts(deployment) or ["localhost"])
+
+
+def _handshake(server_ctx: ssl.SSLContext, client_ctx: ssl.SSLContext, host: str | None,
+               seen_by_client: bool = True) -> tuple[str, dict | None]:
+    """A TLS handshake between the two contexts in memory: ("", the certificate one end saw of the
+    other: the server's as the client saw it, or the client's as the server did) or (what failed, None)."""
     c_in, c_out, s_in, s_out = ssl.MemoryBIO(), ssl.MemoryBIO(), ssl.MemoryBIO(), ssl.MemoryBIO()
     client = client_ctx.wrap_bio(c_in, c_out, server_hostname=host or "blimp")
     server = server_ctx.wrap_bio(s_in, s_out, server_side=True)
@@ -157,8 +185,53 @@ def _handshake(server_ctx: ssl.SSLContext, client_ctx: ssl.SSLContext, host: str
         s_in.write(c_out.read())
         c_in.write(s_out.read())
         if all(done.values()):
-            return "", client.getpeercert()
+            return "", (client if seen_by_client else server).getpeercert()
     return "the TLS handshake does not finish", None
+
+
+def router_problem(section: dict) -> str | None:
+    """Why a node's TLS refuses what answers at the router's tls/ endpoints of a [zenoh] section: a
+    certificate that is not a server's of the deployment's CA valid at that address (another identity's,
+    shown by something posing as the router). None when nothing answers, or what answers would be taken."""
+    for endpoint in section["connect"]:
+        if not endpoint.startswith("tls/"):
+            continue
+        host, _, port = endpoint[4:].split("#", 1)[0].split("?", 1)[0].rpartition(":")
+        host = host.strip("[]")
+        context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+        try:
+            context.load_verify_locations(section["tls_root_ca"])
+            with socket.create_connection((host, int(port)), timeout=2.0) as raw:
+                with context.wrap_socket(raw, server_hostname=host):
+                    pass
+        except ssl.SSLCertVerificationError as err:
+            return (f"{endpoint} answers with the certificate of {_shown(host, int(port))!r}, which no node takes for "
+                    f"the router's ({(err.verify_message or str(err)).rstrip('.')}): whatever listens there poses as "
+                    "the router, so stop it; or the certificates are from an older deploy/make-certs.sh, which made "
+                    "every identity a server: remake them (README, security)")
+        except (ssl.SSLError, OSError, ValueError):  # nothing there, or the router (it wants our certificate)
+            continue
+    return None
+
+
+def _shown(host: str, port: int) -> str:
+    """The common name of the certificate a TLS server shows (unverified: to name what it claims to be)."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    context.check_hostname = False
+    context.verify_mode = ssl.CERT_NONE
+    try:
+        with socket.create_connection((host, port), timeout=2.0) as raw:
+            with context.wrap_socket(raw, server_hostname=host) as tls:
+                der = tls.getpeercert(binary_form=True)
+    except (ssl.SSLError, OSError):
+        return "?"
+    with tempfile.NamedTemporaryFile("w", suffix=".pem", delete=False) as pem:
+        pem.write(ssl.DER_cert_to_PEM_cert(der))
+    try:
+        info = _decode(Path(pem.name))
+    finally:
+        os.unlink(pem.name)
+    return dict(pair[0] for pair in info.get("subject", ())).get("commonName", "?")
 
 
 def _decode(cert: Path) -> dict:

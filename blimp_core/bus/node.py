@@ -43,7 +43,7 @@ import zenoh
 
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
-from blimp_core.bus.certificates import problems as certificate_problems
+from blimp_core.bus.certificates import problems as certificate_problems, router_problem
 from blimp_core.base.messages import Answer, Clock, DecodeError, Health, Sample
 from blimp_core.bus.recording import Recorder, recorder_from_env
 from blimp_core.bus import rundir
@@ -125,6 +125,19 @@ def open_router(section: dict[str, Any], listen: list[str] | None = None, acl: s
 
 
 ROUTER_WAIT = 15.0  # s a client node or the launcher waits for the router started just before it
+
+
+def open_session(section: dict[str, Any], **options: Any) -> zenoh.Session:
+    """zenoh.open(zenoh_config(section, **options)); on mutual TLS, a session that cannot open because
+    what answers at the router's endpoints is not the router (its certificate refused) is a ConfigError
+    saying so (Zenoh itself says only "Timeout!")."""
+    try:
+        return zenoh.open(zenoh_config(section, **options))
+    except zenoh.ZError:
+        why = router_problem(section) if section["tls_root_ca"] else None
+        if why is None:
+            raise
+        raise configmod.ConfigError(f"refused the router: {why}") from None
 
 
 def zenoh_message(err: Exception) -> str:
@@ -337,8 +350,8 @@ class Node:
 
         app = deployment.processes.get(name, {}).get("app", name)  # the TLS identity: the node's role
         # session: an in-process one (blimp_core/bus/local_bus.py, the harness of the unit tests), else Zenoh's
-        self.session = session if session is not None else zenoh.open(
-            zenoh_config(deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT))
+        self.session = session if session is not None else open_session(
+            deployment["zenoh"], identity=app, wait_for_router=ROUTER_WAIT)
         self.sim_time = deployment["time"]["mode"] == "sim"
         self._owns_time = False  # publishes blimp/clock (the simulator): its inputs are never held back
         # A node driven by data alone (no timers, no ages of its own: the estimator, the sequencer, the

@@ -36,6 +36,19 @@ def current() -> Path | None:
     return Path(run_dir) if run_dir else None
 
 
+_READ_LAST: list[Path | None] = [None]
+
+
+def reading(path: Path) -> Path:
+    """Note `path` as the run's file read last (a reader of a damaged run names it in its error)."""
+    _READ_LAST[0] = Path(path)
+    return path
+
+
+def read_last() -> Path | None:
+    return _READ_LAST[0]
+
+
 def run_id() -> str | None:
     """The id of the launcher's run this process belongs to, None when it was not started by one."""
     return os.environ.get(ENV_RUN_ID) or None
@@ -53,10 +66,13 @@ def progress_path(run_dir: str | Path, vehicle: str) -> Path:
 
 def whole_rows(path: Path) -> tuple[list[dict[str, str]], int]:
     """The rows of a CSV up to its last whole one, and the bytes cut after it (a file written when the
-    run was killed: its last line unfinished)."""
-    data = path.read_bytes()
+    run was killed: its last line unfinished). ValueError naming the file when it is no such CSV."""
+    data = reading(path).read_bytes()
     whole = data if data.endswith(b"\n") else data[:data.rfind(b"\n") + 1]
-    rows = list(csv.DictReader(whole.decode().splitlines()))
+    try:
+        rows = list(csv.DictReader(whole.decode().splitlines()))
+    except (csv.Error, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not the CSV blimp writes ({err})") from None
     if rows and None in rows[-1].values():  # a line shorter than the header (not ended by a newline)
         rows.pop()
     return rows, len(data) - len(whole)
@@ -100,7 +116,7 @@ def read_graph(run_dir: str | Path) -> list[dict]:
     """Each node's declarations in a run (the last of a node restarted)."""
     nodes: dict[str, dict] = {}
     for path in sorted((Path(run_dir) / "graph").glob("*.json"), key=lambda p: p.stat().st_mtime):
-        entry = json.loads(path.read_text())
+        entry = json.loads(reading(path).read_text())
         nodes[f"{entry['vehicle']}/{entry['node']}"] = entry
     return list(nodes.values())
 
@@ -167,11 +183,11 @@ def _whole_samples(data: bytes) -> tuple[list[bytes], int]:
 def cut_short(path: Path) -> int:
     """Bytes at the end of a sample log after its last whole sample (a process killed while writing
     one); 0 for a whole log. read_sample_log reads up to the last whole sample."""
-    data = Path(path).read_bytes()
+    data = reading(Path(path)).read_bytes()
     return len(data) - _whole_samples(data)[1]
 
 
 def read_sample_log(path: Path) -> list[bytes]:
     """The payloads of a sample log, in order (a truncated last one, from a killed process, dropped:
     cut_short says how much)."""
-    return _whole_samples(Path(path).read_bytes())[0]
+    return _whole_samples(reading(Path(path)).read_bytes())[0]

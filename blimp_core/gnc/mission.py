@@ -144,6 +144,9 @@ def _altitude_waypoints(raw: dict, volume: Volume, where: str) -> list[dict]:
     return out
 
 
+MAX_WAYPOINTS = 1000  # a room's mission is tens; each is checked, timed and reported, and a node starts with its mission
+
+
 def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     head = raw.get("mission", {})
     if not isinstance(head, dict):
@@ -170,6 +173,9 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     items = raw.get("waypoint", [])
     if not isinstance(items, list) or not items:
         raise MissionError(f"{where}: needs at least one [[waypoint]]")
+    if len(items) > MAX_WAYPOINTS:
+        raise MissionError(f"{where}: {len(items)} waypoints, more than a mission may have ({MAX_WAYPOINTS}); "
+                           "split it into missions loaded one after the other (blimp mission load)")
     waypoints = []
     for i, item in enumerate(items, 1):
         name = str(item.get("name", f"#{i}")) if isinstance(item, dict) else f"#{i}"

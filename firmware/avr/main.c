@@ -53,7 +53,7 @@
 #define BLIMP_ULTRASONIC 1 /* the EZ1 on PB0/PB1 (0: no range sensor, telemetry version 1) */
 #endif
 #define RANGE_PERIOD_MS 100u /* 10 Hz, the thesis's rate (the EZ1 can range every 49 ms) */
-/* BLIMP_KEY: the blimp's radio key as 16 comma-separated bytes (blimp radio provision prints the line);
+/* BLIMP_KEY: the blimp's radio key as 16 comma-separated bytes (`make KEY=<key file>` defines it from the file);
    with it, only authenticated commands of a session are taken (PROTOCOL.md 3.2) */
 
 #define RX_SIZE 64u /* bytes: 16 ms at 38400 baud */
