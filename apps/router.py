@@ -5,7 +5,9 @@ It also counts what an attacker leaves in Zenoh's own log (issue 23, item 5): Ze
 warnings to this process's stdout, which is read here line by line (and passed on to the log as they
 are). A refused TLS link (no certificate, another CA's, garbage, or a connection held idle until the
 handshake times out) is `tls_refused`; more than FLOOD_REFUSALS of them in FLOOD_WINDOW s is a
-`connection_flood`, logged once per window. The counts are the router's health (blimp status, the
+`connection_flood`, logged once per window. A session whose certificate is of the CA but whose
+common name the ACL does not know opens with no rights: `unknown_identity`, logged with the name.
+The counts are the router's health (blimp status, the
 run's health/router.<pid>.json, the report). ACL denials Zenoh 1.10 logs only at trace level, beside
 every message it allows: they are not counted here (tests/test_access_control.py shows them refused)."""
 
@@ -35,6 +37,11 @@ FLOOD_WINDOW = 10.0  # s
 FLOOD_REFUSALS = 20  # refused TLS links in one window that make it a flood
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _TLS_REFUSED = re.compile(r"zenoh_link_tls::unicast: (.*)\. Hint: increase the system open file limit")
+_TLS_ACCEPTED = re.compile(r"zenoh_link_tls::unicast: Accepted TLS connection on \S+ (\S+)\. Common Name: (.*)\.$")
+_NO_SUBJECT = re.compile(r"access_control: (\S+) did not match any configured ACL subject")
+# Zenoh's log as this router reads it: warnings, and the two lines that name a session's identity and
+# say when the ACL knows none of it (a certificate of the right CA with a name the ACL does not know)
+ZENOH_LOG = "warn,zenoh_link_tls::unicast=debug,zenoh::net::routing::interceptor::access_control=info"
 
 
 class ZenohLog:
@@ -44,6 +51,7 @@ class ZenohLog:
         self.counts: Counter = Counter()
         self.recent: deque = deque()
         self.flood_said = -1e9
+        self.last_name = "?"  # the common name of the TLS session accepted last
         self.lock = threading.Lock()
         read, write = os.pipe()
         self.out = os.dup(1)
@@ -61,6 +69,16 @@ class ZenohLog:
                 self.take(_ANSI.sub("", line.decode(errors="replace")), elapsed())
 
     def take(self, line: str, now: float) -> None:
+        accepted = _TLS_ACCEPTED.search(line)
+        if accepted:
+            self.last_name = accepted.group(2)
+            return
+        if _NO_SUBJECT.search(line):  # logged as the session opens, after its link was accepted
+            with self.lock:
+                self.counts["unknown_identity"] += 1
+            log.warning("a session of an identity the access control does not know (common name %r) opened with "
+                        "no rights: its certificate is of this deployment's CA", self.last_name)
+            return
         found = _TLS_REFUSED.search(line)
         if not found:
             return
@@ -92,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     zenoh_log = ZenohLog()
-    zenoh.init_log_from_env_or("warn")
+    zenoh.init_log_from_env_or(ZENOH_LOG)
     try:
         session = open_router(deployment["zenoh"], listen, deployment["router"]["acl"])
     except configmod.ConfigError as err:

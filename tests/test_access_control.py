@@ -33,8 +33,9 @@ pytestmark = pytest.mark.timeout(400)
 ROGUE_SEQ = 10**9  # state seqs no real command has: any that reached the radio would show in motors
 
 
-def _secure_sim(tmp, hold: float):
-    """deploy/sim-secure.toml flying one waypoint held `hold` s, with its own certificates."""
+def _secure_sim(tmp, hold: float, *extra: str):
+    """deploy/sim-secure.toml flying one waypoint held `hold` s, with its own certificates (and `extra`
+    overrides)."""
     certs, other = tmp / "certs", tmp / "other"
     for out in (certs, other):
         subprocess.run(["bash", "deploy/make-certs.sh", str(out)], cwd=ROOT, check=True, capture_output=True)
@@ -44,6 +45,7 @@ def _secure_sim(tmp, hold: float):
     iso = Isolation(tmp)
     iso.overrides += [f'zenoh.connect=["tls/localhost:{iso.port}"]', f'zenoh.tls_root_ca="{certs / "ca.pem"}"',
                       f'zenoh.tls_identity_dir="{certs}"']
+    iso.overrides += list(extra)
     dep = iso.deployment("deploy/sim-secure.toml")
     sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--config", "deploy/sim-secure.toml",
                             "--mission", str(mission), "--out", str(tmp / "run"), *iso.sets()],
@@ -236,3 +238,19 @@ def test_the_operators_estop_gets_through_a_connection_flood(tmp_path):
             sim.communicate()
     assert "connection flood" in (stack["run"] / "logs" / "router.log").read_text()
     assert "router: tls_refused" in security_line(stack["run"])  # and the report says so
+
+
+def test_a_keyed_radio_link_flies_behind_the_acl(tmp_path):
+    """The board's handshake answers (radio/rx, the simulator's) are among what the topic table lets the
+    simulator put, so a keyed link opens its session behind the router's ACL and the flight completes."""
+    import json
+
+    key = tmp_path / "v1.key"
+    key.write_text("00112233445566778899aabbccddeeff\n")
+    key.chmod(0o600)
+    stack = _secure_sim(tmp_path, 1.0, f'radio_bridge.key_file="{key}"')
+    out = stack["sim"].communicate(timeout=300)[0]
+    assert stack["sim"].returncode == 0 and "mission completed" in out, out
+    (radio,) = [json.loads(p.read_text()) for p in (stack["run"] / "health").glob("radio.*.json")]
+    assert radio["events"].get("radio_sessions", 0) >= 1 and not radio["events"].get("handshake_refused"), radio
+    assert radio["events"].get("frames_without_session", 0) < 5, radio

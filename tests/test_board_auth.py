@@ -251,6 +251,9 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     # refused for what each is (those sent after the simulator stopped reach no board)
     assert refused.get("unauthenticated", 0) > 50 and refused.get("mac", 0) > 50 and refused.get("replay", 0) > 0
     assert v1["sessions"] == 1  # no replayed handshake made a session
+    (sim_health,) = [json.loads(p.read_text()) for p in (run / "health").glob("sim.*.json")]
+    # every refusal of the board counted where the operator sees attacks, the replayed handshakes too
+    assert sim_health["events"]["board_refused"] >= sum(refused.values()) > 150, (sim_health["events"], refused)
     from apps.cli.report_cmd import security_line
 
     assert "sim: board_refused" in security_line(run)  # the report's attacks line (the board's refusals)
@@ -259,3 +262,99 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
         truth = [[float(v) for v in row] for row in list(csv.reader(f))[1:]]
     assert len(truth) > 500 and abs(len(rows) - len(truth)) <= 1
     assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(rows, truth)) < 0.001
+
+
+def test_a_captured_keyed_flight_replayed_into_a_new_run_changes_nothing(tmp_path):
+    """Every radio frame of a keyed flight, captured, then replayed at 200 frames a second into a new run of
+    the same key and seed: the board refuses each (another session's, or replayed), and the simulator steps
+    only on a frame its board takes, so a replayed frame carrying the current step's seq is no answer:
+    the new flight is byte for byte the recorded one, as if nobody had replayed anything."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    from conftest import ROOT, Isolation, wait_for
+    from golden import GOLDEN, assert_same_flight
+
+    key = tmp_path / "blimp.key"
+    key.write_text("00112233445566778899aabbccddeeff\n")
+
+    def fly(name: str):
+        iso = Isolation(tmp_path / name)
+        sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--mission", str(GOLDEN / "short.toml"),
+                                "--out", str(tmp_path / name / "run"), *iso.sets(f'radio_bridge.key_file="{key}"')],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        return iso, sim
+
+    iso, sim = fly("captured")
+    listener = iso.session("deploy/sim.toml")
+    captured: list[bytes] = []
+    sub = listener.declare_subscriber("blimp/v1/radio/frame", lambda s: captured.append(s.payload.to_bytes()))
+    out = sim.communicate(timeout=300)[0]
+    sub.undeclare()
+    listener.close()
+    assert sim.returncode == 0, out
+    assert len(captured) > 500
+
+    from apps.sim.vehicle import seq_of
+    from blimp_core.base.messages import Pose
+
+    by_step = {seq_of(raw): raw for raw in captured}  # the captured answer to each step's pose
+    iso, sim = fly("replayed")
+    attacker = iso.session("deploy/sim.toml")
+    pub = attacker.declare_publisher("blimp/v1/radio/frame")
+    stop, sent = threading.Event(), [0]
+
+    def on_pose(sample) -> None:  # each new pose answered at once with the captured answer to its step
+        raw = by_step.get(Pose.decode(sample.payload.to_bytes()).seq)
+        if raw is not None:
+            pub.put(raw)
+            sent[0] += 1
+
+    poses = attacker.declare_subscriber("blimp/v1/sim/mocap", on_pose)
+
+    def replay():
+        while not stop.wait(0.005):  # and 200 frames a second, the captured flight over and over
+            pub.put(captured[sent[0] % len(captured)])
+            sent[0] += 1
+
+    wait_for(lambda: (tmp_path / "replayed" / "run" / "launch.json").exists(), 60, "the new run to start")
+    rogue = threading.Thread(target=replay, daemon=True)
+    rogue.start()
+    try:
+        out = sim.communicate(timeout=300)[0]
+    finally:
+        stop.set()
+        rogue.join(2)
+        poses.undeclare()
+        attacker.close()
+    assert sim.returncode == 0, out
+    assert sent[0] > 1000, sent
+    replayed = json.loads((tmp_path / "replayed" / "run" / "sim.json").read_text())["vehicles"]["v1"]
+    assert sum(replayed["board_rejections"].values()) > 300, replayed["board_rejections"]
+    assert (tmp_path / "replayed" / "run" / "truth.csv").read_bytes() == (tmp_path / "captured" / "run" / "truth.csv").read_bytes()
+    assert_same_flight(tmp_path / "replayed" / "run", "short-flight")  # and the flight without a key, recorded
+
+
+def test_a_probe_flood_never_takes_the_place_of_the_session_confirmation():
+    """PROBEs (anyone may send them) arriving after the host's HELLO and before the board has sent its
+    answer: the SESSION confirmation still goes out first, the host's session opens, and the flood gets
+    one CHALLENGE a frame the board sends, not one each. Every time, in 50 handshakes; and the bound: the
+    confirmation is the first frame the board sends after the HELLO, however many PROBEs came between."""
+    board = Board(key=KEY)
+    for attempt in range(50):
+        host, t = HostSession(KEY), 1.0 + attempt
+        board.receive(t, uart(host.start()))
+        hello = host.answer(answer_of(board, t))
+        board.receive(t, uart(hello))
+        for _ in range(1 + attempt % 7 * 10):  # 1 to 61 PROBEs between the HELLO and the board's answer
+            board.receive(t, uart(radio.probe()))
+        assert host.answer(answer_of(board, t)) is None and host.session is not None, attempt  # SESSION first
+        assert board.session_tag == host.session & 0xFFFFFFFF
+        challenges = 0
+        while (rf := answer_of(board, t)) and rf[:1] == bytes((radio.CHALLENGE_MAGIC,)):
+            challenges += 1
+        assert challenges == 1, (attempt, challenges)  # the flood's one answer, after the confirmation
+        assert board.receive(t, uart(host.command(attempt + 1, True, False, (300, 0, 0, 0))))
+    assert board.stats.sessions == 50

@@ -228,3 +228,56 @@ def test_only_the_routers_certificate_is_a_servers_and_a_rogue_router_is_refused
     (finding,) = certificates.check(secure(old), ["observer"])
     assert not finding.ok and "could pass for the router's" in finding.detail and "make-certs.sh" in finding.fix
     assert os.stat(old / "observer.key").st_mode & 0o077 == 0
+
+
+def test_a_session_of_an_identity_the_acl_does_not_know_is_counted_and_named(tmp_path):
+    """A certificate of the deployment's CA with a common name the ACL does not know opens a session with
+    no rights: the router counts it (unknown_identity, shown with the attacks in blimp status) and logs
+    the name."""
+    import json
+    import os
+    import signal
+
+    import zenoh
+
+    from blimp_core.bus import rundir
+    from blimp_core.bus.node import zenoh_config
+    from conftest import Isolation, wait_for
+
+    certs = tmp_path / "certs"
+    make_certs(certs)
+    key, csr = certs / "intruder.key", tmp_path / "intruder.csr"
+    subprocess.run(["openssl", "req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+                    str(key), "-out", str(csr), "-subj", "/CN=intruder"], check=True, capture_output=True)
+    ext = tmp_path / "ext"
+    ext.write_text("basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=clientAuth\n")
+    subprocess.run(["openssl", "x509", "-req", "-in", str(csr), "-CA", str(tmp_path / "certs-ca" / "ca.pem"), "-CAkey",
+                    str(tmp_path / "certs-ca" / "ca.key"), "-days", "300", "-out", str(certs / "intruder.pem"),
+                    "-extfile", str(ext), "-set_serial", "9"], check=True, capture_output=True)
+    iso = Isolation(tmp_path)
+    iso.overrides += [f'zenoh.connect=["tls/localhost:{iso.port}"]', f'zenoh.tls_root_ca="{certs / "ca.pem"}"',
+                      f'zenoh.tls_identity_dir="{certs}"']
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    router = subprocess.Popen([sys.executable, "-m", "apps.router", "--config", "deploy/sim-secure.toml", "--process",
+                               "router", *iso.sets()], cwd=ROOT, env={**os.environ, rundir.ENV_RUN_DIR: str(run)},
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        dep = iso.deployment("deploy/sim-secure.toml")
+        intruder = zenoh.open(zenoh_config(dep["zenoh"], mode="client", identity="intruder", wait_for_router=15.0))
+        intruder.put("blimp/v1/motors", b"\x80")  # refused by the ACL: it has no rights
+        status = {}
+
+        def counted() -> bool:
+            said = blimp("status", "--config", "deploy/sim-secure.toml", *iso.sets(), timeout=60)
+            status["out"] = said.stdout + said.stderr
+            return "unknown_identity=1" in said.stdout
+
+        wait_for(counted, 60, "blimp status to show the unknown identity", poll=0.5)
+        intruder.close()
+    finally:
+        router.send_signal(signal.SIGTERM)
+        out = router.communicate(timeout=30)[0]
+    assert "a session of an identity the access control does not know (common name 'intruder')" in out, out
+    (health,) = [json.loads(p.read_text()) for p in (run / "health").glob("router.*.json")]
+    assert health["events"]["unknown_identity"] == 1, health

@@ -293,3 +293,56 @@ def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tm
     times = [readings[k].board_ms for k in seqs]
     assert all(b - a == 100 for a, b in zip(times, times[1:]))  # one every 100 ms of the AVR's clock
     assert {readings[k].width_us for k in seqs} == ({pulse_us} if pulse_us else {0})
+
+
+def test_the_keyed_fio_image_confirms_each_session_through_a_probe_flood(tmp_path):
+    """The AVR image with a key, its UART flooded with PROBEs right after each of the host's HELLOs (30
+    of them, back to back at the baud rate, while the board computes the HELLO's MAC and sends its
+    answer): the SESSION confirmation comes, every time (10 handshakes), so the host's session opens; the
+    flood gets CHALLENGEs (one a frame the board sends: tens at most), never in the SESSION's place. (The
+    core's own bound, on the host: the confirmation is the first handshake frame after the HELLO,
+    tests/test_board_auth.py.)"""
+    from blimp_core.hw import radio
+    from blimp_core.hw.radio import HostSession
+    from blimp_core.hw.xbee_link import parse_transmit, receive_frame
+
+    key = bytes.fromhex("3f1a9c0d5e7b2846a1c3e5f7092b4d6e")
+    fio = SimulatedFio(tmp_path / "fio-uart", key)
+    board = SerialBoard(tmp_path / "fio-uart")
+    reader = radio.FrameReader(False)
+    sent: list[bytes] = []  # the RF data of each handshake frame the board sent, in order (its range reports aside)
+
+    def uart(rf: bytes) -> bytes:  # what the blimp's XBee hands the Fio (DigiMesh, API 1)
+        return receive_frame("digimesh", rf, 0x0013A20040A1B2C3, 0xFFFE, False)
+
+    def heard() -> int:
+        for raw in reader.feed(board.take_output(0.0)):
+            rf = parse_transmit(radio.parse_api_frame(raw))[2]
+            if rf[:1] in (b"C", b"S"):  # CHALLENGE, SESSION
+                sent.append(rf)
+        return len(sent)
+
+    try:
+        for attempt in range(10):
+            host = HostSession(key)
+            before = len(sent)
+            probe = uart(host.start())
+            for _ in range(40):  # again each 0.5 s, as the bridge does (the first may come as the AVR boots)
+                board.receive(0.0, probe)
+                try:
+                    wait_for(lambda: heard() > before, 0.5, "the board's challenge")
+                    break
+                except AssertionError:
+                    continue
+            assert len(sent) > before, f"no challenge from the board in 20 s (handshake {attempt})"
+            hello = host.answer(sent[before])
+            after_hello = len(sent)
+            board.receive(0.0, uart(hello) + uart(radio.probe()) * 30)
+            wait_for(lambda: any(rf[:1] == b"S" for rf in sent[after_hello:]) or heard() < 0, 20,
+                     f"the board's SESSION for HELLO {attempt}")
+            first = next(i for i in range(after_hello, len(sent)) if sent[i][:1] == b"S")
+            assert host.answer(sent[first]) is None and host.session is not None, attempt
+            wait_for(lambda: heard() > first + 1, 20, "the flood's challenge after the confirmation")
+    finally:
+        board.close()
+        fio.close()

@@ -26,7 +26,8 @@ def runtime(tmp_path, monkeypatch):
 def test_a_run_gets_its_own_namespace_unless_one_is_pinned_or_it_spans_machines():
     sim = config.load(ROOT / "deploy/sim.toml")
     sets: list[str] = []
-    run_id = runs.new_run_id()
+    run_id = runs.new_run_id(sim)
+    assert runs.new_run_id(sim) != run_id  # each run its own
     isolated = runs.isolate(ROOT / "deploy/sim.toml", sets, sim, run_id)
     assert isolated["zenoh"]["namespace"] == runs.namespace_of(run_id) == "run-" + run_id.replace("-", "")[:16]
     assert sets == [f'zenoh.namespace="{runs.namespace_of(run_id)}"']
@@ -35,6 +36,8 @@ def test_a_run_gets_its_own_namespace_unless_one_is_pinned_or_it_spans_machines(
         assert runs.isolate(ROOT / "deploy/sim.toml", [pin], pinned, run_id) is pinned
     multihost = config.load(ROOT / "deploy/multihost.toml")  # every machine's launcher must agree on it
     assert runs.isolate(ROOT / "deploy/multihost.toml", [], multihost, run_id) is multihost
+    # and on the run id its nodes tag their samples with: each machine's launcher derives the same one
+    assert runs.new_run_id(multihost) == runs.new_run_id(config.load(ROOT / "deploy/multihost.toml"))
 
 
 def test_the_cli_reaches_the_one_run_of_its_file_and_asks_when_there_are_two(runtime, tmp_path):

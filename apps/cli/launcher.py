@@ -95,7 +95,7 @@ class Launcher:
         self.deployment = deployment
         self.run_dir = run_dir
         self.echo_logs = echo_logs
-        self.run_id = run_id or new_run_id()  # also the Rerun recording's id, and its namespace's (apps/cli/runs.py)
+        self.run_id = run_id or new_run_id(deployment)  # also the Rerun recording's id, and its namespace's (apps/cli/runs.py)
         self.cfg = deployment["launcher"]
         self.clock = WallClock()
         self.stop_event = threading.Event()

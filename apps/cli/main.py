@@ -56,7 +56,7 @@ def cmd_launch(args) -> int:
 
     deployment = _load(args)
     runtime_folder()  # private, or the launch stops here (UnsafeFolder, exit 2) before anything starts
-    sets, run_id = list(args.set), new_run_id()
+    sets, run_id = list(args.set), new_run_id(deployment)
     deployment = isolate(args.config, sets, deployment, run_id)
     if not files_hold(deployment, args.host) or not certificates_hold(deployment, args.host):
         return 2

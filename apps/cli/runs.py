@@ -96,7 +96,13 @@ def _temporary_folder() -> Path:
                            "XDG_RUNTIME_DIR to a private folder") from None
 
 
-def new_run_id() -> str:
+def new_run_id(deployment: Deployment) -> str:
+    """A run's id: new for each run, but for a deployment over several machines, whose launchers (one a
+    machine) fly one run: the id each of them derives alike from the deployment's name, namespace and
+    router endpoints, so every node of it takes the others' samples as its run's."""
+    if several_hosts(deployment):
+        z = deployment["zenoh"]
+        return str(uuid.uuid5(uuid.NAMESPACE_URL, json.dumps([deployment.name, z["namespace"], z["connect"]])))
     return str(uuid.uuid4())
 
 

@@ -321,7 +321,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp sim")
     if deployment is None:
         return 2
-    run_id = new_run_id()
+    run_id = new_run_id(deployment)
     deployment = own_network(config_path, sets, overrides, deployment, run_id)
     run_dir = new_run_dir(deployment, out)
     blueprint = write_blueprint(run_dir, deployment.vehicles)
@@ -410,7 +410,7 @@ def launch_experiment(config_path: str, kind: str, overrides: list[str], out: st
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp experiment")
     if deployment is None:
         return 2
-    run_id = new_run_id()
+    run_id = new_run_id(deployment)
     deployment = own_network(config_path, sets, overrides, deployment, run_id)
     run_dir = new_run_dir(deployment, out)
     print(f"blimp experiment: {kind} on {deployment.vehicles[0]} ({deployment.path}); run directory {run_dir}; "

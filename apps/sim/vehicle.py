@@ -122,8 +122,8 @@ def seq_of(raw: bytes) -> int:
 
 
 def frames_rejected(v: Vehicle) -> int:
-    """Frames that drove nothing: refused by an XBee (not a whole transmit request, not for this
-    blimp) or by the board's firmware (a frame without a valid command on its UART)."""
+    """Frames refused: by an XBee (not a whole transmit request, not for this blimp) or by the board's
+    firmware (a frame without a valid command on its UART, or a handshake it refused)."""
     return v.radio.refused_total + v.not_taken + (v.board.not_taken_by(v.firmware) if v.board is not None else 0)
 
 
@@ -140,11 +140,19 @@ def serve_handshakes(v: Vehicle, t: float) -> None:
             continue
         uart = v.radio.to_board(raw)
         if uart is not None:
-            v.firmware.receive(t, uart)  # a handshake drives nothing (a bad one is counted by the board)
+            refused = v.firmware.rejected_total
+            v.firmware.receive(t, uart)  # a handshake drives nothing; one the board refused is counted as refused
             v.handshake_frames += 1
+            v.not_taken += v.firmware.rejected_total > refused
     v.frames[:] = rest
     for reply in v.radio.to_host(v.firmware.take_output(t)):
         v.rx_out.put(reply)
+
+
+def taken(v: Vehicle, raw: bytes, t: float) -> bool:
+    """Whether the board would take this frame of the host's now (looked at, not sent: nothing counted)."""
+    uart = v.radio.to_board(raw, count=False)
+    return uart is not None and v.firmware.would_take(t, uart)
 
 
 def answered(v: Vehicle, k: int, t: float) -> bool:
@@ -154,8 +162,8 @@ def answered(v: Vehicle, k: int, t: float) -> bool:
     serve_handshakes(v, t)
     if not v.sent.get(k, False):
         return True
-    if v.board is None:
-        return any(s == k for s, _ in v.frames)
+    if v.board is None:  # a frame of step k's seq the board would refuse (a replayed or forged one) is no answer
+        return any(s == k and taken(v, raw, t) for s, raw in v.frames)
     if not v.board.plugged:
         return True
     v.board.poll(t)

@@ -545,10 +545,12 @@ class Health(Sample):
 
 
 # Health events that tell of an attack (or of damage that looks like one), shown by blimp status and
-# the report: TLS links the router refused, floods of them, radio handshakes that did not verify,
+# the report: TLS links the router refused, floods of them, sessions of identities the ACL does not
+# know, radio handshakes that did not verify,
 # frames the board refused (with a radio key: forged, replayed, of another key, or damaged), samples
 # another run's nodes put (two stacks on one network and namespace: never this run's flight).
-ATTACK_EVENTS = ("tls_refused", "connection_flood", "handshake_refused", "board_refused", "foreign_samples")
+ATTACK_EVENTS = ("tls_refused", "connection_flood", "unknown_identity", "handshake_refused", "board_refused",
+                 "foreign_samples")
 
 
 def attack_counts(events: dict) -> list[tuple[str, int]]:

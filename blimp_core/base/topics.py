@@ -43,6 +43,19 @@ TOPICS: dict[str, type[m.Sample] | None] = {
 }
 PER_NODE = (HEALTH, ALIVE)  # topics with one key per node under them
 
+# Who may put each topic of the stack (by app, the identity its certificate names) and who answers each
+# request topic: the router's access control is made from these (blimp_core/bus/acl.py), so a node's
+# rights are its outputs here and nothing else. The bus demo's topics are not the stack's: not listed.
+PUT_BY: dict[str, tuple[str, ...]] = {
+    POSE: ("mocap_bridge",), RANGE: ("radio_bridge",), STATE: ("estimator",), SETPOINT: ("sequencer",),
+    CMD_ALTITUDE: ("altitude_controller", "experiment"), CMD_PLANAR: ("planar_controller", "experiment"),
+    MOTORS: ("radio_bridge",), FAILSAFE: ("radio_bridge",), RADIO_STATUS: ("radio_bridge",),
+    RADIO_FRAME: ("radio_bridge",), RADIO_RX: ("plant_sim",), MISSION_STATUS: ("sequencer", "experiment"),
+    SIM_MOCAP: ("plant_sim",), SIM_TRUTH: ("plant_sim",), CLOCK: ("plant_sim",),
+}
+ANSWERED_BY: dict[str, tuple[str, ...]] = {MISSION_COMMAND: ("sequencer", "radio_bridge"), SIM_FAULT: ("plant_sim",)}
+ASKED_BY = ("operator",)  # the identity of the blimp CLI: the one that may send requests
+
 
 def schema(topic: str) -> type[m.Sample] | None:
     """The schema of a topic's samples (None: raw); a topic not in the table is an error naming it."""

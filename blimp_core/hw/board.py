@@ -189,6 +189,12 @@ class Board:
         """One frame's bytes at time t; True if they completed a command that was taken."""
         return self.feed(t, data) > 0
 
+    def would_take(self, t: float, data: bytes) -> bool:
+        """Whether receive(t, data) would take a command, the board left as it is (a copy of the core's
+        state, which holds no pointers, is fed instead)."""
+        scratch = ctypes.create_string_buffer(self.state.raw, len(self.state.raw))
+        return self.lib.bb_feed_bytes(scratch, millis(t), data, len(data)) > 0
+
     def range_reading(self, t: float, width_us: int) -> None:
         """The range sensor's pulse, `width_us` long (0: none came), for the ranging started at time t:
         what the Fio's hardware layer hands the core (firmware/avr/main.c)."""

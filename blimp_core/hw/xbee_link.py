@@ -114,21 +114,25 @@ class XBeeLink:
         self.refused[reason] += 1
         self.last_refusal = why
 
-    def to_board(self, raw: bytes) -> bytes | None:
-        """The bytes the board's UART gets for one frame the host wrote, or None (refused or not for it)."""
+    def to_board(self, raw: bytes, count: bool = True) -> bytes | None:
+        """The bytes the board's UART gets for one frame the host wrote, or None (refused or not for it;
+        count=False: not counted, for a look ahead at a frame that will be sent later)."""
         if self.host_transparent:  # the module sends what it is given (to its DH/DL: the blimp)
             return raw if self.board_form == "transparent" else receive_frame(
                 self.board_form, raw, self.host64, HOST16, self.board_escaped)
         try:
             dest64, dest16, rf = parse_transmit(radio.parse_api_frame(raw, self.host_escaped))
         except radio.FrameError as err:
-            self._refuse("frame", str(err))
+            if count:
+                self._refuse("frame", str(err))
             return None
         if dest64 is not None and dest64 not in (self.board64, radio.BROADCAST64):
-            self._refuse("address", f"address: frame for {dest64:016X}, the board's XBee is {self.board64:016X}")
+            if count:
+                self._refuse("address", f"address: frame for {dest64:016X}, the board's XBee is {self.board64:016X}")
             return None
         if dest16 is not None and dest16 not in (BOARD16, 0xFFFF):
-            self._refuse("address", f"address: frame for MY {dest16:04X}, the board's XBee is {BOARD16:04X}")
+            if count:
+                self._refuse("address", f"address: frame for MY {dest16:04X}, the board's XBee is {BOARD16:04X}")
             return None
         return receive_frame(self.board_form, rf, self.host64, HOST16, self.board_escaped)
 

@@ -160,16 +160,24 @@ static uint64_t current_challenge(bb_board *b) {
     return b->challenge;
 }
 
-/* PROBE: 'P' | 2, from anyone: answered by CHALLENGE: 'C' | 2 | challenge (8) | MAC. Asking again
-   changes nothing. */
-static bool take_probe(bb_board *b, const uint8_t *rf, size_t n) {
-    if (n != BB_PROBE_LEN || rf[1] != 2) return reject(b, BB_REJECT_PAYLOAD);
+static void queue_challenge(bb_board *b) {
     uint8_t answer[BB_CHALLENGE_LEN];
     answer[0] = 0x43;
     answer[1] = 2;
     put64(answer + 2, current_challenge(b));
     put_mac(b, answer, 10);
     queue_rf(b, answer, sizeof answer);
+}
+
+/* PROBE: 'P' | 2, from anyone: answered by CHALLENGE: 'C' | 2 | challenge (8) | MAC. Asking again
+   changes nothing. The answer never takes the place of a frame not yet sent (a SESSION confirmation
+   that PROBEs right after a HELLO would otherwise erase): it waits, one at most, for bb_take_output. */
+static bool take_probe(bb_board *b, const uint8_t *rf, size_t n) {
+    if (n != BB_PROBE_LEN || rf[1] != 2) return reject(b, BB_REJECT_PAYLOAD);
+    if (b->out_len == 0)
+        queue_challenge(b);
+    else
+        b->challenge_due = true;
     return false;
 }
 
@@ -186,6 +194,7 @@ static bool take_hello(bb_board *b, const uint8_t *rf, size_t n) {
     b->last_counter = 0;
     b->have_challenge = false; /* the next one is new */
     b->stats.sessions++;
+    b->challenge_due = false; /* a challenge asked for before is stale: the HELLO used it */
     uint8_t answer[BB_SESSION_LEN];
     answer[0] = 0x53;
     answer[1] = 2;
@@ -443,6 +452,10 @@ static void queue_rf(bb_board *b, const uint8_t *rf, size_t n) {
 }
 
 size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap) {
+    if (b->out_len == 0 && b->challenge_due) { /* a PROBE's answer that waited for the frame before it */
+        b->challenge_due = false;
+        queue_challenge(b);
+    }
     /* a new range reading goes out at once (the host flies on it); command reports at most once a period */
     if (b->out_len == 0 && (b->reading_due || (b->telemetry_due &&
         (!b->any_telemetry || b->cfg.telemetry_period_ms == 0 ||

@@ -111,6 +111,9 @@ typedef struct {
     uint32_t last_telemetry_ms;
     uint8_t out[BB_OUTPUT_CAP * 2u]; /* escaped in API 2: at most twice as long */
     uint8_t out_len;
+    /* a PROBE's CHALLENGE waits while another frame (a SESSION confirmation above all) is in `out`: it
+       never overwrites one, and a flood of PROBEs makes one challenge per frame the board sends */
+    bool challenge_due;
     bb_stats stats;
 } bb_board;
 
