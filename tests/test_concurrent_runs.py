@@ -1,10 +1,9 @@
 """Runs at once on one machine, as a user starts them: each flies its own flight, never another's.
 
-Two `blimp sim` started 0.3 s apart used to share one router: the port lock went as soon as the
-launcher's session opened, which in peer mode is at once, before the router listened; and with one
-namespace the surviving router carried two simulators' poses into one "v1". Now the lock holds until
-the router's own process listens, each run has its own Zenoh namespace, and a sample of another run
-(its attachment names the run) is counted, dropped and fails the run."""
+Two runs whose nodes meet on one router and namespace would fly one "v1" with two simulators' poses. So
+the port lock holds until the router's own process listens (a session in peer mode opens without any
+router, so an open session proves nothing), each run has its own Zenoh namespace, and a sample of another
+run (its attachment names the run) is counted, dropped and fails the run."""
 
 from __future__ import annotations
 
