@@ -130,33 +130,47 @@ def test_a_router_that_never_listens_fails_the_run_naming_its_log(tmp_path):
 
 def test_two_launches_at_once_one_flies_and_the_other_stops_naming_its_router(tmp_path):
     """`blimp launch` keeps the router where its file says (the lab's nodes on other machines connect
-    there): of two launches 0.3 s apart, the second waits for the first's router to listen and then
-    stops before anything starts, naming the first's router process; a third at once on a port of its
-    own flies its solo flight beside the first."""
+    there): of two launches of one file 0.3 s apart, whichever takes the port lock first flies and the
+    other waits for its router to listen and then stops before anything starts, naming that router's
+    process; a third at once on a port of its own flies its solo flight beside it. Meanwhile `blimp
+    status` of the file, finding two runs, asks which, and reaches the one chosen."""
+    from apps.cli import runs
+    from blimp_core.base import config as configmod
+
     port = free_port()
     config = _config(tmp_path, port)
-    mission = ["--set", f'sequencer.mission="{MISSION}"', "--set", "sim.pace=1"]  # at real time: asked while flying
+    mission = ["--set", f'sequencer.mission="{MISSION}"', "--set", "sim.pace=0.5"]  # 18 s of wall: asked while flying
     t0 = time.monotonic()
-    first = _start(["launch", str(config), "--out", str(tmp_path / "first"), *mission], 0.0, t0)
+    launches = {"a": _start(["launch", str(config), "--out", str(tmp_path / "a"), *mission], 0.0, t0)}
     other = _start(["launch", str(config), "--out", str(tmp_path / "other"), *mission, "--set",
                     f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]'], 0.0, t0)
-    second = _start(["launch", str(config), "--out", str(tmp_path / "second"), *mission], 0.3, t0)
-    out_second = second.communicate(timeout=120)[0]
-    assert second.returncode == 2, out_second
+    launches["b"] = _start(["launch", str(config), "--out", str(tmp_path / "b"), *mission], 0.3, t0)
+    wait_for(lambda: any(p.poll() is not None for p in launches.values()), 120, "one of the two launches to stop")
+    (loser,) = [name for name, p in launches.items() if p.poll() is not None]
+    (winner,) = [name for name in launches if name != loser]
+    out_loser = launches[loser].communicate(timeout=60)[0]
+    assert launches[loser].returncode == 2, out_loser
     assert re.search(rf"the router's port tcp/127\.0\.0\.1:{port} is taken by pid \d+ \(\S+ -u -m apps\.router ",
-                     out_second), out_second
-    assert not (tmp_path / "second").exists()  # nothing started
-    # the CLI finds a run of the file in this user's register: with two, it asks which
+                     out_loser), out_loser
+    assert not (tmp_path / loser).exists()  # nothing started
+    # the CLI finds a run of the file in this user's register: with two, it asks which (the loser may have
+    # stopped before the third's router was up: wait for both to be listed)
+    wait_for(lambda: len(runs.running(configmod.load(config))) == 2, 60, "both runs in the register")
     asked = blimp("status", "--config", str(config), timeout=60)
     assert asked.returncode == 2 and "2 runs of it are running here; choose one" in asked.stderr, asked.stderr
-    namespace = json.loads((tmp_path / "first" / rundir.LAUNCH).read_text())["namespace"]
+    namespace = json.loads((tmp_path / winner / rundir.LAUNCH).read_text())["namespace"]
     assert namespace.startswith("run-") and f"--set zenoh.namespace={namespace}" in asked.stderr
-    asked = blimp("status", "--config", str(config), "--set", f'zenoh.namespace="{namespace}"', timeout=60)
-    assert asked.returncode == 0, asked.stderr
-    header, *table = asked.stdout.splitlines()
+    said: list = []
+
+    def seen() -> bool:  # its nodes may still be coming up: asked until the estimator is alive
+        said.append(blimp("status", "--config", str(config), "--set", f'zenoh.namespace="{namespace}"', timeout=60))
+        return said[-1].returncode == 0 and any(line.split()[:3] == ["v1", "estimator", "yes"]
+                                                for line in said[-1].stdout.splitlines())
+
+    wait_for(seen, 60, "blimp status to show the flying run's estimator alive", poll=0.2)
+    header = said[-1].stdout.splitlines()[0]
     assert header == f"deployment sim: namespace {namespace}, router tcp/127.0.0.1:{port}", header
-    assert any(line.split()[:3] == ["v1", "estimator", "yes"] for line in table), asked.stdout
-    for run, name in ((first, "first"), (other, "other")):
+    for run, name in ((launches[winner], winner), (other, "other")):
         out = run.communicate(timeout=300)[0]
         assert run.returncode == 0, out
         assert_same_flight(tmp_path / name, "short-flight")
