@@ -264,6 +264,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     assert max(math.dist((r["x"], r["y"], r["z"]), row[1:4]) for r, row in zip(rows, truth)) < 0.001
 
 
+@pytest.mark.system
 def test_a_captured_keyed_flight_replayed_into_a_new_run_changes_nothing(tmp_path):
     """Every radio frame of a keyed flight, captured, then replayed at 200 frames a second into a new run of
     the same key and seed: the board refuses each (another session's, or replayed), and the simulator steps

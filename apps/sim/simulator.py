@@ -12,7 +12,7 @@ from pathlib import Path
 
 import rerun as rr
 
-from apps.sim.vehicle import Vehicle, answered, apply_faults, frames_rejected, inside, range_reading
+from apps.sim.vehicle import Vehicle, answered, apply_faults, frames_rejected, has_answer, inside, range_reading
 from blimp_core.base import topics
 from blimp_core.base.config import loop_delay_steps
 from blimp_core.base.messages import Clock, Pose, Truth
@@ -132,7 +132,7 @@ class Simulator:
             natnet_frame(self.server, k, self.vehicles)  # one frame carries every vehicle
         awaited = self.awaited(k)
         for v in self.vehicles:
-            if not any(seq == awaited for seq, _ in v.frames):
+            if not has_answer(v, awaited, k * self.period):
                 if v.ultrasonic:
                     v.rx_out.repeat(awaited)  # the step's report again
                 elif self.server is None:

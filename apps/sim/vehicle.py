@@ -155,6 +155,12 @@ def taken(v: Vehicle, raw: bytes, t: float) -> bool:
     return uart is not None and v.firmware.would_take(t, uart)
 
 
+def has_answer(v: Vehicle, k: int, t: float) -> bool:
+    """Whether a frame answering pose k has come: one of its seq that the board would take (a replayed or
+    forged one carrying the seq is no answer; over the serial line the board itself decides)."""
+    return any(s == k and (v.board is not None or taken(v, raw, t)) for s, raw in v.frames)
+
+
 def answered(v: Vehicle, k: int, t: float) -> bool:
     """Has the frame answering pose k come? Over the emulated serial line the board takes it
     (and it cannot come while the cable is pulled). No pose went out (a latency spike), or none yet
@@ -162,8 +168,8 @@ def answered(v: Vehicle, k: int, t: float) -> bool:
     serve_handshakes(v, t)
     if not v.sent.get(k, False):
         return True
-    if v.board is None:  # a frame of step k's seq the board would refuse (a replayed or forged one) is no answer
-        return any(s == k and taken(v, raw, t) for s, raw in v.frames)
+    if v.board is None:
+        return has_answer(v, k, t)
     if not v.board.plugged:
         return True
     v.board.poll(t)
