@@ -1,4 +1,4 @@
-"""A composed process: several nodes of the deployment in one process (issue 21, on issue 20's graph).
+"""A composed process: several nodes of the deployment in one process.
 
     [processes.chain]
     app = "compose"

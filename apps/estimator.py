@@ -17,7 +17,7 @@ from blimp_core.bus.recording import ESTIMATE_COLOR
 from blimp_core.models.sixdof import quaternion_from_euler
 
 
-FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step
 
 
 def build(node: Node, cfg: dict) -> None:

@@ -33,8 +33,9 @@ class ExperimentNode:
         period = 1.0 / node.deployment["controllers"]["rate"]
         vehicle = node.deployment["vehicle"]
         # The d_z differentiator at full speed unless the deployment sets its scale: an experiment flies a blimp
-        # its models may be far from (that is why it runs), and the noise-aware slowing of the flights (issue 18,
-        # 0.4 at 1 mm) made the V2's chain hold a 30 % heavier blimp with a 0.12 s motor lag in a +-1 m limit cycle
+        # its models may be far from (that is why it runs), and the noise-aware slowing of the flights
+        # (0.4 at 1 mm) would make the V2's chain hold a 30 % heavier blimp with a 0.12 s motor lag in a
+        # +-1 m limit cycle
         controllers = dict(node.deployment["controllers"])
         controllers["altitude_disturbance_scale"] = controllers["altitude_disturbance_scale"] or 1.0
         altitude_gains, planar_gains = gains_from_config(controllers, vehicle["model"], vehicle["sensing"], params.gains)

@@ -126,7 +126,7 @@ def start_natnet(node: Node, cfg: dict, source_key: str, on_measurement) -> None
 
 
 class SharedNatNet:
-    """The process's one NatNet client (issue 21, a fleet as a lab has it: Motive sends every rigid body
+    """The process's one NatNet client (a fleet as a lab has it: Motive sends every rigid body
     in one frame, so one client serves each mocap bridge composed in the process, each taking its own
     body). Its callbacks come on the client's thread and are handed to each node's loop."""
 

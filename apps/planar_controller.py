@@ -10,7 +10,7 @@ from blimp_core.gnc.chain import follow_failsafe, planar_stage
 from blimp_core.base.messages import Setpoint, State
 
 
-FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step
 
 
 def build(node: Node, cfg: dict) -> None:

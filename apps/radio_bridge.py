@@ -62,7 +62,7 @@ def required_nodes(node: Node) -> list[str]:
 
 
 class RadioBridge:
-    """The radio bridge's glue (issue 20: state in an object): the failsafe on the chain's command pairs,
+    """The radio bridge's glue (state in an object): the failsafe on the chain's command pairs,
     one frame to the board for each through the transport (SimTransport, SerialTransport), the board's
     reports (its refusals, the prototype's range readings), the authenticated session, the link's status."""
 
@@ -396,7 +396,7 @@ class SimTransport:
 
 class HostXBee:
     """The host's XBee on one serial port (blimp_core/hw/serial_link.py), shared by every radio bridge of the
-    process that names the port (issue 21, a fleet as a lab has it: one host XBee, each blimp its own
+    process that names the port (a fleet as a lab has it: one host XBee, each blimp its own
     dest64). Frame ids are the module's, so each transmit status goes to the bridge whose frame it
     answers; a receive frame goes to the bridge of its source address (a 16-bit-only 0x81 report cannot
     be told apart, so with several blimps it is refused, named); AT responses and the link's state to

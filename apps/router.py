@@ -1,7 +1,7 @@
 """The Zenoh router of a deployment: every node connects here (Zenoh's wheel runs in router mode;
 no zenohd binary is packaged). Peers learn each other through it and then talk directly.
 
-It also counts what an attacker leaves in Zenoh's own log (issue 23, item 5): Zenoh writes its
+It also counts what an attacker leaves in Zenoh's own log: Zenoh writes its
 warnings to this process's stdout, which is read here line by line (and passed on to the log as they
 are). A refused TLS link (no certificate, another CA's, garbage, or a connection held idle until the
 handshake times out) is `tls_refused`; more than FLOOD_REFUSALS of them in FLOOD_WINDOW s is a

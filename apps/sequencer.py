@@ -21,12 +21,12 @@ from blimp_core.base.messages import MissionCommand, MissionStatus, State
 from blimp_core.bus.rundir import progress_path, restarts
 
 
-FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step (issue 21)
+FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step
 
 
 class SequencerNode:
     """The sequencer's glue: its stage on the state input, the set point (one per pose) and the status
-    out, the operator's requests answered, the progress file kept (issue 20: state in an object)."""
+    out, the operator's requests answered, the progress file kept (state in an object)."""
 
     def __init__(self, node: Node, cfg: dict):
         self.node = node

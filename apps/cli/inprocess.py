@@ -1,6 +1,6 @@
 """A deployment's whole graph in this process: the simulator and every node of the chain, their own code
 (their modules' `build`, the bus's numbering, pairing, answering), on the in-process bus
-(blimp_core/bus/harness.py LocalGraph), one thread, deterministic (issue 20).
+(blimp_core/bus/harness.py LocalGraph), one thread, deterministic.
 
 This is the lockstep of `blimp sim` without a router or a process: each step the simulator publishes
 (`Simulator.publish`), every node handles what came until nothing is queued (the chain's answer to the

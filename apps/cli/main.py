@@ -275,7 +275,7 @@ def _answering(deployment: configmod.Deployment, vehicle: str, apps: tuple[str, 
 
 def _request(link, key: str, payload: bytes, answering: list[str], what: str, timeout: float) -> int:
     """Ask, print each node's answer; 0 when every process that acts on it accepted, 1 on a refusal or
-    a process that did not answer (issue 19: "sent" and exit 0 whatever happened)."""
+    a process that did not answer ("sent" and exit 0 whatever happened)."""
     from blimp_core.base.messages import Answer, DecodeError
 
     heard: set[str] = set()
@@ -440,7 +440,7 @@ def cmd_scenario(args) -> int:
             spec = scenarios.load_scenario_file(args.file)
         elif args.name in scenarios.NAMED:
             spec = scenarios.NAMED[args.name]
-        else:  # no name ran altitude-1 without saying so (issue 19)
+        else:  # no name ran altitude-1 without saying so
             known = ", ".join(scenarios.NAMED)
             what = f"unknown scenario {args.name!r}" if args.name else "which scenario?"
             print(f"error: {what} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)

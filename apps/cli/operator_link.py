@@ -1,4 +1,4 @@
-"""The operator's way into a running stack, kept open for as long as the stack runs (issue 23, item 3).
+"""The operator's way into a running stack, kept open for as long as the stack runs.
 
 A Zenoh router admits new sessions one handshake at a time behind a 100 ms pause per failed one
 (eclipse-zenoh/zenoh#2685; measured here: 300 idle TCP connections to the TLS port, re-opened as the

@@ -1,4 +1,4 @@
-"""A run directory left by an interrupted or killed run, made whole (issue 19, item 5): `blimp recover
+"""A run directory left by an interrupted or killed run, made whole: `blimp recover
 RUN_DIR`, and the first thing `blimp report` does.
 
 What a run leaves depends on how it ended. Ctrl-C or SIGTERM: the launcher stops its processes, each

@@ -16,7 +16,7 @@ On the slave side of the pty (linked at `link_path`, which is what the radio bri
   as a receive packet (0x90) from the blimp's XBee.
 `unplug()` closes the pty and removes the link (a USB radio pulled out); `plug()` makes a new one.
 
-A fleet through one host XBee (issue 21): `add_board` puts another blimp (its XBee at its own 64-bit
+A fleet through one host XBee: `add_board` puts another blimp (its XBee at its own 64-bit
 address, its board) in range of the same host module; each transmit request reaches the board it is
 addressed to (a broadcast every board), and what every board sends back comes to the host from its
 own address.

@@ -2,7 +2,7 @@
 
 altitude-steps (2.6.1): steps u_z = N of the vertical pair, several N of both signs.
 forward (2.6.2, first type): a push (u for a few s) and the free decay after it, then constant
-  forward thrusts u of both signs; then two sideways runs (issue 22: a_y is not a_x on every blimp,
+  forward thrusts u of both signs; then two sideways runs (a_y is not a_x on every blimp,
   and no motor pushes sideways): a push forward, then the yaw controller turns the hull a quarter turn
   and holds it there, so the speed the push gave is sideways to the hull while it decays (sway).
 spin (2.6.2, second type): a spin push and the free spin decay, then spins at constant v of both

@@ -555,7 +555,7 @@ def validate(raw: dict[str, Any], path: Path, overrides: tuple[str, ...] = (), c
 
 def _outside_the_room(sections: dict[str, dict[str, Any]]) -> str | None:
     """A room with a corner not below the other, or a simulated start outside it (the simulator flew it,
-    or died with a traceback in its log on a start of two numbers: issue 19)."""
+    or died with a traceback in its log on a start of two numbers)."""
     lo, hi = sections["flight"]["volume_min"], sections["flight"]["volume_max"]
     if any(a >= b for a, b in zip(lo, hi)):
         return f"[flight] volume_min {lo} must be below volume_max {hi} on every axis"
@@ -609,7 +609,7 @@ SWITCHES = (("mocap", "mocap_bridge", "source", {"zenoh": "sim", "natnet": "natn
 
 def _one_switch_each(raw: dict, sections: dict[str, dict[str, Any]], processes: dict) -> str | None:
     """In a deployment with the simulator and a bridge, how the simulated poses (or radio frames) travel
-    is one switch (issue 20), said from either end: [sim] mocap = "zenoh" | "natnet" and [mocap_bridge]
+    is one switch, said from either end: [sim] mocap = "zenoh" | "natnet" and [mocap_bridge]
     source = "sim" | "natnet" ([sim] radio and [radio_bridge] transport likewise), so the one given sets
     the other (alone, [sim] mocap = "natnet" left a bridge waiting on blimp/<v>/sim/mocap for frames
     that never came); both given and disagreeing: an error naming both."""
@@ -639,7 +639,7 @@ def vehicle_value(sections, section: str, key: str, vehicle: str) -> str:
 
 
 def _per_vehicle_problem(sections: dict[str, dict[str, Any]]) -> str | None:
-    """A per-vehicle table names each vehicle, and no other; every dest64 is 16 hex digits (issue 21: a fleet
+    """A per-vehicle table names each vehicle, and no other; every dest64 is 16 hex digits (a fleet
     through one host XBee, each blimp its own address and key)."""
     vehicles = sections["deployment"]["vehicles"]
     for section, keys in SECTIONS.items():

@@ -1,4 +1,4 @@
-"""The topics of the stack and the schema of each: the one place a key meets its type (issue 20).
+"""The topics of the stack and the schema of each: the one place a key meets its type.
 
 A topic is a key relative to its vehicle's prefix, blimp/<vehicle>/<topic>; the bus looks its schema
 up here, so a node declares an input or an output by name alone and can never put or take a sample of

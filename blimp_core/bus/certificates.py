@@ -1,4 +1,4 @@
-"""The deployment's TLS certificates, checked before anything connects (issue 23, item 4).
+"""The deployment's TLS certificates, checked before anything connects.
 
 Zenoh says nothing useful when a certificate is wrong: the client gives up with "Timeout!", the
 router listens anyway. So each identity is checked here the way the TLS link will use it, by a real

@@ -1,4 +1,4 @@
-"""Nodes run in one process on the in-process bus (blimp_core/bus/local_bus.py), without Zenoh (issue 20):
+"""Nodes run in one process on the in-process bus (blimp_core/bus/local_bus.py), without Zenoh:
 their own `build` and the bus's chores (numbering, pairing, answering, counting, the clock), in one
 thread, deterministic.
 

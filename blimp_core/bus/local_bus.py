@@ -1,5 +1,5 @@
 """An in-process stand-in for a Zenoh session: the part of zenoh.Session a Node uses (publishers,
-subscribers, queryables, liveliness), delivered by plain calls within one process (issue 20).
+subscribers, queryables, liveliness), delivered by plain calls within one process.
 
 What it is for: running a node's own code (its `build`, the bus's numbering, pairing, answering and
 counting) in milliseconds without a router or a thread, as `NodeHarness` does for the unit tests of

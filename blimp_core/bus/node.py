@@ -17,7 +17,7 @@ stops cleanly on SIGINT/SIGTERM.
 
 Operator commands are requests (`answer`): a Zenoh query carrying the command's sample, answered
 by the node that acts on it with an `Answer` (what it will do, or why not), so `blimp mission` and
-`blimp fault` can say what happened instead of "sent" (issue 19). A put could not be refused.
+`blimp fault` can say what happened instead of "sent". A put could not be refused.
 
 The session need not be Zenoh's: blimp_core/bus/local_bus.py's in-process stand-in runs nodes without a
 router (harness.py: the unit tests, `blimp replay`), and a composed process (apps/compose.py) gives
@@ -142,7 +142,7 @@ def open_session(section: dict[str, Any], **options: Any) -> zenoh.Session:
 
 def zenoh_message(err: Exception) -> str:
     """A Zenoh error for a person: without the Rust source location it ends with (" at /root/.cargo/git/
-    checkouts/zenoh-.../orchestrator.rs:447.", issue 19)."""
+    checkouts/zenoh-.../orchestrator.rs:447.")."""
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(err)).strip()
 
 
@@ -356,7 +356,7 @@ class Node:
         self._owns_time = False  # publishes blimp/clock (the simulator): its inputs are never held back
         # A node driven by data alone (no timers, no ages of its own: the estimator, the sequencer, the
         # controllers) takes its simulated time from the stamps of the samples it handles and needs no
-        # blimp/clock sample per step (issue 21: each is a message event, ~100 us of CPU, in every node)
+        # blimp/clock sample per step (each is a message event, ~100 us of CPU, in every node)
         self.follows_clock = follows_clock or not deployment["time"]["data_driven"]
         if self.sim_time:
             self.clock: WallClock | SimClock = SimClock()

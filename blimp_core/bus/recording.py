@@ -159,7 +159,7 @@ def rerun_cli() -> str:
 
 def blueprint(vehicles: list[str]):
     """The layout of a run, per vehicle (a tab each when there are several): each time series panel
-    shows one quantity in one unit (issue 19: z and z_ref were flat lines beside u_z and d_z_hat);
+    shows one quantity in one unit (z and z_ref beside u_z and d_z_hat would be flat lines);
     the 3D view shows the true body and the estimate with their hulls and Q, the path and waypoints;
     the failsafe's and the set point's modes as text."""
     import rerun.blueprint as rrb

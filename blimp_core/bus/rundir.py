@@ -1,4 +1,4 @@
-"""The run directory: every file a run writes there, named in one place, and their readers (issue 20).
+"""The run directory: every file a run writes there, named in one place, and their readers.
 
     <run>/truth.csv (truth-<vehicle>.csv for each of several)   the simulator: the true pose and motors each step
     <run>/sim.json                                              the simulator's figures

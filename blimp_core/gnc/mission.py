@@ -362,8 +362,8 @@ class Sequencer:
 
     def hold_here(self, t: float, q) -> None:
         """The operator's hold: Q kept where it is now, with the heading it has, until carry_on, a goto, a
-        landing or an abort (issue 19: it kept the mission's waypoint, whose hold time had passed, and the
-        next step flew on to the waypoint after it)."""
+        landing or an abort (not the mission's waypoint: its hold time may have passed, and the next step
+        would fly on to the waypoint after it)."""
         if self.state in ("idle", "abort") or (self.state == "done" and self._target is None):
             what = {"idle": "not started", "abort": "aborted (motors off)"}.get(self.state, "landed")
             raise MissionError(f"hold: the mission is {what}, nothing to hold (blimp mission start)")
