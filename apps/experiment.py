@@ -90,7 +90,8 @@ class ExperimentNode:
                                       state="done" if experiment.completed else "goto",
                                       waypoint=max(experiment.index, 0), waypoints=len(self.runs), target=self.home,
                                       distance=0.0, completed=experiment.completed,
-                                      message=f"experiment {experiment.progress}"[:256]))
+                                      message=f"experiment {experiment.progress}"[:256], flying="experiment",
+                                      triggers=""))
         if experiment.completed and self.done_at is None:
             self.done_at = state.stamp
         elif experiment.completed and state.stamp - self.done_at > 1.0:

@@ -22,6 +22,7 @@ from blimp_core.bus.rundir import progress_path, restarts
 
 
 FOLLOWS_CLOCK = False  # driven by its inputs: no clock sample per step
+FAILSAFES_KEPT = 100  # the guard's last acts kept in the progress file
 
 
 class SequencerNode:
@@ -32,7 +33,7 @@ class SequencerNode:
         self.node = node
         self.volume = Volume.from_section(node.deployment["flight"])  # for operator targets and loaded missions
         self.setpoints = node.publisher(topics.SETPOINT)
-        self.status = node.publisher(topics.MISSION_STATUS)
+        self.status = node.publisher(topics.MISSION_STATUS, served=True)  # blimp status asks who flies
         self.progress_file = progress_path(node.run_dir, node.vehicle) if node.run_dir else None
         try:
             self.stage = sequencer_stage(node.deployment, vehicle=node.vehicle)
@@ -42,6 +43,7 @@ class SequencerNode:
         if restarts() > 0:
             self.stage.resume = earlier_progress(self.progress_file, self.seq)
         self.written = None  # progress last written: the file exists from the first state on
+        self.failsafes: list[tuple[float, str]] = []  # what the guard did, for the progress file (blimp report)
         self.mode = None  # (mission state, set point mode) last recorded
         node.subscribe(topics.STATE, self.on_state, answered_by=(self.setpoints,),  # re-sent: the same set point
                        seq_of=lambda state: state.pose_seq)
@@ -55,7 +57,8 @@ class SequencerNode:
                          for w in seq.mission.waypoints]  # for blimp report's path figure
             self.progress_file.write_text(json.dumps(
                 {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows,
-                 "waypoints": waypoints}, indent=1))
+                 "waypoints": waypoints, "message": seq.message, "flying": self.stage.guard.flying,
+                 "failsafes": self.failsafes[-FAILSAFES_KEPT:]}, indent=1))
 
     def on_state(self, state: State) -> None:
         node, stage, seq = self.node, self.stage, self.seq
@@ -63,12 +66,23 @@ class SequencerNode:
         self.setpoints.put(sp)
         if state.stale:
             return
+        for t, what in stage.guard.events:  # what the set-point failsafes did: the log, the recording, the report
+            node.log.warning("%s", what)
+            self.failsafes.append((t, what))
+            self.written = None  # written with this step's progress
+            del self.failsafes[:-FAILSAFES_KEPT]
+            if node.recorder:
+                node.recorder.log(t, "mission/failsafe", rr.TextLog(what, level="WARN"))
+        stage.guard.events.clear()
         if stage.resumed:
             node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(seq.arrivals))
         if stage.started and node.recorder:
             node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
                 [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
                 radii=[w.threshold for w in seq.mission.waypoints]))
+            if stage.guard.fence is not None:  # the walls the hull must stay within, drawn in the live view
+                node.recorder.log(state.stamp, "mission/fence", rr.LineStrips3D(
+                    fence_outline(stage.guard.fence, node.deployment["flight"]["volume_min"][2])))
         progress = (len(seq.arrivals), seq.index, seq.completed)  # the index: a waypoint left is written
         if progress != self.written:
             self.written = progress
@@ -86,18 +100,28 @@ class SequencerNode:
         wp = seq.waypoint
         target = seq.target or (0.0, 0.0, 0.0)
         distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if seq.target else 0.0
+        guard = self.stage.guard
         status.put(MissionStatus(seq=status.next_seq(), stamp=stamp, state=seq.state,
                                  waypoint=seq.index if wp else -1, waypoints=len(seq.mission.waypoints),
                                  target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,
-                                 message=(wp.name if wp else seq.message)[:256]))
+                                 message=(wp.name if wp else seq.message)[:256], flying=guard.flying,
+                                 triggers=",".join(guard.active)[:128]))
 
     def on_command(self, cmd: MissionCommand) -> str | None:
         """The operator's request: carried out and said what it does, or refused (Refused) saying why."""
         seq, state = self.seq, self.stage.latest
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
-        if cmd.command == "arm":
-            return None  # the radio bridge's (its failsafe)
+        guard = self.stage.guard
+        if cmd.command == "arm":  # the radio bridge's failsafe re-arms the motors; here the guard's latch
+            latched = guard.latched
+            refused = guard.arm(t, q, state.psi if state else 0.0)
+            if refused:
+                raise Refused(refused)
+            return f"{latched.replace('_', ' ')} latch cleared" if latched else "no set-point failsafe latched"
+        refused = guard.operator(cmd.command)
+        if refused:
+            raise Refused(refused)
         try:
             if cmd.command == "start":  # after the operator's hold or goto: on with the mission
                 seq.carry_on(t, q)
@@ -112,7 +136,7 @@ class SequencerNode:
             elif cmd.command == "load":
                 new = parse_mission(parse_toml(cmd.mission, MissionError, "loaded mission", "mission"), self.volume,
                                     "loaded mission")
-                seq.__init__(new, self.volume)  # a fresh state machine on the same object the stage holds
+                seq.load(new)
                 seq.start(t, q)
         except MissionError as err:
             raise Refused(str(err)) from None
@@ -141,6 +165,15 @@ def doing(seq: Sequencer, q) -> str:
     if seq.state in ("goto", "land"):
         return f"{'landing' if seq.state == 'land' else 'goto (operator)'}{where}"
     return seq.message  # the operator's hold: "holding (operator) at (s, r, z)"
+
+
+def fence_outline(fence, floor: float) -> list[list[tuple[float, float, float]]]:
+    """The fence's walls as line strips: the polygon at the floor and at the ceiling, and its corners' edges."""
+    corners = fence.corners()
+    ceiling = fence.ceiling
+    low = [(x, y, floor) for x, y in corners]
+    high = [(x, y, ceiling) for x, y in corners]
+    return [low + low[:1], high + high[:1], *[[a, b] for a, b in zip(low, high)]]
 
 
 def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], bool] | None:

@@ -179,7 +179,7 @@ SIM_FAULTS = "blimp/v1/sim/fault"  # a request (blimp fault), answered by the si
 VALID.update({
     m.FaultCommand: m.FaultCommand(seq=1, stamp=1.0, kind="radio_outage", duration=1.0, value=0.0),
     m.MissionStatus: m.MissionStatus(seq=1, stamp=1.0, state="done", waypoint=-1, waypoints=1, target=(0.0, 0.0, 1.0),
-                                     distance=0.0, completed=True, message=""),
+                                     distance=0.0, completed=True, message="", flying="mission", triggers=""),
     m.RadioStatus: m.RadioStatus(seq=1, stamp=1.0, link_up=True, sent=1, acked=1, failed=0, rejected=0),
 })
 sim_sent: Counter = Counter()

@@ -110,7 +110,8 @@ def test_the_sequencer_answers_the_operator(deployment):
     assert held.accepted and held.node == "sequencer" and "hold" in held.text
     (far,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=1, stamp=0.0, command="goto", target=(10.0, 10.0, 10.0)))
     assert not far.accepted and "outside" in far.text
-    assert h.ask(topics.MISSION_COMMAND, MissionCommand(seq=2, stamp=0.0, command="arm")) == []  # the bridge's
+    (arm,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=2, stamp=0.0, command="arm"))  # the bridge's motors;
+    assert arm.accepted and arm.text == "no set-point failsafe latched"  # here: the guard's latch
     (goto,) = h.ask(topics.MISSION_COMMAND, MissionCommand(seq=3, stamp=0.0, command="goto", target=(1.0, 0.5, 2.0)))
     assert goto.accepted and "(1.00, 0.50, 2.00)" in goto.text
     assert h.outputs(topics.MISSION_STATUS)[-1].state == "goto"

@@ -82,8 +82,10 @@ def test_sequencer_states_and_operator_commands():
     seq.hold_here(101.0, (0.3, 0.0, 2.0))
     assert seq.state == "hold"
     seq.land(102.0, (0.3, 0.0, 2.0))
-    assert seq.step(200.0, (0.3, 0.0, 2.0), 0.0).z == pytest.approx(0.3)  # down to the floor margin
-    assert seq.step(201.0, (0.3, 0.0, 0.33), 0.0).mode == "off" and seq.state == "done"
+    ref = seq.step(103.0, (0.3, 0.0, 2.0), 0.0)  # down at [flight] land_speed, fed forward
+    assert (ref.s, ref.r, ref.z, ref.z_dot) == pytest.approx((0.3, 0.0, 1.9, -0.1))
+    assert seq.step(200.0, (0.3, 0.0, 1.0), 0.0).z == 0.0  # to the floor, then held there
+    assert seq.step(201.0, (0.3, 0.0, 0.02), 0.0).mode == "off" and seq.state == "done"  # touchdown: motors off
     seq.abort()
     assert seq.step(202.0, (0.3, 0.0, 0.33), 0.0).mode == "off"
 

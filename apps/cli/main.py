@@ -254,7 +254,7 @@ def cmd_mission(args) -> int:
             print(f"error: load needs a mission TOML file: {err}", file=sys.stderr)
             return 2
     sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
-    apps = {"arm": ("radio_bridge",), "estop": ("sequencer", "radio_bridge")}.get(args.action, ("sequencer",))
+    apps = {"arm": ("sequencer", "radio_bridge"), "estop": ("sequencer", "radio_bridge")}.get(args.action, ("sequencer",))
     answering = _answering(deployment, vehicle, apps)
     if not answering:
         print(f"error: no process of {deployment.path} acts on {args.action} for {vehicle} "
@@ -352,13 +352,16 @@ def cmd_fault(args) -> int:
 def cmd_status(args) -> int:
     from apps.cli.operator_link import NoStack
     from apps.cli.simrun import network
-    from apps.cli.status import collect, format_table
+    from apps.cli.status import collect, flight_line, format_table
 
     deployment = _load(args, running=True)
     try:
-        rows = collect(deployment, args.timeout)
+        flights: dict = {}
+        rows = collect(deployment, args.timeout, flights)
         print(f"deployment {deployment.name}: {network(deployment)}")
         print(format_table(rows))
+        for vehicle in sorted(flights):
+            print(flight_line(vehicle, flights[vehicle]))
     except NoStack as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -78,7 +78,7 @@ SHAPES: dict[str, dict[str, tuple]] = {
     rundir.SIM_FIGURES: {"completed": (bool,), "vehicles": (dict, dict), "wall_s": (_NUMBER,),
                          "simulated_s": (_NUMBER,), "lockstep_timeouts": (int,)},
     "mission": {"mission": ((str, type(None)),), "state": (str,), "completed": (bool,), "arrivals": (list, dict),
-                "waypoints": (list, dict)},
+                "waypoints": (list, dict), "message": (str,), "flying": (str,), "failsafes": (list, list)},
     "health": {"node": (str,), "vehicle": (str,), "pid": (int,), "deadline_misses": (int,), "received": _COUNTS,
                "rejected": _COUNTS, "events": _COUNTS},
 }
@@ -318,11 +318,15 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
     sv = summary.get("vehicles", {}).get(v)
     states = logs[topics.STATE]
     flown = (f"{progress.get('mission', '?')}: {progress.get('state', '?')}"
+             + (f" ({progress['message']})" if progress.get("message") else "")
              + (", completed" if progress.get("completed") else "")
+             + (f", flown last by {progress['flying']}" if progress.get("flying") else "")
              if progress else "no mission (no mission-<v>.json: not run by the sequencer)")
     facts = [("mission", flown),
              ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
              ("sample logs", ", ".join(sorted(logs)))]
+    if progress.get("failsafes"):  # what the sequencer's guard did: a fence, a landing, a battery
+        facts.append(("set-point failsafes", "; ".join(f"{what} at {t - t0:.1f} s" for t, what in progress["failsafes"])))
     missing = [rel for rel in LOGS if rel not in logs]
     notes = [f"Not recorded in this run, so not drawn: {', '.join(missing)} ([recording] samples)."] if missing else []
     for rel in logs:

@@ -5,14 +5,15 @@ from __future__ import annotations
 from apps.cli.operator_link import OperatorLink
 from blimp_core.base import topics
 from blimp_core.base.config import Deployment
-from blimp_core.base.messages import DecodeError, Health, ProcessStatus, attack_counts
+from blimp_core.base.messages import DecodeError, Health, MissionStatus, ProcessStatus, attack_counts
 
 COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "misses", "rejected", "attacks",
            "uptime_s")
 
 
-def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
-    """One row per node: union of live tokens, health replies and the launcher's process table."""
+def collect(deployment: Deployment, timeout: float = 1.0, flights: dict | None = None) -> list[dict]:
+    """One row per node: union of live tokens, health replies and the launcher's process table; and into
+    `flights`, each vehicle's last mission status (its sequencer's: who flies, which failsafes hold)."""
     link = OperatorLink(deployment)  # NoStack when nothing answers
     rows: dict[tuple[str, str], dict] = {}
 
@@ -59,9 +60,22 @@ def collect(deployment: Deployment, timeout: float = 1.0) -> list[dict]:
                 r["alive"] = "yes"  # it answered: this session reached the stack through it
             if r["pid"] == "-" and proc.pid:
                 r["pid"] = proc.pid
+        if flights is not None:
+            for reply in link.get(topics.of_every_vehicle(topics.MISSION_STATUS), timeout=timeout):
+                try:
+                    flights[reply.key.split("/")[-3]] = MissionStatus.decode(reply.payload)
+                except (DecodeError, AttributeError, TypeError):
+                    continue
     finally:
         link.close()
     return [rows[k] for k in sorted(rows)]
+
+
+def flight_line(vehicle: str, status: MissionStatus) -> str:
+    """One vehicle's flight in a line: the mission's state, who flies it, the set-point failsafes."""
+    what = f"{status.state} {status.message}".strip()
+    held = status.triggers.replace(",", ", ") or "none"
+    return f"{vehicle}: {what}; flown by {status.flying}; set-point failsafes: {held}"
 
 
 def attacks(events: dict) -> str:

@@ -158,6 +158,22 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "volume_min": Key(list, [-3.0, -3.0, 0.0], item=float, doc="room corner (x, y, z), m", length=3),
         "volume_max": Key(list, [3.0, 3.0, 3.5], item=float, doc="opposite corner, m", length=3),
         "margin": Key(float, 0.3, lo=0.0, hi=5.0, doc="m kept clear of walls, floor and ceiling"),
+        "land_speed": Key(float, 0.1, lo=0.01, hi=1.0, doc="m/s of a landing's descent (the operator's, the "
+                          "gamepad's, the fence's, the battery's)"),
+        "touchdown": Key(float, 0.0, lo=0.0, hi=2.0, doc="m above volume_min's z at which the measured body "
+                         "centre rests on the floor (the simulated plant: 0; a V2: its half-height and gondola, "
+                         "~0.4); a landing also ends where the blimp stops descending"),
+    },
+    "fence": {  # blimp_core/gnc/fence.py, acted on by the sequencer (blimp_core/gnc/guard.py)
+        "enabled": Key(bool, True, doc="the hull kept inside the room's walls and ceiling"),
+        "polygon": Key(list, [], doc="[[x, y], ...] m: the walls as one convex polygon (either order); empty: "
+                       "the [flight] volume's box; the ceiling is volume_max's z"),
+        "hull": Key(list, [], item=float, doc="[a, b] m: the hull's semi-axes along and across the heading; "
+                    "empty: the vehicle model's (the V2: 0.525, 0.312; the prototype has none: its point alone)"),
+        "hard_margin": Key(float, 0.15, lo=0.0, hi=5.0, doc="m: a hull this far beyond the soft fence (the walls) "
+                           "is at the hard fence: hard_action, latched until the operator re-arms"),
+        "hard_action": Key(str, "land", choices=("land", "zero"), doc="at the hard fence: land inside the "
+                           "fence, or motors zero (the blimp floats)"),
     },
     "sim": {
         "plant": Key(str, "6dof", choices=("6dof", "nominal", "altitude"), doc="the 6-DOF model, the nominal "

@@ -493,6 +493,7 @@ class FaultCommand(Sample):
 
 
 MISSION_STATES = ("idle", "takeoff", "goto", "hold", "align_yaw", "land", "abort", "done")
+FLIERS = ("nobody", "mission", "operator", "fence", "battery", "experiment")
 
 
 @dataclass(frozen=True)
@@ -506,6 +507,8 @@ class MissionStatus(Sample):
     distance: float = real(0.0, 1e4)
     completed: bool = flag()
     message: str = text(256)
+    flying: str = text(16, FLIERS)  # whose set points fly the blimp (blimp_core/gnc/guard.py)
+    triggers: str = text(128)  # the set-point failsafes that hold, comma-separated ("" when none)
 
 
 MISSION_COMMANDS = ("start", "hold", "goto", "land", "abort", "estop", "arm", "load")

@@ -55,6 +55,8 @@ PUT_BY: dict[str, tuple[str, ...]] = {
 }
 ANSWERED_BY: dict[str, tuple[str, ...]] = {MISSION_COMMAND: ("sequencer", "radio_bridge"), SIM_FAULT: ("plant_sim",)}
 ASKED_BY = ("operator",)  # the identity of the blimp CLI: the one that may send requests
+# outputs whose last sample their app also answers to a query by anyone known (blimp status: who flies)
+SERVED_BY: dict[str, tuple[str, ...]] = {MISSION_STATUS: ("sequencer",)}
 
 
 def schema(topic: str) -> type[m.Sample] | None:

@@ -1,9 +1,10 @@
 """The router's access control, made from the topic table (blimp_core/base/topics.py: PUT_BY,
-ANSWERED_BY, ASKED_BY), so it cannot drift from what the nodes put: deploy/zenoh/acl.json5 is this
+ANSWERED_BY, SERVED_BY, ASKED_BY), so it cannot drift from what the nodes put: deploy/zenoh/acl.json5 is this
 module's output (`python -m blimp_core.bus.acl > deploy/zenoh/acl.json5`; a test holds the two equal).
 
 Every identity of the deployment's certificates is known to the router; default: deny. Each may
-subscribe, ask for health and the launcher's status, and receive anything; each node may put its health
+subscribe, ask for health, the launcher's status and the outputs SERVED_BY their apps, and receive
+anything; each node may put its health
 and hold its liveliness token; each app may put the topics PUT_BY gives it and nothing else; the
 operator alone may send requests (the mission and fault commands, the launcher's kill), which only
 their ANSWERED_BY apps may answer. `**/` in front of every key: a [zenoh] namespace prefixes them all.
@@ -36,7 +37,7 @@ def access_control() -> dict:
         {"id": "read", "permission": "allow", "flows": ["ingress"], "key_exprs": ["**"],
          "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]},
         {"id": "ask-status", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
-         "key_exprs": [_key(f"{topics.HEALTH}/*"), f"**/{topics.LAUNCHER}/*/*"]},
+         "key_exprs": [_key(f"{topics.HEALTH}/*"), f"**/{topics.LAUNCHER}/*/*", *map(_key, topics.SERVED_BY)]},
         {"id": "be-a-node", "permission": "allow", "flows": ["ingress"],
          "messages": ["put", "declare_queryable", "reply", "liveliness_token"],
          "key_exprs": [_key(f"{topics.HEALTH}/*"), _key(f"{topics.ALIVE}/*")]},
@@ -53,7 +54,7 @@ def access_control() -> dict:
                 {"rules": ["ask"], "subjects": ["askers"]}]
     for app in NODES:
         puts = [_key(t) for t, apps in topics.PUT_BY.items() if app in apps]
-        answers = [_key(t) for t, apps in topics.ANSWERED_BY.items() if app in apps]
+        answers = [_key(t) for table in (topics.ANSWERED_BY, topics.SERVED_BY) for t, apps in table.items() if app in apps]
         if not puts and not answers:
             continue
         subjects.append({"id": app, "cert_common_names": [app]})
@@ -74,7 +75,7 @@ def acl_file() -> str:
     """deploy/zenoh/acl.json5 as it must be: a header, then the block (JSON, which is JSON5)."""
     head = ["// Zenoh access control of the blimp router ([router] acl), by certificate common name. Made by",
             "// `python -m blimp_core.bus.acl > deploy/zenoh/acl.json5` from blimp_core/base/topics.py (PUT_BY,",
-            "// ANSWERED_BY, ASKED_BY): change who may put what there, not here (a test holds the two equal).",
+            "// ANSWERED_BY, SERVED_BY, ASKED_BY): change who may put what there, not here (a test holds the two equal).",
             "// Every node runs in client mode, so all traffic crosses the router and this is enforced on all of it."]
     block = access_control()
     body = [f'  "enabled": {json.dumps(block["enabled"])},', f'  "default_permission": {json.dumps(block["default_permission"])},']

@@ -183,6 +183,7 @@ class Publisher:
         self._answers: dict[int, bytes] = {}  # input seq -> the payload that answered it (the last few)
         self.answering: int | None = None  # the seq of the input being handled (answer_once)
         self.repeats = 0
+        self.latest: bytes | None = None  # the last payload put, for a served output (Node.publisher)
 
     def next_seq(self) -> int:
         """A fresh sequence number for this output (0, 1, 2, ...)."""
@@ -205,6 +206,7 @@ class Publisher:
         else:
             self._pub.put(payload, attachment=self._tag)
         self.sent += 1
+        self.latest = payload
         if answers is not None:
             remember(self._answers, answers, payload)
         if self.log is not None:
@@ -377,11 +379,13 @@ class Node:
         """The key of a topic of this node's vehicle: blimp/<vehicle>/<topic> (of one node's: .../<node>)."""
         return topics.key(self.vehicle, topic, node)
 
-    def publisher(self, topic: str, *, vehicle: str | None = None, reliable: bool | None = None) -> Publisher:
+    def publisher(self, topic: str, *, vehicle: str | None = None, reliable: bool | None = None,
+                  served: bool = False) -> Publisher:
         """Declare an output on a topic of blimp_core/base/topics.py (its schema comes from the table), of this
         node's vehicle or of `vehicle` (the simulator serves several). reliable=True blocks instead of
         dropping under congestion; the default is reliable on simulated time (a lockstep run must lose
-        nothing) and dropping on the wall clock (a late control sample is worse than none)."""
+        nothing) and dropping on the wall clock (a late control sample is worse than none). served: a
+        query on the key is answered with the last sample put (topics.SERVED_BY lets the router pass it)."""
         schema = topics.schema(topic)
         reliable = self.sim_time if reliable is None else reliable
         if topic == topics.CLOCK:
@@ -393,6 +397,9 @@ class Node:
             self.on_close(log.close)
         pub = Publisher(self.session, self._key(topic, vehicle), schema, reliable,
                         self._trace_sample if self.traces is not None else None, log, self._run_tag)
+        if served:  # its last sample answers a query (blimp status; topics.SERVED_BY)
+            self._queryables.append(self.session.declare_queryable(
+                pub.key, lambda query: pub.latest is not None and query.reply(pub.key, pub.latest)))
         self._publishers.append(pub)
         return pub
 

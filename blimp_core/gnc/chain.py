@@ -6,12 +6,14 @@ replay recomputes exactly what flew. Each stage numbers its own outputs (seq) as
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from blimp_core.base import topics
 from blimp_core.gnc.estimator import PoseEstimator
 from blimp_core.gnc.flight import AltitudeChannel, FreshChain, PlanarChannel
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Pose, Range, Setpoint, State
+from blimp_core.gnc.guard import Guard
 from blimp_core.gnc.mission import Arrival, Reference, Sequencer
 
 NEVER = 1e9  # the age of a state when there has been no measurement
@@ -65,14 +67,16 @@ class EstimatorStage:
 
 
 class SequencerStage:
-    """state -> set point (the mission's state machine). A stale state gets the last reference again
-    (no start, no arrival). `resume` = (arrivals, completed) of a sequencer of the same run that died:
-    carried on at the first measured state; else the mission starts there when `autostart`.
-    `started` / `resumed` say that this state did so (for the app's log and recording)."""
+    """state -> set point (the mission's state machine, behind the guard's set-point failsafes). A stale
+    state gets the last reference again (no start, no arrival). `resume` = (arrivals, completed) of a
+    sequencer of the same run that died: carried on at the first measured state; else the mission starts
+    there when `autostart`. `started` / `resumed` say that this state did so (for the app's log and
+    recording)."""
 
     def __init__(self, sequencer: Sequencer, autostart: bool,
-                 resume: tuple[list[Arrival], bool] | None = None):
+                 resume: tuple[list[Arrival], bool] | None = None, guard: Guard | None = None):
         self.sequencer = sequencer
+        self.guard = guard or Guard(sequencer)
         self.autostart = autostart
         self.resume = resume
         self.latest: State | None = None  # the last measured state (operator commands start from it)
@@ -102,7 +106,7 @@ class SequencerStage:
                 seq.start(state.stamp, q)
                 self.started = True
         self.latest = state
-        ref = seq.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot))
+        ref = self.guard.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot))
         self.last = Setpoint(seq=self._next(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode, s=ref.s,
                              r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot, z_dot=ref.z_dot,
                              s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
@@ -165,16 +169,32 @@ def estimator_stage(deployment) -> EstimatorStage:
 def sequencer_stage(deployment, resume=None, vehicle: str | None = None) -> SequencerStage:
     """The vehicle's (the first's) mission, checked against the room and what the vehicle measures."""
     from blimp_core.base.config import vehicle_value
+    from blimp_core.gnc.fence import FenceError, fence_from_sections
     from blimp_core.gnc.mission import MissionError, Volume, load_mission
+    from blimp_core.models.params import vehicle_params
 
-    volume = Volume.from_section(deployment["flight"])
+    flight = deployment["flight"]
+    volume = Volume.from_section(flight)
     cfg = deployment["sequencer"]
     path = vehicle_value(deployment.sections, "sequencer", "mission", vehicle or deployment.vehicles[0])
     mission = load_mission(path, volume)
     if deployment["vehicle"]["sensing"] == "ultrasonic" and not mission.altitude_only:
         raise MissionError(f"{path}: [vehicle] sensing = \"ultrasonic\" measures altitude only: fly an "
                            "altitude mission ([mission] kind = \"altitude\", deploy/missions/altitude.toml)")
-    return SequencerStage(Sequencer(mission, volume), cfg["autostart"], resume)
+    try:
+        fence = fence_from_sections(deployment["fence"], flight, vehicle_params(deployment["vehicle"]).physical)
+    except FenceError as err:
+        raise MissionError(f"{deployment.path}: {err}") from None
+    if fence is not None:
+        for wp in mission.waypoints:
+            clipped = fence.clip(wp.position)
+            if math.dist(clipped, wp.position) > 1e-9:
+                raise MissionError(f"{path}: waypoint {wp.name} {list(wp.position)}: the hull would reach beyond "
+                                   f"the fence there ({fence.room()}); the nearest point it fits at is "
+                                   f"[{clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}]")
+    sequencer = Sequencer(mission, volume, land_speed=flight["land_speed"], touchdown=flight["touchdown"])
+    guard = Guard(sequencer, fence, deployment["fence"]["hard_action"])
+    return SequencerStage(sequencer, cfg["autostart"], resume, guard)
 
 
 def _models(deployment):

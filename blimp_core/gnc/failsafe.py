@@ -37,6 +37,50 @@ MODES = ("armed", "hold", "zero", "latched")
 
 
 @dataclass(frozen=True)
+class Rule:
+    """One row of the order of failsafes: the trigger, who acts on it, what it does."""
+
+    trigger: str
+    by: str
+    action: str
+
+
+# Every trigger, the strongest first: when several hold, the first of them acts. The radio bridge's
+# machine (this module) acts on the first six at the motors, whatever the set points say; the sequencer's
+# guard (blimp_core/gnc/guard.py) on the rest, in the set points. Why this order:
+# - estop is the operator's: nothing overrides it.
+# - a fault of the data comes before any flight the sequencer would ask for: a landing or a return flown on
+#   a stale pose is a command computed from bad data; the motors zero and the blimp floats (thesis 1.1).
+# - a hull past the hard fence is about to hit the wall: its action (land, or motors zero) before the
+#   battery's landing, which it does not prevent (a landing is flown inside the fence).
+# - every landing (critical or low battery, the hard fence's, the operator's) is flown inside the fence:
+#   its point is clipped there, so the soft fence never interrupts it to return first (PX4/PX4-Autopilot
+#   #12057: a geofence return overrode a low-battery landing and the vehicle fell).
+# - the soft fence's return takes over from whatever flies (mission, operator, gamepad) until the hull
+#   is back inside; a silent gamepad then holds where the blimp is.
+ORDER = (
+    Rule("estop", "radio bridge and sequencer", "motors zero at once, latched until blimp mission arm; the mission aborted"),
+    Rule("mocap_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
+    Rule("estimator_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
+    Rule("command_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
+    Rule("radio_link_lost", "radio bridge (and the board's link timeout)", "motors zero"),
+    Rule("node_lost", "radio bridge", "the last command held for hold_time, then motors zero"),
+    Rule("hard_fence", "sequencer", "[fence] hard_action: land inside the fence, or motors zero; latched until "
+         "blimp mission arm"),
+    Rule("battery_critical", "sequencer", "land at once, inside the fence"),
+    Rule("battery_low", "sequencer", "land, inside the fence"),
+    Rule("soft_fence", "sequencer", "return inside: Q held at the nearest point where the hull fits, whatever flew"),
+    Rule("gamepad_lost", "sequencer", "flown by the gamepad: hold where the blimp is; otherwise a warning"),
+)
+RANK = {rule.trigger: i for i, rule in enumerate(ORDER)}
+
+
+def strongest(active) -> str | None:
+    """The trigger of `active` that acts (the first of them in ORDER), or None."""
+    return min(active, key=RANK.__getitem__, default=None)
+
+
+@dataclass(frozen=True)
 class FailsafeConfig:
     mocap_timeout: float = 0.25
     estimator_timeout: float = 0.2

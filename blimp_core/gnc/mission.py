@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from blimp_core.base.config import read_toml
+from blimp_core.gnc.landing import Landing
 from blimp_core.gnc.planar import Q_DISTANCE, CubicTrajectory, point_q
 
 
@@ -281,6 +282,8 @@ class Sequencer:
     mission: Mission
     volume: Volume
     min_leg_time: float = 4.0
+    land_speed: float = 0.1  # m/s ([flight] land_speed)
+    touchdown: float = 0.0  # m above the volume's floor where the body centre rests ([flight] touchdown)
     state: str = "idle"
     index: int = 0
     arrivals: list[Arrival] = field(default_factory=list)
@@ -292,6 +295,7 @@ class Sequencer:
     _yaw_target: float | None = None
     _operator_hold: bool = False  # holding where the operator said (hold_here), not at a mission waypoint
     _paused_at: int | None = None  # the mission waypoint an operator's hold or goto interrupted (carry_on)
+    _landing: Landing | None = None
     message: str = ""
 
     @property
@@ -314,6 +318,12 @@ class Sequencer:
     def target(self) -> tuple[float, float, float] | None:
         """Where the sequencer is taking Q now (a waypoint, an operator's goto, the landing spot)."""
         return self._target if self.state not in ("idle", "abort") else None
+
+    def load(self, mission: Mission) -> None:
+        """A new mission on this state machine (blimp mission load): everything afresh but the volume and
+        the landing's speed and touchdown (the stage and the guard hold this object)."""
+        self.__dict__.update(Sequencer(mission, self.volume, self.min_leg_time, self.land_speed,
+                                       self.touchdown).__dict__)
 
     def start(self, t: float, q: tuple[float, float, float]) -> None:
         if self.mission.takeoff_altitude is not None and q[2] < self.mission.takeoff_altitude:
@@ -392,16 +402,31 @@ class Sequencer:
         self._leg(t, q, target)
         self.message = "goto ({:.2f}, {:.2f}, {:.2f}) (operator)".format(*target)
 
-    def land(self, t: float, q) -> None:
+    def land(self, t: float, q, why: str = "operator", point=None) -> None:
+        """Land at Q's (s, r) (or `point`): a descent at land_speed from where the blimp is to the floor,
+        then motors off (blimp_core/gnc/landing.py). A landing under way goes on (the first one's point)."""
+        if self.state == "land":
+            return
         self._pause()
         self.state, self._operator_hold = "land", False
-        floor = self.volume.lo[2] + self.volume.margin
-        self._leg(t, q, (q[0], q[1], floor))
-        self.message = "landing (operator)"
+        s, r = point if point is not None else q[:2]
+        self._landing = Landing(t, q[2], (s, r), self.volume.lo[2] + self.touchdown, self.land_speed, why)
+        self._legs, self._target = None, (s, r, self._landing.floor)
+        self.message = f"landing ({why})"
 
-    def abort(self) -> None:
+    @property
+    def operator_flies(self) -> bool:
+        """What is flown is the operator's (a hold or a goto they asked for), not the mission's."""
+        return self._operator_hold or (self.state == "goto" and self.index >= len(self.mission.waypoints))
+
+    @property
+    def landing(self) -> Landing | None:
+        """The landing being flown (state "land"), else None."""
+        return self._landing if self.state == "land" else None
+
+    def abort(self, why: str = "") -> None:
         self.state, self._operator_hold = "abort", False
-        self.message = "aborted: motors off"
+        self.message = f"aborted: motors off ({why})" if why else "aborted: motors off"
 
     def _reference(self, t: float, mode: str, psi: float) -> Reference:
         if self._legs is None:
@@ -424,12 +449,12 @@ class Sequencer:
                 self._hold_heading = last.yaw if last.yaw is not None else psi
             return self._station(t, q, q_rate, psi, self._target, last.threshold, keep_heading=True)
         if self.state == "land":
-            ref = self._reference(t, "position", psi)
-            if q[2] <= self.volume.lo[2] + self.volume.margin + 0.05:
-                self.state, self.message = "done", "landed"
+            z_ref, rate = self._landing.step(t, q[2])
+            if self._landing.touched:
+                self.state, self.message = "done", f"landed ({self._landing.why})"
                 self._legs, self._target = None, None
                 return Reference("off")
-            return ref
+            return Reference("position", *self._landing.point, z_ref, z_dot=rate, psi=psi)
         if self.state == "takeoff":
             if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
                 self._go(t, q, 0)

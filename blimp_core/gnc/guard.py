@@ -1,0 +1,133 @@
+"""The sequencer's guard: the failsafes that act on set points, around the mission's state machine, in
+the order of blimp_core/gnc/failsafe.py ORDER (the radio bridge's machine acts on the rest, at the motors).
+
+Each step the guard looks at where the hull is (the fence, blimp_core/gnc/fence.py) and what it has been
+told (the battery's level), starts what must be started (a landing, an abort), steps the mission's
+sequencer, and hands on its reference changed as the strongest active trigger says:
+
+  hard_fence        the hull more than [fence] hard_margin beyond the walls: land inside the fence, or
+                    motors zero ([fence] hard_action); latched: no operator request but a landing, an
+                    abort or an estop is taken until `arm`
+  battery_critical  land at once (a landing under way goes on)
+  battery_low       land
+  soft_fence        the hull beyond the walls: return, Q held at a point RETURN_CLEARANCE inside where
+                    the hull fits (chosen at the onset), until the hull is RETURN_CLEARANCE inside; then
+                    whatever flew before flies again
+  (none)            the reference of whoever flies (mission or operator), clipped into the fence
+
+A landing's point is clipped into the fence, so every landing ends inside it and no return interrupts it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from blimp_core.gnc.failsafe import strongest
+from blimp_core.gnc.fence import Fence
+from blimp_core.gnc.mission import Reference, Sequencer
+
+RETURN_CLEARANCE = 0.02  # m inside the walls the return aims for, and that ends it
+BATTERY_LEVELS = ("ok", "low", "critical")
+LANDED_BY = {"operator": "operator", "hard": "fence", "battery": "battery"}  # a landing's why -> who flies it
+
+
+@dataclass
+class Guard:
+    """step(t, q, psi, q_rate) -> Reference, like Sequencer.step, with the set-point failsafes.
+    `flying` says whose reference flies (for the status), `active` the triggers that hold."""
+
+    sequencer: Sequencer
+    fence: Fence | None = None
+    hard_action: str = "land"
+    battery: str = "ok"  # the battery's level, acted on once its threshold held (the battery's monitor)
+    latched: str | None = None  # the trigger that latched (hard_fence) until arm()
+    active: tuple[str, ...] = ()
+    flying: str = "nobody"
+    _return_to: tuple[float, float, float] | None = None
+    events: list[tuple[float, str]] = field(default_factory=list)  # (t, what the guard did), for the log
+
+    # ------------------------------------------------ what it is told
+
+    def operator(self, command: str) -> str | None:
+        """Why the operator's request must not be taken now (None: take it)."""
+        if self.latched and command not in ("land", "abort", "estop"):
+            return (f"latched by the {self.latched.replace('_', ' ')}: blimp mission arm once the hull is back "
+                    "inside, then the request")
+        return None
+
+    def arm(self, t: float, q, psi: float) -> str | None:
+        """The operator's re-arm: the latch cleared if the hull is inside the hard fence; why not otherwise."""
+        if self.latched and self.fence is not None and self.fence.beyond_at_q(q, psi) > self.fence.hard_margin:
+            return "the hull is still beyond the hard fence: push it back inside, then arm"
+        if self.latched:
+            self.events.append((t, f"re-armed: {self.latched.replace('_', ' ')} latch cleared"))
+        self.latched = None
+        return None
+
+    # ------------------------------------------------ the step
+
+    def step(self, t: float, q, psi: float, q_rate=(0.0, 0.0)) -> Reference:
+        seq, fence = self.sequencer, self.fence
+        flying_before = seq.target is not None  # taking off, flying, holding, landing
+        active = set()
+        if fence is not None and flying_before:
+            beyond = fence.beyond_at_q(q, psi)
+            if beyond > fence.hard_margin:
+                active.add("hard_fence")
+            if beyond > 0.0 or (self._return_to is not None and beyond > -RETURN_CLEARANCE):
+                active.add("soft_fence")
+        if self.battery != "ok" and flying_before:
+            active.add(f"battery_{self.battery}")
+        if self.latched:
+            active.add(self.latched)
+        self.active = tuple(sorted(active))
+        first = strongest(active)
+        if first == "hard_fence" and self.latched is None:
+            self.latched = "hard_fence"
+            if self.hard_action == "zero":
+                seq.abort("hard fence")
+                self.events.append((t, "hard fence: motors zero, latched"))
+            else:
+                self._land(t, q, "hard fence")
+        elif first in ("battery_critical", "battery_low") and seq.state != "land":
+            self._land(t, q, f"battery {self.battery}")
+        ref = seq.step(t, q, psi, q_rate)
+        if ref.mode == "off":
+            self._return_to = None
+            self.flying = "nobody"
+            return ref
+        if seq.state == "land":
+            self._return_to = None
+            self.flying = LANDED_BY.get(seq.landing.why.split()[0], "operator")
+            return self._clipped(ref)
+        if "soft_fence" in active:
+            if self._return_to is None:
+                self._return_to = fence.clip(q, RETURN_CLEARANCE)
+                self.events.append((t, "soft fence: returning inside"))
+            self.flying = "fence"
+            s, r, z = self._return_to
+            return Reference("position", s, r, z, psi=psi)
+        if self._return_to is not None:
+            self.events.append((t, "back inside the fence"))
+        self._return_to = None
+        self.flying = "operator" if seq.operator_flies else "mission"
+        return self._clipped(ref)
+
+    def _land(self, t: float, q, why: str) -> None:
+        seq = self.sequencer
+        point = self.fence.clip(q, RETURN_CLEARANCE)[:2] if self.fence is not None else None
+        seq.land(t, q, why, point)
+        self.events.append((t, f"{why}: landing"))
+
+    def _clipped(self, ref: Reference) -> Reference:
+        """The reference with its point clipped into the fence (its rates zeroed where it was moved)."""
+        if self.fence is None:
+            return ref
+        s, r, z = self.fence.clip((ref.s, ref.r, ref.z))
+        if self.sequencer.state == "land":
+            z = ref.z  # a landing goes down to the floor, which is not a wall
+        if (s, r) != (ref.s, ref.r):
+            ref = replace(ref, s=s, r=r, s_dot=0.0, r_dot=0.0, s_ddot=0.0, r_ddot=0.0)
+        if z != ref.z:
+            ref = replace(ref, z=z, z_dot=0.0, z_ddot=0.0)
+        return ref
