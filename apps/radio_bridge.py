@@ -31,13 +31,14 @@ import rerun as rr
 from blimp_core.base.config import radio_key, stamps_on_clock, vehicle_value
 from blimp_core.base import topics
 from blimp_core.bus.node import Node, Refused, app_main, remember
+from blimp_core.gnc.battery import BatteryConfig, BatteryMonitor
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
-from blimp_core.base.messages import AltitudeCommand, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
+from blimp_core.base.messages import AltitudeCommand, Battery, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     Range, Setpoint, State
 from blimp_core.models.params import vehicle_params
 from blimp_core.hw.rangefinder import BoardClock, reading_of
-from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, TELEMETRY_VERSION, \
+from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, \
     TRANSMIT_STATUS, TX_STATUS_802154, FrameError, HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, \
     identify_module, parse_api_frame, receive_payload
 from blimp_core.bus.rundir import in_run
@@ -50,6 +51,7 @@ STATUS_TIMEOUT = 0.5  # wall s: a frame without its transmit status by then coun
 # (on the wall each transition's stamp says when it came)
 FAILSAFE_TICK = 0.01
 HANDSHAKE_PERIOD = 0.2  # wall s between session requests while the board has none with us
+BATTERY_PERIOD = 0.1  # s between battery samples out (the board measures it at 10 Hz; it changes in minutes)
 
 
 def required_nodes(node: Node) -> list[str]:
@@ -93,6 +95,11 @@ class RadioBridge:
         if self.session is None and cfg["transport"] == "serial":
             node.log.warning("no radio key: the frames are open, anyone with an XBee on the channel and PAN ID can "
                              "command this blimp; set [radio_bridge] key_file (blimp radio provision)")
+        self.battery = BatteryMonitor(BatteryConfig.from_section(node.deployment["battery"],
+                                                                 node.deployment["vehicle"]["model"]))
+        self.battery_out = node.publisher(topics.BATTERY, served=True)  # blimp status reads it
+        self.battery_at = -1e9  # stamp of the last battery sample out
+        self.battery_level = "ok"
         self.failsafe = Failsafe(FailsafeConfig.from_section(node.deployment["failsafe"]))
         self.failsafe_out = node.publisher(topics.FAILSAFE)
         self.required = set(required_nodes(node))
@@ -135,11 +142,12 @@ class RadioBridge:
         except FrameError as err:
             node.reject("radio/telemetry", str(err))
             return
-        if session is not None and telemetry.version != TELEMETRY_VERSION and not telemetry.authenticated:
+        if session is not None and not telemetry.authenticated:
             # with a key only the board's MAC is trusted: anyone can send an open report (false altitudes,
-            # board times, refusals), and the board sends them before a session: none of it is used
-            node.events["range_unauthenticated"] += 1
-            node.reject("radio/telemetry", "a range report without the session's MAC: not used")
+            # battery voltages, board times, refusals), and the board sends them before a session: none of
+            # it is used
+            node.events["telemetry_unauthenticated"] += 1
+            node.reject("radio/telemetry", "a report without the session's MAC: not used")
             return
         node.events["telemetry"] += 1
         refused = telemetry.rejected - (self.board_rejected if self.board_rejected is not None else telemetry.rejected)
@@ -150,6 +158,8 @@ class RadioBridge:
         self.board_rejected = telemetry.rejected
         now = node.clock.now()
         self.board_clock.report(now, telemetry.board_ms, telemetry.last_seq, telemetry.command_age_ms)
+        if telemetry.battery_mv is not None:
+            self.on_battery(max(0.0, self.board_clock.host_time(telemetry.board_ms)), telemetry.battery_mv / 1000.0)
         reading = telemetry.reading
         if not self.ultrasonic or reading is None:
             return
@@ -170,6 +180,28 @@ class RadioBridge:
         self.ranges.put(Range(seq=self.ranges.next_seq(), stamp=stamp, board_seq=reading.seq, width_us=measured.width_us,
                               inches=measured.inches, z=measured.z, valid=measured.valid, problem=measured.problem,
                               delay=self.board_clock.delay, age=max(0.0, now - stamp)), answers=reading.seq)
+
+    def on_battery(self, stamp: float, volts: float) -> None:
+        """The board's battery, measured at `stamp`: monitored, published at most every BATTERY_PERIOD and at
+        each change of level, recorded; a level reached is said."""
+        reading = self.battery.step(stamp, volts)
+        changed = reading.level != self.battery_level
+        if changed:
+            self.battery_level = reading.level
+            if reading.level != "ok":
+                self.node.log.warning("battery %s: %.2f V per cell (filtered) for %g s", reading.level,
+                                      reading.per_cell, self.battery.config.hold)
+                self.node.events[f"battery_{reading.level}"] += 1
+        if not changed and stamp - self.battery_at < BATTERY_PERIOD:
+            return
+        self.battery_at = stamp
+        out = self.battery_out
+        out.put(Battery(seq=out.next_seq(), stamp=stamp, voltage=reading.voltage, filtered=reading.filtered,
+                        per_cell=reading.per_cell, cells=self.battery.config.cells, level=reading.level,
+                        since=-1.0 if reading.since is None else reading.since))
+        if self.node.recorder:
+            self.node.recorder.scalars(stamp, **{"battery/voltage": reading.voltage, "battery/filtered": reading.filtered,
+                                                 "battery/per_cell": reading.per_cell})
 
     def on_board_rf(self, rf: bytes) -> bool:
         """The board's CHALLENGE or SESSION (True), answered; anything else is not the session's."""
@@ -369,9 +401,9 @@ class SimTransport:
         self.bridge = bridge
         node = bridge.node
         self.frames = node.publisher(topics.RADIO_FRAME)
-        # the board's answers (handshakes carry no time: a raw subscriber takes them before the first clock sample)
-        if bridge.session is not None or bridge.ultrasonic:
-            node.subscribe_raw(node.key(topics.RADIO_RX), self.on_board_frame)
+        # the board's answers: handshakes, reports (handshakes carry no time: a raw subscriber takes them
+        # before the first clock sample)
+        node.subscribe_raw(node.key(topics.RADIO_RX), self.on_board_frame)
 
     def transmit(self, raw: bytes) -> bool:
         self.frames.put(raw)

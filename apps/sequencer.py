@@ -48,6 +48,7 @@ class SequencerNode:
         node.subscribe(topics.STATE, self.on_state, answered_by=(self.setpoints,),  # re-sent: the same set point
                        seq_of=lambda state: state.pose_seq)
         node.answer(topics.MISSION_COMMAND, self.on_command)
+        node.subscribe(topics.BATTERY, lambda b: self.stage.guard.on_battery(b.stamp, b.level))
 
     def write_arrivals(self) -> None:
         if self.progress_file:
@@ -57,7 +58,7 @@ class SequencerNode:
                          for w in seq.mission.waypoints]  # for blimp report's path figure
             self.progress_file.write_text(json.dumps(
                 {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows,
-                 "waypoints": waypoints, "message": seq.message, "flying": self.stage.guard.flying,
+                 "waypoints": waypoints, "message": seq.message, "flying": self.stage.guard.flown_last,
                  "failsafes": self.failsafes[-FAILSAFES_KEPT:]}, indent=1))
 
     def on_state(self, state: State) -> None:

@@ -189,3 +189,29 @@ def test_no_byte_stream_turns_a_motor_it_should_not(form_link, stream, apart):
             assert tuple(float(m) for m in payload.motors) == motors
         if kind == "genuine" and apart:
             assert taken and board.payload == last_genuine
+
+
+def test_the_hosts_copies_of_the_c_structs_are_their_size_in_c():
+    """blimp_core/hw/board.py's ctypes structs against sizeof in the compiled core: a field added in C and
+    not here (or the other way round) would make every later field read wrong."""
+    import ctypes
+
+    from blimp_core.hw.board import STRUCTS, core
+
+    lib = core()
+    for function, struct in STRUCTS.items():
+        assert getattr(lib, function)() == ctypes.sizeof(struct), struct.__name__
+    assert set(STRUCTS) == {"bb_config_size", "bb_stats_size", "bb_command_size", "bb_drive_size"}
+
+
+def test_a_measured_battery_is_in_every_report_after_it():
+    board = Board(u_max=1000, telemetry=True, host64=HOST64)
+    board.receive(0.0, receive_frame("digimesh", radio.MotorPayload(1, True, False, (0, 0, 0, 0)).encode(), HOST64,
+                                     HOST16, False))
+    first = radio.Telemetry.decode(radio.parse_api_frame(board.take_output(0.0), False)[14:])
+    assert first.battery_mv is None  # not measured yet: no battery section
+    board.battery_reading(7395.4)
+    board.receive(0.01, receive_frame("digimesh", radio.MotorPayload(2, True, False, (0, 0, 0, 0)).encode(), HOST64,
+                                      HOST16, False))
+    report = radio.Telemetry.decode(radio.parse_api_frame(board.take_output(0.01), False)[14:])
+    assert report.battery_mv == 7395 and report.sections == 0x02 and report.last_seq == 2

@@ -41,10 +41,11 @@ def key_file(key: bytes) -> Path:
 class SimulatedFio:
     """The harness's process: the pins it reports and the bytes it took, on the AVR's own clock."""
 
-    def __init__(self, link_path, key: bytes | None = None, pulse_us: int = 0):
+    def __init__(self, link_path, key: bytes | None = None, pulse_us: int = 0, cell_mv: int = 0):
         harness = firmware_build("simavr") / "simavr" / "blimp-avr-sim"
         image = (firmware_build("avr", key=key_file(key)) if key else firmware_build("avr")) / "avr" / "blimp-fio.elf"
-        self.proc = subprocess.Popen([str(harness), str(image), str(link_path), str(pulse_us)], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([str(harness), str(image), str(link_path), str(pulse_us), str(cell_mv)],
+                                     stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
         self.pins: list[tuple[float, list[int]]] = []  # (AVR s, registers)
         self.inputs: list[float] = []  # AVR s of each burst of bytes taken
@@ -264,17 +265,21 @@ def test_the_keyed_fio_image_takes_only_the_keyed_bridges_session(tmp_path, iso)
     assert "radio session 1 with the board open" in err
 
 
-@pytest.mark.parametrize("pulse_us", [23457, 0])
-def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tmp_path, pulse_us):
+@pytest.mark.parametrize("pulse_us, cell_mv", [(23457, 3700), (0, 4150)])
+def test_the_fio_image_times_the_ez1s_pulse_reads_its_battery_and_reports_each_reading_at_10_hz(tmp_path, pulse_us,
+                                                                                                cell_mv):
     """The harness plays the EZ1: each rise of PB1 (its RX) answered by a pulse on ICP1 100 us later. A
     23.457 ms pulse (159.6 inches) spans 23 of Timer 1's millisecond periods: timed to the microsecond
-    across them; without a sensor (no pulse) every reading is reported lost (width 0)."""
+    across them; without a sensor (no pulse) every reading is reported lost (width 0). And the cell: its
+    voltage through the 33k / 10k divider on ADC7, read against the 1.1 V reference, in every report's
+    battery section to within the ADC's step (4.6 mV) and the divider's rounding."""
     from blimp_core.hw import radio
 
-    fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us)
+    fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us, cell_mv=cell_mv)
     board = SerialBoard(tmp_path / "fio-uart")
     reader = radio.FrameReader(False)
     readings: dict[int, radio.RangeField] = {}
+    batteries = set()
     try:
         deadline = time.monotonic() + 30
         while len(readings) < 12 and time.monotonic() < deadline:
@@ -282,8 +287,9 @@ def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tm
                 frame = radio.parse_api_frame(raw, False)
                 assert frame[0] == 0x10  # a transmit request to the host's XBee, the report in it
                 report = radio.Telemetry.decode(frame[14:])
-                assert report.version == 2 and report.command_age_ms is None  # no command yet
+                assert report.has_range and report.command_age_ms is None  # no command yet
                 readings[report.reading.seq] = report.reading
+                batteries.add(report.battery_mv)
             threading.Event().wait(0.01)
     finally:
         board.close()
@@ -293,6 +299,8 @@ def test_the_fio_image_times_the_ez1s_pulse_and_reports_each_reading_at_10_hz(tm
     times = [readings[k].board_ms for k in seqs]
     assert all(b - a == 100 for a, b in zip(times, times[1:]))  # one every 100 ms of the AVR's clock
     assert {readings[k].width_us for k in seqs} == ({pulse_us} if pulse_us else {0})
+    measured = batteries - {None}  # the first report may come before the first conversion
+    assert measured and all(abs(mv - cell_mv) <= 12 for mv in measured), (batteries, cell_mv)
 
 
 def test_the_keyed_fio_image_confirms_each_session_through_a_probe_flood(tmp_path):

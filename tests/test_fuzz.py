@@ -32,6 +32,7 @@ INPUTS = {
     "blimp/v1/failsafe": (m.FailsafeStatus, ["altitude", "planar"]),
     "blimp/v1/cmd/altitude": (m.AltitudeCommand, ["radio"]),
     "blimp/v1/cmd/planar": (m.PlanarCommand, ["radio"]),
+    "blimp/v1/battery": (m.Battery, ["sequencer"]),
 }
 # requests (queries carrying a sample) -> (schema, the nodes that answer them)
 REQUESTS = {"blimp/v1/mission/command": (m.MissionCommand, ["sequencer", "radio"])}
@@ -46,6 +47,7 @@ VALID = {
     m.Setpoint: m.Setpoint(seq=1, stamp=1.0, state_seq=1, mode="position", s=0.0, r=0.0, z=1.0, psi=0.0, s_dot=0.0,
                            r_dot=0.0, z_dot=0.0, s_ddot=0.0, r_ddot=0.0, z_ddot=0.0),
     m.MissionCommand: None,
+    m.Battery: m.Battery(seq=1, stamp=1.0, voltage=7.4, filtered=7.4, per_cell=3.7, cells=2, level="ok", since=-1.0),
     m.FailsafeStatus: m.FailsafeStatus(seq=1, stamp=1.0, mode="armed", previous="armed", triggers="", why=""),
     m.AltitudeCommand: m.AltitudeCommand(seq=1, stamp=1.0, state_seq=1, u_z=10.0, z_hat=1.0, z_dot_hat=0.0, d_z_hat=0.0,
                                          d_z_pred=0.0, sigma_hat=1, state_age=0.0),

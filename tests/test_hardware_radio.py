@@ -32,8 +32,10 @@ pytestmark = pytest.mark.timeout(120)
 class Board:
     """The emulator polled from a thread, as the simulator polls it every step."""
 
-    def __init__(self, path, escaped: bool, telemetry: bool = True):
+    def __init__(self, path, escaped: bool, telemetry: bool = True, battery_mv: int | None = None):
         self.firmware = CoreBoard(link="api2" if escaped else "api1", host64=HOST64, telemetry=telemetry)
+        if battery_mv is not None:  # the board's ADC and divider measured this
+            self.firmware.battery_reading(battery_mv)
         self.emulator = BoardEmulator(self.firmware, XBeeLink(host_escaped=escaped, board_escaped=escaped), path)
         self.t = 0.0
         self.lock = threading.Lock()
@@ -192,7 +194,7 @@ class Motive:
 def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(tmp_path):
     from conftest import blimp, free_port
 
-    board = Board(tmp_path / "xbee", escaped=True)
+    board = Board(tmp_path / "xbee", escaped=True, battery_mv=7040)
     try:
         with Motive(["blimp"]) as server:
             sets = ["--set", 'mocap_bridge.server="127.0.0.1"', "--set",
@@ -208,6 +210,7 @@ def test_doctor_passes_against_the_emulators_and_says_what_to_fix_without_them(t
     assert any(line.startswith("ok") and "natnet stream" in line and "frames/s" in line for line in lines)
     assert any(line.startswith("ok") and "blimp radio" in line and "acknowledged" in line for line in lines)
     assert board.firmware.accepted >= 1 and board.firmware.motors(0.0) == (0, 0, 0, 0)  # a disarmed frame
+    assert "ok    battery: 7.04 V, 3.52 V per cell of 2: ok" in lines  # read from the report of that frame
     assert wrong.returncode == 1
     assert "FAIL  rigid body of v1: 4 is not in the stream (bodies: [1]" in wrong.stdout
     assert "fix: set [mocap_bridge] rigid_body" in wrong.stdout
@@ -247,6 +250,7 @@ def test_doctor_checks_each_blimp_of_a_fleet_through_one_host_xbee(tmp_path):
     for vehicle, address in (("v1", "0013A20040B1A2C3"), ("v2", "0013A20040B1A2D4")):
         assert any(line.startswith(f"ok    blimp radio {vehicle}: {address} acknowledged") for line in lines), good.stdout
     assert board.firmware.accepted >= 1 and second.accepted >= 1  # each its own disarmed frame
+    assert any(line.startswith("WARN  battery: not measured") for line in lines)  # no divider on these boards
     assert board.firmware.motors(0.0) == (0, 0, 0, 0) and second.motors(0.0) == (0, 0, 0, 0)
     assert lost.returncode == 1 and "ok    blimp radio v1" in lost.stdout
     assert "FAIL  blimp radio v2: delivery status" in lost.stdout or "FAIL  blimp radio v2: no transmit status" in lost.stdout

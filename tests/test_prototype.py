@@ -33,14 +33,20 @@ SETTLED = 0.12
 SCALE = 0.05  # [controllers] altitude_disturbance_scale of deploy/sim-prototype.toml and lab-prototype.toml
 
 
-def protocol_report(version: int, board_ms: int, last_seq: int, accepted: int, rejected: int, status: int,
-                    age_ms: int, reading_seq: int, reading_ms: int, width: int, session: int | None = None) -> bytes:
-    """A telemetry payload as PROTOCOL.md 4 lays it out, written here from the table (not from the decoder)."""
-    body = struct.pack(">cBLLLHB", b"T", version, board_ms, last_seq, accepted, rejected, status)
-    if version >= 2:
-        body += struct.pack(">HLLH", age_ms, reading_seq, reading_ms, width)
+def protocol_report(board_ms: int, last_seq: int, accepted: int, rejected: int, status: int,
+                    range_section: tuple[int, int, int, int] | None = None, battery_mv: int | None = None,
+                    session: int | None = None) -> bytes:
+    """A telemetry payload as PROTOCOL.md 4 lays it out, written here from its tables (not from the
+    decoder): the head, the sections byte, the range section (age, seq, ms, width), the battery section
+    (mV), the CRC, and the MAC when a session is given."""
+    sections = (0x01 if range_section else 0) | (0x02 if battery_mv is not None else 0) | (0x80 if session else 0)
+    body = struct.pack(">cBLLLHBB", b"T", 4, board_ms, last_seq, accepted, rejected, status, sections)
+    if range_section:
+        body += struct.pack(">HLLH", *range_section)
+    if battery_mv is not None:
+        body += struct.pack(">H", battery_mv)
     body += binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "big")  # CRC-16/CCITT-FALSE
-    if version == 3:
+    if session:
         body += radio.siphash24(KEY, body + session.to_bytes(8, "big")).to_bytes(8, "little")
     return body
 
@@ -58,10 +64,10 @@ def test_the_boards_range_report_is_protocol_mds_layout_and_decodes():
     assert board.take_output(0.0) == b""  # nothing to report before a reading or a command
     board.range_reading(0.5, 294)  # 2 inches
     rf = board_report(board, 0.52)
-    assert rf == protocol_report(2, 520, 0, 0, 0, 0x08, 0xFFFF, 0, 500, 294)
+    assert rf == protocol_report(520, 0, 0, 0, 0x08, (0xFFFF, 0, 500, 294))
     report = radio.Telemetry.decode(rf)
-    assert report.version == 2 and report.command_age_ms is None and not report.authenticated
-    assert report.reading == radio.RangeField(0, 500, 294)
+    assert report.has_range and report.command_age_ms is None and not report.authenticated
+    assert report.reading == radio.RangeField(0, 500, 294) and report.battery_mv is None
     board.range_reading(0.6, 0)  # no pulse: reported too, counted lost by the board
     rf = board_report(board, 0.61)
     assert radio.Telemetry.decode(rf).reading == radio.RangeField(1, 600, 0)
@@ -71,10 +77,15 @@ def test_the_boards_range_report_is_protocol_mds_layout_and_decodes():
         bad[bit // 8] ^= 1 << (bit % 8)
         with pytest.raises(radio.FrameError, match="telemetry: "):
             radio.Telemetry.decode(bytes(bad))
-    v1 = radio.Telemetry.decode(protocol_report(1, 5, 6, 7, 0, 1, 0, 0, 0, 0))  # a board without the sensor
-    assert (v1.version, v1.board_ms, v1.last_seq, v1.link_up, v1.reading) == (1, 5, 6, True, None)
-    with pytest.raises(radio.FrameError, match="status bits"):  # a reading flag in a version 1 report
-        radio.Telemetry.decode(protocol_report(1, 5, 6, 7, 0, 0x08, 0, 0, 0, 0))
+    plain = radio.Telemetry.decode(protocol_report(5, 6, 7, 0, 1))  # a board without the sensor (the V2's)
+    assert (plain.board_ms, plain.last_seq, plain.link_up, plain.reading, plain.has_range) == (5, 6, True, None, False)
+    with pytest.raises(radio.FrameError, match="status bits"):  # a reading flag without a range section
+        radio.Telemetry.decode(protocol_report(5, 6, 7, 0, 0x08))
+    unknown = bytearray(protocol_report(5, 6, 7, 0, 1))
+    unknown[17] = 0x04  # a section this host does not know: its length neither
+    unknown[-2:] = binascii.crc_hqx(bytes(unknown[:-2]), 0xFFFF).to_bytes(2, "big")
+    with pytest.raises(radio.FrameError, match="unknown sections 0x04"):
+        radio.Telemetry.decode(bytes(unknown))
 
 
 def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused():
@@ -87,24 +98,50 @@ def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused(
         board.receive(0.0, receive_frame("digimesh", rf, HOST, 0xFFFE, False))
 
     board.range_reading(0.1, 1470)
-    assert radio.Telemetry.decode(board_report(board, 0.1)).version == 2  # no session yet: open, not flown on
+    assert not radio.Telemetry.decode(board_report(board, 0.1)).authenticated  # no session yet: open, not flown on
     to_board(host.start())
     to_board(host.answer(board_report(board, 0.2)))
     assert host.answer(board_report(board, 0.3)) is None and host.ready
     board.range_reading(0.4, 1470)
     rf = board_report(board, 0.4)
-    assert rf == protocol_report(3, 400, 0, 0, 0, 0x08, 0xFFFF, 1, 400, 1470, host.session)
+    assert rf == protocol_report(400, 0, 0, 0, 0x08, (0xFFFF, 1, 400, 1470), session=host.session)
     report = radio.Telemetry.decode(rf, host)
     assert report.authenticated and report.reading.width_us == 1470
     with pytest.raises(radio.FrameError, match="no session to check it"):
         radio.Telemetry.decode(rf)
-    forged = protocol_report(2, 400, 0, 0, 0, 0x08, 0xFFFF, 2, 400, 0)  # anyone can make a version 2 report
+    forged = protocol_report(400, 0, 0, 0, 0x08, (0xFFFF, 2, 400, 0))  # anyone can make an open report
     assert not radio.Telemetry.decode(forged, host).authenticated  # decoded, but the bridge does not fly on it
     other = radio.HostSession(bytes(16))
     other.session = host.session
     with pytest.raises(radio.FrameError, match="MAC does not verify"):
         radio.Telemetry.decode(rf[:-8] + radio.siphash24(bytes(16), rf[:-8] + host.session.to_bytes(8, "big"))
                                .to_bytes(8, "little"), host)
+
+
+def test_a_keyed_v2_report_carries_its_battery_under_the_mac_and_a_forged_voltage_is_refused():
+    """The V2 (no range sensor) with a key: every report in a session carries the MAC, the battery section
+    under it; a voltage changed in flight, or a report made with another key, does not verify, and an open
+    report's voltage is not authenticated (the radio bridge uses none of it)."""
+    from blimp_core.hw.xbee_link import receive_frame
+
+    board = Board(u_max=1000, telemetry=True, host64=HOST, key=KEY, boot_id=9)
+    host = radio.HostSession(KEY)
+    board.battery_reading(7412)
+    board.receive(0.0, receive_frame("digimesh", host.start(), HOST, 0xFFFE, False))
+    board.receive(0.1, receive_frame("digimesh", host.answer(board_report(board, 0.1)), HOST, 0xFFFE, False))
+    assert host.answer(board_report(board, 0.2)) is None and host.ready
+    board.receive(0.3, receive_frame("digimesh", host.command(3, True, False, (0, 0, 0, 0)), HOST, 0xFFFE, False))
+    rf = board_report(board, 0.3)
+    assert rf == protocol_report(300, 3, 1, 0, 0x03, battery_mv=7412, session=host.session)
+    report = radio.Telemetry.decode(rf, host)
+    assert report.authenticated and report.battery_mv == 7412 and not report.has_range
+    forged = bytearray(rf)
+    forged[18:20] = (8400).to_bytes(2, "big")  # a full pack, said by someone else
+    forged[20:22] = binascii.crc_hqx(bytes(forged[:20]), 0xFFFF).to_bytes(2, "big")  # the CRC made good too
+    with pytest.raises(radio.FrameError, match="MAC does not verify"):
+        radio.Telemetry.decode(bytes(forged), host)
+    open_report = protocol_report(300, 3, 1, 0, 0x03, battery_mv=8400)
+    assert not radio.Telemetry.decode(open_report, host).authenticated
 
 
 def test_a_pulse_becomes_an_altitude_or_a_reading_not_to_fly_on():

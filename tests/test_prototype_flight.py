@@ -70,7 +70,7 @@ def test_altitude_1_to_3_through_the_ultrasonic_path_fly_the_twin_exactly(tmp_pa
                                                        else [])
         runs[name] = start_sim(tmp_path / name, *sets)
     attacker = runs["altitude-1"][1].session("deploy/sim-prototype.toml")
-    forged = receive_frame("digimesh", protocol_report(2, 1, 0, 0, 0, 0x08, 0xFFFF, 10**6, 1, 0), 0x0013A20040B1A2C3,
+    forged = receive_frame("digimesh", protocol_report(1, 0, 0, 0, 0x08, (0xFFFF, 10**6, 1, 0)), 0x0013A20040B1A2C3,
                            0xFFFE, False)
     stop = threading.Event()
 
@@ -98,7 +98,7 @@ def test_altitude_1_to_3_through_the_ultrasonic_path_fly_the_twin_exactly(tmp_pa
         assert scenarios.settled_error(spec, twin) <= SETTLED
         events = radio_events(run)
         assert events["range_readings"] >= len(twin) and "range_lost" not in events
-    assert radio_events(runs["altitude-1"][2])["range_unauthenticated"] >= 1  # the forgeries came, refused
+    assert radio_events(runs["altitude-1"][2])["telemetry_unauthenticated"] >= 1  # the forgeries came, refused
 
 
 def test_lost_and_out_of_range_readings_are_not_flown_on_and_no_telemetry_zeroes_the_motors(tmp_path):

@@ -194,6 +194,7 @@ def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
                                 "= the blimp's SH/SL and the blimp's DH/DL = this one's"))
             if deployment["vehicle"]["sensing"] == "ultrasonic":
                 checks.append(check_ranges(deployment, reports, lambda: wait(lambda: False, LISTEN)))
+            checks.append(check_battery(deployment, reports))
             return checks
         for i, command in enumerate((b"HV", b"VR", b"AP", b"EE")):
             link.send(radio.api_frame(bytes((radio.AT_COMMAND, i + 1)) + command, mode.escaped))
@@ -232,9 +233,37 @@ def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
                             "(both modules on the same channel and PAN ID)"))
         if deployment["vehicle"]["sensing"] == "ultrasonic":
             checks.append(check_ranges(deployment, reports, lambda: wait(lambda: False, LISTEN)))
+        else:
+            wait(lambda: bool(reports), 1.0)
+        checks.append(check_battery(deployment, reports))
         return checks
     finally:
         link.stop()
+
+
+def check_battery(deployment, reports: list[bytes]) -> Check:
+    """The battery, as the board's last report with a battery section says (read without opening a
+    session: with a key it is shown unauthenticated), against [battery]'s thresholds."""
+    from blimp_core.gnc.battery import BatteryConfig
+
+    mv, keyed = None, False
+    for rf in reports:
+        try:
+            report = radio.Telemetry.decode(rf, verify=False)
+        except radio.FrameError:
+            continue
+        if report.battery_mv is not None:
+            mv, keyed = report.battery_mv, bool(report.sections & radio.SECTION_MAC)
+    if mv is None:  # a blimp can fly without it, but no battery failsafe will land it
+        return Check(True, "battery", "not measured: no report with a battery section" if reports else
+                     "not measured: no telemetry to read it from", "fit the divider of firmware/README.md (pins) "
+                     "and flash the image with BLIMP_BATTERY = 1, or nothing lands the blimp on a flat battery",
+                     warn=True)
+    config = BatteryConfig.from_section(deployment["battery"], deployment["vehicle"]["model"])
+    per_cell = mv / 1000.0 / config.cells
+    level = "critical" if per_cell < config.critical else "low" if per_cell < config.low else "ok"
+    return Check(level == "ok", "battery", f"{mv / 1000.0:.2f} V, {per_cell:.2f} V per cell of {config.cells}: {level}"
+                 + (" (its MAC unchecked: doctor opens no radio session)" if keyed else ""), f"charge the battery: below {config.low:g} V per cell the blimp lands ([battery] low)")
 
 
 def check_ranges(deployment, reports: list[bytes], listen) -> Check:

@@ -181,6 +181,12 @@ def cmd_doctor(args) -> int:
     return run_doctor(args.config, args.set, args.host)
 
 
+def cmd_preflight(args) -> int:
+    from apps.cli.preflight import run_preflight
+
+    return run_preflight(args.config, args.set, args.host)
+
+
 def cmd_radio(args) -> int:
     """blimp radio provision: a new radio key for the blimp of a deployment, and how to flash it."""
     import os
@@ -605,6 +611,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--host", help="check the certificates of this host's processes only (a multi-host deployment)")
     _with_config(p, "deploy/lab.toml")
     p.set_defaults(func=cmd_doctor)
+    p = sub.add_parser("preflight", help="before a real flight: the fence around the mission, the failsafes' "
+                                         "settings, every doctor check, then what the operator must confirm")
+    p.add_argument("--host", help="check the certificates of this host's processes only (a multi-host deployment)")
+    _with_config(p, "deploy/lab.toml")
+    p.set_defaults(func=cmd_preflight)
     p = sub.add_parser("bench", help="run the benchmarks (bench/) into runs/bench-<time>/ (or --out), print the table")
     p.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")
     p.add_argument("--table", action="store_true", help="only print the table of the saved figures "

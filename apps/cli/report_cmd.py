@@ -319,7 +319,8 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
     states = logs[topics.STATE]
     flown = (f"{progress.get('mission', '?')}: {progress.get('state', '?')}"
              + (f" ({progress['message']})" if progress.get("message") else "")
-             + (", completed" if progress.get("completed") else "")
+             + (", completed" if progress.get("completed") and not progress.get("message", "").startswith("landed")
+                else ", ended" if progress.get("completed") else "")
              + (f", flown last by {progress['flying']}" if progress.get("flying") else "")
              if progress else "no mission (no mission-<v>.json: not run by the sequencer)")
     facts = [("mission", flown),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from apps.cli.operator_link import OperatorLink
 from blimp_core.base import topics
 from blimp_core.base.config import Deployment
-from blimp_core.base.messages import DecodeError, Health, MissionStatus, ProcessStatus, attack_counts
+from blimp_core.base.messages import Battery, DecodeError, Health, MissionStatus, ProcessStatus, attack_counts
 
 COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "misses", "rejected", "attacks",
            "uptime_s")
@@ -13,7 +13,8 @@ COLUMNS = ("vehicle", "node", "alive", "state", "pid", "restarts", "rate_hz", "m
 
 def collect(deployment: Deployment, timeout: float = 1.0, flights: dict | None = None) -> list[dict]:
     """One row per node: union of live tokens, health replies and the launcher's process table; and into
-    `flights`, each vehicle's last mission status (its sequencer's: who flies, which failsafes hold)."""
+    `flights`, by vehicle, the last sample of each output its node serves (topics.SERVED_BY: the mission's
+    status, who flies and which failsafes hold; the battery)."""
     link = OperatorLink(deployment)  # NoStack when nothing answers
     rows: dict[tuple[str, str], dict] = {}
 
@@ -60,22 +61,32 @@ def collect(deployment: Deployment, timeout: float = 1.0, flights: dict | None =
                 r["alive"] = "yes"  # it answered: this session reached the stack through it
             if r["pid"] == "-" and proc.pid:
                 r["pid"] = proc.pid
-        if flights is not None:
-            for reply in link.get(topics.of_every_vehicle(topics.MISSION_STATUS), timeout=timeout):
+        for topic in topics.SERVED_BY if flights is not None else ():
+            for reply in link.get(topics.of_every_vehicle(topic), timeout=timeout):
                 try:
-                    flights[reply.key.split("/")[-3]] = MissionStatus.decode(reply.payload)
-                except (DecodeError, AttributeError, TypeError):
+                    vehicle = reply.key.split("/")[-1 - topic.count("/") - 1]
+                    flights.setdefault(vehicle, {})[topic] = topics.schema(topic).decode(reply.payload)
+                except (DecodeError, AttributeError, TypeError, IndexError):
                     continue
     finally:
         link.close()
     return [rows[k] for k in sorted(rows)]
 
 
-def flight_line(vehicle: str, status: MissionStatus) -> str:
-    """One vehicle's flight in a line: the mission's state, who flies it, the set-point failsafes."""
-    what = f"{status.state} {status.message}".strip()
-    held = status.triggers.replace(",", ", ") or "none"
-    return f"{vehicle}: {what}; flown by {status.flying}; set-point failsafes: {held}"
+def flight_line(vehicle: str, served: dict) -> str:
+    """One vehicle's flight in a line: the mission's state, who flies it, the set-point failsafes, the
+    battery."""
+    parts = []
+    status: MissionStatus | None = served.get(topics.MISSION_STATUS)
+    if status is not None:
+        held = status.triggers.replace(",", ", ") or "none"
+        parts.append(f"{f'{status.state} {status.message}'.strip()}; flown by {status.flying}; set-point "
+                     f"failsafes: {held}")
+    battery: Battery | None = served.get(topics.BATTERY)
+    if battery is not None:
+        parts.append(f"battery {battery.filtered:.2f} V ({battery.per_cell:.2f} V per cell of {battery.cells}), "
+                     f"{battery.level}")
+    return f"{vehicle}: {'; '.join(parts)}"
 
 
 def attacks(events: dict) -> str:

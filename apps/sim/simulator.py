@@ -12,7 +12,8 @@ from pathlib import Path
 
 import rerun as rr
 
-from apps.sim.vehicle import Vehicle, answered, apply_faults, frames_rejected, has_answer, inside, range_reading
+from apps.sim.vehicle import Vehicle, answered, apply_faults, battery_step, frames_rejected, has_answer, inside, \
+    range_reading
 from blimp_core.base import topics
 from blimp_core.base.config import loop_delay_steps
 from blimp_core.base.messages import Clock, Pose, Truth
@@ -176,9 +177,8 @@ class Simulator:
             for done in [seq for seq in v.resent if seq < k - 100]:
                 del v.resent[done]
             v.sent.pop(due - 101, None)  # the window of steps whose pose may still be sent again
-            motors = v.firmware.motors(t)
-            v.rows[-1].extend(repr(m) for m in motors)
-            v.truth = v.plant.step(self.period, motors)
+            v.rows[-1].extend(repr(m) for m in v.firmware.motors(t))  # what the board drives
+            v.truth = v.plant.step(self.period, battery_step(v, k, self.period, t))  # what they give at the pack's voltage
             v.pending = v.mocap.sample(v.truth)
         node.events["board_refused"] = sum(node.events[f"{v.name}_frames_rejected"] for v in self.vehicles)  # attacks
         self.figures.steps = k + 1

@@ -16,6 +16,7 @@ from blimp_core.hw import natnet
 from blimp_core.hw.board import Board
 from blimp_core.hw.rangefinder import MAX_INCHES, US_PER_INCH, pulse_width_us
 from blimp_core.hw.xbee_link import HOST16, HOST64, XBeeLink, command_of, handshake_of
+from blimp_core.models.battery import PackError, pack_from
 from blimp_core.models.disturbances import Disturbances, parse_disturbances
 from blimp_core.models.nominal import AltitudeOnlyPlant, NominalPlant3D
 from blimp_core.models.params import ALTITUDE_SETS, DelaySpec, plant_params
@@ -57,11 +58,19 @@ class Vehicle:
         self.ultrasonic_lost = windows(cfg, "ultrasonic_lost")
         self.ultrasonic_out_of_range = windows(cfg, "ultrasonic_out_of_range")
         self.telemetry_outages = windows(cfg, "telemetry_outages")
+        try:  # the simulated pack: its voltage on the board's ADC, the thrust falling with it
+            self.pack = pack_from(cfg["battery"], node.deployment["vehicle"]["model"])
+        except PackError as err:
+            raise SystemExit(f"error: {err}") from None
         self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
                               family="802.15.4" if cfg["board_xbee"].startswith("802") else "digimesh",
                               host64=0 if cfg["board_xbee"] == "802.15.4-16" else HOST64,
                               host16=HOST16 if cfg["board_xbee"] == "802.15.4-16" else 0xFFFE,
-                              telemetry=(cfg["radio"] == "serial" and cfg["telemetry"]) or self.ultrasonic,
+                              telemetry=(cfg["radio"] == "serial" and cfg["telemetry"]) or self.ultrasonic
+                              or self.pack is not None,
+                              # a report at most every 20 ms, as the V2's firmware, when it carries the battery only
+                              telemetry_period=0.02 if self.pack is not None and cfg["radio"] == "zenoh"
+                              and not self.ultrasonic else 0.0,
                               key=self.key, ultrasonic=self.ultrasonic,
                               boot_id=int.from_bytes(os.urandom(4), "big"))  # never the same twice
         self.radio = XBeeLink(host_escaped=host_escaped, board_form=cfg["board_xbee"],
@@ -209,6 +218,27 @@ def range_reading(v: Vehicle, k: int, t: float) -> bool:
             if not lost:
                 v.rx_out.put(reply, answers=k)
     return not lost
+
+
+BATTERY_PERIOD = 0.1  # s between the board's battery measurements (its hardware layers: every 100 ms)
+
+
+def battery_step(v: Vehicle, k: int, period: float, t: float) -> tuple[float, float, float, float]:
+    """The pack through one step at the board's duties: its voltage on the board's ADC every BATTERY_PERIOD,
+    the thrust the motors give at it; the board's report of it goes back on blimp/<v>/radio/rx over [sim]
+    radio = "zenoh" (the emulated serial line sends its own). The motors' commands, scaled."""
+    motors = v.firmware.motors(t)
+    if v.pack is None:
+        return motors
+    if k % max(1, round(BATTERY_PERIOD / period)) == 0:
+        v.firmware.battery_reading(v.pack.voltage * 1000.0)
+    factor = v.pack.thrust_factor
+    v.pack.step(period, [d.duty for d in v.firmware.drives(t)])
+    if v.board is None and not v.ultrasonic and not inside(v.telemetry_outages, t):
+        while out := v.firmware.take_output(t):
+            for reply in v.radio.to_host(out):
+                v.rx_out.put(reply)
+    return tuple(m * factor for m in motors)
 
 
 def apply_faults(v: Vehicle, t: float, log: list[dict]) -> None:

@@ -90,7 +90,7 @@ class Key:
 _TYPE_WORDS = {str: "strings", float: "numbers", int: "integers", bool: "booleans"}
 # the per-vehicle outputs a run can log sample by sample ([recording] samples)
 SAMPLE_OUTPUTS = (topics.POSE, topics.RANGE, topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR,
-                  topics.MOTORS, topics.FAILSAFE, topics.MISSION_STATUS, topics.RADIO_STATUS)
+                  topics.MOTORS, topics.FAILSAFE, topics.BATTERY, topics.MISSION_STATUS, topics.RADIO_STATUS)
 
 # ---------------------------------------------------------------- the sections
 
@@ -127,11 +127,11 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True),
         "viewer": Key(str, "", doc="gRPC URL of a Rerun viewer to stream to, e.g. rerun+http://127.0.0.1:9876/proxy"),
         "merge": Key(bool, True, doc="merge the per-process .rrd files into recording.rrd at stop"),
-        "samples": Key(list, list(SAMPLE_OUTPUTS[:8]),
+        "samples": Key(list, list(SAMPLE_OUTPUTS[:9]),
                        item=str, choices=SAMPLE_OUTPUTS,
                        doc="outputs whose every sample is also written to <run>/samples/ (blimp replay reads "
-                       "pose, the commands and failsafe; blimp report state, setpoint, the commands, motors "
-                       "and failsafe); [] for none"),
+                       "pose, the commands and failsafe; blimp report state, setpoint, the commands, motors, "
+                       "failsafe and battery); [] for none"),
         "scalar_rate": Key(float, 100.0, lo=0.0, hi=10000.0, doc="Hz: scalars recorded at most this often per "
                            "series (0: every sample); the thesis figures need no more than the 100 Hz loop"),
         "live_rate": Key(float, 5.0, lo=0.0, hi=10000.0, doc="Hz: scalars and poses streamed to the viewer "
@@ -244,6 +244,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "outlier_rate": Key(float, 0.0, lo=0.0, hi=1.0, doc="share of mocap frames displaced (false detections)"),
         "outlier_distance": Key(float, 0.5, lo=0.0, hi=10.0, doc="m, how far a false detection is displaced"),
         "disturbance": Key(dict, {}, doc="channels of blimp_core/models/disturbances.py, for every vehicle"),
+        "battery": Key(dict, {}, doc="the simulated pack (blimp_core/models/battery.py): {capacity = Ah, charge "
+                       "= 0..1, cells, resistance = ohm, idle = A, motor = A at full duty}; its voltage sags "
+                       "and the thrust falls with it, and the board reports it; {}: an ideal supply, no battery"),
     },
     "mocap_bridge": {
         "source": Key(str, "sim", choices=("sim", "natnet"), doc="sim: the simulator's blimp/<v>/sim/mocap; "
@@ -320,6 +323,15 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_window": Key(float, 6.0, lo=0.5, hi=120.0, doc="s, the window of the d_z polynomial (3.5.1)"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
+    },
+    "battery": {  # blimp_core/gnc/battery.py, run by the radio bridge on the board's telemetry
+        "cells": Key(int, 0, lo=0, hi=12, doc="cells in series; 0: the vehicle's (the V2's 2S, the Fio's 1S)"),
+        "low": Key(float, 3.5, lo=2.5, hi=4.5, doc="V per cell, filtered, under load: below it for hold s, "
+                   "the blimp lands (the operator may take over again)"),
+        "critical": Key(float, 3.3, lo=2.5, hi=4.5, doc="V per cell: below it for hold s, the blimp lands and "
+                        "takes no request but a landing, an abort or an estop"),
+        "hold": Key(float, 3.0, lo=0.0, hi=60.0, doc="s a threshold must hold before its level acts"),
+        "filter": Key(float, 1.0, lo=0.01, hi=60.0, doc="s, the time constant of the voltage's low-pass"),
     },
     "failsafe": {  # blimp_core/gnc/failsafe.py: the state machine, run by the radio bridge
         "mocap_timeout": Key(float, 0.25, lo=0.0, hi=10.0, doc="s: commands from a pose older than this (the "

@@ -466,6 +466,22 @@ class RadioStatus(Sample):
     rejected: int = count()
 
 
+BATTERY_LEVELS = ("ok", "low", "critical")  # blimp_core/gnc/battery.py
+
+
+@dataclass(frozen=True)
+class Battery(Sample):
+    """blimp/<v>/battery: the board's battery, from its telemetry (stamp: when the board measured it, on
+    this host's clock); the level the sequencer's guard acts on once its threshold has held."""
+
+    voltage: float = real(0.0, 100.0)  # V, as measured
+    filtered: float = real(0.0, 100.0)  # V
+    per_cell: float = real(0.0, 10.0)  # V
+    cells: int = integer(1, 12)
+    level: str = text(16, BATTERY_LEVELS)
+    since: float = real(-1.0, 1e9)  # when the level was reached (-1: ok)
+
+
 FAILSAFE_MODES = ("armed", "hold", "zero", "latched")  # blimp_core/gnc/failsafe.py
 
 
@@ -608,6 +624,6 @@ class ProcessStatus(Sample):
 
 # Every schema (which topic carries which: blimp_core/base/topics.py)
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
-    Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, FailsafeStatus,
+    Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, Battery, FailsafeStatus,
     FaultCommand, MissionStatus, MissionCommand, Answer, Health, Clock, Truth, ProcessStatus,
 )

@@ -63,12 +63,14 @@ ORDER = (
     Rule("mocap_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
     Rule("estimator_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
     Rule("command_stale", "radio bridge", "the last command held for hold_time, then motors zero"),
-    Rule("radio_link_lost", "radio bridge (and the board's link timeout)", "motors zero"),
+    Rule("radio_link_lost", "radio bridge (and the board's link timeout)", "the last command held for hold_time, "
+         "then motors zero; no frame reaches the board: its link timeout zeroes them within 0.3 s"),
     Rule("node_lost", "radio bridge", "the last command held for hold_time, then motors zero"),
     Rule("hard_fence", "sequencer", "[fence] hard_action: land inside the fence, or motors zero; latched until "
          "blimp mission arm"),
-    Rule("battery_critical", "sequencer", "land at once, inside the fence"),
-    Rule("battery_low", "sequencer", "land, inside the fence"),
+    Rule("battery_critical", "sequencer", "land inside the fence; no request but a landing, an abort or an estop "
+         "taken"),
+    Rule("battery_low", "sequencer", "land inside the fence, once: the operator may take over again"),
     Rule("soft_fence", "sequencer", "return inside: Q held at the nearest point where the hull fits, whatever flew"),
     Rule("gamepad_lost", "sequencer", "flown by the gamepad: hold where the blimp is; otherwise a warning"),
 )

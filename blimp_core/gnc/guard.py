@@ -8,8 +8,9 @@ sequencer, and hands on its reference changed as the strongest active trigger sa
   hard_fence        the hull more than [fence] hard_margin beyond the walls: land inside the fence, or
                     motors zero ([fence] hard_action); latched: no operator request but a landing, an
                     abort or an estop is taken until `arm`
-  battery_critical  land at once (a landing under way goes on)
-  battery_low       land
+  battery_critical  land (a landing under way goes on); no operator request but a landing, an abort or an
+                    estop is taken
+  battery_low       land, once: the operator may take over again (their request is the newest act)
   soft_fence        the hull beyond the walls: return, Q held at a point RETURN_CLEARANCE inside where
                     the hull fits (chosen at the onset), until the hull is RETURN_CLEARANCE inside; then
                     whatever flew before flies again
@@ -27,7 +28,11 @@ from blimp_core.gnc.fence import Fence
 from blimp_core.gnc.mission import Reference, Sequencer
 
 RETURN_CLEARANCE = 0.02  # m inside the walls the return aims for, and that ends it
-BATTERY_LEVELS = ("ok", "low", "critical")
+# s after its stamp that a battery level acts, at the first state that late: the level comes on its own
+# topic, beside the states, so it is tied to a state by time, not by when it arrived. In a lockstep
+# simulation ten steps of frames have gone round through the radio bridge by then, so it has come, whichever
+# way the bus routed it, and a flight is the same each run; on the wall clock it adds 0.1 s to the 3 s hold
+BATTERY_LAG = 0.1
 LANDED_BY = {"operator": "operator", "hard": "fence", "battery": "battery"}  # a landing's why -> who flies it
 
 
@@ -43,16 +48,28 @@ class Guard:
     latched: str | None = None  # the trigger that latched (hard_fence) until arm()
     active: tuple[str, ...] = ()
     flying: str = "nobody"
+    flown_last: str = "nobody"  # who flew last (the landing's asker, once landed)
     _return_to: tuple[float, float, float] | None = None
+    _battery_acted: str = "ok"  # the battery level a landing was begun for
+    _battery_pending: list = field(default_factory=list)  # (stamp, level) not yet acting (BATTERY_LAG)
     events: list[tuple[float, str]] = field(default_factory=list)  # (t, what the guard did), for the log
 
     # ------------------------------------------------ what it is told
 
+    def on_battery(self, stamp: float, level: str) -> None:
+        """The battery's level at `stamp` (the radio bridge's monitor): it acts from the first state
+        BATTERY_LAG later."""
+        self._battery_pending.append((stamp, level))
+
     def operator(self, command: str) -> str | None:
         """Why the operator's request must not be taken now (None: take it)."""
-        if self.latched and command not in ("land", "abort", "estop"):
+        if command in ("land", "abort", "estop"):
+            return None
+        if self.latched:
             return (f"latched by the {self.latched.replace('_', ' ')}: blimp mission arm once the hull is back "
                     "inside, then the request")
+        if self.battery == "critical":
+            return "the battery is critical: the blimp is landing (charge it, then start again)"
         return None
 
     def arm(self, t: float, q, psi: float) -> str | None:
@@ -68,6 +85,8 @@ class Guard:
 
     def step(self, t: float, q, psi: float, q_rate=(0.0, 0.0)) -> Reference:
         seq, fence = self.sequencer, self.fence
+        while self._battery_pending and self._battery_pending[0][0] <= t - BATTERY_LAG:
+            self.battery = self._battery_pending.pop(0)[1]
         flying_before = seq.target is not None  # taking off, flying, holding, landing
         active = set()
         if fence is not None and flying_before:
@@ -89,8 +108,18 @@ class Guard:
                 self.events.append((t, "hard fence: motors zero, latched"))
             else:
                 self._land(t, q, "hard fence")
-        elif first in ("battery_critical", "battery_low") and seq.state != "land":
-            self._land(t, q, f"battery {self.battery}")
+        elif first in ("battery_critical", "battery_low") and self._battery_acted != self.battery:
+            self._battery_acted = self.battery  # once per level: after a low landing the operator may fly on
+            if seq.state != "land":
+                self._land(t, q, f"battery {self.battery}")
+        ref = self._reference(t, q, psi, q_rate, active)
+        if self.flying != "nobody":
+            self.flown_last = self.flying
+        return ref
+
+    def _reference(self, t: float, q, psi: float, q_rate, active: set) -> Reference:
+        """The sequencer's reference at t, as the active triggers change it (who flies it in `flying`)."""
+        seq, fence = self.sequencer, self.fence
         ref = seq.step(t, q, psi, q_rate)
         if ref.mode == "off":
             self._return_to = None

@@ -59,6 +59,10 @@ class _Stats(ctypes.Structure):
                 ("sessions", ctypes.c_uint32), ("readings", ctypes.c_uint32), ("readings_lost", ctypes.c_uint32)]
 
 
+# each ctypes copy of a C struct, with the core's function that gives the C size (a test holds them equal)
+STRUCTS = {"bb_config_size": _Config, "bb_stats_size": _Stats, "bb_command_size": _Command, "bb_drive_size": _Drive}
+
+
 def library_path() -> Path:
     """The host build of the core, made now if it is not there yet."""
     digest = hashlib.sha256()
@@ -117,6 +121,10 @@ def core() -> ctypes.CDLL:
         lib.bb_session_tag.restype = ctypes.c_uint32
         lib.bb_range_reading.argtypes = (ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint16)
         lib.bb_range_reading.restype = None
+        lib.bb_battery_reading.argtypes = (ctypes.c_void_p, ctypes.c_uint16)
+        lib.bb_battery_reading.restype = None
+        for name in ("bb_config_size", "bb_stats_size", "bb_command_size", "bb_drive_size"):
+            getattr(lib, name).restype = ctypes.c_size_t
         _lib = lib
     return _lib
 
@@ -162,7 +170,7 @@ class Board:
         """key: this blimp's 16-byte radio key; with one, only authenticated commands of a session are
         taken (firmware/PROTOCOL.md 3.2). boot_id: never the same twice for one key (the boards count
         their boots), so no session repeats. ultrasonic: the prototype's range sensor is read (range_reading),
-        and telemetry carries its readings (version 2, 3 with a key)."""
+        and each report carries its range section (with a key and a session, every report its MAC)."""
         if link not in LINKS or family not in FAMILIES:
             raise ValueError(f"board link {link!r} / family {family!r}: expected one of {sorted(LINKS)} / "
                              f"{sorted(FAMILIES)}")
@@ -199,6 +207,11 @@ class Board:
         """The range sensor's pulse, `width_us` long (0: none came), for the ranging started at time t:
         what the Fio's hardware layer hands the core (firmware/avr/main.c)."""
         self.lib.bb_range_reading(self.state, millis(t), max(0, min(0xFFFF, int(width_us))))
+
+    def battery_reading(self, millivolts: float) -> None:
+        """The battery's voltage as the board's ADC and divider measured it (firmware/avr/main.c,
+        stm32f103/main.c): in every report from then on."""
+        self.lib.bb_battery_reading(self.state, max(0, min(0xFFFF, round(millivolts))))
 
     def take_output(self, t: float) -> bytes:
         """What the board writes to its XBee's UART now (a telemetry frame), or b""."""

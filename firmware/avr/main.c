@@ -10,6 +10,9 @@
  *   XBee UART:  PD0 RX, PD1 TX at BLIMP_BAUD (38400: 0.2 % off at 8 MHz with U2X; 57600 and 115200
  *               are 2.1 % and 3.5 % off, too much for a reliable link)
  *   EZ1 range:  PB0 (ICP1, D8) <- its PW pin; PB1 (D9) -> its RX pin (a reading every 100 ms)
+ *   battery:    ADC7 (A7) <- the 1S LiPo through 33k (to the cell) / 10k (to ground): 4.2 V -> 0.98 V,
+ *               against the internal 1.1 V reference (not AVcc: below ~3.5 V the regulator drops out and
+ *               AVcc would sink with the cell, reading it high); every 100 ms
  * Timer 1 counts microseconds (CTC at 1000) and gives the milliseconds; timers 0 and 2 make the PWM
  * (fast PWM, 8 MHz / 8 / 256 = 3.9 kHz).
  *
@@ -52,7 +55,16 @@
 #ifndef BLIMP_ULTRASONIC
 #define BLIMP_ULTRASONIC 1 /* the EZ1 on PB0/PB1 (0: no range sensor, telemetry version 1) */
 #endif
+#ifndef BLIMP_BATTERY
+#define BLIMP_BATTERY 1 /* the divider on ADC7 is fitted (0: none, no battery section in the reports) */
+#endif
+#ifndef BLIMP_VREF_MV
+#define BLIMP_VREF_MV 1100u /* the part's bandgap (1.0-1.2 V): measure it once and set it, README.md */
+#endif
+#define DIVIDER_TOTAL 43u /* kilohms, 33 + 10 */
+#define DIVIDER_LOW 10u
 #define RANGE_PERIOD_MS 100u /* 10 Hz, the thesis's rate (the EZ1 can range every 49 ms) */
+#define BATTERY_PERIOD_MS 100u
 /* BLIMP_KEY: the blimp's radio key as 16 comma-separated bytes (`make KEY=<key file>` defines it from the file);
    with it, only authenticated commands of a session are taken (PROTOCOL.md 3.2) */
 
@@ -174,6 +186,9 @@ static void init_hardware(void) {
     TCCR0B = (uint8_t)(1u << CS01);
     TCCR2A = (uint8_t)((1u << WGM21) | (1u << WGM20));
     TCCR2B = (uint8_t)(1u << CS21);
+    /* the ADC: ADC7 against the internal 1.1 V reference, clock / 64 = 125 kHz */
+    ADMUX = (uint8_t)((1u << REFS1) | (1u << REFS0) | 7u);
+    ADCSRA = (uint8_t)((BLIMP_BATTERY ? (1u << ADEN) : 0u) | (1u << ADPS2) | (1u << ADPS1));
     /* the XBee's UART: 8N1, double speed */
     UCSR0A = (uint8_t)(1u << U2X0);
     UBRR0 = (uint16_t)(F_CPU / (8UL * BLIMP_BAUD) - 1UL);
@@ -217,6 +232,20 @@ static void range_step(uint32_t *triggered, bool *ranging) {
     *ranging = true;
 }
 
+/* The battery: a conversion started every BATTERY_PERIOD_MS, its result in mV of the cell to the core. */
+static void battery_step(uint32_t *started, bool *converting) {
+    uint32_t now = millis();
+    if (*converting && !(ADCSRA & (1u << ADSC))) {
+        uint32_t raw = ADC;
+        bb_battery_reading(&board, (uint16_t)(raw * BLIMP_VREF_MV * DIVIDER_TOTAL / (1024u * DIVIDER_LOW)));
+        *converting = false;
+    }
+    if (*converting || (uint32_t)(now - *started) < BATTERY_PERIOD_MS) return;
+    *started = now;
+    ADCSRA = (uint8_t)(ADCSRA | (1u << ADSC));
+    *converting = true;
+}
+
 int main(void) {
     static bb_config config = {
         .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
@@ -232,10 +261,11 @@ int main(void) {
     init_hardware();
     bb_init(&board, &config);
     sei();
-    uint32_t triggered = 0;
-    bool ranging = false;
+    uint32_t triggered = 0, measured = 0;
+    bool ranging = false, converting = false;
     for (;;) {
         if (BLIMP_ULTRASONIC) range_step(&triggered, &ranging);
+        if (BLIMP_BATTERY) battery_step(&measured, &converting);
         while (rx_tail != rx_head) {
             uint8_t c = rx_byte[rx_tail];
             uint16_t at = rx_ms[rx_tail];

@@ -8,7 +8,7 @@ enum {
     RX64 = 0x80, RX16 = 0x81, RECEIVE_PACKET = 0x90,
     TX64 = 0x00, TRANSMIT_REQUEST = 0x10,
     AT_RESPONSE = 0x88, TX_STATUS_802154 = 0x89, MODEM_STATUS = 0x8A, TRANSMIT_STATUS = 0x8B,
-    MAGIC = 0x42, PAYLOAD_VERSION = 1, TELEMETRY_MAGIC = 0x54, TELEMETRY_VERSION = 1,
+    MAGIC = 0x42, PAYLOAD_VERSION = 1, TELEMETRY_MAGIC = 0x54, TELEMETRY_VERSION = 4,
 };
 
 static uint32_t be32(const uint8_t *p) {
@@ -105,6 +105,11 @@ void bb_init(bb_board *b, const bb_config *cfg) {
 }
 
 size_t bb_board_size(void) { return sizeof(bb_board); }
+
+size_t bb_config_size(void) { return sizeof(bb_config); }
+size_t bb_stats_size(void) { return sizeof(bb_stats); }
+size_t bb_command_size(void) { return sizeof(bb_command); }
+size_t bb_drive_size(void) { return sizeof(bb_drive); }
 
 const bb_stats *bb_get_stats(const bb_board *b) { return &b->stats; }
 
@@ -348,17 +353,18 @@ size_t bb_feed_bytes(bb_board *b, uint32_t now_ms, const uint8_t *data, size_t n
     return accepted;
 }
 
-/* The telemetry payload (PROTOCOL.md 4): 'T' | version | board ms u32 | last seq u32 | accepted u32 |
-   rejected u16 (saturating) | status (bit 0 link up, 1 armed, 2 estop, 3 a range reading) | CRC-16 (version
-   1); version 2 inserts, before the CRC, the command's age ms u16 | reading seq u32 | its ms u32 | its pulse
-   width us u16; version 3 (a board with a key, in a session) is version 2 and a MAC of the session. */
+/* The telemetry payload (PROTOCOL.md 4): 'T' | version 4 | board ms u32 | last seq u32 | accepted u32 |
+   rejected u16 (saturating) | status (bit 0 link up, 1 armed, 2 estop, 3 a range reading) | sections |
+   the sections the byte names, in its bit order (range: the command's age ms u16, reading seq u32, its ms
+   u32, its pulse width us u16; battery: mV u16) | CRC-16 | a MAC of the session when its bit is set (a
+   board with a key, in a session). A new field is a new section: its bit and its bytes, no new version. */
 static size_t telemetry_payload(const bb_board *b, uint32_t now_ms, uint8_t *p) {
     uint32_t rejected = 0;
     for (int i = 0; i < BB_REJECT_REASONS; i++) rejected += b->stats.rejected[i];
     bool range = b->cfg.ultrasonic;
-    bool mac = range && b->cfg.auth && b->have_session;
+    bool mac = b->cfg.auth && b->have_session;
     p[0] = TELEMETRY_MAGIC;
-    p[1] = (uint8_t)(mac ? 3u : range ? 2u : TELEMETRY_VERSION);
+    p[1] = TELEMETRY_VERSION;
     put32(p + 2, now_ms);
     put32(p + 6, b->last_seq);
     put32(p + 10, b->stats.accepted);
@@ -366,31 +372,43 @@ static size_t telemetry_payload(const bb_board *b, uint32_t now_ms, uint8_t *p) 
     p[15] = (uint8_t)(rejected > 0xFFFFu ? 0xFFu : rejected);
     p[16] = (uint8_t)((bb_link_up(b, now_ms) ? 1u : 0u) | ((b->command.flags & BB_FLAG_ARMED) ? 2u : 0u) |
                       ((b->command.flags & BB_FLAG_ESTOP) ? 4u : 0u) | (range && b->have_reading ? 8u : 0u));
-    size_t n = 17;
+    p[17] = (uint8_t)((range ? BB_SECTION_RANGE : 0u) | (b->have_battery ? BB_SECTION_BATTERY : 0u) |
+                      (mac ? BB_SECTION_MAC : 0u));
+    size_t n = BB_TELEMETRY_LEN - 2u;
     if (range) {
         /* how long ago the newest command was taken: the host's round trip without the board's wait */
         uint32_t age = b->have_valid ? (uint32_t)(now_ms - b->last_valid_ms) : 0xFFFFu;
-        p[17] = (uint8_t)((age > 0xFFFFu ? 0xFFFFu : age) >> 8);
-        p[18] = (uint8_t)(age > 0xFFFFu ? 0xFFu : age);
-        put32(p + 19, b->reading_seq);
-        put32(p + 23, b->reading_ms);
-        p[27] = (uint8_t)(b->reading_width_us >> 8);
-        p[28] = (uint8_t)b->reading_width_us;
-        n = 29;
+        p[n] = (uint8_t)((age > 0xFFFFu ? 0xFFFFu : age) >> 8);
+        p[n + 1] = (uint8_t)(age > 0xFFFFu ? 0xFFu : age);
+        put32(p + n + 2, b->reading_seq);
+        put32(p + n + 6, b->reading_ms);
+        p[n + 10] = (uint8_t)(b->reading_width_us >> 8);
+        p[n + 11] = (uint8_t)b->reading_width_us;
+        n += BB_RANGE_SECTION_LEN;
+    }
+    if (b->have_battery) {
+        p[n] = (uint8_t)(b->battery_mv >> 8);
+        p[n + 1] = (uint8_t)b->battery_mv;
+        n += BB_BATTERY_SECTION_LEN;
     }
     uint16_t crc = bb_crc16(p, n);
     p[n] = (uint8_t)(crc >> 8);
     p[n + 1] = (uint8_t)crc;
     n += 2;
-    if (mac) { /* SipHash over the 31 bytes and the whole session, as a command's: only the board makes it */
-        uint8_t buf[BB_RANGE_TELEMETRY_LEN + 8];
+    if (mac) { /* SipHash over the report and the whole session, as a command's: only the board makes it */
+        uint8_t buf[BB_TELEMETRY_MAX];
         memcpy(buf, p, n);
         put64(buf + n, b->session);
         uint64_t tag = bb_siphash24(b->cfg.key, buf, n + 8u);
         for (int i = 0; i < 8; i++) p[n + (size_t)i] = (uint8_t)(tag >> (8 * i));
-        n += 8;
+        n += BB_MAC_LEN;
     }
     return n;
+}
+
+void bb_battery_reading(bb_board *b, uint16_t millivolts) {
+    b->have_battery = true;
+    b->battery_mv = millivolts;
 }
 
 void bb_range_reading(bb_board *b, uint32_t sample_ms, uint16_t width_us) {
@@ -460,7 +478,7 @@ size_t bb_take_output(bb_board *b, uint32_t now_ms, uint8_t *dst, size_t cap) {
     if (b->out_len == 0 && (b->reading_due || (b->telemetry_due &&
         (!b->any_telemetry || b->cfg.telemetry_period_ms == 0 ||
          (uint32_t)(now_ms - b->last_telemetry_ms) >= b->cfg.telemetry_period_ms)))) {
-        uint8_t rf[BB_AUTH_TELEMETRY_LEN];
+        uint8_t rf[BB_TELEMETRY_MAX];
         queue_rf(b, rf, telemetry_payload(b, now_ms, rf));
         b->telemetry_due = b->reading_due = false;
         b->any_telemetry = true;

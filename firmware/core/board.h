@@ -21,10 +21,15 @@
 #define BB_HELLO_LEN 26u          /* the host's session request, for that challenge */
 #define BB_SESSION_LEN 26u        /* the board's confirmation */
 #define BB_KEY_LEN 16u            /* SipHash-2-4's key */
-#define BB_TELEMETRY_LEN 19u      /* the telemetry payload, version 1 (no range sensor) */
-#define BB_RANGE_TELEMETRY_LEN 31u /* version 2: with the range sensor's reading */
-#define BB_AUTH_TELEMETRY_LEN 39u /* version 3: version 2 and a MAC of the session (a board with a key) */
-#define BB_OUTPUT_CAP 64u         /* the largest frame the board sends (a version 3 telemetry transmit request) */
+#define BB_TELEMETRY_LEN 20u      /* the telemetry payload without a section (PROTOCOL.md 4) */
+#define BB_RANGE_SECTION_LEN 12u  /* its range section: the command's age, the reading */
+#define BB_BATTERY_SECTION_LEN 2u /* its battery section: the battery's mV */
+#define BB_MAC_LEN 8u             /* the MAC after the CRC, in a session of a board with a key */
+#define BB_TELEMETRY_MAX (BB_TELEMETRY_LEN + BB_RANGE_SECTION_LEN + BB_BATTERY_SECTION_LEN + BB_MAC_LEN)
+#define BB_SECTION_RANGE 0x01u    /* the sections byte: which sections follow it, in this bit order */
+#define BB_SECTION_BATTERY 0x02u
+#define BB_SECTION_MAC 0x80u      /* a MAC follows the CRC */
+#define BB_OUTPUT_CAP 64u         /* the largest frame the board sends (the longest report in a transmit request) */
 #define BB_US_PER_INCH 147u       /* the LV-MaxSonar-EZ1's pulse: 147 us per inch of range */
 
 /* What the XBee's UART carries (the module's AP setting). */
@@ -71,7 +76,7 @@ typedef struct {
     bool auth;                    /* take only authenticated commands (version 2) of a session */
     uint8_t key[BB_KEY_LEN];      /* this blimp's key (blimp radio provision) */
     uint32_t boot_id;             /* never the same twice (the boards count their boots): sessions unique */
-    bool ultrasonic;              /* a range sensor (the prototype's EZ1): telemetry version 2 (3 with a key) */
+    bool ultrasonic;              /* a range sensor (the prototype's EZ1): its section in every report */
 } bb_config;
 
 typedef struct {
@@ -106,6 +111,9 @@ typedef struct {
     bool have_reading, reading_due;
     uint32_t reading_seq, reading_ms;
     uint16_t reading_width_us;
+    /* the battery's newest measurement (bb_battery_reading) */
+    bool have_battery;
+    uint16_t battery_mv;
     /* telemetry */
     bool telemetry_due, any_telemetry;
     uint32_t last_telemetry_ms;
@@ -131,6 +139,9 @@ bool bb_link_up(const bb_board *b, uint32_t now_ms);
    started at sample_ms. Numbered (the first is 0) and sent in the next telemetry frame, at once, raw: the
    host converts, checks and counts (PROTOCOL.md 4.2). */
 void bb_range_reading(bb_board *b, uint32_t sample_ms, uint16_t width_us);
+/* The battery's voltage in mV, as the hardware layer measured it (its divider and ADC, README.md): from
+   then on in every report's battery section (PROTOCOL.md 4). */
+void bb_battery_reading(bb_board *b, uint16_t millivolts);
 /* A pulse's width in us between two captures of a timer counting `ticks_per_ms` 1-us ticks per
    millisecond (the Fio's Timer 1: CTC, 1000), each given as (millisecond, tick); 0xFFFF at most. */
 uint16_t bb_pulse_width_us(uint32_t rise_ms, uint16_t rise_tick, uint32_t fall_ms, uint16_t fall_tick,
@@ -141,6 +152,11 @@ bool bb_last_command(const bb_board *b, bb_command *out);
 bool bb_newest_seq(const bb_board *b, uint32_t *out);
 const bb_stats *bb_get_stats(const bb_board *b);
 size_t bb_board_size(void);
+/* The sizes of the structs a host copies (blimp_core/hw/board.py's ctypes; a test holds them equal). */
+size_t bb_config_size(void);
+size_t bb_stats_size(void);
+size_t bb_command_size(void);
+size_t bb_drive_size(void);
 
 /* Helpers, exposed for the tests and the hardware layers. */
 uint16_t bb_crc16(const uint8_t *data, size_t n); /* CRC-16/CCITT-FALSE */

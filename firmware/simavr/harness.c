@@ -1,11 +1,12 @@
 /* Runs the real Fio image (build/avr/blimp-fio.elf) in simavr, its UART 0 on a pseudo-terminal, paced
  * to the wall clock, and reports what the firmware sets on its motor pins.
  *
- *   blimp-avr-sim FIRMWARE.elf LINK_PATH [PULSE_US]
+ *   blimp-avr-sim FIRMWARE.elf LINK_PATH [PULSE_US [CELL_MV]]
  *
  * PULSE_US: an LV-MaxSonar-EZ1 on PB0 (ICP1) and PB1 (its RX): each time the firmware raises PB1 the
  * sensor answers with a pulse of PULSE_US microseconds on the capture input, 100 us later (147 us per
- * inch); 0 or none: no sensor (no pulse ever comes).
+ * inch); 0 or none: no sensor (no pulse ever comes). CELL_MV: the LiPo's voltage, through the board's
+ * 33k / 10k divider on ADC7 (avr/main.c): CELL_MV x 10 / 43 mV on the pin; none: 0 V.
  *
  * LINK_PATH becomes a symlink to the pty's slave (what the XBee's side opens). Standard output gets one
  * line per change of the PWM and direction registers, and one per burst of bytes taken from the pty:
@@ -25,6 +26,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include <avr_adc.h>
 #include <avr_ioport.h>
 #include <avr_timer.h>
 #include <avr_uart.h>
@@ -98,8 +100,8 @@ static uint64_t wall_ns(void) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 3 && argc != 4) {
-        fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [PULSE_US]\n", argv[0]);
+    if (argc < 3 || argc > 5) {
+        fprintf(stderr, "usage: %s FIRMWARE.elf LINK_PATH [PULSE_US [CELL_MV]]\n", argv[0]);
         return 2;
     }
     elf_firmware_t fw;
@@ -118,7 +120,9 @@ int main(int argc, char **argv) {
     avr_init(avr);
     avr_load_firmware(avr, &fw);
     sim = avr;
-    unsigned long pulse_us = argc == 4 ? strtoul(argv[3], NULL, 10) : 0;
+    unsigned long pulse_us = argc >= 4 ? strtoul(argv[3], NULL, 10) : 0;
+    unsigned long cell_mv = argc == 5 ? strtoul(argv[4], NULL, 10) : 0;
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC7), (uint32_t)(cell_mv * 10u / 43u));
     if (pulse_us) {
         pulse_cycles = (avr_cycle_count_t)pulse_us * (F_CPU / 1000000u);
         capture = avr_io_getirq(avr, AVR_IOCTL_TIMER_GETIRQ('1'), TIMER_IRQ_IN_ICP);

@@ -9,7 +9,10 @@
  *                core's duty counts go to CCRx as they are
  *   IN1:         M1..M4 on PC0..PC3; the board's 74HC04 gives IN2 = not IN1 (B.1.3), so a stopped
  *                motor is a zero duty, whatever its direction line says
- *   XBee USART1: PA9 TX, PA10 RX at BLIMP_BAUD (115200, BD = 7) */
+ *   XBee USART1: PA9 TX, PA10 RX at BLIMP_BAUD (115200, BD = 7)
+ *   battery:     PC4 (ADC12_IN14) <- the 7.4 V pack (2S LiPo, thesis B.1.1) through 20k (to the pack) /
+ *                10k (to ground): 8.4 V -> 2.8 V, against VDDA (3.3 V from the power conversion module,
+ *                steady however the pack sags); every 100 ms */
 #include <stdint.h>
 
 #include "../core/board.h"
@@ -33,6 +36,15 @@
 #ifndef BLIMP_LINK_TIMEOUT_MS
 #define BLIMP_LINK_TIMEOUT_MS 300
 #endif
+#ifndef BLIMP_BATTERY
+#define BLIMP_BATTERY 1 /* the divider on PC4 is fitted (0: none, no battery section in the reports) */
+#endif
+#ifndef BLIMP_VDDA_MV
+#define BLIMP_VDDA_MV 3300u
+#endif
+#define DIVIDER_TOTAL 30u /* kilohms, 20 + 10 */
+#define DIVIDER_LOW 10u
+#define BATTERY_PERIOD_MS 100u
 #define CPU_HZ 72000000u
 #define RX_SIZE 256u
 #define TX_SIZE 256u
@@ -96,6 +108,17 @@ static void init_hardware(void) {
     USART1_BRR = (CPU_HZ + BLIMP_BAUD / 2u) / BLIMP_BAUD;
     USART1_CR1 = USART_CR1_UE | USART_CR1_TE | USART_CR1_RE | USART_CR1_RXNEIE;
     NVIC_ISER1 = 1u << (USART1_IRQ - 32u);
+    /* ADC1: PC4 analog in (CRL nibble 4 = 0), clock 72 / 6 = 12 MHz, channel 14 sampled 239.5 cycles,
+       started by software; calibrated once */
+    RCC_CFGR |= RCC_CFGR_ADCPRE_DIV6;
+    RCC_APB2ENR |= RCC_APB2ENR_ADC1EN;
+    GPIO_CRL(GPIOC_BASE) &= ~0x000F0000u;
+    ADC1_SMPR1 = 7u << 12;
+    ADC1_SQR3 = 14u;
+    ADC1_CR2 = ADC_CR2_ADON | ADC_CR2_EXTTRIG | ADC_CR2_EXTSEL_SWSTART;
+    for (volatile uint32_t i = 0; i < 1000u; i++) { } /* t_stab, 1 us, before calibrating */
+    ADC1_CR2 |= ADC_CR2_CAL;
+    while (ADC1_CR2 & ADC_CR2_CAL) { }
     /* SysTick: the milliseconds */
     SYST_RVR = CPU_HZ / 1000u - 1u;
     SYST_CVR = 0u;
@@ -132,6 +155,19 @@ static uint32_t next_boot_id(void) {
     return count ^ (noise & 0xFFFF0000u);
 }
 
+/* The battery: a conversion started every BATTERY_PERIOD_MS, its result in mV of the pack to the core. */
+static void battery_step(uint32_t now, uint32_t *started, int *converting) {
+    if (*converting && (ADC1_SR & ADC_SR_EOC)) {
+        uint32_t raw = ADC1_DR & 0xFFFu; /* reading DR clears EOC */
+        bb_battery_reading(&board, (uint16_t)(raw * BLIMP_VDDA_MV * DIVIDER_TOTAL / (4096u * DIVIDER_LOW)));
+        *converting = 0;
+    }
+    if (*converting || (uint32_t)(now - *started) < BATTERY_PERIOD_MS) return;
+    *started = now;
+    ADC1_CR2 |= ADC_CR2_SWSTART;
+    *converting = 1;
+}
+
 int main(void) {
     static bb_config config = {
         .link = BLIMP_LINK, .family = BLIMP_FAMILY, .u_max = BLIMP_U_MAX,
@@ -146,12 +182,15 @@ int main(void) {
     uint8_t out[BB_OUTPUT_CAP * 2u];
     init_hardware();
     bb_init(&board, &config);
+    uint32_t measured = 0;
+    int converting = 0;
     for (;;) {
         while (rx_tail != rx_head) {
             bb_feed(&board, rx_ms[rx_tail], rx_byte[rx_tail]);
             rx_tail = (rx_tail + 1u) % RX_SIZE;
         }
         uint32_t now = ms;
+        if (BLIMP_BATTERY) battery_step(now, &measured, &converting);
         bb_drives(&board, now, drives);
         apply(drives);
         queue(out, bb_take_output(&board, now, out, sizeof out));

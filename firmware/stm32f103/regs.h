@@ -26,6 +26,8 @@
 #define RCC_APB2ENR_IOPAEN (1u << 2)
 #define RCC_APB2ENR_IOPCEN (1u << 4)
 #define RCC_APB2ENR_USART1EN (1u << 14)
+#define RCC_APB2ENR_ADC1EN (1u << 9)
+#define RCC_CFGR_ADCPRE_DIV6 (0x2u << 14)
 #define RCC_APB1ENR_TIM2EN (1u << 0)
 #define RCC_APB1ENR_BKPEN (1u << 27)
 #define RCC_APB1ENR_PWREN (1u << 28)
@@ -34,6 +36,20 @@
 #define PWR_CR REG(0x40007000u)
 #define PWR_CR_DBP (1u << 8)
 #define BKP_DR(n) REG(0x40006C00u + 4u * (uint32_t)(n)) /* DR1 at 0x04 */
+
+/* ADC1 (RM0008 11.12) */
+#define ADC1_BASE 0x40012400u
+#define ADC1_SR REG(ADC1_BASE + 0x00u)
+#define ADC1_CR2 REG(ADC1_BASE + 0x08u)
+#define ADC1_SMPR1 REG(ADC1_BASE + 0x0Cu)
+#define ADC1_SQR3 REG(ADC1_BASE + 0x34u)
+#define ADC1_DR REG(ADC1_BASE + 0x4Cu)
+#define ADC_SR_EOC (1u << 1)
+#define ADC_CR2_ADON (1u << 0)
+#define ADC_CR2_CAL (1u << 2)
+#define ADC_CR2_EXTSEL_SWSTART (0x7u << 17)
+#define ADC_CR2_EXTTRIG (1u << 20)
+#define ADC_CR2_SWSTART (1u << 22)
 
 /* Flash interface: two wait states at 72 MHz (RM0008 3.3.3) */
 #define FLASH_ACR REG(0x40022000u)

@@ -120,7 +120,8 @@ int main(void) {
     CHECK(e > n + 2); /* the Digi address has bytes to escape */
     CHECK(bb_feed_bytes(&b, 100, esc, e) == 1);
 
-    /* the range sensor: each reading goes out at once in a version 2 report, before any command too */
+    /* the range sensor: each reading goes out at once in a report with its range section, before any
+       command too */
     cfg.link = BB_API1;
     cfg.ultrasonic = true;
     cfg.telemetry_period_ms = 100;
@@ -128,21 +129,29 @@ int main(void) {
     CHECK(bb_take_output(&b, 10, out, sizeof out) == 0); /* nothing to say yet */
     bb_range_reading(&b, 20, 294); /* 2 inches */
     t = bb_take_output(&b, 21, out, sizeof out);
-    CHECK(t == 4 + 14 + BB_RANGE_TELEMETRY_LEN);
+    CHECK(t == 4 + 14 + BB_TELEMETRY_LEN + BB_RANGE_SECTION_LEN);
     const uint8_t *rf = out + 17;
-    CHECK(rf[0] == 0x54 && rf[1] == 2 && rf[16] == 0x08); /* a reading, no link */
-    CHECK(rf[17] == 0xFF && rf[18] == 0xFF); /* no command taken yet */
-    CHECK(rf[19] == 0 && rf[22] == 0 && rf[26] == 20 && rf[27] == 0x01 && rf[28] == 0x26); /* seq 0, 20 ms, 294 us */
-    CHECK(bb_crc16(rf, 29) == (uint16_t)((rf[29] << 8) | rf[30]));
+    CHECK(rf[0] == 0x54 && rf[1] == 4 && rf[16] == 0x08 && rf[17] == BB_SECTION_RANGE); /* a reading, no link */
+    CHECK(rf[18] == 0xFF && rf[19] == 0xFF); /* no command taken yet */
+    CHECK(rf[20] == 0 && rf[23] == 0 && rf[27] == 20 && rf[28] == 0x01 && rf[29] == 0x26); /* seq 0, 20 ms, 294 us */
+    CHECK(bb_crc16(rf, 30) == (uint16_t)((rf[30] << 8) | rf[31]));
     bb_range_reading(&b, 120, 0); /* no pulse came: sent too, counted lost */
     t = bb_take_output(&b, 121, out, sizeof out);
-    CHECK(t == 4 + 14 + BB_RANGE_TELEMETRY_LEN && rf[22] == 1 && rf[27] == 0 && rf[28] == 0);
+    CHECK(t == 4 + 14 + BB_TELEMETRY_LEN + BB_RANGE_SECTION_LEN && rf[23] == 1 && rf[28] == 0 && rf[29] == 0);
     CHECK(bb_get_stats(&b)->readings == 2 && bb_get_stats(&b)->readings_lost == 1);
     n = receive_frame(frame, HOST, 9, BB_FLAG_ARMED, m);
     CHECK(bb_feed_bytes(&b, 150, frame, n) == 1);
     bb_range_reading(&b, 220, 300);
     t = bb_take_output(&b, 230, out, sizeof out);
-    CHECK(rf[17] == 0 && rf[18] == 80 && rf[9] == 9); /* taken 80 ms before, seq 9 */
+    CHECK(rf[18] == 0 && rf[19] == 80 && rf[9] == 9); /* taken 80 ms before, seq 9 */
+
+    /* the battery: once measured, its section follows the range section in every report */
+    bb_battery_reading(&b, 3712);
+    bb_range_reading(&b, 320, 300);
+    t = bb_take_output(&b, 321, out, sizeof out);
+    CHECK(t == 4 + 14 + BB_TELEMETRY_LEN + BB_RANGE_SECTION_LEN + BB_BATTERY_SECTION_LEN);
+    CHECK(rf[17] == (BB_SECTION_RANGE | BB_SECTION_BATTERY) && rf[30] == 0x0E && rf[31] == 0x80); /* 3712 mV */
+    CHECK(bb_crc16(rf, 32) == (uint16_t)((rf[32] << 8) | rf[33]));
 
     /* the pulse's width across millisecond boundaries of Timer 1 (1000 ticks of 1 us per ms) */
     CHECK(bb_pulse_width_us(7, 900, 9, 100, 1000) == 1200);
