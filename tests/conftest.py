@@ -22,6 +22,22 @@ from blimp_core.base.messages import Answer, Health
 ROOT = Path(__file__).resolve().parents[1]
 
 
+FAST_TIER_SHARE = 0.2  # of a property test's examples in the fast tier (`pytest -m "not system"`)
+_tier = {"fast": False}
+
+
+def pytest_configure(config):
+    """The fast tier (`-m "not system"`) runs each property test on a share of its examples; the whole
+    suite, the full budget."""
+    _tier["fast"] = "not system" in (config.option.markexpr or "")
+
+
+def examples(n: int) -> int:
+    """A property test's budget of examples: n in the whole suite, FAST_TIER_SHARE of it in the fast tier.
+    Read when the test module is imported, after pytest_configure."""
+    return max(10, round(n * FAST_TIER_SHARE)) if _tier["fast"] else n
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

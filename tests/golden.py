@@ -98,7 +98,10 @@ def assert_same_flight(run_dir: Path, name: str) -> None:
     was = _record(name, now)
     if was is None:
         return
-    assert sorted(now["samples"]) == sorted(was["samples"]), "the flight's sample logs are not the recorded ones"
+    # every recorded log, and no other but empty ones (an output added since that this flight never put:
+    # the battery of a simulation without a pack)
+    assert sorted(k for k, v in now["samples"].items() if v["count"] or k in was["samples"]) == sorted(was["samples"]), \
+        "the flight's sample logs are not the recorded ones"
     same_libraries = now["versions"] == was["versions"]
     for log, figures in was["samples"].items():
         samples = _samples(run_dir / "samples" / log)

@@ -11,6 +11,7 @@ from digi.xbee.models.mode import OperatingMode
 from digi.xbee.packets.base import XBeePacket
 from digi.xbee.packets.common import ReceivePacket, TransmitPacket
 from digi.xbee.packets.raw import RX16Packet, RX64Packet, TX64Packet
+from conftest import examples
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -146,7 +147,7 @@ def events():
     ), min_size=1, max_size=40)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(FORMS), events(), st.booleans())
 def test_no_byte_stream_turns_a_motor_it_should_not(form_link, stream, apart):
     """Whatever comes, the motors are zero or a genuine command the board was sent last (or earlier, within

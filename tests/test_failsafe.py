@@ -4,6 +4,7 @@ estop and re-arm, and a property: whatever happens, the motors are zero no later
 from __future__ import annotations
 
 import pytest
+from conftest import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -103,7 +104,7 @@ def test_no_hold_time_zeroes_at_once():
     assert fs.step(1.0) == "zero"
 
 
-@settings(max_examples=200)
+@settings(max_examples=examples(200))
 @given(events=st.lists(st.tuples(st.sampled_from(["stop", "go", "age", "young", "link", "unlink", "lose", "back",
                                                   "estop", "arm"]), st.integers(1, 60)), max_size=12),
        latch=st.booleans())

@@ -6,6 +6,7 @@ import math
 
 import msgpack
 import pytest
+from conftest import examples
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -58,7 +59,7 @@ SCHEMAS = list(m.ALL_SCHEMAS)
 
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.__name__)
 @given(data=st.data())
-@settings(max_examples=60, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(60), suppress_health_check=[HealthCheck.too_slow])
 def test_round_trip(schema, data):
     sample = data.draw(valid_sample(schema))
     decoded = schema.decode(sample.encode())
@@ -70,7 +71,7 @@ def test_round_trip(schema, data):
 
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.__name__)
 @given(payload=st.binary(max_size=200))
-@settings(max_examples=150)
+@settings(max_examples=examples(150))
 def test_arbitrary_bytes_give_sample_or_decode_error(schema, payload):
     try:
         sample = schema.decode(payload)
@@ -82,7 +83,7 @@ def test_arbitrary_bytes_give_sample_or_decode_error(schema, payload):
 
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.__name__)
 @given(data=st.data())
-@settings(max_examples=100, suppress_health_check=[HealthCheck.too_slow])  # x 17 schemas: the fast tier's budget
+@settings(max_examples=examples(100), suppress_health_check=[HealthCheck.too_slow])
 def test_arbitrary_maps_give_sample_or_decode_error(schema, data):
     names = ["v", *m.kinds(schema)]
     obj = data.draw(st.dictionaries(st.sampled_from(names) | st.text(max_size=6), any_value, max_size=12))
@@ -91,7 +92,7 @@ def test_arbitrary_maps_give_sample_or_decode_error(schema, data):
 
 @pytest.mark.parametrize("schema", SCHEMAS, ids=lambda s: s.__name__)
 @given(data=st.data())
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(150), suppress_health_check=[HealthCheck.too_slow])
 def test_one_corrupted_field_is_named(schema, data):
     good = data.draw(valid_sample(schema)).to_map()
     name = data.draw(st.sampled_from(sorted(good)))

@@ -302,19 +302,38 @@ def check_ranges(deployment, reports: list[bytes], listen) -> Check:
                  f"(median; {len(readings) - len(good)} of {len(readings)} lost or out of range)")
 
 
-def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> int:
+def loaded(config_path: str, sets: list[str], command: str):
+    """The deployment, its line printed; None after printing why it does not load."""
     try:
         deployment = configmod.load(config_path, sets)
     except configmod.ConfigError as err:
-        print(f"FAIL  config: {err}\n      fix: correct the file and run blimp doctor again")
-        return 1
+        print(f"FAIL  config: {err}\n      fix: correct the file and run blimp {command} again")
+        return None
     print(f"ok    config: {config_path} ({deployment['deployment']['name']}, vehicles {', '.join(deployment.vehicles)})")
-    radio: list[Check] = []  # each blimp in turn (a fleet through one port: the module's checks said once)
+    return deployment
+
+
+def link_checks(deployment, host: str | None = None) -> list[Check]:
+    """The certificates, the NatNet stream and each blimp's radio (a fleet through one port: the module's
+    checks said once), each line printed as it is known."""
+    radio: list[Check] = []
     for vehicle in deployment.vehicles:
         radio += [c for c in check_radio(deployment, vehicle) if c not in radio]
     checks = check_certificates(deployment, host) + check_natnet(deployment) + radio
     for c in checks:
         print(c.line(), flush=True)
+    return checks
+
+
+def summary(checks: list[Check]) -> int:
+    """The count line; 1 when any check failed."""
     failed = [c for c in checks if not c.ok]
     print(f"{len(checks) - len(failed)} of {len(checks)} checks passed" + ("" if not failed else "; fix the FAIL lines first"))
     return 1 if failed else 0
+
+
+def run_doctor(config_path: str, sets: list[str], host: str | None = None) -> int:
+    deployment = loaded(config_path, sets, "doctor")
+    if deployment is None:
+        return 1
+    return summary(link_checks(deployment, host))

@@ -4,7 +4,7 @@ battery), and what the operator must confirm by eye and hand (README: Your first
 
 from __future__ import annotations
 
-from apps.cli.doctor import Check, check_certificates, check_natnet, check_radio
+from apps.cli.doctor import Check, link_checks, loaded, summary
 from blimp_core.base import config as configmod
 
 # what no check of the stack can see: the operator confirms each before the blimp leaves the floor
@@ -55,24 +55,14 @@ def flight_checks(deployment: configmod.Deployment) -> list[Check]:
 
 
 def run_preflight(config_path: str, sets: list[str], host: str | None = None) -> int:
-    try:
-        deployment = configmod.load(config_path, sets)
-    except configmod.ConfigError as err:
-        print(f"FAIL  config: {err}\n      fix: correct the file and run blimp preflight again")
+    deployment = loaded(config_path, sets, "preflight")
+    if deployment is None:
         return 1
-    print(f"ok    config: {config_path} ({deployment['deployment']['name']}, vehicles {', '.join(deployment.vehicles)})")
     checks = flight_checks(deployment)
     for c in checks:
         print(c.line(), flush=True)
-    links = check_certificates(deployment, host) + check_natnet(deployment)
-    for vehicle in deployment.vehicles:
-        links += [c for c in check_radio(deployment, vehicle) if c not in links]
-    for c in links:
-        print(c.line(), flush=True)
-    checks += links
-    failed = [c for c in checks if not c.ok]
-    print(f"{len(checks) - len(failed)} of {len(checks)} checks passed" + ("" if not failed else "; fix the FAIL lines first"))
+    failed = summary(checks + link_checks(deployment, host))
     print("confirm before the blimp leaves the floor:")
     for i, item in enumerate(TO_CONFIRM, 1):
         print(f"  [{i}] {item}")
-    return 1 if failed else 0
+    return failed

@@ -28,10 +28,11 @@ from blimp_core.gnc.fence import Fence
 from blimp_core.gnc.mission import Reference, Sequencer
 
 RETURN_CLEARANCE = 0.02  # m inside the walls the return aims for, and that ends it
-# s after its stamp that a battery level acts, at the first state that late: the level comes on its own
-# topic, beside the states, so it is tied to a state by time, not by when it arrived. In a lockstep
-# simulation ten steps of frames have gone round through the radio bridge by then, so it has come, whichever
-# way the bus routed it, and a flight is the same each run; on the wall clock it adds 0.1 s to the 3 s hold
+# s after its stamp that a battery level acts, at the first state that late. The level comes on its own
+# topic, beside the states, and the bus orders no two publishers, so it is tied to a state by time, not by
+# when it arrived: in a lockstep simulation ten steps of frames have gone round through the radio bridge
+# that published it by then, so it has come and the flight is the same each run (tests/test_battery.py
+# holds a flight over the processes to the in-process one); on the wall clock it adds 0.1 s to the 3 s hold
 BATTERY_LAG = 0.1
 LANDED_BY = {"operator": "operator", "hard": "fence", "battery": "battery"}  # a landing's why -> who flies it
 
