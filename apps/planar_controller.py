@@ -19,6 +19,8 @@ def build(node: Node, cfg: dict) -> None:
     follow_failsafe(node, stage.chain)
 
     def run(state: State, sp: Setpoint) -> None:
+        if sp.mode == "manual":  # the gamepad's commands fly (apps/teleop.py); the chain rests, afresh after
+            return
         command, channel = stage.on(state, sp)
         out.put(command)
         if node.recorder and channel is not None:

@@ -35,7 +35,7 @@ from blimp_core.gnc.battery import BatteryConfig, BatteryMonitor
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
 from blimp_core.base.messages import AltitudeCommand, Battery, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
-    Range, Setpoint, State
+    Range, Setpoint, State, Teleop
 from blimp_core.models.params import vehicle_params
 from blimp_core.hw.rangefinder import BoardClock, reading_of
 from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, \
@@ -123,6 +123,7 @@ class RadioBridge:
             node.subscribe_pair(topics.CMD_ALTITUDE, lambda c: c.state_seq, topics.CMD_PLANAR,
                                 lambda c: c.state_seq, self.send)
         node.subscribe(topics.STATE, self.on_state)
+        node.subscribe(topics.TELEOP, self.on_gamepad)
         node.answer(topics.MISSION_COMMAND, self.on_operator)
         node.watch_alive(node.key(topics.ALIVE, "*"), self.on_alive)
         node.every(min(FAILSAFE_TICK, cfg["failsafe_period"]), self.check, counted=False)  # its stamps say how late
@@ -180,6 +181,13 @@ class RadioBridge:
         self.ranges.put(Range(seq=self.ranges.next_seq(), stamp=stamp, board_seq=reading.seq, width_us=measured.width_us,
                               inches=measured.inches, z=measured.z, valid=measured.valid, problem=measured.problem,
                               delay=self.board_clock.delay, age=max(0.0, now - stamp)), answers=reading.seq)
+
+    def on_gamepad(self, sample: Teleop) -> None:
+        """The gamepad's estop: the failsafe's, as the operator's (latched until blimp mission arm)."""
+        if sample.estop:
+            self.node.log.warning("gamepad: estop")
+            self.failsafe.estop()
+            self.advance()
 
     def on_battery(self, stamp: float, volts: float) -> None:
         """The board's battery, measured at `stamp`: monitored, published at most every BATTERY_PERIOD and at

@@ -17,7 +17,7 @@ from blimp_core.base.config import parse_toml
 from blimp_core.bus.node import Node, Refused, app_main
 from blimp_core.gnc.chain import sequencer_stage
 from blimp_core.gnc.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
-from blimp_core.base.messages import MissionCommand, MissionStatus, State
+from blimp_core.base.messages import MissionCommand, MissionStatus, State, Teleop
 from blimp_core.bus.rundir import progress_path, restarts
 
 
@@ -45,8 +45,12 @@ class SequencerNode:
         self.written = None  # progress last written: the file exists from the first state on
         self.failsafes: list[tuple[float, str]] = []  # what the guard did, for the progress file (blimp report)
         self.mode = None  # (mission state, set point mode) last recorded
-        node.subscribe(topics.STATE, self.on_state, answered_by=(self.setpoints,),  # re-sent: the same set point
-                       seq_of=lambda state: state.pose_seq)
+        if self.stage.guard.teleop is not None:  # a gamepad node answers each state: the two paired by its seq
+            node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.TELEOP, lambda g: g.state_seq,
+                                self.on_state, answered_by=(self.setpoints,))
+        else:
+            node.subscribe(topics.STATE, self.on_state, answered_by=(self.setpoints,),  # re-sent: the same set point
+                           seq_of=lambda state: state.pose_seq)
         node.answer(topics.MISSION_COMMAND, self.on_command)
         node.subscribe(topics.BATTERY, lambda b: self.stage.guard.on_battery(b.stamp, b.level))
 
@@ -61,9 +65,9 @@ class SequencerNode:
                  "waypoints": waypoints, "message": seq.message, "flying": self.stage.guard.flown_last,
                  "failsafes": self.failsafes[-FAILSAFES_KEPT:]}, indent=1))
 
-    def on_state(self, state: State) -> None:
+    def on_state(self, state: State, gamepad: Teleop | None = None) -> None:
         node, stage, seq = self.node, self.stage, self.seq
-        sp = stage.on_state(state)
+        sp = stage.on_state(state, gamepad)
         self.setpoints.put(sp)
         if state.stale:
             return

@@ -40,7 +40,7 @@ ca_dir="${ca_dir%/}"
 [[ "$(realpath -m "$ca_dir")" != "$(realpath -m "$out")" ]] || fail "--ca-dir must not be OUT ($out): the CA key stays out of the folder the nodes read"
 
 identities=(router launcher operator observer plant_sim mocap_bridge estimator sequencer
-            altitude_controller planar_controller radio_bridge experiment)
+            altitude_controller planar_controller radio_bridge experiment teleop)
 
 if [[ $force -eq 0 ]]; then
   existing=()

@@ -45,10 +45,14 @@ def supervised_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("supervision")
     iso = Isolation(tmp)
     run = tmp / "run"
-    # the blimp's XBee in transparent mode: the payloads in their own envelope on the board's UART
+    # the blimp's XBee in transparent mode: the payloads in their own envelope on the board's UART. A room
+    # 0.5 m higher than deploy/sim.toml's: the simulated V2 is lighter than air, and with its motors zero for
+    # the ~1.5 s a killed node is down it rises ~0.3 m, so at W2 (its hull 9 cm under a 3.5 m ceiling) the
+    # hull goes through the ceiling and the hard fence lands it (tests/test_fence.py); here the mission must
+    # go on through every kill
     sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--out", str(run),
-                            *iso.sets('sim.board_xbee="transparent"')], cwd=ROOT,
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            *iso.sets('sim.board_xbee="transparent"', "flight.volume_max=[3.0, 3.0, 4.0]")],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     session = iso.session("deploy/sim.toml")
     now = [0.0]
     sub = session.declare_subscriber("blimp/clock", lambda s: now.__setitem__(0, Clock.decode(s.payload.to_bytes()).stamp))

@@ -9,12 +9,15 @@ host's XBee answers HV, VR and AP in the configured API mode and is a family we 
 a frame (a disarmed one: motors zero, so the check is safe with a blimp on the floor), or in
 transparent mode the board answers it with telemetry; the radio's security (our key, the XBee's AES,
 EE); the TLS certificates of the identities this host runs (present, key, CA, dates, common names,
-the router's host names). With [vehicle] sensing = "ultrasonic" (the prototype): the board's telemetry
-carries range readings at 10 Hz, and they are ranges (not lost, not at the sensor's limits).
+the router's host names); the battery in the board's reports; with a teleop node, the gamepads this
+machine sees and [teleop] device's sticks and buttons. With [vehicle] sensing = "ultrasonic" (the
+prototype): the board's telemetry carries range readings at 10 Hz, and they are ranges (not lost, not at
+the sensor's limits).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 from dataclasses import dataclass
 
@@ -313,13 +316,78 @@ def loaded(config_path: str, sets: list[str], command: str):
     return deployment
 
 
+GAMEPAD_LISTEN = 2.0  # s of the gamepad's sticks read by doctor
+
+
+def gamepad_name(path: str) -> str:
+    """The device's name (JSIOCGNAME), or "" when it cannot be asked."""
+    import fcntl
+
+    buf = bytearray(128)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError:
+        return ""
+    try:
+        fcntl.ioctl(fd, (2 << 30) | (len(buf) << 16) | (ord("j") << 8) | 0x13, buf)  # _IOC(_IOC_READ, 'j', 0x13, len)
+        return buf.split(b"\0", 1)[0].decode(errors="replace")
+    except OSError:
+        return ""
+    finally:
+        os.close(fd)
+
+
+def check_gamepad(deployment) -> list[Check]:
+    """With a teleop node: the gamepads this machine sees, and [teleop] device's sticks and buttons as they
+    are now, read for GAMEPAD_LISTEN s through the node's own reader (move them to see them change)."""
+    import glob
+
+    from blimp_core.gnc.teleop import ACTS, TeleopConfig, sticks_of
+    from blimp_core.hw.joystick import GamepadLost, open_device
+
+    if not any(p["app"] == "teleop" for p in deployment.processes.values()):
+        return []
+    cfg = deployment["teleop"]
+    seen = sorted(glob.glob("/dev/input/js*"))
+    listed = ", ".join(f"{path} ({gamepad_name(path) or 'no name'})" for path in seen) or "none"
+    # no gamepad is a warning: the stack flies its missions without one (the CLI is then the only control)
+    checks = [Check(True, "gamepads", listed, "plug the gamepad in (a wireless one: its dongle, paired); "
+                    "joydev makes /dev/input/jsN (modprobe joydev)", warn=not seen)]
+    if cfg["script"]:
+        return checks + [Check(True, "gamepad", "[teleop] script: a scripted gamepad, no device read")]
+    try:
+        reader = open_device(cfg["device"])
+    except OSError as err:
+        return checks + [Check(True, "gamepad", f"{cfg['device']}: {err.strerror}",
+                               "set [teleop] device to one of the gamepads listed (its user may read it: the "
+                               "input group)", warn=True)]
+    config = TeleopConfig.from_section(cfg)
+    pressed: set[int] = set()
+    try:
+        deadline = elapsed() + GAMEPAD_LISTEN
+        pause = threading.Event()
+        while elapsed() < deadline:
+            state = reader.poll()
+            pressed |= state.take_pressed()
+            pause.wait(0.02)
+    except GamepadLost as err:
+        return checks + [Check(False, "gamepad", f"{cfg['device']} went away: {err}", "plug it in again")]
+    finally:
+        reader.close()
+    sticks = sticks_of(state.axis, config)
+    acts = [name for name in ACTS if config.buttons[name] in pressed]
+    return checks + [Check(True, "gamepad", f"{cfg['device']} ({cfg['layout']}): throttle {sticks.throttle:+.2f}, yaw "
+                           f"{sticks.yaw:+.2f}, surge {sticks.surge:+.2f} (dead zone {config.dead_zone:g}); pressed in "
+                           f"{GAMEPAD_LISTEN:g} s: {', '.join(acts) or 'none'}")]
+
+
 def link_checks(deployment, host: str | None = None) -> list[Check]:
     """The certificates, the NatNet stream and each blimp's radio (a fleet through one port: the module's
     checks said once), each line printed as it is known."""
     radio: list[Check] = []
     for vehicle in deployment.vehicles:
         radio += [c for c in check_radio(deployment, vehicle) if c not in radio]
-    checks = check_certificates(deployment, host) + check_natnet(deployment) + radio
+    checks = check_certificates(deployment, host) + check_natnet(deployment) + radio + check_gamepad(deployment)
     for c in checks:
         print(c.line(), flush=True)
     return checks

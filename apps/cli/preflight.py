@@ -11,10 +11,11 @@ from blimp_core.base import config as configmod
 TO_CONFIRM = (
     "the fence drawn in the live view (mission/fence) is inside the room's real walls and under its ceiling",
     "the battery reading above is what a meter on the pack says, and the pack is charged",
-    "the way to take over is at hand: blimp mission hold, land and estop from this terminal (the launcher's "
-    "operator socket answers even when the bus is flooded)",
-    "estop tried once launched: blimp mission estop, then blimp status shows the failsafe latched and the "
-    "board's telemetry the last command disarmed (its motors at zero duty); blimp mission arm to fly",
+    "the way to take over is at hand: the gamepad (its sticks in the gamepad line above follow yours; a stick "
+    "moved takes over, Start hands back), and blimp mission hold, land and estop from this terminal",
+    "estop tried once launched, on the gamepad (B) and with blimp mission estop: blimp status shows the "
+    "failsafe latched and the board's telemetry the last command disarmed (its motors at zero duty); blimp "
+    "mission arm to fly",
     "the blimp floats near neutral with its motors off (a pinch of ballast either way), the room clear of people "
     "under its path",
 )

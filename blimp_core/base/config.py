@@ -174,6 +174,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
                            "is at the hard fence: hard_action, latched until the operator re-arms"),
         "hard_action": Key(str, "land", choices=("land", "zero"), doc="at the hard fence: land inside the "
                            "fence, or motors zero (the blimp floats)"),
+        "lookahead": Key(float, 1.5, lo=0.0, hi=10.0, doc="s: while the gamepad flies, the return inside takes "
+                         "over when the hull would be beyond the soft fence within this at its present velocity"),
     },
     "sim": {
         "plant": Key(str, "6dof", choices=("6dof", "nominal", "altitude"), doc="the 6-DOF model, the nominal "
@@ -345,6 +347,26 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "required": Key(list, [], item=str, doc="processes whose death (liveliness lost) triggers node_lost; "
                         "empty: every process of the vehicle but the router, the simulator and the radio bridge"),
     },
+    "teleop": {  # apps/teleop.py, blimp_core/hw/joystick.py, blimp_core/gnc/teleop.py
+        "device": Key(str, "/dev/input/js0", doc="the gamepad's joystick device (blimp doctor lists them); "
+                      "ignored with a script"),
+        "script": Key(list, [], doc="a scripted gamepad by simulated time: [[t, \"axis\", number, -1..1], "
+                      "[t, \"button\", number, 0|1], [t, \"unplug\"], ...], fed through the device reader "
+                      "in the kernel's records (simulation: a takeover flight, deterministic)"),
+        "layout": Key(str, "xbox", choices=("xbox", "ps4"), doc="the pad's axes and buttons as joydev numbers "
+                      "them (Mode 2: left stick climb and yaw, right stick ahead; Y/triangle land, B/circle "
+                      "estop, X/square manual, Start/Options back to the mission)"),
+        **{f"{name}_axis": Key(int, -1, lo=-1, hi=255, doc=f"joydev axis of the {name} stick; -1: the layout's")
+           for name in ("throttle", "yaw", "surge")},
+        **{f"{name}_button": Key(int, -1, lo=-1, hi=255, doc=f"joydev button that does {name}; -1: the layout's")
+           for name in ("manual", "handback", "land", "estop")},
+        "dead_zone": Key(float, 0.1, lo=0.0, hi=0.5, doc="of full stick: nothing inside it; past it a stick takes over"),
+        "expo": Key(float, 0.3, lo=0.0, hi=1.0, doc="0: linear; 1: cubic (fine near the centre)"),
+        "climb": Key(float, 0.2, lo=0.01, hi=1.0, doc="m/s of z_ref at full stick (assisted)"),
+        "surge": Key(float, 0.2, lo=0.01, hi=1.0, doc="m/s ahead at full stick (assisted)"),
+        "yaw_rate": Key(float, 0.5, lo=0.05, hi=3.0, doc="rad/s at full stick (assisted)"),
+        "manual_share": Key(float, 0.6, lo=0.05, hi=1.0, doc="of u_max at full stick (manual)"),
+    },
     "experiment": {  # blimp_core/analysis/experiments.py; `blimp experiment KIND` sets kind and runs apps/experiment.py
         "kind": Key(str, "altitude-steps", choices=("altitude-steps", "forward", "spin")),
         "values": Key(list, [], item=float, doc="the commands of the constant runs (N, u or v); empty: the "
@@ -365,9 +387,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
 # Named here, not found by importing apps: the library never depends on the processes built on it
 # (tests/test_layout.py holds this list to the modules of apps/).
 APPS = ("router", "plant_sim", "mocap_bridge", "estimator", "sequencer", "altitude_controller", "planar_controller",
-        "radio_bridge", "experiment", "demo_source", "demo_echo", "compose")
+        "radio_bridge", "experiment", "teleop", "demo_source", "demo_echo", "compose")
 COMPOSABLE = ("mocap_bridge", "estimator", "sequencer", "altitude_controller", "planar_controller", "radio_bridge",
-              "experiment")
+              "experiment", "teleop")
 
 PROCESS_KEYS: dict[str, Key] = {
     "app": Key(str, doc="module apps.<app> that runs this process", choices=APPS),

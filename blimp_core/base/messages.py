@@ -388,7 +388,7 @@ class Range(Sample):
     age: float = real(0.0, MAX_STAMP)  # s from the ranging to its arrival here
 
 
-SETPOINT_MODES = ("off", "position", "yaw", "turn", "return")
+SETPOINT_MODES = ("off", "position", "yaw", "turn", "return", "manual")  # manual: the teleop node's commands
 
 
 @dataclass(frozen=True)
@@ -466,6 +466,23 @@ class RadioStatus(Sample):
     rejected: int = count()
 
 
+@dataclass(frozen=True)
+class Teleop(Sample):
+    """blimp/<v>/teleop: the gamepad at one state, answering it (state_seq: its pose_seq): the sticks shaped
+    (blimp_core/gnc/teleop.py: -1..1, throttle up, yaw to the left, surge ahead), the buttons pressed since
+    the state before, whether the gamepad is there."""
+
+    state_seq: int = count()
+    connected: bool = flag()
+    throttle: float = real(-1.0, 1.0)
+    yaw: float = real(-1.0, 1.0)
+    surge: float = real(-1.0, 1.0)
+    manual: bool = flag()
+    handback: bool = flag()
+    land: bool = flag()
+    estop: bool = flag()
+
+
 BATTERY_LEVELS = ("ok", "low", "critical")  # blimp_core/gnc/battery.py
 
 
@@ -509,7 +526,7 @@ class FaultCommand(Sample):
 
 
 MISSION_STATES = ("idle", "takeoff", "goto", "hold", "align_yaw", "land", "abort", "done")
-FLIERS = ("nobody", "mission", "operator", "fence", "battery", "experiment")
+FLIERS = ("nobody", "mission", "operator", "fence", "battery", "experiment", "gamepad")
 
 
 @dataclass(frozen=True)
@@ -624,6 +641,6 @@ class ProcessStatus(Sample):
 
 # Every schema (which topic carries which: blimp_core/base/topics.py)
 ALL_SCHEMAS: tuple[type[Sample], ...] = (
-    Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, Battery, FailsafeStatus,
-    FaultCommand, MissionStatus, MissionCommand, Answer, Health, Clock, Truth, ProcessStatus,
+    Pose, Range, State, Setpoint, AltitudeCommand, PlanarCommand, Motors, RadioStatus, Battery, Teleop,
+    FailsafeStatus, FaultCommand, MissionStatus, MissionCommand, Answer, Health, Clock, Truth, ProcessStatus,
 )

@@ -20,6 +20,7 @@ MOTORS = "motors"                    # radio bridge: what it sent the board
 FAILSAFE = "failsafe"                # radio bridge: the failsafe machine's transitions
 RADIO_STATUS = "radio/status"        # radio bridge: the link, as the bridge sees it
 BATTERY = "battery"                  # radio bridge -> sequencer: the board's battery, from its telemetry
+TELEOP = "teleop"                    # teleop -> sequencer, radio bridge: the gamepad at each state
 RADIO_FRAME = "radio/frame"          # radio bridge -> simulated board (raw)
 RADIO_RX = "radio/rx"                # simulated board -> radio bridge: its answers (raw)
 MISSION_STATUS = "mission/status"    # sequencer (or an experiment)
@@ -37,7 +38,7 @@ RAW = None  # the schema of a raw topic
 
 TOPICS: dict[str, type[m.Sample] | None] = {
     POSE: m.Pose, RANGE: m.Range, STATE: m.State, SETPOINT: m.Setpoint, CMD_ALTITUDE: m.AltitudeCommand,
-    CMD_PLANAR: m.PlanarCommand, MOTORS: m.Motors, FAILSAFE: m.FailsafeStatus, RADIO_STATUS: m.RadioStatus, BATTERY: m.Battery,
+    CMD_PLANAR: m.PlanarCommand, MOTORS: m.Motors, FAILSAFE: m.FailsafeStatus, RADIO_STATUS: m.RadioStatus, BATTERY: m.Battery, TELEOP: m.Teleop,
     RADIO_FRAME: RAW, RADIO_RX: RAW, MISSION_STATUS: m.MissionStatus, MISSION_COMMAND: m.MissionCommand,
     SIM_MOCAP: m.Pose, SIM_TRUTH: m.Truth, SIM_FAULT: m.FaultCommand, HEALTH: m.Health, DEMO_ECHO: m.Pose,
     CLOCK: m.Clock,
@@ -49,7 +50,8 @@ PER_NODE = (HEALTH, ALIVE)  # topics with one key per node under them
 # rights are its outputs here and nothing else. The bus demo's topics are not the stack's: not listed.
 PUT_BY: dict[str, tuple[str, ...]] = {
     POSE: ("mocap_bridge",), RANGE: ("radio_bridge",), STATE: ("estimator",), SETPOINT: ("sequencer",),
-    CMD_ALTITUDE: ("altitude_controller", "experiment"), CMD_PLANAR: ("planar_controller", "experiment"),
+    CMD_ALTITUDE: ("altitude_controller", "experiment", "teleop"),
+    CMD_PLANAR: ("planar_controller", "experiment", "teleop"), TELEOP: ("teleop",),
     MOTORS: ("radio_bridge",), FAILSAFE: ("radio_bridge",), RADIO_STATUS: ("radio_bridge",), BATTERY: ("radio_bridge",),
     RADIO_FRAME: ("radio_bridge",), RADIO_RX: ("plant_sim",), MISSION_STATUS: ("sequencer", "experiment"),
     SIM_MOCAP: ("plant_sim",), SIM_TRUTH: ("plant_sim",), CLOCK: ("plant_sim",),

@@ -20,7 +20,7 @@ from blimp_core.base import topics
 # every identity deploy/make-certs.sh makes (a node's is its app; the router, the launcher, the CLI's
 # operator, and observer: dashboards and tests, which may only read)
 IDENTITIES = ("router", "launcher", "operator", "observer", "plant_sim", "mocap_bridge", "estimator", "sequencer",
-              "altitude_controller", "planar_controller", "radio_bridge", "experiment")
+              "altitude_controller", "planar_controller", "radio_bridge", "experiment", "teleop")
 NODES = tuple(i for i in IDENTITIES if i not in ("router", "launcher", "operator", "observer"))
 
 

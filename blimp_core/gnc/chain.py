@@ -15,6 +15,7 @@ from blimp_core.gnc.flight import AltitudeChannel, FreshChain, PlanarChannel
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Pose, Range, Setpoint, State
 from blimp_core.gnc.guard import Guard
 from blimp_core.gnc.mission import Arrival, Reference, Sequencer
+from blimp_core.gnc.teleop import TeleopConfig
 
 NEVER = 1e9  # the age of a state when there has been no measurement
 
@@ -88,7 +89,8 @@ class SequencerStage:
         self.count += 1
         return self.count - 1
 
-    def on_state(self, state: State) -> Setpoint:
+    def on_state(self, state: State, gamepad=None) -> Setpoint:
+        """The set point answering `state` (and the teleop node's sample of it, when one flies)."""
         seq = self.sequencer
         self.started = self.resumed = False
         if state.stale:
@@ -106,7 +108,7 @@ class SequencerStage:
                 seq.start(state.stamp, q)
                 self.started = True
         self.latest = state
-        ref = self.guard.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot))
+        ref = self.guard.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot), state.z_dot, gamepad)
         self.last = Setpoint(seq=self._next(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode, s=ref.s,
                              r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot, z_dot=ref.z_dot,
                              s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
@@ -193,8 +195,16 @@ def sequencer_stage(deployment, resume=None, vehicle: str | None = None) -> Sequ
                                    f"the fence there ({fence.room()}); the nearest point it fits at is "
                                    f"[{clipped[0]:.2f}, {clipped[1]:.2f}, {clipped[2]:.2f}]")
     sequencer = Sequencer(mission, volume, land_speed=flight["land_speed"], touchdown=flight["touchdown"])
-    guard = Guard(sequencer, fence, deployment["fence"]["hard_action"])
+    teleop = TeleopConfig.from_section(deployment["teleop"]) if flown_by_gamepad(deployment, vehicle) else None
+    guard = Guard(sequencer, fence, deployment["fence"]["hard_action"], teleop, deployment["fence"]["lookahead"])
     return SequencerStage(sequencer, cfg["autostart"], resume, guard)
+
+
+def flown_by_gamepad(deployment, vehicle: str | None = None) -> bool:
+    """A teleop node of the deployment answers each state of the vehicle (the sequencer pairs them)."""
+    vehicle = vehicle or deployment.vehicles[0]
+    return any(p["app"] == "teleop" and (p["vehicle"] or deployment.vehicles[0]) == vehicle
+               for p in deployment.processes.values())
 
 
 def _models(deployment):
