@@ -44,7 +44,7 @@ class SequencerNode:
             self.stage.resume = earlier_progress(self.progress_file, self.seq)
         self.written = None  # progress last written: the file exists from the first state on
         self.failsafes: list[tuple[float, str]] = []  # what the guard did, for the progress file (blimp report)
-        self.mode = None  # (mission state, set point mode) last recorded
+        self.mode = None  # (mission state, set point mode, who flies) last recorded
         if self.stage.guard.teleop is not None:  # a gamepad node answers each state: the two paired by its seq
             node.subscribe_pair(topics.STATE, lambda s: s.pose_seq, topics.TELEOP, lambda g: g.state_seq,
                                 self.on_state, answered_by=(self.setpoints,))
@@ -95,9 +95,11 @@ class SequencerNode:
         self.publish_status(state.stamp, (state.s, state.r, state.z))
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"altitude/z_ref": sp.z, "planar/s_ref": sp.s, "planar/r_ref": sp.r})
-            if (seq.state, sp.mode) != self.mode:  # the near-point logic's mode, as it changes
-                self.mode = (seq.state, sp.mode)
-                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {seq.state}, set point {sp.mode}"
+            flying = stage.guard.flying
+            if (seq.state, sp.mode, flying) != self.mode:  # the near-point logic's mode and who flies, as they change
+                self.mode = (seq.state, sp.mode, flying)
+                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {seq.state}, set point {sp.mode}, "
+                                                                  f"flown by {flying}"
                                                                   f"{f' ({seq.message})' if seq.message else ''}"))
 
     def publish_status(self, stamp: float, q) -> None:

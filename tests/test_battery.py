@@ -101,15 +101,29 @@ def test_a_battery_level_acts_at_the_first_state_its_lag_later_and_low_lands_onc
     assert "battery is critical" in guard.operator("goto") and guard.operator("estop") is None
 
 
-def test_a_run_down_battery_lands_the_blimp_in_one_process():
+def test_a_run_down_battery_lands_the_blimp_in_one_process_and_its_status_says_why():
     from apps.cli import inprocess
+    from apps.cli.status import flight_line
+    from blimp_core.base import topics
+    from blimp_core.base.messages import MissionStatus
 
     deployment = configmod.load(inprocess.SIM_CONFIG, [DRAINED[1]])
-    flight = inprocess.fly(deployment)
-    seq = flight.sequencer
+    graph = inprocess.InProcessGraph(deployment)
+    statuses: list[MissionStatus] = []
+    graph.graph.hub.subscribe(topics.key("v1", topics.MISSION_STATUS), lambda s: statuses.append(
+        s.sample if s.sample is not None else MissionStatus.decode(s.payload.to_bytes())))
+    try:
+        graph.run(deployment["sim"]["duration"])
+    finally:
+        graph.close()
+    seq, vehicle = graph.built(inprocess.SequencerNode).seq, graph.sim.vehicles[0]
     assert seq.state == "done" and seq.message == "landed (battery low)"
-    assert flight.rows[-1]["z"] < 0.05 and flight.simulator.vehicles[0].pack.charge < 0.05
+    assert vehicle.truth.position[2] < 0.05 and vehicle.pack.charge < 0.05
     assert len(seq.arrivals) < len(seq.mission.waypoints)  # it came down before the mission's end
+    landing = next(s for s in statuses if s.state == "land")
+    assert (landing.flying, landing.message, landing.triggers) == ("battery", "landing (battery low)", "battery_low")
+    line = flight_line("v1", {topics.MISSION_STATUS: landing})
+    assert line == "v1: land landing (battery low); flown by battery; set-point failsafes: battery_low"
 
 
 @pytest.mark.system
@@ -130,4 +144,5 @@ def test_a_run_down_battery_lands_the_blimp_over_the_processes_as_in_one_process
     report = blimp("report", str(out), timeout=120)
     assert report.returncode == 0, report.stderr
     page = (out / "report" / "index.html").read_text()
-    assert "done (landed (battery low))" in page and "battery low: landing at" in page
+    assert "done (landed (battery low)), ended, flown last by battery" in page and "battery low: landing at" in page
+    assert "V per cell of 2); low at 30." in page and "critical at" in page

@@ -310,3 +310,36 @@ def test_doctor_lists_the_gamepads_and_reads_the_devices_sticks(tmp_path, monkey
     missing = doctor.check_gamepad(configmod.load(TELEOP, ['teleop.device="/dev/input/js-none"', "teleop.script=[]"]))
     assert missing[-1].line().startswith("WARN  gamepad: /dev/input/js-none: No such file or directory")
     assert doctor.check_gamepad(configmod.load(ROOT / "deploy" / "sim.toml")) == []  # no teleop node: nothing
+
+
+def test_no_stick_takes_over_a_latched_fence_or_a_critical_battery_but_one_takes_over_a_low_batterys_landing():
+    q = (0.3, 0.0, 1.5)
+    guard = guarded()
+    guard.latched = "hard_fence"
+    guard.step(1.0, q, 0.0, gamepad=pad(surge=1.0))
+    assert guard.pilot == "auto"
+    guard = guarded()
+    guard.battery = "critical"
+    guard.step(1.0, q, 0.0, gamepad=pad())
+    assert guard.sequencer.state == "land"
+    guard.step(1.1, q, 0.0, gamepad=pad(surge=1.0, manual=True))
+    assert guard.pilot == "auto" and guard.sequencer.state == "land" and guard.flying == "battery"
+    guard = guarded()
+    guard.battery = "low"
+    guard.step(1.0, q, 0.0, gamepad=pad())
+    assert guard.sequencer.state == "land"
+    guard.step(1.1, q, 0.0, gamepad=pad(surge=1.0))  # the pilot's act, newer than the low battery's landing
+    assert guard.pilot == "assisted" and guard.flying == "gamepad" and guard.sequencer.state == "hold"
+
+
+def test_a_gamepad_lost_during_a_batterys_landing_leaves_the_landing_alone():
+    guard = guarded()
+    q = (0.3, 0.0, 1.5)
+    guard.step(1.0, q, 0.0, gamepad=pad(surge=1.0))
+    assert guard.pilot == "assisted"
+    guard.battery = "low"
+    guard.step(1.1, q, 0.0, gamepad=pad(surge=1.0))
+    assert guard.sequencer.state == "land" and guard.pilot == "auto"  # the landing outranks the pilot
+    guard.step(1.2, q, 0.0, gamepad=pad(connected=False))
+    assert guard.sequencer.state == "land" and guard.flying == "battery"
+    assert set(guard.active) == {"battery_low", "gamepad_lost"}

@@ -614,7 +614,7 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("preflight", help="before a real flight: the fence around the mission, the failsafes' "
                                          "settings, every doctor check, then what the operator must confirm")
     p.add_argument("--host", help="check the certificates of this host's processes only (a multi-host deployment)")
-    _with_config(p, "deploy/lab.toml")
+    _with_config(p, None)
     p.set_defaults(func=cmd_preflight)
     p = sub.add_parser("bench", help="run the benchmarks (bench/) into runs/bench-<time>/ (or --out), print the table")
     p.add_argument("--quick", action="store_true", help="shorter multi-process runs (about five minutes)")

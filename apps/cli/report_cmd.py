@@ -27,7 +27,8 @@ from blimp_core.base.messages import attack_counts
 from blimp_core.gnc.planar import Q_DISTANCE
 from blimp_core.bus.rundir import SAMPLES_DIR, SampleLogError, cut_short, read_topic, sample_log_path
 
-LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE)
+LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE,
+        topics.BATTERY)
 
 
 class ReportError(ValueError):
@@ -307,6 +308,14 @@ def bad_progress(path: Path, err: Exception) -> ReportError:
     return ReportError(f"{path}: not a progress file of the sequencer ({type(err).__name__}: {err})")
 
 
+def battery_fact(samples: list, t0: float) -> str:
+    """The battery over the run in a line: filtered from first to last, per cell, when each level came."""
+    first, last = samples[0], samples[-1]
+    levels = [f"{b.level} at {b.since - t0:.1f} s" for a, b in zip(samples, samples[1:]) if b.level != a.level]
+    return (f"{first.filtered:.2f} V -> {last.filtered:.2f} V filtered ({last.per_cell:.2f} V per cell of "
+            f"{last.cells}){'; ' + ', '.join(levels) if levels else ', ok throughout'}")
+
+
 def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: dict) -> report.Section:
     logs = load_logs(run, v)
     progress_path = rundir.progress_path(run, v)
@@ -326,6 +335,8 @@ def vehicle_section(plt, run: Path, out: Path, v: str, single: bool, summary: di
     facts = [("mission", flown),
              ("states", f"{len(states)} over {states[-1].stamp - t0:.1f} s, {sum(s.stale for s in states)} stale"),
              ("sample logs", ", ".join(sorted(logs)))]
+    if logs.get(topics.BATTERY):
+        facts.append(("battery", battery_fact(logs[topics.BATTERY], t0)))
     if progress.get("failsafes"):  # what the sequencer's guard did: a fence, a landing, a battery
         facts.append(("set-point failsafes", "; ".join(f"{what} at {t - t0:.1f} s" for t, what in progress["failsafes"])))
     missing = [rel for rel in LOGS if rel not in logs]

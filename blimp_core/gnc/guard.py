@@ -199,7 +199,7 @@ class Guard:
         loss); the sticks to fly on (none from a lost gamepad)."""
         seq = self.sequencer
         sticks = Sticks(sample.throttle, sample.yaw, sample.surge) if sample.connected else Sticks()
-        flying = seq.target is not None and seq.state != "land"
+        flying = seq.target is not None  # a landing too: the pilot's act is newer (not a latched one's: below)
         if sample.connected != self.gamepad_connected:
             self.gamepad_connected = sample.connected
             if not sample.connected and self.pilot != "auto" and flying:
