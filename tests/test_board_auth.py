@@ -360,3 +360,21 @@ def test_a_probe_flood_never_takes_the_place_of_the_session_confirmation():
         assert challenges == 1, (attempt, challenges)  # the flood's one answer, after the confirmation
         assert board.receive(t, uart(host.command(attempt + 1, True, False, (300, 0, 0, 0))))
     assert board.stats.sessions == 50
+
+
+def test_a_probe_sent_again_before_its_answer_came_opens_one_session_and_refuses_nothing():
+    """The host re-sends its PROBE when the board's CHALLENGE is late (a loaded host): both PROBEs are
+    answered; the first CHALLENGE is taken, the second is the answer to our own PROBE and changes nothing
+    (not counted as refused); a CHALLENGE nobody of ours asked for still is."""
+    board, host = Board(key=KEY, boot_id=3), HostSession(KEY)
+    board.receive(1.0, uart(host.start()))
+    first = answer_of(board, 1.0)
+    board.receive(1.2, uart(host.start()))  # 0.2 s later, no answer yet: asked again
+    second = answer_of(board, 1.2)
+    hello_rf = host.answer(first)
+    board.receive(1.3, uart(hello_rf))
+    assert host.answer(second) is None  # our own PROBE's answer, after the first was taken: nothing to do
+    assert host.answer(answer_of(board, 1.3)) is None and host.ready  # the SESSION confirmation
+    assert board.session_tag == host.session & 0xFFFFFFFF
+    with pytest.raises(radio.FrameError, match="none asked for"):
+        host.answer(first)  # a replay of it, with none of our PROBEs out

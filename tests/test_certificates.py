@@ -18,8 +18,21 @@ from blimp_core.bus import certificates
 from blimp_core.base import config
 from conftest import ROOT, blimp
 
-MADE = len(("router launcher operator observer plant_sim mocap_bridge estimator sequencer altitude_controller "
-            "planar_controller radio_bridge experiment").split())
+def script_identities() -> list[str]:
+    """The identities deploy/make-certs.sh makes, as its identities=(...) array lists them."""
+    import re
+
+    text = (ROOT / "deploy" / "make-certs.sh").read_text()
+    return re.search(r"identities=\(([^)]*)\)", text).group(1).split()
+
+
+MADE = len(script_identities())
+
+
+def test_make_certs_makes_an_identity_for_every_app_the_acl_knows():
+    from blimp_core.bus.acl import IDENTITIES
+
+    assert script_identities() == list(IDENTITIES)
 
 
 def make_certs(out, *args, check=True) -> subprocess.CompletedProcess:

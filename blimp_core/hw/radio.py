@@ -574,10 +574,12 @@ class HostSession:
         self.nonce = b""
         self.probing = False
         self.sessions = 0
+        self.unanswered = 0  # our PROBEs whose CHALLENGE has not come
 
     def start(self) -> bytes:
         """Begin a (new) session: the probe to send."""
         self.nonce, self.probing = b"", True
+        self.unanswered = min(self.unanswered + 1, 16)
         return probe()
 
     def answer(self, rf: bytes) -> bytes | None:
@@ -586,11 +588,15 @@ class HostSession:
         if rf[:1] == bytes((CHALLENGE_MAGIC,)):
             import os
 
-            if not self.probing:  # someone else's PROBE was answered: not ours to act on (it would re-key)
-                raise FrameError("challenge: none asked for")
+            challenge = parse_challenge(self.key, rf)  # the board's (its MAC): a forgery stops here
+            asked, self.unanswered = self.unanswered > 0, max(0, self.unanswered - 1)
+            if not self.probing:
+                if asked:  # the answer to a PROBE of ours sent again while the first answer was on its way:
+                    return None  # the first one is answered already (acting on it again would re-key)
+                raise FrameError("challenge: none asked for")  # someone else's PROBE, or a replay
             self.probing = False
             self.nonce = os.urandom(8)
-            return hello(self.key, parse_challenge(self.key, rf), self.nonce)
+            return hello(self.key, challenge, self.nonce)
         if not self.nonce:
             raise FrameError("session: a confirmation when no HELLO is out")
         self.session = parse_session(self.key, rf, self.nonce)
