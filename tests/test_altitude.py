@@ -403,3 +403,92 @@ def test_gains_synthesised_for_an_identified_model_go_into_its_file_and_the_cont
     (tmp_path / "bad.toml").write_text('[gains]\naltitude_K = [1.0]\n')
     with pytest.raises(params.ParamError, match=r"bad.toml: \[gains\] altitude_K: expected 2 numbers"):
         params.load_param_file(tmp_path / "bad.toml")
+
+
+# ---------------------------------------------------------------- a moving reference, the decay's rule
+
+
+def _climb_errors(model, feedforward: bool, tau: float = 0.0) -> np.ndarray:
+    """|z - z_ref| over the second half of a cubic climb of 1.2 m in 15 s (4.19) flown by the chain on
+    the nominal plant (3.1) with the model's own delay, after 10 s at rest (the chain's start settled), no
+    noise: the lag of a moving reference."""
+    from blimp_core.gnc.planar import CubicTrajectory
+    from blimp_core.models.nominal import AltitudePlant
+
+    model = replace(model, tau_nom=tau)
+    period = 0.01
+    ctrl = AltitudeController(model, period, replace(gains_for(model), feedforward=feedforward))
+    plant = AltitudePlant(model, z0=1.5)
+    leg = CubicTrajectory(10.0, 25.0, 1.5, 2.7)
+    errors = []
+    for k in range(int(25.0 / period)):
+        t = k * period
+        z_ref, z_dot_ref, z_ddot_ref = leg.sample(t)
+        out = ctrl.step(period, plant.z, z_ref, z_dot_ref, z_ddot_ref)
+        plant.step(period, out.u_z)
+        if t >= 17.5:
+            errors.append(abs(plant.z - leg.sample(t + period)[0]))
+    return np.array(errors)
+
+
+def gains_for(model):
+    from blimp_core.gnc.flight import V2_ALTITUDE_GAINS
+
+    return V2_ALTITUDE_GAINS if model.u_max == 1000 else replace(V2_ALTITUDE_GAINS, K=(33.2, 154.0))
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.3])
+def test_a_moving_reference_is_tracked_through_the_model(tau):
+    """(3.32) with u_ref = (z_ref'' - a z_ref') / b, against the reference at t + tau_nom where the
+    prediction (3.31) is: a climb at up to 12 cm/s on the model's own plant is followed within 1 cm (8 mm:
+    d_z-hat (3.27) lags the climb's acceleration; with a 0.3 s delay 2 cm, the set point carrying no jerk
+    to take z_ref'' to t + tau); without it the V2's chain lags by 19 cm (a climb needs the command
+    (z_ref'' - a z_ref') / b, which only the error would otherwise make)."""
+    followed = _climb_errors(params.V2_ALTITUDE, True, tau)
+    lagging = _climb_errors(params.V2_ALTITUDE, False, tau)
+    assert followed.max() < (0.01 if tau == 0 else 0.025), followed.max()
+    assert lagging.max() > 0.15 and lagging.max() > 7 * followed.max(), lagging.max()
+
+
+def test_the_reference_command_is_in_the_references_own_mode():
+    """u_ref of a climb uses b_up and the drag of a rising motion; a steady descent needs a push down
+    against the drag (b_down, (3.3) mode 4), a braked one a force up while moving down (mode 2)."""
+    from blimp_core.gnc.altitude import reference_command
+
+    m = params.V2_ALTITUDE
+    assert reference_command(m, 0.1, 0.0) == pytest.approx(-m.a[0] * 0.1 / m.b[0])
+    down, braked = reference_command(m, -0.1, 0.0), reference_command(m, -0.1, 0.02)
+    assert down == pytest.approx(-m.a[3] * -0.1 / m.b[3]) and down < 0
+    assert braked == pytest.approx((0.02 - m.a[1] * -0.1) / m.b[1]) and braked > 0
+    assert reference_command(m, 0.0, 0.0) == 0.0
+
+
+def test_the_decay_rule_gives_the_fastest_loop_whose_step_fits_half_the_range():
+    """The rule (gains.choose_controller_decay): the largest decay, in steps of 0.01, for which (3.35)
+    holds in all four modes and a 1 m step asks at most half of u_max; the next step up breaks it. The
+    V2: 0.31 (its shipped gains were solved at 0.2, their step asks 178.5 of 1000)."""
+    for model in (params.V2_ALTITUDE, params.PROTOTYPE_ALTITUDE):
+        choice = gains.choose_controller_decay(model)
+        assert choice.result.holds and choice.step_peak <= model.u_max / 2
+        assert all(np.all(p.real <= -choice.decay + 1e-6) for p in choice.result.poles)
+        above = gains.synthesize_controller_gain(model, decay=choice.decay + gains.DECAY_GRID)
+        assert not above.holds or gains.step_peak_command(model, above.gain) > model.u_max / 2
+    assert gains.choose_controller_decay(params.V2_ALTITUDE).decay == pytest.approx(0.31)
+    assert gains.step_peak_command(params.V2_ALTITUDE, (1.785, 8.617)) == pytest.approx(178.5, abs=0.05)
+    tiny = replace(params.V2_ALTITUDE, u_max=1)
+    with pytest.raises(RuntimeError, match="no decay of at least 0.01 1/s keeps a 1 m step within"):
+        gains.choose_controller_decay(tiny)
+
+
+def test_blimp_gains_says_the_decay_it_chose_and_writes_it(tmp_path):
+    """Without --controller-decay the rule chooses; the output says the decay, why, the poles and the
+    step's peak; the file's [gains] has the decay flown."""
+    path = tmp_path / "v2.toml"
+    path.write_text('[altitude]\nbase = "v2"\n')
+    result = blimp("gains", "--params", str(path), timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "decay 0.31 1/s by the rule" in result.stdout and "peak 467 of 500" in result.stdout
+    assert "controller K_z, LMI (3.35) with decay 0.31" in result.stdout and "poles -0." in result.stdout
+    assert params.load_param_file(path)["gains"]["controller_decay"] == pytest.approx(0.31)
+    given = blimp("gains", "--vehicle", "v2", "--controller-decay", "0.2", timeout=120)
+    assert "decay 0.2 1/s as given: a 1 m step of the reference asks 178 of u_max 1000" in given.stdout

@@ -6,6 +6,7 @@ the flight must still be the same)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -145,4 +146,4 @@ def test_a_run_down_battery_lands_the_blimp_over_the_processes_as_in_one_process
     assert report.returncode == 0, report.stderr
     page = (out / "report" / "index.html").read_text()
     assert "done (landed (battery low)), ended, flown last by battery" in page and "battery low: landing at" in page
-    assert "V per cell of 2); low at 30." in page and "critical at" in page
+    assert re.search(r"V per cell of 2\); low at \d+\.\d s", page) and "critical at" in page

@@ -324,14 +324,12 @@ def test_each_fit_says_how_well_it_determines_its_parameters():
     assert any("POORLY DETERMINED: a_up" in line and "time constant 1/|a| = 20 s" in line for line in said)
 
 
-DESIGN_DECAY = "0.4"  # the controller decay the heavier blimp's gains are solved for (3.35)
-
-
 def identify_into(path, runs: dict) -> None:
-    """`blimp identify` of each experiment run into one file, the altitude with --gains."""
+    """`blimp identify` of each experiment run into one file, the altitude with --gains (the decay by the
+    rule, gains.choose_controller_decay: what a lab gets without choosing one)."""
     for kind, experiment in (("altitude", "altitude-steps"), ("planar", "forward"), ("yaw", "spin")):
         done = blimp("identify", kind, str(runs[experiment]), "-o", str(path),
-                     *(["--gains", "--controller-decay", DESIGN_DECAY] if kind == "altitude" else []), timeout=300)
+                     *(["--gains"] if kind == "altitude" else []), timeout=300)
         assert done.returncode == 0, done.stdout + done.stderr
         if kind == "altitude":
             assert "the motors: a first-order motor lag" in done.stdout, done.stdout
@@ -351,7 +349,9 @@ def assert_the_heavier_blimp_identified(path) -> None:
     off = {name: (value - want) / want for name, (value, want) in found.items()}
     assert all(abs(e) <= 0.05 for e in off.values()), ", ".join(f"{k} {100 * e:+.1f} %" for k, e in off.items())
     assert abs(altitude.tau_nom - physical.motor_lag) <= SAMPLE + 1e-9
-    assert loaded["gains"]["controller_decay"] == float(DESIGN_DECAY)
+    from blimp_core.gnc.gains import choose_controller_decay
+
+    assert loaded["gains"]["controller_decay"] == choose_controller_decay(altitude).decay
 
 
 def exact_file(path) -> None:
@@ -363,7 +363,7 @@ def exact_file(path) -> None:
                         "planar": {"base": "v2", "a_x": true.a_x, "a_y": true.a_y, "b_pos": true.b_pos,
                                    "b_neg": true.b_neg, "a_psi": true.a_psi, "b_psi": true.b_psi,
                                    "motor_lag": physical.motor_lag}})
-    assert blimp("gains", "--params", str(path), "--controller-decay", DESIGN_DECAY, timeout=120).returncode == 0
+    assert blimp("gains", "--params", str(path), timeout=120).returncode == 0
 
 
 def assert_flown_better(v2: tuple[float, float], mine: tuple[float, float], best: tuple[float, float]) -> None:
@@ -374,14 +374,35 @@ def assert_flown_better(v2: tuple[float, float], mine: tuple[float, float], best
     assert mine[0] <= 1.2 * best[0] and mine[1] <= 1.2 * best[1]
 
 
+HOLD_Z = 3.0  # m: the hold mission's point P
+
+
+def hold_figures(flight) -> tuple[float, float]:
+    """The hold mission from 1.5 m: the time to come within 5 cm of P's altitude, and the z RMS about
+    it from 40 s on."""
+    rows, _ = flight
+    t = np.array([r["t"] for r in rows])
+    z = np.array([r["z"] for r in rows])
+    near = np.abs(z - HOLD_Z) <= 0.05
+    assert near.any()
+    return float(t[np.argmax(near)]), float(np.sqrt(np.mean((z[t >= 40.0] - HOLD_Z) ** 2)))
+
+
+def assert_the_identified_hold_no_worse(v2: tuple[float, float], mine: tuple[float, float]) -> None:
+    print(f"hold on v2-heavy: within 5 cm at {v2[0]:.1f} s with the V2's, {mine[0]:.1f} s identified; z rms from "
+          f"40 s {100 * v2[1]:.2f} / {100 * mine[1]:.2f} cm")
+    assert mine[0] <= v2[0] and mine[1] <= v2[1]
+
+
 def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flown):
     """Issue 22, from a new blimp to a tuned flight: deploy/plants/v2-heavy.toml (30 % more volume and
     mass, 50 % more surge and vertical drag, motors 20 % weaker, a 0.12 s motor lag) flies the three
     experiments (the V2's models and gains, as a lab starts); `blimp identify` with --gains (3.4's LMIs at
-    the decay 0.4) writes one file; every parameter lies within 5 % of what the plant implies
+    the decay of the rule) writes one file; every parameter lies within 5 % of what the plant implies
     (equivalent_nominal), the lag is told from a delay; the waypoints flown with that file have a lower
-    z and Q rms than with the V2's models and gains, and within 20 % of the exact models with gains
-    solved for them the same way. In-process (the flights equal the processes', test_sim_flight); the
+    z and Q rms than with the V2's models and gains, complete no later, and are within 20 % of the exact
+    models with gains solved for them the same way; the hold mission from 1.5 m to P at 3.0 m comes
+    within 5 cm no later and holds with no larger z rms from 40 s on. In-process (the flights equal the processes', test_sim_flight); the
     same over the processes: the long test below (~5 min, outside the CI's budget: scripts/test -m long)."""
     import csv
     import json
@@ -412,9 +433,15 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flo
         q = [math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in rows if not math.isnan(r["s_ref"])]
         return float(np.sqrt(np.mean(np.square(z)))), float(np.sqrt(np.mean(np.square(q))))
 
+    hold = replace(NAMED["hold"], start=(0.0, 0.0, 1.5, 0.0), duration=80.0, disturbances={}, plant_params=HEAVY)
     flights = in_parallel(run_flight, [(replace(NAMED["waypoints"], params_file=params_file, plant_params=HEAVY,
-                                                duration=200.0),) for params_file in ("", str(identified), str(exact))])
-    assert_flown_better(*(rms(flight) for flight in flights))
+                                                duration=200.0),) for params_file in ("", str(identified), str(exact))]
+                          + [(replace(hold, params_file=params_file),) for params_file in ("", str(identified))])
+    assert_flown_better(*(rms(flight) for flight in flights[:3]))
+    done = [flight[0][-1]["t"] for flight in flights[:2]]
+    print(f"waypoints on v2-heavy done at {done[0]:.1f} s with the V2's, {done[1]:.1f} s identified")
+    assert done[1] <= done[0]
+    assert_the_identified_hold_no_worse(hold_figures(flights[3]), hold_figures(flights[4]))
 
 
 @pytest.mark.long

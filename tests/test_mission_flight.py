@@ -243,11 +243,50 @@ def test_waypoints_flight(tmp_path, flown):
     assert list(np.unique(data["waypoint"][data["waypoint"] >= 0]).astype(int)) == [0, 1, 2, 3, 4, 5]
     # issue 18: the W6 alignment took 24.8 s (the turn cut off at every wander of Q, with no thrust) and
     # the mission 80.6 s; gated on the body centre, with thrust holding it, 3.8 s and 59.7 s
+    # the legs start from each waypoint once the reference has come to rest there: 63.4 s
     w6 = seq.arrivals[-1]
-    assert w6.left_at - w6.time <= 5.0 and data["t"][-1] <= 62.0
+    assert w6.left_at - w6.time <= 5.0 and data["t"][-1] <= 64.0
     # the spin command's step-to-step change (rms) was 145 (1 mm of mocap noise through the Q law's division
     # by q b_psi); with the motors mixed in thrust and the spin's 0.05 s lag, 33; the goal: 3x lower
     assert np.sqrt(np.mean(np.diff(data["v"]) ** 2)) <= 145.1 / 3
+
+
+def test_the_waypoints_are_tracked_while_the_reference_moves(flown):
+    """The altitude follows the moving reference (the set point's rate and acceleration fed through the
+    model, altitude.reference_command; the legs continuous with their rate): |z - z_ref| of the true
+    altitude RMS <= 2 cm and largest <= 5 cm over the waypoints (without either: 7.7 and 14.4 cm), the
+    planar |Q - Q_ref| largest no worse than its 8.5 cm."""
+    rows, seq = flown["waypoints"]
+    flying = [r for r in rows if not r["stale"] and not math.isnan(r["z_ref"])]
+    z = np.array([r["z"] - r["z_ref"] for r in flying])
+    q = np.array([math.hypot(r["s"] - r["s_ref"], r["r"] - r["r_ref"]) for r in flying])
+    assert seq.completed and len(flying) > 0.95 * len(rows)
+    assert np.sqrt(np.mean(z ** 2)) <= 0.02 and np.max(np.abs(z)) <= 0.05, (np.sqrt(np.mean(z ** 2)), np.abs(z).max())
+    assert np.max(q) <= 0.085, np.max(q)
+
+
+def test_each_leg_starts_where_the_reference_came_to_rest():
+    """An arrival inside the threshold while the reference still moves: the next leg waits for the
+    reference to reach the waypoint and starts there, so the reference's position and rate are continuous
+    (a leg from the measured Q at rest would drop the rate from ~8 cm/s to 0 at each arrival)."""
+    mission = parse_mission(mission_text('speed = 0.08\n[[waypoint]]\nname = "A"\nposition = [0.0, 0.0, 2.0]\n'
+                                         '[[waypoint]]\nname = "B"\nposition = [1.0, 0.0, 2.5]\n'), ROOM)
+    seq = Sequencer(mission, ROOM)
+    seq.start(0.0, (0.0, 0.0, 1.0))
+    refs, q = [], (0.0, 0.0, 1.0)
+    for k in range(6000):
+        t = k * 0.01
+        ref = seq.step(t, q, 0.0)
+        refs.append((ref.z, ref.z_dot, ref.s_dot))
+        q = (ref.s, ref.r, ref.z - 0.05 * ref.z_dot / 0.08)  # 5 cm behind on the climb: arrives early
+        if seq.completed:
+            break
+    assert [a.waypoint for a in seq.arrivals] == ["A", "B"] and seq.completed
+    refs = np.array(refs)
+    assert np.max(np.abs(np.diff(refs[:, 0]))) < 0.002  # no jump of the position (1.5 mm per step at most)
+    assert np.max(np.abs(np.diff(refs[:, 1]))) < 0.001 and np.max(np.abs(np.diff(refs[:, 2]))) < 0.001
+    a = seq.arrivals[0]
+    assert a.left_at >= 12.5 - 1e-9 > a.time  # arrived early, left when A's 12.5 s leg had ended
 
 
 def test_the_heading_is_held_once_the_mission_is_done(flown):

@@ -395,13 +395,21 @@ def cmd_gains(args) -> int:
         model = loaded["altitude"]
     try:
         filt = gains.synthesize_filter_gain(model, decay=args.filter_decay)
-        ctrl = gains.synthesize_controller_gain(model, decay=args.controller_decay)
+        if args.controller_decay is None:
+            choice = gains.choose_controller_decay(model)
+            decay, ctrl, why = choice.decay, choice.result, choice.describe()
+        else:
+            decay = args.controller_decay
+            ctrl = gains.synthesize_controller_gain(model, decay=decay)
+            why = (f"decay {decay:g} 1/s as given: a {gains.STEP:g} m step of the reference asks "
+                   f"{gains.step_peak_command(model, ctrl.gain):.0f} of u_max {model.u_max}")
     except RuntimeError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     print(f"altitude gains for {args.params or args.vehicle} (cm units, as in the thesis)")
     print(gains.format_result(f"filter L, LMI (3.29) with decay {args.filter_decay}", filt, ""))
-    print(gains.format_result(f"controller K_z, LMI (3.35) with decay {args.controller_decay}", ctrl, "per cm"))
+    print(gains.format_result(f"controller K_z, LMI (3.35) with decay {decay:g}", ctrl, "per cm"))
+    print(f"  {why}")
     print(f"  K_z in SI: [{ctrl.gain[0] * 100:.4g}, {ctrl.gain[1] * 100:.4g}] per m, per m/s")
     checks = [filt, ctrl]
     if args.vehicle == "prototype" and not args.params:  # the thesis's printed gains are the prototype's
@@ -418,7 +426,7 @@ def cmd_gains(args) -> int:
         from apps.cli.identify_cmd import IdentifyError, write_params
 
         table = {"altitude_K": [round(k * gains.CM_PER_M, 6) for k in ctrl.gain], "altitude_L": [round(v, 6) for v in filt.gain],
-                 "filter_decay": args.filter_decay, "controller_decay": args.controller_decay}
+                 "filter_decay": args.filter_decay, "controller_decay": decay}
         try:
             write_params(Path(args.params), {"gains": table})
         except IdentifyError as err:
@@ -550,7 +558,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", action="store_true", help="then blimp gains --params on the -o file: 3.4's gains "
                    "for the identified altitude model, into its [gains]")
     p.add_argument("--filter-decay", type=float, default=0.3, help="with --gains: as blimp gains")
-    p.add_argument("--controller-decay", type=float, default=0.05, help="with --gains: as blimp gains")
+    p.add_argument("--controller-decay", type=float, help="with --gains: as blimp gains")
     p.set_defaults(func=cmd_identify)
     p = sub.add_parser("replay", help="a run's recorded poses through the estimator, sequencer and controllers "
                                       "again: how the commands differ")
@@ -636,7 +644,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="FILE", help="instead: the [altitude] model of a parameter file (blimp "
                    "identify -o), and the gains written into its [gains] when they hold")
     p.add_argument("--filter-decay", type=float, default=0.3, help="decay rate asked of the filter (1/s)")
-    p.add_argument("--controller-decay", type=float, default=0.05, help="decay rate asked of the loop (1/s)")
+    p.add_argument("--controller-decay", type=float, help="decay rate asked of the loop (1/s); by default the "
+                   "largest whose 1 m step asks at most half the command range (blimp_core/gnc/gains.py)")
     p.set_defaults(func=cmd_gains)
     p = sub.add_parser("scenario", help="run a thesis simulation in-process (altitude-1..3, altitude-v2, "
                        "planar-1..3, tracking, hold, waypoints)")

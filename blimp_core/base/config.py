@@ -323,6 +323,9 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_noise": Key(float, 0.0, lo=0.0, hi=1.0, doc="m rms, the altitude measurement's noise; 0: "
                               "[vehicle] sensing's (mocap 1 mm, ultrasonic the EZ1's inch: 7.3 mm)"),
         "altitude_window": Key(float, 6.0, lo=0.5, hi=120.0, doc="s, the window of the d_z polynomial (3.5.1)"),
+        "altitude_feedforward": Key(bool, True, doc="the set point's rate and acceleration through the nominal "
+                                    "model (altitude.reference_command); false for a blimp flown on models far "
+                                    "from its own (not yet identified), whose chain they would excite"),
         "planar_Kp": Key(float, 0.1, lo=0.0, doc="K_p of (4.18)"),
         "planar_Kd": Key(float, 0.7, lo=0.0, doc="K_d of (4.18)"),
     },

@@ -8,7 +8,8 @@ filter gain L is in 1/s and 1/s^2, unit-free; the differentiators take the unit 
 
 Order of one step at t_k: the observer and the filter advance over [t_(k-1), t_k] with the input that
 acted there (u_(k-1-N), N = tau_nom / T), then e_1 = y - y_fil is differentiated, d_z is estimated and
-fitted, the state is predicted to t_k + tau_nom, and u_k is computed and remembered.
+fitted, the state is predicted to t_k + tau_nom, and u_k is computed (against the reference at t_k + tau_nom,
+with the command that moves the nominal model along it) and remembered.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ class AltitudeGains:
     unit_scale: float = CM_PER_M  # the differentiator gains were tuned in cm
     window: float = 6.0  # s, sliding window of the disturbance polynomial (3.5.1)
     max_substep: float = 0.004  # s, differentiator and filter sub-steps (1 ms gives the same flights)
+    feedforward: bool = True  # the reference's rate and acceleration through the model (reference_command)
 
 
 def estimated_switching_signal(u_z: float, z_dot_hat: float) -> int:
@@ -207,9 +209,27 @@ def _input_integrals(A: np.ndarray, B: np.ndarray, horizon: float) -> tuple[np.n
     return E[:n, n], E[:n, n + 1]
 
 
-def control_law(x_pred: np.ndarray, x_ref: np.ndarray, K: tuple[float, float], d_pred: float) -> float:
-    """u_z = -K (X-hat(t + tau) - X_ref) - d_z-hat(t + tau) (3.32)."""
-    return -(K[0] * (x_pred[0] - x_ref[0]) + K[1] * (x_pred[1] - x_ref[1])) - d_pred
+def control_law(x_pred: np.ndarray, x_ref: np.ndarray, K: tuple[float, float], d_pred: float,
+                u_ref: float = 0.0) -> float:
+    """u_z = -K (X-hat(t + tau) - X_ref) - d_z-hat(t + tau) (3.32), plus u_ref, the command the nominal
+    model needs to follow a moving reference (reference_command)."""
+    return -(K[0] * (x_pred[0] - x_ref[0]) + K[1] * (x_pred[1] - x_ref[1])) - d_pred + u_ref
+
+
+def reference_command(model: AltitudeModel, z_dot_ref: float, z_ddot_ref: float) -> float:
+    """u_ref for which the reference is a motion of the nominal model, X_ref' = A X_ref + B u_ref (3.2),
+    in the reference's own mode (3.3): (z_ref'' - a z_ref') / b. With it (3.32) acts on X - X_ref,
+    whose dynamics are those of the regulation problem (3.33)-(3.35); without it a climb at z_ref' lags
+    by a z_ref' / (b K_1)."""
+    a = model.a[switching_signal(0.0, z_dot_ref) - 1]  # a depends on the motion's sign only
+    force = z_ddot_ref - a * z_dot_ref
+    sigma = switching_signal(force, z_dot_ref)  # b > 0: u_ref has the sign of the force
+    return force / model.b[sigma - 1]
+
+
+def reference_ahead(z_ref: float, z_dot_ref: float, z_ddot_ref: float, tau: float) -> np.ndarray:
+    """X_ref(t + tau), the reference where the prediction (3.31) is: its second-order Taylor polynomial."""
+    return np.array([z_ref + z_dot_ref * tau + z_ddot_ref * tau * tau / 2, z_dot_ref + z_ddot_ref * tau])
 
 
 def saturate(u: float, u_max: int) -> int:
@@ -280,7 +300,8 @@ class AltitudeController:
         """u(t - tau_nom) over the interval just ended: u_(k-1-N)."""
         return self.commands[-1]
 
-    def step(self, dt: float, z_measured: float, z_ref: float, z_dot_ref: float = 0.0) -> AltitudeOutput:
+    def step(self, dt: float, z_measured: float, z_ref: float, z_dot_ref: float = 0.0,
+             z_ddot_ref: float = 0.0) -> AltitudeOutput:
         if self.started:
             self.t += dt
         self.started = True
@@ -298,7 +319,9 @@ class AltitudeController:
         use = 1.0 if self.compensation else 0.0
         past = list(self.commands)[:self.predictor.steps]
         x_pred = self.predictor.predict(np.array([z_hat, z_dot_hat]), self.sigma_hat, past, use * c0, use * c1)
-        u = control_law(x_pred, np.array([z_ref, z_dot_ref]), self.gains.K, use * d_pred)
+        x_ref = reference_ahead(z_ref, z_dot_ref, z_ddot_ref, tau)
+        u_ref = reference_command(self.model, x_ref[1], z_ddot_ref) if self.gains.feedforward else 0.0
+        u = control_law(x_pred, x_ref, self.gains.K, use * d_pred, u_ref)
         u_z = self.quantize(u)
         self.commands.appendleft(u_z)
         return AltitudeOutput(u_z, z_hat, z_dot_hat, self.sigma_hat, d_hat, d_pred, float(x_pred[0]), float(x_pred[1]))

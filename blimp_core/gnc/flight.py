@@ -49,7 +49,8 @@ def gains_from_config(section: dict, model_name: str, sensing: str = "mocap",
         raise ValueError(f"[controllers] {err}") from None
     scale = section["altitude_disturbance_scale"] or disturbance_scale_for(
         section["altitude_noise"] or SENSING_NOISE[sensing], section["rate"])
-    altitude = replace(disturbance_scaled(altitude, scale), window=section["altitude_window"])
+    altitude = replace(disturbance_scaled(altitude, scale), window=section["altitude_window"],
+                       feedforward=section["altitude_feedforward"])
     planar = replace(FLIGHT_PLANAR_GAINS, K_p=section["planar_Kp"], K_d=section["planar_Kd"])
     return altitude, planar
 
@@ -268,7 +269,7 @@ class AltitudeChannel:
         self.controller = AltitudeController(model, period, gains)
 
     def step(self, dt: float, z: float, ref: Reference):
-        out = self.controller.step(dt, z, ref.z, ref.z_dot)
+        out = self.controller.step(dt, z, ref.z, ref.z_dot, ref.z_ddot)
         u_z = 0 if ref.mode == "off" else out.u_z
         self.controller.record_applied(u_z)
         return u_z, out

@@ -7,6 +7,12 @@ at once). So the tool asks for what a designer means: a decay rate alpha (A_cl +
 i.e. the LMI with + 2 alpha P) and the smallest gain that achieves it (minimise |W| with P >= I,
 which bounds |L| = |P^-1 W| and |K| = |W P^-1| by |W|). It reports the closed-loop poles per mode.
 
+The controller's decay, unless a designer gives one, is chosen by a rule (choose_controller_decay):
+the largest for which (3.35) holds in all four modes and a 1 m step of the reference asks at most
+half of u_max of the linear closed loop in every mode, the other half kept for the disturbance's
+compensation (3.32) and the legs' feed-forward. The faster loop the rule allows is what the blimp's
+motors can give; a slower one only costs tracking (a decay of 0.05 took 60 s to climb 1.5 m).
+
 Everything is solved in the thesis's length unit (cm: b in cm/s^2 per command unit), so the numbers
 compare with (3.30) and (3.36); K_z converts to SI by x 100.
 """
@@ -16,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 
 from blimp_core.models.params import AltitudeModel
 
@@ -106,6 +113,72 @@ def synthesize_controller_gain(model: AltitudeModel, decay: float = 0.05, margin
     Qv = Q.value
     K = (W.value @ np.linalg.inv(Qv)).ravel()
     return check_controller(model, np.linalg.inv(Qv), K)
+
+
+STEP = 1.0  # m: the reference step the rule sizes the loop by
+STEP_SHARE = 0.5  # of u_max the step may ask
+DECAY_GRID = 0.01  # 1/s: the rule's decays are multiples of this
+DECAY_LIMIT = 2.0  # 1/s: the fastest the rule tries
+
+
+def step_peak_command(model: AltitudeModel, K, step: float = STEP, horizon: float = 120.0, dt: float = 0.05) -> float:
+    """The largest |u_z| = |K (X - X_ref)| of the linear closed loop (3.2) with (3.32) (no disturbance)
+    after a step of the reference by `step` m, over the four modes."""
+    K = np.asarray(K, float).reshape(1, 2)
+    peak = 0.0
+    for sigma in (1, 2, 3, 4):
+        A, B = mode_matrices_cm(model, sigma)
+        advance = expm((A - B @ K) * dt)
+        x = np.array([-step * CM_PER_M, 0.0])  # the error just after the step
+        for _ in range(int(horizon / dt)):
+            peak = max(peak, abs(float((K @ x)[0])))
+            x = advance @ x
+    return peak
+
+
+@dataclass
+class DecayChoice:
+    decay: float
+    result: LmiResult
+    step_peak: float  # |u_z| of the 1 m step at that decay
+    allowed: float  # STEP_SHARE u_max
+
+    def describe(self) -> str:
+        return (f"decay {self.decay:g} 1/s by the rule: the largest (in steps of {DECAY_GRID:g}) for which (3.35) "
+                f"holds in all four modes and a {STEP:g} m step of the reference asks at most {STEP_SHARE:g} of "
+                f"u_max (peak {self.step_peak:.0f} of {self.allowed:.0f})")
+
+
+def choose_controller_decay(model: AltitudeModel) -> DecayChoice:
+    """The rule: the largest decay, a multiple of DECAY_GRID up to DECAY_LIMIT, for which (3.35) holds in
+    all four modes and the 1 m step's peak command (step_peak_command) is within STEP_SHARE u_max. The
+    gain grows with the decay, so the first failure bounds the search (bisection)."""
+    allowed = STEP_SHARE * model.u_max
+
+    def tried(k: int) -> DecayChoice | None:
+        try:
+            result = synthesize_controller_gain(model, decay=k * DECAY_GRID)
+        except RuntimeError:
+            return None
+        peak = step_peak_command(model, result.gain)
+        return DecayChoice(round(k * DECAY_GRID, 6), result, peak, allowed) if result.holds and peak <= allowed else None
+
+    lo, hi = 1, round(DECAY_LIMIT / DECAY_GRID)
+    best = tried(lo)
+    if best is None:
+        raise RuntimeError(f"no decay of at least {DECAY_GRID:g} 1/s keeps a {STEP:g} m step within "
+                           f"{STEP_SHARE:g} u_max = {allowed:.0f}: give one (--controller-decay)")
+    top = tried(hi)
+    if top is not None:
+        return top
+    while hi - lo > 1:  # tried(lo) holds, tried(hi) does not
+        mid = (lo + hi) // 2
+        found = tried(mid)
+        if found is None:
+            hi = mid
+        else:
+            lo, best = mid, found
+    return best
 
 
 # The thesis's printed solutions (prototype, cm units).

@@ -11,7 +11,8 @@ A mission file (deploy/missions/*.toml):
     name = "W1"
     position = [0.30, 0.0, 1.80]   # of the point Q: s, r, z (m, world frame)
     threshold = 0.10           # m, arrival
-    hold = 0.0                 # s to stay once arrived (and aligned)
+    hold = 0.0                 # s to stay once arrived (and aligned); the next leg starts from the
+                               # waypoint once the reference has come to rest there too
     yaw = 1.57                 # optional, rad: align before going on
     # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
 
@@ -355,6 +356,17 @@ class Sequencer:
         self._legs = tuple(CubicTrajectory(t, t + duration, a, b) for a, b in zip(q, target))
         self._target = tuple(target)
 
+    def _leg_ended(self, t: float) -> bool:
+        """The reference has come to rest at the end of its leg (or jumped there: no legs)."""
+        return self._legs is None or t >= self._legs[0].t_f
+
+    def _leg_start(self, q):
+        """Where the leg after a flown one starts: where the reference came to rest, so that the
+        reference is continuous with its rate (a leg from the measured Q at rest would make the reference's
+        rate jump to zero at each arrival, and the blimp's momentum carry it 7 cm past); Q itself when
+        the reference jumped (a mission of steps)."""
+        return self._target if self._legs is not None else q
+
     def _go(self, t: float, q, index: int) -> None:
         self.index = index
         self.state = "goto"
@@ -456,8 +468,8 @@ class Sequencer:
                 return Reference("off")
             return Reference("position", *self._landing.point, z_ref, z_dot=rate, psi=psi)
         if self.state == "takeoff":
-            if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
-                self._go(t, q, 0)
+            if abs(q[2] - self._target[2]) < 0.1 and self._leg_ended(t):
+                self._go(t, self._leg_start(q), 0)
             return self._reference(t, "position", psi)
         if self._operator_hold:  # where the operator said, with the heading the blimp had then
             if self.mission.altitude_only:
@@ -493,7 +505,7 @@ class Sequencer:
         if self.state == "hold":
             if self._hold_since is None:
                 self._hold_since = t
-            if t - self._hold_since >= wp.hold:
+            if t - self._hold_since >= wp.hold and self._leg_ended(t):
                 return self._next(t, q, psi)
             if self.mission.altitude_only:  # nothing planar to hold
                 return self._reference(t, "position", psi)
@@ -555,5 +567,5 @@ class Sequencer:
                 self._legs, self._target = None, self.mission.waypoints[-1].position
                 return self._reference(t, "position", psi)
             nxt = 0
-        self._go(t, q, nxt)
+        self._go(t, self._leg_start(q), nxt)
         return self._reference(t, "position", psi)
