@@ -377,12 +377,9 @@ def assert_flown_better(v2: tuple[float, float], mine: tuple[float, float], best
 HOLD_Z = 3.0  # m: the hold mission's point P
 
 
-def hold_figures(flight) -> tuple[float, float]:
+def hold_figures(t: np.ndarray, z: np.ndarray) -> tuple[float, float]:
     """The hold mission from 1.5 m: the time to come within 5 cm of P's altitude, and the z RMS about
     it from 40 s on."""
-    rows, _ = flight
-    t = np.array([r["t"] for r in rows])
-    z = np.array([r["z"] for r in rows])
     near = np.abs(z - HOLD_Z) <= 0.05
     assert near.any()
     return float(t[np.argmax(near)]), float(np.sqrt(np.mean((z[t >= 40.0] - HOLD_Z) ** 2)))
@@ -441,17 +438,19 @@ def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flo
     done = [flight[0][-1]["t"] for flight in flights[:2]]
     print(f"waypoints on v2-heavy done at {done[0]:.1f} s with the V2's, {done[1]:.1f} s identified")
     assert done[1] <= done[0]
-    assert_the_identified_hold_no_worse(hold_figures(flights[3]), hold_figures(flights[4]))
+    held = [(np.array([r["t"] for r in rows]), np.array([r["z"] for r in rows])) for rows, _ in flights[3:]]
+    assert_the_identified_hold_no_worse(hold_figures(*held[0]), hold_figures(*held[1]))
 
 
 @pytest.mark.long
 @pytest.mark.timeout(1500)
 def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
-    """Issue 22's item 3 as a lab types it, every step over the simulated stack's processes: `blimp
-    experiment altitude-steps|forward|spin` on the heavier blimp ([sim] plant_params), `blimp identify`
-    into one file with --gains, `blimp gains` for the exact models, three `blimp sim` of the waypoints;
-    the z and Q rms of each from its sample logs (state against set point, as `blimp report`). ~5 min:
-    outside the CI's 15-minute budget, run it with `scripts/test -m long`."""
+    """The in-process twin above as a lab types it, every step over the simulated stack's processes:
+    `blimp experiment altitude-steps|forward|spin` on the heavier blimp ([sim] plant_params), `blimp
+    identify` into one file with --gains (the decay by the rule), `blimp gains` for the exact models, three
+    `blimp sim` of the waypoints and two of the hold mission (80 s: a hold never completes, so each ends
+    by the duration, saying so); the figures from their sample logs (state against set point, as `blimp
+    report`). ~8 min: outside the suite, run it with `scripts/test -m long`."""
     from apps.cli.report_cmd import load_logs, tracked
     from blimp_core.analysis.report import rms
     from conftest import ROOT, Isolation
@@ -468,13 +467,28 @@ def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
     assert_the_heavier_blimp_identified(identified)
     exact_file(exact)
 
-    def flown(params_file) -> tuple[float, float]:
+    def chosen(params_file) -> list[str]:
+        return [f'vehicle.params_file="{params_file}"'] if params_file else []
+
+    def flown(params_file) -> tuple[float, float, float]:
         out = tmp_path / f"fly-{params_file.stem if params_file else 'v2'}"
-        chosen = [f'vehicle.params_file="{params_file}"'] if params_file else []
-        done = blimp("sim", "--out", str(out), *iso.sets(plant, *chosen), timeout=600)
+        done = blimp("sim", "--out", str(out), *iso.sets(plant, *chosen(params_file)), timeout=600)
         assert done.returncode == 0 and "mission completed" in done.stdout, done.stdout + done.stderr
         logs = load_logs(out, "v1")
         _, _, err = tracked(logs, logs["state"][0].stamp)
-        return rms(err["z"]), rms(err["q"])
+        return rms(err["z"]), rms(err["q"]), logs["state"][-1].stamp - logs["state"][0].stamp
 
-    assert_flown_better(flown(None), flown(identified), flown(exact))
+    def held(params_file) -> tuple[float, float]:
+        out = tmp_path / f"hold-{params_file.stem if params_file else 'v2'}"
+        done = blimp("sim", "--out", str(out), "--mission", "deploy/missions/hold.toml",
+                     *iso.sets(plant, "sim.duration=80", *chosen(params_file)), timeout=600)
+        assert "the mission did not complete within 80 s" in done.stdout, done.stdout + done.stderr
+        states = [s for s in load_logs(out, "v1")["state"] if not s.stale]
+        t = np.array([s.stamp for s in states])
+        return hold_figures(t - t[0], np.array([s.z for s in states]))
+
+    v2, mine, best = flown(None), flown(identified), flown(exact)
+    assert_flown_better(v2[:2], mine[:2], best[:2])
+    print(f"waypoints on v2-heavy over the processes done at {v2[2]:.1f} s with the V2's, {mine[2]:.1f} s identified")
+    assert mine[2] <= v2[2]
+    assert_the_identified_hold_no_worse(held(None), held(identified))

@@ -170,10 +170,10 @@ def test_the_launcher_answers_no_other_user(shared, monkeypatch):
 import socket
 s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
 s.connect({str(server.path)!r})
-s.sendall({request!r}.encode() + b"\\n")
-try:
+try:  # the server may close before the request is written: a broken pipe is the same refusal
+    s.sendall({request!r}.encode() + b"\\n")
     print("answered" if s.recv(100) else "closed")
-except ConnectionResetError:
+except (ConnectionResetError, BrokenPipeError):
     print("closed")
 """], cwd="/", preexec_fn=_as_nobody, capture_output=True, text=True, timeout=30)
         assert other.stdout.strip() == "closed", other.stdout + other.stderr  # unanswered

@@ -11,8 +11,8 @@ A mission file (deploy/missions/*.toml):
     name = "W1"
     position = [0.30, 0.0, 1.80]   # of the point Q: s, r, z (m, world frame)
     threshold = 0.10           # m, arrival
-    hold = 0.0                 # s to stay once arrived (and aligned); the next leg starts from the
-                               # waypoint once the reference has come to rest there too
+    hold = 0.0                 # s to stay once arrived (and aligned); the next leg goes on from the
+                               # waypoint once the reference has come to rest there
     yaw = 1.57                 # optional, rad: align before going on
     # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
 
@@ -289,6 +289,7 @@ class Sequencer:
     index: int = 0
     arrivals: list[Arrival] = field(default_factory=list)
     _legs: tuple | None = None
+    _finishing: tuple | None = None  # the legs flown on to their end before _legs start (_leg's follow)
     _hold_since: float | None = None
     _hold_heading: float | None = None  # held at a point (a hold, and once the mission is done)
     _returning: bool = False  # to the point after a push (_station)
@@ -347,34 +348,38 @@ class Sequencer:
         else:
             self._go(t, q, len(left) % len(self.mission.waypoints))
 
-    def _leg(self, t: float, q, target) -> None:
+    def _leg(self, t: float, q, target, follow: bool = False) -> None:
+        """A cubic leg to `target`: from Q now, or (`follow`: the mission's next waypoint) on from where the
+        leg being flown comes to rest, once it has, so that the reference is continuous with its rate.
+        An arrival comes inside the threshold while the reference still moves; a leg from the measured Q
+        at rest would drop the reference's rate to zero there, and the blimp's momentum carry it 7 cm past."""
         if self.mission.steps:  # the reference jumps there (the thesis's step tests)
-            self._legs, self._target = None, tuple(target)
+            self._legs, self._finishing, self._target = None, None, tuple(target)
             return
-        distance = math.dist(q, target)
-        duration = max(self.min_leg_time, distance / self.mission.speed)
-        self._legs = tuple(CubicTrajectory(t, t + duration, a, b) for a, b in zip(q, target))
+        self._finishing = None
+        if follow and self._legs is not None:
+            q, start = self._target, max(t, self._legs[0].t_f)
+            self._finishing = self._legs if t < start else None
+        else:
+            start = t
+        duration = max(self.min_leg_time, math.dist(q, target) / self.mission.speed)
+        self._legs = tuple(CubicTrajectory(start, start + duration, a, b) for a, b in zip(q, target))
         self._target = tuple(target)
 
-    def _leg_ended(self, t: float) -> bool:
-        """The reference has come to rest at the end of its leg (or jumped there: no legs)."""
-        return self._legs is None or t >= self._legs[0].t_f
+    def _last_leg_flown(self, t: float) -> bool:
+        """Before the mission is done, the reference has come to rest at its last point (the legs before
+        it are flown on to rest by the next leg's start, _leg)."""
+        last = self.index + 1 >= len(self.mission.waypoints) and not self.mission.loop
+        return not last or self._legs is None or t >= self._legs[0].t_f
 
-    def _leg_start(self, q):
-        """Where the leg after a flown one starts: where the reference came to rest, so that the
-        reference is continuous with its rate (a leg from the measured Q at rest would make the reference's
-        rate jump to zero at each arrival, and the blimp's momentum carry it 7 cm past); Q itself when
-        the reference jumped (a mission of steps)."""
-        return self._target if self._legs is not None else q
-
-    def _go(self, t: float, q, index: int) -> None:
+    def _go(self, t: float, q, index: int, follow: bool = False) -> None:
         self.index = index
         self.state = "goto"
         self._hold_since = None
         self._yaw_target = self._hold_heading = None
         self._returning = False
         self._operator_hold, self._paused_at = False, None
-        self._leg(t, q, self.mission.waypoints[index].position)
+        self._leg(t, q, self.mission.waypoints[index].position, follow)
 
     def _pause(self) -> None:
         """The operator takes over: remember the mission waypoint being flown to (or held at) for carry_on."""
@@ -444,7 +449,8 @@ class Sequencer:
         if self._legs is None:
             s, r, z = self._target
             return Reference(mode, s, r, z, psi=psi)
-        (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in self._legs)
+        legs = self._finishing if self._finishing is not None and t < self._legs[0].t_i else self._legs
+        (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in legs)
         return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
 
     def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
@@ -468,8 +474,8 @@ class Sequencer:
                 return Reference("off")
             return Reference("position", *self._landing.point, z_ref, z_dot=rate, psi=psi)
         if self.state == "takeoff":
-            if abs(q[2] - self._target[2]) < 0.1 and self._leg_ended(t):
-                self._go(t, self._leg_start(q), 0)
+            if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
+                self._go(t, q, 0, follow=True)
             return self._reference(t, "position", psi)
         if self._operator_hold:  # where the operator said, with the heading the blimp had then
             if self.mission.altitude_only:
@@ -505,7 +511,7 @@ class Sequencer:
         if self.state == "hold":
             if self._hold_since is None:
                 self._hold_since = t
-            if t - self._hold_since >= wp.hold and self._leg_ended(t):
+            if t - self._hold_since >= wp.hold and self._last_leg_flown(t):
                 return self._next(t, q, psi)
             if self.mission.altitude_only:  # nothing planar to hold
                 return self._reference(t, "position", psi)
@@ -562,10 +568,10 @@ class Sequencer:
             self.arrivals[-1].left_at, self.arrivals[-1].yaw_when_left = t, psi
         nxt = self.index + 1
         if nxt >= len(self.mission.waypoints):
-            if not self.mission.loop:
+            if not self.mission.loop:  # the reference at rest at the last point (_last_leg_flown)
                 self.state, self.message = "done", "mission completed"
-                self._legs, self._target = None, self.mission.waypoints[-1].position
+                self._target = self.mission.waypoints[-1].position
                 return self._reference(t, "position", psi)
             nxt = 0
-        self._go(t, self._leg_start(q), nxt)
+        self._go(t, q, nxt, follow=True)
         return self._reference(t, "position", psi)
