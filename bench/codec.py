@@ -1,6 +1,6 @@
 """The codec: what decoding, validating and encoding a State costs with our hand-written checks
-(blimp_core/base/messages.py) against msgspec Structs with the same limits (issue 21 item 1 asks for
-msgspec; this measures what it would save before the project takes on the dependency).
+(blimp_core/base/messages.py) against msgspec Structs with the same limits (msgspec was asked
+for; this measures what it would save before the project takes on the dependency).
 
     python bench/codec.py      writes results/codec.json (needs msgspec installed for its half)
 

@@ -25,7 +25,7 @@ CHAIN = (("mocap", "mocap_bridge"), ("estimator", "estimator"), ("sequencer", "s
          ("altitude", "altitude_controller"), ("planar", "planar_controller"), ("radio", "radio_bridge"))
 
 
-# composed (issue 21): per vehicle, the middle of its chain in one process, or its whole chain
+# composed: per vehicle, the middle of its chain in one process, or its whole chain
 COMPOSED = {"processes": (), "middle": ("estimator", "sequencer", "altitude", "planar"),
             "chain": tuple(process for process, _ in CHAIN),
             "bridges": ("estimator", "sequencer", "altitude", "planar")}  # and one process of every bridge

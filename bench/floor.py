@@ -1,4 +1,4 @@
-"""The floor every multi-process figure is divided by (issue 21 item 5): a zenoh-python ping-pong
+"""The floor every multi-process figure is divided by: a zenoh-python ping-pong
 between two processes through a router in a third, as the deployment's nodes talk (peers connected to
 the router), with a State-sized payload. The pinger puts, the ponger's callback puts it back, the
 pinger's callback takes it: per round trip each side does one put and handles one delivery, which is

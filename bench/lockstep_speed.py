@@ -36,10 +36,10 @@ def main() -> dict:
     common = sorted(set(tr.get("handoff", {})) & set(following))[100:]
     links["handoff->next clock"] = percentiles([following[k] - tr["handoff"][k] for k in common])
     critical_ms = round(sum(links[name].get("mean_ms", 0.0) for name in CRITICAL), 3)
-    with tempfile.TemporaryDirectory() as tmp:  # the same flight with composed nodes (issue 21)
+    with tempfile.TemporaryDirectory() as tmp:  # the same flight with composed nodes
         composed = {name: round(sim(Path(tmp) / name, config=f"deploy/{name}.toml", trace=False)["sim_per_wall"], 2)
                     for name in COMPOSED}
-    with tempfile.TemporaryDirectory() as tmp:  # pipelined: the V2's 30 ms loop delay (issue 21 item 3)
+    with tempfile.TemporaryDirectory() as tmp:  # pipelined: the V2's 30 ms loop delay
         pipelined = {name: round(sim(Path(tmp) / name, f"sim.loop_delay={PIPELINED_DELAY}",
                                      config=f"deploy/{name}.toml", trace=False)["sim_per_wall"], 2)
                      for name in ("sim",) + COMPOSED}

@@ -24,7 +24,7 @@ CHAIN = [("pose", "state"), ("state", "setpoint"), ("setpoint", "altitude"), ("s
          ("altitude", "handoff"), ("planar", "handoff")]
 
 
-COMPOSED = ("sim-composed", "sim-compact")  # the same pipeline with composed nodes (issue 21), at 100 Hz
+COMPOSED = ("sim-composed", "sim-compact")  # the same pipeline with composed nodes, at 100 Hz
 
 
 def pipeline(rate: float, seconds: float, tmp: Path, config: str = "sim") -> dict:

@@ -1,5 +1,5 @@
 """Raw Zenoh: the CPU one put costs the publishing process (its Zenoh threads included), without a
-subscriber and with one in another session, for a payload of a State's size (issue 21, item 1: is an
+subscriber and with one in another session, for a payload of a State's size (is an
 output nobody subscribes to worth keeping off Zenoh?), and what reading the publisher's matching
 status costs.
 

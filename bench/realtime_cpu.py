@@ -1,6 +1,6 @@
 """Real time: the cores it takes to fly one blimp at 100 Hz (`blimp sim --realtime`, the hold mission),
 for the seven processes of deploy/sim.toml and the composed deploy/sim-composed.toml and
-deploy/sim-compact.toml (issue 21): the user + system time of every process of the run (from /proc)
+deploy/sim-compact.toml: the user + system time of every process of the run (from /proc)
 over a window in steady flight, divided by the window's wall time.
 
     python bench/realtime_cpu.py [--window 10]    prints the figures, writes results/realtime_cpu.json

@@ -1,6 +1,6 @@
 """Every benchmark, one after the other (`blimp bench [--quick] [--out DIR]`), then the table of their
 figures. They go to runs/bench-<time>/ (or --out), not into bench/results/, which holds the figures
-committed on purpose (issue 19: every `blimp bench` dirtied the checkout); `--table` alone prints
+committed on purpose (so that a `blimp bench` leaves the checkout clean); `--table` alone prints
 bench/results/'s (or --out's). Each script also runs alone: `python bench/NAME.py --help` (into
 bench/results/, or $BLIMP_BENCH_OUT).
 
@@ -128,7 +128,7 @@ def table(folder: Path = RESULTS) -> str:
 
 
 def goals(folder: Path = RESULTS, write: bool = False) -> tuple[list[dict], str]:
-    """Issue 21's goals against the figures of one run in `folder`, each divided by the zenoh-python
+    """The performance goals against the figures of one run in `folder`, each divided by the zenoh-python
     ping-pong floor measured in the same run (floor.json), and for each miss where the time goes and
     what would be needed (from the result file the figure came from). Returned with its markdown table;
     `write`: also to goals.json in the folder (a run's, never bench/results/ on --table)."""
@@ -204,7 +204,7 @@ def goals(folder: Path = RESULTS, write: bool = False) -> tuple[list[dict], str]
             load(name))
     if write:
         (folder / "goals.json").write_text(json.dumps({"floor": floor, "goals": rows}, indent=2) + "\n")
-    lines = ["| goal (issue 21) | deployment | figure | target | met | against the floor |", "|---|---|---|---|---|---|"]
+    lines = ["| goal | deployment | figure | target | met | against the floor |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['goal']} | {r['deployment']} | {r['figure']} | {r['target']} | {'yes' if r['met'] else 'no'} | "
               f"{r['against_the_floor']} |" for r in rows]
     if floor:

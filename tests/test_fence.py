@@ -13,7 +13,7 @@ import pytest
 
 from blimp_core.base import config as configmod
 from blimp_core.gnc.failsafe import ORDER, TRIGGERS, Failsafe, FailsafeConfig, strongest
-from blimp_core.gnc.fence import Fence, FenceError, Hull, box_walls, fence_from_sections, polygon_walls
+from blimp_core.gnc.fence import Fence, FenceError, Hull, fence_from_sections, polygon_walls
 from blimp_core.gnc.guard import RETURN_CLEARANCE, Guard
 from blimp_core.gnc.landing import STALL_TIME, Landing
 from blimp_core.gnc.mission import MissionError, Sequencer, Volume, parse_mission
@@ -238,14 +238,14 @@ def test_an_estop_beats_every_trigger_of_the_motors_and_holds_through_their_clea
     assert machine.step(0.05) == "armed"
 
 
-def test_the_order_is_one_table_in_the_readme_and_covers_every_trigger():
+def test_the_order_is_one_table_in_the_docs_and_covers_every_trigger():
     names = [rule.trigger for rule in ORDER]
     assert set(TRIGGERS) <= set(names) and len(names) == len(set(names))
     assert names[0] == "estop" and names.index("hard_fence") < names.index("battery_critical") \
         < names.index("soft_fence") and names.index("battery_low") < names.index("soft_fence")
     assert all(names.index(t) < names.index("hard_fence") for t in TRIGGERS)  # the data's faults first
     assert strongest({"soft_fence", "battery_low"}) == "battery_low" and strongest(set()) is None
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "faults.md").read_text()
     table = re.findall(r"^\| (\d+) \| `(\w+)` \| ([^|]+) \| ([^|]+) \|$", readme, re.M)
     assert [(int(i), t, by.strip(), what.strip()) for i, t, by, what in table] == \
         [(i + 1, r.trigger, r.by, r.action) for i, r in enumerate(ORDER)]

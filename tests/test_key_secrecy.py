@@ -6,7 +6,6 @@ too) names the file, never the key."""
 
 from __future__ import annotations
 
-import os
 import stat
 import subprocess
 

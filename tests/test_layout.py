@@ -15,6 +15,7 @@ processes are apps/'s."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 from blimp_core.base.config import APPS
@@ -102,13 +103,13 @@ def test_the_deployments_processes_are_the_modules_of_apps():
         assert 'if __name__ == "__main__":' in (ROOT / "apps" / f"{app}.py").read_text(), app
 
 
-def test_the_readme_indexes_every_equation_implemented():
-    """The README's index of equations is `blimp graph --equations` as the code is now (issue 20)."""
+def test_the_docs_index_every_equation_implemented():
+    """docs/thesis.md's index of equations is `blimp graph --equations` as the code is."""
     from apps.cli.graph_cmd import equation_index
 
     index = equation_index()
     assert index.count("\n") > 40 and "| (3.23) |" in index and "`gnc.planar.point_q`" in index
-    assert index in (ROOT / "README.md").read_text()
+    assert index in (ROOT / "docs" / "thesis.md").read_text()
 
 
 def key_literals(path: Path) -> list[str]:
@@ -139,3 +140,106 @@ def test_no_key_is_spelled_out_but_in_the_topic_table():
     found = [hit for folder in ("blimp_core", "apps", "bench") for path in sorted((ROOT / folder).rglob("*.py"))
              if path != ROOT / "blimp_core" / "base" / "topics.py" for hit in key_literals(path)]
     assert found == []
+
+
+def project_modules() -> dict[str, Path]:
+    """Every module of blimp_core/ and apps/ by its dotted name (a package by its __init__)."""
+    found = {}
+    for top in ("blimp_core", "apps"):
+        for path in (ROOT / top).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            found[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return found
+
+
+def imported_modules(path: Path, modules: dict[str, Path]) -> set[str]:
+    """The project's modules a file imports, those inside functions too (`from a.b import c` is a.b.c when
+    c is a module, else a.b)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name in modules}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module in modules:
+            subs = {f"{node.module}.{alias.name}" for alias in node.names} & modules.keys()
+            found |= subs if subs else {node.module}
+    return found
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index, low, stack, on_stack, out = {}, {}, [], set(), []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_module_imports_itself_round_a_circle():
+    """No import circle anywhere in the project, through imports inside functions too (a function-local
+    import hides a circle from Python, not from a reader)."""
+    modules = project_modules()
+    graph = {name: imported_modules(path, modules) - {name} for name, path in modules.items()}
+    # a package's __init__ importing its own modules is not a circle of the code's meaning
+    graph = {name: {m for m in deps if not (modules[name].name == "__init__.py" and m.startswith(name + "."))}
+             for name, deps in graph.items()}
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]  # the check finds one
+    assert circles(graph) == []
+
+
+HISTORY = re.compile(r"\b[Ii]ssues? #?\d+|\(#\d+\)|\b[Ii]t used to\b|\bused to (?:be|keep|fly|take|say|give|cost|stop|run)\b"
+                     r"|\(was \d|, now \d[\d.]* ?(?:s|cm|ms)\b")
+
+
+def test_the_product_says_why_not_when():
+    """Code, deployment files and docs explain; they do not cite issues or tell what the code used to do
+    (the history of figures is CHANGELOG.md's)."""
+    files = [p for top in ("blimp_core", "apps", "firmware", "deploy", "scripts", "bench", "docs")
+             for p in (ROOT / top).rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h", ".md", ".toml", ".sh",
+                                                                                ".json5", "") and "results" not in p.parts]
+    files.append(ROOT / "README.md")
+    found = [f"{p.relative_to(ROOT)}:{n}: {line.strip()[:100]}" for p in files
+             for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1) if HISTORY.search(line)]
+    assert HISTORY.search("as issue 12 says") and HISTORY.search("(was 8.5 cm)") and not HISTORY.search("is used to")
+    assert found == []
+
+
+def unused_imports(path: Path) -> list[str]:
+    """The names a module imports at its top and never uses (an __init__'s re-exports aside)."""
+    tree = ast.parse(path.read_text(), str(path))
+    imported = {}
+    for node in tree.body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)) and getattr(node, "module", None) != "__future__":
+            imported |= {(alias.asname or alias.name).split(".")[0]: node.lineno for alias in node.names}
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    text = path.read_text()
+    return [f"{path.relative_to(ROOT)}:{line}: {name}" for name, line in imported.items()
+            if name not in used and f'"{name}' not in text and f"'{name}" not in text]
+
+
+def test_no_module_imports_what_it_does_not_use():
+    files = [p for top in ("blimp_core", "apps", "bench", "tests") for p in (ROOT / top).rglob("*.py")
+             if p.name != "__init__.py"]
+    assert unused_imports(ROOT / "tests" / "test_layout.py") == []
+    assert [f for p in files for f in unused_imports(p)] == []

@@ -14,7 +14,7 @@ import re
 import pytest
 
 from apps.cli.inprocess import run_flight
-from blimp_core.bus import recording, rundir
+from blimp_core.bus import recording
 from blimp_core.gnc.mission import Volume, load_mission
 from blimp_core.analysis.scenarios import MISSIONS, NAMED
 from conftest import blimp

@@ -49,8 +49,8 @@ def check_certificates(deployment, host: str | None = None) -> list[Check]:
 
     if not deployment["zenoh"]["tls_root_ca"]:
         return [Check(True, "certificates", "no TLS in [zenoh]: nothing to check", warn=True,
-                      fix="anyone who reaches the router may command the stack: deploy/lab-secure.toml, README "
-                          "'Security'")]
+                      fix="anyone who reaches the router may command the stack: deploy/lab-secure.toml, "
+                          "docs/security.md")]
     return [Check(f.ok, f"certificate {f.identity}", f.detail, f.fix)
             for f in certificates.check(deployment, certificates.identities(deployment, host))]
 

@@ -1,6 +1,6 @@
 """`blimp preflight`: before a real flight, the checks the stack can make itself (the deployment, the fence
 around the mission, the failsafes' settings, then every check of blimp doctor: the links, the radio, the
-battery), and what the operator must confirm by eye and hand (README: Your first flight)."""
+battery), and what the operator must confirm by eye and hand (README: "Your first flight")."""
 
 from __future__ import annotations
 

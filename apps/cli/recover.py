@@ -20,6 +20,8 @@ from pathlib import Path
 from blimp_core.bus import rundir
 from blimp_core.base import config as configmod
 from blimp_core.bus.recording import merge, rerun_cli
+from blimp_core.bus.rundir import whole_rows
+from apps.cli.runfiles import read_json, summarise
 
 
 class RecoverError(RuntimeError):
@@ -38,9 +40,6 @@ def cut_recordings(run_dir: Path) -> list[str]:
 
 def recover(run_dir: Path) -> list[str]:
     """Make `run_dir` whole as far as it can be; the lines saying what was done (none: it was whole)."""
-    from apps.cli.report_cmd import read_json
-    from apps.cli.simrun import summarise
-    from blimp_core.bus.rundir import whole_rows
 
     run_dir = Path(run_dir)
     if not (run_dir / rundir.LAUNCH).exists():

@@ -13,7 +13,6 @@ truth*.csv (the simulator's, drawn where present): the same on simulated and on 
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -26,13 +25,10 @@ from blimp_core.base import topics
 from blimp_core.base.messages import attack_counts
 from blimp_core.gnc.planar import Q_DISTANCE
 from blimp_core.bus.rundir import SAMPLES_DIR, SampleLogError, cut_short, read_topic, sample_log_path
+from apps.cli.runfiles import ReportError, read_json
 
 LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE,
         topics.BATTERY)
-
-
-class ReportError(ValueError):
-    pass
 
 
 def pyplot():
@@ -64,62 +60,6 @@ def vehicles_of(run: Path) -> list[str]:
         raise ReportError(f"{run}: no sample logs of states in {run / SAMPLES_DIR} (a run of blimp sim or blimp "
                           f"launch with [recording] samples including \"state\")")
     return found
-
-
-# The JSON files of a run the report reads, and the type of each value blimp writes there (a map's or a
-# list's items too): a file that says otherwise is named as damaged, not met as an AttributeError later.
-_NUMBER = (int, float)
-_COUNTS = (dict, _NUMBER)
-SHAPES: dict[str, dict[str, tuple]] = {
-    rundir.LAUNCH: {"command": (str,), "deployment": (str,), "config": (str,), "overrides": (list, str),
-                    "run_id": (str,), "namespace": (str,), "processes": (list, str)},
-    rundir.SUMMARY: {"completed": (bool,), "vehicles": (dict, dict), "lockstep_timeouts": ((int, type(None)),),
-                     "simulated_s": ((*_NUMBER, type(None)),), "wall_s": (_NUMBER,), "ended": (str,),
-                     "rejected_by_node": (dict, dict), "foreign_by_node": (dict, int)},
-    rundir.SIM_FIGURES: {"completed": (bool,), "vehicles": (dict, dict), "wall_s": (_NUMBER,),
-                         "simulated_s": (_NUMBER,), "lockstep_timeouts": (int,)},
-    "mission": {"mission": ((str, type(None)),), "state": (str,), "completed": (bool,), "arrivals": (list, dict),
-                "waypoints": (list, dict), "message": (str,), "flying": (str,), "failsafes": (list, list)},
-    "health": {"node": (str,), "vehicle": (str,), "pid": (int,), "deadline_misses": (int,), "received": _COUNTS,
-               "rejected": _COUNTS, "events": _COUNTS},
-}
-
-
-def _shape_of(path: Path) -> dict[str, tuple]:
-    if path.parent.name == "health":
-        return SHAPES["health"]
-    return SHAPES["mission"] if path.name.startswith("mission-") else SHAPES.get(path.name, {})
-
-
-def read_json(path: Path, unread: list[str] | None = None) -> dict:
-    """A run's JSON file (launch, summary, a vehicle's progress, a node's health) as a map; {} when the
-    run has none, and when it is not whole JSON (written as the run was stopped: a half-written
-    summary.json must not block the whole report while a missing one is accepted), said in `unread`.
-    ReportError naming the file and the value when it is not what blimp writes there (SHAPES)."""
-    rundir.reading(path)
-    if not path.exists():
-        return {}
-    try:
-        content = json.loads(path.read_text())
-    except (ValueError, RecursionError) as err:
-        why = "nested deeper than Python reads" if isinstance(err, RecursionError) else str(err)
-        if unread is None:
-            raise ReportError(f"{path}: not JSON ({why})") from None
-        unread.append(f"{path.name}: not whole JSON ({why}; written as the run was stopped?): reported without it")
-        return {}
-    except OSError as err:
-        raise ReportError(f"{path}: cannot read it ({err.strerror})") from None
-    if not isinstance(content, dict):
-        raise ReportError(f"{path}: a JSON {type(content).__name__}, not the map blimp writes there")
-    for key, (kind, *item) in _shape_of(path).items():
-        if key not in content:
-            continue
-        value = content[key]
-        items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
-        if (isinstance(value, bool) and kind != bool and bool not in (kind if isinstance(kind, tuple) else (kind,))) \
-                or not isinstance(value, kind) or (item and not all(isinstance(v, item[0]) for v in items)):
-            raise ReportError(f"{path}: {key} is {json.dumps(value)[:60]}, not what blimp writes there")
-    return content
 
 
 def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] | None:

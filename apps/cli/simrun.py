@@ -8,7 +8,6 @@ error of Q, deadline misses, rejected samples, frames rejected by the firmware, 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import threading
 from pathlib import Path
@@ -18,6 +17,7 @@ import zenoh
 from apps.cli import ports
 from apps.cli.launcher import Launcher, new_run_dir
 from apps.cli.runs import isolate, new_run_id
+from apps.cli.runfiles import summarise
 from blimp_core.bus import rundir
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
@@ -27,7 +27,6 @@ from blimp_core.base.config import parse_override
 from blimp_core.analysis.experiments import plan, time_needed
 from blimp_core.base.messages import Clock, DecodeError, MissionStatus
 from blimp_core.models.params import vehicle_params
-from blimp_core.gnc.planar import Q_DISTANCE
 from blimp_core.bus.recording import write_blueprint
 from blimp_core.base.timing import WallClock, elapsed
 
@@ -97,49 +96,6 @@ class Progress:
             else:
                 parts.append(f"{vehicle}: {st.state}")
         print("  ".join(parts), file=self.stream, flush=True)
-
-
-def summarise(deployment: configmod.Deployment, run_dir: Path, wall: float) -> dict:
-    figures = run_dir / rundir.SIM_FIGURES
-    sim = json.loads(figures.read_text()) if figures.exists() else {}
-    vehicles = {}
-    for vehicle in deployment.vehicles:
-        truth_path = rundir.truth_path(run_dir, vehicle, len(deployment.vehicles))
-        mission_path = rundir.progress_path(run_dir, vehicle)
-        mission = json.loads(mission_path.read_text()) if mission_path.exists() else {"arrivals": []}
-        truth = rundir.read_truth(truth_path) if truth_path.exists() else None
-        arrivals = []
-        for a in mission["arrivals"]:
-            entry = {"waypoint": a["waypoint"], "time": a["time"], "error_measured": a["error"]}
-            if truth:
-                k = min(range(len(truth["t"])), key=lambda i: abs(truth["t"][i] - a["time"]))
-                psi = truth["psi"][k]
-                if deployment["vehicle"]["sensing"] == "ultrasonic":  # altitude only: its set points stand at Q = 0
-                    entry["true_q"] = [0.0, 0.0, truth["z"][k]]
-                else:
-                    entry["true_q"] = [truth["x"][k] + Q_DISTANCE * math.cos(psi),
-                                       truth["y"][k] + Q_DISTANCE * math.sin(psi), truth["z"][k]]
-                if a.get("target"):
-                    entry["error_true"] = math.dist(entry["true_q"], a["target"])
-            arrivals.append(entry)
-        vehicles[vehicle] = {"mission": mission.get("mission"), "completed": bool(mission.get("completed")),
-                             "arrivals": arrivals, **sim.get("vehicles", {}).get(vehicle, {})}
-    health = [json.loads(p.read_text()) for p in sorted((run_dir / "health").glob("*.json"))]
-    return {
-        "completed": bool(sim.get("completed")) and all(v["completed"] for v in vehicles.values()),
-        "vehicles": vehicles,
-        "lockstep_timeouts": sim.get("lockstep_timeouts"),
-        "steps": sim.get("steps"),
-        "simulated_s": sim.get("simulated_s"),
-        "wall_s": wall,
-        "sim_per_wall": sim.get("sim_per_wall"),
-        "deadline_misses": sum(h["deadline_misses"] for h in health),
-        "rejected_samples": sum(sum(h["rejected"].values()) for h in health),
-        "foreign_samples": sum(h.get("events", {}).get("foreign_samples", 0) for h in health),
-        "foreign_by_node": {f"{h['vehicle']}/{h['node']}": h["events"]["foreign_samples"] for h in health
-                            if h.get("events", {}).get("foreign_samples")},
-        "rejected_by_node": {f"{h['vehicle']}/{h['node']}": h["rejected"] for h in health if h["rejected"]},
-    }
 
 
 VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"

@@ -318,7 +318,7 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "altitude_L": Key(list, [], item=float, doc="filter gain L of (3.25); empty: thesis (3.30)"),
         "altitude_disturbance_scale": Key(float, 0.0, lo=0.0, hi=10.0, doc="f: the d_z differentiator on e_1 "
                                           "(3.27) takes the gains k_i f^i, f times as fast; 0: chosen from "
-                                          "altitude_noise and rate (flight.disturbance_scale_for, README: "
+                                          "altitude_noise and rate (flight.disturbance_scale_for, docs/thesis.md: "
                                           "noise-aware altitude)"),
         "altitude_noise": Key(float, 0.0, lo=0.0, hi=1.0, doc="m rms, the altitude measurement's noise; 0: "
                               "[vehicle] sensing's (mocap 1 mm, ultrasonic the EZ1's inch: 7.3 mm)"),

@@ -55,7 +55,7 @@ def router_hosts(deployment: Deployment) -> list[str]:
 def _remake(deployment: Deployment) -> str:
     z = deployment["zenoh"]
     hosts = "".join(f" --host {h}" for h in router_hosts(deployment) if h not in ("localhost", "127.0.0.1"))
-    return f"deploy/make-certs.sh {z['tls_identity_dir']}{hosts} --force (then copy each host its files: README)"
+    return f"deploy/make-certs.sh {z['tls_identity_dir']}{hosts} --force (then copy each host its files: docs/security.md)"
 
 
 def check(deployment: Deployment, names: list[str], now: float | None = None) -> list[Finding]:
@@ -208,7 +208,7 @@ def router_problem(section: dict) -> str | None:
             return (f"{endpoint} answers with the certificate of {_shown(host, int(port))!r}, which no node takes for "
                     f"the router's ({(err.verify_message or str(err)).rstrip('.')}): whatever listens there poses as "
                     "the router, so stop it; or the certificates are from an older deploy/make-certs.sh, which made "
-                    "every identity a server: remake them (README, security)")
+                    "every identity a server: remake them (docs/security.md)")
         except (ssl.SSLError, OSError, ValueError):  # nothing there, or the router (it wants our certificate)
             continue
     return None

@@ -24,7 +24,7 @@ With latch = false (the simulator default) zero returns to armed when every trig
 
 Bound on each fault, from the trigger's onset to zero motors: its threshold + hold_time, plus the
 period the caller steps the machine at (the radio bridge: on each command pair, and every 0.01 s
-while none comes; blimp scenario: every control period). The README's fault table lists them with
+while none comes; blimp scenario: every control period). The fault table of docs/faults.md lists them with
 the test of each.
 """
 
@@ -203,7 +203,7 @@ class Failsafe:
         return self.mode == "armed"
 
     def bound(self, trigger: str) -> float:
-        """s from a trigger's onset to zero motors (the README's fault table)."""
+        """s from a trigger's onset to zero motors (docs/faults.md's fault table)."""
         c = self.config
         threshold = {"mocap_stale": c.mocap_timeout, "estimator_stale": c.estimator_timeout,
                      "command_stale": c.command_timeout}.get(trigger, 0.0)

@@ -62,7 +62,7 @@ def time_scaled(gains: tuple[float, ...], factor: float) -> tuple[float, ...]:
 
 def disturbance_scaled(gains: AltitudeGains, factor: float) -> AltitudeGains:
     """The altitude chain with its d_z differentiator on e_1 (3.27) time-scaled by `factor` ([controllers]
-    altitude_disturbance_scale; below 1 for quantised altitude, README: the prototype)."""
+    altitude_disturbance_scale; below 1 for quantised altitude, docs/lab.md: the prototype)."""
     return replace(gains, disturbance_gains=time_scaled(gains.disturbance_gains, factor))
 
 
@@ -73,7 +73,7 @@ NOISE_REFERENCE = (0.001, 100.0, 0.4)  # V2 on mocap, 1 mm at 100 Hz: f = 0.4 (o
 
 
 def disturbance_scale_for(noise: float, rate: float) -> float:
-    """f for an altitude measured with `noise` m rms at `rate` Hz (README: noise-aware altitude). d_z-hat
+    """f for an altitude measured with `noise` m rms at `rate` Hz (docs/thesis.md: noise-aware altitude). d_z-hat
     (3.27) is built on the second derivative of e_1; on white noise of variance sigma^2 sampled at R
     (density sigma^2 / R) a differentiator of bandwidth f gives it a variance growing as f^5 sigma^2 / R,
     so f ~ (R / sigma^2)^(1/5) keeps d_z-hat's noise where it is at the reference; never above the
@@ -174,7 +174,7 @@ SPIN_LAG = 0.05  # s (PlanarChannel._smoothed)
 @dataclass(frozen=True)
 class ReturnGains:
     """The return to a point after a push (mode "return"). Measured on the push sweep (0.1 N for
-    0.5 s from eight directions, README): worst peak 22.2 cm, back within 10 cm by 9.3 s, the
+    0.5 s from eight directions, docs/thesis.md): worst peak 22.2 cm, back within 10 cm by 9.3 s, the
     heading within 1.14 rad of where it was (the Q law alone: 15.7 cm, 8.5 s, 7.1 rad)."""
 
     K_p: float = 0.6  # the body centre's PD, per s^2 and per s: poles -0.7 +- 0.3j once the drag is cancelled

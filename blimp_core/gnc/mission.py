@@ -557,7 +557,8 @@ class Sequencer:
         """The alignment's turn (mode "turn") on within half the threshold, off beyond it; `distance` is
         the body centre's from C* (centre_error). The yaw controller turns in ~5 s (poles -0.37, -0.73)
         while the surge loop holds the centre along its heading, so the centre wanders a few cm meanwhile:
-        the thesis's 0.3 in / 0.6 out cut the turn off at every wander (W6: 24.8 s, now 3.8 s to align)."""
+        the thesis's 0.3 in / 0.6 out cut the turn off at every wander (W6 took 24.8 s to align so, 3.8 s
+        with half in and the whole threshold out)."""
         if self._yaw_target is None and distance < 0.5 * threshold:
             self._yaw_target = yaw
         elif self._yaw_target is not None and distance > threshold:
