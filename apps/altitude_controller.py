@@ -5,7 +5,8 @@ model from [vehicle])."""
 from __future__ import annotations
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.chain import altitude_stage, follow_failsafe
 from blimp_core.base.messages import Setpoint, State
 

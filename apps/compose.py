@@ -22,7 +22,9 @@ import sys
 
 import zenoh
 
-from blimp_core.bus.node import ROUTER_WAIT, Node, open_session, process_arguments
+from blimp_core.bus.node import Node
+from blimp_core.bus.session import ROUTER_WAIT, open_session
+from blimp_core.bus.process import process_arguments
 from blimp_core.bus.local_bus import CompositeSession
 
 
@@ -65,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
             app = deployment.processes[name]["app"]
             module = importlib.import_module(f"apps.{app}")
             node = Node(name, deployment, deployment.processes[name]["vehicle"],
-                        follows_clock=getattr(module, "FOLLOWS_CLOCK", True), session=shared, events=events,
+                        follows_clock=module.FOLLOWS_CLOCK, session=shared, events=events,
                         devices=devices)
             nodes.append(node)
             module.build(node, deployment.sections.get(app, {}))

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.base.messages import Pose
+
+
+FOLLOWS_CLOCK = True  # it answers on the node clock, as a node not driven by its inputs alone
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -19,4 +23,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("demo_echo", build)
+    app_main("demo_echo", build, follows_clock=FOLLOWS_CLOCK)

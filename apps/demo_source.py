@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.base.messages import Clock, Pose
 
 
@@ -24,6 +25,9 @@ def demo_pose(seq: int, t: float) -> Pose:
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))] if ordered else float("nan")
+
+
+FOLLOWS_CLOCK = True  # its timer on the clock
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -92,4 +96,4 @@ def build(node: Node, cfg: dict) -> None:
 
 
 if __name__ == "__main__":
-    app_main("demo_source", build)
+    app_main("demo_source", build, follows_clock=FOLLOWS_CLOCK)

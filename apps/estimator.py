@@ -9,7 +9,8 @@ board's range readings (blimp/<v>/range), altitude only."""
 from __future__ import annotations
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.chain import estimator_stage
 from blimp_core.models.params import vehicle_params
 from blimp_core.gnc.planar import Q_DISTANCE

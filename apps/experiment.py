@@ -14,7 +14,8 @@ import csv
 import json
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.analysis.experiments import COLUMNS, Experiment, plan
 from blimp_core.gnc.flight import gains_from_config
 from blimp_core.base.messages import AltitudeCommand, MissionStatus, PlanarCommand, State
@@ -101,9 +102,12 @@ class ExperimentNode:
                                                   "experiment/v": u_left - u_right})
 
 
+FOLLOWS_CLOCK = True  # its experiment's steps on the clock
+
+
 def build(node: Node, cfg: dict) -> ExperimentNode:
     return ExperimentNode(node, cfg)
 
 
 if __name__ == "__main__":
-    app_main("experiment", build)
+    app_main("experiment", build, follows_clock=FOLLOWS_CLOCK)

@@ -19,10 +19,15 @@ from __future__ import annotations
 
 from blimp_core.base import topics
 from blimp_core.base.config import natnet_stamps, rigid_body_of, stamps_on_clock
-from blimp_core.bus.node import Node, answer_once, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.ports import answer_once
+from blimp_core.bus.process import app_main
 from blimp_core.base.messages import Pose
 from blimp_core.gnc.mocap import LocalStamps, PoseGate
 from blimp_core.hw.natnet import Frame, to_world
+
+
+FOLLOWS_CLOCK = True  # its NatNet or simulated poses and its dropout timer on the clock
 
 
 def build(node: Node, cfg: dict) -> None:
@@ -172,4 +177,4 @@ class SharedNatNet:
 
 
 if __name__ == "__main__":
-    app_main("mocap_bridge", build)
+    app_main("mocap_bridge", build, follows_clock=FOLLOWS_CLOCK)

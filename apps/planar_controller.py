@@ -5,7 +5,8 @@ point after a push for "return" (blimp_core/gnc/flight.py PlanarChannel); the ch
 from __future__ import annotations
 
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.chain import follow_failsafe, planar_stage
 from blimp_core.base.messages import Setpoint, State
 

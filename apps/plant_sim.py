@@ -39,7 +39,8 @@ from apps.sim.vehicle import Vehicle, serve_handshakes, windows
 from blimp_core.base import topics
 from blimp_core.base.config import vehicle_value
 from blimp_core.base.timing import elapsed
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.bus.rundir import in_run
 
 READY_TIMEOUT = 60.0  # wall s for the chain to come up
@@ -224,6 +225,9 @@ def main_loop(node: Node, cfg: dict) -> int:
     return code
 
 
+FOLLOWS_CLOCK = True  # it owns the clock
+
+
 def build(node: Node, cfg: dict) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):  # stop between steps, write the files
         signal.signal(sig, lambda *_: node.stop_event.set())
@@ -231,7 +235,7 @@ def build(node: Node, cfg: dict) -> None:
 
 
 def main() -> None:
-    app_main("sim", build)
+    app_main("sim", build, follows_clock=FOLLOWS_CLOCK)
 
 
 if __name__ == "__main__":

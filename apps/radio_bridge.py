@@ -30,7 +30,9 @@ import rerun as rr
 
 from blimp_core.base.config import radio_key, stamps_on_clock, vehicle_value
 from blimp_core.base import topics
-from blimp_core.bus.node import Node, Refused, app_main, remember
+from blimp_core.bus.node import Node
+from blimp_core.bus.ports import Refused, remember
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.battery import BatteryConfig, BatteryMonitor
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
 from blimp_core.gnc.flight import mix_motors
@@ -632,9 +634,12 @@ class SerialTransport:
         self.say(self.bridge.node.log.error, "serial port: %s", why)
 
 
+FOLLOWS_CLOCK = True  # its failsafe steps and link timeouts on the clock
+
+
 def build(node: Node, cfg: dict) -> RadioBridge:
     return RadioBridge(node, cfg)
 
 
 if __name__ == "__main__":
-    app_main("radio_bridge", build)
+    app_main("radio_bridge", build, follows_clock=FOLLOWS_CLOCK)

@@ -25,7 +25,8 @@ import zenoh
 
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
-from blimp_core.bus.node import open_router, process_arguments
+from blimp_core.bus.session import open_router
+from blimp_core.bus.process import process_arguments
 from blimp_core.bus.certificates import problems
 from blimp_core.base.messages import Health
 from blimp_core.bus import rundir

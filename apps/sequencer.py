@@ -14,7 +14,9 @@ import rerun as rr
 
 from blimp_core.base import topics
 from blimp_core.base.config import parse_toml
-from blimp_core.bus.node import Node, Refused, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.ports import Refused
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.chain import sequencer_stage
 from blimp_core.gnc.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
 from blimp_core.base.messages import MissionCommand, MissionStatus, State, Teleop
@@ -39,9 +41,9 @@ class SequencerNode:
             self.stage = sequencer_stage(node.deployment, vehicle=node.vehicle)
         except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
             raise SystemExit(f"error: {err}") from None
-        self.seq = self.stage.sequencer
+        self.sequencer = self.stage.sequencer
         if restarts() > 0:
-            self.stage.resume = earlier_progress(self.progress_file, self.seq)
+            self.stage.resume = earlier_progress(self.progress_file, self.sequencer)
         self.written = None  # progress last written: the file exists from the first state on
         self.failsafes: list[tuple[float, str]] = []  # what the guard did, for the progress file (blimp report)
         self.mode = None  # (mission state, set point mode, who flies) last recorded
@@ -56,17 +58,18 @@ class SequencerNode:
 
     def write_arrivals(self) -> None:
         if self.progress_file:
-            seq = self.seq
-            rows = [a.__dict__ for a in seq.arrivals]
+            sequencer = self.sequencer
+            rows = [a.__dict__ for a in sequencer.arrivals]
             waypoints = [{"name": w.name, "position": w.position, "threshold": w.threshold}
-                         for w in seq.mission.waypoints]  # for blimp report's path figure
+                         for w in sequencer.mission.waypoints]  # for blimp report's path figure
             self.progress_file.write_text(json.dumps(
-                {"mission": seq.mission.name, "state": seq.state, "completed": seq.completed, "arrivals": rows,
-                 "waypoints": waypoints, "message": seq.message, "flying": self.stage.guard.flown_last,
+                {"mission": sequencer.mission.name, "state": sequencer.state, "completed": sequencer.completed,
+                 "arrivals": rows,
+                 "waypoints": waypoints, "message": sequencer.message, "flying": self.stage.guard.flown_last,
                  "failsafes": self.failsafes[-FAILSAFES_KEPT:]}, indent=1))
 
     def on_state(self, state: State, gamepad: Teleop | None = None) -> None:
-        node, stage, seq = self.node, self.stage, self.seq
+        node, stage, sequencer = self.node, self.stage, self.sequencer
         sp = stage.on_state(state, gamepad)
         self.setpoints.put(sp)
         if state.stale:
@@ -80,15 +83,16 @@ class SequencerNode:
                 node.recorder.log(t, "mission/failsafe", rr.TextLog(what, level="WARN"))
         stage.guard.events.clear()
         if stage.resumed:
-            node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(seq.arrivals))
+            node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(sequencer.arrivals))
         if stage.started and node.recorder:
             node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
-                [w.position for w in seq.mission.waypoints], labels=[w.name for w in seq.mission.waypoints],
-                radii=[w.threshold for w in seq.mission.waypoints]))
+                [w.position for w in sequencer.mission.waypoints], labels=[w.name for w in sequencer.mission.waypoints],
+                radii=[w.threshold for w in sequencer.mission.waypoints]))
             if stage.guard.fence is not None:  # the walls the hull must stay within, drawn in the live view
                 node.recorder.log(state.stamp, "mission/fence", rr.LineStrips3D(
                     fence_outline(stage.guard.fence, node.deployment["flight"]["volume_min"][2])))
-        progress = (len(seq.arrivals), seq.index, seq.completed)  # the index: a waypoint left is written
+        # the index: a waypoint left is written
+        progress = (len(sequencer.arrivals), sequencer.index, sequencer.completed)
         if progress != self.written:
             self.written = progress
             self.write_arrivals()
@@ -96,27 +100,29 @@ class SequencerNode:
         if node.recorder:
             node.recorder.scalars(state.stamp, **{"altitude/z_ref": sp.z, "planar/s_ref": sp.s, "planar/r_ref": sp.r})
             flying = stage.guard.flying
-            if (seq.state, sp.mode, flying) != self.mode:  # the near-point logic's mode and who flies, as they change
-                self.mode = (seq.state, sp.mode, flying)
-                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {seq.state}, set point {sp.mode}, "
+            # the near-point logic's mode and who flies, as they change
+            if (sequencer.state, sp.mode, flying) != self.mode:
+                self.mode = (sequencer.state, sp.mode, flying)
+                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {sequencer.state}, set point {sp.mode}, "
                                                                   f"flown by {flying}"
-                                                                  f"{f' ({seq.message})' if seq.message else ''}"))
+                                                                  f"{f' ({sequencer.message})' if sequencer.message else ''}"
+                                                                  ))
 
     def publish_status(self, stamp: float, q) -> None:
-        seq, status = self.seq, self.status
-        wp = seq.waypoint
-        target = seq.target or (0.0, 0.0, 0.0)
-        distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if seq.target else 0.0
+        sequencer, status = self.sequencer, self.status
+        wp = sequencer.waypoint
+        target = sequencer.target or (0.0, 0.0, 0.0)
+        distance = sum((a - b) ** 2 for a, b in zip(q, target)) ** 0.5 if sequencer.target else 0.0
         guard = self.stage.guard
-        status.put(MissionStatus(seq=status.next_seq(), stamp=stamp, state=seq.state,
-                                 waypoint=seq.index if wp else -1, waypoints=len(seq.mission.waypoints),
-                                 target=tuple(target), distance=min(distance, 1e4), completed=seq.completed,
-                                 message=(wp.name if wp else seq.message)[:256], flying=guard.flying,
+        status.put(MissionStatus(seq=status.next_seq(), stamp=stamp, state=sequencer.state,
+                                 waypoint=sequencer.index if wp else -1, waypoints=len(sequencer.mission.waypoints),
+                                 target=tuple(target), distance=min(distance, 1e4), completed=sequencer.completed,
+                                 message=(wp.name if wp else sequencer.message)[:256], flying=guard.flying,
                                  triggers=",".join(guard.active)[:128]))
 
     def on_command(self, cmd: MissionCommand) -> str | None:
         """The operator's request: carried out and said what it does, or refused (Refused) saying why."""
-        seq, state = self.seq, self.stage.latest
+        sequencer, state = self.sequencer, self.stage.latest
         t = state.stamp if state else 0.0
         q = (state.s, state.r, state.z) if state else (0.0, 0.0, 0.0)
         guard = self.stage.guard
@@ -131,47 +137,49 @@ class SequencerNode:
             raise Refused(refused)
         try:
             if cmd.command == "start":  # after the operator's hold or goto: on with the mission
-                seq.carry_on(t, q)
+                sequencer.carry_on(t, q)
             elif cmd.command == "hold":
-                seq.hold_here(t, q)
+                sequencer.hold_here(t, q)
             elif cmd.command == "goto":
-                seq.goto(t, q, cmd.target)
+                sequencer.goto(t, q, cmd.target)
             elif cmd.command == "land":
-                seq.land(t, q)
+                sequencer.land(t, q)
             elif cmd.command in ("abort", "estop"):
-                seq.abort()
+                sequencer.abort()
             elif cmd.command == "load":
                 new = parse_mission(parse_toml(cmd.mission, MissionError, "loaded mission", "mission"), self.volume,
                                     "loaded mission")
-                seq.load(new)
-                seq.start(t, q)
+                sequencer.load(new)
+                sequencer.start(t, q)
         except MissionError as err:
             raise Refused(str(err)) from None
         self.node.log.info("operator: %s", cmd.command)
-        said = doing(seq, q)
+        answer = what_it_does(sequencer, q)
         self.publish_status(t, q)  # the progress line shows it at once
-        return said
+        return answer
 
 
 def build(node: Node, cfg: dict) -> SequencerNode:
     return SequencerNode(node, cfg)
 
 
-def doing(seq: Sequencer, q) -> str:
+def what_it_does(sequencer: Sequencer, q) -> str:
     """What the sequencer does now, in the operator's words (the answer to a mission command)."""
-    wp = seq.waypoint
-    if seq.state == "abort":
+    wp = sequencer.waypoint
+    if sequencer.state == "abort":
         return "mission aborted: motors off (blimp mission start to fly it again)"
     where = ""
-    if seq.target is not None:
-        where = " to ({:.2f}, {:.2f}, {:.2f}), {:.2f} m from Q".format(*seq.target, math.dist(q, seq.target))
+    if sequencer.target is not None:
+        where = " to ({:.2f}, {:.2f}, {:.2f}), {:.2f} m from Q".format(*sequencer.target,
+                                                                       math.dist(q, sequencer.target))
     if wp is not None:
-        return f"mission {seq.mission.name!r}: {seq.state} {wp.name} ({seq.index + 1}/{len(seq.mission.waypoints)}){where}"
-    if seq.state == "takeoff":
-        return f"mission {seq.mission.name!r}: takeoff{where}"
-    if seq.state in ("goto", "land"):
-        return f"{'landing' if seq.state == 'land' else 'goto (operator)'}{where}"
-    return seq.message  # the operator's hold: "holding (operator) at (s, r, z)"
+        of = f"{sequencer.index + 1}/{len(sequencer.mission.waypoints)}"
+        return f"mission {sequencer.mission.name!r}: {sequencer.state} {wp.name} ({of}){where}"
+    if sequencer.state == "takeoff":
+        return f"mission {sequencer.mission.name!r}: takeoff{where}"
+    if sequencer.state in ("goto", "land"):
+        return f"{'landing' if sequencer.state == 'land' else 'goto (operator)'}{where}"
+    return sequencer.message  # the operator's hold: "holding (operator) at (s, r, z)"
 
 
 def fence_outline(fence, floor: float) -> list[list[tuple[float, float, float]]]:
@@ -183,13 +191,13 @@ def fence_outline(fence, floor: float) -> list[list[tuple[float, float, float]]]
     return [low + low[:1], high + high[:1], *[[a, b] for a, b in zip(low, high)]]
 
 
-def earlier_progress(path: Path | None, seq: Sequencer) -> tuple[list[Arrival], bool] | None:
+def earlier_progress(path: Path | None, sequencer: Sequencer) -> tuple[list[Arrival], bool] | None:
     """What a sequencer of this run wrote before it died (arrivals, completed), if it flew this mission."""
     if path is None or not path.exists():
         return None
     try:
         saved = json.loads(path.read_text())
-        if saved["mission"] != seq.mission.name or saved["state"] == "idle":  # idle: nothing to carry on
+        if saved["mission"] != sequencer.mission.name or saved["state"] == "idle":  # idle: nothing to carry on
             return None
         arrivals = [Arrival(**{**a, "target": tuple(a["target"]) if a.get("target") else None})
                     for a in saved["arrivals"]]

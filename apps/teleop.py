@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from blimp_core.base import topics
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Setpoint, State, Teleop
-from blimp_core.bus.node import Node, app_main
+from blimp_core.bus.node import Node
+from blimp_core.bus.process import app_main
 from blimp_core.gnc.teleop import ACTS, Sticks, TeleopConfig, manual_commands, sticks_of
 from blimp_core.hw.joystick import GamepadLost, ScriptedGamepad, open_device, parse_script
 from blimp_core.models.params import vehicle_params

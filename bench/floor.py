@@ -28,12 +28,12 @@ from raw_hop import payload_size
 from results_io import save
 
 from blimp_core.base import config
-from blimp_core.bus.node import zenoh_config
+from blimp_core.bus.session import zenoh_config
 from blimp_core.base.timing import RateLoop, WallClock, elapsed
 
 ROUTER = ("import sys, threading\n"
           "from blimp_core.base import config\n"
-          "from blimp_core.bus.node import open_router\n"
+          "from blimp_core.bus.session import open_router\n"
           "dep = config.load(sys.argv[1], sys.argv[2:])\n"
           "r = open_router(dep['zenoh'])\n"
           "print('up', flush=True)\n"
@@ -41,7 +41,7 @@ ROUTER = ("import sys, threading\n"
           "r.close()\n")
 PONGER = ("import resource, sys, threading, zenoh\n"
           "from blimp_core.base import config\n"
-          "from blimp_core.bus.node import zenoh_config\n"
+          "from blimp_core.bus.session import zenoh_config\n"
           "dep = config.load(sys.argv[1], sys.argv[2:])\n"
           "s = zenoh.open(zenoh_config(dep['zenoh']))\n"
           "pub = s.declare_publisher('bench/pong')\n"

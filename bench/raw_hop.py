@@ -18,7 +18,7 @@ from common import ROOT, free_port
 from results_io import save
 
 from blimp_core.base import config
-from blimp_core.bus.node import open_router, zenoh_config
+from blimp_core.bus.session import open_router, zenoh_config
 from blimp_core.base.messages import State
 from blimp_core.base.timing import elapsed
 
@@ -52,7 +52,7 @@ def measure(rate: float, seconds: float) -> dict:
     sub = session.declare_subscriber("bench/hop", on_sample)
     code = ("import struct, sys, threading, zenoh\n"
             "from blimp_core.base import config\n"
-            "from blimp_core.bus.node import zenoh_config\n"
+            "from blimp_core.bus.session import zenoh_config\n"
             "from blimp_core.base.timing import RateLoop, WallClock, elapsed\n"
             f"dep = config.load({str(ROOT / 'deploy/sim.toml')!r}, {sets!r})\n"
             "s = zenoh.open(zenoh_config(dep['zenoh']))\n"

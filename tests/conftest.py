@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from blimp_core.base import config
-from blimp_core.bus.node import open_router, zenoh_config
+from blimp_core.bus.session import open_router, zenoh_config
 from blimp_core.base.messages import Answer, Health
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ import pytest
 import zenoh
 
 from blimp_core.base import config
-from blimp_core.bus.node import zenoh_config
+from blimp_core.bus.session import zenoh_config
 from blimp_core.base.messages import AltitudeCommand, Answer, Clock, MissionCommand, Motors, MissionStatus, PlanarCommand
 from blimp_core.hw.radio import MotorPayload, motor_frame
 from apps.cli.operator_link import OperatorLink

@@ -197,7 +197,7 @@ def test_only_the_routers_certificate_is_a_servers_and_a_rogue_router_is_refused
 
     import zenoh
 
-    from blimp_core.bus.node import zenoh_config
+    from blimp_core.bus.session import zenoh_config
     from conftest import Isolation
 
     certs = tmp_path / "certs"
@@ -254,7 +254,7 @@ def test_a_session_of_an_identity_the_acl_does_not_know_is_counted_and_named(tmp
     import zenoh
 
     from blimp_core.bus import rundir
-    from blimp_core.bus.node import zenoh_config
+    from blimp_core.bus.session import zenoh_config
     from conftest import Isolation, wait_for
 
     certs = tmp_path / "certs"

@@ -117,7 +117,7 @@ def test_the_cli_says_what_it_needs():
 
 def test_no_router_is_said_without_zenohs_source_paths():
     """Issue 19: "no router" errors carried Zenoh's Rust source location (at /root/.cargo/.../orchestrator.rs:447.)."""
-    from blimp_core.bus.node import zenoh_message
+    from blimp_core.bus.session import zenoh_message
     from conftest import free_port
 
     raw = RuntimeError("Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!  at /root/.cargo/git/checkouts/"

@@ -8,7 +8,7 @@ functions too): each layer imports only the layers below it,
     nodes (apps/*.py, apps/sim)  <-  command (apps/cli)
 
 the library never imports apps, and a node never imports another node or the command; of the library
-only the bus (bus/node.py, and bus/local_bus.py, its in-process stand-in) speaks Zenoh and only the
+only the bus (bus/session.py, node.py, ports.py, and local_bus.py, its in-process stand-in) speaks Zenoh and only the
 recording speaks Rerun, so every algorithm runs and is tested without them; and the deployment's
 processes are apps/'s."""
 
@@ -49,7 +49,7 @@ def test_the_library_never_imports_the_apps():
 
 
 def test_only_the_bus_speaks_zenoh_and_only_the_recording_rerun():
-    assert offenders("blimp_core", lambda m: m.split(".")[0] == "zenoh", {"node.py", "local_bus.py"}) == []
+    assert offenders("blimp_core", lambda m: m.split(".")[0] == "zenoh", {"node.py", "ports.py", "session.py", "local_bus.py"}) == []
     assert offenders("blimp_core", lambda m: m.split(".")[0] == "rerun", {"recording.py"}) == []
 
 
@@ -101,6 +101,18 @@ def test_the_deployments_processes_are_the_modules_of_apps():
     assert set(APPS) == runnable, (sorted(set(APPS) - runnable), sorted(runnable - set(APPS)))
     for app in APPS:
         assert 'if __name__ == "__main__":' in (ROOT / "apps" / f"{app}.py").read_text(), app
+
+
+def test_every_node_says_whether_it_follows_the_clock():
+    """FOLLOWS_CLOCK, a bool at the top of each node's module: app_main, the composer, the in-process
+    graph and replay all read that one declaration."""
+    for app in set(APPS) - {"router", "compose"}:
+        tree = ast.parse((ROOT / "apps" / f"{app}.py").read_text())
+        declared = [node.value.value for node in tree.body if isinstance(node, ast.Assign)
+                    and [t.id for t in node.targets if isinstance(t, ast.Name)] == ["FOLLOWS_CLOCK"]
+                    and isinstance(node.value, ast.Constant)]
+        assert len(declared) == 1 and isinstance(declared[0], bool), app
+    assert "getattr(module" not in (ROOT / "apps" / "compose.py").read_text()
 
 
 def test_the_docs_index_every_equation_implemented():

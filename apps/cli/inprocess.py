@@ -74,7 +74,7 @@ def members(deployment: configmod.Deployment, disturbances: dict | None) -> list
             raise InProcessError(f"{deployment.path}: [processes.{name}] app = {app!r} does not run in-process "
                                  f"(the nodes that do: {', '.join(configmod.COMPOSABLE)})")
         module = importlib.import_module(f"apps.{app}")
-        out.append(Member(name, module.build, getattr(module, "FOLLOWS_CLOCK", True),
+        out.append(Member(name, module.build, module.FOLLOWS_CLOCK,
                           vehicle=proc["vehicle"] or deployment.vehicles[0]))
     return out
 

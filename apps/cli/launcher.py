@@ -39,7 +39,7 @@ from apps.cli.operator_link import OperatorServer
 from apps.cli.runs import Registration, UnsafeFolder, new_run_id, runtime_folder
 from blimp_core.base import topics
 from blimp_core.bus import recording, rundir
-from blimp_core.bus.node import ROUTER_WAIT, open_session, zenoh_message
+from blimp_core.bus.session import ROUTER_WAIT, open_session, zenoh_message
 from blimp_core.base.config import Deployment
 from blimp_core.base.messages import ProcessStatus
 from blimp_core.base.timing import WallClock, calendar_stamp

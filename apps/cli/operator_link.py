@@ -37,7 +37,7 @@ from typing import Any
 import zenoh
 
 from apps.cli.runs import UnsafeFolder, runtime_folder
-from blimp_core.bus.node import open_session, zenoh_message
+from blimp_core.bus.session import open_session, zenoh_message
 from blimp_core.bus.certificates import problems
 from blimp_core.base.config import ConfigError, Deployment
 

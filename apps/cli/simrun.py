@@ -21,7 +21,7 @@ from apps.cli.runfiles import summarise
 from blimp_core.bus import rundir
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
-from blimp_core.bus.node import ROUTER_WAIT, zenoh_config
+from blimp_core.bus.session import ROUTER_WAIT, zenoh_config
 from blimp_core.bus.certificates import launch_problems
 from blimp_core.base.config import parse_override
 from blimp_core.analysis.experiments import plan, time_needed

@@ -26,16 +26,13 @@ several nodes one Zenoh session and one queue, their samples to each other hande
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
 import queue
-import re
 import signal
-import sys
 import threading
-from collections import Counter, deque
+from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
@@ -43,11 +40,12 @@ import zenoh
 
 from blimp_core.base import config as configmod
 from blimp_core.base import topics
-from blimp_core.bus.certificates import problems as certificate_problems, router_problem
 from blimp_core.base.messages import Answer, Clock, DecodeError, Health, Sample
+from blimp_core.bus.ports import Input, Pair, Publisher, Refused, TaggedQueue, answer_once
 from blimp_core.bus.recording import Recorder, recorder_from_env
 from blimp_core.bus import rundir
 from blimp_core.bus.rundir import SampleLog, sample_log_path, write_graph, write_health
+from blimp_core.bus.session import ROUTER_WAIT, open_session
 from blimp_core.base.timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
@@ -62,252 +60,6 @@ _CALL = "call"
 _ASK = "ask"  # an operator's request (a query with a sample), answered in the loop
 _FOREIGN = "foreign"  # a sample another run's node put (its attachment names that run)
 ENV_TRACE = "BLIMP_TRACE"
-
-
-def zenoh_config(section: dict[str, Any], *, mode: str | None = None, listen: list[str] | None = None,
-                 connect: list[str] | None = None, namespace: bool = True, identity: str = "operator",
-                 wait_for_router: float = 0.0) -> zenoh.Config:
-    """A zenoh.Config from the deployment's [zenoh] section (values are JSON5 in Zenoh's API). With
-    tls_root_ca set, every link is mutual TLS with the certificate of `identity` (the common name
-    the router's access control knows it by). A client waits up to `wait_for_router` s for the
-    router (processes started with it); 0: fails at once (a CLI asking a stack that is not there)."""
-    mode = mode or section["mode"]
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(mode))
-    if mode != "client":
-        cfg.insert_json5("listen/endpoints", json.dumps(section["listen"] if listen is None else listen))
-    cfg.insert_json5("connect/endpoints", json.dumps(section["connect"] if connect is None else connect))
-    if mode == "client" and wait_for_router > 0:
-        cfg.insert_json5("connect/timeout_ms", json.dumps(int(wait_for_router * 1000)))
-    cfg.insert_json5("scouting/multicast/enabled", json.dumps(section["multicast_scouting"]))
-    cfg.insert_json5("transport/link/tx/lease", json.dumps(section["lease_ms"]))
-    if namespace and section["namespace"]:
-        cfg.insert_json5("namespace", json.dumps(section["namespace"]))
-    if section["tls_root_ca"]:
-        tls = "transport/link/tls/"
-        cfg.insert_json5(tls + "root_ca_certificate", json.dumps(_tls_file(section["tls_root_ca"], "tls_root_ca")))
-        cfg.insert_json5(tls + "enable_mtls", "true")
-        folder = Path(section["tls_identity_dir"] or ".")
-        cert = _tls_file(str(folder / f"{identity}.pem"), "tls_identity_dir")
-        key = _tls_file(str(folder / f"{identity}.key"), "tls_identity_dir")
-        for side in ("connect", "listen") if mode != "client" else ("connect",):
-            cfg.insert_json5(tls + f"{side}_certificate", json.dumps(cert))
-            cfg.insert_json5(tls + f"{side}_private_key", json.dumps(key))
-    return cfg
-
-
-def _tls_file(path: str, key: str) -> str:
-    if not Path(path).is_file():
-        raise configmod.ConfigError(f"[zenoh] {key}: no file {path} (make the certificates with deploy/make-certs.sh)")
-    return str(Path(path).resolve())
-
-
-def open_router(section: dict[str, Any], listen: list[str] | None = None, acl: str = "") -> zenoh.Session:
-    """A Zenoh router session for the deployment's [zenoh] section: listening where the nodes connect
-    (or on `listen`), connecting nowhere, without a namespace of its own (it routes the nodes'); with
-    `acl`, a JSON5 file of Zenoh's access_control block, enforced on every message through it."""
-    cfg = zenoh_config(section, mode="router", listen=listen or section["connect"], connect=[], namespace=False,
-                       identity="router")
-    if acl:
-        try:
-            cfg.insert_json5("access_control", Path(acl).read_text())
-        except OSError as err:
-            raise configmod.ConfigError(f"[router] acl: cannot read {acl} ({err.strerror})") from None
-        except zenoh.ZError as err:
-            raise configmod.ConfigError(f"[router] acl: {acl} is not a valid access_control block: "
-                                        f"{zenoh_message(err)}") from None
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as err:
-        if not acl or "Access control" not in str(err):
-            raise
-        raise configmod.ConfigError(f"[router] acl: {acl}: {zenoh_message(err)}") from None
-
-
-ROUTER_WAIT = 15.0  # s a client node or the launcher waits for the router started just before it
-
-
-def open_session(section: dict[str, Any], **options: Any) -> zenoh.Session:
-    """zenoh.open(zenoh_config(section, **options)); on mutual TLS, a session that cannot open because
-    what answers at the router's endpoints is not the router (its certificate refused) is a ConfigError
-    saying so (Zenoh itself says only "Timeout!")."""
-    try:
-        return zenoh.open(zenoh_config(section, **options))
-    except zenoh.ZError:
-        why = router_problem(section) if section["tls_root_ca"] else None
-        if why is None:
-            raise
-        raise configmod.ConfigError(f"refused the router: {why}") from None
-
-
-def zenoh_message(err: Exception) -> str:
-    """A Zenoh error for a person: without the Rust source location it ends with (" at /root/.cargo/git/
-    checkouts/zenoh-.../orchestrator.rs:447.")."""
-    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(err)).strip()
-
-
-class Refused(Exception):
-    """An operator's request a node will not carry out; the text is the reason, sent back as the answer."""
-
-
-# Inputs a publisher keeps its answers to: a pipelined simulator ([sim] loop_delay) runs a few steps
-# ahead of the chain, so the step it sends again may be one the stage has answered since
-ANSWERS_KEPT = 16
-
-
-def remember(answers: dict[int, Any], seq: int, answer: Any) -> None:
-    """Keep `answer` as the one to input `seq`, among the last ANSWERS_KEPT inputs (the oldest forgotten)."""
-    answers[seq] = answer
-    if len(answers) > ANSWERS_KEPT:
-        del answers[next(iter(answers))]
-
-
-class Publisher:
-    """A typed output: `put(sample)` validates, encodes and publishes."""
-
-    def __init__(self, session: zenoh.Session, key: str, schema: type[Sample] | None, reliable: bool,
-                 tracer: Callable[[str, Any], None] | None = None, log=None, run_tag: bytes | None = None):
-        self.key = key
-        # every put carries the run's id as its attachment (not in the payload: the sample logs and the
-        # flights stay the same bytes), so a node of this run can tell and drop another run's samples
-        self._tag = zenoh.ZBytes(run_tag) if run_tag else None
-        self.log = log  # a rundir.SampleLog: every payload also written there
-        self.tracer = tracer  # BLIMP_TRACE=1: (key, sample) after each put, for bench/pipeline_latency.py
-        self.schema = schema
-        congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-        self._pub = session.declare_publisher(key, encoding="application/msgpack" if schema else None,
-                                              congestion_control=congestion)
-        self._composed = getattr(self._pub, "composed", False)  # a CompositeSession's (local_bus.py)
-        self._seq = 0
-        self.sent = 0
-        self._answers: dict[int, bytes] = {}  # input seq -> the payload that answered it (the last few)
-        self.answering: int | None = None  # the seq of the input being handled (answer_once)
-        self.repeats = 0
-        self.latest: bytes | None = None  # the last payload put, for a served output (Node.publisher)
-
-    def next_seq(self) -> int:
-        """A fresh sequence number for this output (0, 1, 2, ...)."""
-        seq = self._seq
-        self._seq += 1
-        return seq
-
-    def put(self, sample: Sample | bytes, answers: int | None = None) -> None:
-        """Publish; `answers`: the seq of the input this sample answers (kept for repeat()); by default
-        the input being handled when this output answers it (answer_once)."""
-        answers = self.answering if answers is None else answers
-        if self.schema is None:
-            payload = bytes(sample)  # raw output (radio frame bytes)
-        else:
-            if not isinstance(sample, self.schema):
-                raise TypeError(f"{self.key} publishes {self.schema.__name__}, not {type(sample).__name__}")
-            payload = sample.encode()
-        if self._composed:
-            self._pub.put(payload, sample, attachment=self._tag)  # the process's own nodes take the sample itself
-        else:
-            self._pub.put(payload, attachment=self._tag)
-        self.sent += 1
-        self.latest = payload
-        if answers is not None:
-            remember(self._answers, answers, payload)
-        if self.log is not None:
-            self.log.write(payload)
-        if self.tracer is not None:
-            self.tracer(self.key, sample)
-
-    def repeat(self, answers: int) -> bool:
-        """An input already answered, again (the simulator re-sent a step nobody answered: somewhere
-        down the chain a subscription was not yet routed): publish the same answer again, unlogged,
-        and say so; the stage must not step twice on one input. False for an input it has not answered
-        (or not among its last ANSWERS_KEPT)."""
-        payload = self._answers.get(answers)
-        if payload is None:
-            return False
-        self._pub.put(payload, attachment=self._tag)
-        self.repeats += 1
-        return True
-
-    @property
-    def matching(self) -> bool:
-        """True when at least one subscriber matches this output."""
-        return self._pub.matching_status.matching
-
-    def undeclare(self) -> None:
-        self._pub.undeclare()
-
-
-class _Tagged:
-    """A composed node's event queue: the process's one queue, each event with the node it is for."""
-
-    def __init__(self, shared: queue.SimpleQueue, node: "Node"):
-        self._shared, self._node = shared, node
-
-    def put(self, event: tuple) -> None:
-        self._shared.put((self._node, event))
-
-
-def answer_once(outputs: tuple[Publisher, ...], seq: int, handle: Callable[[], None]) -> None:
-    """Handle the input `seq` once. Re-sent (lockstep: the simulator sent a step again that nobody
-    answered), each output publishes its answer to it again and the node does not step twice on one
-    input; fresh, handle() runs and what each output puts is kept as its answer to `seq`."""
-    if sum(out.repeat(seq) for out in outputs):  # every output's answer again, not only the first's
-        return
-    for out in outputs:
-        out.answering = seq
-    try:
-        handle()
-    finally:
-        for out in outputs:
-            out.answering = None
-
-
-class Input:
-    """A typed input. Holds the latest valid sample (and when it arrived, on the node's clock),
-    optionally a bounded queue of valid samples, and an optional handler run in the node loop."""
-
-    def __init__(self, key: str, schema: type[Sample] | None, handler: Callable | None, queue_len: int):
-        self.key = key
-        self.schema = schema
-        self.handler = handler
-        self.latest: Any = None
-        self.arrived: float | None = None
-        self.queue: deque | None = deque(maxlen=queue_len) if queue_len else None
-        self.subscriber = None
-
-    def age(self, now: float) -> float:
-        """Seconds since the latest valid sample arrived (inf if none yet)."""
-        return float("inf") if self.arrived is None else now - self.arrived
-
-    def drain(self) -> list:
-        items = list(self.queue or ())
-        if self.queue is not None:
-            self.queue.clear()
-        return items
-
-
-class Pair:
-    """Joins two inputs by a key (the state seq a sample answers): put_left/put_right return the pair
-    once both halves of one key are in. Bounded: keys older than the newest `keep` are forgotten."""
-
-    def __init__(self, keep: int = 64):
-        self.keep = keep
-        self.left: dict[int, Any] = {}
-        self.right: dict[int, Any] = {}
-
-    def _put(self, mine: dict, other: dict, key: int, value: Any, left: bool):
-        if key in other:
-            partner = other.pop(key)
-            return (value, partner) if left else (partner, value)
-        mine[key] = value
-        for book in (mine, other):
-            while len(book) > self.keep:
-                del book[min(book)]
-        return None
-
-    def put_left(self, key: int, value: Any):
-        return self._put(self.left, self.right, key, value, True)
-
-    def put_right(self, key: int, value: Any):
-        return self._put(self.right, self.left, key, value, False)
 
 
 class Node:
@@ -325,7 +77,7 @@ class Node:
         self.wall = WallClock()
         self._started_wall = self.wall.now()
         # events: a composed process's one queue (apps/compose.py), each event put there with this node
-        self._events: Any = queue.SimpleQueue() if events is None else _Tagged(events, self)
+        self._events: Any = queue.SimpleQueue() if events is None else TaggedQueue(events, self)
         self._inputs: list[Input] = []
         self._publishers: list[Publisher] = []
         # (period, handler, holder of its FixedRate, clock, counted in deadline_misses)
@@ -752,47 +504,3 @@ def _answered(outputs: tuple[Publisher, ...], seq_of: Callable[..., int], handle
     return handle
 
 
-# ---------------------------------------------------------------- process entry point
-
-
-def process_arguments(app: str, argv: list[str] | None, process: str | None = None
-                      ) -> tuple[argparse.Namespace, configmod.Deployment]:
-    """The standard arguments of a process the launcher starts (--config, --process, --set), logging set
-    up, and the deployment loaded and validated (a bad one: the error said, exit 2). process: the
-    default --process (the app's name; None: required)."""
-    parser = argparse.ArgumentParser(prog=f"python -m apps.{app}")
-    parser.add_argument("--config", required=True, help="deployment file (deploy/*.toml)")
-    parser.add_argument("--process", required=process is None, default=process,
-                        help="process name in the deployment's [processes]")
-    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    try:
-        return args, configmod.load(args.config, args.set)
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-
-
-def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None,
-             follows_clock: bool = True) -> None:
-    """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
-    the deployment, make the node, let `build` declare its inputs/outputs, run, exit."""
-    args, deployment = process_arguments(app, argv, process=app)
-    proc = deployment.processes.get(args.process)
-    vehicle = proc["vehicle"] if proc else deployment.vehicles[0]
-    bad = certificate_problems(deployment, [proc["app"] if proc else app])
-    if bad:  # said here, not as Zenoh's "Timeout!" after 15 s (and no restart would mend it)
-        print("\n".join(f"error: {line}" for line in bad), file=sys.stderr)
-        sys.exit(2)
-    try:
-        node = Node(args.process, deployment, vehicle, follows_clock=follows_clock)
-    except configmod.ConfigError as err:  # e.g. a TLS certificate missing
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    try:
-        build(node, deployment.sections.get(app, {}))
-        code = node.run()
-    finally:
-        node.close()
-    sys.exit(code)
