@@ -117,7 +117,7 @@ def test_a_run_down_battery_lands_the_blimp_in_one_process_and_its_status_says_w
         graph.run(deployment["sim"]["duration"])
     finally:
         graph.close()
-    seq, vehicle = graph.built(inprocess.SequencerNode).seq, graph.sim.vehicles[0]
+    seq, vehicle = graph.built(inprocess.SequencerNode).sequencer, graph.sim.vehicles[0]
     assert seq.state == "done" and seq.message == "landed (battery low)"
     assert vehicle.truth.position[2] < 0.05 and vehicle.pack.charge < 0.05
     assert len(seq.arrivals) < len(seq.mission.waypoints)  # it came down before the mission's end

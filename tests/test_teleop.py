@@ -200,7 +200,7 @@ def test_a_scripted_pilot_takes_over_flies_at_the_wall_held_by_the_fence_and_han
     assert ("soft fence: returning inside" in [what for _, what in acts])  # the wall was reached
     assert worst <= 0.10
     assert any(what == "gamepad: back to the mission" and t == pytest.approx(45.0) for t, what in acts)
-    seq = node.seq
+    seq = node.sequencer
     assert seq.completed and [a.waypoint for a in seq.arrivals] == [w.name for w in seq.mission.waypoints]
 
 
@@ -210,7 +210,7 @@ def test_full_stick_at_a_wall_in_manual_is_stopped_by_the_fence_within_10_cm():
     graph, node, worst, flying = teleop_flight([script])
     whats = [what for _, what in node.failsafes]
     assert whats[0] == "gamepad: manual" and "soft fence: manual ends, the gamepad flies assisted" in whats
-    assert worst <= 0.10 and node.seq.completed
+    assert worst <= 0.10 and node.sequencer.completed
 
 
 @pytest.mark.system

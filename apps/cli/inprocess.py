@@ -162,13 +162,13 @@ def fly(deployment: configmod.Deployment, *, disturbances: dict[str, Disturbance
         rows: list[dict[str, float]] = []
 
         def answered(k: int) -> None:
-            rows.append(row(k * graph.sim.period, graph.sim.vehicles[0].truth, latest.now, sequencer.seq, model))
+            rows.append(row(k * graph.sim.period, graph.sim.vehicles[0].truth, latest.now, sequencer.sequencer, model))
             latest.now.clear()
 
         graph.run(deployment["sim"]["duration"] if duration is None else duration, stop_when_done, answered)
     finally:
         graph.close()
-    return Flight(rows, sequencer.seq, graph.sim)
+    return Flight(rows, sequencer.sequencer, graph.sim)
 
 
 def fly_experiment(deployment: configmod.Deployment) -> ExperimentNode:

@@ -7,44 +7,13 @@ import sys
 
 from blimp_core import __version__
 from blimp_core.base import config as configmod
-from blimp_core.base import topics
-from blimp_core.base.messages import FAULT_KINDS, MISSION_COMMANDS
+from blimp_core.base.messages import MISSION_COMMANDS
 
-
-def _load(args, running: bool = False) -> configmod.Deployment:
-    """The deployment of --config and --set (a bad one: said, exit 2); running: as its run on this machine
-    uses it (its namespace and router, from the register of apps/cli/runs.py), to talk to that run."""
-    from apps.cli.runs import reach
-
-    try:
-        deployment = configmod.load(args.config, args.set)
-        return reach(args.config, args.set, deployment) if running else deployment
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-
-
-def _vehicle(args, deployment: configmod.Deployment) -> str | None:
-    """--vehicle, or the deployment's first; None (said why) when the deployment has no such vehicle."""
-    vehicle = args.vehicle or deployment.vehicles[0]
-    if vehicle not in deployment.vehicles:
-        print(f"error: vehicle {vehicle!r} is not in {deployment.path} (vehicles: {deployment.vehicles})", file=sys.stderr)
-        return None
-    return vehicle
-
-
-def _operator_link(deployment: configmod.Deployment):
-    """The operator's way into the running stack (the launcher's socket, else a session of our own);
-    None (said why) when there is none, or when the operator's certificate is not good (rc 2)."""
-    from apps.cli.operator_link import NoStack, OperatorLink
-
-    try:
-        return OperatorLink(deployment)
-    except (NoStack, configmod.ConfigError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        if isinstance(err, configmod.ConfigError):
-            sys.exit(2)
-        return None
+from apps.cli.common import CliError, load_deployment
+from apps.cli.gains_cmd import cmd_gains
+from apps.cli.operator_cmd import FAULTS, cmd_fault, cmd_mission, cmd_status
+from apps.cli.radio_cmd import cmd_radio
+from apps.cli.scenario_cmd import cmd_scenario
 
 
 def cmd_launch(args) -> int:
@@ -54,7 +23,7 @@ def cmd_launch(args) -> int:
     from apps.cli.simrun import certificates_hold, files_hold, network, start_web
     from blimp_core.bus.recording import write_blueprint
 
-    deployment = _load(args)
+    deployment = load_deployment(args)
     runtime_folder()  # private, or the launch stops here (UnsafeFolder, exit 2) before anything starts
     sets, run_id = list(args.set), new_run_id(deployment)
     deployment = isolate(args.config, sets, deployment, run_id)
@@ -65,8 +34,7 @@ def cmd_launch(args) -> int:
     try:
         busy = ports.taken(deployment, args.host)
         if busy:  # a deployment's router is where its file says: stop before any process starts
-            print(f"error: {ports.taken_message(deployment, busy)}", file=sys.stderr)
-            return 2
+            raise CliError(ports.taken_message(deployment, busy))
         run_dir = new_run_dir(deployment, args.out)
         write_blueprint(run_dir, deployment.vehicles)  # the recording's layout (merged in at stop)
         if args.web is not None:
@@ -77,8 +45,7 @@ def cmd_launch(args) -> int:
         try:
             launcher = Launcher(deployment, run_dir, host=args.host, on_router=lock.release, run_id=run_id)
         except ValueError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+            raise CliError(str(err)) from None
         return launcher.run()
     finally:
         lock.release()
@@ -110,8 +77,7 @@ def cmd_identify(args) -> int:
     from apps.cli.identify_cmd import identify
 
     if args.gains and not args.output:
-        print("error: --gains writes the gains into the parameter file: give it with -o FILE", file=sys.stderr)
-        return 2
+        raise CliError("--gains writes the gains into the parameter file: give it with -o FILE")
     code = identify(args.kind, args.run_dirs, args.output, args.plots)
     if code or not args.gains:
         return code
@@ -135,9 +101,7 @@ def cmd_graph(args) -> int:
         print(equation_index(), end="")
         return 0
     if not args.run_dir:
-        print("error: blimp graph RUN_DIR (a run of blimp sim or blimp launch), or blimp graph --equations",
-              file=sys.stderr)
-        return 2
+        raise CliError("blimp graph RUN_DIR (a run of blimp sim or blimp launch), or blimp graph --equations")
     return run_graph(args.run_dir)
 
 
@@ -154,11 +118,9 @@ def cmd_recover(args) -> int:
     try:
         said = recover(args.run_dir)
     except (RecoverError, ReportError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        raise CliError(str(err)) from None
     except DAMAGE as err:
-        print(f"error: {damaged(err, args.run_dir)}", file=sys.stderr)
-        return 2
+        raise CliError(f"{damaged(err, args.run_dir)}")
     for line in said:
         print(line)
     if not said:
@@ -185,314 +147,6 @@ def cmd_preflight(args) -> int:
     from apps.cli.preflight import run_preflight
 
     return run_preflight(args.config, args.set, args.host)
-
-
-def cmd_radio(args) -> int:
-    """blimp radio provision: a new radio key for the blimp of a deployment, and how to flash it."""
-    import os
-    from pathlib import Path
-
-    try:
-        deployment = configmod.load(args.config, args.set, check_key=False)
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    vehicle = args.vehicle or deployment.vehicles[0]
-    if vehicle not in deployment.vehicles:
-        print(f"error: --vehicle {vehicle}: not in {args.config}'s [deployment] vehicles {deployment.vehicles}",
-              file=sys.stderr)
-        return 2
-    path = Path(args.key_file) if args.key_file else configmod.radio_key_path(deployment, vehicle)
-    if path is None:
-        print(f"error: {args.config}: [radio_bridge] key_file is empty: set it (e.g. key_file = "
-              f"\"keys/{vehicle}.key\", relative to the file's folder) or give --key-file",
-              file=sys.stderr)
-        return 2
-    if path.exists() and not args.force:
-        print(f"error: {path} exists: it is the key the blimp is flashed with; --force makes a new one (then "
-              "flash the blimp again)", file=sys.stderr)
-        return 2
-    key = os.urandom(16)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # a secret: this user only
-    with os.fdopen(fd, "w") as f:
-        f.write(key.hex() + "\n")
-    os.chmod(path, 0o600)
-    # the key itself is never printed (a terminal's scroll-back, a shared screen) nor put on a make line
-    # (ps shows every user the arguments): the Makefile reads the file
-    print(f"radio key written to {path} (mode 600; keep it out of version control)")
-    print(f"build the board of {vehicle} with the same key:" if len(deployment.vehicles) > 1 else
-          "build the blimp's board with the same key:")
-    keyed = f"firmware/build/keyed-{path.stem}"
-    print(f"  Fio:  make -C firmware -B avr KEY={path.resolve()}     -> {keyed}/avr/blimp-fio.hex")
-    print(f"  V2:   make -C firmware -B stm32 KEY={path.resolve()}   -> {keyed}/stm32f103/blimp-v2.bin")
-    print(f"then flash it (firmware/README.md; {keyed} is yours alone, 0700): the radio bridge opens a session "
-          "with it at start")
-    return 0
-
-
-def cmd_mission(args) -> int:
-    from pathlib import Path
-
-    from blimp_core.base.messages import MISSION_TEXT, MissionCommand
-
-    deployment = _load(args, running=True)
-    vehicle = _vehicle(args, deployment)
-    if vehicle is None:
-        return 2
-    target = mission = None
-    if args.action == "goto":
-        if len(args.values) != 3:
-            print("error: goto needs X Y Z (m, the point Q), e.g. blimp mission goto 0.6 -0.5 3.0", file=sys.stderr)
-            return 2
-        target = tuple(args.values)
-    if args.action == "load":
-        if not args.file:
-            print("error: load needs --file MISSION.toml, e.g. blimp mission load --file deploy/missions/patrol.toml",
-                  file=sys.stderr)
-            return 2
-        from blimp_core.gnc.mission import MissionError
-
-        try:  # what the sequencer takes: a mission command carries up to MISSION_TEXT bytes
-            mission = configmod.read_regular(Path(args.file), MISSION_TEXT, MissionError, "mission file to load")
-            configmod.parse_toml(mission, MissionError, args.file, "mission")
-        except MissionError as err:
-            print(f"error: load needs a mission TOML file: {err}", file=sys.stderr)
-            return 2
-    sample = MissionCommand(seq=0, stamp=0.0, command=args.action, target=target, mission=mission)
-    apps = {"arm": ("sequencer", "radio_bridge"), "estop": ("sequencer", "radio_bridge")}.get(args.action, ("sequencer",))
-    answering = _answering(deployment, vehicle, apps)
-    if not answering:
-        print(f"error: no process of {deployment.path} acts on {args.action} for {vehicle} "
-              f"(it is the {' and the '.join(apps)}'s)", file=sys.stderr)
-        return 2
-    link = _operator_link(deployment)
-    if link is None:
-        return 1
-    with link:
-        return _request(link, topics.key(vehicle, topics.MISSION_COMMAND), sample.encode(), answering, args.action, args.timeout)
-
-
-def _answering(deployment: configmod.Deployment, vehicle: str, apps: tuple[str, ...]) -> list[str]:
-    """The processes of the deployment that answer a request for `vehicle` (the simulator serves all)."""
-    return [name for name, p in deployment.processes.items()
-            if p["app"] in apps and (p["vehicle"] == vehicle or p["app"] == "plant_sim")]
-
-
-def _request(link, key: str, payload: bytes, answering: list[str], what: str, timeout: float) -> int:
-    """Ask, print each node's answer; 0 when every process that acts on it accepted, 1 on a refusal or
-    a process that did not answer ("sent" and exit 0 whatever happened)."""
-    from blimp_core.base.messages import Answer, DecodeError
-
-    heard: set[str] = set()
-    refused = False
-    for reply in link.get(key, timeout=timeout, payload=payload):
-        try:
-            answer = Answer.decode(reply.payload if reply.error is None else reply.error)
-        except DecodeError:  # not a node's answer: Zenoh's own (a timeout, a denied query)
-            print(f"error: {what}: {(reply.error or reply.payload or b'').decode(errors='replace')}", file=sys.stderr)
-            refused = True
-            continue
-        heard.add(answer.node)
-        if answer.accepted:
-            print(f"{answer.node}: {answer.text}")
-        else:
-            print(f"error: {answer.node} refused {what}: {answer.text}", file=sys.stderr)
-            refused = True
-    silent = [name for name in answering if name not in heard]
-    if silent:
-        print(f"error: no answer to {what} from {', '.join(silent)} within {timeout:g} s; is it running? "
-              "(blimp status)", file=sys.stderr)
-    return 1 if refused or silent else 0
-
-
-# the simulator's faults as the operator types them (mocap-dropout for mocap_dropout), and kill, the launcher's
-FAULTS = ("kill", *(kind.replace("_", "-") for kind in FAULT_KINDS))
-
-
-def cmd_fault(args) -> int:
-    """Inject a fault into a running stack: kill a process (the launcher does it), or start a fault in
-    the simulator for --duration simulated seconds."""
-    from blimp_core.base.messages import FaultCommand, ProcessStatus
-
-    deployment = _load(args, running=True)
-    vehicle = _vehicle(args, deployment)
-    if vehicle is None:
-        return 2
-    if args.kind == "kill" and args.process not in deployment.processes:
-        print(f"error: kill needs a process of {deployment.path}: {', '.join(deployment.processes)}", file=sys.stderr)
-        return 2
-    if args.kind in ("latency", "outliers", "corruption", "frame-loss") and args.value is None:
-        print(f"error: {args.kind} needs --value ({'the delay, s' if args.kind == 'latency' else 'the share of frames, 0..1'})",
-              file=sys.stderr)
-        return 2
-    simulators = _answering(deployment, vehicle, ("plant_sim",))
-    if args.kind != "kill" and not simulators:
-        print(f"error: {args.kind} is injected by the simulator, and {deployment.path} has none (a lab flies "
-              "real faults; blimp fault kill works everywhere)", file=sys.stderr)
-        return 2
-    link = _operator_link(deployment)
-    if link is None:
-        return 1
-    try:
-        if args.kind == "kill":
-            for reply in link.get(topics.launcher_key(deployment.name, args.process, kill=True), timeout=args.timeout):
-                if reply.error is not None:
-                    print(f"error: {reply.error.decode(errors='replace')}", file=sys.stderr)
-                    return 1
-                status = ProcessStatus.decode(reply.payload)
-                print(f"killed {status.name} (pid {status.pid}); the launcher restarts it")
-                return 0
-            print(f"error: no launcher of deployment {deployment.name!r} answered; is it running?", file=sys.stderr)
-            return 1
-        sample = FaultCommand(seq=0, stamp=0.0, kind=args.kind.replace("-", "_"), duration=args.duration,
-                              value=args.value or 0.0)
-        return _request(link, topics.key(vehicle, topics.SIM_FAULT), sample.encode(), simulators, args.kind, args.timeout)
-    except ValueError as err:  # FaultCommand's checks: a duration or value out of range
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    finally:
-        link.close()
-
-
-def cmd_status(args) -> int:
-    from apps.cli.operator_link import NoStack
-    from apps.cli.simrun import network
-    from apps.cli.status import collect, flight_line, format_table
-
-    deployment = _load(args, running=True)
-    try:
-        flights: dict = {}
-        rows = collect(deployment, args.timeout, flights)
-        print(f"deployment {deployment.name}: {network(deployment)}")
-        print(format_table(rows))
-        for vehicle in sorted(flights):
-            print(flight_line(vehicle, flights[vehicle]))
-    except NoStack as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except configmod.ConfigError as err:  # the operator's certificate
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def cmd_gains(args) -> int:
-    from blimp_core.gnc import gains
-    from blimp_core.models import params
-
-    model = params.ALTITUDE_SETS[args.vehicle]
-    if args.params:  # the identified model (thesis 3.4 after 2.6): its gains go into its file
-        try:
-            loaded = params.load_param_file(args.params)
-        except params.ParamError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-        if "altitude" not in loaded:
-            print(f"error: {args.params}: no [altitude] table to synthesise for (blimp identify altitude ... -o "
-                  f"{args.params} writes one)", file=sys.stderr)
-            return 2
-        model = loaded["altitude"]
-    try:
-        filt = gains.synthesize_filter_gain(model, decay=args.filter_decay)
-        if args.controller_decay is None:
-            choice = gains.choose_controller_decay(model)
-            decay, ctrl, why = choice.decay, choice.result, choice.describe()
-        else:
-            decay = args.controller_decay
-            ctrl = gains.synthesize_controller_gain(model, decay=decay)
-            why = (f"decay {decay:g} 1/s as given: a {gains.STEP:g} m step of the reference asks "
-                   f"{gains.step_peak_command(model, ctrl.gain):.0f} of u_max {model.u_max}")
-    except RuntimeError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    print(f"altitude gains for {args.params or args.vehicle} (cm units, as in the thesis)")
-    print(gains.format_result(f"filter L, LMI (3.29) with decay {args.filter_decay}", filt, ""))
-    print(gains.format_result(f"controller K_z, LMI (3.35) with decay {decay:g}", ctrl, "per cm"))
-    print(f"  {why}")
-    print(f"  K_z in SI: [{ctrl.gain[0] * 100:.4g}, {ctrl.gain[1] * 100:.4g}] per m, per m/s")
-    checks = [filt, ctrl]
-    if args.vehicle == "prototype" and not args.params:  # the thesis's printed gains are the prototype's
-        thesis_f = gains.check_filter(model, *gains.THESIS_FILTER)
-        thesis_c = gains.check_controller(model, *gains.THESIS_CONTROLLER)
-        print(gains.format_result("thesis (3.30)", thesis_f, ""))
-        print(gains.format_result("thesis (3.36)", thesis_c, "per cm"))
-        checks += [thesis_f, thesis_c]
-    if not all(c.holds for c in checks):
-        return 1
-    if args.params:
-        from pathlib import Path
-
-        from apps.cli.identify_cmd import IdentifyError, write_params
-
-        table = {"altitude_K": [round(k * gains.CM_PER_M, 6) for k in ctrl.gain], "altitude_L": [round(v, 6) for v in filt.gain],
-                 "filter_decay": args.filter_decay, "controller_decay": decay}
-        try:
-            write_params(Path(args.params), {"gains": table})
-        except IdentifyError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 1
-        print(f"written: [gains] in {args.params} (the controllers fly them with [vehicle] params_file = that file)")
-    return 0
-
-
-def print_push_sweep(spec, results) -> int:
-    print(f"{spec.name}: {spec.push:g} N for {spec.push_duration:g} s at {spec.push_time:g} s, from {len(results)} directions")
-    print("  degrees   peak (cm)   back within 10 cm after (s)   heading excursion (rad)")
-    for r in results:
-        print(f"  {r.degrees:7.1f}   {100 * r.peak:9.1f}   {r.back_after:27.1f}   {r.heading_excursion:23.2f}")
-    print(f"  worst     {100 * max(r.peak for r in results):9.1f}   {max(r.back_after for r in results):27.1f}   "
-          f"{max(r.heading_excursion for r in results):23.2f}")
-    return 0
-
-
-def cmd_scenario(args) -> int:
-    from dataclasses import replace
-
-    from apps.cli import inprocess
-    from blimp_core.analysis import scenarios
-
-    try:
-        if args.file:
-            spec = scenarios.load_scenario_file(args.file)
-        elif args.name in scenarios.NAMED:
-            spec = scenarios.NAMED[args.name]
-        else:  # no name ran altitude-1 without saying so
-            known = ", ".join(scenarios.NAMED)
-            what = f"unknown scenario {args.name!r}" if args.name else "which scenario?"
-            print(f"error: {what} (known: {known}; or --file SCENARIO.toml)", file=sys.stderr)
-            return 2
-        if args.no_compensation:
-            if not hasattr(spec, "compensation"):
-                print(f"error: --no-compensation does not apply to {spec.name}", file=sys.stderr)
-                return 2
-            spec = replace(spec, compensation=False)
-        if isinstance(spec, scenarios.FlightScenario) and spec.push_directions:
-            return print_push_sweep(spec, inprocess.push_sweep(spec))
-        rows, columns = inprocess.run_scenario(spec)
-        if args.csv:
-            scenarios.write_csv(rows, args.csv, columns)
-        if args.plot:
-            plot = scenarios.plot_altitude if isinstance(spec, scenarios.AltitudeScenario) else scenarios.plot_planar
-            comp = getattr(spec, "compensation", True)
-            plot(rows, args.plot, f"{spec.name} ({'with' if comp else 'without'} disturbance compensation)")
-    except (scenarios.ScenarioError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if isinstance(spec, scenarios.FlightScenario):
-        reached = sorted({int(r["waypoint"]) for r in rows if r["waypoint"] >= 0})
-        print(f"{spec.name}: {rows[-1]['t']:.1f} s simulated; waypoints visited {[i + 1 for i in reached]}")
-    elif isinstance(spec, scenarios.PlanarScenario):
-        print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max Q error over the last 50 s: "
-              f"{100 * scenarios.settled_error(spec, rows):.2f} cm")
-    else:
-        worst = scenarios.settled_error(spec, rows)
-        print(f"{spec.name}: {len(rows)} steps, {rows[-1]['t']:.0f} s; max |z - z_ref| over the last 50 s: "
-              f"{100 * worst:.2f} cm; final d_z_hat {rows[-1]['d_z_hat']:.2f} (true {rows[-1]['d_z']:.2f})")
-    for what, path in (("csv", args.csv), ("plot", args.plot)):
-        if path:
-            print(f"{what}: {path}")
-    return 0
 
 
 def cmd_version(args) -> int:
@@ -673,6 +327,9 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         sys.exit(args.func(args))
+    except CliError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(err.code)
     except (UnsafeFolder, configmod.ConfigError) as err:  # e.g. the launcher refused a rogue router
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
