@@ -3,6 +3,8 @@ test), bounded waits for conditions, and a probe session that sees what is on th
 
 from __future__ import annotations
 
+import contextlib
+import io
 import socket
 import subprocess
 import sys
@@ -94,6 +96,22 @@ def blimp(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:
     """Run the `blimp` command as a user would (same interpreter, project root as cwd)."""
     return subprocess.run([sys.executable, "-m", "apps.cli.main", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, **kw)
+
+
+def blimp_here(*args: str) -> subprocess.CompletedProcess:
+    """The `blimp` command run in this process, for what ends before any process starts (a refusal, an
+    error, a synthesis): the same main(), from the project root, its exit code, stdout and stderr as
+    blimp() gives them, without the second of a new interpreter's imports."""
+    from apps.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(ROOT), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main(list(args))
+            code = 0
+        except SystemExit as exit_:
+            code = exit_.code if isinstance(exit_.code, int) else 0 if exit_.code is None else 1
+    return subprocess.CompletedProcess(["blimp", *args], code, out.getvalue(), err.getvalue())
 
 
 def health(session: zenoh.Session, node: str, vehicle: str = "v1") -> Health:

@@ -17,7 +17,7 @@ from blimp_core.gnc.differentiators import (HomogeneousDifferentiator, high_gain
                                             signed_power)
 from blimp_core.analysis.scenarios import (NAMED, differentiator_comparison, differentiator_errors, read_csv, run_altitude,
                                   write_csv)
-from conftest import blimp
+from conftest import blimp, blimp_here
 
 
 # ---------------------------------------------------------------- differentiators
@@ -263,15 +263,15 @@ def test_scenario_file_and_its_errors(tmp_path):
     good = tmp_path / "mine.toml"
     good.write_text('[scenario]\nvehicle = "v2"\nplant = "v2"\nrate = 100.0\nduration = 20.0\nz0 = 1.0\n'
                     'z_ref = 1.5\n[disturbance]\nd_z = [{type = "constant", value = 10.0}]\n')
-    result = blimp("scenario", "--file", str(good), timeout=120)
+    result = blimp_here("scenario", "--file", str(good))
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("mine: 2001 steps")
     bad = tmp_path / "bad.toml"
     bad.write_text('[scenario]\nrte = 10.0\n')
-    result = blimp("scenario", "--file", str(bad), timeout=60)
+    result = blimp_here("scenario", "--file", str(bad))
     assert result.returncode == 2 and "[scenario] unknown key 'rte'" in result.stderr
     bad.write_text('[scenario]\n[disturbance]\nd_z = [{type = "sin"}]\n')
-    result = blimp("scenario", "--file", str(bad), timeout=60)
+    result = blimp_here("scenario", "--file", str(bad))
     assert result.returncode == 2 and "disturbance.d_z[0]: unknown type 'sin'" in result.stderr
 
 
@@ -485,10 +485,10 @@ def test_blimp_gains_says_the_decay_it_chose_and_writes_it(tmp_path):
     step's peak; the file's [gains] has the decay flown."""
     path = tmp_path / "v2.toml"
     path.write_text('[altitude]\nbase = "v2"\n')
-    result = blimp("gains", "--params", str(path), timeout=120)
+    result = blimp_here("gains", "--params", str(path))
     assert result.returncode == 0, result.stdout + result.stderr
     assert "decay 0.31 1/s by the rule" in result.stdout and "peak 467 of 500" in result.stdout
     assert "controller K_z, LMI (3.35) with decay 0.31" in result.stdout and "poles -0." in result.stdout
     assert params.load_param_file(path)["gains"]["controller_decay"] == pytest.approx(0.31)
-    given = blimp("gains", "--vehicle", "v2", "--controller-decay", "0.2", timeout=120)
+    given = blimp_here("gains", "--vehicle", "v2", "--controller-decay", "0.2")
     assert "decay 0.2 1/s as given: a 1 m step of the reference asks 178 of u_max 1000" in given.stdout

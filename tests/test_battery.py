@@ -102,6 +102,7 @@ def test_a_battery_level_acts_at_the_first_state_its_lag_later_and_low_lands_onc
     assert "battery is critical" in guard.operator("goto") and guard.operator("estop") is None
 
 
+@pytest.mark.system  # a minute and a half of simulated flight
 def test_a_run_down_battery_lands_the_blimp_in_one_process_and_its_status_says_why():
     from apps.cli import inprocess
     from apps.cli.status import flight_line

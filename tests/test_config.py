@@ -7,7 +7,7 @@ import re
 import pytest
 
 from blimp_core.base import config
-from conftest import ROOT, blimp
+from conftest import ROOT, blimp, blimp_here
 
 
 def write(tmp_path, text: str):
@@ -82,7 +82,7 @@ def test_missing_file_says_where_to_look(tmp_path):
 
 
 def test_cli_stops_with_the_message_and_exit_2():
-    result = blimp("launch", "deploy/demo.toml", "--set", "zenoh.mode=pear", "--out", "/nonexistent/never")
+    result = blimp_here("launch", "deploy/demo.toml", "--set", "zenoh.mode=pear", "--out", "/nonexistent/never")
     assert result.returncode == 2
     assert "deploy/demo.toml: [zenoh] mode: expected one of 'peer', 'client', got 'pear'" in result.stderr
 
@@ -107,11 +107,11 @@ def test_a_half_secure_deployment_is_refused_before_anything_starts(tmp_path):
 def test_the_cli_says_what_it_needs():
     """Issue 19: `blimp scenario` with no name ran altitude-1 silently; `blimp mission load` without --file
     ended in a TypeError; `blimp status` never said what rate_hz is."""
-    scenario = blimp("scenario")
+    scenario = blimp_here("scenario")
     assert scenario.returncode == 2 and "which scenario?" in scenario.stderr and "altitude-1" in scenario.stderr
-    load = blimp("mission", "load")
+    load = blimp_here("mission", "load")
     assert load.returncode == 2 and "load needs --file MISSION.toml" in load.stderr and "Traceback" not in load.stderr
-    status = blimp("status", "--help")
+    status = blimp_here("status", "--help")
     assert status.returncode == 0 and "rate_hz (the input samples it handled per second" in " ".join(status.stdout.split())
 
 
@@ -123,7 +123,7 @@ def test_no_router_is_said_without_zenohs_source_paths():
     raw = RuntimeError("Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!  at /root/.cargo/git/checkouts/"
                        "zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:447.")
     assert zenoh_message(raw) == "Unable to connect to any of [Single(tcp/127.0.0.1:7999)]!"
-    result = blimp("status", "--set", f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]', timeout=60)
+    result = blimp_here("status", "--set", f'zenoh.connect=["tcp/127.0.0.1:{free_port()}"]')
     assert result.returncode != 0 and "no Zenoh router answers" in result.stderr and ".rs:" not in result.stderr
 
 

@@ -15,6 +15,7 @@ processes are apps/'s."""
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -23,10 +24,17 @@ from blimp_core.base.config import APPS
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@functools.lru_cache(maxsize=None)
+def parsed(path: Path) -> ast.Module:
+    """A file's syntax tree, parsed once for every test of the module."""
+    return ast.parse(path.read_text(), str(path))
+
+
+@functools.lru_cache(maxsize=None)
 def imports(path: Path) -> list[tuple[int, str]]:
     """(line, module) of every import in a file, those inside functions too."""
     found = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(parsed(path)):
         if isinstance(node, ast.Import):
             found += [(node.lineno, alias.name) for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -127,7 +135,7 @@ def test_the_docs_index_every_equation_implemented():
 def key_literals(path: Path) -> list[str]:
     """The Zenoh keys spelled out in a file's code: strings (f-strings too) that begin "blimp/", other
     than docstrings and documentation (a "<v>" placeholder)."""
-    tree = ast.parse(path.read_text(), str(path))
+    tree = parsed(path)
     docstrings = {id(n.body[0].value) for n in ast.walk(tree)
                   if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
                   and n.body and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
@@ -168,7 +176,7 @@ def imported_modules(path: Path, modules: dict[str, Path]) -> set[str]:
     """The project's modules a file imports, those inside functions too (`from a.b import c` is a.b.c when
     c is a module, else a.b)."""
     found = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(parsed(path)):
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names if alias.name in modules}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module in modules:
@@ -239,7 +247,7 @@ def test_the_product_says_why_not_when():
 
 def unused_imports(path: Path) -> list[str]:
     """The names a module imports at its top and never uses (an __init__'s re-exports aside)."""
-    tree = ast.parse(path.read_text(), str(path))
+    tree = parsed(path)
     imported = {}
     for node in tree.body:
         if isinstance(node, (ast.Import, ast.ImportFrom)) and getattr(node, "module", None) != "__future__":
@@ -255,3 +263,14 @@ def test_no_module_imports_what_it_does_not_use():
              if p.name != "__init__.py"]
     assert unused_imports(ROOT / "tests" / "test_layout.py") == []
     assert [f for p in files for f in unused_imports(p)] == []
+
+
+def test_the_readme_and_docs_link_only_to_files_that_exist():
+    """Every relative link of README.md, docs/ and firmware/'s pages names a file of the repository, and the
+    README stays a newcomer's page (the depth is in docs/)."""
+    pages = [ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "firmware").glob("*.md")]
+    broken = [f"{page.relative_to(ROOT)}: {target}" for page in pages
+              for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text())
+              if not target.startswith(("http://", "https://")) and not (page.parent / target).exists()]
+    assert broken == []
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 400

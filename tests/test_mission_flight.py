@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from apps.cli.inprocess import run_flight
 from blimp_core.gnc.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
 from blimp_core.gnc.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
-from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, read_csv, write_csv
+from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, load_scenario_file, read_csv, write_csv
 from blimp_core.models.sixdof import quaternion_from_euler
 from conftest import ROOT, blimp
 
@@ -204,19 +204,33 @@ PUSH_SWEEP = ROOT / "scenarios/push-sweep.toml"
 
 @pytest.fixture(scope="module")
 def flown():
-    """The module's in-process flights (the stack's own nodes in one process each), all at once on every
-    core: the waypoints, the waypoints held on for 85 s, the 150 s hold of 5.5, the square of turns, and
-    the push sweep's eight directions."""
+    """The waypoints in-process (the stack's own nodes in one process), held on for 85 s: the waypoints
+    flight is this one up to the step the mission is done (the flight stops there, and a flight depends
+    only on its past)."""
+    rows, seq = run_flight(replace(NAMED["waypoints"], stop_when_done=False, duration=85.0))
+    last = len(load_mission(MISSIONS / "waypoints.toml", ROOM).waypoints) - 1
+    flying_last = next(i for i, r in enumerate(rows) if r["waypoint"] == last)
+    end = next(i for i in range(flying_last, len(rows)) if rows[i]["waypoint"] == -1)  # done: no waypoint
+    return {"held": (rows, seq), "waypoints": (rows[:end + 1], seq)}
+
+
+@pytest.fixture(scope="module")
+def flown_long():
+    """The 150 s hold of 5.5 and the square of turns, at once on both cores."""
+    from apps.cli.inprocess import call, in_parallel
+
+    flights = {"hold": NAMED["hold"], "turns": load_scenario_file(ROOT / "scenarios/turns.toml")}
+    return dict(zip(flights, in_parallel(call, [(run_flight, spec) for spec in flights.values()])))
+
+
+@pytest.fixture(scope="module")
+def pushed():
+    """The push sweep's eight directions (scenarios/push-sweep.toml), one flight each, at once on both cores."""
     from apps.cli.inprocess import call, in_parallel, push_flight
-    from blimp_core.analysis.scenarios import load_scenario_file
 
     sweep = load_scenario_file(PUSH_SWEEP)
-    flights = {"waypoints": NAMED["waypoints"], "held": replace(NAMED["waypoints"], stop_when_done=False, duration=85.0),
-               "hold": NAMED["hold"], "turns": load_scenario_file(ROOT / "scenarios/turns.toml")}
-    pushes = [360.0 * i / sweep.push_directions for i in range(sweep.push_directions)]
-    done = in_parallel(call, [(run_flight, spec) for spec in flights.values()] +
-                       [(push_flight, sweep, degrees) for degrees in pushes])
-    return {**dict(zip(flights, done)), "pushes": done[len(flights):]}
+    return in_parallel(call, [(push_flight, sweep, 360.0 * i / sweep.push_directions)
+                              for i in range(sweep.push_directions)])
 
 
 def flight_csv(tmp_path, flown, name):
@@ -301,9 +315,10 @@ def test_the_heading_is_held_once_the_mission_is_done(flown):
     assert seq.completed and np.max(np.abs(psi + 1.5708)) <= 0.12 and abs(psi[-1] + 1.5708) < 0.05
 
 
-def test_hold_flight_with_buoyancy_and_pushes(tmp_path, flown):
+@pytest.mark.system  # minutes of simulated flight
+def test_hold_flight_with_buoyancy_and_pushes(tmp_path, flown_long):
     """5.5 first test: hold (0.60, -0.50, 3.00) m, lighter than air, pushed at 50 s and 110 s."""
-    data, _ = flight_csv(tmp_path, flown, "hold")
+    data, _ = flight_csv(tmp_path, flown_long, "hold")
     t = data["t"]
     err = np.sqrt((data["s"] - 0.6) ** 2 + (data["r"] + 0.5) ** 2 + (data["z"] - 3.0) ** 2)
     assert t[np.argmax(err < 0.10)] <= 20.0
@@ -370,8 +385,6 @@ def test_the_push_sweep_scenario_file(tmp_path):
     """scenarios/push-sweep.toml: 8 directions of 0.1 N for 0.5 s at 50 s on `hold` (with its excess lift);
     `blimp scenario --file` prints one row per direction and the worst (here a copy with 2 directions,
     pushed at 10 s of a 12 s flight: what is printed is under test, the recovery is the test above)."""
-    from blimp_core.analysis.scenarios import load_scenario_file
-
     spec = load_scenario_file(PUSH_SWEEP)
     assert (spec.push, spec.push_time, spec.push_duration, spec.push_directions) == (0.1, 50.0, 0.5, 8)
     assert spec.mission == "hold.toml" and "buoyancy" in spec.disturbances
@@ -388,25 +401,26 @@ def test_the_push_sweep_scenario_file(tmp_path):
     assert result.returncode == 2 and "push_directions" in result.stderr
 
 
-def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(flown):
-    """Issue 18's push sweep (scenarios/push-sweep.toml): its eight directions, one flight each, at once
-    on every core (with the module's other flights; `blimp scenario --file` flies them so too). Was: worst peak 45 cm,
-    not back within 40 s, the hull spun up to 142 rad. Now, the motors mixed in thrust and the return mode:
+@pytest.mark.system  # eight flights of 60 s: minutes of CPU, not the fast tier's
+def test_a_push_from_any_direction_is_recovered_within_25_cm_and_10_s(pushed):
+    """The push sweep (scenarios/push-sweep.toml): 0.5 s of push from eight directions, one flight each
+    (`blimp scenario --file` flies them so too). With the motors mixed in thrust and the return mode:
     worst peak 22.2 cm (goal 25), back within 10 cm for good by 9.3 s (goal 10), the heading within
     1.14 rad of where it was (goal < pi/2)."""
-    results = flown["pushes"]
+    results = pushed
     assert [r.degrees for r in results] == [45.0 * i for i in range(8)]
     missed = [r for r in results if not (r.peak <= 0.25 and r.back_after <= 10.0 and r.heading_excursion < math.pi / 2)]
     assert missed == [], missed
 
 
-def test_a_square_with_a_90_degree_turn_at_each_corner(flown):
+@pytest.mark.system  # minutes of simulated flight
+def test_a_square_with_a_90_degree_turn_at_each_corner(flown_long):
     """scenarios/turns.toml (deploy/missions/turns.toml): each corner reached heading along its leg and
     turned by 90 degrees to the next. With Q brought back to W (the Q law) the centre stood 7 cm from C*,
     outside the turn's gate for good (stuck at A); brought back to C* each turn takes 1.8-2.3 s, but B's
     5.1 s: it arrives with the reference still 8 cm short and moving, and the return turns it past the
     heading and back."""
-    rows, seq = flown["turns"]
+    rows, seq = flown_long["turns"]
     mission = load_mission(MISSIONS / "turns.toml", ROOM)
     assert seq.completed and [a.waypoint for a in seq.arrivals] == ["A", "B", "C", "D"]
     for arrival, wp in zip(seq.arrivals, mission.waypoints):
@@ -415,12 +429,13 @@ def test_a_square_with_a_90_degree_turn_at_each_corner(flown):
     assert rows[-1]["t"] <= 45.0
 
 
-def test_the_quiet_hold_wanders_under_2_cm(flown):
+@pytest.mark.system  # minutes of simulated flight
+def test_the_quiet_hold_wanders_under_2_cm(flown_long):
     """Issue 18: holding P before the first push (30-50 s), Q's rms distance from P was 3.9 cm (5.5's
     alternation: the yaw hold, without thrust, took over within 3 cm and let Q sit there); the Q law
     holding the point (its heading free, a push answered by a return) keeps it at 0.87 cm (the hold
     flight's first 50 s: the flight is deterministic, so they are those of a 50 s flight)."""
-    rows, _ = flown["hold"]
+    rows, _ = flown_long["hold"]
     quiet = [math.hypot(r["s"] - 0.6, r["r"] + 0.5) for r in rows if 30.0 <= r["t"] <= 50.0]
     assert math.sqrt(np.mean(np.square(quiet))) <= 0.02
 

@@ -214,9 +214,9 @@ def test_an_ultrasonic_deployment_runs_at_the_sensors_rate_or_says_which_key():
                           (['processes.planar={app="planar_controller"}'], r"\[processes.planar\]: .* leave out planar")):
         with pytest.raises(config.ConfigError, match=message):
             config.load("deploy/sim-prototype.toml", sets)
-    from conftest import blimp
+    from conftest import blimp_here
 
-    waypoints = blimp("sim", "--config", "deploy/sim-prototype.toml", "--mission", "deploy/missions/waypoints.toml")
+    waypoints = blimp_here("sim", "--config", "deploy/sim-prototype.toml", "--mission", "deploy/missions/waypoints.toml")
     assert waypoints.returncode == 2 and "measures altitude only: fly an altitude mission" in waypoints.stderr
 
 

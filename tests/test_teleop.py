@@ -189,6 +189,7 @@ def teleop_flight(sets: list[str]):
     return graph, node, worst[0], flying
 
 
+@pytest.mark.system  # minutes of simulated flight
 def test_a_scripted_pilot_takes_over_flies_at_the_wall_held_by_the_fence_and_hands_back():
     """The issue's flight: the right stick full ahead at 20 s takes over in that very step (its first event
     beyond the dead zone), the pilot flies at the +x wall in assisted, the hull is held within 10 cm of the
@@ -204,6 +205,7 @@ def test_a_scripted_pilot_takes_over_flies_at_the_wall_held_by_the_fence_and_han
     assert seq.completed and [a.waypoint for a in seq.arrivals] == [w.name for w in seq.mission.waypoints]
 
 
+@pytest.mark.system  # minutes of simulated flight
 def test_full_stick_at_a_wall_in_manual_is_stopped_by_the_fence_within_10_cm():
     script = ('teleop.script=[[5.0, "button", 2, 1], [5.1, "button", 2, 0], [6.0, "axis", 4, -1.0], '
               '[30.0, "axis", 4, 0.0], [31.0, "button", 7, 1], [31.1, "button", 7, 0]]')

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 import tomllib
 from dataclasses import replace
 from pathlib import Path
 
+from apps.cli.common import CliError
 from blimp_core.bus import rundir
 from blimp_core.analysis.experiments import COLUMNS
 from blimp_core.analysis.figures import NoMatplotlib, pyplot
@@ -92,15 +92,13 @@ def identify(kind: str, run_dirs: list[str], out: str | None, plots: str | None)
             metas.append(meta)
         tables, report, result = fit(kind, rows, metas)
     except (IdentifyError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+        raise CliError(str(err), 1) from None
     print(report)
     if out:
         try:
             write_params(Path(out), tables)
         except IdentifyError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 1
+            raise CliError(str(err), 1) from None
         print(f"written: {out} (fly it with --set vehicle.params_file=\"{out}\")")
     if plots:
         made = plot(kind, rows, result, Path(plots))

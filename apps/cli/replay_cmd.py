@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
+from apps.cli.common import CliError
 from apps import altitude_controller, estimator, planar_controller, sequencer
 from blimp_core.bus import rundir
 from blimp_core.base import config as configmod
@@ -92,11 +93,7 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         print(f"error: {run}: no launch.json: not a run directory of blimp sim or blimp launch", file=sys.stderr)
         return 2
     launch = json.loads(launch_path.read_text())
-    try:
-        deployment = configmod.load(config or launch["config"], list(launch["overrides"]) + list(sets))
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    deployment = configmod.load(config or launch["config"], list(launch["overrides"]) + list(sets))
     vehicle = deployment.vehicles[0]
     altitude_only = deployment["vehicle"]["sensing"] == "ultrasonic"  # the prototype: range readings, no planar
     try:
@@ -107,8 +104,7 @@ def run_replay(run_dir: str, config: str | None, sets: list[str], as_json: str |
         states = load(run, vehicle, topics.STATE, required=False)
         setpoints = load(run, vehicle, topics.SETPOINT, required=False)
     except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+        raise CliError(str(err), 1) from None
     starts = Starts(first_answered(states, "pose_seq"), first_answered(setpoints, "state_seq"),
                     first_answered(recorded_alt, "state_seq"), first_answered(recorded_planar or [], "state_seq"))
     recomputed = replay(deployment, poses, statuses, starts)

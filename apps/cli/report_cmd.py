@@ -13,11 +13,11 @@ truth*.csv (the simulator's, drawn where present): the same on simulated and on 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from apps.cli.common import CliError
 from blimp_core.bus import rundir
 from blimp_core.analysis import report, scenarios
 from blimp_core.analysis import figures
@@ -563,11 +563,9 @@ def main(args) -> int:
         else:
             raise ReportError("give a RUN_DIR (e.g. the runs/<time>-sim of blimp sim) or --scenarios")
     except (ReportError, scenarios.ScenarioError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        raise CliError(str(err)) from None
     except DAMAGE as err:
-        print(f"error: {damaged(err, args.run_dir)}", file=sys.stderr)
-        return 2
+        raise CliError(damaged(err, args.run_dir)) from None
     print(f"report: {page} ({page.read_text().count('<img ')} figures); open it in a browser")
     return 0
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import zenoh
 
+from apps.cli.common import CliError
 from apps.cli import ports
 from apps.cli.launcher import Launcher, new_run_dir
 from apps.cli.runs import isolate, new_run_id
@@ -152,18 +153,26 @@ def launch_with_progress(deployment: configmod.Deployment, run_dir: Path, lock: 
                          command: str, run_id: str) -> tuple[Launcher, Progress, float]:
     """Run the deployment through the launcher with the progress lines; (the launcher, which has its
     exit code and what interrupted it, the progress, wall s). The port lock is released once the router
-    listens (or the launch ends)."""
+    listens (or the launch ends). The progress opens its Zenoh session once the router listens: a session
+    still waiting for a router that never came would be a native thread torn down at the exit, which
+    aborts the process (glibc's "FATAL: exception not rethrown", exit -6, in place of the run's 1)."""
     progress = Progress(deployment)
-    progress.thread.start()
+
+    def router_listens() -> None:
+        lock.release()
+        if progress.thread.ident is None:
+            progress.thread.start()
+
     start = elapsed()
-    launcher = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=lock.release, command=command,
+    launcher = Launcher(deployment, run_dir, echo_logs=False, quiet=True, on_router=router_listens, command=command,
                         run_id=run_id)
     try:
         launcher.run()
     finally:
         lock.release()
         progress.stop.set()
-        progress.thread.join(5)
+        if progress.thread.ident is not None:
+            progress.thread.join(5)
     return launcher, progress, elapsed() - start
 
 
@@ -267,11 +276,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
         sets.append(f'sequencer.mission="{mission}"')
     if realtime:
         sets.append("sim.lockstep=false")
-    try:
-        deployment = configmod.load(config_path, sets)
-    except configmod.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    deployment = configmod.load(config_path, sets)
     if not files_hold(deployment) or not certificates_hold(deployment):
         return 2
     deployment, lock = claim_router(config_path, sets, overrides, deployment, "blimp sim")
@@ -356,8 +361,7 @@ def launch_experiment(config_path: str, kind: str, overrides: list[str], out: st
     try:
         deployment, said = experiment_deployment(config_path, kind, overrides)
     except ValueError as err:  # a ConfigError, or the experiment's values
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        raise CliError(str(err)) from None
     if said:
         print(said)
     sets = list(deployment.overrides)
