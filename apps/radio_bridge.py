@@ -315,9 +315,8 @@ class RadioBridge:
             self.transport.transmit(self.answered[alt.state_seq])
             return
         clip = self.clip
-        u_left = clip((planar.u + planar.v_spin) / 2)
-        u_right = clip((planar.u - planar.v_spin) / 2)
-        motors = mix_motors(clip(alt.u_z), u_left, u_right)
+        u_left, u_right = planar.left_right()
+        motors = mix_motors(clip(alt.u_z), clip(u_left), clip(u_right))
         armed = planar.mode != "off"
         now = node.clock.now()
         # the age of the measurement flown on: its age in the state, plus how late the pose came (a

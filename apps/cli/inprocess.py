@@ -37,7 +37,7 @@ from blimp_core.gnc.flight import world_planar_model
 from blimp_core.bus.harness import LocalGraph, Member
 from blimp_core.gnc.mission import Sequencer
 from blimp_core.models.params import PlanarModel, vehicle_params
-from blimp_core.gnc.planar import Q_DISTANCE, applied_inputs
+from blimp_core.gnc.planar import applied_inputs, point_q
 from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, FlightScenario, PushResult
 
 SIM_CONFIG = Path(__file__).resolve().parents[2] / "deploy" / "sim.toml"
@@ -206,9 +206,9 @@ def row(t: float, truth, now: dict[str, Any], seq: Sequencer, model: PlanarModel
     nan = float("nan")
     state, ref = now.get(topics.STATE), now.get(topics.SETPOINT)
     alt, planar = now.get(topics.CMD_ALTITUDE), now.get(topics.CMD_PLANAR)
-    u, v = (0.0, 0.0) if planar is None else applied_inputs(model, round((planar.u + planar.v_spin) / 2),
-                                                             round((planar.u - planar.v_spin) / 2))
-    return {"t": t, "s": tx + Q_DISTANCE * math.cos(tpsi), "r": ty + Q_DISTANCE * math.sin(tpsi),
+    u, v = (0.0, 0.0) if planar is None else applied_inputs(model, *map(round, planar.left_right()))
+    s, r = point_q(tx, ty, tpsi)
+    return {"t": t, "s": s, "r": r,
             "s_ref": ref.s if ref else nan, "r_ref": ref.r if ref else nan, "d_s": nan, "d_r": nan,
             "d_s_hat": planar.d_s_hat if planar else nan, "d_r_hat": planar.d_r_hat if planar else nan, "psi": tpsi,
             "u": u, "v": v, "x": tx, "y": ty, "z": tz,

@@ -444,6 +444,10 @@ class PlanarCommand(Sample):
     d_psi_hat: float = real(-MAX_DISTURBANCE, MAX_DISTURBANCE)
     state_age: float = real(0.0, MAX_STAMP)
 
+    def left_right(self) -> tuple[float, float]:
+        """(u_l, u_r) = ((u + v) / 2, (u - v) / 2): the two planar motors' commands the sum and spin carry."""
+        return (self.u + self.v_spin) / 2, (self.u - self.v_spin) / 2
+
 
 @dataclass(frozen=True)
 class Motors(Sample):
