@@ -37,7 +37,7 @@ from pathlib import Path
 from apps.sim.simulator import Simulator
 from apps.sim.vehicle import Vehicle, serve_handshakes, windows
 from blimp_core.base import topics
-from blimp_core.base.config import vehicle_value
+from blimp_core.base.sections import vehicle_value
 from blimp_core.base.timing import elapsed
 from blimp_core.bus.node import Node
 from blimp_core.bus.process import app_main

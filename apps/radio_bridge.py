@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import rerun as rr
 
-from blimp_core.base.config import radio_key, stamps_on_clock, vehicle_value
+from blimp_core.base.config import radio_key, stamps_on_clock
+from blimp_core.base.sections import vehicle_value
 from blimp_core.base import topics
 from blimp_core.bus.node import Node
 from blimp_core.bus.ports import Refused, remember

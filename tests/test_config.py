@@ -7,6 +7,7 @@ import re
 import pytest
 
 from blimp_core.base import config
+from blimp_core.base.sections import vehicle_value
 from conftest import ROOT, blimp, blimp_here
 
 
@@ -169,12 +170,12 @@ def test_a_fleet_names_each_blimps_address_mission_and_key():
     """Issue 21 item 4: [radio_bridge] dest64, key_file, serial_port and [sequencer] mission as a table by
     vehicle; the bridges of both vehicles composed in one process."""
     d = config.load(FLEET)
-    assert config.vehicle_value(d.sections, "radio_bridge", "dest64", "v2") == "0013A20040B1A2D4"
-    assert config.vehicle_value(d.sections, "sequencer", "mission", "v1").endswith("fleet-west.toml")
+    assert vehicle_value(d.sections, "radio_bridge", "dest64", "v2") == "0013A20040B1A2D4"
+    assert vehicle_value(d.sections, "sequencer", "mission", "v1").endswith("fleet-west.toml")
     assert d.composed["bridges"]["nodes"] == ["mocap", "mocap-2", "radio", "radio-2"]
     assert {d.processes[n]["vehicle"] for n in d.composed["bridges"]["nodes"]} == {"v1", "v2"}
     one = config.load(ROOT / "deploy/sim.toml")  # a string: every vehicle's
-    assert config.vehicle_value(one.sections, "radio_bridge", "dest64", "v1") == "000000000000FFFF"
+    assert vehicle_value(one.sections, "radio_bridge", "dest64", "v1") == "000000000000FFFF"
 
 
 @pytest.mark.parametrize("sets, message", [

@@ -19,7 +19,7 @@ import functools
 import re
 from pathlib import Path
 
-from blimp_core.base.config import APPS
+from blimp_core.base.sections import APPS
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,6 +22,7 @@ import threading
 from dataclasses import dataclass
 
 from blimp_core.base import config as configmod
+from blimp_core.base.sections import vehicle_value
 from blimp_core.hw import radio
 from blimp_core.hw.radio import MotorPayload
 from blimp_core.base.timing import elapsed
@@ -146,8 +147,8 @@ def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
     if cfg["transport"] != "serial":
         return [Check(True, "radio", f"transport is {cfg['transport']!r}: no serial port to check")]
     vehicle = vehicle or deployment.vehicles[0]
-    path = configmod.vehicle_value(deployment.sections, "radio_bridge", "serial_port", vehicle)
-    address = configmod.vehicle_value(deployment.sections, "radio_bridge", "dest64", vehicle)
+    path = vehicle_value(deployment.sections, "radio_bridge", "serial_port", vehicle)
+    address = vehicle_value(deployment.sections, "radio_bridge", "dest64", vehicle)
     try:
         serial.Serial(path, cfg["baud"], exclusive=True).close()
     except (serial.SerialException, OSError) as err:

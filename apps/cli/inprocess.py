@@ -30,6 +30,7 @@ from apps.sequencer import SequencerNode
 from apps.sim.simulator import Simulator
 from apps.sim.vehicle import serve_handshakes
 from blimp_core.base import config as configmod
+from blimp_core.base.sections import COMPOSABLE
 from blimp_core.analysis import scenarios
 from blimp_core.base import topics
 from blimp_core.models.disturbances import Disturbances, Signal, parse_disturbances
@@ -70,9 +71,9 @@ def members(deployment: configmod.Deployment, disturbances: dict | None) -> list
         app = proc["app"]
         if app in NOT_IN_PROCESS or app == "compose":
             continue
-        if app not in configmod.COMPOSABLE:
+        if app not in COMPOSABLE:
             raise InProcessError(f"{deployment.path}: [processes.{name}] app = {app!r} does not run in-process "
-                                 f"(the nodes that do: {', '.join(configmod.COMPOSABLE)})")
+                                 f"(the nodes that do: {', '.join(COMPOSABLE)})")
         module = importlib.import_module(f"apps.{app}")
         out.append(Member(name, module.build, module.FOLLOWS_CLOCK,
                           vehicle=proc["vehicle"] or deployment.vehicles[0]))

@@ -15,7 +15,7 @@ import rerun as rr
 from apps.sim.vehicle import Vehicle, answered, apply_faults, battery_step, frames_rejected, has_answer, inside, \
     range_reading
 from blimp_core.base import topics
-from blimp_core.base.config import loop_delay_steps
+from blimp_core.base.sections import loop_delay_steps
 from blimp_core.base.messages import Clock, Pose, Truth
 from blimp_core.bus.node import Node
 from blimp_core.bus.rundir import SIM_FIGURES, truth_path

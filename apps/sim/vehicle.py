@@ -7,7 +7,8 @@ from __future__ import annotations
 import os
 
 from blimp_core.base import topics
-from blimp_core.base.config import radio_key, rigid_body_of, vehicle_value
+from blimp_core.base.config import radio_key, rigid_body_of
+from blimp_core.base.sections import vehicle_value
 from blimp_core.base.messages import FaultCommand, MissionStatus, RadioStatus
 from blimp_core.bus.node import Node
 from blimp_core.bus.recording import TRUE_COLOR

@@ -515,7 +515,7 @@ FLIGHT_COLUMNS = PLANAR_COLUMNS + ("x", "y", "z", "z_ref", "d_z_hat", "u_z", "wa
 MISSIONS = Path(__file__).resolve().parents[2] / "deploy" / "missions"
 def default_volume():
     """The flight volume of a deployment that keeps the [flight] defaults (a 6 x 6 x 3.5 m room)."""
-    from blimp_core.base.config import SECTIONS
+    from blimp_core.base.sections import SECTIONS
     from blimp_core.gnc.mission import Volume
 
     return Volume.from_section({key: spec.default for key, spec in SECTIONS["flight"].items()})

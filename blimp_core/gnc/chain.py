@@ -170,7 +170,7 @@ def estimator_stage(deployment) -> EstimatorStage:
 
 def sequencer_stage(deployment, resume=None, vehicle: str | None = None) -> SequencerStage:
     """The vehicle's (the first's) mission, checked against the room and what the vehicle measures."""
-    from blimp_core.base.config import vehicle_value
+    from blimp_core.base.sections import vehicle_value
     from blimp_core.gnc.fence import FenceError, fence_from_sections
     from blimp_core.gnc.mission import MissionError, Volume, load_mission
     from blimp_core.models.params import vehicle_params
