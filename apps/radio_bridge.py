@@ -36,14 +36,14 @@ from blimp_core.bus.ports import Refused, remember
 from blimp_core.bus.process import app_main
 from blimp_core.gnc.battery import BatteryConfig, BatteryMonitor
 from blimp_core.gnc.failsafe import Failsafe, FailsafeConfig
-from blimp_core.gnc.flight import mix_motors
+from blimp_core.gnc.motor_gate import MotorGate
 from blimp_core.base.messages import AltitudeCommand, Battery, FailsafeStatus, MissionCommand, Motors, PlanarCommand, RadioStatus, \
     Range, Setpoint, State, Teleop
 from blimp_core.models.params import vehicle_params
 from blimp_core.hw.rangefinder import BoardClock, reading_of
-from blimp_core.hw.radio import AT_COMMAND, AT_RESPONSE, CHALLENGE_MAGIC, SESSION_MAGIC, \
-    TRANSMIT_STATUS, TX_STATUS_802154, FrameError, HostSession, MotorPayload, Telemetry, XBeeMode, api_frame, baud_check, \
-    identify_module, parse_api_frame, receive_payload
+from blimp_core.hw.host_xbee import HostXBee, ModuleQuery
+from blimp_core.hw.radio import CHALLENGE_MAGIC, SESSION_MAGIC, FrameError, HostSession, MotorPayload, Telemetry, \
+    XBeeMode, baud_check, parse_api_frame, receive_payload
 from blimp_core.bus.rundir import in_run
 from blimp_core.base.timing import elapsed
 
@@ -73,7 +73,7 @@ class RadioBridge:
 
     def __init__(self, node: Node, cfg: dict):
         self.node, self.cfg = node, cfg
-        self.u_max = vehicle_params(node.deployment["vehicle"]).altitude.u_max
+        self.gate = MotorGate(vehicle_params(node.deployment["vehicle"]).altitude.u_max)
         self.dest64 = int(vehicle_value(node.deployment.sections, "radio_bridge", "dest64", node.vehicle), 16)
         self.detect = cfg["transport"] == "serial" and cfg["family"] == "auto" and cfg["api_mode"] != 0
         self.mode = XBeeMode("digimesh" if cfg["family"] == "auto" else cfg["family"], cfg["api_mode"])
@@ -89,7 +89,6 @@ class RadioBridge:
         self.counts = {"sent": 0, "acked": 0, "failed": 0}
         self.outstanding: dict[int, float] = {}  # frame id -> wall time sent
         self.last_seq = 0  # the pose seq of the last frame out
-        self.held: tuple = ((0, 0, 0, 0), False)  # the last motors passed while armed
         self.out_at = -1.0  # when the last frame went out (node clock)
         self.answered: dict[int, bytes] = {}  # pose seq -> the frame that answered it (the last few)
         self.last_raw = b""
@@ -278,9 +277,6 @@ class RadioBridge:
             if frame_id:
                 self.outstanding[frame_id] = elapsed()
 
-    def clip(self, x: float) -> int:
-        return int(max(-self.u_max, min(self.u_max, round(x))))
-
     def advance(self) -> str:
         """Step the failsafe now; publish, log and record its transitions."""
         node, failsafe = self.node, self.failsafe
@@ -315,10 +311,7 @@ class RadioBridge:
             node.events["frames_repeated"] += 1  # frame again, the failsafe not stepped on it twice
             self.transport.transmit(self.answered[alt.state_seq])
             return
-        clip = self.clip
-        u_left, u_right = planar.left_right()
-        motors = mix_motors(clip(alt.u_z), clip(u_left), clip(u_right))
-        armed = planar.mode != "off"
+        motors, armed = self.gate.mixed(alt, planar)
         now = node.clock.now()
         # the age of the measurement flown on: its age in the state, plus how late the pose came (a
         # latency spike) where the stamps are on our clock
@@ -326,12 +319,7 @@ class RadioBridge:
         self.failsafe.on_command(now, max(alt.state_age, planar.state_age) + late)
         state = self.advance()
         self.last_seq = alt.state_seq
-        if state == "armed":
-            self.held = (motors, armed)
-        elif state == "hold":
-            motors, armed = self.held
-        else:
-            motors, armed = (0, 0, 0, 0), False
+        motors, armed = self.gate.gate(state, motors, armed)
         self.out(alt.state_seq, alt.stamp, motors, armed, state)
         remember(self.answered, alt.state_seq, self.last_raw)  # the frame that answered this pose
         node.trace("handoff", alt.state_seq)  # the frame answering pose state_seq is with the transport
@@ -436,95 +424,22 @@ class SimTransport:
             bridge.on_board_report(received[1])
 
 
-class HostXBee:
-    """The host's XBee on one serial port (blimp_core/hw/serial_link.py), shared by every radio bridge of the
-    process that names the port (a fleet as a lab has it: one host XBee, each blimp its own
-    dest64). Frame ids are the module's, so each transmit status goes to the bridge whose frame it
-    answers; a receive frame goes to the bridge of its source address (a 16-bit-only 0x81 report cannot
-    be told apart, so with several blimps it is refused, named); AT responses and the link's state to
-    every bridge. Opened by the first bridge, closed after the last."""
+def host_xbee(bridge: RadioBridge) -> HostXBee:
+    """The host XBee of the bridge's serial port, shared by every bridge of the process that names it."""
+    from blimp_core.hw.serial_link import SerialLink
 
-    def __init__(self, bridge: "RadioBridge", port: str):
-        from blimp_core.hw.serial_link import SerialLink
+    node, cfg = bridge.node, bridge.cfg
+    port = vehicle_value(node.deployment.sections, "radio_bridge", "serial_port", node.vehicle)
+    xbee = node.devices.get(f"xbee:{port}")
+    if xbee is None:
+        def link_of(on_frame, on_state, on_error) -> SerialLink:
+            return SerialLink(in_run(port, node.run_dir), cfg["baud"], bridge.mode.escaped, on_frame=on_frame,
+                              on_state=on_state, on_error=on_error)
 
-        node, cfg = bridge.node, bridge.cfg
-        self.members: list[SerialTransport] = []
-        self.frame_id = 0
-        self.port = port
-        self.link = SerialLink(in_run(port, node.run_dir), cfg["baud"], bridge.mode.escaped,
-                               on_frame=lambda d: self.hand(self.route, d),
-                               on_state=lambda up, why: self.hand(self.link_state, (up, why)),
-                               on_error=lambda why: self.hand(self.error, why))
-
-    @staticmethod
-    def of(bridge: "RadioBridge") -> "HostXBee":
-        node = bridge.node
-        port = vehicle_value(node.deployment.sections, "radio_bridge", "serial_port", node.vehicle)
-        xbee = node.devices.get(f"xbee:{port}")
-        if xbee is None:
-            xbee = node.devices[f"xbee:{port}"] = HostXBee(bridge, port)
-        return xbee
-
-    def join(self, member: "SerialTransport") -> None:
-        self.members.append(member)
-        node = member.bridge.node
-        if len(self.members) == 1:
-            self.link.start()
-        else:
-            node.log.info("the host XBee on %s serves %s too (dest64 %016X)", self.port, node.vehicle,
-                          member.bridge.dest64)
-        node.on_close(lambda: self.leave(member))
-
-    def leave(self, member: "SerialTransport") -> None:
-        self.members.remove(member)
-        if not self.members:
-            self.link.stop()
-            member.bridge.node.devices.pop(f"xbee:{self.port}", None)
-
-    def next_frame_id(self) -> int:
-        self.frame_id = self.frame_id % 255 + 1
-        return self.frame_id
-
-    def hand(self, handler, value) -> None:  # the serial reader's thread: into the (composed) nodes' loop
-        if self.members:
-            self.members[0].bridge.node.inject(handler, value)
-
-    def route(self, data: bytes) -> None:  # node loop
-        members = self.members
-        if not members or not data:  # every bridge gone (closing), or a frame of no bytes: nothing for anyone
-            return
-        if len(members) == 1:
-            members[0].on_frame(data)
-            return
-        if data[0] == AT_RESPONSE:
-            for member in members:
-                member.on_frame(data)
-            return
-        if data[0] in (TRANSMIT_STATUS, TX_STATUS_802154) and len(data) > 1:
-            owner = next((m for m in members if data[1] in m.bridge.outstanding), members[0])
-            owner.on_frame(data)
-            return
-        received = receive_payload(data)
-        if received is None:
-            members[0].on_frame(data)  # not for any one blimp: the first says what it is
-            return
-        source = received[0]
-        owner = next((m for m in members if m.bridge.dest64 == source), None)
-        if owner is None:
-            members[0].bridge.node.reject("radio/serial", "a report from " + (
-                f"XBee {source:016X}, no blimp of this process has that address" if source is not None else
-                "a 16-bit address only (0x81): with several blimps on one host XBee the boards' modules need "
-                "64-bit addressing (MY = FFFE)"))
-            return
-        owner.on_frame(data)
-
-    def link_state(self, change: tuple[bool, str]) -> None:
-        for member in list(self.members):
-            member.on_link(*change)
-
-    def error(self, why: str) -> None:
-        for member in list(self.members):
-            member.on_error(why)
+        # the serial reader's thread hands each frame into the (composed) nodes' loop
+        xbee = node.devices[f"xbee:{port}"] = HostXBee(port, link_of, lambda member, handler, value:
+                                                       member.bridge.node.inject(handler, value))
+    return xbee
 
 
 class SerialTransport:
@@ -535,14 +450,32 @@ class SerialTransport:
         self.bridge = bridge
         node = bridge.node
         self.identified = not bridge.detect
-        self.answers: dict[bytes, bytes | None] = {}
+        self.query = ModuleQuery()
         self.asked_at = -10.0
         self.said = ""
-        self.xbee = HostXBee.of(bridge)
+        self.xbee = host_xbee(bridge)
         self.link = self.xbee.link
-        self.xbee.join(self)
+        if not self.xbee.join(self):
+            node.log.info("the host XBee on %s serves %s too (dest64 %016X)", self.xbee.port, node.vehicle,
+                          bridge.dest64)
+        node.on_close(self.leave)
         if bridge.detect:
             node.every(0.2, self.ask_module, wall=True, counted=False)
+
+    @property
+    def dest64(self) -> int:
+        return self.bridge.dest64
+
+    @property
+    def outstanding(self) -> dict[int, float]:
+        return self.bridge.outstanding
+
+    def leave(self) -> None:
+        if self.xbee.leave(self):
+            self.bridge.node.devices.pop(f"xbee:{self.xbee.port}", None)
+
+    def refuse(self, why: str) -> None:
+        self.bridge.node.reject("radio/serial", why)
 
     def transmit(self, raw: bytes) -> bool:
         return self.identified and self.link.send(raw)
@@ -563,8 +496,7 @@ class SerialTransport:
         if status is not None:
             if bridge.outstanding.pop(status[0], None) is not None:
                 bridge.counts["acked" if status[1] else "failed"] += 1
-        elif data[0] == AT_RESPONSE and len(data) >= 5:
-            self.answers[bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
+        elif self.query.take(data):
             self.identify()
         elif (received := receive_payload(data)) is not None:
             bridge.on_board_report(received[1])
@@ -580,33 +512,28 @@ class SerialTransport:
         bridge, link = self.bridge, self.link
         if self.identified or not link.up or elapsed() - self.asked_at < 1.0:
             return
-        if self.asked_at >= 0 and not self.answers:
+        if self.asked_at >= 0 and not self.query.answers:
             self.say(bridge.node.log.error, "the XBee on %s does not answer AT queries in API mode %d at %d baud: set "
                      "its AP and BD to [radio_bridge] api_mode and baud (XCTU), or set [radio_bridge] family",
                      link.port_name, bridge.cfg["api_mode"], bridge.cfg["baud"])
         self.asked_at = elapsed()
-        for i, command in enumerate((b"HV", b"VR", b"AP")):
-            link.send(api_frame(bytes((AT_COMMAND, 0xF0 + i)) + command, bridge.mode.escaped))
+        for query in self.query.queries(bridge.mode.escaped):
+            link.send(query)
 
     def identify(self) -> None:
-        bridge, node, cfg, answers = self.bridge, self.bridge.node, self.bridge.cfg, self.answers
-        if self.identified or not all(c in answers for c in (b"HV", b"VR", b"AP")):
+        bridge, node, cfg = self.bridge, self.bridge.node, self.bridge.cfg
+        if self.identified or not self.query.complete():
             return
-        found = identify_module(answers[b"HV"] or b"", answers[b"VR"] or b"")
-        ap = answers[b"AP"][0] if answers[b"AP"] else None
-        if ap != cfg["api_mode"]:
-            self.say(node.log.error, "the XBee is in AP = %s but [radio_bridge] api_mode = %d: set one to the other",
-                     ap, cfg["api_mode"])
+        verdict = self.query.verdict(cfg["api_mode"])
+        if isinstance(verdict, str):
+            self.say(node.log.error, "%s", verdict)
             return
-        if found is None:
-            self.say(node.log.error, "unknown XBee (HV %s, VR %s): set [radio_bridge] family", answers[b"HV"].hex(),
-                     answers[b"VR"].hex())
-            return
-        bridge.mode = XBeeMode(found[0], cfg["api_mode"])
+        family, what = verdict
+        bridge.mode = XBeeMode(family, cfg["api_mode"])
         self.identified = True
-        node.log.info("XBee: %s; %s", found[1], bridge.mode.describe())
-        node.events[f"xbee_{found[0]}"] = 1
-        self.on_link(True, f"{self.link.port_name}: {found[1]}")
+        node.log.info("XBee: %s; %s", what, bridge.mode.describe())
+        node.events[f"xbee_{family}"] = 1
+        self.on_link(True, f"{self.link.port_name}: {what}")
 
     def on_link(self, up: bool, why: str) -> None:  # node loop
         bridge, node = self.bridge, self.bridge.node
@@ -625,7 +552,7 @@ class SerialTransport:
         else:
             node.events["radio_link_losses"] += 1
             node.log.warning("radio link LOST: %s (reopening every %.1f s)", why, self.link.retry_period)
-            self.identified, self.answers, self.asked_at = not bridge.detect, {}, -10.0  # another module may come back
+            self.identified, self.query, self.asked_at = not bridge.detect, ModuleQuery(), -10.0  # another module may come back
         bridge.advance()
         bridge.publish_status()
 
