@@ -1,4 +1,4 @@
-"""Flights recorded before a change, for the tests that prove a refactor changed nothing (issue 20).
+"""Flights recorded before a change, for the tests that prove a refactor changed nothing.
 
 A golden file (tests/golden/<name>.json) holds what a flight produced when it was recorded: the sha256
 of truth.csv (every tenth row of it kept too), each sample log's sample count and the sha256 of its

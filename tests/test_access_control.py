@@ -1,4 +1,4 @@
-"""Access control (issue 8, item 5): the stack of deploy/sim-secure.toml flies a short mission behind
+"""Access control: the stack of deploy/sim-secure.toml flies a short mission behind
 mutual TLS and the router's ACL (deploy/zenoh/acl.json5), certificates made by deploy/make-certs.sh.
 Rogue peers try to move the motors and abort the mission while it flies: one without a certificate
 and one with a certificate of another CA are refused at the handshake; one with a valid certificate

@@ -300,7 +300,7 @@ def test_disturbance_predictor_running_sums_equal_the_direct_fit_over_hours():
     assert worst < 1e-9
 
 
-# ---------------------------------------------------------------- noise-aware compensation (issue 18)
+# ---------------------------------------------------------------- noise-aware compensation
 
 EZ1 = 0.0254 / math.sqrt(12.0)  # the EZ1's whole inches as noise
 
@@ -334,7 +334,7 @@ def test_the_differentiator_speed_follows_the_noise_and_the_rate():
                                                  ("altitude-v2", 0.01, "ideal"), ("altitude-v2", 0.001, "ideal")])
 @pytest.mark.parametrize("disturbed", [True, False])
 def test_compensation_never_hurts_at_the_noise_configured(name, noise, sensor, disturbed):
-    """Issue 18: with 1 cm of white noise the thesis's compensation (f = 1) made the error worse than none
+    """With 1 cm of white noise the thesis's compensation (f = 1) made the error worse than none
     (3.5.2's d_z = 5: 24.5 cm rms against 14.6). The d_z differentiator's speed chosen from the noise and the
     rate (disturbance_scale_for), compensation is better wherever there is a disturbance (the prototype's
     plant differs from its model, so there is one even at d_z = 0: 4.7 against 10.5 cm). V2's plant is its
@@ -370,7 +370,7 @@ def test_the_noisy_altitude_scenario_file():
 
 
 def test_gains_synthesised_for_an_identified_model_go_into_its_file_and_the_controllers_fly_them(tmp_path):
-    """Issue 22: `blimp gains --params FILE` solves 3.4's LMIs for the file's [altitude] (what blimp identify
+    """`blimp gains --params FILE` solves 3.4's LMIs for the file's [altitude] (what blimp identify
     wrote) and writes [gains]; the controllers take them from [vehicle] params_file ([controllers] altitude_K
     still overrides, the vehicle's by name is the fallback). A blimp whose vertical motors are 20 % weaker gets
     a larger K_z than V2's for the same decay."""

@@ -26,7 +26,7 @@ def test_blimp_bench_table_lists_every_saved_result():
 
 
 def test_blimp_bench_leaves_the_committed_figures_alone(tmp_path, monkeypatch):
-    """Issue 19: every `blimp bench` overwrote bench/results/, dirtying the checkout. Its figures go to
+    """Every `blimp bench` overwrote bench/results/, dirtying the checkout. Its figures go to
     runs/bench-<time>/ or --out ($BLIMP_BENCH_OUT for each script); --table --out reads them there."""
     import sys
 
@@ -44,7 +44,7 @@ def test_blimp_bench_leaves_the_committed_figures_alone(tmp_path, monkeypatch):
 
 
 def test_the_goals_of_one_run_are_divided_by_its_floor_and_each_miss_says_why(tmp_path):
-    """Issue 21 item 5: `blimp bench` sets each goal against the figures of the same run, divides each by the
+    """`blimp bench` sets each goal against the figures of the same run, divides each by the
     zenoh-python ping-pong floor of that run (floor.json), and gives each miss its result file's
     where_the_time_goes and what would be needed (goals.json)."""
     import sys

@@ -169,7 +169,7 @@ def test_no_byte_stream_turns_a_motor_it_should_not(form_link, stream, apart):
             raw = whole[:min(arg, len(whole) - 1)]
         elif kind == "repeat":
             raw = digi_frame(form, link, last_genuine.encode()) if last_genuine else b""
-        elif kind == "other address":  # (transparent bytes carry no source: the MAC of issue 23 will tell)
+        elif kind == "other address":  # (transparent bytes carry no source: the session's MAC tells)
             raw = b"" if form == "transparent" else digi_frame(form, link, _genuine(seq + 1000, EVIL).encode(), HOST64 ^ 1, HOST16 ^ 1)
         elif kind == "bad crc":
             rf = bytearray(_genuine(seq + 1000, EVIL).encode())

@@ -145,7 +145,7 @@ def test_a_clock_follower_takes_no_sample_before_its_first_clock_sample(network)
 
 
 def test_a_data_driven_node_takes_its_time_from_the_stamps_it_handles(network):
-    """Issue 21, item 1: a node that does not follow blimp/clock gets no clock sample, hands its inputs
+    """A node that does not follow blimp/clock gets no clock sample, hands its inputs
     on at once (nothing of it ages by a clock), reads the newest stamp it handled as its time, and may
     have no timer on simulated time."""
     iso, _ = network

@@ -1,4 +1,4 @@
-"""Certificates (issue 23, item 4): each bad one is named, with its file and fix, before anything starts
+"""Certificates: each bad one is named, with its file and fix, before anything starts
 (rc 2, no traceback, no "no router"); deploy/make-certs.sh never breaks a working set, fails loudly,
 keeps the CA key out of the folder the nodes read and writes IPv6 hosts as IP SANs; the secure lab and
 multi-host deployments are whole (not half-secure) and their certificates check out per host."""

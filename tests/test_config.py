@@ -52,13 +52,13 @@ def test_overrides_parse_toml_values_and_plain_strings(tmp_path):
     (MINIMAL, ["deployment.vehicles=[\"Bad Name\"]"], "names are lower-case"),
     (MINIMAL, ["nodot"], "expected section.key=value"),
     ("not = [toml", [], "not valid TOML"),
-    # issue 19: a start of two numbers passed and the simulator died in its log; a start outside the room
+    # A start of two numbers passed and the simulator died in its log; a start outside the room
     # was flown; a room of two coordinates named no file
     (MINIMAL, ["sim.start=[0.0, 0.0]"], "[sim] start: expected a list of 4 numbers, got [0.0, 0.0]"),
     (MINIMAL, ["sim.start=[0.0, 0.0, 9.0, 0.0]"], "[sim] start [0.0, 0.0, 9.0, 0.0]: x, y, z outside the room"),
     (MINIMAL, ["flight.volume_max=[3, 3]"], "[flight] volume_max: expected a list of 3 numbers, got [3, 3]"),
     (MINIMAL, ["flight.volume_max=[3, 3, -1]"], "[flight] volume_min [-3.0, -3.0, 0.0] must be below volume_max"),
-    # issue 21: what a composed process runs
+    # What a composed process runs
     (MINIMAL + '[processes.c]\napp = "compose"\nnodes = ["e"]\n', [], "[processes.c] nodes: 'e' is not a process"),
     (MINIMAL + '[processes.c]\napp = "compose"\n', [], "[processes.c] nodes: a composed process runs at least one"),
     (MINIMAL + '[processes.s]\napp = "plant_sim"\n[processes.c]\napp = "compose"\nnodes = ["s"]\n', [],
@@ -106,7 +106,7 @@ def test_a_half_secure_deployment_is_refused_before_anything_starts(tmp_path):
 
 
 def test_the_cli_says_what_it_needs():
-    """Issue 19: `blimp scenario` with no name ran altitude-1 silently; `blimp mission load` without --file
+    """`blimp scenario` with no name ran altitude-1 silently; `blimp mission load` without --file
     ended in a TypeError; `blimp status` never said what rate_hz is."""
     scenario = blimp_here("scenario")
     assert scenario.returncode == 2 and "which scenario?" in scenario.stderr and "altitude-1" in scenario.stderr
@@ -117,7 +117,7 @@ def test_the_cli_says_what_it_needs():
 
 
 def test_no_router_is_said_without_zenohs_source_paths():
-    """Issue 19: "no router" errors carried Zenoh's Rust source location (at /root/.cargo/.../orchestrator.rs:447.)."""
+    """The "no router" errors carried Zenoh's Rust source location (at /root/.cargo/.../orchestrator.rs:447.)."""
     from blimp_core.bus.session import zenoh_message
     from conftest import free_port
 
@@ -129,7 +129,7 @@ def test_no_router_is_said_without_zenohs_source_paths():
 
 
 def test_a_switch_said_at_one_end_sets_the_other():
-    """Issue 20: [sim] mocap / [mocap_bridge] source and [sim] radio / [radio_bridge] transport are one
+    """[sim] mocap / [mocap_bridge] source and [sim] radio / [radio_bridge] transport are one
     switch each in a simulated deployment: the one given sets the other; both given and disagreeing is
     an error naming both; a deployment without the simulator keeps its bridge's own."""
     d = config.load("deploy/sim.toml", ['sim.mocap="natnet"', 'sim.radio="serial"'])
@@ -167,7 +167,7 @@ FLEET = ROOT / "deploy/sim-fleet.toml"
 
 
 def test_a_fleet_names_each_blimps_address_mission_and_key():
-    """Issue 21 item 4: [radio_bridge] dest64, key_file, serial_port and [sequencer] mission as a table by
+    """[radio_bridge] dest64, key_file, serial_port and [sequencer] mission as a table by
     vehicle; the bridges of both vehicles composed in one process."""
     d = config.load(FLEET)
     assert vehicle_value(d.sections, "radio_bridge", "dest64", "v2") == "0013A20040B1A2D4"

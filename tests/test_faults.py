@@ -1,4 +1,4 @@
-"""Faults injected in a simulated flight (issue 8's first bounds), asserted from truth.csv (with the
+"""Faults injected in a simulated flight, asserted from truth.csv (with the
 motors the board drove) and the simulator's figures: a hold of P = (0.60, -0.50, 3.00) m for 55 s
 through a 0.2 s mocap dropout, a 2 s mocap dropout, a 1 s radio outage, 1 % corrupted frames and 2 %
 lost ones."""

@@ -1,4 +1,4 @@
-"""Bad input on every key the chain's nodes subscribe to (issue 8, item 4): the real processes under
+"""Bad input on every key the chain's nodes subscribe to: the real processes under
 the launcher, hypothesis-made malformed samples on each input; nothing crashes, nothing is passed
 on, every sample is counted by every node that subscribes to it. The same for the simulator's own
 inputs (radio frames, faults, mission and radio status): counted, and no bad frame turns a motor."""

@@ -1,5 +1,5 @@
 """Each node's glue run by the harness (blimp_core/bus/harness.py): its own build against given inputs,
-on an in-process bus, in milliseconds (issue 20). What the processes' tests show over Zenoh in tens of
+on an in-process bus, in milliseconds. What the processes' tests show over Zenoh in tens of
 seconds, shown here for each node on its own: every pose answered by one state, a re-sent input
 answered again without stepping, pairs joined by their seq in either order, requests answered, and
 the chain of estimator -> sequencer -> controllers -> radio bridge passing samples along."""

@@ -1,4 +1,4 @@
-"""Parameter identification (issue 9, thesis 2.6): the experiments of blimp_core/analysis/experiments.py flown
+"""Parameter identification: the experiments of blimp_core/analysis/experiments.py flown
 on simulated blimps, fitted by blimp_core/analysis/identify.py, against the parameters the plants really have.
 
 - V2 on the 6-DOF plant: altitude steps, forward runs and spins recover the nominal parameters the
@@ -52,7 +52,7 @@ SIM = str(ROOT / "deploy" / "sim.toml")
 KINDS = ("altitude-steps", "forward", "spin")
 
 
-HEAVY = "deploy/plants/v2-heavy.toml"  # issue 22's different blimp
+HEAVY = "deploy/plants/v2-heavy.toml"  # a blimp that is not the V2
 V2_PLANAR_FILE = ROOT / "tests" / "data" / "v2-planar.toml"  # [planar] base = "v2"
 PROTOTYPE_STEPS = [r.value for r in plan("altitude-steps", u_max=255) if abs(r.value) >= 70]  # 70 and 100 of 255
 FLOWN = {  # every experiment of this module: its sets on deploy/sim.toml
@@ -117,7 +117,7 @@ def test_v2_altitude_parameters_and_delay_are_recovered(v2_identified):
 
 
 def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
-    """Cross-validation (issue 22): each of the six steps predicted by Table 2.1 fitted on the other five,
+    """Cross-validation: each of the six steps predicted by Table 2.1 fitted on the other five,
     from its measured start: within 1 cm (the fits themselves match to the 1 mm of noise; what the
     prediction adds is the measured initial rate and the other steps' a, b); the true values lie in the
     95 % intervals of Table 2.1 (a the V2's plant's linear part: its quadratic damping lies outside the model)."""
@@ -133,7 +133,7 @@ def test_each_step_is_predicted_by_the_others(v2_steps, v2_identified):
 
 
 def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, v2_forward, v2_identified):
-    """Issue 22: the planar and yaw figures were bar charts of per-run gains; now every run's measured
+    """The planar and yaw figures were bar charts of per-run gains; now every run's measured
     position against its model with the residual beside it, labelled, with units and intervals."""
     from apps.cli.identify_cmd import fit, plot
 
@@ -224,7 +224,7 @@ def test_the_experiment_and_the_fit_over_the_processes(tmp_path):
     page = (run / "report" / "index.html").read_text()
     assert "experiment altitude-steps completed" in page and "so not drawn: setpoint" in page
     assert len(list((run / "report").glob("v1-*.png"))) == 5
-    # the page of the identification (issue 22): Table 2.1 with intervals, each step's fit and its held-out
+    # The page of the identification: Table 2.1 with intervals, each step's fit and its held-out
     # error, the figure of measured against model; rendered by a browser
     assert "Identification (thesis 2.6)" in page and "+- 95 %" in page and "held out rms (mm)" in page
     assert page.count("<tr><td>+300</td>") == 1 and page.count("<tr><td>-300</td>") == 1
@@ -257,7 +257,7 @@ def synthetic_steps(n_values, lag: bool, tau: float, seed: int = 0) -> list[dict
 
 
 def test_a_motor_lag_is_told_from_a_delay():
-    """Issue 22: a 0.12 s first-order motor lag was reported as a 0.15 s delay. Steps simulated with a lag
+    """A 0.12 s first-order motor lag was reported as a 0.15 s delay. Steps simulated with a lag
     come out as a lag (its time constant within 10 ms), steps with a delay as a delay; the model written
     says which (tau_nom the lag rounded to the period)."""
     lagged = identify_altitude(synthetic_steps([300, -300], lag=True, tau=0.12))
@@ -270,7 +270,7 @@ def test_a_motor_lag_is_told_from_a_delay():
 
 
 def test_sway_is_told_apart_from_surge():
-    """Issue 22: a_y was forced equal to a_x. A hull held near one heading while its speed, mostly across it,
+    """A_y was forced equal to a_x. A hull held near one heading while its speed, mostly across it,
     decays with a_y (and its surge with a_x): fit_sway recovers a_y within its 95 % interval."""
     from blimp_core.analysis.identify import fit_sway
 
@@ -297,7 +297,7 @@ def test_a_record_with_one_sign_only_is_refused():
 
 
 def test_each_fit_says_how_well_it_determines_its_parameters():
-    """Issue 22: a_z came out +18 % while every fit matched its record to 1 mm: the intervals show it.
+    """A_z came out +18 % while every fit matched its record to 1 mm: the intervals show it.
     Steps simulated by (2.31) with 1 mm of noise: the true values lie in the 95 % intervals; a step short
     against the time constant determines a much worse than a long one, and `blimp identify` says so."""
     from apps.cli.identify_cmd import poorly_determined
@@ -392,7 +392,7 @@ def assert_the_identified_hold_no_worse(v2: tuple[float, float], mine: tuple[flo
 
 
 def test_a_different_blimp_identified_and_flown_with_its_own_gains(tmp_path, flown):
-    """Issue 22, from a new blimp to a tuned flight: deploy/plants/v2-heavy.toml (30 % more volume and
+    """From a new blimp to a tuned flight: deploy/plants/v2-heavy.toml (30 % more volume and
     mass, 50 % more surge and vertical drag, motors 20 % weaker, a 0.12 s motor lag) flies the three
     experiments (the V2's models and gains, as a lab starts); `blimp identify` with --gains (3.4's LMIs at
     the decay of the rule) writes one file; every parameter lies within 5 % of what the plant implies

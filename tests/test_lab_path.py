@@ -128,7 +128,7 @@ def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_pat
 
 
 def test_a_fleet_through_one_mocap_bridge_and_one_host_xbee(tmp_path):
-    """Issue 21 item 4, a fleet as a lab has it (deploy/sim-fleet.toml, the twin of deploy/lab-fleet.toml):
+    """A fleet as a lab has it (deploy/sim-fleet.toml, the twin of deploy/lab-fleet.toml):
     two blimps, ONE process for both mocap bridges (one NatNet client: Motive sends both rigid bodies in
     one frame) and both radio bridges (one host XBee on one serial port, each blimp its own dest64); the
     emulated host module hands each transmit request to the blimp it is addressed to and gives each board's

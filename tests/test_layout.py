@@ -1,4 +1,4 @@
-"""The dependency rule of the layout (issue 20), checked on the imports as written (those inside
+"""The dependency rule of the layout, checked on the imports as written (those inside
 functions too): each layer imports only the layers below it,
 
     base  <-  models  <-  gnc          (blimp_core/base, models, gnc: the algorithms)
@@ -154,7 +154,7 @@ def key_literals(path: Path) -> list[str]:
 
 
 def test_no_key_is_spelled_out_but_in_the_topic_table():
-    """Issue 20: every key the product uses comes from blimp_core/base/topics.py (the deployment files
+    """Every key the product uses comes from blimp_core/base/topics.py (the deployment files
     name processes and sections, not keys). The tests spell the wire's keys out on purpose: they are the
     outside peers (an operator's tool, an attacker, a fuzzer) that hold the key layout to its contract."""
     found = [hit for folder in ("blimp_core", "apps", "bench") for path in sorted((ROOT / folder).rglob("*.py"))
@@ -233,12 +233,12 @@ HISTORY = re.compile(r"\b[Ii]ssues? #?\d+|\(#\d+\)|\b[Ii]t used to\b|\bused to (
 
 
 def test_the_product_says_why_not_when():
-    """Code, deployment files and docs explain; they do not cite issues or tell what the code used to do
-    (the history of figures is CHANGELOG.md's)."""
+    """Code, deployment files, docs and tests explain; they do not cite issues or tell what the code used to
+    do (the history of figures is CHANGELOG.md's)."""
     files = [p for top in ("blimp_core", "apps", "firmware", "deploy", "scripts", "bench", "docs")
              for p in (ROOT / top).rglob("*") if p.is_file() and p.suffix in (".py", ".c", ".h", ".md", ".toml", ".sh",
                                                                                 ".json5", "") and "results" not in p.parts]
-    files.append(ROOT / "README.md")
+    files += [ROOT / "README.md", *(p for p in (ROOT / "tests").glob("*.py") if p.name != "test_layout.py")]
     found = [f"{p.relative_to(ROOT)}:{n}: {line.strip()[:100]}" for p in files
              for n, line in enumerate(p.read_text(errors="replace").splitlines(), 1) if HISTORY.search(line)]
     assert HISTORY.search("as issue 12 says") and HISTORY.search("(was 8.5 cm)") and not HISTORY.search("is used to")

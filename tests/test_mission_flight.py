@@ -91,7 +91,7 @@ def test_sequencer_states_and_operator_commands():
 
 
 def test_the_operators_hold_holds_where_the_blimp_is_and_start_carries_on():
-    """Issue 19: `blimp mission hold` during the flight to W2 flew on to W3 four seconds later (the hold kept
+    """`blimp mission hold` during the flight to W2 flew on to W3 four seconds later (the hold kept
     the mission's waypoint, whose 0 s hold had passed) and overwrote W1's left_at. Now: held where Q was,
     as long as it takes; start goes on to W2; an operator goto and start the same; a hold with nothing
     flying is refused, naming why."""
@@ -255,7 +255,7 @@ def test_waypoints_flight(tmp_path, flown):
             assert abs(math.remainder(arrival.yaw_when_left - wp.yaw, 2 * math.pi)) <= mission.yaw_tolerance
     assert seq.arrivals[-1].time < 120.0
     assert list(np.unique(data["waypoint"][data["waypoint"] >= 0]).astype(int)) == [0, 1, 2, 3, 4, 5]
-    # issue 18: the W6 alignment took 24.8 s (the turn cut off at every wander of Q, with no thrust) and
+    # The W6 alignment took 24.8 s (the turn cut off at every wander of Q, with no thrust) and
     # the mission 80.6 s; gated on the body centre, with thrust holding it, 3.8 s and 59.7 s
     # done once the reference has come to rest at W6 (continuous to the end): 63.4 s
     w6 = seq.arrivals[-1]
@@ -431,7 +431,7 @@ def test_a_square_with_a_90_degree_turn_at_each_corner(flown_long):
 
 @pytest.mark.system  # minutes of simulated flight
 def test_the_quiet_hold_wanders_under_2_cm(flown_long):
-    """Issue 18: holding P before the first push (30-50 s), Q's rms distance from P was 3.9 cm (5.5's
+    """Holding P before the first push (30-50 s), Q's rms distance from P was 3.9 cm (5.5's
     alternation: the yaw hold, without thrust, took over within 3 cm and let Q sit there); the Q law
     holding the point (its heading free, a push answered by a return) keeps it at 0.87 cm (the hold
     flight's first 50 s: the flight is deterministic, so they are those of a 50 s flight)."""
@@ -441,7 +441,7 @@ def test_the_quiet_hold_wanders_under_2_cm(flown_long):
 
 
 def test_an_experiment_is_given_the_time_it_needs():
-    """Issue 22: [sim] duration (300 s) ended a heavier blimp's altitude steps before their last brake, and
+    """[sim] duration (300 s) ended a heavier blimp's altitude steps before their last brake, and
     the V2's forward experiment took 297 of its 300 s; `blimp experiment` now gives the simulation a bound
     from the experiment's own runs (the first leg home, then each run with braking, leg and settle)."""
     from blimp_core.analysis.experiments import MAX_WAIT, RUN_OVERHEAD, plan, time_needed
@@ -456,7 +456,7 @@ def test_an_experiment_is_given_the_time_it_needs():
 
 @pytest.mark.parametrize("name", ["short-waypoints", "altitude-1", "tracking"])
 def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
-    """Issue 20: the in-process flights (the 6-DOF plant under the whole chain, the altitude scenario of
+    """The in-process flights (the 6-DOF plant under the whole chain, the altitude scenario of
     Figure 3.10, the planar tracking of Chapter 4) byte for byte as tests/golden recorded them before
     the refactors of the node graph (tests/golden.py)."""
     from golden import GOLDEN, assert_same_rows
@@ -471,7 +471,7 @@ def test_the_flight_is_the_one_recorded_before_the_refactors(name, tmp_path):
 
 
 def test_the_graph_in_one_process_flies_the_flight_of_the_processes():
-    """Issue 20: the deployment's graph of nodes in one process (apps/cli/inprocess.py: the simulator and the
+    """The deployment's graph of nodes in one process (apps/cli/inprocess.py: the simulator and the
     chain's own nodes on the in-process bus) flies the flight the seven processes flew when
     tests/golden/short-flight.json was recorded: truth.csv byte for byte (every pose answered within its step:
     fly raises otherwise)."""
@@ -488,7 +488,7 @@ def test_the_graph_in_one_process_flies_the_flight_of_the_processes():
 
 
 def test_a_pipelined_flight_drives_each_command_three_steps_later_and_completes_the_waypoints():
-    """Issue 21 item 3: [sim] loop_delay = 0.03 (the V2's OptiTrack-radio loop, thesis 3.5) in one process:
+    """[sim] loop_delay = 0.03 (the V2's OptiTrack-radio loop, thesis 3.5) in one process:
     the frame answering pose k drives the motors at step k + 3 (the vertical motors M2, M4 of each truth
     row are the u_z the chain answered three steps before), the first three steps drive nothing, the
     waypoints complete with the delay unmodelled."""

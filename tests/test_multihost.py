@@ -1,4 +1,4 @@
-"""Multi-host (issue 8, item 6): deploy/multihost.toml over two Linux network namespaces joined by a
+"""Multi-host: deploy/multihost.toml over two Linux network namespaces joined by a
 veth pair, one launcher in each (`blimp launch --host a|b`). Host a runs our Zenoh router, the
 simulator and the mocap bridge; host b the estimator, the sequencer, the controllers and the radio
 bridge, reaching the router only through the veth. The waypoints mission is flown to completion.

@@ -183,7 +183,7 @@ def test_vehicle_section_of_a_deployment(tmp_path):
 
 
 def test_parameter_files_are_found_beside_the_deployment_and_say_what_they_are(tmp_path, monkeypatch):
-    """Issue 22: a relative params_file is the deployment file's neighbour, whatever folder a process runs in
+    """A relative params_file is the deployment file's neighbour, whatever folder a process runs in
     (with --set, the working directory's, as a shell would take it); the controllers' models and the
     simulated blimp are separate keys, and a [physical] table in the controllers' file is refused."""
     from blimp_core.base import config

@@ -55,7 +55,7 @@ def horizontal_thrusts(u_left: int, u_right: int) -> tuple[float, float]:
 
 def test_a_pure_spin_pushes_the_hull_nowhere():
     """Mixed in commands, v = 1000 (+500 / -500) would push forward by (k+ - k-) 500 = 0.048 N, half the
-    push of issue 18's sweep; mixed in thrust the two motors' thrusts cancel (to a command's rounding)."""
+    push of the push sweep; mixed in thrust the two motors' thrusts cancel (to a command's rounding)."""
     left, right = motor_split(V2, 0.0, 1000.0)
     assert left > 0 > right and left < -right  # the reverse motor works harder
     t_left, t_right = horizontal_thrusts(left, right)

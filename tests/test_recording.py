@@ -1,4 +1,4 @@
-"""What a run's recording shows (issue 19, item 4): the layout's panels, each one quantity in one unit;
+"""What a run's recording shows: the layout's panels, each one quantity in one unit;
 the live view's stream thinned to its own rate while the file keeps every scalar."""
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def views(container) -> list:
 
 
 def test_each_time_series_panel_shows_one_quantity_in_its_unit():
-    """Issue 19: the z panel put u_z and d_z_hat (hundreds of command units) on z's axis (metres),
+    """The z panel put u_z and d_z_hat (hundreds of command units) on z's axis (metres),
     so z and z_ref were flat lines."""
     for vehicles in (["v1"], ["v1", "v2"]):
         for v in vehicles:

@@ -1,4 +1,4 @@
-"""Replay (issue 9, item 3): a short `blimp sim` flight's recorded poses through the chain again
+"""Replay: a short `blimp sim` flight's recorded poses through the chain again
 (`blimp replay`): no command differs for unchanged code and config; a changed gain gives a reported,
 non-zero difference; a run without sample logs is refused saying what is missing."""
 

@@ -105,7 +105,7 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
     result = blimp("report", str(other))
     assert result.returncode == 0, result.stderr
     assert "no mission" in (other / "report" / "index.html").read_text()
-    # issue 19: a half-written summary.json blocked the whole report (a missing one did not), a log cut short
+    # A half-written summary.json blocked the whole report (a missing one did not), a log cut short
     # was read silently: both reported, with a line saying which and how far
     (other / "summary.json").write_text('{"completed": true, "vehic')
     with open(sample_log_path(other, "v1", "state"), "ab") as f:

@@ -45,7 +45,7 @@ def waypoints_run(tmp_path_factory):
 
 
 def test_the_graph_is_the_one_its_nodes_declared_and_the_readme_draws(waypoints_run):
-    """Issue 20: `blimp graph RUN` draws what the run's nodes declared as they came up (every link of
+    """`blimp graph RUN` draws what the run's nodes declared as they came up (every link of
     the chain, the operator's requests, the clock to the nodes that follow it); the README's picture is
     that output, so it shows the graph as it is."""
     from apps.cli.graph_cmd import mermaid
@@ -60,7 +60,7 @@ def test_the_graph_is_the_one_its_nodes_declared_and_the_readme_draws(waypoints_
                  "v1_planar -->|cmd/planar| v1_radio", "v1_radio -->|radio/frame| v1_sim",
                  "v1_sim -->|blimp/clock| v1_radio", "operator -.->|mission/command| v1_sequencer"):
         assert edge in drawn.stdout, edge
-    assert "v1_sim -->|blimp/clock| v1_estimator" not in drawn.stdout  # data-driven: no clock (issue 21)
+    assert "v1_sim -->|blimp/clock| v1_estimator" not in drawn.stdout  # data-driven: no clock
     assert f"```mermaid\n{drawn.stdout}```" in (ROOT / "README.md").read_text()
 
 
@@ -86,7 +86,7 @@ def test_blimp_sim_flies_the_waypoints(waypoints_run):
     for expected in ("/v1/altitude/z", "/v1/altitude/z_ref", "/v1/altitude/d_z_hat", "/v1/planar/s",
                      "/v1/planar/s_ref", "/v1/planar/d_s_hat", "/v1/motors/M1", "/v1/motors/M4", "/v1/truth/path",
                      "/v1/mission/waypoints",
-                     # issue 19, item 4: the bodies in 3D (true and estimated, each with its hull and Q), the
+                     # The bodies in 3D (true and estimated, each with its hull and Q), the
                      # true x, y, psi, the planar commands, the modes
                      "/v1/truth/body", "/v1/truth/body/hull", "/v1/truth/body/q", "/v1/estimate/body",
                      "/v1/estimate/body/hull", "/v1/truth/x", "/v1/truth/y", "/v1/truth/psi", "/v1/planar/u",
@@ -190,7 +190,7 @@ def test_bad_mission_is_refused_before_anything_starts(tmp_path, iso):
 
 
 def test_operator_commands_and_status_on_a_running_stack(iso):
-    """Issue 19, item 1: each blimp mission / blimp fault is a request the acting node answers; the CLI
+    """Each blimp mission / blimp fault is a request the acting node answers; the CLI
     prints the answer, exits 1 on a refusal or on no answer (it printed "sent" and exited 0 whatever
     happened). Through hold (where Q is), goto, a refused goto, start (on to the waypoint interrupted),
     load (and a refused load), a fault, land, abort; blimp status lists every node."""
@@ -318,7 +318,7 @@ def test_free_running_on_the_nominal_plant(tmp_path, iso):
 
 
 def test_a_taken_router_port_stops_the_launch_before_anything_starts(tmp_path):
-    """Issue 19: a second stack's nodes joined the first's router (only one can bind its port) and two
+    """A second stack's nodes joined the first's router (only one can bind its port) and two
     plants flew one "v1". A deployment whose router port is taken stops at once, naming who holds it and
     how to choose another; `blimp sim` too when the port is pinned with --set."""
     import os
@@ -342,9 +342,9 @@ def test_a_taken_router_port_stops_the_launch_before_anything_starts(tmp_path):
     ("sim-composed", {"chain": ["estimator", "sequencer", "altitude", "planar"]}),
     ("sim-compact", {"stack": ["mocap", "estimator", "sequencer", "altitude", "planar", "radio"]})])
 def test_composed_nodes_fly_the_flight_recorded_before(config, composed, iso):
-    """Issue 21's composition: the middle of the chain (or every node between the simulator and the
+    """The middle of the chain (or every node between the simulator and the
     board) in one process, its nodes' samples to each other in-process: the flight recorded before
-    issue 20's refactors, truth.csv and every sample log byte for byte; each node still its own on
+    the refactors, truth.csv and every sample log byte for byte; each node still its own on
     Zenoh (its health figures, its token), in the one process the launcher started for them."""
     run = iso.tmp / config
     result = blimp("sim", "--config", f"deploy/{config}.toml", "--mission", str(GOLDEN / "short.toml"), "--out", str(run),
@@ -361,7 +361,7 @@ def test_composed_nodes_fly_the_flight_recorded_before(config, composed, iso):
 
 
 def test_a_pipelined_flight_over_the_processes_is_the_one_in_one_process(iso):
-    """Issue 21 item 3: `blimp sim --set sim.loop_delay=0.03`: the simulator runs three steps ahead of
+    """`blimp sim --set sim.loop_delay=0.03`: the simulator runs three steps ahead of
     the chain's answers while the chain works, each frame driving the motors three steps after its pose;
     the flight is the same whatever the timing: truth.csv byte for byte the flight of the same graph in
     one process, which has no timing at all."""
@@ -380,7 +380,7 @@ def test_a_pipelined_flight_over_the_processes_is_the_one_in_one_process(iso):
 
 
 def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
-    """Issue 19, item 3: blimp sim --web serves Rerun's web viewer with this project's layout and the
+    """Blimp sim --web serves Rerun's web viewer with this project's layout and the
     live stream, and prints its URL; headless Chromium opens that URL while the flight runs, and the
     viewer's own API (save_recording, save_blueprint of its WebHandle) shows the flight's entities and
     the layout arriving. The latency of the live view is printed (bench/web_view.py measures it)."""
@@ -474,7 +474,7 @@ def _sim_until(iso, run: str, t: float, **popen):
 
 
 def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
-    """Issue 19, item 5: after Ctrl-C blimp sim said "mission NOT completed (launcher exit 0)" and
+    """After Ctrl-C blimp sim said "mission NOT completed (launcher exit 0)" and
     exited 1; after a SIGKILL of blimp sim there was no recording.rrd and no summary.json, and nothing
     said the per-process files could be merged. Now Ctrl-C says "interrupted" with its exit code (130,
     as a shell has it) and the summary says so; a killed run is made whole by the next blimp report
@@ -509,7 +509,7 @@ def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
         logs = {p.name: p.read_text()[-600:] for p in (run / "logs").glob("*.log")}
         raise AssertionError(f"{err}: health of {sorted(p.name for p in (run / 'health').glob('*.json'))}, "
                              f"sim.json {'written' if (run / 'sim.json').exists() else 'missing'}; logs {logs}") from None
-    assert not (run / "summary.json").exists() and not (run / "recording.rrd").exists()  # as issue 19 found it
+    assert not (run / "summary.json").exists() and not (run / "recording.rrd").exists()  # as a killed run leaves it
     report = blimp("report", str(run), timeout=120)
     assert report.returncode == 0, report.stderr
     assert "blimp report: the run was killed before its end (no summary.json): summary.json written" in report.stdout

@@ -1,4 +1,4 @@
-"""Process supervision in flight (issue 8): during one waypoints flight each of the six processes
+"""Process supervision in flight: during one waypoints flight each of the six processes
 between the simulator and the motors is SIGKILLed in turn with `blimp fault kill` (the launcher kills
 it and restarts it); meanwhile the failsafe has the motors at zero within its bound, the restarted
 node starts afresh and the mission carries on to completion. A run-time latency spike (`blimp fault
