@@ -18,7 +18,7 @@ from blimp_core.bus.node import Node
 from blimp_core.bus.process import app_main
 from blimp_core.analysis.experiments import COLUMNS, Experiment, plan
 from blimp_core.gnc.flight import gains_from_config
-from blimp_core.base.messages import AltitudeCommand, MissionStatus, PlanarCommand, State
+from blimp_core.base.messages import AltitudeCommand, MissionState, MissionStatus, PlanarCommand, State
 from blimp_core.gnc.mission import Volume
 from blimp_core.models.params import vehicle_params
 from blimp_core.bus.rundir import EXPERIMENT_PLAN, EXPERIMENT_ROWS
@@ -88,7 +88,7 @@ class ExperimentNode:
             self.index = experiment.index
             self.record.flush()
         self.status.put(MissionStatus(seq=self.status.next_seq(), stamp=state.stamp,
-                                      state="done" if experiment.completed else "goto",
+                                      state=MissionState.DONE if experiment.completed else MissionState.GOTO,
                                       waypoint=max(experiment.index, 0), waypoints=len(self.runs), target=self.home,
                                       distance=0.0, completed=experiment.completed,
                                       message=f"experiment {experiment.progress}"[:256], flying="experiment",

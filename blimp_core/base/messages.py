@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import MISSING, dataclass, field, fields
+from enum import StrEnum
 from typing import Any, ClassVar
 
 import msgpack
@@ -503,7 +504,16 @@ class Battery(Sample):
     since: float = real(-1.0, 1e9)  # when the level was reached (-1: ok)
 
 
-FAILSAFE_MODES = ("armed", "hold", "zero", "latched")  # blimp_core/gnc/failsafe.py
+class FailsafeMode(StrEnum):
+    """The failsafe machine's modes (blimp_core/gnc/failsafe.py); the wire carries their names."""
+
+    ARMED = "armed"
+    HOLD = "hold"
+    ZERO = "zero"
+    LATCHED = "latched"
+
+
+FAILSAFE_MODES = tuple(mode.value for mode in FailsafeMode)
 
 
 @dataclass(frozen=True)
@@ -529,7 +539,20 @@ class FaultCommand(Sample):
     value: float = real(0.0, 60.0)
 
 
-MISSION_STATES = ("idle", "takeoff", "goto", "hold", "align_yaw", "land", "abort", "done")
+class MissionState(StrEnum):
+    """The sequencer's states (blimp_core/gnc/mission.py); the wire carries their names."""
+
+    IDLE = "idle"
+    TAKEOFF = "takeoff"
+    GOTO = "goto"
+    HOLD = "hold"
+    ALIGN_YAW = "align_yaw"
+    LAND = "land"
+    ABORT = "abort"
+    DONE = "done"
+
+
+MISSION_STATES = tuple(state.value for state in MissionState)
 FLIERS = ("nobody", "mission", "operator", "fence", "battery", "experiment", "gamepad")
 
 

@@ -32,8 +32,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from blimp_core.base.messages import FailsafeMode
+
 TRIGGERS = ("mocap_stale", "estimator_stale", "command_stale", "radio_link_lost", "node_lost", "estop")
-MODES = ("armed", "hold", "zero", "latched")
 
 
 @dataclass(frozen=True)
@@ -99,8 +100,8 @@ class FailsafeConfig:
 @dataclass(frozen=True)
 class Transition:
     t: float
-    before: str
-    after: str
+    before: FailsafeMode
+    after: FailsafeMode
     triggers: tuple[str, ...]
     why: str
 
@@ -111,7 +112,7 @@ class Failsafe:
     mode. Times are the caller's clock (simulated time in sim mode)."""
 
     config: FailsafeConfig = field(default_factory=FailsafeConfig)
-    mode: str = "armed"
+    mode: FailsafeMode = FailsafeMode.ARMED
     state_at: float | None = None  # when the last state came
     command_at: float | None = None  # when the last command pair came
     pose_age: float = 0.0  # age of the measurement behind the last command pair
@@ -166,33 +167,33 @@ class Failsafe:
             active.append("estop")
         return tuple(active)
 
-    def step(self, now: float) -> str:
+    def step(self, now: float) -> FailsafeMode:
         """Advance the machine at `now`; returns the mode (armed | hold | zero | latched)."""
         active = self.triggers(now)
         if "estop" in active:
-            self._go(now, "latched", active, "operator estop")
-        elif self.mode == "armed" and active:
+            self._go(now, FailsafeMode.LATCHED, active, "operator estop")
+        elif self.mode == FailsafeMode.ARMED and active:
             if self.config.hold_time > 0:
                 self.since = now
-                self._go(now, "hold", active, f"holding the last command for at most {self.config.hold_time:g} s")
+                self._go(now, FailsafeMode.HOLD, active, f"holding the last command for at most {self.config.hold_time:g} s")
             else:
-                self._go(now, "zero", active, "motors zero")
-        elif self.mode == "hold":
+                self._go(now, FailsafeMode.ZERO, active, "motors zero")
+        elif self.mode == FailsafeMode.HOLD:
             if not active:
-                self._go(now, "armed", active, "cleared within the hold")
+                self._go(now, FailsafeMode.ARMED, active, "cleared within the hold")
             elif now - self.since >= self.config.hold_time:
-                self._go(now, "zero", active, "hold time over: motors zero")
-        if self.mode == "zero" and not active:
+                self._go(now, FailsafeMode.ZERO, active, "hold time over: motors zero")
+        if self.mode == FailsafeMode.ZERO and not active:
             if self.config.latch:
-                self._go(now, "latched", active, "cleared; latched until the operator re-arms")
+                self._go(now, FailsafeMode.LATCHED, active, "cleared; latched until the operator re-arms")
             else:
-                self._go(now, "armed", active, "cleared: resuming")
-        if self.mode == "latched" and self.arm_requested and not active:
-            self._go(now, "armed", active, "re-armed by the operator")
+                self._go(now, FailsafeMode.ARMED, active, "cleared: resuming")
+        if self.mode == FailsafeMode.LATCHED and self.arm_requested and not active:
+            self._go(now, FailsafeMode.ARMED, active, "re-armed by the operator")
         self.arm_requested = False
         return self.mode
 
-    def _go(self, now: float, mode: str, active: tuple[str, ...], why: str) -> None:
+    def _go(self, now: float, mode: FailsafeMode, active: tuple[str, ...], why: str) -> None:
         if mode != self.mode:
             self.transitions.append(Transition(now, self.mode, mode, active, why))
             self.mode = mode
@@ -200,7 +201,7 @@ class Failsafe:
     @property
     def passes(self) -> bool:
         """Commands go to the motors."""
-        return self.mode == "armed"
+        return self.mode == FailsafeMode.ARMED
 
     def bound(self, trigger: str) -> float:
         """s from a trigger's onset to zero motors (docs/faults.md's fault table)."""

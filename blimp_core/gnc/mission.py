@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from blimp_core.base.config import read_toml
+from blimp_core.base.messages import MissionState
 from blimp_core.gnc.landing import Landing
 from blimp_core.gnc.planar import Q_DISTANCE, CubicTrajectory, point_q
 
@@ -285,7 +286,7 @@ class Sequencer:
     min_leg_time: float = 4.0
     land_speed: float = 0.1  # m/s ([flight] land_speed)
     touchdown: float = 0.0  # m above the volume's floor where the body centre rests ([flight] touchdown)
-    state: str = "idle"
+    state: MissionState = MissionState.IDLE
     index: int = 0
     arrivals: list[Arrival] = field(default_factory=list)
     _legs: tuple | None = None
@@ -302,24 +303,25 @@ class Sequencer:
 
     @property
     def completed(self) -> bool:
-        return self.state == "done"
+        return self.state == MissionState.DONE
 
     @property
     def waypoint(self) -> Waypoint | None:
         if self._operator_hold:
             return None
-        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints):
+        flying_to_a_waypoint = self.state in (MissionState.GOTO, MissionState.ALIGN_YAW, MissionState.HOLD)
+        if flying_to_a_waypoint and self.index < len(self.mission.waypoints):
             return self.mission.waypoints[self.index]
         return None
 
     def held_for(self, t: float) -> float:
         """s the sequencer has been holding its waypoint at time t (0 when not holding)."""
-        return t - self._hold_since if self.state == "hold" and self._hold_since is not None else 0.0
+        return t - self._hold_since if self.state == MissionState.HOLD and self._hold_since is not None else 0.0
 
     @property
     def target(self) -> tuple[float, float, float] | None:
         """Where the sequencer is taking Q now (a waypoint, an operator's goto, the landing spot)."""
-        return self._target if self.state not in ("idle", "abort") else None
+        return self._target if self.state not in (MissionState.IDLE, MissionState.ABORT) else None
 
     def load(self, mission: Mission) -> None:
         """A new mission on this state machine (blimp mission load): everything afresh but the volume and
@@ -329,7 +331,7 @@ class Sequencer:
 
     def start(self, t: float, q: tuple[float, float, float]) -> None:
         if self.mission.takeoff_altitude is not None and q[2] < self.mission.takeoff_altitude:
-            self.state = "takeoff"
+            self.state = MissionState.TAKEOFF
             self._leg(t, q, self.volume.clamp((q[0], q[1], self.mission.takeoff_altitude)))
         else:
             self._go(t, q, 0)
@@ -341,7 +343,7 @@ class Sequencer:
         self.arrivals = left
         if completed:
             self.arrivals = list(arrivals)
-            self.state, self.message = "done", "mission completed"
+            self.state, self.message = MissionState.DONE, "mission completed"
             self._legs, self._target = None, self.mission.waypoints[-1].position
         elif not left:
             self.start(t, q)
@@ -374,7 +376,7 @@ class Sequencer:
 
     def _go(self, t: float, q, index: int, follow: bool = False) -> None:
         self.index = index
-        self.state = "goto"
+        self.state = MissionState.GOTO
         self._hold_since = None
         self._yaw_target = self._hold_heading = None
         self._returning = False
@@ -383,19 +385,21 @@ class Sequencer:
 
     def _pause(self) -> None:
         """The operator takes over: remember the mission waypoint being flown to (or held at) for carry_on."""
-        if self.state in ("goto", "align_yaw", "hold") and self.index < len(self.mission.waypoints) \
-                and not self._operator_hold:
+        flying_to_a_waypoint = self.state in (MissionState.GOTO, MissionState.ALIGN_YAW, MissionState.HOLD)
+        if flying_to_a_waypoint and self.index < len(self.mission.waypoints) and not self._operator_hold:
             self._paused_at = self.index
 
     def hold_here(self, t: float, q) -> None:
         """The operator's hold: Q kept where it is now, with the heading it has, until carry_on, a goto, a
         landing or an abort (not the mission's waypoint: its hold time may have passed, and the next step
         would fly on to the waypoint after it)."""
-        if self.state in ("idle", "abort") or (self.state == "done" and self._target is None):
-            what = {"idle": "not started", "abort": "aborted (motors off)"}.get(self.state, "landed")
+        if self.state in (MissionState.IDLE, MissionState.ABORT) or \
+                (self.state == MissionState.DONE and self._target is None):
+            what = {MissionState.IDLE: "not started",
+                    MissionState.ABORT: "aborted (motors off)"}.get(self.state, "landed")
             raise MissionError(f"hold: the mission is {what}, nothing to hold (blimp mission start)")
         self._pause()
-        self.state, self._operator_hold = "hold", True
+        self.state, self._operator_hold = MissionState.HOLD, True
         self._legs, self._target, self._hold_since = None, tuple(self.volume.clamp(q)), None
         self._yaw_target = self._hold_heading = None
         self._returning = False
@@ -414,7 +418,7 @@ class Sequencer:
         if problem:
             raise MissionError(f"goto {tuple(target)}: {problem}")
         self._pause()
-        self.state, self._operator_hold = "goto", False
+        self.state, self._operator_hold = MissionState.GOTO, False
         self.index = len(self.mission.waypoints)  # an operator target is not a mission waypoint
         self._leg(t, q, target)
         self.message = "goto ({:.2f}, {:.2f}, {:.2f}) (operator)".format(*target)
@@ -422,10 +426,10 @@ class Sequencer:
     def land(self, t: float, q, why: str = "operator", point=None) -> None:
         """Land at Q's (s, r) (or `point`): a descent at land_speed from where the blimp is to the floor,
         then motors off (blimp_core/gnc/landing.py). A landing under way goes on (the first one's point)."""
-        if self.state == "land":
+        if self.state == MissionState.LAND:
             return
         self._pause()
-        self.state, self._operator_hold = "land", False
+        self.state, self._operator_hold = MissionState.LAND, False
         s, r = point if point is not None else q[:2]
         self._landing = Landing(t, q[2], (s, r), self.volume.lo[2] + self.touchdown, self.land_speed, why)
         self._legs, self._target = None, (s, r, self._landing.floor)
@@ -434,15 +438,15 @@ class Sequencer:
     @property
     def operator_flies(self) -> bool:
         """What is flown is the operator's (a hold or a goto they asked for), not the mission's."""
-        return self._operator_hold or (self.state == "goto" and self.index >= len(self.mission.waypoints))
+        return self._operator_hold or (self.state == MissionState.GOTO and self.index >= len(self.mission.waypoints))
 
     @property
     def landing(self) -> Landing | None:
         """The landing being flown (state "land"), else None."""
-        return self._landing if self.state == "land" else None
+        return self._landing if self.state == MissionState.LAND else None
 
     def abort(self, why: str = "") -> None:
-        self.state, self._operator_hold = "abort", False
+        self.state, self._operator_hold = MissionState.ABORT, False
         self.message = f"aborted: motors off ({why})" if why else "aborted: motors off"
 
     def _reference(self, t: float, mode: str, psi: float) -> Reference:
@@ -455,9 +459,9 @@ class Sequencer:
 
     def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
         """Advance the state machine with Q = (s, r, z), the yaw and Q's planar rates (s', r'); return the reference."""
-        if self.state in ("idle", "abort"):
+        if self.state in (MissionState.IDLE, MissionState.ABORT):
             return Reference("off")
-        if self.state == "done":  # completed: keep holding the last point and a heading; landed: motors off
+        if self.state == MissionState.DONE:  # completed: keep holding the last point and a heading; landed: motors off
             if self._target is None:
                 return Reference("off")
             if self.mission.altitude_only:
@@ -466,14 +470,14 @@ class Sequencer:
             if self._hold_heading is None:  # the last point's yaw, or the heading the mission ended with
                 self._hold_heading = last.yaw if last.yaw is not None else psi
             return self._station(t, q, q_rate, psi, self._target, last.threshold, keep_heading=True)
-        if self.state == "land":
+        if self.state == MissionState.LAND:
             z_ref, rate = self._landing.step(t, q[2])
             if self._landing.touched:
-                self.state, self.message = "done", f"landed ({self._landing.why})"
+                self.state, self.message = MissionState.DONE, f"landed ({self._landing.why})"
                 self._legs, self._target = None, None
                 return Reference("off")
             return Reference("position", *self._landing.point, z_ref, z_dot=rate, psi=psi)
-        if self.state == "takeoff":
+        if self.state == MissionState.TAKEOFF:
             if abs(q[2] - self._target[2]) < 0.1 and t >= self._legs[2].t_f:
                 self._go(t, q, 0, follow=True)
             return self._reference(t, "position", psi)
@@ -488,13 +492,13 @@ class Sequencer:
         wp = self.mission.waypoints[self.index]
         distance = math.dist(q, wp.position)
         arrived = distance <= wp.threshold - self.mission.arrival_margin
-        if self.state == "goto" and arrived:
+        if self.state == MissionState.GOTO and arrived:
             again = self.arrivals and self.arrivals[-1].waypoint == wp.name and self.arrivals[-1].left_at is None
             if not again:  # (again: reached before an operator's hold or goto; its first arrival stands)
                 self.arrivals.append(Arrival(wp.name, t, distance, target=wp.position))
-            self.state = "align_yaw" if wp.yaw is not None else "hold"
+            self.state = MissionState.ALIGN_YAW if wp.yaw is not None else MissionState.HOLD
             self._hold_since = None
-        if self.state == "align_yaw":
+        if self.state == MissionState.ALIGN_YAW:
             # 5.5: turn with the yaw controller inside the threshold, and bring the blimp back when it drifts
             # out (_alternate_turn). The gate is on the body centre against where it stands when Q is at the
             # point with the heading wanted (C* = W - q e(psi*)): a turn about the centre does not move it,
@@ -503,12 +507,12 @@ class Sequencer:
             # with Q at W before a 90-degree turn the centre stands 7 cm from C*, outside the gate for good
             centre = centre_error(q, psi, wp.position, wp.yaw)
             if abs(wrap_angle(psi - wp.yaw)) <= self.mission.yaw_tolerance and centre <= wp.threshold:
-                self.state = "hold"
+                self.state = MissionState.HOLD
                 self._yaw_target = None
             else:
                 self._alternate_turn(centre, wp.threshold, wp.yaw)
                 return self._reference(t, "turn" if self._yaw_target is not None else "return", wp.yaw)
-        if self.state == "hold":
+        if self.state == MissionState.HOLD:
             if self._hold_since is None:
                 self._hold_since = t
             if t - self._hold_since >= wp.hold and self._last_leg_flown(t):
@@ -570,7 +574,7 @@ class Sequencer:
         nxt = self.index + 1
         if nxt >= len(self.mission.waypoints):
             if not self.mission.loop:  # the reference at rest at the last point (_last_leg_flown)
-                self.state, self.message = "done", "mission completed"
+                self.state, self.message = MissionState.DONE, "mission completed"
                 self._target = self.mission.waypoints[-1].position
                 return self._reference(t, "position", psi)
             nxt = 0

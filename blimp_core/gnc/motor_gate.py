@@ -7,7 +7,7 @@ hold_time; zero and latched: every motor zero, disarmed.
 
 from __future__ import annotations
 
-from blimp_core.base.messages import AltitudeCommand, PlanarCommand
+from blimp_core.base.messages import AltitudeCommand, FailsafeMode, PlanarCommand
 from blimp_core.gnc.flight import mix_motors
 
 Motors = tuple[int, int, int, int]
@@ -31,9 +31,9 @@ class MotorGate:
 
     def gate(self, mode: str, motors: Motors, armed: bool) -> tuple[Motors, bool]:
         """What goes out in the failsafe's `mode` (armed | hold | zero | latched)."""
-        if mode == "armed":
+        if mode == FailsafeMode.ARMED:
             self.held = (motors, armed)
             return motors, armed
-        if mode == "hold":
+        if mode == FailsafeMode.HOLD:
             return self.held
         return STOPPED, False
