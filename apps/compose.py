@@ -22,6 +22,7 @@ import sys
 
 import zenoh
 
+from blimp_core.base.keys import ConfigError
 from blimp_core.bus.node import Node
 from blimp_core.bus.session import ROUTER_WAIT, open_session
 from blimp_core.bus.process import process_arguments
@@ -74,6 +75,9 @@ def main(argv: list[str] | None = None) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: [node.stop_event.set() for node in nodes])
         code = run(nodes, events)
+    except ConfigError as err:  # what a node's own section names cannot run (a script, a mission)
+        print(f"error: {err}", file=sys.stderr)
+        code = 2
     finally:
         for node in reversed(nodes):
             node.close()

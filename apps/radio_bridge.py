@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import rerun as rr
 
+from blimp_core.base.keys import ConfigError
 from blimp_core.base.config import radio_key, stamps_on_clock
 from blimp_core.base.sections import vehicle_value
 from blimp_core.base import topics
@@ -80,9 +81,8 @@ class RadioBridge:
         if cfg["transport"] == "serial":
             verdict, line = baud_check(self.mode, self.dest64, node.deployment["controllers"]["rate"], cfg["baud"])
             if verdict == "fail":
-                node.log.error("the serial line cannot carry the commands: %s; set the XBee's BD and [radio_bridge] "
-                               "baud higher (and [controllers] rate)", line)
-                raise SystemExit(2)
+                raise ConfigError(f"the serial line cannot carry the commands: {line}; set the XBee's BD and "
+                                  "[radio_bridge] baud higher (and [controllers] rate)")
             (node.log.warning if verdict == "warn" else node.log.info)("serial line: %s", line)
         self.motors_out = node.publisher(topics.MOTORS)
         self.status = node.publisher(topics.RADIO_STATUS, reliable=False)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import rerun as rr
 
+from blimp_core.base.keys import ConfigError
 from blimp_core.base import topics
 from blimp_core.base.config import parse_toml
 from blimp_core.bus.node import Node
@@ -40,7 +41,7 @@ class SequencerNode:
         try:
             self.stage = sequencer_stage(node.deployment, vehicle=node.vehicle)
         except MissionError as err:  # a mission file given to this process only (blimp sim checks its own)
-            raise SystemExit(f"error: {err}") from None
+            raise ConfigError(str(err)) from None
         self.sequencer = self.stage.sequencer
         if restarts() > 0:
             self.stage.resume = earlier_progress(self.progress_file, self.sequencer)

@@ -12,6 +12,7 @@ unplugged gamepad is said (connected false) and opened again every REOPEN_PERIOD
 
 from __future__ import annotations
 
+from blimp_core.base.keys import ConfigError
 from blimp_core.base import topics
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Setpoint, State, Teleop
 from blimp_core.bus.node import Node
@@ -33,7 +34,7 @@ class TeleopNode:
         try:
             script = parse_script(cfg["script"])
         except ValueError as err:
-            raise SystemExit(f"error: {err}") from None
+            raise ConfigError(str(err)) from None
         self.script = ScriptedGamepad(script) if script else None
         self.device = cfg["device"]
         self.reader = self.script.reader if self.script else None

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 
+from blimp_core.base.keys import ConfigError
 from blimp_core.base import topics
 from blimp_core.base.config import radio_key, rigid_body_of
 from blimp_core.base.sections import vehicle_value
@@ -62,7 +63,7 @@ class Vehicle:
         try:  # the simulated pack: its voltage on the board's ADC, the thrust falling with it
             self.pack = pack_from(cfg["battery"], node.deployment["vehicle"]["model"])
         except PackError as err:
-            raise SystemExit(f"error: {err}") from None
+            raise ConfigError(str(err)) from None
         self.firmware = Board(u_max=params.altitude.u_max, link_timeout=cfg["link_timeout"], link=board_link,
                               family="802.15.4" if cfg["board_xbee"].startswith("802") else "digimesh",
                               host64=0 if cfg["board_xbee"] == "802.15.4-16" else HOST64,
@@ -193,7 +194,7 @@ def windows(cfg: dict, key: str, size: int = 2) -> list[tuple[float, ...]]:
         if not (isinstance(w, list) and len(w) == size and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                                and x >= 0 for x in w)):
             shape = "[start, duration]" if size == 2 else "[start, duration, delay]"
-            raise SystemExit(f"error: [sim] {key}: {w!r} is not {shape} in seconds")
+            raise ConfigError(f"[sim] {key}: {w!r} is not {shape} in seconds")
         out.append(tuple(float(x) for x in w))
     return out
 

@@ -35,7 +35,8 @@ def process_arguments(app: str, argv: list[str] | None, process: str | None = No
 def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list[str] | None = None, *,
              follows_clock: bool) -> None:
     """Entry point of every `python -m apps.<app>`: parse the standard arguments, load and validate
-    the deployment, make the node, let `build` declare its inputs/outputs, run, exit. `follows_clock`:
+    the deployment, make the node, let `build` declare its inputs/outputs, run, exit (2 when the deployment,
+    or what `build` finds in it, cannot run: a ConfigError, said). `follows_clock`:
     the module's FOLLOWS_CLOCK, which the composer and the in-process graph read too."""
     args, deployment = process_arguments(app, argv, process=app)
     proc = deployment.processes.get(args.process)
@@ -52,6 +53,9 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
     try:
         build(node, deployment.sections.get(app, {}))
         code = node.run()
+    except configmod.ConfigError as err:  # what the node's own section names cannot run (a script, a mission)
+        print(f"error: {err}", file=sys.stderr)
+        code = 2
     finally:
         node.close()
     sys.exit(code)
