@@ -23,12 +23,17 @@ from conftest import ROOT, Isolation, blimp, health, wait_for
 pytestmark = pytest.mark.timeout(600)
 
 KILLS = ["mocap", "estimator", "sequencer", "altitude", "planar", "radio"]
-FIRST_KILL, SPACING = 6.0, 8.0  # simulated s
+# simulated s. A chain made afresh in flight (every kill restarts the altitude chain: its states go stale or
+# its bridge's failsafe zeroes the motors) swings d_z-hat by +-140 and lags the climb by ~20 cm before it
+# settles, within ~7 s on the V2 (in one process with a mocap dropout at 6.4 s); kills 8 s apart, with a
+# run-time fault between each, compounded those swings into a +-0.7 m oscillation that took the hull
+# through the ceiling. 10 s apart each settles first.
+FIRST_KILL, SPACING = 5.0, 10.0
 SPIKE = (2.0, 0.5)  # duration, delay (s)
 # the other run-time faults of `blimp fault`, one between each of the first kills and the next (the
 # node back, the flight steady again, over before the next kill): kind, duration (s), value
 RUN_TIME = [("radio-outage", 1.0, 0.0), ("corruption", 2.0, 0.5), ("frame-loss", 2.0, 0.3), ("outliers", 2.0, 0.2)]
-AFTER_KILL = 4.0  # simulated s
+AFTER_KILL = 5.0  # simulated s
 HOLD_TIME = 0.1  # [failsafe] hold_time
 LINK_TIMEOUT = 0.3  # the board's own bound when the radio bridge itself is gone
 # the simulator's and the radio bridge's clocks when each learns of the same death (liveliness, ~2 ms)
