@@ -3,7 +3,7 @@ and flash the board with it."""
 
 from __future__ import annotations
 
-from apps.cli.common import CliError, load_deployment
+from apps.cli.common import CliError, load_deployment, vehicle_of
 from blimp_core.base import config as configmod
 
 
@@ -13,9 +13,7 @@ def cmd_radio(args) -> int:
     from pathlib import Path
 
     deployment = load_deployment(args, check_key=False)
-    vehicle = args.vehicle or deployment.vehicles[0]
-    if vehicle not in deployment.vehicles:
-        raise CliError(f"--vehicle {vehicle}: not in {args.config}'s [deployment] vehicles {deployment.vehicles}")
+    vehicle = vehicle_of(args, deployment)
     path = Path(args.key_file) if args.key_file else configmod.radio_key_path(deployment, vehicle)
     if path is None:
         raise CliError(f"{args.config}: [radio_bridge] key_file is empty: set it (e.g. key_file = "
