@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import importlib
 import queue
-import signal
 import sys
 
 import zenoh
@@ -27,6 +26,7 @@ from blimp_core.bus.node import Node
 from blimp_core.bus.session import ROUTER_WAIT, open_session
 from blimp_core.bus.process import process_arguments
 from blimp_core.bus.local_bus import CompositeSession
+from blimp_core.bus.stopping import stop_on_signals
 
 
 def run(nodes: list[Node], events: queue.SimpleQueue) -> int:
@@ -72,8 +72,8 @@ def main(argv: list[str] | None = None) -> None:
                         devices=devices)
             nodes.append(node)
             module.build(node, deployment.sections.get(app, {}))
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: [node.stop_event.set() for node in nodes])
+        for node in nodes:
+            stop_on_signals(node.stop_event.set, args.process)
         code = run(nodes, events)
     except ConfigError as err:  # what a node's own section names cannot run (a script, a mission)
         print(f"error: {err}", file=sys.stderr)

@@ -31,7 +31,6 @@ apps/sim/vehicle.py's; this module is the process: waiting for the chain, pacing
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 
 from apps.sim.simulator import Simulator
@@ -42,6 +41,7 @@ from blimp_core.base.timing import elapsed
 from blimp_core.bus.node import Node
 from blimp_core.bus.process import app_main
 from blimp_core.bus.rundir import in_run
+from blimp_core.bus.stopping import stop_on_signals
 
 READY_TIMEOUT = 60.0  # wall s for the chain to come up
 
@@ -229,8 +229,7 @@ FOLLOWS_CLOCK = True  # it owns the clock
 
 
 def build(node: Node, cfg: dict) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):  # stop between steps, write the files
-        signal.signal(sig, lambda *_: node.stop_event.set())
+    stop_on_signals(node.stop_event.set, node.name)  # stop between steps, write the files
     node.finish(main_loop(node, cfg))  # the simulator's own loop; node.run() then returns at once
 
 

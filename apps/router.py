@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import signal
 import sys
 import threading
 from collections import Counter, deque
@@ -31,6 +30,7 @@ from blimp_core.bus.certificates import problems
 from blimp_core.base.messages import Health
 from blimp_core.bus import rundir
 from blimp_core.bus.rundir import write_health
+from blimp_core.bus.stopping import stop_on_signals
 from blimp_core.base.timing import elapsed
 
 log = logging.getLogger("blimp.router")
@@ -108,8 +108,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
     listen = deployment["router"]["listen"] or deployment["zenoh"]["connect"]
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop.set, args.process)
     zenoh_log = ZenohLog()
     zenoh.init_log_from_env_or(ZENOH_LOG)
     try:

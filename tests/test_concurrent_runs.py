@@ -43,7 +43,7 @@ def test_runs_started_together_each_fly_their_solo_flight(tmp_path):
     """Eight `blimp sim` of one deployment file: five at once, then 0.1, 0.3 and 1.0 s later. Every one
     completes with the flight it flies alone (tests/golden: truth.csv and every sample log byte for byte),
     on its own namespace (said on its start line) and its own router port (one on the file's, the others
-    moved, each saying so); none took a sample of another. The first flies with every node following
+    moved, each saying so); none took a sample of another; each of its processes stopped cleanly (exit 0). The first flies with every node following
     blimp/clock (time.data_driven = false): the same flight to the bit."""
     port = free_port()
     config = _config(tmp_path, port)
@@ -63,6 +63,8 @@ def test_runs_started_together_each_fly_their_solo_flight(tmp_path):
         run_dir = tmp_path / f"run{i}"
         summary = json.loads((run_dir / rundir.SUMMARY).read_text())
         assert summary["ended"] == "completed" and summary["foreign_samples"] == 0, summary
+        # every process of every run stopped by its own close, within the launcher's bound (blimp_core/bus/stopping.py)
+        assert {p["exit_code"] for p in summary["processes"].values()} == {0}, summary["processes"]
         assert json.loads((run_dir / rundir.LAUNCH).read_text())["namespace"] == start.group(1)
         assert_same_flight(run_dir, "short-flight")
     assert len(set(namespaces)) == len(STARTS), namespaces

@@ -328,6 +328,7 @@ class Launcher:
                 self._say(f"{child.name} did not stop within {self.cfg['stop_timeout']} s: killing it")
                 popen.kill()
                 popen.wait()
+            child.exit_code = popen.returncode  # 0: stopped cleanly; 128 + 15: its own watchdog ended it
             if child.state == "running":
                 child.state = "stopped"
             if child.reader is not None:

@@ -179,6 +179,13 @@ def launch_with_progress(deployment: configmod.Deployment, run_dir: Path, lock: 
 INTERRUPT_CODES = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal, as a shell reports it
 
 
+def processes_ended(launcher: Launcher) -> dict[str, dict]:
+    """How each process of the run ended: its state, its last exit code (None: still running when the
+    launcher stopped, which it then did), its restarts."""
+    return {c.name: {"state": c.state, "exit_code": c.exit_code, "restarts": c.total_restarts}
+            for c in launcher.children}
+
+
 def ending(launcher: Launcher, completed: bool, run_dir: Path, what: str, foreign: dict | None = None
            ) -> tuple[str, int, str]:
     """How a run ended: (completed | interrupted | failed, the exit code, the line that says so and
@@ -303,7 +310,7 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
             view.close()
     summary = summarise(deployment, run_dir, wall)
     ended, rc, line = ending(launcher, summary["completed"], run_dir, "mission", summary["foreign_by_node"])
-    summary.update(ended=ended, exit_code=rc)
+    summary.update(ended=ended, exit_code=rc, processes=processes_ended(launcher))
     (run_dir / rundir.SUMMARY).write_text(json.dumps(summary, indent=1))
     progress.print_line(final=True)
     if ended == "completed":

@@ -30,7 +30,6 @@ import json
 import logging
 import os
 import queue
-import signal
 import threading
 from collections import Counter
 from pathlib import Path
@@ -46,6 +45,7 @@ from blimp_core.bus.recording import Recorder, recorder_from_env
 from blimp_core.bus import rundir
 from blimp_core.bus.rundir import SampleLog, sample_log_path, write_graph, write_health
 from blimp_core.bus.session import ROUTER_WAIT, open_session
+from blimp_core.bus.stopping import stop_on_signals
 from blimp_core.base.timing import FixedRate, SimClock, WallClock, elapsed
 
 log = logging.getLogger("blimp.bus")
@@ -306,8 +306,7 @@ class Node:
     def run(self) -> int:
         """Handle inputs and timers until stopped (SIGINT/SIGTERM or finish()); returns the exit code."""
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self.stop_event.set())
+            stop_on_signals(self.stop_event.set, self.name)
         self.announce()
         while not self.stop_event.is_set():
             self.poll(self.wait())
