@@ -70,8 +70,12 @@ LAYERS = {  # what each part of the project may import of the project
     "blimp_core/analysis": {"blimp_core.base", "blimp_core.models", "blimp_core.gnc", "blimp_core.hw",
                             "blimp_core.analysis"},
     "apps/sim": {"blimp_core", "apps.sim"},
+    "apps/radio": {"blimp_core", "apps.radio"},
     "apps/cli": {"blimp_core", "apps"},
 }
+
+
+PARTS = {"plant_sim": "apps.sim", "radio_bridge": "apps.radio"}  # a node's own package of parts
 
 
 def part_of(module: str) -> str | None:
@@ -92,11 +96,12 @@ def test_each_layer_imports_only_the_layers_below_it():
         for path in sorted((ROOT / folder).rglob("*.py")):
             found += [f"{path.relative_to(ROOT)}:{line}: imports {module}" for line, module in imports(path)
                       if part_of(module) and not within(module, allowed)]
-    # a node (apps/<node>.py) imports the library and the simulator's parts, never another node or the command
+    # a node (apps/<node>.py) imports the library and its own parts' package (PARTS), never another node or
+    # the command
     for path in sorted((ROOT / "apps").glob("*.py")):
+        own = {"blimp_core"} | ({PARTS[path.stem]} if path.stem in PARTS else set())
         found += [f"{path.relative_to(ROOT)}:{line}: imports {module}" for line, module in imports(path)
-                  if part_of(module) and not within(module, {"blimp_core", "apps.sim"})
-                  and not (path.stem == "plant_sim" and module == "apps.sim")]
+                  if part_of(module) and not within(module, own)]
     assert found == []
     layers = {folder.split("/")[1] for folder in LAYERS if folder.startswith("blimp_core")}
     assert {p.name for p in (ROOT / "blimp_core").iterdir() if p.is_dir() and p.name != "__pycache__"} == layers

@@ -1,0 +1,1 @@
+"""The radio bridge's parts (apps/radio_bridge.py): its links to the board."""
