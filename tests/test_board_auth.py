@@ -15,9 +15,10 @@ from hypothesis import strategies as st
 from siphash24 import siphash24 as reference_siphash
 
 from apps.cli.inprocess import run_flight
-from blimp_core.hw import radio
+from blimp_core.hw import radio, radio_auth, siphash
 from blimp_core.hw.board import Board, siphash24
-from blimp_core.hw.radio import AuthCommand, HostSession, MotorPayload
+from blimp_core.hw.radio import MotorPayload
+from blimp_core.hw.radio_auth import AuthCommand, HostSession
 from blimp_core.hw.xbee_link import HOST16, HOST64, receive_frame
 
 KEY = bytes.fromhex("3f1a9c0d5e7b2846a1c3e5f7092b4d6e")
@@ -49,7 +50,7 @@ def test_siphash_is_the_reference_one(n):
     key = bytes(range(16))
     data = bytes(range(n))
     want = int.from_bytes(reference_siphash(data, key=key).digest(), "little")
-    assert siphash24(key, data) == want == radio.siphash24(key, data)
+    assert siphash24(key, data) == want == siphash.siphash24(key, data)
     if n == 0:
         assert want == 0x726FDB47DD0E0E31  # the first vector of the SipHash paper's vectors.h
 
@@ -161,7 +162,7 @@ def test_no_attack_drives_a_motor_or_locks_the_real_controller_out(events):
             if kind == "forge":
                 rf = AuthCommand(host.session, value, value, True, False, (977,) * 4).encode(os.urandom(16))
             elif kind == "replay" or kind == "hello replay":
-                pool = [h for h in heard if (h[0] == radio.HELLO_MAGIC) == (kind == "hello replay")]
+                pool = [h for h in heard if (h[0] == radio_auth.HELLO_MAGIC) == (kind == "hello replay")]
                 rf = pool[value % len(pool)] if pool else b""
             elif kind == "v1 lockout":
                 rf = MotorPayload(2**32 - 1 - value % 10, True, False, (977,) * 4).encode()
@@ -215,7 +216,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
 
     def attack():  # every 20 ms of wall time: some hundreds of each kind over the flight, however fast it flies
         while not stop.wait(0.02):
-            commands = [h for h in heard if radio.AuthCommand.seq_of(radio.parse_api_frame(h)[14:]) is not None]
+            commands = [h for h in heard if radio_auth.AuthCommand.seq_of(radio.parse_api_frame(h)[14:]) is not None]
             pub.put(radio.motor_frame(MotorPayload(10**9, True, False, (1000,) * 4)))
             sent["lockout"] += 1
             if commands:
@@ -351,11 +352,11 @@ def test_a_probe_flood_never_takes_the_place_of_the_session_confirmation():
         hello = host.answer(answer_of(board, t))
         board.receive(t, uart(hello))
         for _ in range(1 + attempt % 7 * 10):  # 1 to 61 PROBEs between the HELLO and the board's answer
-            board.receive(t, uart(radio.probe()))
+            board.receive(t, uart(radio_auth.probe()))
         assert host.answer(answer_of(board, t)) is None and host.session is not None, attempt  # SESSION first
         assert board.session_tag == host.session & 0xFFFFFFFF
         challenges = 0
-        while (rf := answer_of(board, t)) and rf[:1] == bytes((radio.CHALLENGE_MAGIC,)):
+        while (rf := answer_of(board, t)) and rf[:1] == bytes((radio_auth.CHALLENGE_MAGIC,)):
             challenges += 1
         assert challenges == 1, (attempt, challenges)  # the flood's one answer, after the confirmation
         assert board.receive(t, uart(host.command(attempt + 1, True, False, (300, 0, 0, 0))))

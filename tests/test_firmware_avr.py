@@ -273,7 +273,7 @@ def test_the_fio_image_times_the_ez1s_pulse_reads_its_battery_and_reports_each_r
     across them; without a sensor (no pulse) every reading is reported lost (width 0). And the cell: its
     voltage through the 33k / 10k divider on ADC7, read against the 1.1 V reference, in every report's
     battery section to within the ADC's step (4.6 mV) and the divider's rounding."""
-    from blimp_core.hw import radio
+    from blimp_core.hw import radio, radio_auth
 
     fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us, cell_mv=cell_mv)
     board = SerialBoard(tmp_path / "fio-uart")
@@ -311,7 +311,7 @@ def test_the_keyed_fio_image_confirms_each_session_through_a_probe_flood(tmp_pat
     core's own bound, on the host: the confirmation is the first handshake frame after the HELLO,
     tests/test_board_auth.py.)"""
     from blimp_core.hw import radio
-    from blimp_core.hw.radio import HostSession
+    from blimp_core.hw.radio_auth import HostSession
     from blimp_core.hw.xbee_link import parse_transmit, receive_frame
 
     key = bytes.fromhex("3f1a9c0d5e7b2846a1c3e5f7092b4d6e")
@@ -345,7 +345,7 @@ def test_the_keyed_fio_image_confirms_each_session_through_a_probe_flood(tmp_pat
             assert len(sent) > before, f"no challenge from the board in 20 s (handshake {attempt})"
             hello = host.answer(sent[before])
             after_hello = len(sent)
-            board.receive(0.0, uart(hello) + uart(radio.probe()) * 30)
+            board.receive(0.0, uart(hello) + uart(radio_auth.probe()) * 30)
             wait_for(lambda: any(rf[:1] == b"S" for rf in sent[after_hello:]) or heard() < 0, 20,
                      f"the board's SESSION for HELLO {attempt}")
             first = next(i for i in range(after_hello, len(sent)) if sent[i][:1] == b"S")

@@ -16,7 +16,7 @@ from digi.xbee.packets.common import TransmitPacket
 
 from blimp_core.base import config
 
-from blimp_core.hw import radio
+from blimp_core.hw import radio, radio_auth, siphash
 
 from blimp_core.analysis import scenarios
 from blimp_core.gnc.altitude import AltitudeGains
@@ -47,7 +47,7 @@ def protocol_report(board_ms: int, last_seq: int, accepted: int, rejected: int, 
         body += struct.pack(">H", battery_mv)
     body += binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "big")  # CRC-16/CCITT-FALSE
     if session:
-        body += radio.siphash24(KEY, body + session.to_bytes(8, "big")).to_bytes(8, "little")
+        body += siphash.siphash24(KEY, body + session.to_bytes(8, "big")).to_bytes(8, "little")
     return body
 
 
@@ -92,7 +92,7 @@ def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused(
     from blimp_core.hw.xbee_link import receive_frame
 
     board = Board(u_max=255, telemetry=True, ultrasonic=True, host64=HOST, key=KEY, boot_id=7)
-    host = radio.HostSession(KEY)
+    host = radio_auth.HostSession(KEY)
 
     def to_board(rf: bytes) -> None:
         board.receive(0.0, receive_frame("digimesh", rf, HOST, 0xFFFE, False))
@@ -111,10 +111,10 @@ def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused(
         radio.Telemetry.decode(rf)
     forged = protocol_report(400, 0, 0, 0, 0x08, (0xFFFF, 2, 400, 0))  # anyone can make an open report
     assert not radio.Telemetry.decode(forged, host).authenticated  # decoded, but the bridge does not fly on it
-    other = radio.HostSession(bytes(16))
+    other = radio_auth.HostSession(bytes(16))
     other.session = host.session
     with pytest.raises(radio.FrameError, match="MAC does not verify"):
-        radio.Telemetry.decode(rf[:-8] + radio.siphash24(bytes(16), rf[:-8] + host.session.to_bytes(8, "big"))
+        radio.Telemetry.decode(rf[:-8] + siphash.siphash24(bytes(16), rf[:-8] + host.session.to_bytes(8, "big"))
                                .to_bytes(8, "little"), host)
 
 
@@ -125,7 +125,7 @@ def test_a_keyed_v2_report_carries_its_battery_under_the_mac_and_a_forged_voltag
     from blimp_core.hw.xbee_link import receive_frame
 
     board = Board(u_max=1000, telemetry=True, host64=HOST, key=KEY, boot_id=9)
-    host = radio.HostSession(KEY)
+    host = radio_auth.HostSession(KEY)
     board.battery_reading(7412)
     board.receive(0.0, receive_frame("digimesh", host.start(), HOST, 0xFFFE, False))
     board.receive(0.1, receive_frame("digimesh", host.answer(board_report(board, 0.1)), HOST, 0xFFFE, False))

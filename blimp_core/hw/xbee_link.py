@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
-from blimp_core.hw import radio
+from blimp_core.hw import radio, radio_auth
 
 HOST64 = 0x0013A20040A1B2C3  # the host's XBee (SH, SL), as the emulated modules report it
 BOARD64 = 0x0013A20040B1A2C3  # the board's XBee
@@ -48,8 +48,8 @@ def command_of(raw: bytes) -> radio.MotorPayload | None:
             rf = data if data[:1] == bytes((radio.MAGIC,)) else parse_transmit(data)[2]
         except radio.FrameError:
             continue
-        if radio.AuthCommand.seq_of(rf) is not None:
-            _, _, _, _, seq, flags, *motors = radio.AUTH_COMMAND.unpack(rf[:23])
+        if radio_auth.AuthCommand.seq_of(rf) is not None:
+            _, _, _, _, seq, flags, *motors = radio_auth.AUTH_COMMAND.unpack(rf[:23])
             return radio.MotorPayload(seq, bool(flags & radio.FLAG_ARMED), bool(flags & radio.FLAG_ESTOP),
                                       tuple(motors))
         try:
@@ -61,7 +61,7 @@ def command_of(raw: bytes) -> radio.MotorPayload | None:
 
 def handshake_of(raw: bytes) -> bool:
     """Is this a frame the host wrote to open a session (its RF data a PROBE or HELLO, PROTOCOL.md 3.2)?"""
-    opening = (bytes((radio.PROBE_MAGIC,)), bytes((radio.HELLO_MAGIC,)))  # (no frame type has these bytes)
+    opening = (bytes((radio_auth.PROBE_MAGIC,)), bytes((radio_auth.HELLO_MAGIC,)))  # (no frame type has these bytes)
     for escaped in (False, True):
         try:
             data = radio.parse_api_frame(raw, escaped)
