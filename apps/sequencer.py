@@ -19,7 +19,8 @@ from blimp_core.bus.node import Node
 from blimp_core.bus.ports import Refused
 from blimp_core.bus.process import app_main
 from blimp_core.gnc.chain import sequencer_stage
-from blimp_core.gnc.mission import Arrival, MissionError, Sequencer, Volume, parse_mission
+from blimp_core.gnc.mission import MissionError, Volume, parse_mission
+from blimp_core.gnc.sequencer import Arrival, Sequencer
 from blimp_core.base.messages import MissionCommand, MissionStatus, State, Teleop
 from blimp_core.bus.rundir import progress_path, restarts
 

@@ -14,7 +14,8 @@ import pytest
 from blimp_core.base import config as configmod
 from blimp_core.gnc.battery import BatteryConfig, BatteryMonitor
 from blimp_core.gnc.guard import BATTERY_LAG, Guard
-from blimp_core.gnc.mission import Sequencer, Volume, parse_mission
+from blimp_core.gnc.mission import Volume, parse_mission
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.models.battery import OCV, Pack, PackError, open_circuit, pack_from
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,7 +16,8 @@ from blimp_core.gnc.failsafe import ORDER, TRIGGERS, Failsafe, FailsafeConfig, s
 from blimp_core.gnc.fence import Fence, FenceError, Hull, fence_from_sections, polygon_walls
 from blimp_core.gnc.guard import RETURN_CLEARANCE, Guard
 from blimp_core.gnc.landing import STALL_TIME, Landing
-from blimp_core.gnc.mission import MissionError, Sequencer, Volume, parse_mission
+from blimp_core.gnc.mission import MissionError, Volume, parse_mission
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.gnc.planar import Q_DISTANCE, point_q
 from blimp_core.models.params import V2_PHYSICAL
 

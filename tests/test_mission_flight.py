@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from apps.cli.inprocess import run_flight
 from blimp_core.gnc.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
-from blimp_core.gnc.mission import MissionError, Sequencer, Volume, load_mission, parse_mission
+from blimp_core.gnc.mission import MissionError, Volume, load_mission, parse_mission
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, load_scenario_file, read_csv, write_csv
 from blimp_core.models.sixdof import quaternion_from_euler
 from conftest import ROOT, blimp

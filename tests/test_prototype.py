@@ -22,7 +22,8 @@ from blimp_core.analysis import scenarios
 from blimp_core.gnc.altitude import AltitudeGains
 from blimp_core.gnc.flight import disturbance_scaled
 from blimp_core.hw.board import Board
-from blimp_core.gnc.mission import MissionError, Sequencer, Volume, parse_mission
+from blimp_core.gnc.mission import MissionError, Volume, parse_mission
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.hw.rangefinder import BoardClock, pulse_width_us, reading_of
 
 HOST = 0x0013A20040000001

@@ -16,7 +16,8 @@ import pytest
 from blimp_core.base import config as configmod
 from blimp_core.base.messages import Teleop
 from blimp_core.gnc.guard import Guard
-from blimp_core.gnc.mission import Sequencer, Volume, parse_mission
+from blimp_core.gnc.mission import Volume, parse_mission
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.gnc.teleop import LAYOUTS, Assisted, Sticks, TeleopConfig, manual_commands, shaped, sticks_of
 from blimp_core.hw.joystick import GamepadLost, GamepadReader, ScriptedGamepad, ScriptEvent, parse_script
 

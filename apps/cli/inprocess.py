@@ -36,7 +36,7 @@ from blimp_core.base import topics
 from blimp_core.models.disturbances import Disturbances, Signal, parse_disturbances
 from blimp_core.gnc.flight import world_planar_model
 from blimp_core.bus.harness import LocalGraph, Member
-from blimp_core.gnc.mission import Sequencer
+from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.models.params import PlanarModel, vehicle_params
 from blimp_core.gnc.planar import applied_inputs, point_q
 from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, FlightScenario, PushResult

@@ -28,7 +28,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from blimp_core.gnc.flight import AltitudeChannel, PlanarChannel, YawUnwrapper
-from blimp_core.gnc.mission import Mission, Reference, Sequencer, Volume, Waypoint
+from blimp_core.gnc.mission import Mission, Volume, Waypoint
+from blimp_core.gnc.sequencer import Reference, Sequencer
 from blimp_core.models.params import AltitudeModel, PlanarModel
 
 EXPERIMENTS = ("altitude-steps", "forward", "spin")

@@ -14,7 +14,7 @@ from blimp_core.gnc.estimator import PoseEstimator
 from blimp_core.gnc.flight import AltitudeChannel, FreshChain, PlanarChannel
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Pose, Range, Setpoint, State
 from blimp_core.gnc.guard import Guard
-from blimp_core.gnc.mission import Arrival, Reference, Sequencer
+from blimp_core.gnc.sequencer import Arrival, Reference, Sequencer
 from blimp_core.gnc.teleop import TeleopConfig
 
 NEVER = 1e9  # the age of a state when there has been no measurement

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, DisturbanceFilter, disturbance_altitude
 from blimp_core.gnc.differentiators import homd
-from blimp_core.gnc.mission import Reference, wrap_angle
+from blimp_core.gnc.sequencer import Reference, wrap_angle
 from blimp_core.models.params import AltitudeModel, PlanarModel
 from blimp_core.gnc.planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, applied_inputs, motor_split, \
     point_q, surge_command

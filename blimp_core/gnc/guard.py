@@ -34,7 +34,8 @@ from dataclasses import dataclass, field, replace
 
 from blimp_core.gnc.failsafe import strongest
 from blimp_core.gnc.fence import Fence
-from blimp_core.gnc.mission import MissionError, Reference, Sequencer
+from blimp_core.gnc.mission import MissionError
+from blimp_core.gnc.sequencer import Reference, Sequencer
 from blimp_core.gnc.teleop import Assisted, Sticks, TeleopConfig
 
 RETURN_CLEARANCE = 0.02  # m inside the walls the return aims for, and that ends it

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from blimp_core.gnc.mission import Reference
+from blimp_core.gnc.sequencer import Reference
 
 # joydev's numbering of the common pads' axes and buttons: xpad (Xbox 360 / One: axes LX LY LT RX RY RT,
 # buttons A B X Y LB RB Back Start Guide), hid-playstation (DualShock 4, DualSense: axes LX LY L2 RX RY R2,
