@@ -23,7 +23,9 @@ from hypothesis import strategies as st
 from apps.cli.identify_cmd import read_record, write_params
 from apps.cli.inprocess import experiment_rows, in_parallel, run_flight
 from blimp_core.analysis.experiments import plan
-from blimp_core.analysis.identify import LAG_EVIDENCE, altitude_response, identify_altitude, identify_planar, step_response
+from blimp_core.analysis.identify import LAG_EVIDENCE, identify_altitude
+from blimp_core.analysis.altitude_step import altitude_response, step_response
+from blimp_core.analysis.identify_planar import identify_planar
 from blimp_core.models.params import PROTOTYPE_ALTITUDE, V2_PHYSICAL, load_param_file
 from blimp_core.analysis.scenarios import NAMED
 from blimp_core.models.sixdof import equivalent_nominal
@@ -143,7 +145,7 @@ def test_the_planar_figure_shows_every_run_measured_against_its_model(tmp_path, 
     (path,) = plot("planar", v2_forward, r, tmp_path)
     assert path.name == "identify-planar.png" and path.stat().st_size > 50_000  # eight runs, two panels each
     # cross-validation: each run predicted with the others' parameter, about as well as by its own fit
-    from blimp_core.analysis.identify import held_out_planar
+    from blimp_core.analysis.identify_planar import held_out_planar
 
     held = held_out_planar(r)
     assert len(held) == len(r.curves) == 8 and all(e is not None for e in held)
@@ -301,7 +303,8 @@ def test_each_fit_says_how_well_it_determines_its_parameters():
     Steps simulated by (2.31) with 1 mm of noise: the true values lie in the 95 % intervals; a step short
     against the time constant determines a much worse than a long one, and `blimp identify` says so."""
     from apps.cli.identify_cmd import poorly_determined
-    from blimp_core.analysis.identify import AltitudeResult, fit_altitude_step, step_response
+    from blimp_core.analysis.identify import AltitudeResult
+    from blimp_core.analysis.altitude_step import fit_altitude_step, step_response
 
     rng = np.random.default_rng(1)
     a, b, tau = -0.05, 8e-4, 0.05

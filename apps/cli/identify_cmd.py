@@ -15,8 +15,9 @@ from apps.cli.common import CliError
 from blimp_core.bus import rundir
 from blimp_core.analysis.experiments import COLUMNS
 from blimp_core.analysis.figures import NoMatplotlib, pyplot
-from blimp_core.analysis.identify import (BEFORE, held_out_errors, held_out_planar, held_out_predictions, identify_altitude,
-                                 identify_planar, spread, step_model)
+from blimp_core.analysis.identify import BEFORE, held_out_errors, held_out_predictions, identify_altitude, spread
+from blimp_core.analysis.altitude_step import step_model
+from blimp_core.analysis.identify_planar import held_out_planar, identify_planar
 
 EXPERIMENT_OF = {"altitude": "altitude-steps", "planar": "forward", "yaw": "spin"}
 
