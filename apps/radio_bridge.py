@@ -26,7 +26,6 @@ only stop the motors).
 from __future__ import annotations
 
 
-import rerun as rr
 
 from blimp_core.base.keys import ConfigError
 from blimp_core.base.config import radio_key, stamps_on_clock
@@ -287,9 +286,8 @@ class RadioBridge:
             self.failsafe_out.put(FailsafeStatus(seq=self.failsafe_out.next_seq(), stamp=max(0.0, tr.t), mode=tr.after,
                                                  previous=tr.before, triggers=",".join(tr.triggers), why=tr.why))
             if node.recorder:
-                node.recorder.log(max(0.0, tr.t), "failsafe", rr.TextLog(
-                    f"{tr.before} -> {tr.after} [{','.join(tr.triggers)}]: {tr.why}",
-                    level="INFO" if tr.after == "armed" else "WARN"))
+                node.recorder.text(max(0.0, tr.t), "failsafe", f"{tr.before} -> {tr.after} [{','.join(tr.triggers)}]: "
+                                   f"{tr.why}", level="INFO" if tr.after == "armed" else "WARN")
         failsafe.transitions.clear()
         return state
 

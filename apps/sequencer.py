@@ -10,7 +10,6 @@ import json
 import math
 from pathlib import Path
 
-import rerun as rr
 
 from blimp_core.base.keys import ConfigError
 from blimp_core.base import topics
@@ -82,17 +81,17 @@ class SequencerNode:
             self.written = None  # written with this step's progress
             del self.failsafes[:-FAILSAFES_KEPT]
             if node.recorder:
-                node.recorder.log(t, "mission/failsafe", rr.TextLog(what, level="WARN"))
+                node.recorder.text(t, "mission/failsafe", what, level="WARN")
         stage.guard.events.clear()
         if stage.resumed:
             node.log.warning("restarted: carrying the mission on after %d waypoint(s)", len(sequencer.arrivals))
         if stage.started and node.recorder:
-            node.recorder.log(state.stamp, "mission/waypoints", rr.Points3D(
-                [w.position for w in sequencer.mission.waypoints], labels=[w.name for w in sequencer.mission.waypoints],
-                radii=[w.threshold for w in sequencer.mission.waypoints]))
+            waypoints = sequencer.mission.waypoints
+            node.recorder.points(state.stamp, "mission/waypoints", [w.position for w in waypoints],
+                                 labels=[w.name for w in waypoints], radii=[w.threshold for w in waypoints])
             if stage.guard.fence is not None:  # the walls the hull must stay within, drawn in the live view
-                node.recorder.log(state.stamp, "mission/fence", rr.LineStrips3D(
-                    fence_outline(stage.guard.fence, node.deployment["flight"]["volume_min"][2])))
+                node.recorder.lines(state.stamp, "mission/fence",
+                                    fence_outline(stage.guard.fence, node.deployment["flight"]["volume_min"][2]))
         # the index: a waypoint left is written
         progress = (len(sequencer.arrivals), sequencer.index, sequencer.completed)
         if progress != self.written:
@@ -105,10 +104,8 @@ class SequencerNode:
             # the near-point logic's mode and who flies, as they change
             if (sequencer.state, sp.mode, flying) != self.mode:
                 self.mode = (sequencer.state, sp.mode, flying)
-                node.recorder.log(state.stamp, "mode", rr.TextLog(f"mission {sequencer.state}, set point {sp.mode}, "
-                                                                  f"flown by {flying}"
-                                                                  f"{f' ({sequencer.message})' if sequencer.message else ''}"
-                                                                  ))
+                node.recorder.text(state.stamp, "mode", f"mission {sequencer.state}, set point {sp.mode}, flown by "
+                                   f"{flying}{f' ({sequencer.message})' if sequencer.message else ''}")
 
     def publish_status(self, stamp: float, q) -> None:
         sequencer, status = self.sequencer, self.status

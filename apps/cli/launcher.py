@@ -6,8 +6,8 @@ and the recording id in its environment. Its output is prefixed with its name on
 saved in <run>/logs/<name>.log. A process that dies is restarted after a doubling backoff, up to
 [launcher] max_restarts (the count resets after stable_after seconds of running); a required
 process that fails for good stops the deployment with a non-zero exit. When a `main` process
-exits 0, the deployment has done its job and stops. SIGINT/SIGTERM stop everything in reverse
-order (SIGTERM, then SIGKILL after stop_timeout). Children get PR_SET_PDEATHSIG, so even a
+exits 0, the deployment has done its job and stops. SIGINT/SIGTERM stop every node at once, then
+the router (SIGTERM, then SIGKILL after stop_timeout). Children get PR_SET_PDEATHSIG, so even a
 SIGKILLed launcher leaves no process behind.
 
 The launcher answers queries on blimp/launcher/<deployment>/<process> with a ProcessStatus each,
@@ -247,7 +247,7 @@ class Launcher:
     # ------------------------------------------------------------ run and stop
 
     def run(self) -> int:
-        """Start everything, supervise until stopped, stop in reverse order; returns the exit code.
+        """Start everything, supervise until stopped, stop (the nodes at once, then the router); returns the exit code.
         UnsafeFolder, before anything starts, when this user's runtime folder is not private: the
         operator's socket would be served where another user can reach it."""
         runtime_folder()
@@ -313,17 +313,16 @@ class Launcher:
             elif child.state == "backoff" and now >= child.next_start:
                 self._spawn(child)
 
-    def stop(self) -> None:
-        if self._registration is not None:
-            self._registration.withdraw()
-            self._registration = None
-        for child in reversed(self.children):
+    def _stop_together(self, children: list[Child]) -> None:
+        """SIGTERM each running child, then wait for all of them within stop_timeout (SIGKILL after)."""
+        stopping = [c for c in children if c.popen is not None and c.popen.poll() is None]
+        for child in stopping:
+            child.popen.send_signal(signal.SIGTERM)
+        deadline = self.clock.now() + self.cfg["stop_timeout"]
+        for child in stopping:
             popen = child.popen
-            if popen is None or popen.poll() is not None:
-                continue
-            popen.send_signal(signal.SIGTERM)
             try:
-                popen.wait(timeout=self.cfg["stop_timeout"])
+                popen.wait(timeout=max(0.0, deadline - self.clock.now()))
             except subprocess.TimeoutExpired:
                 self._say(f"{child.name} did not stop within {self.cfg['stop_timeout']} s: killing it")
                 popen.kill()
@@ -333,6 +332,16 @@ class Launcher:
                 child.state = "stopped"
             if child.reader is not None:
                 child.reader.join(timeout=1.0)
+
+    def stop(self) -> None:
+        if self._registration is not None:
+            self._registration.withdraw()
+            self._registration = None
+        # the nodes at once (each closes its own files and session; none waits for another), then the
+        # router they were connected through: one stop_timeout each, not one per process in turn
+        nodes = [c for c in reversed(self.children) if c.spec["app"] != "router"]
+        for group in (nodes, [c for c in reversed(self.children) if c.spec["app"] == "router"]):
+            self._stop_together(group)
         if self._operator is not None:
             self._operator.close()
             self._operator = None

@@ -10,7 +10,6 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import rerun as rr
 
 from apps.sim.vehicle import Vehicle, answered, apply_faults, battery_step, frames_rejected, has_answer, inside, \
     range_reading
@@ -95,7 +94,7 @@ class Simulator:
                                             f"{truth}/y": tr.position[1], f"{truth}/psi": tr.euler[2]})
                 node.recorder.body(t, f"{truth}/body", tr.position, quaternion_from_euler(*tr.euler))
                 if k % 100 == 0:  # the flown path so far, as one line (the 3D view shows it whole)
-                    node.recorder.log(t, f"{truth}/path", rr.LineStrips3D([v.path]))
+                    node.recorder.lines(t, f"{truth}/path", [v.path])
         if self.server is not None:
             natnet_frame(self.server, k, self.vehicles)
         for v in self.vehicles:

@@ -15,8 +15,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-
-import rerun as rr
+from typing import Any
 
 from blimp_core.bus import rundir
 
@@ -28,6 +27,18 @@ POSE_RATE = 10.0  # Hz of a body's 3D transform: smooth to the eye, a tenth of t
 TRUE_COLOR, ESTIMATE_COLOR = (80, 200, 120), (240, 160, 40)
 
 log = logging.getLogger("blimp.recording")
+rr: Any = None  # the rerun module, imported by the first Recorder (import_rerun says why)
+
+
+def import_rerun() -> None:
+    """Import Rerun when a process first records, not with this module: its import is ~0.4 s of CPU,
+    over half of a node's start, and a process that never records (the router; a run with [recording]
+    enabled = false) need not pay it. Only this module speaks Rerun: the nodes log through a Recorder."""
+    global rr
+    if rr is None:
+        import rerun
+
+        rr = rerun
 
 
 class Recorder:
@@ -35,6 +46,7 @@ class Recorder:
 
     def __init__(self, node: str, vehicle: str, run_dir: Path, recording_id: str, viewer_url: str = "",
                  scalar_rate: float = 0.0, live_rate: float = 0.0):
+        import_rerun()
         self.vehicle = vehicle
         # scalars at most scalar_rate Hz per call site (0: all): a 1 kHz loop need not record at 1 kHz,
         # and Rerun logging costs ~20 us a scalar, more than the control step itself
@@ -109,6 +121,18 @@ class Recorder:
         for stream in self._every_stream():
             stream.set_time(TIMELINE, duration=stamp)
             stream.log(self.entity(path), archetype)
+
+    def text(self, stamp: float, path: str, text: str, level: str = "INFO") -> None:
+        """A line of text (a failsafe's transition, the mission's mode) in the run's log view."""
+        self.log(stamp, path, rr.TextLog(text, level=level))
+
+    def points(self, stamp: float, path: str, positions, labels: list[str], radii: list[float]) -> None:
+        """Labelled points in the 3D view (the mission's waypoints, each with its threshold as radius)."""
+        self.log(stamp, path, rr.Points3D(positions, labels=labels, radii=radii))
+
+    def lines(self, stamp: float, path: str, strips) -> None:
+        """Line strips in the 3D view (the fence's walls, a flown path), each a list of 3D points."""
+        self.log(stamp, path, rr.LineStrips3D(strips))
 
     def static(self, path: str, archetype) -> None:
         """Log what does not change over the run (the hull's shape under a body's transform)."""

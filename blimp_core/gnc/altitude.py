@@ -19,7 +19,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from blimp_core.gnc.differentiators import homd
 from blimp_core.models.nominal import switching_signal
@@ -176,6 +175,8 @@ class SmithPredictor:
         self.steps = round(self.tau / period)
         if abs(self.steps * period - self.tau) > 1e-9:
             raise ValueError(f"tau_nom = {self.tau} s is not a whole number of control periods of {period} s")
+        from scipy.linalg import expm  # here, not with the module: 0.15 s of the start of every process
+
         self.modes = {}
         for sigma in (1, 2, 3, 4):
             A, B = mode_matrices(model, sigma)
@@ -200,6 +201,8 @@ class SmithPredictor:
 
 def _input_integrals(A: np.ndarray, B: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
     """int_0^h e^(A r) B dr and int_0^h e^(A r) B (h - r) dr, by one block matrix exponential (Van Loan)."""
+    from scipy.linalg import expm  # (as in SmithPredictor: only where a predictor is made)
+
     n = A.shape[0]
     big = np.zeros((n + 2, n + 2))
     big[:n, :n] = A
