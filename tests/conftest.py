@@ -57,9 +57,14 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str, poll: flo
 
 
 class Isolation:
-    """Overrides that give a test its own router port, namespace and run directory."""
+    """Overrides that give a test its own router port, namespace and run directory. Its runs record no
+    Rerun file unless `recorded`: a recording costs each process of a run Rerun's import and each step its
+    logging, and the run its merge (a short flight here: ~9 s of wall with it, ~6.5 s without); the sample
+    logs, truth.csv and summary.json, which the other tests read, are written either way. The tests of
+    what a recording holds, the live view, and the flights through the failsafe's transitions (whose
+    nodes log them into the recording) ask for it."""
 
-    def __init__(self, tmp_path: Path):
+    def __init__(self, tmp_path: Path, recorded: bool = False):
         self.port = free_port()
         self.namespace = f"test-{uuid.uuid4().hex[:12]}"
         self.tmp = tmp_path
@@ -67,7 +72,7 @@ class Isolation:
             f'zenoh.connect=["tcp/127.0.0.1:{self.port}"]',
             f'zenoh.namespace="{self.namespace}"',
             f'deployment.run_root="{tmp_path / "runs"}"',
-        ]
+        ] + ([] if recorded else ["recording.enabled=false"])
 
     def sets(self, *extra: str) -> list[str]:
         out = []
@@ -90,6 +95,12 @@ class Isolation:
 @pytest.fixture
 def iso(tmp_path) -> Isolation:
     return Isolation(tmp_path)
+
+
+@pytest.fixture
+def iso_recorded(tmp_path) -> Isolation:
+    """An Isolation whose runs record to Rerun as a user's do."""
+    return Isolation(tmp_path, recorded=True)
 
 
 def blimp(*args: str, timeout: float = 60, **kw) -> subprocess.CompletedProcess:

@@ -26,10 +26,11 @@ STARTS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.3, 1.0)
 
 
 def _config(tmp_path, port: int):
-    """deploy/sim.toml with its router on `port` (a user's stack on 7447 is not this test's)."""
+    """deploy/sim.toml with its router on `port` (a user's stack on 7447 is not this test's), recording
+    no Rerun file (tests/conftest.py's Isolation says why; the flights are held by their sample logs)."""
     config = tmp_path / "sim.toml"
     config.write_text((ROOT / "deploy" / "sim.toml").read_text().replace(
-        'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{port}"]'))
+        'connect = ["tcp/127.0.0.1:7447"]', f'connect = ["tcp/127.0.0.1:{port}"]') + "\n[recording]\nenabled = false\n")
     return config
 
 

@@ -27,7 +27,7 @@ def faulty_run(tmp_path_factory):
     mission = tmp / "hold100.toml"
     mission.write_text('[mission]\nname = "hold100"\nspeed = 0.08\n[[waypoint]]\nname = "P"\n'
                        f"position = [{P[0]}, {P[1]}, {P[2]}]\nthreshold = 0.10\nhold = 55.0\n")
-    iso = Isolation(tmp)
+    iso = Isolation(tmp, recorded=True)  # each fault's failsafe transitions logged into the recording too
     result = blimp("sim", "--mission", str(mission), "--out", str(tmp / "run"),
                    *iso.sets("sim.start=[0.0, 0.0, 2.5, 0.0]", f"sim.mocap_dropouts=[[{SHORT[0]}, {SHORT[1]}], "
                              f"[{LONG[0]}, {LONG[1]}]]", f"sim.radio_outages=[[{RADIO[0]}, {RADIO[1]}]]",

@@ -107,7 +107,8 @@ GARBAGE = [
 ]
 
 
-def test_demo_round_trip_restart_rejects_and_clean_stop(iso):
+def test_demo_round_trip_restart_rejects_and_clean_stop(iso_recorded):
+    iso = iso_recorded
     launcher = start_launcher(iso, "demo_source.duration=0", "launcher.backoff_initial=4.0")
     session = iso.session()
     probe = Probe(session)

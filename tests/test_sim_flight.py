@@ -39,7 +39,7 @@ def truth(path):
 def waypoints_run(tmp_path_factory):
     from conftest import Isolation
 
-    iso = Isolation(tmp_path_factory.mktemp("sim"))
+    iso = Isolation(tmp_path_factory.mktemp("sim"), recorded=True)
     result, out = fly(iso, "run1", report=True)
     return iso, result, out
 
@@ -379,11 +379,12 @@ def test_a_pipelined_flight_over_the_processes_is_the_one_in_one_process(iso):
     assert (run / "truth.csv").read_bytes().decode() == flight.truth_csv()
 
 
-def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso):
+def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso_recorded):
     """Blimp sim --web serves Rerun's web viewer with this project's layout and the
     live stream, and prints its URL; headless Chromium opens that URL while the flight runs, and the
     viewer's own API (save_recording, save_blueprint of its WebHandle) shows the flight's entities and
     the layout arriving. The latency of the live view is printed (bench/web_view.py measures it)."""
+    iso = iso_recorded
     import subprocess
     import sys
     import time
@@ -473,12 +474,13 @@ def _sim_until(iso, run: str, t: float, **popen):
             return sim, lines
 
 
-def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso):
+def test_an_interrupted_run_says_so_and_a_killed_one_is_made_whole(iso_recorded):
     """After Ctrl-C blimp sim said "mission NOT completed (launcher exit 0)" and
     exited 1; after a SIGKILL of blimp sim there was no recording.rrd and no summary.json, and nothing
     said the per-process files could be merged. Now Ctrl-C says "interrupted" with its exit code (130,
     as a shell has it) and the summary says so; a killed run is made whole by the next blimp report
     (or blimp recover): its summary written from what the processes left, the recordings merged."""
+    iso = iso_recorded
     import signal
 
     from conftest import wait_for

@@ -48,7 +48,7 @@ PERIOD = 0.01  # the simulator's step
 @pytest.fixture(scope="module")
 def supervised_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("supervision")
-    iso = Isolation(tmp)
+    iso = Isolation(tmp, recorded=True)  # the failsafe's transitions in the recording, as a user's run has them
     run = tmp / "run"
     # the blimp's XBee in transparent mode: the payloads in their own envelope on the board's UART. A room
     # 0.5 m higher than deploy/sim.toml's: the simulated V2 is lighter than air, and with its motors zero for

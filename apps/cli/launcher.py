@@ -257,7 +257,7 @@ class Launcher:
         (self.run_dir / rundir.LAUNCH).write_text(json.dumps({
             "command": self.command, "deployment": self.deployment.name, "config": str(self.deployment.path),
             "overrides": list(self.deployment.overrides), "run_id": self.run_id, "namespace": self.deployment["zenoh"]["namespace"],
-            "processes": list(self.deployment.processes)}, indent=2))
+            "processes": list(self.deployment.processes), "vehicles": list(self.deployment.vehicles)}, indent=2))
         self._say(f"run directory {self.run_dir}")
         try:
             for child in self.children:
@@ -354,7 +354,7 @@ class Launcher:
                 child.log_file.close()
                 child.log_file = None
         if self.deployment["recording"]["enabled"] and self.deployment["recording"]["merge"]:
-            merged = recording.merge(self.run_dir)
+            merged = recording.merge(self.run_dir, self.deployment.vehicles)
             if merged is not None:
                 self._say(f"recording {merged} (open it with: rerun {merged})")
         self._say(f"stopped; logs in {self.run_dir / 'logs'}")

@@ -21,7 +21,6 @@ def cmd_launch(args) -> int:
     from apps.cli.launcher import Launcher, new_run_dir
     from apps.cli.runs import isolate, new_run_id, runtime_folder
     from apps.cli.simrun import certificates_hold, files_hold, network, start_web
-    from blimp_core.bus.recording import write_blueprint
 
     deployment = load_deployment(args)
     runtime_folder()  # private, or the launch stops here (UnsafeFolder, exit 2) before anything starts
@@ -36,7 +35,6 @@ def cmd_launch(args) -> int:
         if busy:  # a deployment's router is where its file says: stop before any process starts
             raise CliError(ports.taken_message(deployment, busy))
         run_dir = new_run_dir(deployment, args.out)
-        write_blueprint(run_dir, deployment.vehicles)  # the recording's layout (merged in at stop)
         if args.web is not None:
             deployment, view = start_web(args.config, sets, deployment, run_dir, args.web)
             if view is None:

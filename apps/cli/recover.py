@@ -72,7 +72,7 @@ def recover(run_dir: Path) -> list[str]:
     parts = sorted((run_dir / "rrd").glob("*.rrd"))
     if parts and not (run_dir / "recording.rrd").exists():
         cut = cut_recordings(run_dir)
-        merged = merge(run_dir)
+        merged = merge(run_dir, launch.get("vehicles") if isinstance(launch, dict) else None)
         line = (f"merged the {len(parts)} per-process recordings into {merged}" if merged else
                 f"the {len(parts)} per-process recordings in {run_dir / 'rrd'} could not be merged (see the log above)")
         if cut:

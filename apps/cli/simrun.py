@@ -292,9 +292,9 @@ def run_sim(config_path: str, mission: str | None, overrides: list[str], out: st
     run_id = new_run_id(deployment)
     deployment = own_network(config_path, sets, overrides, deployment, run_id)
     run_dir = new_run_dir(deployment, out)
-    blueprint = write_blueprint(run_dir, deployment.vehicles)
     viewer_process = view = None
     if viewer:
+        blueprint = write_blueprint(run_dir, deployment.vehicles)  # the viewer's layout from the start
         deployment, viewer_process = start_viewer(config_path, sets, run_dir, blueprint)
     if web is not None:
         deployment, view = start_web(config_path, sets, deployment, run_dir, web)

@@ -220,11 +220,15 @@ def write_blueprint(run_dir: Path, vehicles: list[str]) -> Path:
     return path
 
 
-def merge(run_dir: Path) -> Path | None:
+def merge(run_dir: Path, vehicles: list[str] | None = None) -> Path | None:
     """Merge the per-process files (and the blueprint) into <run>/recording.rrd, its chunks compacted
     (`rerun rrd optimize`: each process logs small chunks as it goes, ~50 rows; merged as they were the
-    viewer warned of an unoptimized recording and loaded it slowly); None if nothing to merge."""
+    viewer warned of an unoptimized recording and loaded it slowly); None if nothing to merge. The
+    blueprint of `vehicles` is written first when the run has none yet (a run without a live view writes
+    it here, at its end: its 0.5 s of Rerun's import is then not spent before the processes start)."""
     parts = sorted((Path(run_dir) / "rrd").glob("*.rrd"))
+    if vehicles and parts and not (Path(run_dir) / "blueprint.rbl").exists():
+        write_blueprint(run_dir, vehicles)
     if (Path(run_dir) / "blueprint.rbl").exists():
         parts.append(Path(run_dir) / "blueprint.rbl")
     if not any(p.suffix == ".rrd" for p in parts):
