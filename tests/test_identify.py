@@ -454,7 +454,8 @@ def test_the_different_blimp_identified_and_flown_over_the_processes(tmp_path):
     `blimp sim` of the waypoints and two of the hold mission (80 s: a hold never completes, so each ends
     by the duration, saying so); the figures from their sample logs (state against set point, as `blimp
     report`). ~8 min: outside the suite, run it with `scripts/test -m long`."""
-    from apps.cli.report_cmd import load_logs, tracked
+    from apps.cli.report_cmd import load_logs
+    from apps.cli.report_figures import tracked
     from blimp_core.analysis.report import rms
     from conftest import ROOT, Isolation
 

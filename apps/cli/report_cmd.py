@@ -26,16 +26,11 @@ from blimp_core.base.messages import attack_counts
 from blimp_core.gnc.planar import Q_DISTANCE
 from blimp_core.bus.rundir import SAMPLES_DIR, SampleLogError, cut_short, read_topic, sample_log_path
 from apps.cli.runfiles import ReportError, read_json
+from apps.cli.report_figures import from_above, save_figure, write_figure, draw_vehicle, pyplot, tracked
+
 
 LOGS = (topics.STATE, topics.SETPOINT, topics.CMD_ALTITUDE, topics.CMD_PLANAR, topics.MOTORS, topics.FAILSAFE,
         topics.BATTERY)
-
-
-def pyplot():
-    try:
-        return figures.pyplot("blimp report")
-    except figures.NoMatplotlib as err:
-        raise ReportError(str(err)) from None
 
 
 def load_logs(run: Path, vehicle: str) -> dict[str, list]:
@@ -73,175 +68,6 @@ def read_truth(run: Path, vehicle: str, single: bool) -> dict[str, np.ndarray] |
     truth["s"] = truth["x"] + Q_DISTANCE * np.cos(truth["psi"])
     truth["r"] = truth["y"] + Q_DISTANCE * np.sin(truth["psi"])
     return truth
-
-
-def _marks(axes, transitions: list[dict]) -> None:
-    """The failsafe's transitions as vertical lines on every panel (red: to zero or latched)."""
-    for tr in transitions:
-        for ax in axes:
-            ax.axvline(tr["time"], color="red" if tr["to"] in ("zero", "latched") else "orange", lw=0.8, alpha=0.6)
-
-
-def _phases(axes, spans: list[tuple[float, float, str]]) -> None:
-    """The near-point phases (set-point modes turn, return, yaw) shaded on every panel, labelled once."""
-    labelled = set()
-    for start, end, mode in spans:
-        if mode in report.NEAR_POINT_MODES:
-            color, label = report.NEAR_POINT_MODES[mode]
-            for ax in axes:
-                ax.axvspan(start, end, color=color, alpha=0.12, lw=0,
-                           label=label if ax is axes[0] and mode not in labelled else None)
-            labelled.add(mode)
-
-
-def _write(plt, fig, path: Path, title: str) -> None:
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
-def _save(plt, fig, axes, path: Path, title: str) -> None:
-    """A figure of panels over time: legends, grids, the time axis, written."""
-    for ax in axes:
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t (s)")
-    _write(plt, fig, path, title)
-
-
-def _from_above(plt, top, waypoints: list[dict]) -> None:
-    """The waypoints and their arrival thresholds on a view of the plane from above, its axes set."""
-    for w in waypoints:
-        x, y, _ = w["position"]
-        top.plot([x], [y], "r.", ms=8)
-        top.annotate(w["name"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        if w.get("threshold"):
-            top.add_patch(plt.Circle((x, y), w["threshold"], fill=False, color="red", lw=0.6))
-    top.set_xlabel("s (m)")
-    top.set_ylabel("r (m)")
-    top.set_aspect("equal", adjustable="datalim")
-    top.grid(alpha=0.3)
-    top.legend(loc="best", fontsize=8)
-
-
-def tracked(logs: dict, t0: float):
-    """The measured states, the set points (None when not recorded) and the errors between them."""
-    st = report.columns([s for s in logs[topics.STATE] if not s.stale], ("pose_seq", "z", "s", "r"))
-    st["t"] = st["t"] - t0
-    sp = report.setpoint_columns(logs[topics.SETPOINT]) if logs.get(topics.SETPOINT) else None
-    if sp is None:
-        return st, None, None
-    sp["t"] = sp["t"] - t0
-    return st, sp, report.tracking_errors(st, sp)
-
-
-def draw_vehicle(plt, out: Path, v: str, logs: dict, series, truth, waypoints: list[dict],
-                 transitions: list[dict], t0: float) -> list[report.Figure]:
-    """The figures of one vehicle, drawn into out/<v>-*.png."""
-    st, sp, err = series
-    spans = []
-    if sp is not None:
-        ref = {k: np.where(sp["flying"], sp[k], np.nan) for k in ("s", "r", "z")}
-        spans = report.mode_spans(sp["t"], sp["mode"])
-    figures = []
-
-    def save(fig, axes, what: str, title: str, caption: str) -> None:
-        """The near-point phases shaded and the failsafe's transitions marked, out/<v>-<what>.png written
-        and listed for the page."""
-        _phases(axes, spans)
-        _marks(axes, transitions)
-        path = out / f"{v}-{what}.png"
-        _save(plt, fig, axes, path, f"{v}: {title}")
-        figures.append(report.Figure(path.name, f"{v}: {caption}"))
-
-    panels = 1 if sp is None else 2
-    fig, axes = plt.subplots(panels, 1, figsize=(9, 3 * panels + 0.5), sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    axes[0].plot(st["t"], st["z"], label="z (measured)")
-    if truth is not None:
-        axes[0].plot(truth["t"] - t0, truth["z"], lw=0.8, alpha=0.7, label="z (true)")
-    axes[0].set_ylabel("altitude (m)")
-    if sp is not None:
-        axes[0].plot(sp["t"], ref["z"], "--", label="z_ref")
-        axes[1].plot(err["t"], 100 * err["z"], label="z - z_ref")
-        axes[1].set_ylabel("error (cm)")
-    save(fig, axes, "altitude", "altitude z and its reference",
-         "altitude z (measured, and true where simulated) against z_ref; the tracking error (as Figures 5.12 "
-         "and 5.14)")
-
-    panels = 2 if sp is None else 3
-    fig, axes = plt.subplots(panels, 1, figsize=(9, 2.7 * panels), sharex=True)
-    for ax, name in zip(axes, ("s", "r")):
-        ax.plot(st["t"], st[name], label=f"{name} (measured)")
-        if truth is not None:
-            ax.plot(truth["t"] - t0, truth[name], lw=0.8, alpha=0.7, label=f"{name} (true)")
-        if sp is not None:
-            ax.plot(sp["t"], ref[name], "--", label=f"{name}_ref")
-        ax.set_ylabel(f"Q {name} (m)")
-    if sp is not None:
-        axes[2].plot(err["t"], 100 * err["q"], label="|Q - Q_ref| (plane)")
-        axes[2].set_ylabel("error (cm)")
-    save(fig, axes, "planar", "the point Q and its reference",
-         "Q = (s, r) against its reference, and the planar distance between them (as Figure 5.16); shaded, "
-         "the near-point phases: turn (green), return after a push (orange), yaw hold (blue)")
-
-    alt, pl = logs.get(topics.CMD_ALTITUDE), logs.get(topics.CMD_PLANAR)
-    if alt or pl:
-        a = report.columns(alt or [], ("u_z", "d_z_hat", "d_z_pred"))
-        p = report.columns(pl or [], ("u", "v_spin", "d_s_hat", "d_r_hat", "d_psi_hat"))
-        a["t"], p["t"] = a["t"] - t0, p["t"] - t0
-        fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-        axes[0].plot(a["t"], a["d_z_hat"], label="d_z_hat")
-        axes[0].plot(a["t"], a["d_z_pred"], alpha=0.7, label="d_z_hat(t + tau)")
-        axes[0].set_ylabel("altitude")
-        axes[1].plot(p["t"], p["d_s_hat"], label="d_s_hat")
-        axes[1].plot(p["t"], p["d_r_hat"], label="d_r_hat")
-        axes[1].set_ylabel("planar (m/s^2)")
-        axes[2].plot(p["t"], p["d_psi_hat"], label="d_psi_hat")
-        axes[2].set_ylabel("yaw (rad/s^2)")
-        save(fig, axes, "disturbances", "disturbance estimates",
-             "the controllers' disturbance estimates (as Figures 5.15 and 5.17)")
-
-        motors = logs.get(topics.MOTORS)
-        fig, axes = plt.subplots(3 if motors else 2, 1, figsize=(9, 8 if motors else 6), sharex=True)
-        axes[0].plot(a["t"], a["u_z"], label="u_z")
-        axes[0].set_ylabel("altitude command")
-        axes[1].plot(p["t"], p["u"], label="u")
-        axes[1].plot(p["t"], p["v_spin"], label="v (spin)")
-        axes[1].set_ylabel("planar commands")
-        if motors:
-            t = np.array([m.stamp for m in motors]) - t0
-            m = np.array([m.commands for m in motors], dtype=float)
-            for i in range(4):
-                axes[2].plot(t, m[:, i], lw=0.8, label=f"M{i + 1}")
-            axes[2].set_ylabel("motors sent")
-        save(fig, axes, "commands", "commands",
-             "the controllers' commands and the four motor commands the radio bridge sent (as Figure 5.13; red "
-             "lines: the failsafe zeroed the motors)")
-
-    fig = plt.figure(figsize=(11, 5))
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-    top = fig.add_subplot(1, 2, 2)
-    ax3.plot(st["s"], st["r"], st["z"], lw=1.0, label="Q (measured)")
-    top.plot(st["s"], st["r"], lw=1.0, label="Q (measured)")
-    if len(st["t"]):
-        ax3.scatter([st["s"][0]], [st["r"][0]], [st["z"][0]], marker="^", color="k", label="start")
-        top.plot([st["s"][0]], [st["r"][0]], "k^", label="start")
-    for w in waypoints:
-        x, y, z = w["position"]
-        ax3.scatter([x], [y], [z], color="red", s=25)
-        ax3.text(x, y, z, " " + w["name"], fontsize=8)
-    ax3.set_xlabel("s (m)")
-    ax3.set_ylabel("r (m)")
-    ax3.set_zlabel("z (m)")
-    _from_above(plt, top, waypoints)
-    path = out / f"{v}-path.png"
-    _write(plt, fig, path, f"{v}: path of Q with the waypoints ({len(waypoints)})")
-    figures.append(report.Figure(path.name, f"{v}: the path of Q in 3D and seen from above, with the mission's "
-                                 "waypoints and their arrival thresholds (as Figure 5.18)"))
-    return figures
 
 
 def bad_progress(path: Path, err: Exception) -> ReportError:
@@ -426,7 +252,7 @@ def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Secti
     axes[0].set_ylabel("z - z_ref (cm)")
     axes[1].set_ylabel("|Q - Q_ref| (cm)")
     errors = out / f"{v}-errors.png"
-    _save(plt, fig, axes, errors, f"{v}: tracking errors, run by run")
+    save_figure(plt, fig, axes, errors, f"{v}: tracking errors, run by run")
     fig, top = plt.subplots(figsize=(7, 6))
     for label, st, _ in flights:
         top.plot(st["s"], st["r"], lw=0.9, label=label)
@@ -435,9 +261,9 @@ def comparison_section(plt, runs: list[Path], out: Path, v: str) -> report.Secti
         waypoints = report.mission_waypoints(read_json(progress_path))
     except (KeyError, TypeError, ValueError) as err:
         raise bad_progress(progress_path, err) from None
-    _from_above(plt, top, waypoints)
+    from_above(plt, top, waypoints)
     paths = out / f"{v}-paths.png"
-    _write(plt, fig, paths, f"{v}: path of Q seen from above, run by run (waypoints of run 1)")
+    write_figure(plt, fig, paths, f"{v}: path of Q seen from above, run by run (waypoints of run 1)")
     figures = [report.Figure(errors.name, f"{v}: z - z_ref and the planar distance |Q - Q_ref| of each run"),
                report.Figure(paths.name, f"{v}: the path of Q of each run, from above")]
     return report.Section(f"Vehicle {v}", [], [table], figures, notes)
@@ -468,8 +294,6 @@ def compare_report(run_dirs: list[str], out_dir: str | None) -> Path:
     page.write_text(report.page(f"blimp report: {len(runs)} runs compared", facts, sections))
     return page
 
-
-# ---------------------------------------------------------------- the thesis figures (chapters 3 and 4)
 
 COMPARISON = "differentiators"  # 3.3.4, Figures 3.1-3.2: not a closed loop, drawn once
 THESIS_FIGURES = {  # scenario: (thesis section, the figures it reproduces)
