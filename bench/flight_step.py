@@ -14,7 +14,7 @@ from apps.cli.inprocess import run_flight
 from blimp_core.gnc.flight import FlightController, PlanarChannel
 from blimp_core.gnc.sequencer import Reference
 from blimp_core.models.params import V2_ALTITUDE, V2_PLANAR
-from blimp_core.analysis.scenarios import NAMED
+from blimp_core.analysis.scenario_files import NAMED
 from blimp_core.base.timing import elapsed
 
 

@@ -14,7 +14,7 @@ from common import WHAT_WOULD_FIX_IT, percentiles, sim, stage_delays, traces
 from results_io import save
 
 from apps.cli.inprocess import run_flight
-from blimp_core.analysis.scenarios import NAMED
+from blimp_core.analysis.scenario_files import NAMED
 from blimp_core.base.timing import elapsed
 
 # one step: the simulator's clock and pose, then the chain, then the frame back to the simulator

@@ -15,8 +15,9 @@ from blimp_core.gnc.altitude import (AltitudeController, CommandQuantizer, Smith
                                  mode_matrices, saturate)
 from blimp_core.gnc.differentiators import (HomogeneousDifferentiator, high_gain, homd, homogeneous_exponents, hosm,
                                             signed_power)
-from blimp_core.analysis.scenarios import (NAMED, differentiator_comparison, differentiator_errors, read_csv, run_altitude,
-                                  write_csv)
+from blimp_core.analysis.scenarios import differentiator_comparison, differentiator_errors, read_csv, run_altitude, \
+    write_csv
+from blimp_core.analysis.scenario_files import NAMED
 from conftest import blimp, blimp_here
 
 
@@ -360,7 +361,7 @@ def test_the_noisy_altitude_scenario_file():
     """scenarios/altitude-noise.toml: 3.5.3's disturbance, 1 cm of noise, f "auto" (0.10): 4.2 cm rms
     against 23.8 without compensation and 20.4 with the thesis's f = 1."""
     from blimp_core.gnc.altitude import AltitudeGains
-    from blimp_core.analysis.scenarios import load_scenario_file
+    from blimp_core.analysis.scenario_files import load_scenario_file
 
     spec = load_scenario_file("scenarios/altitude-noise.toml")
     assert spec.noise_std == 0.01

@@ -195,7 +195,7 @@ def test_an_authenticated_flight_under_attack_is_the_flight_without_one(tmp_path
     import threading
     from dataclasses import replace
 
-    from blimp_core.analysis.scenarios import NAMED
+    from blimp_core.analysis.scenario_files import NAMED
     from conftest import ROOT, Isolation
 
     (tmp_path / "blimp.key").write_text(os.urandom(16).hex() + "\n")

@@ -27,7 +27,7 @@ from blimp_core.analysis.identify import LAG_EVIDENCE, identify_altitude
 from blimp_core.analysis.altitude_step import altitude_response, step_response
 from blimp_core.analysis.identify_planar import identify_planar
 from blimp_core.models.params import PROTOTYPE_ALTITUDE, V2_PHYSICAL, load_param_file
-from blimp_core.analysis.scenarios import NAMED
+from blimp_core.analysis.scenario_files import NAMED
 from blimp_core.models.sixdof import equivalent_nominal
 from conftest import ROOT, blimp
 

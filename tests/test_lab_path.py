@@ -12,7 +12,7 @@ import math
 import pytest
 
 from blimp_core.gnc.mission import Volume, load_mission
-from blimp_core.analysis.scenarios import MISSIONS
+from blimp_core.analysis.scenario_files import MISSIONS
 from conftest import blimp, free_port
 
 pytestmark = pytest.mark.timeout(600)

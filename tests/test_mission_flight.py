@@ -15,7 +15,8 @@ from apps.cli.inprocess import run_flight
 from blimp_core.gnc.flight import FreshChain, YawUnwrapper, mix_motors, yaw_from_quaternion
 from blimp_core.gnc.mission import MissionError, Volume, load_mission, parse_mission
 from blimp_core.gnc.sequencer import Sequencer
-from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, NAMED, load_scenario_file, read_csv, write_csv
+from blimp_core.analysis.scenarios import read_csv, write_csv
+from blimp_core.analysis.scenario_files import FLIGHT_COLUMNS, MISSIONS, NAMED, load_scenario_file
 from blimp_core.models.sixdof import quaternion_from_euler
 from conftest import ROOT, blimp
 

@@ -11,7 +11,8 @@ import pytest
 from blimp_core.models import params
 from blimp_core.gnc.planar import (CubicTrajectory, PlanarController, PlanarGains, applied_inputs, delta, delta_c,
                                inputs_from_virtual, motor_split, point_q, theta_matrix, virtual_input)
-from blimp_core.analysis.scenarios import NAMED, PLANAR_COLUMNS, read_csv, run_planar, write_csv
+from blimp_core.analysis.scenarios import PLANAR_COLUMNS, read_csv, run_planar, write_csv
+from blimp_core.analysis.scenario_files import NAMED
 from conftest import blimp
 
 V2 = params.V2_PLANAR

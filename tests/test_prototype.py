@@ -18,7 +18,7 @@ from blimp_core.base import config
 
 from blimp_core.hw import radio, radio_auth, siphash
 
-from blimp_core.analysis import scenarios
+from blimp_core.analysis import scenario_files, scenarios
 from blimp_core.gnc.altitude import AltitudeGains
 from blimp_core.gnc.flight import disturbance_scaled
 from blimp_core.hw.board import Board
@@ -225,12 +225,12 @@ def test_an_ultrasonic_deployment_runs_at_the_sensors_rate_or_says_which_key():
 def test_the_paths_twin_settles_within_the_tolerance(name):
     """The lab path in one process: the EZ1's whole inches and the board's duty counts, the chain as the
     prototype's deployments set it (the multi-process path flies exactly this: test_prototype_flight)."""
-    spec = replace(scenarios.NAMED[name], sensor="ultrasonic", gains=disturbance_scaled(AltitudeGains(), SCALE))
+    spec = replace(scenario_files.NAMED[name], sensor="ultrasonic", gains=disturbance_scaled(AltitudeGains(), SCALE))
     assert scenarios.settled_error(spec, scenarios.run_altitude(spec)) <= SETTLED
 
 
 def test_the_thesis_disturbance_differentiator_does_not_hold_on_whole_inches():
     """The same chain with the thesis's d_z differentiator (scale 1) turns the inch into a d_z estimate
     chattering by +-120 and oscillates by metres: why the prototype's deployments slow it."""
-    spec = replace(scenarios.NAMED["altitude-1"], sensor="ultrasonic", gains=AltitudeGains())
+    spec = replace(scenario_files.NAMED["altitude-1"], sensor="ultrasonic", gains=AltitudeGains())
     assert scenarios.settled_error(spec, scenarios.run_altitude(spec)) > 0.5

@@ -20,7 +20,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from blimp_core.analysis import scenarios
+from blimp_core.analysis import scenario_files, scenarios
 from blimp_core.gnc.altitude import AltitudeGains
 from blimp_core.gnc.flight import disturbance_scaled
 from blimp_core.base.messages import FailsafeStatus, Range, State
@@ -90,7 +90,7 @@ def test_altitude_1_to_3_through_the_ultrasonic_path_fly_the_twin_exactly(tmp_pa
     for name, (sim, _, run) in runs.items():
         assert sim.returncode == 0, f"{name}:\n{outputs[name][-3000:]}"
         flown = truth(run)
-        spec = replace(scenarios.NAMED[name], sensor="ultrasonic", gains=disturbance_scaled(AltitudeGains(), SCALE))
+        spec = replace(scenario_files.NAMED[name], sensor="ultrasonic", gains=disturbance_scaled(AltitudeGains(), SCALE))
         twin = scenarios.run_altitude(spec)
         assert len(flown["z"]) > len(twin)  # the mission held past the scenario's 200 s
         assert flown["z"][:len(twin)] == [r["z"] for r in twin], name  # the same floats, step by step

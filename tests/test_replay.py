@@ -14,7 +14,7 @@ import pytest
 from apps.cli.inprocess import run_flight
 from blimp_core.base.messages import Pose
 from blimp_core.bus.rundir import read_sample_log, sample_log_path
-from blimp_core.analysis.scenarios import NAMED
+from blimp_core.analysis.scenario_files import NAMED
 from conftest import Isolation, blimp
 
 pytestmark = pytest.mark.timeout(300)

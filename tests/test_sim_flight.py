@@ -16,7 +16,7 @@ import pytest
 from apps.cli.inprocess import run_flight
 from blimp_core.bus import recording
 from blimp_core.gnc.mission import Volume, load_mission
-from blimp_core.analysis.scenarios import MISSIONS, NAMED
+from blimp_core.analysis.scenario_files import MISSIONS, NAMED
 from conftest import blimp
 from golden import GOLDEN, assert_same_flight
 

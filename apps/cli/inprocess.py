@@ -31,7 +31,7 @@ from apps.sim.simulator import Simulator
 from apps.sim.vehicle import serve_handshakes
 from blimp_core.base import config as configmod
 from blimp_core.base.sections import COMPOSABLE
-from blimp_core.analysis import scenarios
+from blimp_core.analysis import scenario_files
 from blimp_core.base import topics
 from blimp_core.models.disturbances import Disturbances, Signal, parse_disturbances
 from blimp_core.gnc.flight import world_planar_model
@@ -39,7 +39,7 @@ from blimp_core.bus.harness import LocalGraph, Member
 from blimp_core.gnc.sequencer import Sequencer
 from blimp_core.models.params import PlanarModel, vehicle_params
 from blimp_core.gnc.planar import applied_inputs, point_q
-from blimp_core.analysis.scenarios import FLIGHT_COLUMNS, MISSIONS, FlightScenario, PushResult
+from blimp_core.analysis.scenario_files import FLIGHT_COLUMNS, MISSIONS, FlightScenario, PushResult
 
 SIM_CONFIG = Path(__file__).resolve().parents[2] / "deploy" / "sim.toml"
 NOT_IN_PROCESS = ("router", "plant_sim")  # the simulator is the graph's own member; nothing to route
@@ -249,7 +249,7 @@ def run_scenario(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
     blimp_core/analysis/scenarios.py runs them; its rows and CSV columns."""
     if isinstance(spec, FlightScenario):
         return run_flight(spec)[0], FLIGHT_COLUMNS
-    return scenarios.run(spec)
+    return scenario_files.run(spec)
 
 
 def push_flight(spec: FlightScenario, degrees: float) -> PushResult:

@@ -19,7 +19,7 @@ import numpy as np
 
 from apps.cli.common import CliError
 from blimp_core.bus import rundir
-from blimp_core.analysis import report, scenarios
+from blimp_core.analysis import report, scenario_files, scenarios
 from blimp_core.analysis import figures
 from blimp_core.base import topics
 from blimp_core.base.messages import attack_counts
@@ -338,11 +338,11 @@ def scenario_report(names: list[str], out_dir: str | None) -> Path:
         tables.append(table)
         figures.append(figure)
     for name in (n for n in names if n in THESIS_FIGURES):
-        spec = scenarios.NAMED[name]
+        spec = scenario_files.NAMED[name]
         section, thesis = THESIS_FIGURES[name]
         results = []
         for comp in (True, False):
-            rows, _ = scenarios.run(replace(spec, compensation=comp))
+            rows, _ = scenario_files.run(replace(spec, compensation=comp))
             path = out / f"{name}{'' if comp else '-without'}.png"
             plot = scenarios.plot_altitude if isinstance(spec, scenarios.AltitudeScenario) else scenarios.plot_planar
             plot(rows, path, f"{name} ({'with' if comp else 'without'} disturbance compensation)")

@@ -19,22 +19,22 @@ def cmd_scenario(args) -> int:
     from dataclasses import replace
 
     from apps.cli import inprocess
-    from blimp_core.analysis import scenarios
+    from blimp_core.analysis import scenario_files, scenarios
 
     try:
         if args.file:
-            spec = scenarios.load_scenario_file(args.file)
-        elif args.name in scenarios.NAMED:
-            spec = scenarios.NAMED[args.name]
+            spec = scenario_files.load_scenario_file(args.file)
+        elif args.name in scenario_files.NAMED:
+            spec = scenario_files.NAMED[args.name]
         else:  # no name ran altitude-1 without saying so
-            known = ", ".join(scenarios.NAMED)
+            known = ", ".join(scenario_files.NAMED)
             what = f"unknown scenario {args.name!r}" if args.name else "which scenario?"
             raise CliError(f"{what} (known: {known}; or --file SCENARIO.toml)")
         if args.no_compensation:
             if not hasattr(spec, "compensation"):
                 raise CliError(f"--no-compensation does not apply to {spec.name}")
             spec = replace(spec, compensation=False)
-        if isinstance(spec, scenarios.FlightScenario) and spec.push_directions:
+        if isinstance(spec, scenario_files.FlightScenario) and spec.push_directions:
             return print_push_sweep(spec, inprocess.push_sweep(spec))
         rows, columns = inprocess.run_scenario(spec)
         if args.csv:
@@ -45,7 +45,7 @@ def cmd_scenario(args) -> int:
             plot(rows, args.plot, f"{spec.name} ({'with' if comp else 'without'} disturbance compensation)")
     except (scenarios.ScenarioError, ValueError) as err:
         raise CliError(str(err)) from None
-    if isinstance(spec, scenarios.FlightScenario):
+    if isinstance(spec, scenario_files.FlightScenario):
         reached = sorted({int(r["waypoint"]) for r in rows if r["waypoint"] >= 0})
         print(f"{spec.name}: {rows[-1]['t']:.1f} s simulated; waypoints visited {[i + 1 for i in reached]}")
     elif isinstance(spec, scenarios.PlanarScenario):

@@ -1,53 +1,22 @@
-"""In-process closed loops reproducing the thesis's simulations, as data.
-
-A scenario file (`blimp scenario --file F.toml`) gives everything; the named scenarios are the same
-data, written here:
-
-    [scenario]
-    kind = "altitude"           # the chain under test: altitude | planar | flight
-    vehicle = "prototype"        # the nominal model the controller uses: prototype | v2
-    plant = "prototype-real"     # the "real system": prototype | prototype-real | v2
-    delay = {mean = 0.6, amplitude = 0.2, omega = 1.0}    # tau_r(t); default: the vehicle's tau_nom
-    rate = 10.0                  # Hz
-    duration = 200.0             # s
-    z0 = 0.0                     # m, start (on the floor)
-    z_ref = 2.0                  # m
-    controller = "thesis"        # thesis | integral
-    compensation = true
-    noise_std = 0.0              # m, white measurement noise
-    sensor = "ideal"             # ideal | ultrasonic: the EZ1's whole inches (6 at least) and the board's PWM
-    disturbance_scale = 1.0      # the d_z differentiator's speed, as [controllers] altitude_disturbance_scale;
-                                 # "auto": chosen from noise_std (and the sensor's) and the rate
-    seed = 0
-    [disturbance]
-    d_z = [{type = "constant", value = 5.0}]
-
-kind = "planar" takes vehicle, plant (v2 | v2-real), rate, duration, start = [s, r, psi],
-target = [s, r], trajectory_end (s: a cubic (4.19) to the target), compensation; disturbances
-d_x, d_y, d_psi. kind = "flight" (the composed controller on the 6-DOF plant) takes mission (a file
-of deploy/missions/ or a path), start = [x, y, z, yaw], duration, rate, mocap_noise, seed;
-disturbances force_x/y/z, torque_z, buoyancy; push_directions = N (with push, push_time, push_duration)
-makes it a push sweep, one flight per direction (scenarios/push-sweep.toml).
-"""
+"""In-process closed loops reproducing the thesis's simulations (chapters 3 and 4), as data: the altitude
+and planar scenarios, their runs, CSV files and figures. A scenario file, the named scenarios and the
+flights of 5.5 are blimp_core/analysis/scenario_files.py."""
 
 from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, IntegralController
 from blimp_core.analysis.figures import NoMatplotlib, pyplot
-from blimp_core.base.config import read_toml
 from blimp_core.models.disturbances import Disturbances, parse_disturbances
-from blimp_core.gnc.failsafe import FailsafeConfig
-from blimp_core.gnc.flight import disturbance_scaled
 from blimp_core.models.nominal import AltitudePlant
 from blimp_core.models.params import ALTITUDE_SETS, PROTOTYPE_REAL_DELAY, DelaySpec
+
 
 ALTITUDE_COLUMNS = ("t", "z", "z_ref", "z_dot_hat", "sigma", "sigma_hat", "d_z", "d_z_hat", "d_z_pred", "u_z")
 
@@ -86,7 +55,7 @@ ALTITUDE_DISTURBANCES = {
 }
 
 
-def _altitude_named() -> dict[str, AltitudeScenario]:
+def altitude_named() -> dict[str, AltitudeScenario]:
     d = parse_disturbances
     return {
         **{name: AltitudeScenario(name, disturbances=d(table)) for name, table in ALTITUDE_DISTURBANCES.items()},
@@ -96,115 +65,6 @@ def _altitude_named() -> dict[str, AltitudeScenario]:
                                             {"type": "constant", "value": 20.0},
                                             {"type": "step", "time": 100.0, "value": -40.0}]})),
     }
-
-
-NAMED = _altitude_named()
-
-SCENARIO_KEYS = {
-    "altitude": {"kind", "vehicle", "plant", "delay", "rate", "duration", "z0", "z_ref", "controller",
-                 "compensation", "noise_std", "sensor", "disturbance_scale", "seed"},
-    "planar": {"kind", "vehicle", "plant", "rate", "duration", "start", "target", "trajectory_end", "compensation"},
-    "flight": {"kind", "mission", "start", "duration", "rate", "mocap_noise", "seed", "push", "push_time",
-               "push_duration", "push_directions"},
-}
-
-
-def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
-    if not isinstance(value, list) or len(value) != n or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
-        raise ScenarioError(f"{where}: expected a list of {n} numbers, got {value!r}")
-    return tuple(float(v) for v in value)
-
-
-def _parameter_sets(table: dict, values: dict, sets, where: str) -> None:
-    """[scenario] vehicle / plant: the parameter set the controller is designed for / the plant runs."""
-    for key in ("vehicle", "plant"):
-        if key in table:
-            if table[key] not in sets:
-                raise ScenarioError(f"{where} {key}: {table[key]!r} is not one of {', '.join(sets)}")
-            values[key] = table[key]
-
-
-def load_scenario_file(path: str | Path):
-    """A scenario file of any kind (altitude, planar, flight); ScenarioError names the key."""
-    path = Path(path)
-    raw = read_toml(path, ScenarioError, "scenario file")
-    table = raw.get("scenario")
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{path}: needs a [scenario] table")
-    for key in raw:
-        if key not in ("scenario", "disturbance"):
-            raise ScenarioError(f"{path}: unknown table [{key}] (known: scenario, disturbance)")
-    kind = table.get("kind", "altitude")
-    if kind not in SCENARIO_KEYS:
-        raise ScenarioError(f"{path}: [scenario] kind: {kind!r} is not known (known: {', '.join(SCENARIO_KEYS)})")
-    for key in table:
-        if key not in SCENARIO_KEYS[kind]:
-            raise ScenarioError(f"{path}: [scenario] unknown key {key!r} for kind {kind!r} "
-                                f"(known: {', '.join(sorted(SCENARIO_KEYS[kind]))})")
-    where = f"{path}: [scenario]"
-    values: dict[str, Any] = {}
-    auto_scale = table.get("disturbance_scale") == "auto"  # from the noise and the rate, as [controllers] 0
-    for key in ("rate", "duration", "z0", "z_ref", "noise_std", "trajectory_end", "mocap_noise", "disturbance_scale",
-                "push", "push_time", "push_duration"):
-        if key in table and not (key == "disturbance_scale" and auto_scale):
-            value = table[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ScenarioError(f"{where} {key}: expected a number, got {value!r}")
-            values[key] = float(value)
-    if values.get("rate", 1.0) <= 0 or values.get("duration", 1.0) <= 0:
-        raise ScenarioError(f"{where} rate and duration must be > 0")
-    if "compensation" in table:
-        if not isinstance(table["compensation"], bool):
-            raise ScenarioError(f"{where} compensation: expected true or false")
-        values["compensation"] = table["compensation"]
-    if "seed" in table:
-        values["seed"] = int(table["seed"])
-    values["disturbances"] = parse_disturbances(raw.get("disturbance"), f"{path}: disturbance")
-    if kind == "flight":
-        if "mission" in table:
-            values["mission"] = str(table["mission"])
-        if "start" in table:
-            values["start"] = _numbers(table["start"], 4, f"{where} start [x, y, z, yaw]")
-        if "push_directions" in table:
-            n = table["push_directions"]
-            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 360:
-                raise ScenarioError(f"{where} push_directions: expected a whole number of directions, 1 to 360")
-            values["push_directions"] = n
-        return replace(FlightScenario(name=path.stem, mission="waypoints.toml"), **values)
-    if kind == "planar":
-        from blimp_core.models.params import PLANAR_SETS
-
-        _parameter_sets(table, values, PLANAR_SETS, where)
-        if "start" in table:
-            values["start"] = _numbers(table["start"], 3, f"{where} start [s, r, psi]")
-        if "target" in table:
-            values["target"] = _numbers(table["target"], 2, f"{where} target [s, r]")
-        return replace(PlanarScenario(name=path.stem), **values)
-    _parameter_sets(table, values, ALTITUDE_SETS, where)
-    for key, choices in (("sensor", ("ideal", "ultrasonic")), ("controller", ("thesis", "integral"))):
-        if key in table:
-            if table[key] not in choices:
-                raise ScenarioError(f"{where} {key}: expected {' or '.join(repr(c) for c in choices)}")
-            values[key] = table[key]
-    if auto_scale:
-        from blimp_core.gnc.flight import SENSING_NOISE, disturbance_scale_for
-
-        noise = math.hypot(values.get("noise_std", 0.0), SENSING_NOISE["ultrasonic"] if values.get("sensor") == "ultrasonic" else 0.0)
-        values["disturbance_scale"] = disturbance_scale_for(noise, values.get("rate", AltitudeScenario.rate))
-    if "disturbance_scale" in values:
-        if not values["disturbance_scale"] > 0:
-            raise ScenarioError(f"{where} disturbance_scale: expected a number > 0 or \"auto\"")
-        values["gains"] = disturbance_scaled(AltitudeGains(), values.pop("disturbance_scale"))
-    if "delay" in table:
-        delay = table["delay"]
-        try:
-            values["delay"] = DelaySpec(**delay) if isinstance(delay, dict) else DelaySpec(float(delay))
-        except (TypeError, ValueError):
-            raise ScenarioError(f"{where} delay: expected a number or {{mean, amplitude, omega}}") from None
-    elif "plant" in values:
-        values["delay"] = None
-    return replace(AltitudeScenario(name=path.stem), **values)
 
 
 def measured_altitude(spec: AltitudeScenario, z: float) -> float:
@@ -269,7 +129,7 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
     return {name: np.array(values) for name, values in data.items()}
 
 
-def _panels(n: int, height: float):
+def panels(n: int, height: float):
     """A figure of n panels sharing the time axis (matplotlib, without a display)."""
     try:
         plt = pyplot("--plot")
@@ -278,7 +138,7 @@ def _panels(n: int, height: float):
     return plt, *plt.subplots(n, 1, figsize=(9, height), sharex=True)
 
 
-def _finish(plt, fig, axes, path: str | Path, title: str) -> None:
+def finish_figure(plt, fig, axes, path: str | Path, title: str) -> None:
     for ax in axes:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
@@ -326,7 +186,7 @@ def differentiator_errors(data: dict[str, np.ndarray], after: float = 5.0) -> di
 def plot_differentiators(data: dict[str, np.ndarray], path: str | Path, title: str) -> None:
     """Figures 3.1 (altitude estimation) and 3.2 (velocity estimation), and each one's error."""
     t = data["t"]
-    plt, fig, axes = _panels(3, 10)
+    plt, fig, axes = panels(3, 10)
     axes[0].plot(t, 100 * data["y"], ".", ms=1, color="0.7", label="measurement")
     axes[0].plot(t, 100 * data["z"], "k", lw=1.2, label="real")
     axes[1].plot(t, 100 * data["z_dot"], "k", lw=1.2, label="real")
@@ -341,7 +201,7 @@ def plot_differentiators(data: dict[str, np.ndarray], path: str | Path, title: s
     for ax in axes[1:]:
         ax.set_ylim(*np.percentile(100 * data["z_dot"], [0, 100]) + np.array([-15.0, 15.0]))
     axes[2].set_ylim(-15.0, 15.0)
-    _finish(plt, fig, axes, path, title)
+    finish_figure(plt, fig, axes, path, title)
 
 
 def settled_error(spec, rows: list[dict[str, float]], window: float = 50.0) -> float:
@@ -356,7 +216,7 @@ def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) ->
     """The panels of Figures 3.4-3.13: altitude, velocity estimate, switching signal, disturbance, command."""
     data = {c: np.array([r[c] for r in rows]) for c in ALTITUDE_COLUMNS}
     t = data["t"]
-    plt, fig, axes = _panels(5, 12)
+    plt, fig, axes = panels(5, 12)
     axes[0].plot(t, 100 * data["z"], label="z")
     axes[0].plot(t, 100 * data["z_ref"], "--", label="z_ref")
     axes[0].set_ylabel("altitude (cm)")
@@ -372,10 +232,8 @@ def plot_altitude(rows: list[dict[str, float]], path: str | Path, title: str) ->
     axes[4].plot(t, data["u_z"], label="u_z")
     axes[4].set_ylabel("command")
     axes[4].set_xlabel("t (s)")
-    _finish(plt, fig, axes, path, title)
+    finish_figure(plt, fig, axes, path, title)
 
-
-# ---------------------------------------------------------------- planar (chapter 4)
 
 PLANAR_COLUMNS = ("t", "s", "r", "s_ref", "r_ref", "d_s", "d_r", "d_s_hat", "d_r_hat", "psi", "u", "v")
 CM_S2 = 0.01  # m/s^2 per cm/s^2
@@ -415,7 +273,7 @@ def _piecewise_sine(switch: float, before: tuple[float, float, float], after: tu
 DEG = math.pi / 180
 
 
-def _planar_named() -> dict[str, PlanarScenario]:
+def planar_named() -> dict[str, PlanarScenario]:
     d = parse_disturbances
     test2_x = _piecewise_sine(150.0, (2.0, 0.2, 1.0), (-4.0, 0.1, -2.0))
     test2_y = _piecewise_sine(100.0, (-4.0, 0.1, -2.0), (2.0, 0.2, 1.0))
@@ -438,9 +296,6 @@ def _planar_named() -> dict[str, PlanarScenario]:
             "d_psi": [{"type": "constant", "value": -0.2 * DEG},
                       {"type": "noise", "std": math.sqrt(0.001) * DEG, "seed": 3, "period": 0.01}]})),
     }
-
-
-NAMED.update(_planar_named())
 
 
 def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
@@ -477,21 +332,11 @@ def run_planar(spec: PlanarScenario) -> list[dict[str, float]]:
     return rows
 
 
-def run(spec) -> tuple[list[dict[str, float]], tuple[str, ...]]:
-    """Run an altitude or planar scenario (the thesis's in-process loops); returns its rows and its CSV
-    columns. A FlightScenario is flown by the stack's own nodes on the in-process bus (apps/cli/inprocess.py)."""
-    if isinstance(spec, FlightScenario):
-        raise TypeError(f"flight scenario {spec.name!r}: flown by the graph of nodes, apps.cli.inprocess.run_scenario")
-    if isinstance(spec, PlanarScenario):
-        return run_planar(spec), PLANAR_COLUMNS
-    return run_altitude(spec), ALTITUDE_COLUMNS
-
-
 def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> None:
     """The panels of Figures 4.3-4.14: Q position and reference, disturbances and estimates, yaw, inputs."""
     data = {c: np.array([r[c] for r in rows]) for c in PLANAR_COLUMNS}
     t = data["t"]
-    plt, fig, axes = _panels(4, 10)
+    plt, fig, axes = panels(4, 10)
     for name, ref in (("s", "s_ref"), ("r", "r_ref")):
         axes[0].plot(t, 100 * data[name], label=name)
         axes[0].plot(t, 100 * data[ref], "--", label=ref)
@@ -506,67 +351,4 @@ def plot_planar(rows: list[dict[str, float]], path: str | Path, title: str) -> N
     axes[3].plot(t, data["v"], label="v")
     axes[3].set_ylabel("command")
     axes[3].set_xlabel("t (s)")
-    _finish(plt, fig, axes, path, title)
-
-
-# ---------------------------------------------------------------- 3D flights on the 6-DOF plant (5.5)
-
-FLIGHT_COLUMNS = PLANAR_COLUMNS + ("x", "y", "z", "z_ref", "d_z_hat", "u_z", "waypoint")
-MISSIONS = Path(__file__).resolve().parents[2] / "deploy" / "missions"
-def default_volume():
-    """The flight volume of a deployment that keeps the [flight] defaults (a 6 x 6 x 3.5 m room)."""
-    from blimp_core.base.sections import SECTIONS
-    from blimp_core.gnc.mission import Volume
-
-    return Volume.from_section({key: spec.default for key, spec in SECTIONS["flight"].items()})
-
-
-@dataclass
-class FlightScenario:
-    name: str
-    mission: str  # a file under deploy/missions/ or a path
-    start: tuple[float, float, float, float] = (0.0, 0.0, 1.5, 0.0)  # x, y, z, yaw of the body centre
-    duration: float = 120.0
-    rate: float = 100.0
-    mocap_noise: float = 0.001
-    seed: int = 0
-    disturbances: Disturbances = field(default_factory=Disturbances)
-    stop_when_done: bool = True
-    outlier_rate: float = 0.0  # share of mocap frames displaced by outlier_distance (false detections)
-    outlier_distance: float = 0.5
-    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)  # as [failsafe]: the radio bridge's machine
-    params_file: str = ""  # as [vehicle] params_file: the models the controllers use (e.g. from blimp identify)
-    plant_params: str = ""  # as [sim] plant_params: the blimp flown (its [physical] set; V2's by default)
-    push: float = 0.1  # N, a push sweep's horizontal force (push_directions > 0: one flight per direction)
-    push_time: float = 50.0  # s
-    push_duration: float = 0.5  # s
-    push_directions: int = 0  # evenly spaced from +x, counter-clockwise
-
-
-@dataclass(frozen=True)
-class PushResult:
-    """One flight of a push sweep: how far Q went from the held point, when it was back within 10 cm
-    for good (s after the push; 0 if it never left), and how far the heading turned from its value at the push."""
-
-    degrees: float
-    peak: float  # m
-    back_after: float  # s
-    heading_excursion: float  # rad
-
-
-def _flight_named() -> dict[str, FlightScenario]:
-    d = parse_disturbances
-    return {
-        # 5.5 first test: from rest at (0, 0, 2.50) m hold (0.60, -0.50, 3.00) m, lighter than air
-        # (+0.01 N of lift) and pushed horizontally at 50 s and 110 s (0.1 N for 0.5 s each)
-        "hold": FlightScenario("hold", "hold.toml", start=(0.0, 0.0, 2.5, 0.0), duration=150.0, stop_when_done=False,
-                               disturbances=d({
-                                   "buoyancy": [{"type": "constant", "value": 0.01}],
-                                   "force_x": [{"type": "impulse", "time": 50.0, "value": 0.1, "duration": 0.5}],
-                                   "force_y": [{"type": "impulse", "time": 110.0, "value": -0.1, "duration": 0.5}]})),
-        # 5.5 second test: from rest at (0, 0, 1.50) m through W1..W6
-        "waypoints": FlightScenario("waypoints", "waypoints.toml", start=(0.0, 0.0, 1.5, 0.0), duration=120.0),
-    }
-
-
-NAMED.update(_flight_named())
+    finish_figure(plt, fig, axes, path, title)
