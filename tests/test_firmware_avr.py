@@ -273,7 +273,7 @@ def test_the_fio_image_times_the_ez1s_pulse_reads_its_battery_and_reports_each_r
     across them; without a sensor (no pulse) every reading is reported lost (width 0). And the cell: its
     voltage through the 33k / 10k divider on ADC7, read against the 1.1 V reference, in every report's
     battery section to within the ADC's step (4.6 mV) and the divider's rounding."""
-    from blimp_core.hw import radio, radio_auth
+    from blimp_core.hw import radio
 
     fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us, cell_mv=cell_mv)
     board = SerialBoard(tmp_path / "fio-uart")
@@ -310,7 +310,7 @@ def test_the_keyed_fio_image_confirms_each_session_through_a_probe_flood(tmp_pat
     flood gets CHALLENGEs (one a frame the board sends: tens at most), never in the SESSION's place. (The
     core's own bound, on the host: the confirmation is the first handshake frame after the HELLO,
     tests/test_board_auth.py.)"""
-    from blimp_core.hw import radio
+    from blimp_core.hw import radio, radio_auth
     from blimp_core.hw.radio_auth import HostSession
     from blimp_core.hw.xbee_link import parse_transmit, receive_frame
 
