@@ -196,9 +196,12 @@ def main_loop(node: Node, cfg: dict) -> int:
                 while not sim.answered(k):
                     if node.stop_event.is_set() or len(alive) < chain_size:
                         break
-                    if elapsed() - waited > cfg["step_timeout"]:
+                    # step 0 of a chain up to READY_TIMEOUT: nothing flies yet, and a busy host (runs started
+                    # at once) may route a fresh node's subscriptions seconds late; its pose is sent again
+                    # meanwhile, where going on unanswered would make the flight another than the seed's
+                    if elapsed() - waited > (READY_TIMEOUT if k == 0 and chain_size else cfg["step_timeout"]):
                         figures.lockstep_timeouts += 1
-                        node.log.warning("step %d: no answering frame within %.1f s", k, cfg["step_timeout"])
+                        node.log.warning("step %d: no answering frame within %.1f s", k, elapsed() - waited)
                         break
                     if elapsed() - sent > cfg["resend_after"]:
                         sent = elapsed()

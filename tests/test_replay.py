@@ -32,10 +32,11 @@ def fly_short(tmp, name: str, *extra: str):
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    """Flown with nearly every step sent again (resend_after 2 ms, against 0.25 s): the repeats must
-    change nothing, in the flight (test_steps_sent_again_change_nothing) or in its logs (the replays)."""
+    """Flown with nearly every step sent again (resend_after 1 ms, the least it takes, against 0.25 s:
+    a step's answer comes through seven processes, several ms here): the repeats must change nothing, in
+    the flight (test_steps_sent_again_change_nothing) or in its logs (the replays)."""
     # (the blimp's XBee an 802.15.4 module giving the board 0x81 frames: the board changes nothing either)
-    return fly_short(tmp_path_factory.mktemp("replay"), "run", "sim.resend_after=0.002", 'sim.board_xbee="802.15.4-16"')
+    return fly_short(tmp_path_factory.mktemp("replay"), "run", "sim.resend_after=0.001", 'sim.board_xbee="802.15.4-16"')
 
 
 def test_steps_sent_again_change_nothing(flown):

@@ -121,7 +121,8 @@ SECTIONS: dict[str, dict[str, Key]] = {
         "clock_rate": Key(float, 100.0, lo=1.0, hi=1000.0, doc="Hz at most of blimp/clock: the nodes' timers "
                           "need no finer time, and each tick costs every node a message"),
         "lockstep": Key(bool, True, doc="step k+1 only when the radio frame answering pose k has come"),
-        "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted)"),
+        "step_timeout": Key(float, 2.0, lo=0.01, hi=60.0, doc="wall s to wait for that frame (counted; the first step "
+                             "waits up to a minute: the chain's subscriptions may be routed late at start-up)"),
         "resend_after": Key(float, 0.25, lo=0.001, hi=60.0, doc="wall s without that frame before the step's "
                             "pose is sent again (a node whose subscription was not yet routed missed it; the "
                             "chain answers a repeat as before, so the run stays deterministic)"),
