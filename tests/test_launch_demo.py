@@ -125,9 +125,15 @@ def test_demo_round_trip_restart_rejects_and_clean_stop(iso_recorded):
         pids = {name: probe.health(name).pid for name in ("echo", "source")}
         os.kill(pids["echo"], signal.SIGKILL)
         wait_for(lambda: "SampleKind.DELETE" in probe.events("echo"), 10, "echo's liveliness token to go")
-        gap = status_rows(iso)
-        assert gap["echo"]["alive"] == "no" and gap["echo"]["state"] == "backoff"
-        assert gap["source"]["alive"] == "yes"
+        # while echo waits out its backoff (4 s): blimp status says it down and the source alive. Asked
+        # until it does: the launcher's session, through which it asks, has its own view of the tokens, and
+        # once, with the suite on two workers, one answer lacked the source's token while echo was down
+        gaps: list[dict] = []
+        wait_for(lambda: gaps.append(status_rows(iso)) or gaps[-1]["source"]["alive"] == "yes"
+                 or gaps[-1]["echo"]["state"] != "backoff", 10, "blimp status to show the source alive", poll=0.2)
+        gap = gaps[-1]
+        assert gap["echo"]["alive"] == "no" and gap["echo"]["state"] == "backoff", gaps
+        assert gap["source"]["alive"] == "yes", gaps
         wait_for(lambda: probe.events("echo").count("SampleKind.PUT") >= 2, 30, "echo to come back")
         # the probe's session saw the new token; the launcher's session (through which blimp status asks)
         # learns of it through the router a moment later or sooner: each session's view is its own
