@@ -41,7 +41,8 @@ from blimp_core.base.messages import AltitudeCommand, Battery, FailsafeStatus, M
     Range, Setpoint, State, Teleop
 from blimp_core.models.params import vehicle_params
 from blimp_core.hw.rangefinder import BoardClock, reading_of
-from blimp_core.hw.radio import FrameError, MotorPayload, Telemetry, XBeeMode, baud_check
+from blimp_core.hw.radio import FrameError, MotorPayload, XBeeMode, baud_check
+from blimp_core.hw.telemetry import Telemetry
 from blimp_core.hw.radio_auth import CHALLENGE_MAGIC, SESSION_MAGIC, HostSession
 from apps.radio.links import SerialTransport, SimTransport
 from blimp_core.base.timing import elapsed

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from blimp_core.hw import radio
+from blimp_core.hw.telemetry import Telemetry
 from blimp_core.hw.board import Board, MotorDrive, drive_of
 from blimp_core.hw.radio import MotorPayload
 from blimp_core.hw.xbee_link import HOST16, HOST64, receive_frame
@@ -76,7 +77,7 @@ def test_telemetry_goes_back_in_the_familys_transmit_frame(form, link):
             if form != "802.15.4-16":
                 assert str(packet.x64bit_dest_addr) == f"{HOST64:016X}"
             rf = bytes(packet.rf_data)
-        telemetry = radio.Telemetry.decode(rf)
+        telemetry = Telemetry.decode(rf)
         assert (telemetry.board_ms, telemetry.last_seq, telemetry.accepted) == (round(t * 1000), k, k)
         assert telemetry.link_up and telemetry.armed and not telemetry.estop and telemetry.rejected == 0
 
@@ -209,10 +210,10 @@ def test_a_measured_battery_is_in_every_report_after_it():
     board = Board(u_max=1000, telemetry=True, host64=HOST64)
     board.receive(0.0, receive_frame("digimesh", radio.MotorPayload(1, True, False, (0, 0, 0, 0)).encode(), HOST64,
                                      HOST16, False))
-    first = radio.Telemetry.decode(radio.parse_api_frame(board.take_output(0.0), False)[14:])
+    first = Telemetry.decode(radio.parse_api_frame(board.take_output(0.0), False)[14:])
     assert first.battery_mv is None  # not measured yet: no battery section
     board.battery_reading(7395.4)
     board.receive(0.01, receive_frame("digimesh", radio.MotorPayload(2, True, False, (0, 0, 0, 0)).encode(), HOST64,
                                       HOST16, False))
-    report = radio.Telemetry.decode(radio.parse_api_frame(board.take_output(0.01), False)[14:])
+    report = Telemetry.decode(radio.parse_api_frame(board.take_output(0.01), False)[14:])
     assert report.battery_mv == 7395 and report.sections == 0x02 and report.last_seq == 2

@@ -274,11 +274,12 @@ def test_the_fio_image_times_the_ez1s_pulse_reads_its_battery_and_reports_each_r
     voltage through the 33k / 10k divider on ADC7, read against the 1.1 V reference, in every report's
     battery section to within the ADC's step (4.6 mV) and the divider's rounding."""
     from blimp_core.hw import radio
+    from blimp_core.hw.telemetry import RangeField, Telemetry
 
     fio = SimulatedFio(tmp_path / "fio-uart", pulse_us=pulse_us, cell_mv=cell_mv)
     board = SerialBoard(tmp_path / "fio-uart")
     reader = radio.FrameReader(False)
-    readings: dict[int, radio.RangeField] = {}
+    readings: dict[int, RangeField] = {}
     batteries = set()
     try:
         deadline = time.monotonic() + 30
@@ -286,7 +287,7 @@ def test_the_fio_image_times_the_ez1s_pulse_reads_its_battery_and_reports_each_r
             for raw in reader.feed(board.take_output(0.0)):
                 frame = radio.parse_api_frame(raw, False)
                 assert frame[0] == 0x10  # a transmit request to the host's XBee, the report in it
-                report = radio.Telemetry.decode(frame[14:])
+                report = Telemetry.decode(frame[14:])
                 assert report.has_range and report.command_age_ms is None  # no command yet
                 readings[report.reading.seq] = report.reading
                 batteries.add(report.battery_mv)

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from apps.sim.board_emulator import BoardEmulator
 from blimp_core.hw.serial_link import SerialLink
 from blimp_core.hw import radio
+from blimp_core.hw.telemetry import Telemetry
 from blimp_core.hw.board import Board as CoreBoard
 from blimp_core.hw.xbee_link import BOARD64, HOST64, XBeeLink, receive_frame
 from blimp_core.hw.radio import MotorPayload, motor_frame
@@ -69,7 +70,7 @@ def test_digi_xbee_device_opens_on_the_emulator_and_exchanges_data(tmp_path, esc
         assert board.firmware.accepted == 1 and board.firmware.payload == payload
         message = device.read_data(5)  # the board's telemetry (firmware/PROTOCOL.md)
         assert message is not None and str(message.remote_device.get_64bit_addr()) == f"{BOARD64:016X}"
-        telemetry = radio.Telemetry.decode(bytes(message.data))
+        telemetry = Telemetry.decode(bytes(message.data))
         assert (telemetry.last_seq, telemetry.accepted, telemetry.rejected) == (41, 1, 0)
         assert telemetry.link_up and telemetry.armed and not telemetry.estop
         device.send_data(remote, b"not a motor payload")  # delivered by the radio, refused by the board

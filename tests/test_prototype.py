@@ -17,6 +17,7 @@ from digi.xbee.packets.common import TransmitPacket
 from blimp_core.base import config
 
 from blimp_core.hw import radio, radio_auth, siphash
+from blimp_core.hw.telemetry import RangeField, Telemetry
 
 from blimp_core.analysis import scenario_files, scenarios
 from blimp_core.gnc.altitude import AltitudeGains
@@ -66,27 +67,27 @@ def test_the_boards_range_report_is_protocol_mds_layout_and_decodes():
     board.range_reading(0.5, 294)  # 2 inches
     rf = board_report(board, 0.52)
     assert rf == protocol_report(520, 0, 0, 0, 0x08, (0xFFFF, 0, 500, 294))
-    report = radio.Telemetry.decode(rf)
+    report = Telemetry.decode(rf)
     assert report.has_range and report.command_age_ms is None and not report.authenticated
-    assert report.reading == radio.RangeField(0, 500, 294) and report.battery_mv is None
+    assert report.reading == RangeField(0, 500, 294) and report.battery_mv is None
     board.range_reading(0.6, 0)  # no pulse: reported too, counted lost by the board
     rf = board_report(board, 0.61)
-    assert radio.Telemetry.decode(rf).reading == radio.RangeField(1, 600, 0)
+    assert Telemetry.decode(rf).reading == RangeField(1, 600, 0)
     assert board.stats.readings == 2 and board.stats.readings_lost == 1
     for bit in range(8 * len(rf)):  # every single bit flip is refused, naming what is wrong
         bad = bytearray(rf)
         bad[bit // 8] ^= 1 << (bit % 8)
         with pytest.raises(radio.FrameError, match="telemetry: "):
-            radio.Telemetry.decode(bytes(bad))
-    plain = radio.Telemetry.decode(protocol_report(5, 6, 7, 0, 1))  # a board without the sensor (the V2's)
+            Telemetry.decode(bytes(bad))
+    plain = Telemetry.decode(protocol_report(5, 6, 7, 0, 1))  # a board without the sensor (the V2's)
     assert (plain.board_ms, plain.last_seq, plain.link_up, plain.reading, plain.has_range) == (5, 6, True, None, False)
     with pytest.raises(radio.FrameError, match="status bits"):  # a reading flag without a range section
-        radio.Telemetry.decode(protocol_report(5, 6, 7, 0, 0x08))
+        Telemetry.decode(protocol_report(5, 6, 7, 0, 0x08))
     unknown = bytearray(protocol_report(5, 6, 7, 0, 1))
     unknown[17] = 0x04  # a section this host does not know: its length neither
     unknown[-2:] = binascii.crc_hqx(bytes(unknown[:-2]), 0xFFFF).to_bytes(2, "big")
     with pytest.raises(radio.FrameError, match="unknown sections 0x04"):
-        radio.Telemetry.decode(bytes(unknown))
+        Telemetry.decode(bytes(unknown))
 
 
 def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused():
@@ -99,23 +100,23 @@ def test_a_keyed_boards_reports_carry_the_sessions_mac_and_a_forgery_is_refused(
         board.receive(0.0, receive_frame("digimesh", rf, HOST, 0xFFFE, False))
 
     board.range_reading(0.1, 1470)
-    assert not radio.Telemetry.decode(board_report(board, 0.1)).authenticated  # no session yet: open, not flown on
+    assert not Telemetry.decode(board_report(board, 0.1)).authenticated  # no session yet: open, not flown on
     to_board(host.start())
     to_board(host.answer(board_report(board, 0.2)))
     assert host.answer(board_report(board, 0.3)) is None and host.ready
     board.range_reading(0.4, 1470)
     rf = board_report(board, 0.4)
     assert rf == protocol_report(400, 0, 0, 0, 0x08, (0xFFFF, 1, 400, 1470), session=host.session)
-    report = radio.Telemetry.decode(rf, host)
+    report = Telemetry.decode(rf, host)
     assert report.authenticated and report.reading.width_us == 1470
     with pytest.raises(radio.FrameError, match="no session to check it"):
-        radio.Telemetry.decode(rf)
+        Telemetry.decode(rf)
     forged = protocol_report(400, 0, 0, 0, 0x08, (0xFFFF, 2, 400, 0))  # anyone can make an open report
-    assert not radio.Telemetry.decode(forged, host).authenticated  # decoded, but the bridge does not fly on it
+    assert not Telemetry.decode(forged, host).authenticated  # decoded, but the bridge does not fly on it
     other = radio_auth.HostSession(bytes(16))
     other.session = host.session
     with pytest.raises(radio.FrameError, match="MAC does not verify"):
-        radio.Telemetry.decode(rf[:-8] + siphash.siphash24(bytes(16), rf[:-8] + host.session.to_bytes(8, "big"))
+        Telemetry.decode(rf[:-8] + siphash.siphash24(bytes(16), rf[:-8] + host.session.to_bytes(8, "big"))
                                .to_bytes(8, "little"), host)
 
 
@@ -134,15 +135,15 @@ def test_a_keyed_v2_report_carries_its_battery_under_the_mac_and_a_forged_voltag
     board.receive(0.3, receive_frame("digimesh", host.command(3, True, False, (0, 0, 0, 0)), HOST, 0xFFFE, False))
     rf = board_report(board, 0.3)
     assert rf == protocol_report(300, 3, 1, 0, 0x03, battery_mv=7412, session=host.session)
-    report = radio.Telemetry.decode(rf, host)
+    report = Telemetry.decode(rf, host)
     assert report.authenticated and report.battery_mv == 7412 and not report.has_range
     forged = bytearray(rf)
     forged[18:20] = (8400).to_bytes(2, "big")  # a full pack, said by someone else
     forged[20:22] = binascii.crc_hqx(bytes(forged[:20]), 0xFFFF).to_bytes(2, "big")  # the CRC made good too
     with pytest.raises(radio.FrameError, match="MAC does not verify"):
-        radio.Telemetry.decode(bytes(forged), host)
+        Telemetry.decode(bytes(forged), host)
     open_report = protocol_report(300, 3, 1, 0, 0x03, battery_mv=8400)
-    assert not radio.Telemetry.decode(open_report, host).authenticated
+    assert not Telemetry.decode(open_report, host).authenticated
 
 
 def test_a_pulse_becomes_an_altitude_or_a_reading_not_to_fly_on():

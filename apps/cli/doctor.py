@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from blimp_core.base import config as configmod
 from blimp_core.base.sections import vehicle_value
 from blimp_core.hw import radio
+from blimp_core.hw.telemetry import SECTION_MAC, TELEMETRY_MAGIC, Telemetry
 from blimp_core.hw.radio import MotorPayload
 from blimp_core.base.timing import elapsed
 
@@ -169,7 +170,7 @@ def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
 
     def on_frame(data: bytes) -> None:
         received = (None, data) if mode.transparent else radio.receive_payload(data)
-        if received is not None and received[1][:1] == bytes((radio.TELEMETRY_MAGIC,)):
+        if received is not None and received[1][:1] == bytes((TELEMETRY_MAGIC,)):
             reports.append(received[1])
         if data[:1] == bytes((radio.AT_RESPONSE,)) and len(data) >= 5:
             at[bytes(data[2:4])] = bytes(data[5:]) if data[4] == 0 else None
@@ -190,8 +191,8 @@ def check_radio(deployment, vehicle: str | None = None) -> list[Check]:
             checks.append(Check(True, "xbee module", "transparent mode (AP = 0): not asked (AT needs its command "
                                 "mode); the board's telemetry tells"))
             link.send(mode.frame(disarmed, dest64))
-            wait(lambda: radio.TELEMETRY_MAGIC in answers, 2.0)
-            telemetry = answers.get(radio.TELEMETRY_MAGIC)
+            wait(lambda: TELEMETRY_MAGIC in answers, 2.0)
+            telemetry = answers.get(TELEMETRY_MAGIC)
             checks.append(Check(telemetry is not None, "blimp radio", "the board answered a disarmed frame with its "
                                 "telemetry" if telemetry else "no telemetry back in 2 s",
                                 "switch the blimp on; both modules AP = 0 on one channel and PAN ID, this module's DH/DL "
@@ -253,11 +254,11 @@ def check_battery(deployment, reports: list[bytes]) -> Check:
     mv, keyed = None, False
     for rf in reports:
         try:
-            report = radio.Telemetry.decode(rf, verify=False)
+            report = Telemetry.decode(rf, verify=False)
         except radio.FrameError:
             continue
         if report.battery_mv is not None:
-            mv, keyed = report.battery_mv, bool(report.sections & radio.SECTION_MAC)
+            mv, keyed = report.battery_mv, bool(report.sections & SECTION_MAC)
     if mv is None:  # a blimp can fly without it, but no battery failsafe will land it
         return Check(True, "battery", "not measured: no report with a battery section" if reports else
                      "not measured: no telemetry to read it from", "fit the divider of firmware/README.md (pins) "
@@ -280,7 +281,7 @@ def check_ranges(deployment, reports: list[bytes], listen) -> Check:
     readings, problems, unreadable = {}, {}, 0
     for rf in reports:
         try:
-            telemetry = radio.Telemetry.decode(rf)
+            telemetry = Telemetry.decode(rf)
         except radio.FrameError:
             unreadable += 1  # version 3: the MAC of a session the bridge has open
             continue
