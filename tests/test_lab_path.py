@@ -160,10 +160,10 @@ def test_a_fleet_through_one_mocap_bridge_and_one_host_xbee(tmp_path):
     for vehicle, bridge in (("v1", "mocap"), ("v2", "mocap-2")):
         board = sim["vehicles"][vehicle]
         assert board["frames_accepted"] >= sim["steps"] - 1, vehicle  # every step's frame reached its board...
-        # ...and no other's: nothing refused but, over the serial line, the second answer to a step the
-        # simulator sent again (a subscription routed late at start-up), which the board takes once
+        # ...and no other's: nothing refused but, over the serial line, the answer to each time a step was
+        # sent again (a subscription routed late at start-up) after its first, which the board takes once
         assert board["radio_refusals"] == {} and set(board["board_rejections"]) <= {"stale seq"}, (vehicle, board)
-        assert board["frames_rejected"] <= len(sim["resent_steps"]), (vehicle, board, sim["resent_steps"])
+        assert board["frames_rejected"] <= sim["resends"], (vehicle, board, sim["resends"])
         assert health(out, bridge)["events"]["natnet_frames"] >= sim["steps"] - 1
         # each board's telemetry (one report per frame it took) came to its own blimp's bridge, by source address
         radio = health(out, bridge.replace("mocap", "radio"))

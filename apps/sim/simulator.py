@@ -43,6 +43,7 @@ class Figures:
     degraded_steps: int = 0  # lockstep paced at real time: a node down, poses held back, the cable out
     completed: bool = False
     resent_steps: list[int] = field(default_factory=list)
+    resends: int = 0  # steps' poses sent again, each time (resent_steps names each step once)
     repeats_dropped: int = 0
     faults_injected: list[dict] = field(default_factory=list)
     chain_losses: list[dict] = field(default_factory=list)
@@ -138,6 +139,7 @@ class Simulator:
                 elif self.server is None:
                     v.mocap_out.repeat(awaited)
                 v.resent.setdefault(awaited, None)
+        self.figures.resends += 1
         if not self.figures.resent_steps or self.figures.resent_steps[-1] != k:  # k only grows
             self.figures.resent_steps.append(k)
             self.node.log.warning("step %d: no answering frame within %.2f s: its pose sent again", k, after)
