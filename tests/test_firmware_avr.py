@@ -165,7 +165,10 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
         threading.Thread(target=commands, args=(1.0,), daemon=True).start()
         wait_for(lambda: not driving(), 5, "the Fio zeroing without frames")
         with fio.lock:
-            zero_at = next(t for t, regs in reversed(fio.pins) if not any(fio.motors(regs)))
+            # the moment it zeroed: the look after its last one driving (a later change of another pin
+            # while zero, such as the link LED's, is not it)
+            last_driving = max(i for i, (_, regs) in enumerate(fio.pins) if any(fio.motors(regs)))
+            zero_at = fio.pins[last_driving + 1][0]
             last_in = max(t for t in fio.inputs if t <= zero_at)
         print(f"the Fio zeroed {zero_at - last_in:.4f} s (AVR time) after its last byte")
         assert LINK_TIMEOUT - 0.01 <= zero_at - last_in <= LINK_TIMEOUT + 0.01 + 2 * REPORT_SLICE, (zero_at, last_in)
