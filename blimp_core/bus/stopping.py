@@ -32,7 +32,10 @@ _stops: list[Callable[[], None]] = []  # what a stop signal calls: each node's s
 def stop_on_signals(stop: Callable[[], None], name: str, within: float = STOP_WITHIN) -> None:
     """SIGINT and SIGTERM call `stop` (thread-safe: it sets events), and end the process `within` s later
     if it has not ended by then. From the main thread, before the process's loop; a second call adds its
-    `stop` to the first's (the watchdog is the process's, one)."""
+    `stop` to the first's (the watchdog is the process's, one), once (the simulator's loop runs before
+    its Node.run, which asks again for the same stop)."""
+    if stop in _stops:
+        return
     _stops.append(stop)
     if len(_stops) > 1:
         return
