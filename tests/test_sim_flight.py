@@ -385,6 +385,7 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso_recorded
     viewer's own API (save_recording, save_blueprint of its WebHandle) shows the flight's entities and
     the layout arriving. The latency of the live view is printed (bench/web_view.py measures it)."""
     iso = iso_recorded
+    import signal
     import subprocess
     import sys
     import time
@@ -395,9 +396,11 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso_recorded
     from browser import VIEWER_BLUEPRINT, DevTools, viewer_recording
     from conftest import ROOT, wait_for
 
-    mission = iso.tmp / "up.toml"  # ~10 s of flight, watched at real time
+    # A hold longer than the wait for the viewer: the flight is live whatever the machine's load, and the
+    # test ends it by Ctrl-C once the viewer has shown it (at real time, not a flight's length every run).
+    mission = iso.tmp / "up.toml"
     mission.write_text('[mission]\nname = "up"\n[[waypoint]]\nname = "U"\nposition = [0.05, 0.0, 1.8]\n'
-                       'threshold = 0.1\nhold = 4.0\n')
+                       'threshold = 0.1\nhold = 90.0\n')
     sim = subprocess.Popen([sys.executable, "-m", "apps.cli.main", "sim", "--web", "--mission", str(mission), "--out",
                             str(iso.tmp / "run"), *iso.sets()], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
@@ -441,13 +444,14 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso_recorded
             if "ViewBlueprint:display_name" in batch.schema.names:
                 names.update(batch.column("ViewBlueprint:display_name").flatten().to_pylist())
         assert {"v1: z, z_ref, true z (m)", "v1: u, v (command units)"} <= names, names  # ours, not Rerun's guess
-        out, _ = sim.communicate(timeout=120)
+        sim.send_signal(signal.SIGINT)
+        out, _ = sim.communicate(timeout=60)
     finally:
         page.close()
         if sim.poll() is None:
             sim.kill()
             sim.communicate()
-    assert sim.returncode == 0 and "mission completed" in out, "".join(lines) + out
+    assert sim.returncode == 130 and "mission interrupted (Ctrl-C)" in out, "".join(lines) + out
     import socket
 
     web_port = int(url.split("/")[2].split(":")[1])
