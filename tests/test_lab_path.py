@@ -108,8 +108,11 @@ def test_a_short_lab_flight_with_an_802154_module_or_in_transparent_mode(tmp_pat
                    *iso.sets(f"mocap_bridge.command_port={free_port()}", *sets), timeout=300)
     assert result.returncode == 0 and "mission completed" in result.stdout, result.stdout + result.stderr
     radio = health(out, "radio")
-    sim = json.loads((out / "sim.json").read_text())["vehicles"]["v1"]
-    assert sim["frames_accepted"] > 500 and sim["board_rejections"] == {}
+    figures = json.loads((out / "sim.json").read_text())
+    sim = figures["vehicles"]["v1"]
+    # nothing refused but the answer to each time a step was sent again (resends), which the board takes once
+    assert sim["frames_accepted"] > 500 and set(sim["board_rejections"]) <= {"stale seq"}, sim
+    assert sim["frames_rejected"] <= figures["resends"], (sim, figures["resends"])
     mocap = health(out, "mocap")
     if module == "802.15.4":
         assert radio["events"].get("xbee_802.15.4") == 1  # identified from HV/VR

@@ -306,6 +306,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compensation", action="store_true", help="drop the disturbance compensation")
     p.add_argument("--csv", help="write one row per control step")
     p.add_argument("--plot", help="write the thesis-style figure (PNG)")
+    p.add_argument("--paths", action="store_true", help="instead: the paths flown by the point-Q chain and by "
+                   "the exact controller, as the table of docs/exact.md")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("version", help="print the versions")
     p.set_defaults(func=cmd_version)

@@ -21,6 +21,12 @@ def cmd_scenario(args) -> int:
     from apps.cli import inprocess
     from blimp_core.analysis import scenario_files, scenarios
 
+    if args.paths:
+        from blimp_core.analysis import paths
+
+        results = inprocess.in_parallel(paths.fly_path, [(case,) for case in paths.comparison_cases()])
+        print(paths.comparison_table(results))
+        return 0
     try:
         if args.file:
             spec = scenario_files.load_scenario_file(args.file)

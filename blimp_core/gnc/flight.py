@@ -14,10 +14,11 @@ from dataclasses import dataclass, replace
 
 from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, DisturbanceFilter, disturbance_altitude
 from blimp_core.gnc.differentiators import homd
-from blimp_core.gnc.sequencer import Reference, wrap_angle
-from blimp_core.models.params import AltitudeModel, PlanarModel
+from blimp_core.gnc.exact import CentreDisturbance, ExactController, ExactGains, along_track_thrust, flat_inputs
 from blimp_core.gnc.planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, applied_inputs, motor_split, \
     point_q, surge_command
+from blimp_core.gnc.sequencer import Reference, wrap_angle
+from blimp_core.models.params import AltitudeModel, PlanarModel
 
 # V2 altitude gains. The thesis prints gains for the prototype only (3.36); for V2 they come from
 # `blimp gains --vehicle v2 --controller-decay 0.2`: K_z = [1.785, 8.617] per cm, closed-loop poles
@@ -277,14 +278,19 @@ class AltitudeChannel:
 
 class PlanarChannel:
     """The planar controller process's core, by the reference mode: Q control (chapter 4, "position"), the
-    yaw hold of 5.5 ("yaw"), the turn at a point ("turn"), the return after a push ("return"); returns the
-    two horizontal motors (u_left, u_right), mixed in thrust, zero in mode "off"."""
+    yaw hold of 5.5 ("yaw"), the turn at a point ("turn"), the return after a push ("return"), the body
+    centre along a flat trajectory (4.2.1.1, "exact"); returns the two horizontal motors (u_left,
+    u_right), mixed in thrust, zero in mode "off"."""
 
     def __init__(self, model: PlanarModel, gains: PlanarGains = FLIGHT_PLANAR_GAINS, yaw_gains: YawGains = YawGains(),
-                 return_gains: ReturnGains = ReturnGains(), spin_lag: float = SPIN_LAG):
+                 return_gains: ReturnGains = ReturnGains(), spin_lag: float = SPIN_LAG,
+                 exact_gains: ExactGains = ExactGains()):
         self.model = world_planar_model(model)
         self.planar = PlanarController(self.model, gains)
         self.yaw = YawController(self.model, yaw_gains)
+        self.exact = ExactController(self.model, exact_gains)
+        self.exact_flying = False  # the exact law has the motors (mode "exact" above its u_on)
+        self.centre_disturbance: CentreDisturbance | None = None  # while in mode "exact"
         self.return_gains = return_gains
         self.unwrap = YawUnwrapper()
         self.direction = 0  # of travel in mode "return": 1 forward, -1 reverse, 0 not returning
@@ -313,6 +319,8 @@ class PlanarChannel:
         psi = self.unwrap(yaw)
         pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
         out = self.planar.step(dt, x, y, psi, pref)
+        if ref.mode != "exact":
+            self.exact_flying, self.centre_disturbance = False, None
         if ref.mode != "return":
             self.direction = 0
             v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
@@ -340,6 +348,8 @@ class PlanarChannel:
             v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, heading, g.yaw_K)
             along = demand[0] * math.cos(psi) + demand[1] * math.sin(psi)
             u_left, u_right = motor_split(self.model, along / self.model.b(along), v_yaw)
+        elif ref.mode == "exact":
+            u_left, u_right = self._exact(dt, x, y, psi, out, ref, v_yaw)
         else:
             u_left, u_right = out.u_left, out.u_right
         if ref.mode != "off" and self.spin_lag > 0:
@@ -348,7 +358,32 @@ class PlanarChannel:
         u, v = self.felt = self._through_motor_lag(dt, self.applied)
         self.planar.record_applied(psi, u, v, out.psi_dot_hat)  # the filters see what was sent, as the motors push it
         self.yaw.applied(v)
+        if self.exact_flying:
+            self.exact.applied(self.applied[0])
+        if self.centre_disturbance is not None:
+            self.centre_disturbance.applied(psi, u)
         return u_left, u_right, out
+
+    def _exact(self, dt: float, x: float, y: float, psi: float, out, ref: Reference, v_yaw: float) -> tuple[int, int]:
+        """(4.4) on the body centre while the trajectory's surge is above u_on; below it, where Theta nears
+        its singularity (from and to rest), the yaw controller turns the hull to the heading the
+        trajectory implies (ref.psi) and the thrust keeps the centre on it along the hull
+        (along_track_thrust). The exact law takes over with the surge being flown."""
+        if self.centre_disturbance is None:  # from the mode's first step: warm by the hand-over
+            self.centre_disturbance = CentreDisturbance(self.model, self.planar.gains)
+        d_x, d_y = self.centre_disturbance.step(dt, x, y, psi)
+        x_dot, y_dot = self.planar.centre_rates
+        implied = flat_inputs(self.model, ref.flat, ref.psi)
+        if implied.thrust < self.exact.gains.u_on * self.model.b_pos:  # braking harder than the drag too
+            self.exact_flying = False
+            g = self.planar.gains
+            thrust = along_track_thrust(self.model, psi, (x, y), (x_dot, y_dot), ref.flat, (d_x, d_y), g.K_p, g.K_d)
+            return motor_split(self.model, thrust / self.model.b(thrust), v_yaw)
+        if not self.exact_flying:
+            self.exact.seed(self.applied[0], implied.thrust_dot / self.model.b_pos)
+            self.exact_flying = True
+        u, v = self.exact.step(dt, x, y, psi, x_dot, y_dot, out.psi_dot_hat, (d_x, d_y, self.yaw.d_hat), ref.flat)
+        return motor_split(self.model, u, v)
 
 
 class FlightController:

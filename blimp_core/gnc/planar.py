@@ -173,16 +173,23 @@ class PlanarGains:
 class PlanarFilter:
     """(4.13): X_fil' = A X_fil + B (U + Delta) + L (y - C X_fil), X = [s, s', r, r']."""
 
-    def __init__(self, model: PlanarModel, L, max_substep: float):
+    def __init__(self, model: PlanarModel, L, max_substep: float, interpolate: bool = False):
         self.model = model
         self.L = L
         self.max_substep = max_substep
+        # interpolate: the measurement taken linearly from the last sample to the new one across the
+        # step (as the differentiators do); held at the new one, the filter sees a moving point half a
+        # period early and d-hat takes it for a disturbance (-0.0036 m/s^2 at 0.15 m/s, 100 Hz: 3 cm of
+        # lead in the point-Q chain's legs, whose flights and gains are the held filter's)
+        self.interpolate = interpolate
         self.x: list[float] | None = None
+        self.last = (0.0, 0.0)
 
     def step(self, dt: float, s: float, r: float, psi: float, forcing: tuple[float, float]) -> tuple[float, float]:
         """Advance with U + Delta = forcing held; returns (e_1, e_3) = (s - s_fil, r - r_fil)."""
         if self.x is None:
             self.x = [s, 0.0, r, 0.0]
+            self.last = (s, r)
             return 0.0, 0.0
         m = self.model
         k1, k2, k3 = kappa_1(m.a_x, m.a_y, psi), kappa_2(m.a_x, m.a_y, psi), kappa_3(m.a_x, m.a_y, psi)
@@ -190,8 +197,11 @@ class PlanarFilter:
         n = max(1, math.ceil(dt / self.max_substep - 1e-9))
         h = dt / n
         x = self.x
-        for _ in range(n):
-            e1, e3 = s - x[0], r - x[2]
+        s0, r0 = self.last if self.interpolate else (s, r)
+        self.last = (s, r)
+        for i in range(n):
+            f = i / n  # the measurement at the sub-step's start, where explicit Euler takes its slope
+            e1, e3 = s0 + (s - s0) * f - x[0], r0 + (r - r0) * f - x[2]
             dx = (x[1] + l11 * e1 + l12 * e3,
                   k1 * x[1] + k3 * x[3] + forcing[0] + l21 * e1 + l22 * e3,
                   x[3] + l31 * e1 + l32 * e3,

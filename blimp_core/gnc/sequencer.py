@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field
 
 from blimp_core.base.messages import MissionState
+from blimp_core.gnc.exact import FlatSample
 from blimp_core.gnc.landing import Landing
 from blimp_core.gnc.planar import Q_DISTANCE, CubicTrajectory, point_q
 from blimp_core.gnc.mission import Mission, MissionError, Volume, Waypoint
@@ -40,7 +41,7 @@ def wrap_angle(a: float) -> float:
 class Reference:
     """What the sequencer asks of the controllers at one step."""
 
-    mode: str  # off | position | yaw | turn
+    mode: str  # off | position | yaw | turn | return | exact
     s: float = 0.0
     r: float = 0.0
     z: float = 0.0
@@ -51,6 +52,7 @@ class Reference:
     r_ddot: float = 0.0
     z_ddot: float = 0.0
     psi: float = 0.0
+    flat: FlatSample | None = None  # mode "exact": the body centre's trajectory (s, r... are Q's, the fallback)
 
 
 @dataclass

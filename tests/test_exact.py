@@ -1,0 +1,146 @@
+"""The dynamic-extension controller of 4.2.1.1 and its flat trajectories (blimp_core/gnc/exact.py,
+flat_trajectory.py): each equation against the model it was derived from, the flatness claim in the
+model itself, and the controller flown on the 6-DOF plant against the point-Q chain."""
+
+import math
+
+import numpy as np
+import pytest
+
+from blimp_core.gnc.exact import (FlatSample, along_track_thrust, centre_derivatives, delta_exact,
+                                  disturbance_exact, error_gains, exact_control, flat_inputs, point_q_reference,
+                                  theta_exact)
+from blimp_core.gnc.flat_trajectory import FlatTrajectory, lemniscate, straight, through
+from blimp_core.gnc.flight import world_planar_model
+from blimp_core.gnc.planar import point_q
+from blimp_core.models.nominal import PlanarPlant, PlanarState
+from blimp_core.models.params import V2_PLANAR
+
+MODEL = world_planar_model(V2_PLANAR)
+
+
+def test_the_error_gains_place_the_poles():
+    for poles in ((-1.2,) * 4, (-0.5, -1.0, -1.5, -2.0), (-1 + 0.5j, -1 - 0.5j, -2.0, -3.0)):
+        K0, K1, K2, K3 = error_gains(poles)
+        assert [1.0, K3, K2, K1, K0] == pytest.approx(np.poly(poles).real)  # numpy's polynomial of the roots
+        assert sorted(np.roots([1.0, K3, K2, K1, K0]).real) == pytest.approx(sorted(np.real(poles)), abs=1e-3)
+
+
+def _model_rates(state, u_ddot, v, d):
+    """(4.1) with u, u' as states (the dynamic extension): the state's derivative."""
+    x, y, psi, xd, yd, pd, u, ud = state
+    b, m = MODEL.b(u), MODEL
+    return np.array([xd, yd, pd, math.cos(psi) * b * u + m.a_x * xd + d[0],
+                     math.sin(psi) * b * u + m.a_y * yd + d[1], m.b_psi * v + m.a_psi * pd + d[2], ud, u_ddot])
+
+
+def test_theta_delta_and_d_are_the_fourth_derivative_of_the_model():
+    """(4.3) against the model it comes from: x'' of (4.1) along a solution, differentiated twice
+    numerically, is Theta [u'', v] + Delta + D, for random states, inputs and constant disturbances."""
+    rng = np.random.default_rng(5)
+    b = MODEL.b_pos
+    for _ in range(20):
+        state = np.array([0.0, 0.0, rng.uniform(-3, 3), *rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.5, 0.5),
+                          rng.uniform(30, 300), rng.uniform(-50, 50)])
+        u_ddot, v = rng.uniform(-200, 200), rng.uniform(-800, 800)
+        d = rng.uniform(-0.02, 0.02, 3)
+        h = 1e-3
+
+        def accel(s):
+            return _model_rates(s, u_ddot, v, d)[3:5]
+        states = {0: state}
+        for sign in (1, -1):  # RK4 a step forward and back
+            s = state.copy()
+            k1 = _model_rates(s, u_ddot, v, d)
+            k2 = _model_rates(s + sign * h / 2 * k1, u_ddot, v, d)
+            k3 = _model_rates(s + sign * h / 2 * k2, u_ddot, v, d)
+            k4 = _model_rates(s + sign * h * k3, u_ddot, v, d)
+            states[sign] = s + sign * h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        fourth = (accel(states[1]) - 2 * accel(states[0]) + accel(states[-1])) / h**2
+        _, _, psi, xd, yd, pd, u, ud = state
+        _, _, x3, y3 = centre_derivatives(b, MODEL.a_x, MODEL.a_y, psi, pd, xd, yd, u, ud, d[0], d[1])
+        (t11, t12), (t21, t22) = theta_exact(b, MODEL.b_psi, psi, u)
+        dl = delta_exact(b, MODEL.a_x, MODEL.a_y, MODEL.a_psi, psi, pd, u, ud, x3, y3)
+        D = disturbance_exact(b, psi, u, d[2])
+        predicted = (t11 * u_ddot + t12 * v + dl[0] + D[0], t21 * u_ddot + t22 * v + dl[1] + D[1])
+        assert predicted == pytest.approx(fourth, rel=1e-4, abs=1e-8)
+        # and the law (4.4) inverts it: asked for a fourth derivative, it gets it
+        want = tuple(rng.uniform(-0.01, 0.01, 2))
+        zero = ((0.0, 0.0),) * 4
+        asked = exact_control(((t11, t12), (t21, t22)), dl, D, want, zero, (0.0,) * 4)
+        got = (t11 * asked[0] + t12 * asked[1] + dl[0] + D[0], t21 * asked[0] + t22 * asked[1] + dl[1] + D[1])
+        assert got == pytest.approx(want, abs=1e-12)
+
+
+def test_the_inputs_a_flat_trajectory_implies_fly_the_model_along_it_open_loop():
+    """Flatness: the heading, thrust and spin flat_inputs gives, fed open loop to the model (4.1), keep the
+    body centre on the lemniscate for 30 s of its cruise within 5 mm (a wrong psi'' or v drifts metres)."""
+    trajectory = FlatTrajectory(lemniscate(2.0, 1.0), 0.15)
+    t0, dt = 12.0, 0.01
+    flat = trajectory.sample(t0)
+    implied = flat_inputs(MODEL, flat, 0.0)
+    plant = PlanarPlant(MODEL, state=PlanarState(flat.x[0], flat.y[0], implied.psi, flat.x[1], flat.y[1],
+                                                 implied.psi_dot))
+    worst = 0.0
+    for k in range(3000):
+        implied = flat_inputs(MODEL, trajectory.sample(t0 + (k + 0.5) * dt), 0.0)  # held over the step
+        assert implied.thrust > 0
+        plant.step(dt, implied.thrust / MODEL.b_pos, implied.v)
+        there = trajectory.sample(t0 + (k + 1) * dt)
+        worst = max(worst, math.hypot(plant.state.x - there.x[0], plant.state.y - there.y[0]))
+    assert worst < 0.005, worst
+
+
+def test_braking_harder_than_the_drag_reverses_the_thrust_not_the_heading():
+    moving = FlatSample((0.0, 0.05, -0.5, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0))  # x' > 0, braking hard
+    implied = flat_inputs(MODEL, moving, 1.0)
+    assert implied.psi == pytest.approx(0.0) and implied.thrust < 0
+    assert flat_inputs(MODEL, FlatSample.at_rest(1.0, 2.0), 0.7).psi == 0.7  # at rest: the heading given
+
+
+def test_a_flat_trajectory_rests_at_its_ends_keeps_its_derivatives_and_the_surge_off_the_singularity():
+    for curve, speed in ((straight((0.0, 0.0), (2.0, 0.0)), 0.15), (lemniscate(2.0, 1.0), 0.1),
+                         (through([(0.0, 0.0), (0.3, 0.0), (1.3, 0.0), (1.3, -1.0)]), 0.15)):
+        trajectory = FlatTrajectory(curve, speed, t0=5.0)
+        for t in (trajectory.t0, trajectory.t_end):
+            end = trajectory.sample(t)
+            assert max(map(abs, end.x[1:] + end.y[1:])) < 1e-6
+        h = 1e-3
+        for t in np.linspace(trajectory.t0 + 0.5, trajectory.t_end - 0.5, 40):
+            a, b = trajectory.sample(t - h), trajectory.sample(t + h)
+            here = trajectory.sample(t)
+            for axis in ("x", "y"):
+                before, after, now = getattr(a, axis), getattr(b, axis), getattr(here, axis)
+                for n in range(4):  # each derivative is the rate of the one before
+                    assert (after[n] - before[n]) / (2 * h) == pytest.approx(now[n + 1], abs=2e-4 + 1e-3 * abs(now[n + 1]))
+        cruise = [trajectory.sample(t) for t in np.arange(trajectory.t0, trajectory.t_end, 0.1)
+                  if math.hypot(trajectory.sample(t).x[1], trajectory.sample(t).y[1]) > 0.98 * speed]
+        speeds = [math.hypot(f.x[1], f.y[1]) for f in cruise]
+        assert max(speeds) == pytest.approx(speed, rel=0.02)
+        thrusts = [flat_inputs(MODEL, f, 0.0).thrust / MODEL.b_pos for f in cruise]
+        assert min(thrusts) > 20.0  # ExactGains.u_on: the exact law can fly all of the cruise (the ramp
+        # down brakes harder than the drag in its second half: the fallback's, along_track_thrust)
+
+
+def test_q_reference_and_the_along_track_thrust_agree_with_the_trajectory():
+    trajectory = FlatTrajectory(lemniscate(2.0, 1.0), 0.15)
+    flat = trajectory.sample(20.0)
+    implied = flat_inputs(MODEL, flat, 0.0)
+    s, r, *_ = point_q_reference(flat, implied, 0.05)
+    assert (s, r) == pytest.approx(point_q(flat.x[0], flat.y[0], implied.psi, 0.05))
+    # on the trajectory, at its rate, heading as it implies: the thrust is what it implies along the hull
+    thrust = along_track_thrust(MODEL, implied.psi, (flat.x[0], flat.y[0]), (flat.x[1], flat.y[1]), flat,
+                                (0.0, 0.0), 0.1, 0.7)
+    assert thrust == pytest.approx(implied.thrust, rel=1e-6)
+
+
+@pytest.mark.system
+def test_the_lemniscate_on_the_6dof_plant_is_tracked_within_2_cm_and_better_than_by_the_point_q_chain():
+    from blimp_core.analysis.paths import PathCase, fly_path
+
+    exact = fly_path(PathCase("lemniscate", 0.15, controller="exact", plant="6dof"))
+    q_law = fly_path(PathCase("lemniscate", 0.15, controller="q", plant="6dof"))
+    assert exact.rms <= 0.02, exact
+    assert exact.rms < q_law.rms / 2 and exact.heading_implied_rms < q_law.heading_implied_rms, (exact, q_law)
+    assert exact.exact_share > 0.6  # the cruise flown by the exact law, not its fallback
+    assert exact.max_spin <= 2 * 1000  # within the motors (both opposed)
