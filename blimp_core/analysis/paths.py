@@ -4,7 +4,7 @@ test (4.5.3): the comparison table of docs/exact.md (`blimp scenario --paths`).
 
 Both controllers are given the same flat trajectory of the body centre (blimp_core/gnc/flat_trajectory.py):
 the Q law as Q's reference with the heading the trajectory implies (exact.point_q_reference), the exact
-law as the trajectory itself (mode "exact"; the Q law from and to rest). The blimp starts at rest at
+law as the trajectory itself (mode "exact"; its low-speed law from and to rest). The blimp starts at rest at
 the path's start, heading along it, and holds there `settle` s before the trajectory starts.
 """
 
@@ -16,6 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from blimp_core.analysis.scenarios import scaled_terms, tracking_terms
 from blimp_core.gnc.exact import ExactGains, flat_inputs, point_q_reference
 from blimp_core.gnc.flat_trajectory import FlatTrajectory, lemniscate, straight, through
 from blimp_core.gnc.flight import AltitudeChannel, PlanarChannel, mix_motors, world_planar_model
@@ -36,23 +37,17 @@ PLANTS = ("nominal", "6dof")
 
 
 def tracking_disturbances(plant: str) -> Disturbances:
-    """4.5.3's d_x = -1, d_y = 2 cm/s^2, d_psi = -0.2 deg/s^2 with white noise, as accelerations on the
-    nominal plant and as the force and torque that give them on the 6-DOF plant (its inertia with the
-    added mass, M_11, M_22, M_66 of (2.16))."""
-    deg = math.pi / 180
-    noise = {"type": "noise", "period": 0.01}
-    d = {"d_x": (-0.01, 0.01 * math.sqrt(0.001), 1), "d_y": (0.02, 0.01 * math.sqrt(0.001), 2),
-         "d_psi": (-0.2 * deg, math.sqrt(0.001) * deg, 3)}
+    """4.5.3's disturbances (scenarios.tracking_terms), as accelerations on the nominal plant and as the
+    force and torque that give them on the 6-DOF plant (its inertia with the added mass, M_11, M_22, M_66
+    of (2.16))."""
+    terms = tracking_terms()
     if plant == "nominal":
-        return parse_disturbances({k: [{"type": "constant", "value": v}, {**noise, "std": std, "seed": seed}]
-                                   for k, (v, std, seed) in d.items()})
+        return parse_disturbances(terms)
     from blimp_core.models.sixdof import SixDofPlant
 
     M = SixDofPlant(V2_PHYSICAL).M
-    scale = {"d_x": ("force_x", M[0, 0]), "d_y": ("force_y", M[1, 1]), "d_psi": ("torque_z", M[5, 5])}
-    return parse_disturbances({scale[k][0]: [{"type": "constant", "value": v * scale[k][1]},
-                                             {**noise, "std": std * scale[k][1], "seed": seed}]
-                               for k, (v, std, seed) in d.items()})
+    channel = {"d_x": ("force_x", M[0, 0]), "d_y": ("force_y", M[1, 1]), "d_psi": ("torque_z", M[5, 5])}
+    return parse_disturbances({channel[k][0]: scaled_terms(items, channel[k][1]) for k, items in terms.items()})
 
 
 @dataclass(frozen=True)
@@ -67,10 +62,6 @@ class PathCase:
     noise: float = 0.001  # m of mocap noise (std); the yaw's 0.001 rad
     settle: float = 10.0  # s held at the start first
     after: float = 10.0  # s flown after the trajectory's end
-
-    @property
-    def name(self) -> str:
-        return f"{self.path} {self.speed:g} m/s {self.controller} {self.plant}{' disturbed' if self.disturbed else ''}"
 
 
 @dataclass
@@ -137,6 +128,7 @@ def fly_path(case: PathCase, keep_rows: bool = False, exact_gains: ExactGains = 
     errors, tangent, implied_err, effort, spins, u_ddots, exact_steps, rows = [], [], [], [], [], [], 0, []
     heading = heading0
     truth = plant.truth()
+    mode = "exact" if case.controller == "exact" else "position"
     for k in range(int(round((case.settle + trajectory.duration + case.after) * case.rate))):
         t = k * period
         x, y, z = (p + n for p, n in zip(truth.position, rng.normal(0.0, case.noise, 3)))
@@ -147,7 +139,6 @@ def fly_path(case: PathCase, keep_rows: bool = False, exact_gains: ExactGains = 
             heading = math.atan2(flat.y[1], flat.x[1])
         implied = flat_inputs(model, flat, heading)
         s, r, s_dot, r_dot, s_ddot, r_ddot = point_q_reference(flat, implied, q)
-        mode = "exact" if case.controller == "exact" else "position"
         ref = Reference(mode, s, r, ALTITUDE, s_dot, r_dot, 0.0, s_ddot, r_ddot, 0.0, implied.psi, flat=flat)
         u_z, _ = altitude.step(period, z, ref)
         u_left, u_right, _ = planar.step(period, x, y, yaw, ref)

@@ -254,9 +254,14 @@ class PlanarScenario:
     disturbances: Disturbances = field(default_factory=Disturbances)
 
 
+def scaled_terms(terms: list[dict], factor: float) -> list[dict]:
+    """Disturbance terms with their sizes (value, amplitude, std) multiplied by `factor`."""
+    return [{k: (v * factor if k in ("value", "amplitude", "std") else v) for k, v in t.items()} for t in terms]
+
+
 def _cm(terms: list[dict]) -> list[dict]:
     """Terms written in the thesis's cm/s^2, converted to m/s^2."""
-    return [{k: (v * CM_S2 if k in ("value", "amplitude", "std") else v) for k, v in t.items()} for t in terms]
+    return scaled_terms(terms, CM_S2)
 
 
 def _noise(seed: int) -> dict:
@@ -271,6 +276,15 @@ def _piecewise_sine(switch: float, before: tuple[float, float, float], after: tu
 
 
 DEG = math.pi / 180
+
+
+def tracking_terms() -> dict[str, list[dict]]:
+    """4.5.3's disturbances, as terms (SI): d_x = -1, d_y = 2 cm/s^2; d_psi = -0.2, read in the unit b_psi
+    is read in (deg/s^2); white noise on all three."""
+    return {"d_x": _cm([{"type": "constant", "value": -1.0}, _noise(1)]),
+            "d_y": _cm([{"type": "constant", "value": 2.0}, _noise(2)]),
+            "d_psi": [{"type": "constant", "value": -0.2 * DEG},
+                      {"type": "noise", "std": math.sqrt(0.001) * DEG, "seed": 3, "period": 0.01}]}
 
 
 def planar_named() -> dict[str, PlanarScenario]:
@@ -288,13 +302,9 @@ def planar_named() -> dict[str, PlanarScenario]:
         # 4.5.2.3: test 2 against the mismatched "real system"
         "planar-3": PlanarScenario("planar-3", plant="v2-real", duration=200.0, disturbances=d({
             "d_x": _cm(test2_x + [_noise(1)]), "d_y": _cm(test2_y + [_noise(2)])})),
-        # 4.5.3: cubic (4.19) to (-2, 2) m at t_f = 30 s; d_x = -1, d_y = 2 cm/s^2; d_psi = -0.2, read in
-        # the unit b_psi is read in (deg/s^2); white noise on all three
-        "tracking": PlanarScenario("tracking", duration=60.0, target=(-2.0, 2.0), trajectory_end=30.0, disturbances=d({
-            "d_x": _cm([{"type": "constant", "value": -1.0}, _noise(1)]),
-            "d_y": _cm([{"type": "constant", "value": 2.0}, _noise(2)]),
-            "d_psi": [{"type": "constant", "value": -0.2 * DEG},
-                      {"type": "noise", "std": math.sqrt(0.001) * DEG, "seed": 3, "period": 0.01}]})),
+        # 4.5.3: cubic (4.19) to (-2, 2) m at t_f = 30 s, with tracking_terms
+        "tracking": PlanarScenario("tracking", duration=60.0, target=(-2.0, 2.0), trajectory_end=30.0,
+                                   disturbances=d(tracking_terms())),
     }
 
 

@@ -8,13 +8,13 @@ with u'' as its input: u is a state of the controller, integrated twice from u''
 Which derivatives come from where: x', y', psi' from the chain's HOMD differentiators (as the Q law's);
 x'', y'', x''', y''' from the model (4.1) and its derivative with the controller's own u, u' and the
 disturbance estimates, never by differentiating the mocap three times (1 mm of noise at 100 Hz
-would be metres per s^3). The disturbances are the Q law's estimates (4.16) carried to the centre
-((4.11) backwards) and the yaw controller's d_psi-hat; they are "small, bounded and smooth" (4.1),
-so D keeps their d_psi term and drops d_x'', d_y'' (and d' in x''').
+would be metres per s^3). The disturbances are d_x-hat, d_y-hat of the body centre (CentreDisturbance:
+(4.13) and (4.16) with q = 0) and the yaw controller's d_psi-hat; they are "small, bounded and smooth"
+(4.1), so D keeps their d_psi term and drops d_x'', d_y'' (and d' in x''').
 
 The singularity: det Theta = b^2 b_psi u, zero at u = 0 (a removable one: the flat trajectory keeps u
 away from it while moving, flat_inputs); the controller is not used below `ExactGains.u_on`, where the
-Q law flies (the chain's hand-over, blimp_core/gnc/flight.py).
+yaw controller and along_track_thrust fly (the chain's hand-over, blimp_core/gnc/flight.py).
 """
 
 from __future__ import annotations
@@ -191,8 +191,7 @@ class ExactController:
 
     def applied(self, u: float) -> None:
         """The surge the motors were given (after saturation): the state follows it (no wind-up)."""
-        if abs(u - self.u) > 1e-9:
-            self.u = u
+        self.u = u
 
     def step(self, dt: float, x: float, y: float, psi: float, x_dot: float, y_dot: float, psi_dot: float,
              d: tuple[float, float, float], ref: FlatSample) -> tuple[float, float]:
@@ -227,8 +226,8 @@ def along_track_thrust(model: PlanarModel, psi: float, centre, centre_dot, ref: 
 
 def point_q_reference(ref: FlatSample, implied: FlatInputs, q: float) -> tuple[float, ...]:
     """Q's reference (s, r, s', r', s'', r'') for a body-centre trajectory flown with the heading it
-    implies: (4.5) and its two derivatives. What the Q law flies where the exact law does not (the
-    ramps from and to rest), so the hand-over finds the centre where the trajectory has it."""
+    implies: (4.5) and its two derivatives. How the point-Q chain is given the same trajectory as the
+    exact law (blimp_core/analysis/paths.py)."""
     c, s = math.cos(implied.psi), math.sin(implied.psi)
     w, w_dot = implied.psi_dot, implied.psi_ddot
     return (ref.x[0] + q * c, ref.y[0] + q * s,

@@ -8,11 +8,12 @@ toward the path's inside by the centripetal part. The surge is b u = |(x'' - a x
 least |a| V minus the path's acceleration: at 0.15 m/s and the V2's a = -0.24 /s that is 0.036 m/s^2
 (u = 44), and the trajectory's accelerations stay well below it (a ramp of `ramp` s takes
 V / ramp ~ 0.02 m/s^2 at most), so u stays off the singularity of (4.3) while moving. It must reach
-zero at rest: the ramps are where the chain hands over to and from the point-Q law.
+zero at rest: the ramps are where the chain hands over to and from its low-speed law (the yaw
+controller and exact.along_track_thrust).
 
-Construction: the path's arc length tabulated, a speed profile along it (a smootherstep ramp up, the
-cruise, the same ramp down; the ramp's first three derivatives are zero at its ends, so the position
-has four continuous derivatives), the position sampled in time and interpolated by a spline of degree 7
+Construction: the path's arc length tabulated, a speed profile along it (a ramp up, the cruise, the
+same ramp down; the ramp's speed is the smootherstep h(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7,
+whose first three derivatives are zero at its ends, so the position has four continuous derivatives), the position sampled in time and interpolated by a spline of degree 7
 with zero rates (1st to 3rd) at both ends, whose derivatives are the trajectory's.
 """
 
@@ -28,14 +29,9 @@ from blimp_core.gnc.exact import FlatSample
 Curve = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]  # sigma in [0, 1] -> (x, y)
 
 
-def smootherstep(tau: np.ndarray) -> np.ndarray:
-    """h(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7 on [0, 1]: 0 to 1 with h', h'', h''' zero at both ends."""
-    tau = np.clip(tau, 0.0, 1.0)
-    return tau**4 * (35 - 84 * tau + 70 * tau**2 - 20 * tau**3)
-
-
 def ramp_distance(t: np.ndarray, ramp: float, speed: float) -> np.ndarray:
-    """Distance covered t s into a ramp from rest to `speed` of `ramp` s (integral of speed h(t / ramp))."""
+    """Distance covered t s into a ramp from rest to `speed` of `ramp` s (the integral of speed h(t / ramp),
+    h the smootherstep), then at `speed`."""
     tau = np.clip(t / ramp, 0.0, 1.0)
     integral = tau**5 * (7 - 14 * tau + 10 * tau**2 - 2.5 * tau**3)  # of h from 0 to tau
     return speed * ramp * integral + speed * np.maximum(t - ramp, 0.0)
@@ -110,8 +106,7 @@ class FlatTrajectory:
         self._y = make_interp_spline(t, py, k=7, bc_type=rest)
         self._dx = [self._x.derivative(i) for i in range(1, 5)]
         self._dy = [self._y.derivative(i) for i in range(1, 5)]
-        dx, dy = np.diff(xs[:2])[0], np.diff(ys[:2])[0]
-        self.start_heading = math.atan2(dy, dx)  # the tangent it leaves along
+        self.start_heading = math.atan2(ys[1] - ys[0], xs[1] - xs[0])  # the tangent it leaves along
         self.start = (float(px[0]), float(py[0]))
         self.end = (float(px[-1]), float(py[-1]))
 

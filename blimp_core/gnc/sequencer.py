@@ -52,7 +52,7 @@ class Reference:
     r_ddot: float = 0.0
     z_ddot: float = 0.0
     psi: float = 0.0
-    flat: FlatSample | None = None  # mode "exact": the body centre's trajectory (s, r... are Q's, the fallback)
+    flat: FlatSample | None = None  # mode "exact": the body centre's trajectory (s, r...: Q on it, not flown in this mode)
 
 
 @dataclass
