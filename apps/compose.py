@@ -26,7 +26,7 @@ from blimp_core.bus.node import Node
 from blimp_core.bus.session import ROUTER_WAIT, open_session
 from blimp_core.bus.process import process_arguments
 from blimp_core.bus.local_bus import CompositeSession
-from blimp_core.bus.stopping import stop_on_signals
+from blimp_core.bus.stopping import end_process, stop_on_signals
 
 
 def run(nodes: list[Node], events: queue.SimpleQueue) -> int:
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
         for node in reversed(nodes):
             node.close()
         session.close()
-    sys.exit(code)
+    end_process(code)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from blimp_core.bus.certificates import problems
 from blimp_core.base.messages import Health
 from blimp_core.bus import rundir
 from blimp_core.bus.rundir import write_health
-from blimp_core.bus.stopping import stop_on_signals
+from blimp_core.bus.stopping import end_process, stop_on_signals
 from blimp_core.base.timing import elapsed
 
 log = logging.getLogger("blimp.router")
@@ -139,6 +139,7 @@ def main(argv: list[str] | None = None) -> None:
             write_health(run_dir, args.process, health().to_map(), "-")
         queryable.undeclare()
         session.close()
+    end_process(0)
 
 
 if __name__ == "__main__":

@@ -95,7 +95,11 @@ class DevTools:
     """Headless Chromium on one page, driven over the Chrome DevTools Protocol (a WebSocket client of
     the standard library's sockets: RFC 6455 frames, text only, the client's frames masked)."""
 
-    def __init__(self, url: str, width: int = 1280, height: int = 800, timeout: float = 30.0):
+    def __init__(self, url: str, width: int = 1280, height: int = 800, timeout: float = 30.0,
+                 answer_within: float = 180.0):
+        """timeout: for Chromium to start and take the connection; answer_within: for each answer after
+        (the page's main thread renders with SwiftShader on the CPU, and on a machine busy with other tests
+        an answer can wait long behind its frames; the test's own timeout bounds the whole)."""
         self.profile = tempfile.TemporaryDirectory()
         # SwiftShader: the Rerun viewer needs WebGL, and the machine has no GPU
         self.process = subprocess.Popen(
@@ -112,6 +116,7 @@ class DevTools:
         with urllib.request.urlopen(f"http://127.0.0.1:{int(port)}/json", timeout=timeout) as answer:
             (target,) = [t for t in json.loads(answer.read()) if t["type"] == "page"]
         self._connect(target["webSocketDebuggerUrl"], timeout)
+        self.sock.settimeout(answer_within)
         self.ids = 0
 
     def _connect(self, ws_url: str, timeout: float) -> None:

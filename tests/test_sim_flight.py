@@ -411,7 +411,7 @@ def test_the_live_view_in_a_browser_gets_the_flight_with_the_layout(iso_recorded
         lines.append(line)
     url = lines[-1].split()[2]
     assert url.startswith("http://127.0.0.1:") and "?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A" in url, url
-    page = DevTools(url)
+    page = DevTools(url, width=960, height=600)  # fewer pixels for SwiftShader to render on a busy machine
     wanted = {"/v1/altitude/z", "/v1/altitude/z_ref", "/v1/planar/u", "/v1/truth/body", "/v1/truth/body/hull",
               "/v1/estimate/body", "/v1/mission/waypoints", "/v1/mode"}
     held: dict = {}

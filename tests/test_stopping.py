@@ -74,6 +74,52 @@ def test_a_clean_stop_is_not_cut_short():
     assert (proc.returncode, out, err) == (0, "closed\n", ""), err
 
 
+# a process whose Zenoh callback is still in Python when its main thread is done (a sample taken as the
+# session closed): the interpreter's teardown would wait on that native thread, or abort under it
+CALLBACK_AT_THE_END = """
+import sys, threading, time, zenoh
+from blimp_core.bus.stopping import end_process
+config = zenoh.Config()
+config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+config.insert_json5("scouting/multicast/enabled", "false")
+session = zenoh.open(config)
+inside = threading.Event()
+def taken(sample):
+    inside.set()
+    time.sleep(600)
+subscriber = session.declare_subscriber("stopping-test/sample", taken)
+session.put("stopping-test/sample", b"1")
+assert inside.wait(30)
+session.close()
+print("closed")  # not flushed here: end_process must
+{end}
+"""
+
+
+@pytest.mark.parametrize("end", ["end_process(3)", "end_process('the run failed')"])
+def test_a_process_ends_with_its_code_whatever_zenoh_threads_still_do(end):
+    """The end every process of the stack takes (stopping.end_process): its code (a message: said, exit 1)
+    and its output, at once, with a Zenoh callback still running; sys.exit there waits on it for ever."""
+    proc = subprocess.run([sys.executable, "-c", CALLBACK_AT_THE_END.format(end=end)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    code, said = (3, "") if end == "end_process(3)" else (1, "the run failed\n")
+    assert (proc.returncode, proc.stdout, proc.stderr) == (code, "closed\n", said), proc.stderr
+
+
+def test_every_entry_point_ends_through_end_process():
+    """The `blimp` command, `python -m apps.cli` and every node's process end through end_process."""
+    import tomllib
+
+    from apps.cli import main as cli
+    from blimp_core.bus import process
+
+    assert tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]["blimp"] == "apps.cli.main:entry"
+    assert "entry()" in (ROOT / "apps/cli/__main__.py").read_text() and "end_process" in cli.entry.__code__.co_names
+    assert "end_process" in process.app_main.__code__.co_names
+    for module in ("compose", "router"):
+        assert "end_process" in (ROOT / f"apps/{module}.py").read_text(), module
+
+
 def _exited(pid: int) -> bool:
     """Whether process `pid` has ended (gone, or a zombie its parent, the launcher, has not reaped yet)."""
     try:

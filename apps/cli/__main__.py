@@ -1,3 +1,3 @@
-from apps.cli.main import main
+from apps.cli.main import entry
 
-main()
+entry()

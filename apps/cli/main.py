@@ -8,6 +8,7 @@ import sys
 from blimp_core import __version__
 from blimp_core.base import config as configmod
 from blimp_core.base.messages import MISSION_COMMANDS
+from blimp_core.bus.stopping import end_process
 
 from apps.cli.common import CliError, load_deployment
 from apps.cli.gains_cmd import cmd_gains
@@ -335,5 +336,15 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
 
 
+def entry() -> None:
+    """The `blimp` command: main, then the process ended without the interpreter's teardown
+    (stopping.end_process: a run's Zenoh sessions must not turn its exit code into an abort)."""
+    try:
+        main()
+    except SystemExit as done:
+        end_process(done.code)
+    end_process(0)
+
+
 if __name__ == "__main__":
-    main()
+    entry()

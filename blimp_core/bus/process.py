@@ -11,6 +11,7 @@ from typing import Any, Callable
 from blimp_core.base import config as configmod
 from blimp_core.bus.certificates import problems as certificate_problems
 from blimp_core.bus.node import Node
+from blimp_core.bus.stopping import end_process
 
 
 def process_arguments(app: str, argv: list[str] | None, process: str | None = None
@@ -58,4 +59,4 @@ def app_main(app: str, build: Callable[[Node, dict[str, Any]], None], argv: list
         code = 2
     finally:
         node.close()
-    sys.exit(code)
+    end_process(code)

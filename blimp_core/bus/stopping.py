@@ -14,6 +14,7 @@ number, the shell's code for "ended by that signal"."""
 from __future__ import annotations
 
 import faulthandler
+import logging
 import os
 import select
 import signal
@@ -67,3 +68,22 @@ def _watch(read_end: int, name: str, within: float) -> None:
     sys.stderr.flush()
     faulthandler.dump_traceback(all_threads=True)
     os._exit(128 + signum)
+
+
+def end_process(code: int | str | None) -> None:
+    """End the process with `code` (as sys.exit takes it) once its own work is done: the standard
+    streams and the log flushed, then os._exit, skipping the interpreter's teardown. Zenoh's native
+    threads can still be winding a closed session down at that teardown, and one of them reaching for
+    the interpreter then is unwound by glibc, which aborts the process ("FATAL: exception not
+    rethrown", SIGABRT) after a run that went well. Nothing is lost: every thread of the stack is a
+    daemon (the teardown would not wait for one either) and every file is closed by its owner first."""
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        code = 1
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe, a closed stream: nothing more to say there
+            pass
+    os._exit(0 if code is None else code)
