@@ -25,6 +25,10 @@ pytestmark = [pytest.mark.timeout(180), pytest.mark.system]
 U_MAX = 255  # the Fio image's command range (the prototype's)
 LINK_TIMEOUT = 0.3  # s, BLIMP_LINK_TIMEOUT_MS
 REPORT_SLICE = 0.0005  # s of AVR time between the harness's looks at the registers
+# a byte's "in" time is when the harness put it into simavr's UART input FIFO (64 bytes: simavr's
+# avr_uart.h); the firmware takes it when the UART model delivers it, up to a full FIFO's bytes later
+# (seen on a loaded machine: 16.5 ms), 10 bits a byte at the link's 38400 baud
+UART_FIFO_DELAY = 64 * 10 / 38400
 KEYS = Path(tempfile.mkdtemp(prefix="blimp-test-keys-"))  # 0700: the test's radio keys, as provision writes them
 
 
@@ -171,7 +175,8 @@ def test_the_fio_image_in_simavr_sets_table_b1_zeroes_on_link_loss_and_estop(tmp
             zero_at = fio.pins[last_driving + 1][0]
             last_in = max(t for t in fio.inputs if t <= zero_at)
         print(f"the Fio zeroed {zero_at - last_in:.4f} s (AVR time) after its last byte")
-        assert LINK_TIMEOUT - 0.01 <= zero_at - last_in <= LINK_TIMEOUT + 0.01 + 2 * REPORT_SLICE, (zero_at, last_in)
+        assert LINK_TIMEOUT - 0.01 <= zero_at - last_in <= LINK_TIMEOUT + 0.01 + UART_FIFO_DELAY + 2 * REPORT_SLICE, \
+            (zero_at, last_in)
         time.sleep(1.1)
 
         # the radio back and the bridge re-armed (the lab latches after its command_stale): driving again;

@@ -65,21 +65,27 @@ def supervised_run(tmp_path_factory):
     fs_sub = session.declare_subscriber("blimp/v1/failsafe",
                                         lambda s: statuses.append(FailsafeStatus.decode(s.payload.to_bytes())))
     answers = []
+
+    def until(t: float, what: str) -> None:
+        """Wait for simulated t; a run that ended first fails here with what it said."""
+        wait_for(lambda: now[0] >= t or sim.poll() is not None, 240, what)
+        assert sim.poll() is None, f"the run ended before {what} (t = {now[0]:.2f} s):\n{sim.communicate()[0]}"
+
     try:
         for i, name in enumerate(KILLS):
-            wait_for(lambda: now[0] >= FIRST_KILL + i * SPACING, 240, f"simulated t = {FIRST_KILL + i * SPACING} s")
+            until(FIRST_KILL + i * SPACING, f"simulated t = {FIRST_KILL + i * SPACING} s")
             answers.append(blimp("fault", "kill", name, *iso.sets()))
             if i < len(RUN_TIME):
                 kind, duration, value = RUN_TIME[i]
-                wait_for(lambda: now[0] >= FIRST_KILL + i * SPACING + AFTER_KILL, 240, f"the time of the {kind}")
+                until(FIRST_KILL + i * SPACING + AFTER_KILL, f"the time of the {kind}")
                 answers.append(blimp("fault", kind, "--duration", str(duration), "--value", str(value), *iso.sets()))
-        wait_for(lambda: now[0] >= FIRST_KILL + len(KILLS) * SPACING, 240, "the time of the latency spike")
+        until(FIRST_KILL + len(KILLS) * SPACING, "the time of the latency spike")
         answers.append(blimp("fault", "latency", "--duration", str(SPIKE[0]), "--value", str(SPIKE[1]), *iso.sets()))
         out, _ = sim.communicate(timeout=400)
     finally:
         if sim.poll() is None:
             sim.kill()
-            sim.communicate()
+            print(f"blimp sim, killed at t = {now[0]:.2f} s:\n{sim.communicate()[0]}")  # shown when the fixture fails
         sub.undeclare()
         fs_sub.undeclare()
         session.close()

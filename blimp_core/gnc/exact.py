@@ -5,7 +5,8 @@ a_x = a_y) is differentiated twice more, (4.2), and written as (4.3): [x'''', y'
 Delta + D. The controller (4.4) makes the error dynamics e'''' = -K_0 e - K_1 e' - K_2 e'' - K_3 e''',
 with u'' as its input: u is a state of the controller, integrated twice from u''.
 
-Which derivatives come from where: x', y', psi' from the chain's HOMD differentiators (as the Q law's);
+Which derivatives come from where: x', y' from the chain's HOMD differentiators (as the Q law's), psi'
+from an observer of the yaw model (YawRateObserver);
 x'', y'', x''', y''' from the model (4.1) and its derivative with the controller's own u, u' and the
 disturbance estimates, never by differentiating the mocap three times (1 mm of noise at 100 Hz
 would be metres per s^3). The disturbances are d_x-hat, d_y-hat of the body centre (CentreDisturbance:
@@ -14,7 +15,7 @@ would be metres per s^3). The disturbances are d_x-hat, d_y-hat of the body cent
 
 The singularity: det Theta = b^2 b_psi u, zero at u = 0 (a removable one: the flat trajectory keeps u
 away from it while moving, flat_inputs); the controller is not used below `ExactGains.u_on`, where the
-yaw controller and along_track_thrust fly (the chain's hand-over, blimp_core/gnc/flight.py).
+point-Q law flies (the chain's hand-over, blimp_core/gnc/flight.py).
 """
 
 from __future__ import annotations
@@ -150,9 +151,12 @@ class CentreDisturbance:
     (4.16) with q = 0 (Q at the centre: Delta = 0 and U = b u [c, s]), its measurement interpolated
     across each step (PlanarFilter), the HOMD of the Q chain on e_1, e_3."""
 
-    def __init__(self, model: PlanarModel, gains: PlanarGains):
+    def __init__(self, model: PlanarModel, gains: PlanarGains, smoothing: float = 0.5):
         self.model = model
         self.gains = gains
+        self.smoothing = smoothing  # s: a first-order lag on the estimates: they enter (4.4) through e'' (via
+        # x'', y''), whose gain K_2 over b b_psi u turned the HOMD's step-to-step scatter into spin
+        self.smoothed: tuple[float, float] | None = None
         self.filter = PlanarFilter(model, gains.L, gains.max_substep, interpolate=True)
         self.diff_e1 = homd(gains.disturbance_gains, gains.alpha, unit_scale=gains.unit_scale,
                             max_substep=gains.max_substep)
@@ -165,13 +169,59 @@ class CentreDisturbance:
         e1, e3 = self.filter.step(dt, x, y, psi, self.forcing)
         _, e1d, e1dd, _ = self.diff_e1.step(dt, e1)
         _, e3d, e3dd, _ = self.diff_e3.step(dt, e3)
-        return disturbance_planar(e1, e1d, e1dd, e3, e3d, e3dd, self.gains.L, kappa_1(m.a_x, m.a_y, psi),
-                                  kappa_2(m.a_x, m.a_y, psi), kappa_3(m.a_x, m.a_y, psi))
+        d = disturbance_planar(e1, e1d, e1dd, e3, e3d, e3dd, self.gains.L, kappa_1(m.a_x, m.a_y, psi),
+                               kappa_2(m.a_x, m.a_y, psi), kappa_3(m.a_x, m.a_y, psi))
+        if self.smoothed is None or self.smoothing <= 0:
+            self.smoothed = d
+        else:
+            k = dt / (self.smoothing + dt)
+            self.smoothed = tuple(old + (new - old) * k for old, new in zip(self.smoothed, d))
+        return self.smoothed
 
     def applied(self, psi: float, u: float) -> None:
         """The surge sent: the filter's input over the next step."""
         thrust = self.model.b(u) * u
         self.forcing = (math.cos(psi) * thrust, math.sin(psi) * thrust)
+
+
+def observer_gains(a: float, pole: float) -> tuple[float, float]:
+    """(l_1, l_2) of the observer p^' = w^ + l_1 (p - p^), w^' = a w^ + f + l_2 (p - p^) placing its error
+    dynamics, s^2 + (l_1 - a) s + (l_2 - a l_1), at a double pole `pole` (< 0)."""
+    l_1 = -2.0 * pole + a
+    return l_1, pole * pole + a * l_1
+
+
+class YawRateObserver:
+    """psi' for the exact law from the yaw model of (4.1), psi'' = a_psi psi' + b_psi v + d_psi, driven by
+    the spin sent and corrected by the measured heading (a Luenberger observer), not by differentiating
+    it: (4.4)'s spin is its sideways demand over b b_psi u, and the HOMD's psi' of 1 mrad of yaw noise
+    made it chatter by hundreds of units a step. Its rate's noise is that of a filter at `pole`; a wrong
+    d_psi-hat biases it by l_1 d / pole^2. (x', y' stay the HOMD's: on the 6-DOF plant the hull's sway
+    makes a model of the centre's velocity the worse estimate.)"""
+
+    SUBSTEPS = 4  # Euler steps per sample: l_1 h stays below 0.05 at 100 Hz
+
+    def __init__(self, model: PlanarModel, pole: float = -6.0):
+        self.model = model
+        self.l = observer_gains(model.a_psi, pole)
+        self.psi = 0.0
+        self.rate = 0.0
+        self.forcing = 0.0  # b_psi v: the spin sent, over the next step
+
+    def seed(self, psi: float, rate: float) -> None:
+        self.psi, self.rate = psi, rate
+
+    def step(self, dt: float, psi: float, d_psi: float) -> float:
+        (l_1, l_2), a = self.l, self.model.a_psi
+        h = dt / self.SUBSTEPS
+        for _ in range(self.SUBSTEPS):
+            e = psi - self.psi
+            rate_dot = a * self.rate + self.forcing + d_psi + l_2 * e
+            self.psi, self.rate = self.psi + h * (self.rate + l_1 * e), self.rate + h * rate_dot
+        return self.rate
+
+    def applied(self, v: float) -> None:
+        self.forcing = self.model.b_psi * v
 
 
 class ExactController:
@@ -209,19 +259,6 @@ class ExactController:
         self.u_dot += u_ddot * dt
         self.u += self.u_dot * dt
         return self.u, max(-g.v_max, min(g.v_max, v))
-
-
-def along_track_thrust(model: PlanarModel, psi: float, centre, centre_dot, ref: FlatSample,
-                       d: tuple[float, float], K_p: float, K_d: float) -> float:
-    """The thrust b u that keeps the centre on the trajectory along its heading where the exact law
-    cannot (near rest, Theta near singular): (4.1) along e(psi), x'' = b u + a_x x' + d, with the
-    trajectory's acceleration fed forward and a PD on the along-heading error; the heading itself is
-    the yaw controller's (to the heading the trajectory implies)."""
-    c, s = math.cos(psi), math.sin(psi)
-    e = (centre[0] - ref.x[0]) * c + (centre[1] - ref.y[0]) * s
-    e_dot = (centre_dot[0] - ref.x[1]) * c + (centre_dot[1] - ref.y[1]) * s
-    along = ref.x[2] * c + ref.y[2] * s
-    return along - model.a_x * (centre_dot[0] * c + centre_dot[1] * s) - (d[0] * c + d[1] * s) - K_p * e - K_d * e_dot
 
 
 def point_q_reference(ref: FlatSample, implied: FlatInputs, q: float) -> tuple[float, ...]:

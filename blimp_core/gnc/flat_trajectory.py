@@ -8,13 +8,15 @@ toward the path's inside by the centripetal part. The surge is b u = |(x'' - a x
 least |a| V minus the path's acceleration: at 0.15 m/s and the V2's a = -0.24 /s that is 0.036 m/s^2
 (u = 44), and the trajectory's accelerations stay well below it (a ramp of `ramp` s takes
 V / ramp ~ 0.02 m/s^2 at most), so u stays off the singularity of (4.3) while moving. It must reach
-zero at rest: the ramps are where the chain hands over to and from its low-speed law (the yaw
-controller and exact.along_track_thrust).
+zero at rest: the ramps are where the chain hands over to and from its low-speed law (the
+chain's point-Q law).
 
 Construction: the path's arc length tabulated, a speed profile along it (a ramp up, the cruise, the
 same ramp down; the ramp's speed is the smootherstep h(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7,
-whose first three derivatives are zero at its ends, so the position has four continuous derivatives), the position sampled in time and interpolated by a spline of degree 7
-with zero rates (1st to 3rd) at both ends, whose derivatives are the trajectory's.
+whose first three derivatives are zero at its ends, so the position has four continuous derivatives),
+the curve's parameter at each distance from a quintic spline of its arc length, the position sampled in
+time and interpolated by a spline of degree 7 with zero rates (1st to 3rd) at both ends, whose
+derivatives are the trajectory's.
 """
 
 from __future__ import annotations
@@ -85,9 +87,13 @@ class FlatTrajectory:
             raise ValueError(f"a flat trajectory needs speed > 0 and ramp > 0, got {speed}, {ramp}")
         from scipy.interpolate import make_interp_spline
 
+        # the arc length as a smooth function of the curve's parameter (the trapezoid rule on |curve'|), and
+        # its inverse a quintic spline: a piecewise-linear inverse put a kink in the position every table
+        # step, which the time spline's fourth derivative turned into jitter of +-0.15 m/s^4 a step
         sigma = np.linspace(0.0, 1.0, 4001)
         xs, ys = curve(sigma)
-        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+        rate = np.hypot(np.gradient(xs, sigma, edge_order=2), np.gradient(ys, sigma, edge_order=2))
+        arc = np.concatenate([[0.0], np.cumsum((rate[1:] + rate[:-1]) / 2 * np.diff(sigma))])
         self.length = float(arc[-1])
         if self.length <= 0:
             raise ValueError("a flat trajectory's path has no length")
@@ -100,7 +106,8 @@ class FlatTrajectory:
         t = np.linspace(0.0, self.duration, n + 1)
         covered = np.where(t <= self.duration / 2, ramp_distance(t, ramp, self.speed),
                            self.length - ramp_distance(self.duration - t, ramp, self.speed))
-        px, py = curve(np.interp(covered, arc, sigma))
+        parameter = make_interp_spline(arc, sigma, k=5)
+        px, py = curve(np.clip(parameter(covered), 0.0, 1.0))
         rest = ([(1, 0.0), (2, 0.0), (3, 0.0)], [(1, 0.0), (2, 0.0), (3, 0.0)])
         self._x = make_interp_spline(t, px, k=7, bc_type=rest)
         self._y = make_interp_spline(t, py, k=7, bc_type=rest)

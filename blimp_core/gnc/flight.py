@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, DisturbanceFilter, disturbance_altitude
 from blimp_core.gnc.differentiators import homd
-from blimp_core.gnc.exact import CentreDisturbance, ExactController, ExactGains, along_track_thrust, flat_inputs
+from blimp_core.gnc.exact import CentreDisturbance, ExactController, ExactGains, YawRateObserver, flat_inputs
 from blimp_core.gnc.planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, applied_inputs, motor_split, \
     point_q, surge_command
 from blimp_core.gnc.sequencer import Reference, wrap_angle
@@ -276,6 +276,13 @@ class AltitudeChannel:
         return u_z, out
 
 
+def held_heading_reference(flat, heading: float, q: float) -> PlanarReference:
+    """Q's reference for a body-centre trajectory with the heading held: Q = centre + q e(heading), (4.5)
+    with psi constant, so its rates are the centre's."""
+    c, s = math.cos(heading), math.sin(heading)
+    return PlanarReference(flat.x[0] + q * c, flat.y[0] + q * s, flat.x[1], flat.y[1], flat.x[2], flat.y[2])
+
+
 class PlanarChannel:
     """The planar controller process's core, by the reference mode: Q control (chapter 4, "position"), the
     yaw hold of 5.5 ("yaw"), the turn at a point ("turn"), the return after a push ("return"), the body
@@ -291,6 +298,8 @@ class PlanarChannel:
         self.exact = ExactController(self.model, exact_gains)
         self.exact_flying = False  # the exact law has the motors (mode "exact" above its u_on)
         self.centre_disturbance: CentreDisturbance | None = None  # while in mode "exact"
+        self.yaw_rate: YawRateObserver | None = None  # likewise
+        self.held_heading = 0.0  # mode "exact" below u_on: the heading Q's reference is put ahead along
         self.return_gains = return_gains
         self.unwrap = YawUnwrapper()
         self.direction = 0  # of travel in mode "return": 1 forward, -1 reverse, 0 not returning
@@ -317,10 +326,14 @@ class PlanarChannel:
 
     def step(self, dt: float, x: float, y: float, yaw: float, ref: Reference):
         psi = self.unwrap(yaw)
-        pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
+        if ref.mode == "exact":
+            if not self.exact_flying and self.centre_disturbance is None:
+                self.held_heading = psi
+            pref = held_heading_reference(ref.flat, self.held_heading, self.planar.gains.q)
+        else:
+            self.exact_flying, self.centre_disturbance, self.yaw_rate = False, None, None
+            pref = PlanarReference(ref.s, ref.r, ref.s_dot, ref.r_dot, ref.s_ddot, ref.r_ddot)
         out = self.planar.step(dt, x, y, psi, pref)
-        if ref.mode != "exact":
-            self.exact_flying, self.centre_disturbance = False, None
         if ref.mode != "return":
             self.direction = 0
             v_yaw = self.yaw.step(dt, psi, out.psi_dot_hat, ref.psi)
@@ -362,27 +375,31 @@ class PlanarChannel:
             self.exact.applied(self.applied[0])
         if self.centre_disturbance is not None:
             self.centre_disturbance.applied(psi, u)
+            self.yaw_rate.applied(v)
         return u_left, u_right, out
 
     def _exact(self, dt: float, x: float, y: float, psi: float, out, ref: Reference, v_yaw: float) -> tuple[int, int]:
         """(4.4) on the body centre while the trajectory's surge is above u_on; below it, where Theta nears
-        its singularity (from and to rest), the yaw controller turns the hull to the heading the
-        trajectory implies (ref.psi) and the thrust keeps the centre on it along the hull
-        (along_track_thrust). The exact law takes over with the surge being flown."""
+        its singularity (from and to rest), the point-Q law on the trajectory with Q held ahead along the
+        heading the hull had when the exact law last flew (held_heading_reference: no step in Q's error
+        at the hand-over, and its disturbance compensation holds the centre at rest). The exact law takes
+        over with the surge being flown."""
         if self.centre_disturbance is None:  # from the mode's first step: warm by the hand-over
             self.centre_disturbance = CentreDisturbance(self.model, self.planar.gains)
+            self.yaw_rate = YawRateObserver(self.model)
+            self.yaw_rate.seed(psi, out.psi_dot_hat)
         d_x, d_y = self.centre_disturbance.step(dt, x, y, psi)
         x_dot, y_dot = self.planar.centre_rates
+        psi_dot = self.yaw_rate.step(dt, psi, self.yaw.d_hat)
         implied = flat_inputs(self.model, ref.flat, ref.psi)
         if implied.thrust < self.exact.gains.u_on * self.model.b_pos:  # braking harder than the drag too
             self.exact_flying = False
-            g = self.planar.gains
-            thrust = along_track_thrust(self.model, psi, (x, y), (x_dot, y_dot), ref.flat, (d_x, d_y), g.K_p, g.K_d)
-            return motor_split(self.model, thrust / self.model.b(thrust), v_yaw)
+            return out.u_left, out.u_right
         if not self.exact_flying:
             self.exact.seed(self.applied[0], implied.thrust_dot / self.model.b_pos)
             self.exact_flying = True
-        u, v = self.exact.step(dt, x, y, psi, x_dot, y_dot, out.psi_dot_hat, (d_x, d_y, self.yaw.d_hat), ref.flat)
+        u, v = self.exact.step(dt, x, y, psi, x_dot, y_dot, psi_dot, (d_x, d_y, self.yaw.d_hat), ref.flat)
+        self.held_heading = psi  # where the Q law takes over, Q ahead of the hull as it is then
         return motor_split(self.model, u, v)
 
 
