@@ -3,6 +3,7 @@ flat_trajectory.py): each equation against the model it was derived from, the fl
 model itself, and the controller flown on the 6-DOF plant against the point-Q chain."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -190,3 +191,137 @@ def test_a_straight_leg_against_the_tracking_disturbances_is_held_within_5_cm():
 
     disturbed = fly_path(PathCase("straight", 0.15, controller="exact", plant="6dof", disturbed=True))
     assert disturbed.rms <= 0.05 and disturbed.max <= 0.10, disturbed
+
+
+def test_a_mission_says_how_its_legs_are_flown():
+    from blimp_core.gnc.mission import MissionError, Volume, parse_mission
+
+    room = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
+    mission = parse_mission({"mission": {"name": "m", "path": "exact"},
+                             "waypoint": [{"name": "A", "position": [1.0, 0.0, 1.5]},
+                                          {"name": "B", "position": [1.0, 1.0, 1.5], "path": "q"}]}, room)
+    assert [mission.path_to(w) for w in mission.waypoints] == ["exact", "q"]
+    assert parse_mission({"waypoint": [{"position": [0.0, 0.0, 1.5]}]}, room).path == "q"  # the default
+    for head, item, said in (({"path": "straight"}, {}, "[mission] path: 'straight': expected one of 'q', 'exact'"),
+                             ({}, {"path": 1}, "waypoint A path: 1: expected one of 'q', 'exact'")):
+        with pytest.raises(MissionError, match=re.escape(said)):
+            parse_mission({"mission": {"name": "m", **head}, "waypoint": [{"name": "A", "position": [0.0, 0.0, 1.5], **item}]},
+                          room)
+
+
+def test_an_exact_leg_turns_first_then_flies_its_trajectory_to_rest_with_q_at_the_waypoint():
+    """The sequencer's leg to B with path = "exact", the hull at 90 degrees to it: mode "turn" at the start
+    (Q ahead of the standing centre along the leg), "exact" once the hull is along the leg (started then,
+    not at the planned time), the trajectory's flat outputs in the reference, and at its end the centre
+    where Q is at B along the leg; the climb's cubic timed to the trajectory."""
+    from blimp_core.gnc.exact_leg import TURN_TOLERANCE, ExactLeg
+    from blimp_core.gnc.mission import Volume, parse_mission
+    from blimp_core.gnc.sequencer import Sequencer
+
+    room = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
+    mission = parse_mission({"mission": {"name": "m", "speed": 0.08, "path": "exact"},
+                             "waypoint": [{"name": "B", "position": [1.0, 0.0, 2.0]}]}, room)
+    seq = Sequencer(mission, room)
+    seq.step(0.0, (0.05, 0.0, 1.5), math.pi / 2)  # the hull's heading, as the first step gives it
+    seq.start(0.0, (0.0, 0.05, 1.5))  # Q 5 cm ahead of the centre at the origin, the hull along +y
+    planned, _ = seq._exact
+    assert isinstance(planned, ExactLeg) and planned.heading == pytest.approx(0.0, abs=1e-9)
+    turn = seq.step(1.0, (0.0, 0.05, 1.5), math.pi / 2)
+    assert turn.mode == "turn" and turn.psi == pytest.approx(0.0, abs=1e-9) and turn.flat is None
+    assert (turn.s, turn.r) == pytest.approx((0.05, 0.0))  # the centre (the origin) held where it stands
+    turned_at = 4.0  # aligned before the planned start: the trajectory starts then
+    assert planned.t0 > turned_at
+    first = seq.step(turned_at, (0.05, 0.0, 1.5), 0.5 * TURN_TOLERANCE)
+    assert first.mode == "exact" and seq._exact[0].t0 == turned_at
+    end = seq._exact[0].t_end
+    middle = seq.step((turned_at + end) / 2, (0.5, 0.0, 1.75), 0.0)
+    assert middle.mode == "exact" and middle.flat.x[1] > 0.1  # at the cruise, 1.5 x the mission's 0.08 m/s
+    assert 1.5 < middle.z < 2.0 and middle.z_dot > 0  # the climb along, timed to the trajectory
+    last = seq._exact[0].trajectory.sample(end)
+    assert (last.x[0] + 0.05, last.y[0]) == pytest.approx((1.0, 0.0))  # Q at B with the hull along the leg
+    after = seq.step(end + 0.1, (1.0, 0.0, 2.0), 0.0)
+    assert after.mode != "exact" and after.z == pytest.approx(2.0)
+
+
+@pytest.mark.system
+def test_the_waypoints_with_exact_legs_complete_in_one_process(monkeypatch):
+    """deploy/missions/waypoints-exact.toml in the deployment's graph in one process: every waypoint
+    reached in order, the four planar legs' cruise flown by the exact law (the set points carry the
+    trajectory to the planar controller: its steps with the exact law flying, counted)."""
+    from apps.cli.inprocess import fly
+    from blimp_core.base import config as configmod
+    from blimp_core.gnc.flight import PlanarChannel
+    from conftest import ROOT
+
+    flown = []
+    exact = PlanarChannel._exact
+
+    def counted(channel, *args):
+        out = exact(channel, *args)
+        flown.append(channel.exact_flying)
+        return out
+    monkeypatch.setattr(PlanarChannel, "_exact", counted)
+    flight = fly(configmod.load(ROOT / "deploy" / "sim.toml",
+                                [f'sequencer.mission="{ROOT / "deploy" / "missions" / "waypoints-exact.toml"}"']))
+    assert flight.sequencer.completed and [a.waypoint for a in flight.sequencer.arrivals] == [f"W{i}" for i in range(1, 7)]
+    assert all(a.error < 0.1 for a in flight.sequencer.arrivals)
+    assert sum(flown) * 0.01 > 10.0, sum(flown)  # s of the exact law flying
+
+
+def test_exact_legs_follow_one_another_with_the_centre_reference_continuous():
+    """Two exact legs, the arrival at A coming inside its threshold while A's trajectory still runs: A's is
+    flown on to its end (not cut to the cubic of Q), then the turn to B's heading, then B's; the centre's
+    reference never jumps, Q ends at each waypoint."""
+    from blimp_core.gnc.mission import Volume, parse_mission
+    from blimp_core.gnc.planar import point_q
+    from blimp_core.gnc.sequencer import Sequencer
+
+    room = Volume((-3.0, -3.0, 0.0), (3.0, 3.0, 3.5), 0.3)
+    mission = parse_mission({"mission": {"name": "m", "speed": 0.08, "path": "exact"},
+                             "waypoint": [{"name": "A", "position": [1.0, 0.0, 1.5]},
+                                          {"name": "B", "position": [1.0, 1.0, 1.5]}]}, room)
+    seq = Sequencer(mission, room)
+    q, psi = (0.05, 0.0, 1.5), 0.0
+    seq.step(0.0, q, psi)
+    seq.start(0.0, q)
+    centres, modes = [], []
+    for k in range(8000):
+        t = k * 0.01
+        ref = seq.step(t, q, psi)
+        modes.append(ref.mode)
+        if ref.flat is not None:  # the blimp on its trajectory, heading along it
+            psi = math.atan2(ref.flat.y[1], ref.flat.x[1]) if math.hypot(ref.flat.x[1], ref.flat.y[1]) > 1e-3 else psi
+            centres.append((ref.flat.x[0], ref.flat.y[0]))
+            q = (*point_q(ref.flat.x[0], ref.flat.y[0], psi), ref.z)
+        elif ref.mode == "turn":
+            psi += 0.01 * math.copysign(min(0.3, abs(ref.psi - psi) / 0.01), ref.psi - psi)  # turning to it
+            q = (*point_q(*point_q(ref.s, ref.r, ref.psi, -0.05), psi), ref.z)
+        if seq.completed:
+            break
+    assert seq.completed and [a.waypoint for a in seq.arrivals] == ["A", "B"]
+    runs = [m for i, m in enumerate(modes) if i == 0 or modes[i - 1] != m]
+    assert runs[:3] == ["exact", "turn", "exact"], runs  # (then the station keeping at B)
+    steps = np.hypot(*np.diff(np.array(centres), axis=0).T)
+    assert steps.max() < 0.003  # 0.12 m/s at most: 1.2 mm a step, and no jump between the legs
+    leg, _ = seq._exact
+    assert point_q(*leg.trajectory.end, leg.heading) == pytest.approx((1.0, 1.0))  # B's: Q at B along the leg
+
+
+@pytest.mark.system
+def test_exact_legs_over_the_processes_fly_the_flight_of_one_process(tmp_path, iso):
+    """Two exact legs (the second a right angle from the first) by `blimp sim` over the seven processes,
+    the trajectory in each set point over Zenoh: its truth.csv byte for byte the flight of the same graph
+    in one process."""
+    from apps.cli.inprocess import fly
+    from blimp_core.base import config as configmod
+    from conftest import ROOT, blimp
+
+    mission = tmp_path / "exact.toml"
+    mission.write_text('[mission]\nname = "exact"\nspeed = 0.08\npath = "exact"\n'
+                       '[[waypoint]]\nname = "A"\nposition = [0.6, 0.0, 1.8]\n'
+                       '[[waypoint]]\nname = "B"\nposition = [0.6, 0.5, 1.8]\n')
+    result = blimp("sim", "--mission", str(mission), "--out", str(tmp_path / "run"), *iso.sets(), timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    flight = fly(configmod.load(ROOT / "deploy" / "sim.toml", [f'sequencer.mission="{mission}"']))
+    assert flight.sequencer.completed and [a.waypoint for a in flight.sequencer.arrivals] == ["A", "B"]
+    assert (tmp_path / "run" / "truth.csv").read_bytes() == flight.truth_csv().encode()

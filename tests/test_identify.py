@@ -21,7 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from apps.cli.identify_cmd import read_record, write_params
-from apps.cli.inprocess import experiment_rows, in_parallel, run_flight
+from apps.cli.inprocess import experiment_rows, run_flight
+from apps.cli.parallel import in_parallel
 from blimp_core.analysis.experiments import plan
 from blimp_core.analysis.identify import LAG_EVIDENCE, identify_altitude
 from blimp_core.analysis.altitude_step import altitude_response, step_response

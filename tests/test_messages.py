@@ -44,6 +44,11 @@ def valid_sample(draw, schema: type[m.Sample]) -> m.Sample:
             values["target"] = (0.0, 0.0, 1.0)
         if values["command"] == "load" and values["mission"] is None:
             values["mission"] = "[mission]"
+    if schema is m.Setpoint:  # flat with mode exact, and only then
+        if values["mode"] == "exact" and values["flat"] is None:
+            values["flat"] = (0.0,) * m.FLAT_LENGTH
+        elif values["mode"] != "exact":
+            values["flat"] = None
     return schema(**values)
 
 

@@ -45,7 +45,7 @@ def test_bad_missions_are_refused_naming_the_waypoint(waypoints, message):
 
 
 def test_shipped_missions_load():
-    for name in ("waypoints", "hold", "patrol"):
+    for name in ("waypoints", "waypoints-exact", "hold", "patrol"):
         mission = load_mission(MISSIONS / f"{name}.toml", ROOM)
         assert mission.waypoints
     wps = load_mission(MISSIONS / "waypoints.toml", ROOM).waypoints
@@ -219,7 +219,7 @@ def flown():
 @pytest.fixture(scope="module")
 def flown_long():
     """The 150 s hold of 5.5 and the square of turns, at once on both cores."""
-    from apps.cli.inprocess import call, in_parallel
+    from apps.cli.parallel import call, in_parallel
 
     flights = {"hold": NAMED["hold"], "turns": load_scenario_file(ROOT / "scenarios/turns.toml")}
     return dict(zip(flights, in_parallel(call, [(run_flight, spec) for spec in flights.values()])))
@@ -228,7 +228,8 @@ def flown_long():
 @pytest.fixture(scope="module")
 def pushed():
     """The push sweep's eight directions (scenarios/push-sweep.toml), one flight each, at once on both cores."""
-    from apps.cli.inprocess import call, in_parallel, push_flight
+    from apps.cli.inprocess import push_flight
+    from apps.cli.parallel import call, in_parallel
 
     sweep = load_scenario_file(PUSH_SWEEP)
     return in_parallel(call, [(push_flight, sweep, 360.0 * i / sweep.push_directions)

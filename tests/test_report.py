@@ -119,10 +119,11 @@ def test_a_run_without_states_is_refused_with_what_to_record(tmp_path):
 
 def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
     out = tmp_path / "thesis"
-    result = blimp("report", "--scenarios", "differentiators", "altitude-1", "tracking", "-o", str(out), timeout=180)
+    result = blimp("report", "--scenarios", "differentiators", "altitude-1", "tracking", "exact", "-o", str(out),
+                   timeout=240)
     assert result.returncode == 0, result.stdout + result.stderr
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["altitude-1-without.png", "altitude-1.png", "differentiators.png", "tracking-without.png",
+    assert pngs == ["altitude-1-without.png", "altitude-1.png", "differentiators.png", "exact.png", "tracking-without.png",
                     "tracking.png"]
     seen = rendered(out / "index.html")
     assert sorted(i["src"] for i in seen["images"]) == pngs
@@ -140,6 +141,12 @@ def test_thesis_figures_page_renders_in_headless_chromium(tmp_path):
     comparison = dict((r[0], float(r[2])) for r in re.findall(f"<tr>{cell * 3}</tr>",
                                                               next(t for c, t in tables.items() if c.startswith("3.3.4"))))
     assert set(comparison) == {"HG", "HOSM", "HOMD"} and comparison["HG"] == max(comparison.values())
+    # 4.2.1.1: the exact controller beside the point-Q chain, closer to the trajectory on every plant
+    exact = re.findall(f"<tr>{cell * 6}</tr>", next(t for c, t in tables.items() if c.startswith("4.2.1.1")))
+    by_case = {(plant, controller): float(rms) for plant, controller, rms, *_ in exact}
+    plants = {plant for plant, _ in by_case}
+    assert plants == {"nominal", "6dof", "6dof, disturbed"}
+    assert all(by_case[plant, "exact"] < by_case[plant, "point Q"] for plant in plants), by_case
     assert blimp("report", "--scenarios", "altitude-9").returncode == 2
 
 

@@ -231,7 +231,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", nargs="*", metavar="RUN_DIR", help="a run directory of blimp sim or blimp launch; "
                                                                  "several: compared side by side")
     p.add_argument("--scenarios", nargs="*", metavar="NAME",
-                   help="instead: the thesis figures of chapters 3 and 4 (all, or the scenarios named)")
+                   help="instead: the thesis figures of chapters 3 and 4 and the exact tracking of 4.2.1.1 "
+                        "(all, or those named: differentiators, altitude-1..3, planar-1..3, tracking, exact)")
     p.add_argument("-o", "--out", help="folder for the page and figures (default: RUN_DIR/report, "
                                        "runs/comparison, runs/scenarios-report)")
     p.set_defaults(func=cmd_report)

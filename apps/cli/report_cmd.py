@@ -5,7 +5,8 @@ commands and motors, the 3D path of Q with the waypoints, the arrival and failsa
 off, a lab flight against its simulation): per vehicle a table line each (outcome, arrivals, tracking
 errors, time out of armed), the tracking errors over time and the paths drawn over one another.
 `blimp report --scenarios [NAME ...] [-o DIR]`: the thesis figures of chapters 3 and 4 again, from the
-in-process scenarios, with and without disturbance compensation, and the differentiators of 3.3.4.
+in-process scenarios, with and without disturbance compensation, the differentiators of 3.3.4, and the
+exact tracking of 4.2.1.1 beside the point-Q chain (`exact`).
 
 A run is read from its sample logs ([recording] samples; state is needed, the others add their
 figures), mission-<v>.json (the sequencer's arrivals and waypoints), launch.json, summary.json and
@@ -320,15 +321,41 @@ def differentiator_section(out: Path) -> tuple[report.Table, report.Figure]:
                                            "same noisy measurement (thesis Figures 3.1-3.2)")
 
 
+EXACT = "exact"  # the dynamic-extension controller of 4.2.1.1 on the lemniscate, beside the point-Q chain
+
+
+def exact_section(out: Path) -> tuple[report.Table, report.Figure]:
+    """The exact controller's figures beside the point-Q chain's (docs/exact.md): the lemniscate at
+    0.15 m/s on both plants, and with 4.5.3's disturbances."""
+    from apps.cli.parallel import in_parallel
+    from blimp_core.analysis import paths
+
+    results = in_parallel(paths.fly_path, [(case, True) for case in paths.REPORT_CASES])
+    path = out / f"{EXACT}.png"
+    paths.plot_paths(results, path, "4.2.1.1: the lemniscate 2 m x 1 m at 0.15 m/s, the body centre")
+    rows = []
+    for r in results:
+        c = r.case
+        controller = "point Q" if c.controller == "q" else "exact"
+        rows.append((c.plant + (", disturbed" if c.disturbed else ""), controller, 100 * r.rms, 100 * r.max,
+                     r.heading_implied_rms, r.effort))
+        print(f"  exact tracking, {rows[-1][0]}, {controller}: {100 * r.rms:.2f} cm RMS")
+    table = report.Table("4.2.1.1: the body centre on the lemniscate at 0.15 m/s (blimp scenario --paths: every path)",
+                         ("plant", "controller", "centre RMS (cm)", "max (cm)", "heading vs implied, RMS (rad)",
+                          "effort (units)"), rows)
+    return table, report.Figure(path.name, "4.2.1.1: the lemniscate flown by the point-Q chain and by the exact "
+                                           "controller (the thesis's future work), in plan and the centre's error")
+
+
 def scenario_report(names: list[str], out_dir: str | None) -> Path:
     """Run each scenario with and without compensation, draw both, write the page; its path."""
     from dataclasses import replace
 
-    unknown = [n for n in names if n not in THESIS_FIGURES and n != COMPARISON]
+    unknown = [n for n in names if n not in THESIS_FIGURES and n not in (COMPARISON, EXACT)]
     if unknown:
         raise ReportError(f"unknown scenario {', '.join(unknown)} for --scenarios (known: {COMPARISON}, "
-                          f"{', '.join(THESIS_FIGURES)})")
-    names = names or [COMPARISON, *THESIS_FIGURES]
+                          f"{', '.join(THESIS_FIGURES)}, {EXACT})")
+    names = names or [COMPARISON, *THESIS_FIGURES, EXACT]
     out = Path(out_dir or "runs/scenarios-report")
     out.mkdir(parents=True, exist_ok=True)
     pyplot()
@@ -355,6 +382,10 @@ def scenario_report(names: list[str], out_dir: str | None) -> Path:
         tables.append(report.Table("Largest error over the last 50 s (cm): |z - z_ref| for altitude, |Q - Q_ref| "
                                    "for planar", ("scenario", "thesis", "figures", "with compensation", "without"),
                                    rows_of_table))
+    if EXACT in names:
+        table, figure = exact_section(out)
+        tables.append(table)
+        figures.append(figure)
     section = report.Section("Chapters 3 and 4", tables=tables, figures=figures)
     page = out / "index.html"
     page.write_text(report.page("blimp report: the thesis's simulations", [("scenarios", ", ".join(names))], [section]))

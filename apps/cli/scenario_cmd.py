@@ -22,9 +22,10 @@ def cmd_scenario(args) -> int:
     from blimp_core.analysis import scenario_files, scenarios
 
     if args.paths:
+        from apps.cli.parallel import in_parallel
         from blimp_core.analysis import paths
 
-        results = inprocess.in_parallel(paths.fly_path, [(case,) for case in paths.comparison_cases()])
+        results = in_parallel(paths.fly_path, [(case,) for case in paths.comparison_cases()])
         print(paths.comparison_table(results))
         return 0
     try:

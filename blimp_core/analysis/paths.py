@@ -188,3 +188,40 @@ def comparison_table(results: list[PathResult]) -> str:
                      f"{100 * r.rms:.2f} / {100 * r.max:.2f} | {r.heading_tangent_rms:.3f} / {r.heading_implied_rms:.3f} | "
                      f"{r.effort:.0f} | {r.max_spin:.0f} | {r.max_u_ddot:.0f} | {100 * r.exact_share:.0f} % |")
     return "\n".join(lines)
+
+
+REPORT_CASES = tuple(PathCase("lemniscate", 0.15, controller, plant, disturbed)
+                     for plant, disturbed in (("nominal", False), ("6dof", False), ("6dof", True))
+                     for controller in CONTROLLERS)  # what `blimp report --scenarios exact` flies
+
+
+def plot_paths(results: list[PathResult], path, title: str) -> None:
+    """The plan view of each case's flight against its trajectory, one panel per plant (the rows of
+    fly_path(keep_rows=True)), and the centre's error in time beneath."""
+    from blimp_core.analysis.scenarios import ScenarioError, finish_figure
+    from blimp_core.analysis.figures import NoMatplotlib, pyplot
+
+    try:
+        plt = pyplot("--plot")
+    except NoMatplotlib as err:
+        raise ScenarioError(str(err)) from None
+    plants = list(dict.fromkeys((r.case.plant, r.case.disturbed) for r in results))
+    fig, axes = plt.subplots(2, len(plants), figsize=(5 * len(plants), 8), squeeze=False)
+    for column, (plant, disturbed) in enumerate(plants):
+        plan, error = axes[0][column], axes[1][column]
+        flown = [r for r in results if (r.case.plant, r.case.disturbed) == (plant, disturbed)]
+        rows = flown[0].rows
+        plan.plot([w["x_ref"] for w in rows], [w["y_ref"] for w in rows], "k--", lw=1, label="trajectory")
+        for r in flown:
+            label = "point Q" if r.case.controller == "q" else "exact"
+            plan.plot([w["x"] for w in r.rows], [w["y"] for w in r.rows], lw=1,
+                      label=f"{label} ({100 * r.rms:.1f} cm RMS)")
+            error.plot([w["t"] for w in r.rows],
+                       [100 * math.hypot(w["x"] - w["x_ref"], w["y"] - w["y_ref"]) for w in r.rows], lw=1, label=label)
+        plan.set_title(plant + (", disturbed" if disturbed else ""))
+        plan.set_xlabel("x (m)")
+        plan.set_ylabel("y (m)")
+        plan.set_aspect("equal", adjustable="datalim")
+        error.set_xlabel("t (s)")
+        error.set_ylabel("body centre error (cm)")
+    finish_figure(plt, fig, axes.flatten(), path, title)

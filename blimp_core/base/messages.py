@@ -171,6 +171,12 @@ def _f(kind: Kind, **kw):
     return field(metadata={"kind": kind}, **kw)
 
 
+def absent_when_none(kind: Kind):
+    """A field that is nil or `kind`, and is left off the wire when nil: a schema grows by such a field
+    without changing one byte of the samples that do not use it (the golden flights' sample logs)."""
+    return field(metadata={"kind": Maybe(kind), "absent_when_none": True}, default=None)
+
+
 def real(lo: float, hi: float, **kw):
     return _f(Real(lo, hi), **kw)
 
@@ -223,8 +229,11 @@ class Sample:
 
     def to_map(self) -> dict:
         out: dict[str, Any] = {"v": self.VERSION}
+        absent = _absent_when_none(type(self))
         for name in _declared(type(self)):  # the fields, in their order (cached: fields() costs 4 us a call)
             value = getattr(self, name)
+            if value is None and name in absent:
+                continue
             out[name] = list(value) if isinstance(value, tuple) else value
         return out
 
@@ -234,10 +243,13 @@ class Sample:
         from_map(to_map()).to_map(), without building the sample twice (the bus encodes every output)."""
         cls = type(self)
         out: dict[str, Any] = {"v": cls.VERSION}
+        absent = _absent_when_none(cls)
         name = "payload"
         try:
             for name, (kind, _) in _declared(cls).items():
                 value = kind.check(getattr(self, name))
+                if value is None and name in absent:
+                    continue
                 out[name] = list(value) if isinstance(value, tuple) else value
             self._check_whole()
         except _Bad as bad:
@@ -315,6 +327,14 @@ def _declared(cls) -> dict[str, tuple[Kind, bool]]:
     return cached
 
 
+def _absent_when_none(cls) -> frozenset[str]:
+    cached = cls.__dict__.get("_ABSENT")
+    if cached is None:
+        cached = frozenset(f.name for f in fields(cls) if f.metadata.get("absent_when_none"))
+        cls._ABSENT = cached
+    return cached
+
+
 def kinds(cls) -> dict[str, Kind]:
     """Field name -> kind, for generators (tests) and documentation."""
     return {name: kind for name, (kind, _) in _declared(cls).items()}
@@ -389,7 +409,9 @@ class Range(Sample):
     age: float = real(0.0, MAX_STAMP)  # s from the ranging to its arrival here
 
 
-SETPOINT_MODES = ("off", "position", "yaw", "turn", "return", "manual")  # manual: the teleop node's commands
+SETPOINT_MODES = ("off", "position", "yaw", "turn", "return", "manual", "exact")  # manual: the teleop node's
+# commands; exact: the body centre along `flat` (4.2.1.1)
+FLAT_LENGTH = 10  # Setpoint.flat: x and its first four derivatives, then the same of y
 
 
 @dataclass(frozen=True)
@@ -397,7 +419,9 @@ class Setpoint(Sample):
     """blimp/<v>/setpoint: reference for Q (s, r, z) with feed-forward rates, and the yaw reference.
 
     mode: off = motors to zero; position = regulate Q; yaw = hold the heading on the spot (thesis 5.5);
-    turn = align psi at a point, thrust holding the body centre (blimp_core/gnc/mission.py, align_yaw).
+    turn = align psi at a point, thrust holding the body centre (blimp_core/gnc/mission.py, align_yaw);
+    exact = the body centre along the flat trajectory `flat` (4.2.1.1; the planar controller flies it with
+    the heading it implies; s, r: Q ahead of it along psi, the leg's heading, for the guard and the logs).
     state_seq: the State (by its pose_seq) this set point answers, so controllers pair them exactly.
     """
 
@@ -413,6 +437,11 @@ class Setpoint(Sample):
     s_ddot: float = rate()
     r_ddot: float = rate()
     z_ddot: float = rate()
+    flat: tuple | None = absent_when_none(Array(FLAT_LENGTH, Real(-MAX_POSITION, MAX_POSITION)))  # mode exact's
+
+    def _check_whole(self) -> None:
+        if (self.mode == "exact") != (self.flat is not None):
+            raise _FieldBad("flat", "mode exact needs it, and only mode exact has it")
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 from blimp_core.base import topics
 from blimp_core.gnc.estimator import PoseEstimator
+from blimp_core.gnc.exact import FlatSample
 from blimp_core.gnc.flight import AltitudeChannel, FreshChain, PlanarChannel
 from blimp_core.base.messages import AltitudeCommand, PlanarCommand, Pose, Range, Setpoint, State
 from blimp_core.gnc.guard import Guard
@@ -111,12 +112,15 @@ class SequencerStage:
         ref = self.guard.step(state.stamp, q, state.psi, (state.s_dot, state.r_dot), state.z_dot, gamepad)
         self.last = Setpoint(seq=self._next(), stamp=state.stamp, state_seq=state.pose_seq, mode=ref.mode, s=ref.s,
                              r=ref.r, z=ref.z, psi=ref.psi, s_dot=ref.s_dot, r_dot=ref.r_dot, z_dot=ref.z_dot,
-                             s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot)
+                             s_ddot=ref.s_ddot, r_ddot=ref.r_ddot, z_ddot=ref.z_ddot,
+                             flat=None if ref.flat is None else (*ref.flat.x, *ref.flat.y))
         return self.last
 
 
 def reference_of(sp: Setpoint) -> Reference:
-    return Reference(sp.mode, sp.s, sp.r, sp.z, sp.s_dot, sp.r_dot, sp.z_dot, sp.s_ddot, sp.r_ddot, sp.z_ddot, sp.psi)
+    flat = None if sp.flat is None else FlatSample(tuple(sp.flat[:5]), tuple(sp.flat[5:]))
+    return Reference(sp.mode, sp.s, sp.r, sp.z, sp.s_dot, sp.r_dot, sp.z_dot, sp.s_ddot, sp.r_ddot, sp.z_ddot, sp.psi,
+                     flat)
 
 
 class AltitudeStage:

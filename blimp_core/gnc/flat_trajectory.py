@@ -21,6 +21,7 @@ derivatives are the trajectory's.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Callable, Sequence
 
@@ -120,6 +121,12 @@ class FlatTrajectory:
     @property
     def t_end(self) -> float:
         return self.t0 + self.duration
+
+    def starting_at(self, t0: float) -> FlatTrajectory:
+        """The same trajectory started at t0 instead."""
+        moved = copy.copy(self)
+        moved.t0 = t0
+        return moved
 
     def sample(self, t: float) -> FlatSample:
         tau = t - self.t0

@@ -259,8 +259,9 @@ class Guard:
         s, r, z = self.fence.clip((ref.s, ref.r, ref.z))
         if self.sequencer.state == "land":
             z = ref.z  # a landing goes down to the floor, which is not a wall
-        if (s, r) != (ref.s, ref.r):
-            ref = replace(ref, s=s, r=r, s_dot=0.0, r_dot=0.0, s_ddot=0.0, r_ddot=0.0)
+        if (s, r) != (ref.s, ref.r):  # (an exact leg's trajectory with it: Q is held at the wall)
+            mode = "position" if ref.mode == "exact" else ref.mode
+            ref = replace(ref, mode=mode, s=s, r=r, s_dot=0.0, r_dot=0.0, s_ddot=0.0, r_ddot=0.0, flat=None)
         if z != ref.z:
             ref = replace(ref, z=z, z_dot=0.0, z_ddot=0.0)
         return ref

@@ -14,7 +14,12 @@ A mission file (deploy/missions/*.toml):
     hold = 0.0                 # s to stay once arrived (and aligned); the next leg goes on from the
                                # waypoint once the reference has come to rest there
     yaw = 1.57                 # optional, rad: align before going on
+    path = "exact"             # optional: how the leg to it is flown (below); the mission's by default
     # [mission] arrival_margin = 0.005: arrival when the measured Q is within threshold - margin
+    # [mission] path = "q" (the default): each leg a cubic of Q's reference, the point-Q law on it;
+    #   "exact": each leg with planar motion a flat trajectory of the body centre at 1.5 x speed (the cubic's
+    #   peak), flown by the exact controller of 4.2.1.1 (blimp_core/gnc/exact_leg.py), the hull turned to
+    #   the leg's heading first; a leg without planar motion stays a cubic
 
 An altitude mission (the prototype, no planar sensing: [vehicle] sensing = "ultrasonic") has set points
 in z only, each a step of the reference (the thesis's tests 3.5.2-3.5.4) unless [mission] speed is
@@ -89,6 +94,10 @@ class Waypoint:
     threshold: float = 0.10
     hold: float = 0.0
     yaw: float | None = None
+    path: str | None = None  # how the leg to this waypoint is flown (PATHS); None: the mission's
+
+
+PATHS = ("q", "exact")  # a leg: a cubic of Q's reference (the point-Q law), or a flat trajectory of the centre
 
 
 @dataclass(frozen=True)
@@ -103,6 +112,10 @@ class Mission:
     # of 1 mm mocap noise on three axes), so that the true Q is within the threshold
     altitude_only: bool = False  # set points in z (s = r = 0): no yaw alignment, no yaw hold
     steps: bool = False  # the reference jumps to each point (no cubic legs)
+    path: str = "q"  # how the legs are flown (PATHS), where a waypoint does not say
+
+    def path_to(self, waypoint: Waypoint) -> str:
+        return waypoint.path or self.path
 
 
 def _number(value: Any, where: str) -> float:
@@ -156,7 +169,7 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
                                  "waypoint": _altitude_waypoints(raw, volume, where)}, _Heights(volume), where)
         return replace(mission, altitude_only=True, steps="speed" not in head)
     for key in head:
-        if key not in ("name", "kind", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin"):
+        if key not in ("name", "kind", "loop", "speed", "yaw_tolerance", "takeoff_altitude", "arrival_margin", "path"):
             raise MissionError(f"{where}: [mission] unknown key {key!r}")
     for key in raw:
         if key not in ("mission", "waypoint"):
@@ -174,8 +187,8 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
         if not isinstance(item, dict):
             raise MissionError(f"{label}: must be a table")
         for key in item:
-            if key not in ("name", "position", "threshold", "hold", "yaw"):
-                raise MissionError(f"{label}: unknown key {key!r} (known: name, position, threshold, hold, yaw)")
+            if key not in ("name", "position", "threshold", "hold", "yaw", "path"):
+                raise MissionError(f"{label}: unknown key {key!r} (known: name, position, threshold, hold, yaw, path)")
         pos = item.get("position")
         if not isinstance(pos, list) or len(pos) != 3:
             got = "nothing" if pos is None else (f"{len(pos)} coordinates" if isinstance(pos, list) else repr(pos))
@@ -188,10 +201,11 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
         if hold < 0:
             raise MissionError(f"{label}: hold must be >= 0, got {hold:g}")
         yaw = _number(item["yaw"], f"{label} yaw") if "yaw" in item else None
+        path = _path(item["path"], f"{label} path") if "path" in item else None
         problem = volume.problem(position)
         if problem:
             raise MissionError(f"{label}: {problem}")
-        waypoints.append(Waypoint(name, position, threshold, hold, yaw))
+        waypoints.append(Waypoint(name, position, threshold, hold, yaw, path))
     speed = _number(head.get("speed", 0.15), f"{where}: [mission] speed")
     if speed <= 0:
         raise MissionError(f"{where}: [mission] speed must be > 0")
@@ -202,7 +216,14 @@ def parse_mission(raw: dict, volume: Volume, where: str = "mission") -> Mission:
     if not 0 <= margin < min(w.threshold for w in waypoints):
         raise MissionError(f"{where}: [mission] arrival_margin must be >= 0 and below every threshold")
     return Mission(str(head.get("name", where)), tuple(waypoints), bool(head.get("loop", False)), speed,
-                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff, margin)
+                   _number(head.get("yaw_tolerance", 0.1), f"{where}: [mission] yaw_tolerance"), takeoff, margin,
+                   path=_path(head.get("path", "q"), f"{where}: [mission] path"))
+
+
+def _path(value: Any, where: str) -> str:
+    if value not in PATHS:
+        raise MissionError(f"{where}: {value!r}: expected one of {', '.join(repr(p) for p in PATHS)}")
+    return value
 
 
 class _Heights(Volume):

@@ -7,6 +7,8 @@ In goto the planar chain regulates Q ("position"); in align_yaw the yaw controll
 about its centre, thrust holding the centre ("turn"), and the blimp is brought back ("return") when
 the centre drifts out of the threshold; holding a point (hold, and once done: _station) the Q law
 holds Q, "turn" keeps a heading where one is held, and "return" brings the blimp back after a push.
+A leg of [mission] path = "exact" turns the hull along it ("turn") and then flies the body centre's flat
+trajectory ("exact", blimp_core/gnc/exact_leg.py).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from dataclasses import dataclass, field
 
 from blimp_core.base.messages import MissionState
 from blimp_core.gnc.exact import FlatSample
+from blimp_core.gnc.exact_leg import TURN_TOLERANCE, ExactLeg
 from blimp_core.gnc.landing import Landing
 from blimp_core.gnc.planar import Q_DISTANCE, CubicTrajectory, point_q
 from blimp_core.gnc.mission import Mission, MissionError, Volume, Waypoint
@@ -90,6 +93,9 @@ class Sequencer:
     _operator_hold: bool = False  # holding where the operator said (hold_here), not at a mission waypoint
     _paused_at: int | None = None  # the mission waypoint an operator's hold or goto interrupted (carry_on)
     _landing: Landing | None = None
+    _exact: tuple | None = None  # (ExactLeg, its legs): [mission] path = "exact"'s, while _legs are those
+    _exact_finishing: tuple | None = None  # likewise the one of _finishing
+    _psi: float = 0.0  # the heading at the last step (an exact leg starts from the hull's)
     message: str = ""
 
     @property
@@ -141,11 +147,13 @@ class Sequencer:
         else:
             self._go(t, q, len(left) % len(self.mission.waypoints))
 
-    def _leg(self, t: float, q, target, follow: bool = False) -> None:
+    def _leg(self, t: float, q, target, follow: bool = False, path: str = "q") -> None:
         """A cubic leg to `target`: from Q now, or (`follow`: the mission's next waypoint) on from where the
         leg being flown comes to rest, once it has, so that the reference is continuous with its rate.
         An arrival comes inside the threshold while the reference still moves; a leg from the measured Q
-        at rest would drop the reference's rate to zero there, and the blimp's momentum carry it 7 cm past."""
+        at rest would drop the reference's rate to zero there, and the blimp's momentum carry it 7 cm past.
+        path "exact": the planar part an ExactLeg (its turn, then its trajectory), the cubics (z, and Q's
+        once it ends) timed to its trajectory."""
         if self.mission.steps:  # the reference jumps there (the thesis's step tests)
             self._legs, self._finishing, self._target = None, None, tuple(target)
             return
@@ -155,8 +163,13 @@ class Sequencer:
             self._finishing = self._legs if t < start else None
         else:
             start = t
+        self._exact_finishing = self._exact if self._finishing is not None else None
         duration = max(self.min_leg_time, math.dist(q, target) / self.mission.speed)
+        exact = ExactLeg.plan(start, q, self._psi, target, self.mission.speed) if path == "exact" else None
+        if exact is not None:
+            start, duration = exact.t0, exact.t_end - exact.t0
         self._legs = tuple(CubicTrajectory(start, start + duration, a, b) for a, b in zip(q, target))
+        self._exact = (exact, self._legs) if exact is not None else None
         self._target = tuple(target)
 
     def _last_leg_flown(self, t: float) -> bool:
@@ -172,7 +185,8 @@ class Sequencer:
         self._yaw_target = self._hold_heading = None
         self._returning = False
         self._operator_hold, self._paused_at = False, None
-        self._leg(t, q, self.mission.waypoints[index].position, follow)
+        waypoint = self.mission.waypoints[index]
+        self._leg(t, q, waypoint.position, follow, self.mission.path_to(waypoint))
 
     def _pause(self) -> None:
         """The operator takes over: remember the mission waypoint being flown to (or held at) for carry_on."""
@@ -241,6 +255,10 @@ class Sequencer:
         self.message = f"aborted: motors off ({why})" if why else "aborted: motors off"
 
     def _reference(self, t: float, mode: str, psi: float) -> Reference:
+        if mode == "position":
+            exact = self._exact_reference(t)
+            if exact is not None:
+                return exact
         if self._legs is None:
             s, r, z = self._target
             return Reference(mode, s, r, z, psi=psi)
@@ -248,8 +266,30 @@ class Sequencer:
         (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in legs)
         return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
 
+    def _exact_reference(self, t: float) -> Reference | None:
+        """An exact leg's reference at t (its turn, its trajectory), if one is flown then: the current leg's
+        from its turn on (started at once when the hull is along it), else the one still finishing."""
+        current = self._exact if self._exact is not None and self._exact[1] is self._legs else None
+        if current is not None and current[0].t_turn <= t < current[0].t_end:
+            leg = current[0]
+            if t < leg.t0 and abs(wrap_angle(self._psi - leg.heading)) <= TURN_TOLERANCE:  # turned: go now
+                leg = leg.started_at(t)
+                self._legs = tuple(CubicTrajectory(t, leg.t_end, c.p_i, c.p_f) for c in self._legs)
+                self._exact = (leg, self._legs)
+            legs = self._legs
+        else:
+            before = self._exact_finishing
+            if before is None or before[1] is not self._finishing or self._legs is None or \
+                    not (t < self._legs[0].t_i and before[0].t_turn <= t < before[0].t_end):
+                return None
+            leg, legs = before
+        kind, (s, r, sd, rd, sdd, rdd), flat = leg.planar(t)
+        z, zd, zdd = legs[2].sample(t)
+        return Reference(kind, s, r, z, sd, rd, zd, sdd, rdd, zdd, leg.heading, flat=flat)
+
     def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
         """Advance the state machine with Q = (s, r, z), the yaw and Q's planar rates (s', r'); return the reference."""
+        self._psi = psi
         if self.state in (MissionState.IDLE, MissionState.ABORT):
             return Reference("off")
         if self.state == MissionState.DONE:  # completed: keep holding the last point and a heading; landed: motors off
