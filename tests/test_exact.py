@@ -222,7 +222,7 @@ def test_an_exact_leg_turns_first_then_flies_its_trajectory_to_rest_with_q_at_th
     mission = parse_mission({"mission": {"name": "m", "speed": 0.08, "path": "exact"},
                              "waypoint": [{"name": "B", "position": [1.0, 0.0, 2.0]}]}, room)
     seq = Sequencer(mission, room)
-    seq.step(0.0, (0.05, 0.0, 1.5), math.pi / 2)  # the hull's heading, as the first step gives it
+    seq.sees_heading(math.pi / 2)  # at the first state, before the start
     seq.start(0.0, (0.0, 0.05, 1.5))  # Q 5 cm ahead of the centre at the origin, the hull along +y
     planned, _ = seq._exact
     assert isinstance(planned, ExactLeg) and planned.heading == pytest.approx(0.0, abs=1e-9)
@@ -282,7 +282,7 @@ def test_exact_legs_follow_one_another_with_the_centre_reference_continuous():
                                           {"name": "B", "position": [1.0, 1.0, 1.5]}]}, room)
     seq = Sequencer(mission, room)
     q, psi = (0.05, 0.0, 1.5), 0.0
-    seq.step(0.0, q, psi)
+    seq.sees_heading(psi)
     seq.start(0.0, q)
     centres, modes = [], []
     for k in range(8000):

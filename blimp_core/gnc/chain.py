@@ -101,6 +101,7 @@ class SequencerStage:
                                 z_ddot=0.0)
             return replace(self.last, seq=self._next(), stamp=state.stamp, state_seq=state.pose_seq)
         q = (state.s, state.r, state.z)
+        seq.sees_heading(state.psi)
         if self.latest is None:
             if self.resume is not None:
                 seq.resume(state.stamp, q, *self.resume)

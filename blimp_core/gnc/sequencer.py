@@ -266,6 +266,11 @@ class Sequencer:
         (s, sd, sdd), (r, rd, rdd), (z, zd, zdd) = (leg.sample(t) for leg in legs)
         return Reference(mode, s, r, z, sd, rd, zd, sdd, rdd, zdd, psi)
 
+    def sees_heading(self, psi: float) -> None:
+        """The hull's heading now: where an exact leg planned before the next step starts from (a start
+        or a resume at the first state)."""
+        self._psi = psi
+
     def _exact_reference(self, t: float) -> Reference | None:
         """An exact leg's reference at t (its turn, its trajectory), if one is flown then: the current leg's
         from its turn on (started at once when the hull is along it), else the one still finishing."""
@@ -289,7 +294,7 @@ class Sequencer:
 
     def step(self, t: float, q: tuple[float, float, float], psi: float, q_rate: tuple[float, float] = (0.0, 0.0)) -> Reference:
         """Advance the state machine with Q = (s, r, z), the yaw and Q's planar rates (s', r'); return the reference."""
-        self._psi = psi
+        self.sees_heading(psi)
         if self.state in (MissionState.IDLE, MissionState.ABORT):
             return Reference("off")
         if self.state == MissionState.DONE:  # completed: keep holding the last point and a heading; landed: motors off
