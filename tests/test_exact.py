@@ -10,9 +10,10 @@ import pytest
 
 from blimp_core.gnc.differentiators import homd
 from blimp_core.gnc.exact import (FlatSample, YawRateObserver, centre_derivatives, delta_exact, disturbance_exact,
-                                  error_gains, exact_control, flat_inputs, point_q_reference, theta_exact)
+                                  error_gains, exact_control, flat_inputs, held_heading_reference, point_q_reference,
+                                  theta_exact)
 from blimp_core.gnc.flat_trajectory import FlatTrajectory, lemniscate, straight, through
-from blimp_core.gnc.flight import YawGains, held_heading_reference, world_planar_model
+from blimp_core.gnc.flight import YawGains, world_planar_model
 from blimp_core.gnc.planar import point_q
 from blimp_core.models.nominal import PlanarPlant, PlanarState
 from blimp_core.models.params import V2_PLANAR

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 from blimp_core.gnc.differentiators import homd
-from blimp_core.gnc.planar import PlanarFilter, PlanarGains, disturbance_planar
+from blimp_core.gnc.planar import PlanarFilter, PlanarGains, PlanarReference, disturbance_planar
 from blimp_core.models.nominal import kappa_1, kappa_2, kappa_3
 from blimp_core.models.params import PlanarModel
 
@@ -259,6 +259,13 @@ class ExactController:
         self.u_dot += u_ddot * dt
         self.u += self.u_dot * dt
         return self.u, max(-g.v_max, min(g.v_max, v))
+
+
+def held_heading_reference(flat: FlatSample, heading: float, q: float) -> PlanarReference:
+    """Q's reference for a body-centre trajectory with the heading held: Q = centre + q e(heading), (4.5)
+    with psi constant, so its rates are the centre's (the exact mode's point-Q law, a mission's exact leg)."""
+    c, s = math.cos(heading), math.sin(heading)
+    return PlanarReference(flat.x[0] + q * c, flat.y[0] + q * s, flat.x[1], flat.y[1], flat.x[2], flat.y[2])
 
 
 def point_q_reference(ref: FlatSample, implied: FlatInputs, q: float) -> tuple[float, ...]:

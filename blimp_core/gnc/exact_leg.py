@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from blimp_core.gnc.exact import held_heading_reference
 from blimp_core.gnc.flat_trajectory import FlatTrajectory, straight
 from blimp_core.gnc.planar import Q_DISTANCE, point_q
 
@@ -74,5 +75,5 @@ class ExactLeg:
             s, r = point_q(self.centre[0], self.centre[1], self.heading, Q_DISTANCE)
             return "turn", (s, r, 0.0, 0.0, 0.0, 0.0), None
         flat = self.trajectory.sample(t)
-        s, r = point_q(flat.x[0], flat.y[0], self.heading, Q_DISTANCE)
-        return "exact", (s, r, flat.x[1], flat.y[1], flat.x[2], flat.y[2]), flat
+        q = held_heading_reference(flat, self.heading, Q_DISTANCE)
+        return "exact", (q.s, q.r, q.s_dot, q.r_dot, q.s_ddot, q.r_ddot), flat

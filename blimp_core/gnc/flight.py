@@ -14,7 +14,8 @@ from dataclasses import dataclass, replace
 
 from blimp_core.gnc.altitude import AltitudeController, AltitudeGains, DisturbanceFilter, disturbance_altitude
 from blimp_core.gnc.differentiators import homd
-from blimp_core.gnc.exact import CentreDisturbance, ExactController, ExactGains, YawRateObserver, flat_inputs
+from blimp_core.gnc.exact import CentreDisturbance, ExactController, ExactGains, YawRateObserver, flat_inputs, \
+    held_heading_reference
 from blimp_core.gnc.planar import Q_DISTANCE, PlanarController, PlanarGains, PlanarReference, applied_inputs, motor_split, \
     point_q, surge_command
 from blimp_core.gnc.sequencer import Reference, wrap_angle
@@ -276,13 +277,6 @@ class AltitudeChannel:
         return u_z, out
 
 
-def held_heading_reference(flat, heading: float, q: float) -> PlanarReference:
-    """Q's reference for a body-centre trajectory with the heading held: Q = centre + q e(heading), (4.5)
-    with psi constant, so its rates are the centre's."""
-    c, s = math.cos(heading), math.sin(heading)
-    return PlanarReference(flat.x[0] + q * c, flat.y[0] + q * s, flat.x[1], flat.y[1], flat.x[2], flat.y[2])
-
-
 class PlanarChannel:
     """The planar controller process's core, by the reference mode: Q control (chapter 4, "position"), the
     yaw hold of 5.5 ("yaw"), the turn at a point ("turn"), the return after a push ("return"), the body
@@ -327,7 +321,7 @@ class PlanarChannel:
     def step(self, dt: float, x: float, y: float, yaw: float, ref: Reference):
         psi = self.unwrap(yaw)
         if ref.mode == "exact":
-            if not self.exact_flying and self.centre_disturbance is None:
+            if self.centre_disturbance is None:  # the mode's first step
                 self.held_heading = psi
             pref = held_heading_reference(ref.flat, self.held_heading, self.planar.gains.q)
         else:
@@ -362,7 +356,7 @@ class PlanarChannel:
             along = demand[0] * math.cos(psi) + demand[1] * math.sin(psi)
             u_left, u_right = motor_split(self.model, along / self.model.b(along), v_yaw)
         elif ref.mode == "exact":
-            u_left, u_right = self._exact(dt, x, y, psi, out, ref, v_yaw)
+            u_left, u_right = self._exact(dt, x, y, psi, out, ref)
         else:
             u_left, u_right = out.u_left, out.u_right
         if ref.mode != "off" and self.spin_lag > 0:
@@ -378,7 +372,7 @@ class PlanarChannel:
             self.yaw_rate.applied(v)
         return u_left, u_right, out
 
-    def _exact(self, dt: float, x: float, y: float, psi: float, out, ref: Reference, v_yaw: float) -> tuple[int, int]:
+    def _exact(self, dt: float, x: float, y: float, psi: float, out, ref: Reference) -> tuple[int, int]:
         """(4.4) on the body centre while the trajectory's surge is above u_on; below it, where Theta nears
         its singularity (from and to rest), the point-Q law on the trajectory with Q held ahead along the
         heading the hull had when the exact law last flew (held_heading_reference: no step in Q's error
